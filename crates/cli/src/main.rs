@@ -1,0 +1,142 @@
+//! `motiongs`: the command-line program of MotionGS-rs.
+//!
+//! Exit codes: 0 success, 1 runtime failure (bad file, failed run), 2 usage error.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use motiongs_core::metrics::{self, Alignment};
+use motiongs_core::{Dataset, DatasetOptions, SyntheticConfig, Trajectory, TumDataset};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(name = "motiongs", version, about = "MotionGS: dense visual SLAM with 3D Gaussian Splatting")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+    /// Print nothing but errors.
+    #[arg(long, global = true)]
+    quiet: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum AlignArg {
+    /// Rotation and translation (RGB-D).
+    Se3,
+    /// Rotation, translation and scale (monocular).
+    Sim3,
+    /// No alignment.
+    None,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write a synthetic room sequence in the TUM RGB-D layout (with calibration.json).
+    Synth {
+        /// Output folder (created).
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of frames.
+        #[arg(long, default_value_t = 100)]
+        frames: usize,
+        /// Image width.
+        #[arg(long, default_value_t = 320)]
+        width: u32,
+        /// Image height.
+        #[arg(long, default_value_t = 240)]
+        height: u32,
+        /// Seed of the scene and noise.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Motion speed multiplier.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Multiplicative depth noise (standard deviation).
+        #[arg(long, default_value_t = 0.0)]
+        depth_noise: f64,
+        /// Fraction of depth cells with holes.
+        #[arg(long, default_value_t = 0.0)]
+        depth_holes: f64,
+    },
+    /// Absolute trajectory error (RMSE, metres) of an estimate against ground truth (TUM files).
+    Eval {
+        /// Ground-truth trajectory (TUM format).
+        #[arg(long)]
+        gt: PathBuf,
+        /// Estimated trajectory (TUM format).
+        #[arg(long)]
+        est: PathBuf,
+        /// Alignment before the error.
+        #[arg(long, value_enum, default_value_t = AlignArg::Se3)]
+        align: AlignArg,
+        /// Largest timestamp difference of a match, seconds.
+        #[arg(long, default_value_t = metrics::DEFAULT_MAX_TIME_DIFF)]
+        max_time_diff: f64,
+        /// Print JSON for scripts.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = run(cli) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Synth { out, frames, width, height, seed, speed, depth_noise, depth_holes } => {
+            let cfg = SyntheticConfig { width, height, frames, seed, speed, depth_noise, depth_holes, ..Default::default() };
+            let start = Instant::now();
+            std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+            motiongs_core::write_tum_layout(&cfg, &out)?;
+            let secs = start.elapsed().as_secs_f64();
+            // Read it back through the TUM loader: the summary describes what a user will load.
+            let ds = TumDataset::open(&out, &DatasetOptions::default())?;
+            let gt = ds.ground_truth()?;
+            let path_len: f64 = gt.poses.windows(2).map(|w| (w[1].translation - w[0].translation).length()).sum();
+            if !cli.quiet {
+                let k = ds.camera();
+                println!("wrote {} frames of {}x{} to {} in {secs:.2} s", ds.len(), k.width, k.height, out.display());
+                println!("camera fx={:.2} fy={:.2} cx={:.2} cy={:.2}, depth factor 5000", k.fx, k.fy, k.cx, k.cy);
+                println!(
+                    "duration {:.2} s, path length {path_len:.3} m, ground truth for {} frames",
+                    gt.stamps.last().unwrap_or(&0.0) - gt.stamps.first().unwrap_or(&0.0),
+                    gt.len()
+                );
+            }
+        }
+        Command::Eval { gt, est, align, max_time_diff, json } => {
+            let reference = Trajectory::read_tum(&gt)?;
+            let estimate = Trajectory::read_tum(&est)?;
+            if reference.is_empty() {
+                bail!("{}: no pose", gt.display());
+            }
+            if estimate.is_empty() {
+                bail!("{}: no pose", est.display());
+            }
+            let alignment = match align {
+                AlignArg::Se3 => Alignment::Se3,
+                AlignArg::Sim3 => Alignment::Sim3,
+                AlignArg::None => Alignment::None,
+            };
+            let r = metrics::ate(&reference, &estimate, alignment, max_time_diff)?;
+            if json {
+                println!("{}", serde_json::json!({
+                    "ate_rmse_m": r.rmse, "ate_mean_m": r.mean, "ate_max_m": r.max,
+                    "matched": r.matched, "alignment": alignment, "scale": r.alignment.scale,
+                }));
+            } else if !cli.quiet {
+                println!("ATE RMSE {:.6} m over {} matched poses (mean {:.6} m, max {:.6} m, scale {:.6})", r.rmse, r.matched, r.mean, r.max, r.alignment.scale);
+            }
+        }
+    }
+    Ok(())
+}

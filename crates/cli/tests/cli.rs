@@ -1,0 +1,84 @@
+//! End-to-end tests of the `motiongs` binary.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn motiongs(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_motiongs")).args(args).output().expect("runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn core_fixture(name: &str) -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../core/tests/fixtures").join(name).to_string_lossy().into_owned()
+}
+
+#[test]
+fn help_lists_subcommands() {
+    let o = motiongs(&["--help"]);
+    assert!(o.status.success());
+    for sub in ["synth", "eval"] {
+        assert!(stdout(&o).contains(sub), "{}", stdout(&o));
+    }
+}
+
+#[test]
+fn usage_errors_exit_2() {
+    assert_eq!(motiongs(&["no-such-command"]).status.code(), Some(2));
+    assert_eq!(motiongs(&["synth", "--frames", "many", "--out", "x"]).status.code(), Some(2));
+    assert_eq!(motiongs(&["eval", "--gt", "a.txt"]).status.code(), Some(2));
+}
+
+#[test]
+fn synth_writes_a_tum_sequence() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("seq");
+    let o = motiongs(&["synth", "--out", out.to_str().unwrap(), "--frames", "5", "--width", "32", "--height", "24"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("wrote 5 frames of 32x24"), "{}", stdout(&o));
+    for f in ["rgb.txt", "depth.txt", "groundtruth.txt", "calibration.json"] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    assert_eq!(std::fs::read_dir(out.join("rgb")).unwrap().count(), 5);
+}
+
+#[test]
+fn synth_rejects_bad_options() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = motiongs(&["synth", "--out", dir.path().to_str().unwrap(), "--width", "2"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("synthetic config"), "{}", stderr(&o));
+}
+
+#[test]
+fn eval_matches_evo_and_prints_json() {
+    let (gt, est) = (core_fixture("pair2_gt.txt"), core_fixture("pair2_est.txt"));
+    let o = motiongs(&["eval", "--gt", &gt, "--est", &est, "--align", "sim3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // evo_ape -as printed 0.047711 over 72 poses (fixtures/reference.json).
+    assert!(stdout(&o).contains("ATE RMSE 0.047711 m over 72 matched poses"), "{}", stdout(&o));
+    let o = motiongs(&["eval", "--gt", &gt, "--est", &est, "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!((v["ate_rmse_m"].as_f64().unwrap() - 0.816847).abs() < 2e-6, "{v}");
+    assert_eq!(v["matched"], 72);
+}
+
+#[test]
+fn eval_bad_input_names_the_file() {
+    let o = motiongs(&["eval", "--gt", "/nonexistent/gt.txt", "--est", "/nonexistent/est.txt"]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = stderr(&o);
+    assert!(err.contains("/nonexistent/gt.txt") && err.lines().count() == 1, "{err}");
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.txt");
+    std::fs::write(&bad, "1.0 0 0 0 0 0 0 1\n2.0 x 0 0 0 0 0 1\n").unwrap();
+    let o = motiongs(&["eval", "--gt", bad.to_str().unwrap(), "--est", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("bad.txt:2"), "{}", stderr(&o));
+}

@@ -1,0 +1,602 @@
+//! Datasets behind one [`Dataset`] trait: TUM RGB-D, Replica (NICE-SLAM layout) and anything a
+//! user implements. Frames are served undistorted, in the camera of [`Dataset::camera`].
+//!
+//! A `calibration.json` beside the TUM lists (or in the Replica folder), when present, gives the
+//! camera: `width, height, fx, fy, cx, cy, depth_factor` and optional `k1, k2, p1, p2, k3`;
+//! unknown fields are ignored. [`DatasetOptions::camera`] overrides both.
+
+use crate::trajectory::parse_numbers;
+use crate::{Camera, CoreError, DepthImage, Distortion, Intrinsics, RgbImage, Se3, Trajectory};
+use glam::{DMat4, DVec4};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// One frame of a sequence.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// Index in the (strided) sequence, from 0.
+    pub index: usize,
+    /// Timestamp, seconds.
+    pub timestamp: f64,
+    /// Colour image, undistorted.
+    pub rgb: RgbImage,
+    /// Depth in metres, undistorted, when the dataset has depth.
+    pub depth: Option<DepthImage>,
+    /// Ground-truth camera pose in the world, when known.
+    pub gt_world_from_camera: Option<Se3>,
+}
+
+/// A sequence of frames.
+pub trait Dataset: Send + Sync {
+    /// A name for reports.
+    fn name(&self) -> String;
+    /// The camera of the frames served (undistorted intrinsics).
+    fn camera(&self) -> Intrinsics;
+    /// Number of frames (after stride and max-frames).
+    fn len(&self) -> usize;
+    /// Whether there is no frame.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Whether frames carry depth.
+    fn has_depth(&self) -> bool;
+    /// Loads frame `index` (`0 <= index < len`).
+    fn frame(&self, index: usize) -> Result<Frame, CoreError>;
+    /// Ground truth of all frames as a trajectory (frames without ground truth are skipped).
+    fn ground_truth(&self) -> Result<Trajectory, CoreError>;
+}
+
+/// Options common to the dataset loaders.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DatasetOptions {
+    /// Take every `stride`-th frame (at least 1).
+    pub stride: usize,
+    /// Stop after this many frames.
+    pub max_frames: Option<usize>,
+    /// Camera overriding `calibration.json` and the built-in intrinsics.
+    pub camera: Option<Calibration>,
+    /// Largest RGB/depth timestamp difference of an association, seconds.
+    pub max_time_diff: f64,
+}
+
+impl Default for DatasetOptions {
+    fn default() -> Self {
+        Self { stride: 1, max_frames: None, camera: None, max_time_diff: 0.02 }
+    }
+}
+
+impl DatasetOptions {
+    fn select(&self, n: usize) -> Vec<usize> {
+        let stride = self.stride.max(1);
+        (0..n).step_by(stride).take(self.max_frames.unwrap_or(usize::MAX)).collect()
+    }
+}
+
+/// The contents of a `calibration.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Focal x.
+    pub fx: f64,
+    /// Focal y.
+    pub fy: f64,
+    /// Principal point x.
+    pub cx: f64,
+    /// Principal point y.
+    pub cy: f64,
+    /// Raw depth units per metre.
+    #[serde(default = "default_depth_factor")]
+    pub depth_factor: f64,
+    /// Radial k1.
+    #[serde(default)]
+    pub k1: f64,
+    /// Radial k2.
+    #[serde(default)]
+    pub k2: f64,
+    /// Tangential p1.
+    #[serde(default)]
+    pub p1: f64,
+    /// Tangential p2.
+    #[serde(default)]
+    pub p2: f64,
+    /// Radial k3.
+    #[serde(default)]
+    pub k3: f64,
+}
+
+fn default_depth_factor() -> f64 {
+    5000.0
+}
+
+impl Calibration {
+    /// Intrinsics part.
+    pub fn intrinsics(&self) -> Intrinsics {
+        Intrinsics { width: self.width, height: self.height, fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy }
+    }
+    /// The camera with its distortion.
+    pub fn camera(&self) -> Camera {
+        let d = Distortion { k1: self.k1, k2: self.k2, p1: self.p1, p2: self.p2, k3: self.k3 };
+        Camera { intrinsics: self.intrinsics(), distortion: (!d.is_zero()).then_some(d) }
+    }
+    /// From intrinsics without distortion.
+    pub fn from_intrinsics(k: &Intrinsics, depth_factor: f64) -> Self {
+        Self {
+            width: k.width,
+            height: k.height,
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+            depth_factor,
+            k1: 0.0,
+            k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
+        }
+    }
+    /// Reads a `calibration.json`.
+    pub fn read(path: &Path) -> Result<Self, CoreError> {
+        let text = std::fs::read_to_string(path).map_err(|e| CoreError::io(path, e))?;
+        let c: Calibration = serde_json::from_str(&text)
+            .map_err(|e| CoreError::parse(path, e.line(), e.to_string()))?;
+        c.intrinsics().validate().map_err(|e| CoreError::parse(path, 0, e.to_string()))?;
+        if c.depth_factor.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+            return Err(CoreError::parse(path, 0, "depth_factor must be positive"));
+        }
+        Ok(c)
+    }
+    /// Writes a `calibration.json`.
+    pub fn write(&self, path: &Path) -> Result<(), CoreError> {
+        let text = serde_json::to_string_pretty(self).expect("serialisable");
+        std::fs::write(path, text).map_err(|e| CoreError::io(path, e))
+    }
+
+    /// The TUM RGB-D intrinsics of a sequence family (`1`, `2` or `3` for fr1/fr2/fr3).
+    pub fn tum_family(family: u32) -> Option<Self> {
+        let base = |fx, fy, cx, cy| Calibration {
+            width: 640,
+            height: 480,
+            fx,
+            fy,
+            cx,
+            cy,
+            depth_factor: 5000.0,
+            k1: 0.0,
+            k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
+        };
+        match family {
+            1 => Some(Calibration {
+                k1: 0.2624,
+                k2: -0.9531,
+                p1: -0.0054,
+                p2: 0.0026,
+                k3: 1.1633,
+                ..base(517.3, 516.5, 318.6, 255.3)
+            }),
+            2 => Some(base(520.9, 521.0, 325.1, 249.7)),
+            3 => Some(base(535.4, 539.2, 320.1, 247.6)),
+            _ => None,
+        }
+    }
+
+    /// The Replica (NICE-SLAM) camera.
+    pub fn replica() -> Self {
+        Calibration {
+            width: 1200,
+            height: 680,
+            fx: 600.0,
+            fy: 600.0,
+            cx: 599.5,
+            cy: 339.5,
+            depth_factor: 6553.5,
+            k1: 0.0,
+            k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
+        }
+    }
+}
+
+/// TUM family from a sequence folder name (`..._freiburg2_xyz` or `fr2`).
+fn tum_family_of(path: &Path) -> Option<u32> {
+    let name = path.file_name()?.to_string_lossy().to_lowercase();
+    (1..=3).find(|f| name.contains(&format!("freiburg{f}")) || name.contains(&format!("fr{f}")))
+}
+
+fn read_text(path: &Path) -> Result<String, CoreError> {
+    std::fs::read_to_string(path).map_err(|e| CoreError::io(path, e))
+}
+
+/// A `timestamp filename` list (`rgb.txt`, `depth.txt`).
+fn parse_file_list(path: &Path) -> Result<Vec<(f64, String)>, CoreError> {
+    let mut out = Vec::new();
+    for (i, line) in read_text(path)?.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let mut it = line.split_whitespace();
+        let (Some(ts), Some(file), None) = (it.next(), it.next(), it.next()) else {
+            return Err(CoreError::parse(path, i + 1, "expected 'timestamp filename'"));
+        };
+        let t: f64 = ts.parse().map_err(|_| CoreError::parse(path, i + 1, format!("'{ts}' is not a timestamp")))?;
+        if !t.is_finite() {
+            return Err(CoreError::parse(path, i + 1, format!("'{ts}' is not finite")));
+        }
+        out.push((t, file.to_string()));
+    }
+    Ok(out)
+}
+
+/// Nearest entry of the sorted `stamps` to `t` within `max_diff`.
+fn nearest_within(stamps: &[(f64, String)], t: f64, max_diff: f64) -> Option<usize> {
+    let j = stamps.partition_point(|(s, _)| *s < t);
+    [j.wrapping_sub(1), j]
+        .into_iter()
+        .filter_map(|k| stamps.get(k).map(|(s, _)| (k, (s - t).abs())))
+        .filter(|&(_, d)| d <= max_diff)
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(k, _)| k)
+}
+
+#[derive(Debug, Clone)]
+struct FrameRef {
+    timestamp: f64,
+    rgb: PathBuf,
+    depth: Option<PathBuf>,
+    gt: Option<Se3>,
+}
+
+/// Loads frames shared by the TUM and Replica loaders.
+#[derive(Debug, Clone)]
+struct FrameStore {
+    name: String,
+    root: PathBuf,
+    calibration: Calibration,
+    frames: Vec<FrameRef>,
+    has_depth: bool,
+}
+
+impl FrameStore {
+    fn load(&self, index: usize) -> Result<Frame, CoreError> {
+        let r = self.frames.get(index).ok_or_else(|| {
+            CoreError::InvalidInput(format!("frame {index} out of range (dataset has {})", self.frames.len()))
+        })?;
+        let cam = self.calibration.camera();
+        let k = cam.intrinsics;
+        let check = |w: u32, h: u32, p: &Path| {
+            if (w, h) != (k.width, k.height) {
+                Err(CoreError::dataset(p, format!("image is {w}x{h}, the camera is {}x{}", k.width, k.height)))
+            } else {
+                Ok(())
+            }
+        };
+        let rgb = RgbImage::read(&r.rgb)?;
+        check(rgb.width(), rgb.height(), &r.rgb)?;
+        let depth = match &r.depth {
+            Some(p) => {
+                let d = DepthImage::read_png16(p, self.calibration.depth_factor)?;
+                check(d.width(), d.height(), p)?;
+                Some(cam.undistort_depth(&d))
+            }
+            None => None,
+        };
+        Ok(Frame { index, timestamp: r.timestamp, rgb: cam.undistort_rgb(&rgb), depth, gt_world_from_camera: r.gt })
+    }
+
+    fn ground_truth(&self) -> Trajectory {
+        let mut t = Trajectory::default();
+        for f in &self.frames {
+            if let Some(g) = f.gt {
+                t.push(f.timestamp, g);
+            }
+        }
+        t
+    }
+}
+
+macro_rules! impl_dataset_via_store {
+    ($t:ty) => {
+        impl Dataset for $t {
+            fn name(&self) -> String {
+                self.store.name.clone()
+            }
+            fn camera(&self) -> Intrinsics {
+                self.store.calibration.intrinsics()
+            }
+            fn len(&self) -> usize {
+                self.store.frames.len()
+            }
+            fn has_depth(&self) -> bool {
+                self.store.has_depth
+            }
+            fn frame(&self, index: usize) -> Result<Frame, CoreError> {
+                self.store.load(index)
+            }
+            fn ground_truth(&self) -> Result<Trajectory, CoreError> {
+                Ok(self.store.ground_truth())
+            }
+        }
+    };
+}
+
+/// A TUM RGB-D sequence folder (`rgb.txt`, optional `depth.txt` and `groundtruth.txt`).
+#[derive(Debug, Clone)]
+pub struct TumDataset {
+    store: FrameStore,
+}
+
+impl TumDataset {
+    /// Opens a sequence folder. Camera: `options.camera`, else `calibration.json`, else the
+    /// fr1/fr2/fr3 intrinsics from the folder name.
+    pub fn open(root: &Path, options: &DatasetOptions) -> Result<Self, CoreError> {
+        let calib_path = root.join("calibration.json");
+        let calibration = match (&options.camera, calib_path.exists()) {
+            (Some(c), _) => *c,
+            (None, true) => Calibration::read(&calib_path)?,
+            (None, false) => tum_family_of(root).and_then(Calibration::tum_family).ok_or_else(|| {
+                CoreError::dataset(root, "no calibration.json and the folder name names no freiburg1/2/3 family")
+            })?,
+        };
+        let rgb_list = parse_file_list(&root.join("rgb.txt"))?;
+        if rgb_list.is_empty() {
+            return Err(CoreError::dataset(&root.join("rgb.txt"), "lists no image"));
+        }
+        let depth_path = root.join("depth.txt");
+        let depth_list = if depth_path.exists() { Some(parse_file_list(&depth_path)?) } else { None };
+        let gt_path = root.join("groundtruth.txt");
+        let gt = if gt_path.exists() { Some(Trajectory::read_tum(&gt_path)?) } else { None };
+        let mut depth_sorted = depth_list.clone().unwrap_or_default();
+        depth_sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
+
+        let mut all = Vec::new();
+        for (t, file) in &rgb_list {
+            let depth = match &depth_list {
+                Some(_) => match nearest_within(&depth_sorted, *t, options.max_time_diff) {
+                    Some(j) => Some(root.join(&depth_sorted[j].1)),
+                    None => continue,
+                },
+                None => None,
+            };
+            let gt_pose = gt.as_ref().and_then(|g| g.interpolate(*t, options.max_time_diff));
+            all.push(FrameRef { timestamp: *t, rgb: root.join(file), depth, gt: gt_pose });
+        }
+        if all.is_empty() {
+            return Err(CoreError::dataset(
+                root,
+                format!("no RGB image has a depth image within {} s", options.max_time_diff),
+            ));
+        }
+        let frames = options.select(all.len()).into_iter().map(|i| all[i].clone()).collect();
+        let name = root.file_name().map_or_else(|| "tum".into(), |n| n.to_string_lossy().into_owned());
+        Ok(Self {
+            store: FrameStore { name, root: root.to_path_buf(), calibration, frames, has_depth: depth_list.is_some() },
+        })
+    }
+
+    /// The sequence folder.
+    pub fn root(&self) -> &Path {
+        &self.store.root
+    }
+
+    /// The calibration in use.
+    pub fn calibration(&self) -> Calibration {
+        self.store.calibration
+    }
+}
+
+impl_dataset_via_store!(TumDataset);
+
+/// A Replica sequence in the NICE-SLAM layout: `results/frame%06d.jpg`,
+/// `results/depth%06d.png`, `traj.txt` (one row-major 4x4 camera-to-world a line).
+/// Timestamps are frame numbers (seconds = index), as the layout has none.
+#[derive(Debug, Clone)]
+pub struct ReplicaDataset {
+    store: FrameStore,
+}
+
+impl ReplicaDataset {
+    /// Opens a sequence folder (camera: `options.camera`, else `calibration.json`, else the
+    /// standard Replica camera).
+    pub fn open(root: &Path, options: &DatasetOptions) -> Result<Self, CoreError> {
+        let calib_path = root.join("calibration.json");
+        let calibration = match (&options.camera, calib_path.exists()) {
+            (Some(c), _) => *c,
+            (None, true) => Calibration::read(&calib_path)?,
+            (None, false) => Calibration::replica(),
+        };
+        let traj_path = root.join("traj.txt");
+        let mut poses = Vec::new();
+        for (i, line) in read_text(&traj_path)?.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let v = parse_numbers(line, &traj_path, i + 1)?;
+            if v.len() != 16 {
+                return Err(CoreError::parse(&traj_path, i + 1, format!("expected 16 numbers, found {}", v.len())));
+            }
+            let m = DMat4::from_cols(
+                DVec4::new(v[0], v[4], v[8], v[12]),
+                DVec4::new(v[1], v[5], v[9], v[13]),
+                DVec4::new(v[2], v[6], v[10], v[14]),
+                DVec4::new(v[3], v[7], v[11], v[15]),
+            );
+            poses.push(Se3::from_matrix(m));
+        }
+        let results = root.join("results");
+        let mut all = Vec::new();
+        for (i, pose) in poses.iter().enumerate() {
+            let rgb = results.join(format!("frame{i:06}.jpg"));
+            let depth = results.join(format!("depth{i:06}.png"));
+            if !rgb.exists() {
+                return Err(CoreError::dataset(&rgb, format!("traj.txt has {} poses but this image is missing", poses.len())));
+            }
+            if !depth.exists() {
+                return Err(CoreError::dataset(&depth, "depth image missing"));
+            }
+            all.push(FrameRef { timestamp: i as f64, rgb, depth: Some(depth), gt: Some(*pose) });
+        }
+        if all.is_empty() {
+            return Err(CoreError::dataset(&traj_path, "no pose"));
+        }
+        let frames = options.select(all.len()).into_iter().map(|i| all[i].clone()).collect();
+        let name = root.file_name().map_or_else(|| "replica".into(), |n| n.to_string_lossy().into_owned());
+        Ok(Self { store: FrameStore { name, root: root.to_path_buf(), calibration, frames, has_depth: true } })
+    }
+}
+
+impl_dataset_via_store!(ReplicaDataset);
+
+/// Frames held in memory (the synthetic generator serves these).
+#[derive(Debug, Clone)]
+pub struct InMemoryDataset {
+    /// Name for reports.
+    pub name: String,
+    /// Camera.
+    pub intrinsics: Intrinsics,
+    /// Frames.
+    pub frames: Vec<Frame>,
+}
+
+impl Dataset for InMemoryDataset {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+    fn camera(&self) -> Intrinsics {
+        self.intrinsics
+    }
+    fn len(&self) -> usize {
+        self.frames.len()
+    }
+    fn has_depth(&self) -> bool {
+        self.frames.first().is_some_and(|f| f.depth.is_some())
+    }
+    fn frame(&self, index: usize) -> Result<Frame, CoreError> {
+        self.frames
+            .get(index)
+            .cloned()
+            .ok_or_else(|| CoreError::InvalidInput(format!("frame {index} out of range (dataset has {})", self.frames.len())))
+    }
+    fn ground_truth(&self) -> Result<Trajectory, CoreError> {
+        let mut t = Trajectory::default();
+        for f in &self.frames {
+            if let Some(g) = f.gt_world_from_camera {
+                t.push(f.timestamp, g);
+            }
+        }
+        Ok(t)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::fs;
+
+    fn write_tum(dir: &Path, rgb: &str, depth: &str, gt: &str, size: (u32, u32)) {
+        fs::create_dir_all(dir.join("rgb")).unwrap();
+        fs::create_dir_all(dir.join("depth")).unwrap();
+        fs::write(dir.join("rgb.txt"), rgb).unwrap();
+        fs::write(dir.join("depth.txt"), depth).unwrap();
+        fs::write(dir.join("groundtruth.txt"), gt).unwrap();
+        let k = Intrinsics { width: 8, height: 6, fx: 10.0, fy: 10.0, cx: 3.5, cy: 2.5 };
+        Calibration::from_intrinsics(&k, 5000.0).write(&dir.join("calibration.json")).unwrap();
+        RgbImage::new(size.0, size.1).write(&dir.join("rgb/0.png")).unwrap();
+        RgbImage::new(size.0, size.1).write(&dir.join("rgb/1.png")).unwrap();
+        DepthImage::new(size.0, size.1).write_png16(&dir.join("depth/0.png"), 5000.0).unwrap();
+        RgbImage::new(size.0, size.1).write(&dir.join("depth/8bit.png")).unwrap();
+    }
+
+    const GT: &str = "0.9 0 0 0 0 0 0 1\n1.2 0.3 0 0 0 0 0 1\n";
+
+    #[test]
+    fn tum_associates_and_interpolates() {
+        let d = tempfile::tempdir().unwrap();
+        write_tum(d.path(), "1.0 rgb/0.png\n1.1 rgb/1.png\n", "1.005 depth/0.png\n1.2 depth/0.png\n", GT, (8, 6));
+        let ds = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap();
+        // 1.1 has no depth within 0.02 s: dropped.
+        assert_eq!(ds.len(), 1);
+        let f = ds.frame(0).unwrap();
+        assert!((f.gt_world_from_camera.unwrap().translation.x - 0.1).abs() < 1e-12);
+        assert!(f.depth.is_some());
+    }
+
+    #[test]
+    fn tum_errors_name_file_and_line() {
+        let d = tempfile::tempdir().unwrap();
+        // Unparsable line.
+        write_tum(d.path(), "1.0 rgb/0.png\nabc rgb/1.png\n", "1.0 depth/0.png\n", GT, (8, 6));
+        let e = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap_err().to_string();
+        assert!(e.contains("rgb.txt:2"), "{e}");
+        // NaN in ground truth.
+        write_tum(d.path(), "1.0 rgb/0.png\n", "1.0 depth/0.png\n", "1.0 nan 0 0 0 0 0 1\n", (8, 6));
+        let e = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap_err().to_string();
+        assert!(e.contains("groundtruth.txt:1"), "{e}");
+        // Nothing associated.
+        write_tum(d.path(), "1.0 rgb/0.png\n", "5.0 depth/0.png\n", GT, (8, 6));
+        let e = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap_err().to_string();
+        assert!(e.contains("no RGB image has a depth"), "{e}");
+        // Missing file.
+        write_tum(d.path(), "1.0 rgb/missing.png\n", "1.0 depth/0.png\n", GT, (8, 6));
+        let ds = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap();
+        let e = ds.frame(0).unwrap_err().to_string();
+        assert!(e.contains("missing.png"), "{e}");
+        // Wrong size.
+        write_tum(d.path(), "1.0 rgb/0.png\n", "1.0 depth/0.png\n", GT, (9, 6));
+        let e = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap().frame(0).unwrap_err().to_string();
+        assert!(e.contains("0.png") && e.contains("9x6"), "{e}");
+        // 8-bit depth.
+        write_tum(d.path(), "1.0 rgb/0.png\n", "1.0 depth/8bit.png\n", GT, (8, 6));
+        let e = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap().frame(0).unwrap_err().to_string();
+        assert!(e.contains("8bit.png") && e.contains("16-bit"), "{e}");
+        // Missing list.
+        fs::remove_file(d.path().join("rgb.txt")).unwrap();
+        let e = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap_err().to_string();
+        assert!(e.contains("rgb.txt"), "{e}");
+    }
+
+    #[test]
+    fn tum_family_intrinsics_from_folder_name() {
+        assert_eq!(tum_family_of(Path::new("/data/rgbd_dataset_freiburg2_xyz")), Some(2));
+        let c = Calibration::tum_family(1).unwrap();
+        assert!(c.camera().distortion.is_some());
+        assert!(Calibration::tum_family(3).unwrap().camera().distortion.is_none());
+    }
+
+    #[test]
+    fn replica_layout_loads() {
+        let d = tempfile::tempdir().unwrap();
+        let res = d.path().join("results");
+        fs::create_dir_all(&res).unwrap();
+        let k = Intrinsics { width: 8, height: 6, fx: 10.0, fy: 10.0, cx: 3.5, cy: 2.5 };
+        let mut c = Calibration::from_intrinsics(&k, 6553.5);
+        c.depth_factor = 6553.5;
+        c.write(&d.path().join("calibration.json")).unwrap();
+        let mut traj = String::new();
+        for i in 0..3 {
+            traj += &format!("1 0 0 {i} 0 1 0 0 0 0 1 0 0 0 0 1\n");
+            RgbImage::new(8, 6).write(&res.join(format!("frame{i:06}.jpg"))).unwrap();
+            let mut dimg = DepthImage::new(8, 6);
+            dimg.set(1, 1, 2.0);
+            dimg.write_png16(&res.join(format!("depth{i:06}.png")), 6553.5).unwrap();
+        }
+        fs::write(d.path().join("traj.txt"), &traj).unwrap();
+        let ds = ReplicaDataset::open(d.path(), &DatasetOptions { stride: 2, ..Default::default() }).unwrap();
+        assert_eq!(ds.len(), 2);
+        let f = ds.frame(1).unwrap();
+        assert_eq!(f.gt_world_from_camera.unwrap().translation.x, 2.0);
+        assert!((f.depth.unwrap().get(1, 1) - 2.0).abs() < 1e-3);
+        fs::write(d.path().join("traj.txt"), "1 0 0\n").unwrap();
+        let e = ReplicaDataset::open(d.path(), &DatasetOptions::default()).unwrap_err().to_string();
+        assert!(e.contains("traj.txt:1"), "{e}");
+    }
+}

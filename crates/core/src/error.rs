@@ -1,0 +1,95 @@
+//! The error type of `motiongs-core`.
+
+use std::path::{Path, PathBuf};
+
+/// Everything that can go wrong in `motiongs-core`. Errors about files name the file and,
+/// for text formats, the 1-based line.
+#[derive(Debug, thiserror::Error)]
+pub enum CoreError {
+    /// An image buffer whose length does not match its size, or a zero size.
+    #[error("image of {width}x{height}x{channels} cannot hold {len} values")]
+    ImageSize {
+        /// Width given.
+        width: u32,
+        /// Height given.
+        height: u32,
+        /// Channels expected.
+        channels: usize,
+        /// Length of the data.
+        len: usize,
+    },
+    /// An image file that could not be read or written.
+    #[error("{path}: {message}")]
+    Image {
+        /// The file.
+        path: PathBuf,
+        /// What the decoder or encoder said.
+        message: String,
+    },
+    /// A depth image that is not 16-bit single channel.
+    #[error("{path}: depth must be a 16-bit single-channel PNG, found {found}")]
+    DepthFormat {
+        /// The file.
+        path: PathBuf,
+        /// The colour type found.
+        found: String,
+    },
+    /// Intrinsics with a zero size or a non-positive or non-finite focal length.
+    #[error("invalid camera: {0}")]
+    InvalidCamera(String),
+    /// A file that could not be opened, read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A malformed line of a text file.
+    #[error("{path}:{line}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number (0 when the problem is not on one line).
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// A dataset that is structurally wrong (missing lists, nothing associated, sizes).
+    #[error("dataset {path}: {message}")]
+    Dataset {
+        /// The dataset folder or file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A PLY file that is not a 3DGS point cloud this crate can read.
+    #[error("{path}: PLY: {message}")]
+    Ply {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// Metric inputs that cannot be evaluated (too few poses, size mismatch).
+    #[error("metric: {0}")]
+    Metric(String),
+    /// A function argument outside its documented domain.
+    #[error("invalid input: {0}")]
+    InvalidInput(String),
+}
+
+impl CoreError {
+    pub(crate) fn image(path: &Path, e: impl std::fmt::Display) -> Self {
+        CoreError::Image { path: path.to_path_buf(), message: e.to_string() }
+    }
+    pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
+        CoreError::Io { path: path.to_path_buf(), source }
+    }
+    pub(crate) fn parse(path: &Path, line: usize, message: impl Into<String>) -> Self {
+        CoreError::Parse { path: path.to_path_buf(), line, message: message.into() }
+    }
+    pub(crate) fn dataset(path: &Path, message: impl Into<String>) -> Self {
+        CoreError::Dataset { path: path.to_path_buf(), message: message.into() }
+    }
+}

@@ -1,0 +1,369 @@
+//! Evaluation metrics as the reference systems report them.
+//!
+//! - [`ate`]: absolute trajectory error, RMSE of positions after Umeyama alignment (SE(3) for
+//!   RGB-D, Sim(3) for monocular), poses matched by nearest timestamp like `evo` does.
+//! - [`psnr`]: `10 log10(1 / MSE)` for images in `[0, 1]`, optionally over a pixel mask.
+//! - [`ssim`]: the 3DGS computation (11x11 Gaussian window, sigma 1.5, zero padding,
+//!   `C1 = 0.01^2`, `C2 = 0.03^2`, mean over all pixels and channels), with its per-pixel map.
+
+use crate::{CoreError, RgbImage, Se3, Sim3, So3, Trajectory};
+use faer::Mat;
+use glam::{DMat3, DVec3};
+use serde::{Deserialize, Serialize};
+
+/// Which transform aligns the estimate to the reference before the ATE.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Alignment {
+    /// No alignment.
+    None,
+    /// Rotation and translation (RGB-D).
+    Se3,
+    /// Rotation, translation and scale (monocular).
+    Sim3,
+}
+
+/// Result of an ATE evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AteResult {
+    /// RMSE of the position error, metres.
+    pub rmse: f64,
+    /// Mean position error, metres.
+    pub mean: f64,
+    /// Largest position error, metres.
+    pub max: f64,
+    /// Number of matched poses.
+    pub matched: usize,
+    /// The alignment `reference_from_estimate` applied.
+    pub alignment: Sim3,
+}
+
+/// Umeyama's least-squares similarity `y ~ s R x + t` (the `evo` formulation). Needs at least
+/// three points for a rotation.
+pub fn umeyama(x: &[DVec3], y: &[DVec3], with_scale: bool) -> Result<Sim3, CoreError> {
+    let n = x.len();
+    if n != y.len() || n < 3 {
+        return Err(CoreError::Metric(format!("alignment needs at least 3 point pairs, got {n}")));
+    }
+    let inv_n = 1.0 / n as f64;
+    let mx = x.iter().copied().sum::<DVec3>() * inv_n;
+    let my = y.iter().copied().sum::<DVec3>() * inv_n;
+    let sigma_x: f64 = x.iter().map(|p| (*p - mx).length_squared()).sum::<f64>() * inv_n;
+    let mut cov = Mat::<f64>::zeros(3, 3);
+    for (px, py) in x.iter().zip(y) {
+        let dx = *px - mx;
+        let dy = *py - my;
+        for r in 0..3 {
+            for c in 0..3 {
+                cov[(r, c)] += dy[r] * dx[c] * inv_n;
+            }
+        }
+    }
+    let svd = cov.svd().map_err(|e| CoreError::Metric(format!("SVD failed: {e:?}")))?;
+    let u = svd.U();
+    let v = svd.V();
+    let d = svd.S().column_vector();
+    let to_glam = |m: faer::MatRef<'_, f64>| {
+        DMat3::from_cols(
+            DVec3::new(m[(0, 0)], m[(1, 0)], m[(2, 0)]),
+            DVec3::new(m[(0, 1)], m[(1, 1)], m[(2, 1)]),
+            DVec3::new(m[(0, 2)], m[(1, 2)], m[(2, 2)]),
+        )
+    };
+    let (um, vm) = (to_glam(u), to_glam(v));
+    let mut s = DMat3::IDENTITY;
+    if um.determinant() * vm.determinant() < 0.0 {
+        s.z_axis.z = -1.0;
+    }
+    let r = um * s * vm.transpose();
+    let scale = if with_scale {
+        if sigma_x.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+            return Err(CoreError::Metric("degenerate point set: zero spread".into()));
+        }
+        (d[0] * s.x_axis.x + d[1] * s.y_axis.y + d[2] * s.z_axis.z) / sigma_x
+    } else {
+        1.0
+    };
+    let t = my - r * mx * scale;
+    Ok(Sim3::new(So3::from_matrix(r), t, scale))
+}
+
+/// Pairs of indices `(reference, estimate)` matched by nearest timestamp within `max_diff`
+/// seconds (iterating over the shorter trajectory, as `evo` does).
+pub fn associate(reference: &Trajectory, estimate: &Trajectory, max_diff: f64) -> Vec<(usize, usize)> {
+    let nearest = |stamps: &[f64], t: f64| -> Option<usize> {
+        let j = stamps.partition_point(|&s| s < t);
+        let mut best: Option<(usize, f64)> = None;
+        for k in [j.wrapping_sub(1), j] {
+            if let Some(&s) = stamps.get(k) {
+                let d = (s - t).abs();
+                if best.is_none_or(|(_, bd)| d < bd) {
+                    best = Some((k, d));
+                }
+            }
+        }
+        best.filter(|&(_, d)| d <= max_diff).map(|(k, _)| k)
+    };
+    if estimate.len() <= reference.len() {
+        estimate
+            .stamps
+            .iter()
+            .enumerate()
+            .filter_map(|(ie, &t)| nearest(&reference.stamps, t).map(|ir| (ir, ie)))
+            .collect()
+    } else {
+        reference
+            .stamps
+            .iter()
+            .enumerate()
+            .filter_map(|(ir, &t)| nearest(&estimate.stamps, t).map(|ie| (ir, ie)))
+            .collect()
+    }
+}
+
+/// Default timestamp tolerance of the association, seconds (as `evo`).
+pub const DEFAULT_MAX_TIME_DIFF: f64 = 0.01;
+
+/// ATE RMSE of `estimate` against `reference` (both `world_from_camera`).
+pub fn ate(reference: &Trajectory, estimate: &Trajectory, alignment: Alignment, max_diff: f64) -> Result<AteResult, CoreError> {
+    let pairs = associate(reference, estimate, max_diff);
+    let min = if alignment == Alignment::None { 1 } else { 3 };
+    if pairs.len() < min {
+        return Err(CoreError::Metric(format!(
+            "only {} poses matched by timestamp within {max_diff} s (need {min})",
+            pairs.len()
+        )));
+    }
+    let refs: Vec<DVec3> = pairs.iter().map(|&(r, _)| reference.poses[r].translation).collect();
+    let ests: Vec<DVec3> = pairs.iter().map(|&(_, e)| estimate.poses[e].translation).collect();
+    let align = match alignment {
+        Alignment::None => Sim3::IDENTITY,
+        Alignment::Se3 => umeyama(&ests, &refs, false)?,
+        Alignment::Sim3 => umeyama(&ests, &refs, true)?,
+    };
+    let errs: Vec<f64> = ests.iter().zip(&refs).map(|(e, r)| (align.act(*e) - *r).length()).collect();
+    let n = errs.len() as f64;
+    Ok(AteResult {
+        rmse: (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
+        mean: errs.iter().sum::<f64>() / n,
+        max: errs.iter().copied().fold(0.0, f64::max),
+        matched: errs.len(),
+        alignment: align,
+    })
+}
+
+/// Aligns a whole trajectory with a similarity (for plots).
+pub fn apply_alignment(traj: &Trajectory, align: &Sim3) -> Trajectory {
+    let poses = traj
+        .poses
+        .iter()
+        .map(|p| Se3::new(align.rotation * p.rotation, align.act(p.translation)))
+        .collect();
+    Trajectory { stamps: traj.stamps.clone(), poses }
+}
+
+fn check_same_size(a: &RgbImage, b: &RgbImage) -> Result<(), CoreError> {
+    if a.width() != b.width() || a.height() != b.height() {
+        return Err(CoreError::Metric(format!(
+            "image sizes differ: {}x{} vs {}x{}",
+            a.width(),
+            a.height(),
+            b.width(),
+            b.height()
+        )));
+    }
+    Ok(())
+}
+
+/// PSNR in dB for images in `[0, 1]`; with `mask`, only over pixels where it is true (all
+/// three channels of each). Infinite for identical images.
+pub fn psnr(a: &RgbImage, b: &RgbImage, mask: Option<&[bool]>) -> Result<f64, CoreError> {
+    check_same_size(a, b)?;
+    let mut se = 0.0f64;
+    let mut n = 0usize;
+    for (i, (pa, pb)) in a.data().chunks_exact(3).zip(b.data().chunks_exact(3)).enumerate() {
+        if mask.is_none_or(|m| m[i]) {
+            for k in 0..3 {
+                let d = pa[k] as f64 - pb[k] as f64;
+                se += d * d;
+            }
+            n += 3;
+        }
+    }
+    if n == 0 {
+        return Err(CoreError::Metric("PSNR over an empty mask".into()));
+    }
+    Ok(10.0 * (1.0 / (se / n as f64)).log10())
+}
+
+/// SSIM window radius (11x11 window).
+pub const SSIM_RADIUS: usize = 5;
+/// SSIM Gaussian window sigma.
+pub const SSIM_SIGMA: f64 = 1.5;
+const SSIM_C1: f32 = 0.01 * 0.01;
+const SSIM_C2: f32 = 0.03 * 0.03;
+
+/// The normalised 11-tap Gaussian window.
+pub fn ssim_window() -> [f32; 2 * SSIM_RADIUS + 1] {
+    let mut w = [0.0f64; 2 * SSIM_RADIUS + 1];
+    for (i, x) in w.iter_mut().enumerate() {
+        let d = i as f64 - SSIM_RADIUS as f64;
+        *x = (-(d * d) / (2.0 * SSIM_SIGMA * SSIM_SIGMA)).exp();
+    }
+    let s: f64 = w.iter().sum();
+    w.map(|x| (x / s) as f32)
+}
+
+/// Separable Gaussian blur with zero padding of a single-channel image (`tmp` is scratch).
+pub fn gaussian_blur_zero_pad(src: &[f32], w: usize, h: usize, dst: &mut [f32], tmp: &mut [f32]) {
+    let win = ssim_window();
+    let r = SSIM_RADIUS as isize;
+    for y in 0..h {
+        let row = &src[y * w..(y + 1) * w];
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (k, &wk) in win.iter().enumerate() {
+                let xx = x as isize + k as isize - r;
+                if xx >= 0 && (xx as usize) < w {
+                    acc += wk * row[xx as usize];
+                }
+            }
+            tmp[y * w + x] = acc;
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (k, &wk) in win.iter().enumerate() {
+                let yy = y as isize + k as isize - r;
+                if yy >= 0 && (yy as usize) < h {
+                    acc += wk * tmp[yy as usize * w + x];
+                }
+            }
+            dst[y * w + x] = acc;
+        }
+    }
+}
+
+/// SSIM with its per-pixel map (averaged over the channels).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SsimResult {
+    /// Mean over all pixels and channels.
+    pub mean: f64,
+    /// Per-pixel SSIM, channel mean, row-major.
+    pub map: Vec<f32>,
+}
+
+impl SsimResult {
+    /// Mean of the map over pixels at least `border` pixels from every edge.
+    pub fn interior_mean(&self, width: usize, height: usize, border: usize) -> f64 {
+        let mut s = 0.0;
+        let mut n = 0usize;
+        for y in border..height.saturating_sub(border) {
+            for x in border..width.saturating_sub(border) {
+                s += self.map[y * width + x] as f64;
+                n += 1;
+            }
+        }
+        s / n.max(1) as f64
+    }
+}
+
+/// SSIM as the 3DGS code computes it (see the module docs).
+pub fn ssim(a: &RgbImage, b: &RgbImage) -> Result<SsimResult, CoreError> {
+    check_same_size(a, b)?;
+    let (w, h) = (a.width() as usize, a.height() as usize);
+    let n = w * h;
+    let mut map = vec![0.0f32; n];
+    let mut total = 0.0f64;
+    let mut chan_a = vec![0.0f32; n];
+    let mut chan_b = vec![0.0f32; n];
+    let mut prod = vec![0.0f32; n];
+    let mut tmp = vec![0.0f32; n];
+    let mut stats: [Vec<f32>; 5] = std::array::from_fn(|_| vec![0.0f32; n]);
+    for c in 0..3 {
+        for i in 0..n {
+            chan_a[i] = a.data()[3 * i + c];
+            chan_b[i] = b.data()[3 * i + c];
+        }
+        let [mu_a, mu_b, saa, sbb, sab] = &mut stats;
+        gaussian_blur_zero_pad(&chan_a, w, h, mu_a, &mut tmp);
+        gaussian_blur_zero_pad(&chan_b, w, h, mu_b, &mut tmp);
+        for i in 0..n {
+            prod[i] = chan_a[i] * chan_a[i];
+        }
+        gaussian_blur_zero_pad(&prod, w, h, saa, &mut tmp);
+        for i in 0..n {
+            prod[i] = chan_b[i] * chan_b[i];
+        }
+        gaussian_blur_zero_pad(&prod, w, h, sbb, &mut tmp);
+        for i in 0..n {
+            prod[i] = chan_a[i] * chan_b[i];
+        }
+        gaussian_blur_zero_pad(&prod, w, h, sab, &mut tmp);
+        for i in 0..n {
+            let (ma, mb) = (mu_a[i], mu_b[i]);
+            let va = saa[i] - ma * ma;
+            let vb = sbb[i] - mb * mb;
+            let cov = sab[i] - ma * mb;
+            let s = ((2.0 * ma * mb + SSIM_C1) * (2.0 * cov + SSIM_C2))
+                / ((ma * ma + mb * mb + SSIM_C1) * (va + vb + SSIM_C2));
+            map[i] += s / 3.0;
+            total += s as f64;
+        }
+    }
+    Ok(SsimResult { mean: total / (3 * n) as f64, map })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn traj(points: &[DVec3]) -> Trajectory {
+        let mut t = Trajectory::default();
+        for (i, p) in points.iter().enumerate() {
+            t.push(i as f64 * 0.1, Se3::new(So3::exp(DVec3::new(0.0, 0.01 * i as f64, 0.0)), *p));
+        }
+        t
+    }
+
+    #[test]
+    fn umeyama_recovers_a_similarity() {
+        let pts: Vec<DVec3> = (0..20).map(|i| DVec3::new((i as f64).sin(), (i as f64 * 0.7).cos(), i as f64 * 0.1)).collect();
+        let truth = Sim3::new(So3::exp(DVec3::new(0.3, -0.2, 1.0)), DVec3::new(1.0, 2.0, -3.0), 2.5);
+        let moved: Vec<DVec3> = pts.iter().map(|p| truth.act(*p)).collect();
+        let est = umeyama(&pts, &moved, true).unwrap();
+        assert!((est.scale - 2.5).abs() < 1e-9);
+        assert!((est.translation - truth.translation).length() < 1e-9);
+        let r = ate(&traj(&moved), &traj(&pts), Alignment::Sim3, 0.01).unwrap();
+        assert!(r.rmse < 1e-9 && r.matched == 20);
+        // Without scale the error is not zero.
+        let r = ate(&traj(&moved), &traj(&pts), Alignment::Se3, 0.01).unwrap();
+        assert!(r.rmse > 0.1);
+    }
+
+    #[test]
+    fn ate_needs_matches() {
+        let a = traj(&[DVec3::ZERO; 5]);
+        let mut b = a.clone();
+        for s in &mut b.stamps {
+            *s += 100.0;
+        }
+        assert!(ate(&a, &b, Alignment::Se3, 0.01).is_err());
+    }
+
+    #[test]
+    fn psnr_and_ssim_basics() {
+        let mut a = RgbImage::new(16, 16);
+        for (i, x) in a.data_mut().iter_mut().enumerate() {
+            *x = ((i * 37) % 101) as f32 / 100.0;
+        }
+        let mut b = a.clone();
+        assert!(psnr(&a, &b, None).unwrap().is_infinite());
+        assert!((ssim(&a, &b).unwrap().mean - 1.0).abs() < 1e-6);
+        b.data_mut().iter_mut().for_each(|x| *x = (*x + 0.1).min(1.0));
+        let p = psnr(&a, &b, None).unwrap();
+        assert!(p > 15.0 && p < 25.0, "{p}");
+        assert!(ssim(&a, &b).unwrap().mean < 0.999);
+    }
+}

@@ -1,0 +1,242 @@
+//! The standard 3DGS PLY layout, so that common splat viewers open our maps.
+//!
+//! Binary little endian, one `vertex` element with float properties
+//! `x y z nx ny nz f_dc_0..2 f_rest_0.. opacity scale_0..2 rot_0..3` (opacity as logit, scales
+//! as logs, quaternion `w x y z`). `f_rest` is channel-major as in 3DGS: `f_rest[c * (K-1) + k-1]`
+//! holds coefficient `k` of channel `c`. A masked cloud adds a `mask_logit` property, which
+//! viewers ignore.
+
+use crate::{CoreError, GaussianCloud, MaskMode, sh_coeffs_for_degree};
+use std::collections::HashMap;
+use std::io::{BufRead, BufReader, Write};
+use std::path::Path;
+
+/// Property names in file order for a cloud of SH degree `degree`.
+fn property_names(degree: u32, masked: bool) -> Vec<String> {
+    let rest = 3 * (sh_coeffs_for_degree(degree) - 1);
+    let mut names: Vec<String> = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"].map(String::from).into();
+    names.extend((0..rest).map(|i| format!("f_rest_{i}")));
+    names.push("opacity".into());
+    names.extend((0..3).map(|i| format!("scale_{i}")));
+    names.extend((0..4).map(|i| format!("rot_{i}")));
+    if masked {
+        names.push("mask_logit".into());
+    }
+    names
+}
+
+/// Encodes a cloud as 3DGS PLY bytes.
+pub fn encode_ply(cloud: &GaussianCloud) -> Vec<u8> {
+    let names = property_names(cloud.sh_degree(), cloud.mask_logits().is_some());
+    let mut out = Vec::with_capacity(200 + cloud.len() * names.len() * 4);
+    let _ = write!(out, "ply\nformat binary_little_endian 1.0\nelement vertex {}\n", cloud.len());
+    for n in &names {
+        let _ = writeln!(out, "property float {n}");
+    }
+    out.extend_from_slice(b"end_header\n");
+    let k = cloud.coeffs();
+    for i in 0..cloud.len() {
+        let mut put = |x: f32| out.extend_from_slice(&x.to_le_bytes());
+        cloud.means()[i].iter().for_each(|&x| put(x));
+        (0..3).for_each(|_| put(0.0));
+        let sh = cloud.sh_of(i);
+        sh[0].iter().for_each(|&x| put(x));
+        for c in 0..3 {
+            for coeff in sh.iter().skip(1) {
+                put(coeff[c]);
+            }
+        }
+        put(cloud.opacity_logits()[i]);
+        cloud.log_scales()[i].iter().for_each(|&x| put(x));
+        cloud.rotations()[i].iter().for_each(|&x| put(x));
+        if let Some(m) = cloud.mask_logits() {
+            put(m[i]);
+        }
+    }
+    debug_assert!(k >= 1);
+    out
+}
+
+/// Writes a cloud as a 3DGS PLY file.
+pub fn write_ply(cloud: &GaussianCloud, path: &Path) -> Result<(), CoreError> {
+    std::fs::write(path, encode_ply(cloud)).map_err(|e| CoreError::io(path, e))
+}
+
+#[derive(Clone, Copy)]
+enum Scalar {
+    F32,
+    F64,
+    U8,
+}
+
+impl Scalar {
+    fn parse(s: &str) -> Option<Self> {
+        match s {
+            "float" | "float32" => Some(Scalar::F32),
+            "double" | "float64" => Some(Scalar::F64),
+            "uchar" | "uint8" => Some(Scalar::U8),
+            _ => None,
+        }
+    }
+    fn size(self) -> usize {
+        match self {
+            Scalar::F32 => 4,
+            Scalar::F64 => 8,
+            Scalar::U8 => 1,
+        }
+    }
+    fn read(self, b: &[u8]) -> f32 {
+        match self {
+            Scalar::F32 => f32::from_le_bytes(b[..4].try_into().expect("4 bytes")),
+            Scalar::F64 => f64::from_le_bytes(b[..8].try_into().expect("8 bytes")) as f32,
+            Scalar::U8 => b[0] as f32,
+        }
+    }
+}
+
+/// Reads a 3DGS PLY file (binary little endian; float, double or uchar properties in any order).
+pub fn read_ply(path: &Path) -> Result<GaussianCloud, CoreError> {
+    let file = std::fs::File::open(path).map_err(|e| CoreError::io(path, e))?;
+    decode_ply(BufReader::new(file), path)
+}
+
+/// Decodes 3DGS PLY from a reader; `path` names the source in errors.
+pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud, CoreError> {
+    let err = |m: String| CoreError::Ply { path: path.to_path_buf(), message: m };
+    let mut line = String::new();
+    let mut read_line = |line: &mut String| -> Result<(), CoreError> {
+        line.clear();
+        let n = reader.read_line(line).map_err(|e| CoreError::io(path, e))?;
+        if n == 0 {
+            return Err(CoreError::Ply { path: path.to_path_buf(), message: "header ends before end_header".into() });
+        }
+        Ok(())
+    };
+    read_line(&mut line)?;
+    if line.trim() != "ply" {
+        return Err(err("not a PLY file (no 'ply' magic)".into()));
+    }
+    let mut count: Option<usize> = None;
+    let mut props: Vec<(String, Scalar)> = Vec::new();
+    let mut in_vertex = false;
+    loop {
+        read_line(&mut line)?;
+        let toks: Vec<&str> = line.split_whitespace().collect();
+        match toks.as_slice() {
+            ["end_header"] => break,
+            ["format", fmt, _] => {
+                if *fmt != "binary_little_endian" {
+                    return Err(err(format!("format '{fmt}' is not supported (binary_little_endian only)")));
+                }
+            }
+            ["element", name, n] => {
+                if count.is_some() {
+                    return Err(err(format!("element '{name}' after 'vertex' is not supported")));
+                }
+                if *name != "vertex" {
+                    return Err(err(format!("element '{name}' before 'vertex' is not supported")));
+                }
+                count = Some(n.parse().map_err(|_| err(format!("bad vertex count '{n}'")))?);
+                in_vertex = true;
+            }
+            ["property", ty, name] if in_vertex => {
+                let s = Scalar::parse(ty).ok_or_else(|| err(format!("property '{name}' has unsupported type '{ty}'")))?;
+                props.push((name.to_string(), s));
+            }
+            ["property", "list", ..] => return Err(err("list properties are not supported".into())),
+            ["comment", ..] | ["obj_info", ..] | [] => {}
+            other => return Err(err(format!("unexpected header line '{}'", other.join(" ")))),
+        }
+    }
+    let n = count.ok_or_else(|| err("no vertex element".into()))?;
+    let mut offsets: HashMap<&str, (usize, Scalar)> = HashMap::new();
+    let mut stride = 0;
+    for (name, s) in &props {
+        offsets.insert(name.as_str(), (stride, *s));
+        stride += s.size();
+    }
+    let rest = props.iter().filter(|(n, _)| n.starts_with("f_rest_")).count();
+    let degree = (0..=3u32)
+        .find(|&d| 3 * (sh_coeffs_for_degree(d) - 1) == rest)
+        .ok_or_else(|| err(format!("{rest} f_rest properties match no SH degree 0-3")))?;
+    let k = sh_coeffs_for_degree(degree);
+    let get = |name: &str| offsets.get(name).copied().ok_or_else(|| err(format!("missing property '{name}'")));
+    let req = |names: &[&str]| names.iter().map(|n| get(n)).collect::<Result<Vec<_>, _>>();
+    let pos = req(&["x", "y", "z"])?;
+    let dc = req(&["f_dc_0", "f_dc_1", "f_dc_2"])?;
+    let rest_names: Vec<String> = (0..rest).map(|i| format!("f_rest_{i}")).collect();
+    let rest_offs = rest_names.iter().map(|n| get(n)).collect::<Result<Vec<_>, _>>()?;
+    let opacity = get("opacity")?;
+    let scale = req(&["scale_0", "scale_1", "scale_2"])?;
+    let rot = req(&["rot_0", "rot_1", "rot_2", "rot_3"])?;
+    let mask = offsets.get("mask_logit").copied();
+
+    let mut data = vec![0u8; n * stride];
+    reader
+        .read_exact(&mut data)
+        .map_err(|_| err(format!("file holds fewer than the {n} vertices its header declares")))?;
+    let mut cloud = GaussianCloud::new(degree, if mask.is_some() { MaskMode::Masked } else { MaskMode::Unmasked });
+    let mut g = crate::Gaussian::isotropic([0.0; 3], 1.0, 0.5, [0.5; 3]);
+    g.sh = vec![[0.0; 3]; k];
+    let rd = |row: &[u8], (o, s): (usize, Scalar)| s.read(&row[o..]);
+    for row in data.chunks_exact(stride) {
+        g.mean = [rd(row, pos[0]), rd(row, pos[1]), rd(row, pos[2])];
+        g.sh[0] = [rd(row, dc[0]), rd(row, dc[1]), rd(row, dc[2])];
+        for c in 0..3 {
+            for j in 1..k {
+                g.sh[j][c] = rd(row, rest_offs[c * (k - 1) + j - 1]);
+            }
+        }
+        g.opacity_logit = rd(row, opacity);
+        g.log_scale = [rd(row, scale[0]), rd(row, scale[1]), rd(row, scale[2])];
+        g.rotation = [rd(row, rot[0]), rd(row, rot[1]), rd(row, rot[2]), rd(row, rot[3])];
+        if let Some(m) = mask {
+            g.mask_logit = rd(row, m);
+        }
+        cloud.push(&g)?;
+    }
+    Ok(cloud)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Gaussian;
+
+    #[test]
+    fn roundtrip_degree_3_with_mask() {
+        let mut cloud = GaussianCloud::new(3, MaskMode::Masked);
+        for i in 0..5 {
+            let mut g = Gaussian::isotropic([i as f32, 2.0, -1.0], 0.2, 0.3, [0.1, 0.2, 0.3]);
+            g.sh = (0..16).map(|k| [k as f32, 100.0 + k as f32, 200.0 + k as f32 + i as f32]).collect();
+            g.rotation = [0.5, 0.5, -0.5, 0.5];
+            g.mask_logit = -i as f32;
+            cloud.push(&g).unwrap();
+        }
+        let bytes = encode_ply(&cloud);
+        let back = decode_ply(std::io::Cursor::new(&bytes), Path::new("m.ply")).unwrap();
+        assert_eq!(back.means(), cloud.means());
+        assert_eq!(back.sh(), cloud.sh());
+        assert_eq!(back.rotations(), cloud.rotations());
+        assert_eq!(back.mask_logits(), cloud.mask_logits());
+        // Channel-major f_rest: f_rest_0 is coefficient 1 of red, f_rest_15 coefficient 1 of green.
+        let header_end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+        let f = |idx: usize| f32::from_le_bytes(bytes[header_end + 4 * idx..header_end + 4 * idx + 4].try_into().unwrap());
+        assert_eq!(f(9), 1.0); // f_rest_0
+        assert_eq!(f(9 + 15), 101.0); // f_rest_15
+    }
+
+    #[test]
+    fn errors_name_the_problem() {
+        let p = Path::new("bad.ply");
+        let e = decode_ply(std::io::Cursor::new(b"plx\n"), p).unwrap_err();
+        assert!(e.to_string().contains("bad.ply"));
+        let e = decode_ply(std::io::Cursor::new(b"ply\nformat ascii 1.0\nend_header\n"), p).unwrap_err();
+        assert!(e.to_string().contains("ascii"));
+        let cloud = GaussianCloud::from_gaussians(&[Gaussian::isotropic([0.0; 3], 0.1, 0.5, [0.5; 3])], MaskMode::Unmasked).unwrap();
+        let mut bytes = encode_ply(&cloud);
+        bytes.truncate(bytes.len() - 3);
+        let e = decode_ply(std::io::Cursor::new(bytes), p).unwrap_err();
+        assert!(e.to_string().contains("fewer"), "{e}");
+    }
+}

@@ -1,0 +1,137 @@
+//! The rasterizer contract every backend implements.
+//!
+//! A backend renders a [`GaussianCloud`] seen through a [`View`] (the pose `camera_from_world`,
+//! intrinsics, background and [`RenderOptions`]) into a [`RenderOutput`], and then, for the
+//! same view and cloud revision, turns the gradients of a loss with respect to the outputs into
+//! gradients for every Gaussian parameter and for the pose twist.
+//!
+//! - **Pose gradient**: for the left perturbation `T_cw <- Exp(tau) * T_cw`,
+//!   `tau = (rho, theta)` translation first, `backward` returns `dL/dtau` at `tau = 0`.
+//! - **Residency**: backends may keep the cloud on a device; they compare
+//!   [`GaussianCloud::revision`] with what they hold and upload only when it changed.
+//! - **State**: `backward` uses what the last `forward` saved; calling it for another view or
+//!   revision is an error the backend reports.
+//! - **Smooth cutoff**: [`Cutoff::Smooth`] removes every discontinuity of the forward pass
+//!   (alpha clamp, the 1/255 skip, early termination, tile culling, the straight-through mask
+//!   becomes the plain sigmoid) so that finite differences can check gradients. Production
+//!   uses [`Cutoff::Hard`].
+
+use crate::{GaussianCloud, GaussianGrads, Intrinsics, Se3};
+
+/// The compositing rules of the forward pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Cutoff {
+    /// 3DGS rules: alpha clamped to 0.99, alpha below 1/255 skipped, a pixel stops once its
+    /// transmittance falls below 1e-4, each Gaussian only touches tiles within its 3-sigma radius;
+    /// the compact mask is binarised with a straight-through gradient.
+    #[default]
+    Hard,
+    /// Differentiable everywhere (for gradient tests): no clamp, skip, early stop or culling by
+    /// radius, and the mask is `sigmoid(b)` itself.
+    Smooth,
+}
+
+/// Options of a render.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RenderOptions {
+    /// Compositing rules.
+    pub cutoff: Cutoff,
+    /// Gaussians whose camera-frame depth is below this are culled (metres).
+    pub near_plane: f32,
+    /// A Gaussian is *visible* (in the set `G_i` of the information filter) when it contributed
+    /// to some pixel while that pixel's transmittance was above this.
+    pub visibility_transmittance: f32,
+    /// Threshold `eps` of the compact mask: a Gaussian is on when `sigmoid(b) > eps`.
+    pub mask_threshold: f32,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self { cutoff: Cutoff::Hard, near_plane: 0.01, visibility_transmittance: 0.5, mask_threshold: 0.01 }
+    }
+}
+
+/// What a render sees: pose, camera, background.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct View {
+    /// World-to-camera transform `T_cw`.
+    pub camera_from_world: Se3,
+    /// Intrinsics; the output has `width x height` pixels.
+    pub intrinsics: Intrinsics,
+    /// Colour composited behind the Gaussians.
+    pub background: [f32; 3],
+    /// Render options.
+    pub options: RenderOptions,
+}
+
+impl View {
+    /// A view with a black background and default options.
+    pub fn new(camera_from_world: Se3, intrinsics: Intrinsics) -> Self {
+        Self { camera_from_world, intrinsics, background: [0.0; 3], options: RenderOptions::default() }
+    }
+}
+
+/// Everything a forward pass produces; buffers are reused across calls.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RenderOutput {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Interleaved RGB, `3 * width * height`, background composited.
+    pub color: Vec<f32>,
+    /// Expected depth `sum d_i alpha_i T_i` (not normalised by opacity), `width * height`.
+    pub depth: Vec<f32>,
+    /// Accumulated opacity `1 - T_final`, `width * height`.
+    pub opacity: Vec<f32>,
+    /// Per Gaussian: contributed while the transmittance was above
+    /// [`RenderOptions::visibility_transmittance`].
+    pub visible: Vec<bool>,
+    /// Per Gaussian: screen-space radius in pixels (0 when culled).
+    pub radii: Vec<f32>,
+}
+
+impl RenderOutput {
+    /// Number of pixels.
+    pub fn pixels(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+    /// Indices of the visible Gaussians (the set `G_i`).
+    pub fn visible_set(&self) -> Vec<u32> {
+        self.visible.iter().enumerate().filter(|(_, v)| **v).map(|(i, _)| i as u32).collect()
+    }
+}
+
+/// Gradients of a loss with respect to the outputs of a forward pass.
+#[derive(Debug, Clone, Copy)]
+pub struct OutputGrads<'a> {
+    /// dL/d colour, interleaved like [`RenderOutput::color`].
+    pub color: &'a [f32],
+    /// dL/d expected depth, when the loss uses depth.
+    pub depth: Option<&'a [f32]>,
+    /// dL/d accumulated opacity, when the loss uses it.
+    pub opacity: Option<&'a [f32]>,
+}
+
+/// A differentiable Gaussian rasterizer. See the module docs for the contract.
+pub trait Rasterizer {
+    /// The backend's error type.
+    type Error: std::error::Error + Send + Sync + 'static;
+
+    /// A short name for logs and reports (for example `cpu` or `wgpu:llvmpipe`).
+    fn name(&self) -> String;
+
+    /// Renders `cloud` through `view` into `out` (resized as needed).
+    fn forward(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput) -> Result<(), Self::Error>;
+
+    /// Back-propagates `d_out` through the last forward of the same `view` and `cloud`
+    /// revision. Gradients are **written** to `grads` (reset to the cloud's shape first);
+    /// returns `dL/dtau` for the left-perturbed pose, translation first.
+    fn backward(
+        &mut self,
+        view: &View,
+        cloud: &GaussianCloud,
+        d_out: &OutputGrads<'_>,
+        grads: &mut GaussianGrads,
+    ) -> Result<[f64; 6], Self::Error>;
+}

@@ -1,0 +1,585 @@
+//! A procedural indoor scene, ray-cast analytically (never with Gaussians, which would hide
+//! rasterizer errors), with exact poses and depth.
+//!
+//! World frame: metres, `z` up; the room spans `[-3, 3] x [-2.5, 2.5] x [0, 2.6]`. The camera
+//! follows a smooth handheld-like orbit (OpenCV camera frame, `x` right, `y` down, `z` forward)
+//! with small incommensurate wobbles. Shading is view-independent (fixed directional lights), so
+//! a Gaussian map can explain every view. Everything is seeded and deterministic.
+//!
+//! [`SyntheticConfig::generate`] serves the frames in memory; [`write_tum_layout`] writes the
+//! TUM layout with its `calibration.json`, so that [`crate::TumDataset`] reads it unchanged.
+
+use crate::{
+    Calibration, CoreError, DepthImage, Frame, InMemoryDataset, Intrinsics, RgbImage, Se3, So3, Trajectory,
+};
+use glam::{DMat3, DVec3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Options of the generator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SyntheticConfig {
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Number of frames.
+    pub frames: usize,
+    /// Frames per second (timestamps).
+    pub fps: f64,
+    /// Motion speed multiplier: 2 plays the same path twice as fast.
+    pub speed: f64,
+    /// Seed of the scene layout, textures and noise.
+    pub seed: u64,
+    /// Standard deviation of multiplicative depth noise (0 for exact depth).
+    pub depth_noise: f64,
+    /// Fraction of 10x10-pixel cells holding a disc-shaped depth hole (0 for none).
+    pub depth_holes: f64,
+}
+
+impl Default for SyntheticConfig {
+    fn default() -> Self {
+        Self { width: 320, height: 240, frames: 100, fps: 30.0, speed: 1.0, seed: 7, depth_noise: 0.0, depth_holes: 0.0 }
+    }
+}
+
+/// Raw depth units per metre in the written PNGs (as TUM).
+pub const SYNTHETIC_DEPTH_FACTOR: f64 = 5000.0;
+
+impl SyntheticConfig {
+    /// The camera: 525 px focal length at 640 px width, scaled with the width.
+    pub fn intrinsics(&self) -> Intrinsics {
+        let f = 525.0 * self.width as f64 / 640.0;
+        Intrinsics {
+            width: self.width,
+            height: self.height,
+            fx: f,
+            fy: f,
+            cx: (self.width as f64 - 1.0) / 2.0,
+            cy: (self.height as f64 - 1.0) / 2.0,
+        }
+    }
+
+    /// Timestamp of frame `i`, rounded to microseconds so that it survives the text format.
+    pub fn timestamp(&self, i: usize) -> f64 {
+        ((1.0 + i as f64 / self.fps) * 1e6).round() / 1e6
+    }
+
+    /// Ground-truth `world_from_camera` of frame `i`.
+    pub fn pose(&self, i: usize) -> Se3 {
+        trajectory_pose(i as f64 / self.fps * self.speed)
+    }
+
+    /// The ground-truth trajectory.
+    pub fn ground_truth(&self) -> Trajectory {
+        let mut t = Trajectory::default();
+        for i in 0..self.frames {
+            t.push(self.timestamp(i), self.pose(i));
+        }
+        t
+    }
+
+    /// Renders every frame in memory.
+    pub fn generate(&self) -> Result<InMemoryDataset, CoreError> {
+        self.check()?;
+        let scene = Scene::new(self.seed);
+        let k = self.intrinsics();
+        let frames = (0..self.frames)
+            .map(|i| {
+                let pose = self.pose(i);
+                let (rgb, depth) = scene.render(&pose, &k, self.noise_seed(i), self.depth_noise, self.depth_holes);
+                Frame { index: i, timestamp: self.timestamp(i), rgb, depth: Some(depth), gt_world_from_camera: Some(pose) }
+            })
+            .collect();
+        Ok(InMemoryDataset { name: format!("synthetic-room-seed{}", self.seed), intrinsics: k, frames })
+    }
+
+    fn noise_seed(&self, i: usize) -> u64 {
+        self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (i as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9)
+    }
+
+    fn check(&self) -> Result<(), CoreError> {
+        let ok = self.width >= 8
+            && self.height >= 8
+            && self.fps > 0.0
+            && self.speed.is_finite()
+            && self.depth_noise >= 0.0
+            && (0.0..1.0).contains(&self.depth_holes);
+        if ok { Ok(()) } else { Err(CoreError::InvalidInput(format!("synthetic config out of range: {self:?}"))) }
+    }
+}
+
+/// Writes a synthetic sequence in the TUM layout (`rgb/`, `depth/`, `rgb.txt`, `depth.txt`,
+/// `groundtruth.txt`, `calibration.json`), rendering frames in parallel.
+pub fn write_tum_layout(config: &SyntheticConfig, dir: &Path) -> Result<(), CoreError> {
+    config.check()?;
+    let io = |p: &Path, e| CoreError::io(p, e);
+    for sub in ["rgb", "depth"] {
+        let p = dir.join(sub);
+        std::fs::create_dir_all(&p).map_err(|e| io(&p, e))?;
+    }
+    let scene = Scene::new(config.seed);
+    let k = config.intrinsics();
+    (0..config.frames).into_par_iter().try_for_each(|i| {
+        let (rgb, depth) =
+            scene.render(&config.pose(i), &k, config.noise_seed(i), config.depth_noise, config.depth_holes);
+        let t = config.timestamp(i);
+        rgb.write(&dir.join(format!("rgb/{t:.6}.png")))?;
+        depth.write_png16(&dir.join(format!("depth/{t:.6}.png")), SYNTHETIC_DEPTH_FACTOR)
+    })?;
+    let mut rgb_txt = String::from("# color images\n# synthetic room, motiongs synth\n# timestamp filename\n");
+    let mut depth_txt = String::from("# depth maps\n# synthetic room, motiongs synth\n# timestamp filename\n");
+    for i in 0..config.frames {
+        let t = config.timestamp(i);
+        rgb_txt += &format!("{t:.6} rgb/{t:.6}.png\n");
+        depth_txt += &format!("{t:.6} depth/{t:.6}.png\n");
+    }
+    let write = |name: &str, text: String| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).map_err(|e| io(&p, e))
+    };
+    write("rgb.txt", rgb_txt)?;
+    write("depth.txt", depth_txt)?;
+    write("groundtruth.txt", format!("# ground truth trajectory\n# timestamp tx ty tz qx qy qz qw\n{}", config.ground_truth().to_tum()))?;
+    Calibration::from_intrinsics(&k, SYNTHETIC_DEPTH_FACTOR).write(&dir.join("calibration.json"))
+}
+
+/// Camera pose at path parameter `s` (seconds at speed 1).
+fn trajectory_pose(s: f64) -> Se3 {
+    let w = 0.18; // rad/s around the room
+    let a = 0.6 + w * s;
+    let position = DVec3::new(
+        1.5 * a.cos() + 0.05 * (1.7 * s).sin(),
+        1.1 * a.sin() + 0.04 * (2.3 * s + 0.5).sin(),
+        1.35 + 0.12 * (0.9 * s).sin() + 0.02 * (3.1 * s).sin(),
+    );
+    let target = DVec3::new(
+        -0.9 * a.cos() + 0.15 * (0.5 * s).sin(),
+        -0.7 * a.sin() + 0.1 * (0.7 * s).cos(),
+        0.75 + 0.1 * (0.6 * s).sin(),
+    );
+    let roll = 0.05 * (0.8 * s).sin();
+    let forward = (target - position).normalize();
+    let up = DVec3::Z;
+    let right = forward.cross(up).normalize();
+    let down = forward.cross(right);
+    let (sr, cr) = roll.sin_cos();
+    let x = right * cr + down * sr;
+    let y = -right * sr + down * cr;
+    let r = DMat3::from_cols(x, y, forward);
+    Se3::new(So3::from_matrix(r), position)
+}
+
+fn hash(mut x: u64) -> u64 {
+    x ^= x >> 30;
+    x = x.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x ^= x >> 27;
+    x = x.wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+fn hash3(seed: u64, x: i64, y: i64, z: i64) -> f64 {
+    let h = hash(seed ^ hash((x as u64).wrapping_mul(73_856_093) ^ (y as u64).wrapping_mul(19_349_663) ^ (z as u64).wrapping_mul(83_492_791)));
+    (h >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Smooth 3D value noise in `[0, 1]`.
+fn value_noise(seed: u64, p: DVec3) -> f64 {
+    let f = p.floor();
+    let t = p - f;
+    let s = t * t * (DVec3::splat(3.0) - 2.0 * t);
+    let (ix, iy, iz) = (f.x as i64, f.y as i64, f.z as i64);
+    let mut acc = 0.0;
+    for dz in 0..2 {
+        for dy in 0..2 {
+            for dx in 0..2 {
+                let wx = if dx == 0 { 1.0 - s.x } else { s.x };
+                let wy = if dy == 0 { 1.0 - s.y } else { s.y };
+                let wz = if dz == 0 { 1.0 - s.z } else { s.z };
+                acc += wx * wy * wz * hash3(seed, ix + dx, iy + dy, iz + dz);
+            }
+        }
+    }
+    acc
+}
+
+fn fbm(seed: u64, p: DVec3, octaves: u32) -> f64 {
+    let (mut sum, mut amp, mut freq, mut norm) = (0.0, 0.5, 1.0, 0.0);
+    for o in 0..octaves {
+        sum += amp * value_noise(seed.wrapping_add(o as u64), p * freq);
+        norm += amp;
+        amp *= 0.5;
+        freq *= 2.03;
+    }
+    sum / norm
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Material {
+    Floor,
+    Ceiling,
+    Wall,
+    Box { base: DVec3, pattern: u32 },
+    Ball { base: DVec3 },
+}
+
+#[derive(Debug, Clone, Copy)]
+struct BoxObj {
+    centre: DVec3,
+    half: DVec3,
+    yaw: f64,
+    material: Material,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Sphere {
+    centre: DVec3,
+    radius: f64,
+    material: Material,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Cylinder {
+    centre: DVec3, // bottom centre
+    radius: f64,
+    height: f64,
+    material: Material,
+}
+
+struct Hit {
+    t: f64,
+    normal: DVec3,
+    material: Material,
+}
+
+/// The room and its objects.
+struct Scene {
+    seed: u64,
+    boxes: Vec<BoxObj>,
+    spheres: Vec<Sphere>,
+    cylinders: Vec<Cylinder>,
+}
+
+const ROOM_MIN: DVec3 = DVec3::new(-3.0, -2.5, 0.0);
+const ROOM_MAX: DVec3 = DVec3::new(3.0, 2.5, 2.6);
+
+impl Scene {
+    fn new(seed: u64) -> Self {
+        let jitter = |k: u64| hash3(seed, k as i64, 17, 3) - 0.5;
+        let colour = |k: u64| {
+            DVec3::new(0.25 + 0.6 * hash3(seed, k as i64, 1, 9), 0.25 + 0.6 * hash3(seed, k as i64, 2, 9), 0.25 + 0.6 * hash3(seed, k as i64, 3, 9))
+        };
+        let boxes = vec![
+            // table top and a cabinet, a crate, a low bench, a tall shelf
+            BoxObj { centre: DVec3::new(0.0 + 0.3 * jitter(1), 0.0, 0.72), half: DVec3::new(0.6, 0.4, 0.03), yaw: 0.3 * jitter(2), material: Material::Box { base: colour(1), pattern: 0 } },
+            BoxObj { centre: DVec3::new(0.0 + 0.3 * jitter(1), 0.0, 0.35), half: DVec3::new(0.08, 0.08, 0.35), yaw: 0.0, material: Material::Box { base: colour(2), pattern: 1 } },
+            BoxObj { centre: DVec3::new(-2.4, 1.6 + 0.2 * jitter(3), 0.5), half: DVec3::new(0.45, 0.6, 0.5), yaw: 0.0, material: Material::Box { base: colour(3), pattern: 1 } },
+            BoxObj { centre: DVec3::new(1.9, -1.5, 0.25), half: DVec3::new(0.25, 0.25, 0.25), yaw: 0.6 + jitter(4), material: Material::Box { base: colour(4), pattern: 2 } },
+            BoxObj { centre: DVec3::new(-1.2, -2.1, 0.3), half: DVec3::new(0.9, 0.25, 0.3), yaw: 0.0, material: Material::Box { base: colour(5), pattern: 0 } },
+            BoxObj { centre: DVec3::new(2.6, 1.2, 1.0), half: DVec3::new(0.3, 0.7, 1.0), yaw: 0.0, material: Material::Box { base: colour(6), pattern: 2 } },
+            BoxObj { centre: DVec3::new(0.2 + 0.2 * jitter(7), 0.1, 0.87), half: DVec3::new(0.12, 0.09, 0.12), yaw: 0.8, material: Material::Box { base: colour(7), pattern: 2 } },
+        ];
+        let spheres = vec![
+            Sphere { centre: DVec3::new(-0.35, 0.15, 0.9), radius: 0.15, material: Material::Ball { base: colour(8) } },
+            Sphere { centre: DVec3::new(1.2, 1.4, 0.35), radius: 0.35, material: Material::Ball { base: colour(9) } },
+            Sphere { centre: DVec3::new(-1.5, 0.3, 0.25), radius: 0.25, material: Material::Ball { base: colour(10) } },
+        ];
+        let cylinders = vec![
+            Cylinder { centre: DVec3::new(-2.3, -1.0, 0.0), radius: 0.2, height: 1.1, material: Material::Box { base: colour(11), pattern: 0 } },
+            Cylinder { centre: DVec3::new(0.9, -0.9, 0.0), radius: 0.12, height: 0.55, material: Material::Box { base: colour(12), pattern: 1 } },
+        ];
+        Self { seed, boxes, spheres, cylinders }
+    }
+
+    fn intersect(&self, o: DVec3, d: DVec3) -> Option<Hit> {
+        // Room interior: exit distance along each axis.
+        let mut best: Option<Hit> = None;
+        let mut t_room = f64::INFINITY;
+        let mut n_room = DVec3::ZERO;
+        for a in 0..3 {
+            if d[a].abs() > 1e-12 {
+                let (bound, n) = if d[a] > 0.0 { (ROOM_MAX[a], -1.0) } else { (ROOM_MIN[a], 1.0) };
+                let t = (bound - o[a]) / d[a];
+                if t > 0.0 && t < t_room {
+                    t_room = t;
+                    n_room = DVec3::ZERO;
+                    n_room[a] = n;
+                }
+            }
+        }
+        if t_room.is_finite() {
+            let material = if n_room.z > 0.5 {
+                Material::Floor
+            } else if n_room.z < -0.5 {
+                Material::Ceiling
+            } else {
+                Material::Wall
+            };
+            best = Some(Hit { t: t_room, normal: n_room, material });
+        }
+        let mut consider = |t: f64, normal: DVec3, material: Material| {
+            if t > 1e-6 && best.as_ref().is_none_or(|b| t < b.t) {
+                best = Some(Hit { t, normal, material });
+            }
+        };
+        for b in &self.boxes {
+            let (s, c) = b.yaw.sin_cos();
+            let to_local = |v: DVec3| DVec3::new(c * v.x + s * v.y, -s * v.x + c * v.y, v.z);
+            let lo = to_local(o - b.centre);
+            let ld = to_local(d);
+            let (mut t0, mut t1, mut axis) = (f64::NEG_INFINITY, f64::INFINITY, 0);
+            let mut sign = 1.0;
+            let mut hit = true;
+            for a in 0..3 {
+                if ld[a].abs() < 1e-12 {
+                    if lo[a].abs() > b.half[a] {
+                        hit = false;
+                    }
+                    continue;
+                }
+                let ta = (-b.half[a] - lo[a]) / ld[a];
+                let tb = (b.half[a] - lo[a]) / ld[a];
+                let (near, far, sg) = if ta < tb { (ta, tb, -1.0) } else { (tb, ta, 1.0) };
+                if near > t0 {
+                    t0 = near;
+                    axis = a;
+                    sign = sg;
+                }
+                t1 = t1.min(far);
+            }
+            if hit && t0 <= t1 && t0 > 0.0 {
+                let mut nl = DVec3::ZERO;
+                nl[axis] = sign;
+                let n = DVec3::new(c * nl.x - s * nl.y, s * nl.x + c * nl.y, nl.z);
+                consider(t0, n, b.material);
+            }
+        }
+        for sp in &self.spheres {
+            let oc = o - sp.centre;
+            let a = d.length_squared();
+            let hb = oc.dot(d);
+            let cc = oc.length_squared() - sp.radius * sp.radius;
+            let disc = hb * hb - a * cc;
+            if disc > 0.0 {
+                let t = (-hb - disc.sqrt()) / a;
+                consider(t, (oc + d * t) / sp.radius, sp.material);
+            }
+        }
+        for cy in &self.cylinders {
+            let oc = o - cy.centre;
+            let a = d.x * d.x + d.y * d.y;
+            if a > 1e-12 {
+                let hb = oc.x * d.x + oc.y * d.y;
+                let cc = oc.x * oc.x + oc.y * oc.y - cy.radius * cy.radius;
+                let disc = hb * hb - a * cc;
+                if disc > 0.0 {
+                    let t = (-hb - disc.sqrt()) / a;
+                    let z = oc.z + d.z * t;
+                    if (0.0..=cy.height).contains(&z) {
+                        let p = oc + d * t;
+                        consider(t, DVec3::new(p.x, p.y, 0.0) / cy.radius, cy.material);
+                    }
+                }
+            }
+            if d.z.abs() > 1e-12 {
+                let t = (cy.height - oc.z) / d.z;
+                let p = oc + d * t;
+                if p.x * p.x + p.y * p.y <= cy.radius * cy.radius {
+                    consider(t, DVec3::Z, cy.material);
+                }
+            }
+        }
+        best
+    }
+
+    fn albedo(&self, p: DVec3, n: DVec3, m: Material) -> DVec3 {
+        let seed = self.seed;
+        let soft_square = |x: f64| {
+            // smooth square wave in [0, 1], period 1
+            let s = (x * std::f64::consts::TAU).sin();
+            0.5 + 0.5 * (s * 4.0).tanh()
+        };
+        match m {
+            Material::Floor => {
+                // wooden planks along x with grain noise, and tile joints
+                let plank = (p.y / 0.3).floor();
+                let tone = 0.75 + 0.25 * hash3(seed, plank as i64, 5, 5);
+                let grain = fbm(seed + 11, DVec3::new(p.x * 1.5, p.y * 12.0, plank), 4);
+                let joint = 1.0 - 0.35 * (1.0 - soft_square(p.y / 0.3 + 0.25)).powi(6);
+                DVec3::new(0.55, 0.38, 0.22) * tone * (0.7 + 0.6 * grain) * joint
+            }
+            Material::Ceiling => {
+                let v = fbm(seed + 21, p * 2.0, 3);
+                DVec3::splat(0.8 + 0.15 * v)
+            }
+            Material::Wall => {
+                // wallpaper: coloured blobs, stripes and a darker skirting board
+                let tangent = if n.x.abs() > 0.5 { p.y } else { p.x };
+                let blobs = fbm(seed + 31, DVec3::new(tangent, p.z, n.x * 3.0 + n.y * 7.0) * 1.7, 4);
+                let stripes = soft_square(tangent * 2.5);
+                let wall_tint = DVec3::new(0.55 + 0.2 * n.x, 0.6 + 0.15 * n.y, 0.7 - 0.1 * n.x);
+                let base = wall_tint * (0.55 + 0.5 * blobs) * (0.85 + 0.15 * stripes);
+                if p.z < 0.12 { DVec3::new(0.25, 0.2, 0.18) * (0.8 + 0.4 * blobs) } else { base }
+            }
+            Material::Box { base, pattern } => {
+                let noise = fbm(seed + 41 + pattern as u64, p * 6.0, 3);
+                let pat = match pattern {
+                    0 => soft_square(p.x * 3.0) * soft_square(p.y * 3.0 + 0.3) * 0.5 + soft_square(p.z * 3.0) * 0.5,
+                    1 => soft_square((p.x + p.y + p.z) * 4.0),
+                    _ => fbm(seed + 47, p * 3.0, 3),
+                };
+                base * (0.55 + 0.35 * pat + 0.3 * noise)
+            }
+            Material::Ball { base } => {
+                let lat = n.z.asin();
+                let lon = n.y.atan2(n.x);
+                let bands = soft_square(lat * 2.5) * 0.6 + soft_square(lon * 1.5) * 0.4;
+                base * (0.5 + 0.5 * bands) + DVec3::splat(0.15 * fbm(seed + 51, n * 4.0, 2))
+            }
+        }
+    }
+
+    fn shade(&self, p: DVec3, n: DVec3, m: Material) -> DVec3 {
+        let l1 = DVec3::new(0.3, 0.5, 0.8).normalize();
+        let l2 = DVec3::new(-0.6, -0.2, 0.4).normalize();
+        let light = 0.45 + 0.4 * n.dot(l1).max(0.0) + 0.25 * n.dot(l2).max(0.0);
+        (self.albedo(p, n, m) * light).clamp(DVec3::ZERO, DVec3::ONE)
+    }
+
+    /// Renders colour and z-depth from `world_from_camera`.
+    fn render(&self, world_from_camera: &Se3, k: &Intrinsics, noise_seed: u64, depth_noise: f64, holes: f64) -> (RgbImage, DepthImage) {
+        let (w, h) = (k.width as usize, k.height as usize);
+        let r = world_from_camera.rotation.matrix();
+        let o = world_from_camera.translation;
+        let mut rgb = vec![0.0f32; 3 * w * h];
+        let mut depth = vec![0.0f32; w * h];
+        rgb.par_chunks_mut(3 * w).zip(depth.par_chunks_mut(w)).enumerate().for_each(|(v, (row_rgb, row_d))| {
+            for u in 0..w {
+                // Unnormalised direction with camera z = 1: the hit distance t is the z-depth.
+                let dc = DVec3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
+                let d = r * dc;
+                if let Some(hit) = self.intersect(o, d) {
+                    let p = o + d * hit.t;
+                    let c = self.shade(p, hit.normal, hit.material);
+                    row_rgb[3 * u..3 * u + 3].copy_from_slice(&[c.x as f32, c.y as f32, c.z as f32]);
+                    let mut z = hit.t;
+                    let px = noise_seed ^ ((v * w + u) as u64).wrapping_mul(0x2545_F491_4F6C_DD1D);
+                    if depth_noise > 0.0 {
+                        // Box-Muller from two hashed uniforms.
+                        let u1 = hash3(px, 1, 0, 0).max(1e-12);
+                        let u2 = hash3(px, 2, 0, 0);
+                        let g = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+                        z *= 1.0 + depth_noise * g;
+                    }
+                    if holes > 0.0 {
+                        // Disc-shaped holes: a fraction `holes` of 10x10-pixel cells holds a
+                        // disc of radius 5 without depth (about 0.8 * holes of the pixels).
+                        let (cu, cv) = (u / 10, v / 10);
+                        let (du, dv) = (u as f64 - (cu * 10) as f64 - 4.5, v as f64 - (cv * 10) as f64 - 4.5);
+                        if hash3(noise_seed, cu as i64, cv as i64, 7) < holes && du * du + dv * dv <= 25.0 {
+                            z = 0.0;
+                        }
+                    }
+                    row_d[u] = z as f32;
+                }
+            }
+        });
+        (
+            RgbImage::from_vec(k.width, k.height, rgb).expect("sized"),
+            DepthImage::from_vec(k.width, k.height, depth).expect("sized"),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Dataset, DatasetOptions, TumDataset};
+
+    fn small() -> SyntheticConfig {
+        SyntheticConfig { width: 64, height: 48, frames: 6, ..Default::default() }
+    }
+
+    #[test]
+    fn deterministic_and_textured() {
+        let a = small().generate().unwrap();
+        let b = small().generate().unwrap();
+        assert_eq!(a.frames[3].rgb, b.frames[3].rgb);
+        let f = &a.frames[0];
+        let d = f.depth.as_ref().unwrap();
+        assert!(d.data().iter().all(|&z| z > 0.05 && z < 10.0), "every ray hits the room");
+        // Rich texture: many distinct intensities and a clear spread.
+        let g = f.rgb.to_gray();
+        let mean = g.iter().sum::<f32>() / g.len() as f32;
+        let var = g.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / g.len() as f32;
+        assert!(var.sqrt() > 0.05, "std {}", var.sqrt());
+        let other = SyntheticConfig { seed: 99, ..small() }.generate().unwrap();
+        assert_ne!(other.frames[0].rgb, f.rgb);
+    }
+
+    #[test]
+    fn depth_is_consistent_with_geometry() {
+        // Back-project a pixel of frame 0 into the world, project into frame 5: the depth there
+        // must agree (same surface) for most pixels not occluded.
+        let cfg = small();
+        let ds = cfg.generate().unwrap();
+        let k = cfg.intrinsics();
+        let (f0, f5) = (&ds.frames[0], &ds.frames[5]);
+        let (t0, t5) = (f0.gt_world_from_camera.unwrap(), f5.gt_world_from_camera.unwrap());
+        let (mut agree, mut total) = (0, 0);
+        for v in (4..44).step_by(4) {
+            for u in (4..60).step_by(4) {
+                let z = f0.depth.as_ref().unwrap().get(u, v) as f64;
+                let pw = t0.act(k.unproject(u as f64, v as f64, z));
+                let pc = t5.inverse().act(pw);
+                let uv = k.project(pc);
+                let (uu, vv) = (uv.x.round(), uv.y.round());
+                if uu >= 0.0 && vv >= 0.0 && uu < 64.0 && vv < 48.0 {
+                    total += 1;
+                    let z5 = f5.depth.as_ref().unwrap().get(uu as u32, vv as u32) as f64;
+                    if (z5 - pc.z).abs() < 0.05 * pc.z {
+                        agree += 1;
+                    }
+                }
+            }
+        }
+        assert!(total > 50 && agree as f64 > 0.8 * total as f64, "{agree}/{total}");
+    }
+
+    #[test]
+    fn written_layout_loads_back_with_identical_ground_truth() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = SyntheticConfig { depth_noise: 0.01, depth_holes: 0.1, ..small() };
+        write_tum_layout(&cfg, dir.path()).unwrap();
+        let ds = TumDataset::open(dir.path(), &DatasetOptions::default()).unwrap();
+        assert_eq!(ds.len(), cfg.frames);
+        assert_eq!(ds.camera(), cfg.intrinsics());
+        let gt = ds.ground_truth().unwrap();
+        let truth = cfg.ground_truth();
+        assert_eq!(gt.stamps, truth.stamps);
+        for (a, b) in gt.poses.iter().zip(&truth.poses) {
+            assert!((a.translation - b.translation).abs().max_element() < 1e-15);
+            let (qa, qb) = (a.rotation.quat(), b.rotation.quat());
+            assert!((qa - qb).length() < 1e-15, "{qa:?} {qb:?}");
+        }
+        let mem = cfg.generate().unwrap();
+        let f = ds.frame(2).unwrap();
+        // Colour quantised to 8 bits, depth to 1/5000 m.
+        let max_c = f.rgb.data().iter().zip(mem.frames[2].rgb.data()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(max_c <= 0.5 / 255.0 + 1e-6, "{max_c}");
+        let dd = f.depth.unwrap();
+        let holes = dd.data().iter().filter(|&&z| z == 0.0).count();
+        assert!(holes > 0, "holes were requested");
+    }
+
+    #[test]
+    fn speed_scales_the_path() {
+        let slow = small();
+        let fast = SyntheticConfig { speed: 2.0, ..small() };
+        let a = slow.pose(4);
+        let b = fast.pose(2);
+        assert!((a.translation - b.translation).length() < 1e-12);
+    }
+}
