@@ -1,1 +1,428 @@
-//! stub
+//! # motiongs-raster-cpu
+//!
+//! A differentiable tile rasterizer of 3D Gaussians on the CPU, implementing
+//! [`motiongs_core::Rasterizer`]: forward (colour, expected depth, accumulated opacity,
+//! per-Gaussian visibility and screen radius) and analytic backward for every Gaussian
+//! parameter and for the camera pose twist.
+//!
+//! ## Conventions
+//! - 3DGS / gsplat rules: `Sigma = R S S^T R^T`, screen covariance `J W Sigma W^T J^T + 0.3 I`,
+//!   16x16 tiles, front-to-back by the depth of the mean, `alpha = min(0.99, o exp(-d^T Q d / 2))`,
+//!   alpha below 1/255 skipped, a pixel stops when its transmittance would fall below `1e-4`.
+//! - Pixel `(x, y)` is sampled at the point `(x, y)` (integer pixel centres, OpenCV convention;
+//!   gsplat samples at `+0.5`).
+//! - **Support**: with [`Cutoff::Hard`] a Gaussian only touches pixels inside its 3-sigma
+//!   bounding box (`|x - u| <= r`, `|y - v| <= r`, `r = ceil(3 sqrt(lambda_max))`); with
+//!   [`Cutoff::Smooth`] it touches every pixel, nothing is clamped, skipped or stopped, and the
+//!   compact mask is the plain sigmoid, so that finite differences see the same function the
+//!   analytic gradient differentiates.
+//! - Pose gradient: `dL/dtau` for `T_cw <- Exp(tau) T_cw`, `tau = (rho, theta)`, flowing through
+//!   the means, through `W` in the screen covariance and through the SH view direction.
+//! - Culled (defined skips, never NaN): means at or behind the near plane, non-finite
+//!   parameters, zero quaternions, masked-out Gaussians, degenerate covariances, splats off
+//!   screen. Their gradients are zero.
+//!
+//! ## Example
+//! ```
+//! use motiongs_core::{Gaussian, GaussianCloud, GaussianGrads, Intrinsics, MaskMode, OutputGrads,
+//!     Rasterizer, RenderOutput, Se3, View};
+//! use motiongs_raster_cpu::CpuRasterizer;
+//!
+//! let cloud = GaussianCloud::from_gaussians(
+//!     &[Gaussian::isotropic([0.0, 0.0, 2.0], 0.1, 0.8, [0.9, 0.2, 0.1])], MaskMode::Unmasked)?;
+//! let k = Intrinsics { width: 32, height: 32, fx: 40.0, fy: 40.0, cx: 15.5, cy: 15.5 };
+//! let view = View::new(Se3::IDENTITY, k);
+//! let mut raster = CpuRasterizer::new();
+//! let mut out = RenderOutput::default();
+//! raster.forward(&view, &cloud, &mut out)?;
+//! assert!(out.opacity[16 * 32 + 16] > 0.7);
+//! // Gradient of the total red intensity.
+//! let d_color: Vec<f32> = (0..out.color.len()).map(|i| if i % 3 == 0 { 1.0 } else { 0.0 }).collect();
+//! let mut grads = GaussianGrads::default();
+//! let d_pose = raster.backward(&view, &cloud, &OutputGrads { color: &d_color, depth: None, opacity: None }, &mut grads)?;
+//! assert!(grads.opacity_logits[0] > 0.0); // more opacity, more red
+//! # let _ = d_pose;
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+mod math;
+mod project;
+mod tiles;
+
+use motiongs_core::{GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, View};
+use project::{Camera32, Splat, SplatGrad};
+use rayon::prelude::*;
+use std::sync::Mutex;
+use tiles::{Rules, TILE, TILE_PIXELS, TileGeom};
+
+pub use math::exp_neg;
+pub use project::LOW_PASS;
+pub use tiles::{ALPHA_MAX, ALPHA_MIN, T_MIN};
+
+/// Errors of the CPU rasterizer.
+#[derive(Debug, thiserror::Error)]
+pub enum RasterError {
+    /// A view that cannot be rendered (non-finite pose, zero-size image, bad intrinsics).
+    #[error("invalid view: {0}")]
+    InvalidView(String),
+    /// `backward` called without a matching `forward` (other view or cloud revision).
+    #[error("backward needs a forward of the same view and cloud revision first")]
+    StaleForward,
+    /// Output gradients whose sizes do not match the image.
+    #[error("output gradient '{name}' has {got} values, the image needs {expected}")]
+    GradientShape {
+        /// Which output.
+        name: &'static str,
+        /// Length given.
+        got: usize,
+        /// Length expected.
+        expected: usize,
+    },
+}
+
+/// The CPU rasterizer. Holds the buffers of the last forward pass for the backward pass and
+/// reuses them across calls.
+#[derive(Default)]
+pub struct CpuRasterizer {
+    splats: Vec<Splat>,
+    order: Vec<u32>,
+    tile_counts: Vec<u32>,
+    tile_offsets: Vec<u32>,
+    tile_lists: Vec<u32>,
+    tile_vis: Vec<bool>,
+    tile_color: Vec<f32>,
+    tile_depth: Vec<f32>,
+    tile_final_t: Vec<f32>,
+    tile_last: Vec<u32>,
+    accum: Vec<Mutex<Vec<f32>>>,
+    last: Option<(u64, View)>,
+}
+
+impl std::fmt::Debug for CpuRasterizer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CpuRasterizer").field("gaussians", &self.splats.len()).finish()
+    }
+}
+
+fn validate_view(view: &View) -> Result<(), RasterError> {
+    view.intrinsics.validate().map_err(|e| RasterError::InvalidView(e.to_string()))?;
+    if !view.camera_from_world.is_finite() {
+        return Err(RasterError::InvalidView(format!("non-finite pose {:?}", view.camera_from_world)));
+    }
+    let o = &view.options;
+    if !(o.near_plane > 0.0 && o.near_plane.is_finite()) || !view.background.iter().all(|b| b.is_finite()) {
+        return Err(RasterError::InvalidView(format!("bad options {o:?} / background {:?}", view.background)));
+    }
+    Ok(())
+}
+
+struct Grid {
+    tiles_x: usize,
+    tiles_y: usize,
+}
+
+impl Grid {
+    fn new(view: &View) -> Self {
+        let (w, h) = (view.intrinsics.width as usize, view.intrinsics.height as usize);
+        Self { tiles_x: w.div_ceil(TILE), tiles_y: h.div_ceil(TILE) }
+    }
+    fn count(&self) -> usize {
+        self.tiles_x * self.tiles_y
+    }
+    fn geom(&self, t: usize, view: &View) -> TileGeom {
+        let (tx, ty) = (t % self.tiles_x, t / self.tiles_x);
+        let (x0, y0) = ((tx * TILE) as u32, (ty * TILE) as u32);
+        TileGeom {
+            x0,
+            y0,
+            cols: (view.intrinsics.width - x0).min(TILE as u32),
+            rows: (view.intrinsics.height - y0).min(TILE as u32),
+        }
+    }
+    /// Tile rectangle `[x0, x1) x [y0, y1)` of a splat, or `None` when off screen.
+    fn rect(&self, s: &Splat, view: &View, all: bool) -> Option<(usize, usize, usize, usize)> {
+        if all {
+            return Some((0, self.tiles_x, 0, self.tiles_y));
+        }
+        let (w, h) = (view.intrinsics.width as f32, view.intrinsics.height as f32);
+        let (u, v, r) = (s.mean[0], s.mean[1], s.radius);
+        let (xa, xb) = ((u - r).max(0.0), (u + r).min(w - 1.0));
+        let (ya, yb) = ((v - r).max(0.0), (v + r).min(h - 1.0));
+        if !(xa <= xb && ya <= yb) {
+            return None;
+        }
+        let t = TILE as f32;
+        Some(((xa / t) as usize, (xb / t) as usize + 1, (ya / t) as usize, (yb / t) as usize + 1))
+    }
+}
+
+impl CpuRasterizer {
+    /// A rasterizer with empty buffers (they grow on first use).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn check_current(&self, view: &View, cloud: &GaussianCloud) -> Result<(), RasterError> {
+        match &self.last {
+            Some((rev, v)) if *rev == cloud.revision() && v == view => Ok(()),
+            _ => Err(RasterError::StaleForward),
+        }
+    }
+}
+
+impl Rasterizer for CpuRasterizer {
+    type Error = RasterError;
+
+    fn name(&self) -> String {
+        "cpu".into()
+    }
+
+    fn forward(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput) -> Result<(), RasterError> {
+        validate_view(view)?;
+        self.last = None;
+        let cam = Camera32::new(view);
+        let n = cloud.len();
+        let rules = Rules::new(view.options.cutoff);
+        let all_tiles = !rules.use_box;
+        let grid = Grid::new(view);
+        let n_tiles = grid.count();
+
+        // 1. Project every Gaussian.
+        self.splats.clear();
+        self.splats.resize(n, Splat::default());
+        self.splats.par_iter_mut().enumerate().for_each(|(i, s)| {
+            *s = project::project(cloud, i, &cam, view).map_or(Splat::default(), |p| p.splat);
+        });
+        // Off-screen splats are culled too.
+        self.splats.par_iter_mut().for_each(|s| {
+            let on_screen = s.opacity > 0.0 && s.mean[0].is_finite() && s.mean[1].is_finite() && grid.rect(s, view, all_tiles).is_some();
+            if !on_screen {
+                *s = Splat::default();
+            }
+        });
+
+        // 2. Depth order, then bin into tiles in that order (lists come out sorted).
+        self.order.clear();
+        self.order.extend((0..n as u32).filter(|&i| self.splats[i as usize].opacity > 0.0));
+        let splats = &self.splats;
+        self.order.par_sort_unstable_by(|&a, &b| {
+            splats[a as usize].depth.total_cmp(&splats[b as usize].depth).then(a.cmp(&b))
+        });
+        self.tile_counts.clear();
+        self.tile_counts.resize(n_tiles, 0);
+        for &g in &self.order {
+            if let Some((x0, x1, y0, y1)) = grid.rect(&splats[g as usize], view, all_tiles) {
+                for ty in y0..y1 {
+                    for tx in x0..x1 {
+                        self.tile_counts[ty * grid.tiles_x + tx] += 1;
+                    }
+                }
+            }
+        }
+        self.tile_offsets.clear();
+        self.tile_offsets.push(0);
+        let mut acc = 0u32;
+        for &c in &self.tile_counts {
+            acc += c;
+            self.tile_offsets.push(acc);
+        }
+        self.tile_lists.clear();
+        self.tile_lists.resize(acc as usize, 0);
+        // Reuse the counts as write cursors.
+        self.tile_counts.copy_from_slice(&self.tile_offsets[..n_tiles]);
+        for &g in &self.order {
+            if let Some((x0, x1, y0, y1)) = grid.rect(&splats[g as usize], view, all_tiles) {
+                for ty in y0..y1 {
+                    for tx in x0..x1 {
+                        let t = ty * grid.tiles_x + tx;
+                        self.tile_lists[self.tile_counts[t] as usize] = g;
+                        self.tile_counts[t] += 1;
+                    }
+                }
+            }
+        }
+
+        // 3. Composite every tile.
+        self.tile_vis.clear();
+        self.tile_vis.resize(acc as usize, false);
+        for (buf, per) in [(&mut self.tile_color, 3usize), (&mut self.tile_depth, 1), (&mut self.tile_final_t, 1)] {
+            buf.clear();
+            buf.resize(n_tiles * TILE_PIXELS * per, 0.0);
+        }
+        self.tile_last.clear();
+        self.tile_last.resize(n_tiles * TILE_PIXELS, 0);
+        let mut vis_slices: Vec<&mut [bool]> = Vec::with_capacity(n_tiles);
+        let mut rest = self.tile_vis.as_mut_slice();
+        for t in 0..n_tiles {
+            let len = (self.tile_offsets[t + 1] - self.tile_offsets[t]) as usize;
+            let (head, tail) = rest.split_at_mut(len);
+            vis_slices.push(head);
+            rest = tail;
+        }
+        let offsets = &self.tile_offsets;
+        let lists = &self.tile_lists;
+        self.tile_color
+            .par_chunks_mut(3 * TILE_PIXELS)
+            .zip(self.tile_depth.par_chunks_mut(TILE_PIXELS))
+            .zip(self.tile_final_t.par_chunks_mut(TILE_PIXELS))
+            .zip(self.tile_last.par_chunks_mut(TILE_PIXELS))
+            .zip(vis_slices.into_par_iter())
+            .enumerate()
+            .for_each(|(t, ((((color, depth), final_t), last), visible))| {
+                let list = &lists[offsets[t] as usize..offsets[t + 1] as usize];
+                let geom = grid.geom(t, view);
+                tiles::forward_tile(&geom, list, splats, &rules, tiles::TileOut { color, depth, final_t, last, visible });
+            });
+
+        // 4. Scatter to row-major outputs.
+        let (w, h) = (view.intrinsics.width as usize, view.intrinsics.height as usize);
+        out.width = w as u32;
+        out.height = h as u32;
+        out.color.resize(3 * w * h, 0.0);
+        out.depth.resize(w * h, 0.0);
+        out.opacity.resize(w * h, 0.0);
+        let bg = view.background;
+        let (tc, td, tt) = (&self.tile_color, &self.tile_depth, &self.tile_final_t);
+        out.color
+            .par_chunks_mut(3 * w)
+            .zip(out.depth.par_chunks_mut(w))
+            .zip(out.opacity.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(y, ((crow, drow), orow))| {
+                for x in 0..w {
+                    let t = (y / TILE) * grid.tiles_x + x / TILE;
+                    let p = t * TILE_PIXELS + (y % TILE) * TILE + x % TILE;
+                    let tf = tt[p];
+                    for c in 0..3 {
+                        crow[3 * x + c] = tc[3 * p + c] + tf * bg[c];
+                    }
+                    drow[x] = td[p];
+                    orow[x] = 1.0 - tf;
+                }
+            });
+        out.visible.clear();
+        out.visible.resize(n, false);
+        for (g, &v) in self.tile_lists.iter().zip(&self.tile_vis) {
+            if v {
+                out.visible[*g as usize] = true;
+            }
+        }
+        out.radii.clear();
+        out.radii.extend(self.splats.iter().map(|s| s.radius));
+        debug_assert!(h > 0);
+        self.last = Some((cloud.revision(), *view));
+        Ok(())
+    }
+
+    fn backward(
+        &mut self,
+        view: &View,
+        cloud: &GaussianCloud,
+        d_out: &OutputGrads<'_>,
+        grads: &mut GaussianGrads,
+    ) -> Result<[f64; 6], RasterError> {
+        self.check_current(view, cloud)?;
+        let (w, h) = (view.intrinsics.width as usize, view.intrinsics.height as usize);
+        let npix = w * h;
+        let check = |name: &'static str, got: usize, expected: usize| {
+            if got == expected { Ok(()) } else { Err(RasterError::GradientShape { name, got, expected }) }
+        };
+        check("color", d_out.color.len(), 3 * npix)?;
+        if let Some(d) = d_out.depth {
+            check("depth", d.len(), npix)?;
+        }
+        if let Some(o) = d_out.opacity {
+            check("opacity", o.len(), npix)?;
+        }
+        let n = cloud.len();
+        grads.reset_for(cloud);
+        let rules = Rules::new(view.options.cutoff);
+        let grid = Grid::new(view);
+        let n_tiles = grid.count();
+
+        // Per-thread accumulators of screen-space gradients (no atomics, no contention).
+        let threads = rayon::current_num_threads().max(1);
+        if self.accum.len() != threads {
+            self.accum = (0..threads).map(|_| Mutex::new(Vec::new())).collect();
+        }
+        self.accum.par_iter_mut().for_each(|a| {
+            let a = a.get_mut().expect("accumulator lock poisoned");
+            a.clear();
+            a.resize(n * SplatGrad::LEN, 0.0);
+        });
+
+        let (offsets, lists, splats) = (&self.tile_offsets, &self.tile_lists, &self.splats);
+        let (tt, tl, accum) = (&self.tile_final_t, &self.tile_last, &self.accum);
+        (0..n_tiles).into_par_iter().for_each(|t| {
+            let list = &lists[offsets[t] as usize..offsets[t + 1] as usize];
+            if list.is_empty() {
+                return;
+            }
+            let geom = grid.geom(t, view);
+            let mut gc = [0.0f32; 3 * TILE_PIXELS];
+            let mut gd = [0.0f32; TILE_PIXELS];
+            let mut go = [0.0f32; TILE_PIXELS];
+            for r in 0..geom.rows as usize {
+                for c in 0..geom.cols as usize {
+                    let p = (geom.y0 as usize + r) * w + geom.x0 as usize + c;
+                    let i = r * TILE + c;
+                    gc[3 * i..3 * i + 3].copy_from_slice(&d_out.color[3 * p..3 * p + 3]);
+                    if let Some(d) = d_out.depth {
+                        gd[i] = d[p];
+                    }
+                    if let Some(o) = d_out.opacity {
+                        go[i] = o[p];
+                    }
+                }
+            }
+            let range = t * TILE_PIXELS..(t + 1) * TILE_PIXELS;
+            let gin = tiles::TileGradIn {
+                color: &gc,
+                depth: &gd,
+                opacity: &go,
+                final_t: &tt[range.clone()],
+                last: &tl[range],
+                background: view.background,
+            };
+            let idx = rayon::current_thread_index().unwrap_or(0) % accum.len();
+            let mut acc = accum[idx].lock().expect("accumulator lock poisoned");
+            tiles::backward_tile(&geom, list, splats, &rules, &gin, &mut acc);
+        });
+
+        // Reduce the accumulators and run the per-Gaussian backward.
+        let cam = Camera32::new(view);
+        let coeffs = cloud.coeffs();
+        let locked: Vec<_> = self.accum.iter_mut().map(|m| m.get_mut().expect("accumulator lock poisoned")).collect();
+        let locked: Vec<&[f32]> = locked.into_iter().map(|v| v.as_slice()).collect();
+        let twist = grads
+            .means
+            .par_iter_mut()
+            .zip(grads.log_scales.par_iter_mut())
+            .zip(grads.rotations.par_iter_mut())
+            .zip(grads.opacity_logits.par_iter_mut())
+            .zip(grads.mask_logits.par_iter_mut())
+            .zip(grads.sh.par_chunks_mut(coeffs))
+            .enumerate()
+            .map(|(i, (((((dm, ds), dr), dop), dmask), dsh))| {
+                if !(splats[i].opacity > 0.0) {
+                    return [0.0f64; 6];
+                }
+                let mut sum = [0.0f32; SplatGrad::LEN];
+                for a in &locked {
+                    for (s, x) in sum.iter_mut().zip(&a[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN]) {
+                        *s += x;
+                    }
+                }
+                let Some(pr) = project::project(cloud, i, &cam, view) else { return [0.0; 6] };
+                let pg = project::project_backward(cloud, i, &cam, &pr, &SplatGrad::from_slice(&sum), dsh);
+                *dm = pg.mean;
+                *ds = pg.log_scale;
+                *dr = pg.rotation;
+                *dop = pg.opacity_logit;
+                *dmask = pg.mask_logit;
+                pg.twist
+            })
+            .reduce(|| [0.0f64; 6], |a, b| std::array::from_fn(|k| a[k] + b[k]));
+        Ok(twist)
+    }
+}

@@ -1,0 +1,174 @@
+//! Small numeric kernels: a vectorisable `exp`, spherical harmonics with their direction
+//! derivatives, and the quaternion-to-rotation map with its backward.
+
+use glam::{Mat3, Vec3};
+
+/// `exp(x)` for `x <= 0`, written with adds, multiplies and bit operations only so that LLVM
+/// vectorises loops that call it on the baseline x86-64 / aarch64 targets (libm's `expf` is a
+/// call and blocks vectorisation). Cody-Waite range reduction and a degree-7 Taylor polynomial:
+/// relative error below 2e-7 on `[-87, 0]`; inputs below -87 return `exp(-87)` (~1.6e-38).
+#[inline(always)]
+pub fn exp_neg(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23: adding it rounds to an integer
+    let x = x.clamp(-87.0, 0.0);
+    let n = (x * LOG2E + ROUND) - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    let bits = ((n as i32 + 127) as u32) << 23;
+    p * f32::from_bits(bits)
+}
+
+/// SH basis constants of 3DGS, band 1 to 3.
+const SH_C1: f32 = 0.488_602_5;
+const SH_C2: [f32; 5] = [1.092_548_4, -1.092_548_4, 0.315_391_57, -1.092_548_4, 0.546_274_2];
+const SH_C3: [f32; 7] = [-0.590_043_6, 2.890_611_4, -0.457_045_8, 0.373_176_33, -0.457_045_8, 1.445_305_7, -0.590_043_6];
+
+/// The real SH basis `Y_k(d)` for `k < coeffs` (at most 16) at unit direction `d`, and
+/// `dY_k / dd` (treating `d` as a free 3-vector; the caller projects onto the sphere).
+pub fn sh_basis(d: Vec3, coeffs: usize, y: &mut [f32; 16], dy: &mut [Vec3; 16]) {
+    let (x, yy_, z) = (d.x, d.y, d.z);
+    y[0] = motiongs_core::SH_C0;
+    dy[0] = Vec3::ZERO;
+    if coeffs <= 1 {
+        return;
+    }
+    let yv = yy_;
+    y[1] = -SH_C1 * yv;
+    dy[1] = Vec3::new(0.0, -SH_C1, 0.0);
+    y[2] = SH_C1 * z;
+    dy[2] = Vec3::new(0.0, 0.0, SH_C1);
+    y[3] = -SH_C1 * x;
+    dy[3] = Vec3::new(-SH_C1, 0.0, 0.0);
+    if coeffs <= 4 {
+        return;
+    }
+    let (xx, yy, zz) = (x * x, yv * yv, z * z);
+    y[4] = SH_C2[0] * x * yv;
+    dy[4] = Vec3::new(SH_C2[0] * yv, SH_C2[0] * x, 0.0);
+    y[5] = SH_C2[1] * yv * z;
+    dy[5] = Vec3::new(0.0, SH_C2[1] * z, SH_C2[1] * yv);
+    y[6] = SH_C2[2] * (2.0 * zz - xx - yy);
+    dy[6] = Vec3::new(-2.0 * SH_C2[2] * x, -2.0 * SH_C2[2] * yv, 4.0 * SH_C2[2] * z);
+    y[7] = SH_C2[3] * x * z;
+    dy[7] = Vec3::new(SH_C2[3] * z, 0.0, SH_C2[3] * x);
+    y[8] = SH_C2[4] * (xx - yy);
+    dy[8] = Vec3::new(2.0 * SH_C2[4] * x, -2.0 * SH_C2[4] * yv, 0.0);
+    if coeffs <= 9 {
+        return;
+    }
+    y[9] = SH_C3[0] * yv * (3.0 * xx - yy);
+    dy[9] = Vec3::new(SH_C3[0] * 6.0 * x * yv, SH_C3[0] * (3.0 * xx - 3.0 * yy), 0.0);
+    y[10] = SH_C3[1] * x * yv * z;
+    dy[10] = Vec3::new(SH_C3[1] * yv * z, SH_C3[1] * x * z, SH_C3[1] * x * yv);
+    y[11] = SH_C3[2] * yv * (4.0 * zz - xx - yy);
+    dy[11] = Vec3::new(
+        SH_C3[2] * -2.0 * x * yv,
+        SH_C3[2] * (4.0 * zz - xx - 3.0 * yy),
+        SH_C3[2] * 8.0 * yv * z,
+    );
+    y[12] = SH_C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy);
+    dy[12] = Vec3::new(
+        SH_C3[3] * -6.0 * x * z,
+        SH_C3[3] * -6.0 * yv * z,
+        SH_C3[3] * (6.0 * zz - 3.0 * xx - 3.0 * yy),
+    );
+    y[13] = SH_C3[4] * x * (4.0 * zz - xx - yy);
+    dy[13] = Vec3::new(
+        SH_C3[4] * (4.0 * zz - 3.0 * xx - yy),
+        SH_C3[4] * -2.0 * x * yv,
+        SH_C3[4] * 8.0 * x * z,
+    );
+    y[14] = SH_C3[5] * z * (xx - yy);
+    dy[14] = Vec3::new(SH_C3[5] * 2.0 * x * z, SH_C3[5] * -2.0 * yv * z, SH_C3[5] * (xx - yy));
+    y[15] = SH_C3[6] * x * (xx - 3.0 * yy);
+    dy[15] = Vec3::new(SH_C3[6] * (3.0 * xx - 3.0 * yy), SH_C3[6] * -6.0 * x * yv, 0.0);
+}
+
+/// Rotation matrix of a **unit** quaternion `(w, x, y, z)`.
+pub fn quat_to_mat(q: [f32; 4]) -> Mat3 {
+    let [w, x, y, z] = q;
+    Mat3::from_cols(
+        Vec3::new(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
+        Vec3::new(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
+        Vec3::new(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)),
+    )
+}
+
+/// Backward of [`quat_to_mat`] composed with normalisation: from `dL/dR` (as a matrix,
+/// `g.col(j)[i] = dL/dR_ij`) to `dL/dq_raw` for the raw quaternion of norm `norm`.
+pub fn quat_to_mat_backward(q: [f32; 4], norm: f32, g: Mat3) -> [f32; 4] {
+    let [w, x, y, z] = q;
+    let e = |i: usize, j: usize| g.col(j)[i];
+    let dw = 2.0 * (-z * e(0, 1) + y * e(0, 2) + z * e(1, 0) - x * e(1, 2) - y * e(2, 0) + x * e(2, 1));
+    let dx = 2.0
+        * (y * e(0, 1) + z * e(0, 2) + y * e(1, 0) - 2.0 * x * e(1, 1) - w * e(1, 2) + z * e(2, 0) + w * e(2, 1)
+            - 2.0 * x * e(2, 2));
+    let dy = 2.0
+        * (-2.0 * y * e(0, 0) + x * e(0, 1) + w * e(0, 2) + x * e(1, 0) + z * e(1, 2) - w * e(2, 0) + z * e(2, 1)
+            - 2.0 * y * e(2, 2));
+    let dz = 2.0
+        * (-2.0 * z * e(0, 0) - w * e(0, 1) + x * e(0, 2) + w * e(1, 0) - 2.0 * z * e(1, 1) + y * e(1, 2)
+            + x * e(2, 0)
+            + y * e(2, 1));
+    // Through q = q_raw / |q_raw|: (I - q q^T) / |q_raw|.
+    let dq = [dw, dx, dy, dz];
+    let dot = w * dw + x * dx + y * dy + z * dz;
+    std::array::from_fn(|k| (dq[k] - q[k] * dot) / norm)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_neg_is_accurate() {
+        let mut worst = 0.0f64;
+        let mut x = -87.0f32;
+        while x <= 0.0 {
+            let rel = ((exp_neg(x) as f64 - (x as f64).exp()) / (x as f64).exp()).abs();
+            worst = worst.max(rel);
+            x += 0.0137;
+        }
+        assert!(worst < 2e-7, "worst relative error {worst}");
+        assert_eq!(exp_neg(0.0), 1.0);
+        assert!(exp_neg(-1e9) > 0.0 && exp_neg(-1e9) < 1e-37);
+        assert!(exp_neg(f32::NAN).is_nan() || exp_neg(f32::NAN) >= 0.0);
+    }
+
+    #[test]
+    fn sh_derivatives_match_finite_differences() {
+        let d = Vec3::new(0.3, -0.5, 0.8);
+        let (mut y, mut dy) = ([0.0; 16], [Vec3::ZERO; 16]);
+        sh_basis(d, 16, &mut y, &mut dy);
+        let h = 1e-3;
+        for a in 0..3 {
+            let mut e = Vec3::ZERO;
+            e[a] = h;
+            let (mut yp, mut ym, mut dd) = ([0.0; 16], [0.0; 16], [Vec3::ZERO; 16]);
+            sh_basis(d + e, 16, &mut yp, &mut dd);
+            sh_basis(d - e, 16, &mut ym, &mut dd);
+            for k in 0..16 {
+                let fd = (yp[k] - ym[k]) / (2.0 * h);
+                assert!((fd - dy[k][a]).abs() < 2e-3, "k {k} axis {a}: {fd} vs {}", dy[k][a]);
+            }
+        }
+    }
+
+    #[test]
+    fn quaternion_matrix_is_a_rotation() {
+        let n = (0.5f32 * 0.5 + 0.1 * 0.1 + 0.7 * 0.7 + 0.2 * 0.2).sqrt();
+        let q = [0.5 / n, 0.1 / n, -0.7 / n, 0.2 / n];
+        let r = quat_to_mat(q);
+        assert!((r * r.transpose() - Mat3::IDENTITY).abs().to_cols_array().iter().all(|&e| e < 1e-6));
+        assert!((r.determinant() - 1.0).abs() < 1e-6);
+        let glam_r = Mat3::from_quat(glam::Quat::from_xyzw(q[1], q[2], q[3], q[0]));
+        assert!((r - glam_r).abs().to_cols_array().iter().all(|&e| e < 1e-6));
+    }
+}
