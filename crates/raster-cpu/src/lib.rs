@@ -11,11 +11,14 @@
 //!   alpha below 1/255 skipped, a pixel stops when its transmittance would fall below `1e-4`.
 //! - Pixel `(x, y)` is sampled at the point `(x, y)` (integer pixel centres, OpenCV convention;
 //!   gsplat samples at `+0.5`).
-//! - **Support**: with [`Cutoff::Hard`] a Gaussian only touches pixels inside its 3-sigma
-//!   bounding box (`|x - u| <= r`, `|y - v| <= r`, `r = ceil(3 sqrt(lambda_max))`); with
-//!   [`Cutoff::Smooth`] it touches every pixel, nothing is clamped, skipped or stopped, and the
-//!   compact mask is the plain sigmoid, so that finite differences see the same function the
-//!   analytic gradient differentiates.
+//! - **Support**: with [`Cutoff::Hard`] a Gaussian touches exactly the pixels where its alpha
+//!   reaches 1/255; its opacity-aware box (`|dx| <= sqrt(2 ln(255 o) cov_xx)`, likewise in y)
+//!   only bounds the work, it never changes a result (gsplat-style tile culling by the 3-sigma
+//!   radius would drop pixels with alpha above 1/255 beyond 3 sigma when `o > 0.35`). The
+//!   reported screen radius is the 3DGS one, `ceil(3 sqrt(lambda_max))`, for pruning. With
+//!   [`Cutoff::Smooth`] a Gaussian touches every pixel, nothing is clamped, skipped or stopped,
+//!   and the compact mask is the plain sigmoid, so that finite differences see the same
+//!   function the analytic gradient differentiates.
 //! - Pose gradient: `dL/dtau` for `T_cw <- Exp(tau) T_cw`, `tau = (rho, theta)`, flowing through
 //!   the means, through `W` in the screen covariance and through the SH view direction.
 //! - Culled (defined skips, never NaN): means at or behind the near plane, non-finite
@@ -144,14 +147,14 @@ impl Grid {
         if all {
             return Some((0, self.tiles_x, 0, self.tiles_y));
         }
-        let (w, h) = (view.intrinsics.width as f32, view.intrinsics.height as f32);
-        let (u, v, r) = (s.mean[0], s.mean[1], s.radius);
-        let (xa, xb) = ((u - r).max(0.0), (u + r).min(w - 1.0));
-        let (ya, yb) = ((v - r).max(0.0), (v + r).min(h - 1.0));
-        if !(xa <= xb && ya <= yb) {
+        let (w, h) = (view.intrinsics.width as i32, view.intrinsics.height as i32);
+        let [x_min, x_max, y_min, y_max] = s.bbox;
+        let (xa, xb) = (x_min.max(0), x_max.min(w - 1));
+        let (ya, yb) = (y_min.max(0), y_max.min(h - 1));
+        if xa > xb || ya > yb {
             return None;
         }
-        let t = TILE as f32;
+        let t = TILE as i32;
         Some(((xa / t) as usize, (xb / t) as usize + 1, (ya / t) as usize, (yb / t) as usize + 1))
     }
 }

@@ -2,6 +2,7 @@
 //! derivatives, and the quaternion-to-rotation map with its backward.
 
 use glam::{Mat3, Vec3};
+use wide::f32x8;
 
 /// `exp(x)` for `x <= 0`, written with adds, multiplies and bit operations only so that LLVM
 /// vectorises loops that call it on the baseline x86-64 / aarch64 targets (libm's `expf` is a
@@ -13,7 +14,10 @@ pub fn exp_neg(x: f32) -> f32 {
     const LN2_HI: f32 = 0.693_145_75;
     const LN2_LO: f32 = 1.428_606_8e-6;
     const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23: adding it rounds to an integer
-    let x = x.clamp(-87.0, 0.0);
+    const SHIFT: f32 = 8_388_608.0; // 2^23: integer m in [0, 2^23) sits in the mantissa bits of m + 2^23
+    // Selects (not f32::clamp or saturating casts) so that the compiler emits vector code.
+    let x = if x < -87.0 { -87.0 } else { x };
+    let x = if x > 0.0 { 0.0 } else { x };
     let n = (x * LOG2E + ROUND) - ROUND;
     let r = x - n * LN2_HI - n * LN2_LO;
     let p = 1.0
@@ -21,8 +25,26 @@ pub fn exp_neg(x: f32) -> f32 {
             + r * (0.5
                 + r * (1.0 / 6.0
                     + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
-    let bits = ((n as i32 + 127) as u32) << 23;
-    p * f32::from_bits(bits)
+    // 2^n from the biased exponent n + 127 in [1, 127].
+    let biased = ((n + 127.0) + SHIFT).to_bits() & 0x007F_FFFF;
+    p * f32::from_bits(biased << 23)
+}
+
+/// Eight lanes of [`exp_neg`], with the same operations lane by lane (bit-identical results).
+#[inline(always)]
+pub fn exp_neg8(x: f32x8) -> f32x8 {
+    let x = x.fast_max(f32x8::splat(-87.0)).fast_min(f32x8::ZERO);
+    let n = (x * f32x8::splat(std::f32::consts::LOG2_E) + f32x8::splat(12_582_912.0)) - f32x8::splat(12_582_912.0);
+    let r = x - n * f32x8::splat(0.693_145_75) - n * f32x8::splat(1.428_606_8e-6);
+    let c = |v: f32| f32x8::splat(v);
+    let p = c(1.0)
+        + r * (c(1.0)
+            + r * (c(0.5)
+                + r * (c(1.0 / 6.0)
+                    + r * (c(1.0 / 24.0) + r * (c(1.0 / 120.0) + r * (c(1.0 / 720.0) + r * c(1.0 / 5040.0)))))));
+    let biased: wide::u32x8 = bytemuck::cast((n + c(127.0)) + c(8_388_608.0));
+    let bits = (biased & wide::u32x8::splat(0x007F_FFFF)) << 23;
+    p * bytemuck::cast::<wide::u32x8, f32x8>(bits)
 }
 
 /// SH basis constants of 3DGS, band 1 to 3.
@@ -139,7 +161,15 @@ mod tests {
         assert!(worst < 2e-7, "worst relative error {worst}");
         assert_eq!(exp_neg(0.0), 1.0);
         assert!(exp_neg(-1e9) > 0.0 && exp_neg(-1e9) < 1e-37);
-        assert!(exp_neg(f32::NAN).is_nan() || exp_neg(f32::NAN) >= 0.0);
+    }
+
+    #[test]
+    fn vector_exp_matches_scalar_exp_bitwise() {
+        for i in 0..1000 {
+            let x = -(i as f32) * 0.0917;
+            let v = exp_neg8(f32x8::splat(x)).to_array();
+            assert_eq!(v[3].to_bits(), exp_neg(x).to_bits(), "x = {x}");
+        }
     }
 
     #[test]

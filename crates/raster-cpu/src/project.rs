@@ -61,6 +61,20 @@ pub struct Splat {
     pub depth: f32,
     /// Screen radius (3 sigma), pixels; 0 when culled.
     pub radius: f32,
+    /// Inclusive pixel box `[x_min, x_max, y_min, y_max]` outside which `alpha < 1/255`
+    /// (the opacity-aware extent `|dx| <= sqrt(2 ln(255 o) cov_xx)`, likewise in y).
+    pub bbox: [i32; 4],
+}
+
+/// Inclusive box of the pixels within `ex` of `u` and `ey` of `v` (empty when off the
+/// representable range; callers clip to the image).
+fn pixel_box(u: f32, v: f32, ex: f32, ey: f32) -> [i32; 4] {
+    let lim = 1.0e8;
+    let ok = (u - ex).abs() < lim && (u + ex).abs() < lim && (v - ey).abs() < lim && (v + ey).abs() < lim;
+    if !ok {
+        return [1, 0, 1, 0];
+    }
+    [(u - ex).ceil() as i32, (u + ex).floor() as i32, (v - ey).ceil() as i32, (v + ey).floor() as i32]
 }
 
 /// Everything of the projection of one Gaussian the backward pass needs.
@@ -175,13 +189,26 @@ pub fn project(cloud: &GaussianCloud, i: usize, cam: &Camera32, view: &View) -> 
         return None;
     }
     let opacity_raw = sigmoid(opacity_logit);
+    let opacity = opacity_raw * mask_value;
+    // Extent where alpha = o exp(power) can reach 1/255: power >= -ln(255 o).
+    let level = 2.0 * (255.0 * opacity).ln();
+    let bbox = if level > 0.0 {
+        let (ex, ey) = ((level * a).sqrt(), (level * c).sqrt());
+        pixel_box(u, v, ex, ey)
+    } else {
+        [1, 0, 1, 0] // never reaches 1/255
+    };
+    if view.options.cutoff == Cutoff::Hard && bbox[0] > bbox[1] {
+        return None;
+    }
     let splat = Splat {
         mean: [u, v],
         conic,
-        opacity: opacity_raw * mask_value,
+        opacity,
         color: color_raw.map(|c| c.max(0.0)),
         depth: p.z,
         radius,
+        bbox,
     };
     Some(Projection {
         splat,

@@ -1,10 +1,13 @@
 //! Tile kernels: front-to-back compositing of one 16x16 tile and its backward.
 //!
-//! Both kernels walk the tile's depth-ordered Gaussians and, for each, the tile rows inside the
-//! Gaussian's 3-sigma bounding box (all rows with the smooth cutoff), 16 pixels a row, written
-//! branch-free so that the compiler vectorises them.
+//! Both kernels walk the tile's depth-ordered Gaussians and, for each, the vectors of the tile
+//! that meet the Gaussian's opacity-aware box (everything with the smooth cutoff), eight
+//! pixels at a time with `wide::f32x8` (portable SIMD: SSE2 on baseline x86-64, NEON on
+//! aarch64, AVX when the build enables it). Lanes of a vector are independent pixels; masks
+//! replace branches.
 
-use crate::math::exp_neg;
+use crate::math::exp_neg8;
+use wide::{CmpGe, CmpGt, CmpLe, CmpLt, f32x8};
 use crate::project::{SplatGrad, Splat};
 use motiongs_core::Cutoff;
 
@@ -47,19 +50,47 @@ pub struct TileGeom {
     pub rows: u32,
 }
 
-/// Rows of the tile a splat can touch, `[first, last)`.
+/// Rows `[first, last)` and column vectors `[first, last)` of the tile a splat can touch.
 #[inline]
-fn row_range(s: &Splat, tile: &TileGeom, rules: &Rules) -> (usize, usize) {
+fn tile_span(s: &Splat, tile: &TileGeom, rules: &Rules) -> (usize, usize, usize, usize) {
     if !rules.use_box {
-        return (0, tile.rows as usize);
+        return (0, tile.rows as usize, 0, ROW_VECS);
     }
-    let lo = (s.mean[1] - s.radius - tile.y0 as f32).ceil().max(0.0);
-    let hi = (s.mean[1] + s.radius - tile.y0 as f32).floor() + 1.0;
-    let hi = hi.min(tile.rows as f32);
-    if !(hi > lo) {
-        return (0, 0);
+    let [xmin, xmax, ymin, ymax] = s.bbox;
+    let (x0, y0) = (tile.x0 as i32, tile.y0 as i32);
+    let r0 = (ymin - y0).max(0);
+    let r1 = (ymax - y0 + 1).min(tile.rows as i32);
+    let c0 = (xmin - x0).max(0);
+    let c1 = (xmax - x0).min(tile.cols as i32 - 1);
+    if r1 <= r0 || c1 < c0 {
+        return (0, 0, 0, 0);
     }
-    (lo as usize, hi as usize)
+    (r0 as usize, r1 as usize, c0 as usize / 8, c1 as usize / 8 + 1)
+}
+
+/// Vectors per tile row and per tile.
+const ROW_VECS: usize = TILE / 8;
+const TILE_VECS: usize = TILE_PIXELS / 8;
+
+/// Pixel-centre coordinates of the tile's pixels, tile-major, eight to a vector.
+fn pixel_coords(tile: &TileGeom) -> ([f32x8; TILE_VECS], [f32x8; TILE_VECS]) {
+    let xs = std::array::from_fn(|v| {
+        let c0 = (v % ROW_VECS) * 8;
+        f32x8::from(std::array::from_fn::<f32, 8, _>(|l| (tile.x0 as usize + c0 + l) as f32))
+    });
+    let ys = std::array::from_fn(|v| f32x8::splat((tile.y0 as usize + v / ROW_VECS) as f32));
+    (xs, ys)
+}
+
+/// Mask (all bits set) of the lanes that are real pixels of the tile.
+fn valid_mask(tile: &TileGeom, v: usize) -> f32x8 {
+    let (row, c0) = (v / ROW_VECS, (v % ROW_VECS) * 8);
+    let on = |l: usize| (row < tile.rows as usize && c0 + l < tile.cols as usize) as u32 * u32::MAX;
+    bytemuck::cast(wide::u32x8::from(std::array::from_fn::<u32, 8, _>(on)))
+}
+
+fn lanes(x: f32x8) -> u32 {
+    (x.move_mask() as u32).count_ones()
 }
 
 /// Per-tile forward results (tile-major).
@@ -73,67 +104,66 @@ pub struct TileOut<'a> {
 
 /// Composites the tile's Gaussians (`list`, depth-ordered ids into `splats`).
 pub fn forward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Rules, out: TileOut<'_>) {
-    let mut t = [1.0f32; TILE_PIXELS];
-    let mut alive = [0.0f32; TILE_PIXELS];
-    let mut last = [0u32; TILE_PIXELS];
-    let (mut cr, mut cg, mut cb, mut dd) =
-        ([0.0f32; TILE_PIXELS], [0.0f32; TILE_PIXELS], [0.0f32; TILE_PIXELS], [0.0f32; TILE_PIXELS]);
-    let mut n_alive = 0u32;
-    for r in 0..tile.rows as usize {
-        for c in 0..tile.cols as usize {
-            alive[r * TILE + c] = 1.0;
-            n_alive += 1;
-        }
-    }
-    let col_x: [f32; TILE] = std::array::from_fn(|c| (tile.x0 + c as u32) as f32);
+    let zero = f32x8::ZERO;
+    let mut t = [f32x8::ONE; TILE_VECS];
+    let mut alive: [f32x8; TILE_VECS] = std::array::from_fn(|v| valid_mask(tile, v));
+    let mut last = [zero; TILE_VECS];
+    let (mut cr, mut cg, mut cb, mut dd) = ([zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS]);
+    let mut n_alive: u32 = alive.iter().map(|&m| lanes(m)).sum();
+    let (xs, ys) = pixel_coords(tile);
+    let (amax, amin, tmin) = (f32x8::splat(rules.alpha_max), f32x8::splat(rules.alpha_min), f32x8::splat(rules.t_min));
+    let half = f32x8::splat(0.5);
     for (k, &gid) in list.iter().enumerate() {
         if n_alive == 0 {
             break;
         }
         let s = &splats[gid as usize];
-        let (r0, r1) = row_range(s, tile, rules);
-        let [a, b, cc] = s.conic;
-        let (u, v) = (s.mean[0], s.mean[1]);
-        let mut any_vis = 0.0f32;
-        let mut terminated = 0.0f32;
-        let kk = (k + 1) as u32;
-        for row in r0..r1 {
-            let dy = v - (tile.y0 as usize + row) as f32;
-            let base = row * TILE;
-            for col in 0..TILE {
-                let i = base + col;
-                let dx = u - col_x[col];
-                let power = -0.5 * (a * dx * dx + cc * dy * dy) - b * dx * dy;
-                let alpha = (s.opacity * exp_neg(power)).min(rules.alpha_max);
-                let in_box = !rules.use_box || dx.abs() <= s.radius;
-                let passes = in_box && power <= 0.0 && alpha >= rules.alpha_min && alive[i] > 0.0;
-                let t_old = t[i];
-                let t_new = t_old * (1.0 - alpha);
-                let stops = passes && t_new < rules.t_min;
-                let contributes = passes && !stops;
-                let w = if contributes { alpha * t_old } else { 0.0 };
-                cr[i] += w * s.color[0];
-                cg[i] += w * s.color[1];
-                cb[i] += w * s.color[2];
-                dd[i] += w * s.depth;
-                t[i] = if contributes { t_new } else { t_old };
-                last[i] = if contributes { kk } else { last[i] };
-                alive[i] = if stops { 0.0 } else { alive[i] };
-                terminated += if stops { 1.0 } else { 0.0 };
-                any_vis += if contributes && t_old > 0.5 { 1.0 } else { 0.0 };
+        let (r0, r1, c0, c1) = tile_span(s, tile, rules);
+        let (a, b, c) = (f32x8::splat(s.conic[0]), f32x8::splat(s.conic[1]), f32x8::splat(s.conic[2]));
+        let (u, v) = (f32x8::splat(s.mean[0]), f32x8::splat(s.mean[1]));
+        let (opacity, depth) = (f32x8::splat(s.opacity), f32x8::splat(s.depth));
+        let (sr, sg, sb) = (f32x8::splat(s.color[0]), f32x8::splat(s.color[1]), f32x8::splat(s.color[2]));
+        let kk = f32x8::splat((k + 1) as f32);
+        let mut vis = zero;
+        for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * ROW_VECS + c)) {
+            if alive[vi].none() {
+                continue;
             }
+            let dx = u - xs[vi];
+            let dy = v - ys[vi];
+            let power = -half * (a * dx * dx + c * dy * dy) - b * dx * dy;
+            let alpha = (opacity * exp_neg8(power)).fast_min(amax);
+            let passes = power.cmp_le(zero) & alpha.cmp_ge(amin) & alive[vi];
+            let t_old = t[vi];
+            let t_new = t_old * (f32x8::ONE - alpha);
+            let stops = passes & t_new.cmp_lt(tmin);
+            let contributes = passes & !stops;
+            let w = (alpha * t_old) & contributes;
+            cr[vi] += w * sr;
+            cg[vi] += w * sg;
+            cb[vi] += w * sb;
+            dd[vi] += w * depth;
+            t[vi] = contributes.blend(t_new, t_old);
+            last[vi] = contributes.blend(kk, last[vi]);
+            alive[vi] = alive[vi] & !stops;
+            n_alive -= lanes(stops);
+            vis |= contributes & t_old.cmp_gt(half);
         }
-        n_alive -= terminated as u32;
-        out.visible[k] = any_vis > 0.0;
+        out.visible[k] = vis.any();
     }
-    for i in 0..TILE_PIXELS {
-        out.color[3 * i] = cr[i];
-        out.color[3 * i + 1] = cg[i];
-        out.color[3 * i + 2] = cb[i];
+    for vi in 0..TILE_VECS {
+        let (r, g, bl) = (cr[vi].to_array(), cg[vi].to_array(), cb[vi].to_array());
+        let (d, tt, l) = (dd[vi].to_array(), t[vi].to_array(), last[vi].to_array());
+        for lane in 0..8 {
+            let i = vi * 8 + lane;
+            out.color[3 * i] = r[lane];
+            out.color[3 * i + 1] = g[lane];
+            out.color[3 * i + 2] = bl[lane];
+            out.depth[i] = d[lane];
+            out.final_t[i] = tt[lane];
+            out.last[i] = l[lane] as u32;
+        }
     }
-    out.depth.copy_from_slice(&dd);
-    out.final_t.copy_from_slice(&t);
-    out.last.copy_from_slice(&last);
 }
 
 /// Loss gradients at the tile's pixels (tile-major), gathered by the caller.
@@ -146,6 +176,10 @@ pub struct TileGradIn<'a> {
     pub background: [f32; 3],
 }
 
+fn load(x: &[f32], vi: usize) -> f32x8 {
+    f32x8::from(<[f32; 8]>::try_from(&x[vi * 8..vi * 8 + 8]).expect("8 lanes"))
+}
+
 /// Back-propagates through the tile; adds each Gaussian's screen-space gradient (summed over
 /// the tile's pixels) into `acc[gid * SplatGrad::LEN ..]`.
 pub fn backward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Rules, gin: &TileGradIn<'_>, acc: &mut [f32]) {
@@ -153,89 +187,88 @@ pub fn backward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Ru
     if max_last == 0 {
         return;
     }
-    let mut t = [0.0f32; TILE_PIXELS];
-    t.copy_from_slice(gin.final_t);
-    let mut last_i = [0.0f32; TILE_PIXELS];
-    for i in 0..TILE_PIXELS {
-        last_i[i] = gin.last[i] as f32;
-    }
-    let (mut acc_r, mut acc_g, mut acc_b, mut acc_d) =
-        ([0.0f32; TILE_PIXELS], [0.0f32; TILE_PIXELS], [0.0f32; TILE_PIXELS], [0.0f32; TILE_PIXELS]);
-    let mut last_alpha = [0.0f32; TILE_PIXELS];
-    let (mut lr, mut lg, mut lb, mut ld) =
-        ([0.0f32; TILE_PIXELS], [0.0f32; TILE_PIXELS], [0.0f32; TILE_PIXELS], [0.0f32; TILE_PIXELS]);
-    // Terms of dL/dalpha that do not depend on the Gaussian: T_final * (dL/dO - bg . dL/dC).
-    let mut extra = [0.0f32; TILE_PIXELS];
-    let (mut gcr, mut gcg, mut gcb) = ([0.0f32; TILE_PIXELS], [0.0f32; TILE_PIXELS], [0.0f32; TILE_PIXELS]);
+    let zero = f32x8::ZERO;
+    let one = f32x8::ONE;
+    let mut t: [f32x8; TILE_VECS] = std::array::from_fn(|vi| load(gin.final_t, vi));
+    let last_i: [f32x8; TILE_VECS] =
+        std::array::from_fn(|vi| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| gin.last[vi * 8 + l] as f32)));
+    let deinterleave = |c: usize| -> [f32x8; TILE_VECS] {
+        std::array::from_fn(|vi| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| gin.color[3 * (vi * 8 + l) + c])))
+    };
+    let (gcr, gcg, gcb) = (deinterleave(0), deinterleave(1), deinterleave(2));
+    let gdep: [f32x8; TILE_VECS] = std::array::from_fn(|vi| load(gin.depth, vi));
     let bg = gin.background;
-    for i in 0..TILE_PIXELS {
-        gcr[i] = gin.color[3 * i];
-        gcg[i] = gin.color[3 * i + 1];
-        gcb[i] = gin.color[3 * i + 2];
-        extra[i] = gin.final_t[i] * (gin.opacity[i] - (bg[0] * gcr[i] + bg[1] * gcg[i] + bg[2] * gcb[i]));
-    }
-    let col_x: [f32; TILE] = std::array::from_fn(|c| (tile.x0 + c as u32) as f32);
+    // Terms of dL/dalpha that do not depend on the Gaussian: T_final * (dL/dO - bg . dL/dC).
+    let extra: [f32x8; TILE_VECS] = std::array::from_fn(|vi| {
+        let bg_dot = gcr[vi] * f32x8::splat(bg[0]) + gcg[vi] * f32x8::splat(bg[1]) + gcb[vi] * f32x8::splat(bg[2]);
+        t[vi] * (load(gin.opacity, vi) - bg_dot)
+    });
+    let (mut acc_r, mut acc_g, mut acc_b, mut acc_d) = ([zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS]);
+    let mut last_alpha = [zero; TILE_VECS];
+    let (mut lr, mut lg, mut lb, mut ld) = ([zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS]);
+    let (xs, ys) = pixel_coords(tile);
+    let (amax, amin) = (f32x8::splat(rules.alpha_max), f32x8::splat(rules.alpha_min));
+    let half = f32x8::splat(0.5);
     for k in (0..max_last).rev() {
         let gid = list[k] as usize;
         let s = &splats[gid];
-        let (r0, r1) = row_range(s, tile, rules);
-        let [a, b, cc] = s.conic;
-        let (u, v) = (s.mean[0], s.mean[1]);
-        let kf = k as f32;
-        let mut g = [0.0f32; SplatGrad::LEN];
-        for row in r0..r1 {
-            let dy = v - (tile.y0 as usize + row) as f32;
-            let base = row * TILE;
-            for col in 0..TILE {
-                let i = base + col;
-                let dx = u - col_x[col];
-                let power = -0.5 * (a * dx * dx + cc * dy * dy) - b * dx * dy;
-                let gauss = exp_neg(power);
-                let raw_alpha = s.opacity * gauss;
-                let clamped = raw_alpha > rules.alpha_max;
-                let alpha = raw_alpha.min(rules.alpha_max);
-                let in_box = !rules.use_box || dx.abs() <= s.radius;
-                let included = kf < last_i[i] && in_box && power <= 0.0 && alpha >= rules.alpha_min;
-                let one_minus = 1.0 - alpha;
-                let t_before = if included { t[i] / one_minus } else { t[i] };
-                let w = if included { alpha * t_before } else { 0.0 };
-                // Colour behind this Gaussian (normalised to the transmittance after it).
-                let ar = if included { last_alpha[i] * lr[i] + (1.0 - last_alpha[i]) * acc_r[i] } else { acc_r[i] };
-                let ag = if included { last_alpha[i] * lg[i] + (1.0 - last_alpha[i]) * acc_g[i] } else { acc_g[i] };
-                let ab = if included { last_alpha[i] * lb[i] + (1.0 - last_alpha[i]) * acc_b[i] } else { acc_b[i] };
-                let ad = if included { last_alpha[i] * ld[i] + (1.0 - last_alpha[i]) * acc_d[i] } else { acc_d[i] };
-                let gd = gin.depth[i];
-                let d_alpha = t_before
-                    * ((s.color[0] - ar) * gcr[i] + (s.color[1] - ag) * gcg[i] + (s.color[2] - ab) * gcb[i]
-                        + (s.depth - ad) * gd)
-                    + extra[i] / one_minus;
-                let d_alpha = if included && !clamped { d_alpha } else { 0.0 };
-                g[6] += w * gcr[i];
-                g[7] += w * gcg[i];
-                g[8] += w * gcb[i];
-                g[9] += w * gd;
-                g[5] += gauss * d_alpha;
-                let d_power = gauss * s.opacity * d_alpha;
-                g[0] += d_power * -(a * dx + b * dy);
-                g[1] += d_power * -(cc * dy + b * dx);
-                g[2] += -0.5 * dx * dx * d_power;
-                g[3] += -dx * dy * d_power;
-                g[4] += -0.5 * dy * dy * d_power;
-                acc_r[i] = ar;
-                acc_g[i] = ag;
-                acc_b[i] = ab;
-                acc_d[i] = ad;
-                lr[i] = if included { s.color[0] } else { lr[i] };
-                lg[i] = if included { s.color[1] } else { lg[i] };
-                lb[i] = if included { s.color[2] } else { lb[i] };
-                ld[i] = if included { s.depth } else { ld[i] };
-                last_alpha[i] = if included { alpha } else { last_alpha[i] };
-                t[i] = t_before;
+        let (r0, r1, c0, c1) = tile_span(s, tile, rules);
+        let (a, b, c) = (f32x8::splat(s.conic[0]), f32x8::splat(s.conic[1]), f32x8::splat(s.conic[2]));
+        let (u, v) = (f32x8::splat(s.mean[0]), f32x8::splat(s.mean[1]));
+        let (opacity, depth) = (f32x8::splat(s.opacity), f32x8::splat(s.depth));
+        let (sr, sg, sb) = (f32x8::splat(s.color[0]), f32x8::splat(s.color[1]), f32x8::splat(s.color[2]));
+        let kf = f32x8::splat(k as f32);
+        let mut g = [zero; SplatGrad::LEN];
+        for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * ROW_VECS + c)) {
+            let walked = kf.cmp_lt(last_i[vi]);
+            if walked.none() {
+                continue;
             }
+            let dx = u - xs[vi];
+            let dy = v - ys[vi];
+            let power = -half * (a * dx * dx + c * dy * dy) - b * dx * dy;
+            let gauss = exp_neg8(power);
+            let raw_alpha = opacity * gauss;
+            let not_clamped = raw_alpha.cmp_le(amax);
+            let alpha = raw_alpha.fast_min(amax);
+            let included = walked & power.cmp_le(zero) & alpha.cmp_ge(amin);
+            let one_minus = one - alpha;
+            let t_before = included.blend(t[vi] / one_minus, t[vi]);
+            let w = (alpha * t_before) & included;
+            // Colour and depth behind this Gaussian (normalised to the transmittance after it).
+            let la = last_alpha[vi];
+            let ar = included.blend(la * lr[vi] + (one - la) * acc_r[vi], acc_r[vi]);
+            let ag = included.blend(la * lg[vi] + (one - la) * acc_g[vi], acc_g[vi]);
+            let ab = included.blend(la * lb[vi] + (one - la) * acc_b[vi], acc_b[vi]);
+            let ad = included.blend(la * ld[vi] + (one - la) * acc_d[vi], acc_d[vi]);
+            let d_alpha = t_before * ((sr - ar) * gcr[vi] + (sg - ag) * gcg[vi] + (sb - ab) * gcb[vi] + (depth - ad) * gdep[vi])
+                + extra[vi] / one_minus;
+            let d_alpha = d_alpha & (included & not_clamped);
+            g[6] += w * gcr[vi];
+            g[7] += w * gcg[vi];
+            g[8] += w * gcb[vi];
+            g[9] += w * gdep[vi];
+            g[5] += gauss * d_alpha;
+            let d_power = gauss * opacity * d_alpha;
+            g[0] -= d_power * (a * dx + b * dy);
+            g[1] -= d_power * (c * dy + b * dx);
+            g[2] -= half * dx * dx * d_power;
+            g[3] -= dx * dy * d_power;
+            g[4] -= half * dy * dy * d_power;
+            acc_r[vi] = ar;
+            acc_g[vi] = ag;
+            acc_b[vi] = ab;
+            acc_d[vi] = ad;
+            lr[vi] = included.blend(sr, lr[vi]);
+            lg[vi] = included.blend(sg, lg[vi]);
+            lb[vi] = included.blend(sb, lb[vi]);
+            ld[vi] = included.blend(depth, ld[vi]);
+            last_alpha[vi] = included.blend(alpha, la);
+            t[vi] = t_before;
         }
         let dst = &mut acc[gid * SplatGrad::LEN..(gid + 1) * SplatGrad::LEN];
         for j in 0..SplatGrad::LEN {
-            dst[j] += g[j];
+            dst[j] += g[j].reduce_add();
         }
     }
 }

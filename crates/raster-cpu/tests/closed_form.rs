@@ -31,9 +31,8 @@ fn isotropic_gaussian_renders_the_analytic_2d_gaussian() {
     for y in 0..40u32 {
         for x in 0..48u32 {
             let (dx, dy) = (x as f32 - kk.cx as f32, y as f32 - kk.cy as f32);
-            let inside = dx.abs() <= radius && dy.abs() <= radius;
             let alpha = o * (-0.5 * (dx * dx + dy * dy) / var).exp();
-            let expected = if inside && alpha >= 1.0 / 255.0 { alpha } else { 0.0 };
+            let expected = if alpha >= 1.0 / 255.0 { alpha } else { 0.0 };
             let i = (y * 48 + x) as usize;
             worst = worst.max((out.opacity[i] - expected).abs());
             // colour = c * alpha over a black background; depth = z * alpha
@@ -106,8 +105,8 @@ fn pose_gradient_of_the_image_moment_is_closed_form() {
     let (w, h) = (64u32, 48u32);
     let cloud = GaussianCloud::from_gaussians(&[Gaussian::isotropic([0.0, 0.0, z], 0.1, 0.6, [1.0; 3])], MaskMode::Unmasked).unwrap();
     let mut failures = Vec::new();
-    // The hard cutoff truncates the Gaussian at its 3-sigma box (alpha ~ 0.005 there), which the
-    // closed form ignores: 5% slack there.
+    // The hard cutoff drops the tails where alpha < 1/255 (3.4 sigma here), which the closed
+    // form ignores: 5% slack there (measured 3.2%).
     for (cutoff, tol) in [(Cutoff::Smooth, 1e-3), (Cutoff::Hard, 5e-2)] {
         let mut view = View::new(Se3::IDENTITY, k(w, h, f));
         view.options.cutoff = cutoff;
