@@ -9,6 +9,8 @@ use motiongs_core::{Dataset, DatasetOptions, SyntheticConfig, Trajectory, TumDat
 use std::path::PathBuf;
 use std::time::Instant;
 
+mod render;
+
 #[derive(Parser)]
 #[command(name = "motiongs", version, about = "MotionGS: dense visual SLAM with 3D Gaussian Splatting")]
 struct Cli {
@@ -76,6 +78,8 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Render a 3DGS PLY map from a camera pose to a PNG (CPU rasterizer).
+    Render(render::RenderArgs),
 }
 
 fn main() {
@@ -137,6 +141,7 @@ fn run(cli: Cli) -> Result<()> {
                 println!("ATE RMSE {:.6} m over {} matched poses (mean {:.6} m, max {:.6} m, scale {:.6})", r.rmse, r.matched, r.mean, r.max, r.alignment.scale);
             }
         }
+        Command::Render(args) => render::run(&args, cli.quiet)?,
     }
     Ok(())
 }

@@ -23,7 +23,7 @@ fn core_fixture(name: &str) -> String {
 fn help_lists_subcommands() {
     let o = motiongs(&["--help"]);
     assert!(o.status.success());
-    for sub in ["synth", "eval"] {
+    for sub in ["synth", "eval", "render"] {
         assert!(stdout(&o).contains(sub), "{}", stdout(&o));
     }
 }
@@ -81,4 +81,52 @@ fn eval_bad_input_names_the_file() {
     let o = motiongs(&["eval", "--gt", bad.to_str().unwrap(), "--est", bad.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("bad.txt:2"), "{}", stderr(&o));
+}
+
+#[test]
+fn render_draws_a_ply_map() {
+    use motiongs_core::{Calibration, Gaussian, GaussianCloud, Intrinsics, MaskMode, RgbImage, DepthImage, ply};
+    let dir = tempfile::tempdir().unwrap();
+    // A red Gaussian 2 m in front of a camera at the world origin looking along +z.
+    let cloud = GaussianCloud::from_gaussians(&[Gaussian::isotropic([0.0, 0.0, 2.0], 0.3, 0.99, [1.0, 0.0, 0.0])], MaskMode::Unmasked).unwrap();
+    let map = dir.path().join("map.ply");
+    ply::write_ply(&cloud, &map).unwrap();
+    let k = Intrinsics { width: 40, height: 30, fx: 30.0, fy: 30.0, cx: 19.5, cy: 14.5 };
+    let cam = dir.path().join("calibration.json");
+    Calibration::from_intrinsics(&k, 5000.0).write(&cam).unwrap();
+    let (out, depth) = (dir.path().join("view.png"), dir.path().join("depth.png"));
+    let o = motiongs(&[
+        "render", "--map", map.to_str().unwrap(), "--pose", "0 0 0 0 0 0 1", "--camera", cam.to_str().unwrap(),
+        "--out", out.to_str().unwrap(), "--depth-out", depth.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let img = RgbImage::read(&out).unwrap();
+    let c = img.get(20, 15);
+    assert!(c[0] > 0.9 && c[1] < 0.05, "{c:?}");
+    assert!(img.get(0, 0)[0] < 0.05);
+    let d = DepthImage::read_png16(&depth, 5000.0).unwrap();
+    assert!((d.get(20, 15) - 2.0).abs() < 1e-3);
+    // Camera moved 3 m forward past the Gaussian: nothing to see.
+    let o = motiongs(&[
+        "render", "--map", map.to_str().unwrap(), "--pose", "0 0 3 0 0 0 1", "--camera", cam.to_str().unwrap(),
+        "--out", out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success());
+    assert!(RgbImage::read(&out).unwrap().get(20, 15)[0] < 0.01);
+}
+
+#[test]
+fn render_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("v.png");
+    let o = motiongs(&["render", "--map", "/nonexistent/map.ply", "--pose", "0 0 0 0 0 0 1", "--camera", "c.json", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("/nonexistent/map.ply"), "{}", stderr(&o));
+    let map = dir.path().join("m.ply");
+    motiongs_core::ply::write_ply(&motiongs_core::GaussianCloud::new(0, motiongs_core::MaskMode::Unmasked), &map).unwrap();
+    let cam = dir.path().join("calibration.json");
+    std::fs::write(&cam, r#"{"width": 8, "height": 8, "fx": 10, "fy": 10, "cx": 3.5, "cy": 3.5}"#).unwrap();
+    let o = motiongs(&["render", "--map", map.to_str().unwrap(), "--pose", "0 0 0 1", "--camera", cam.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--pose"), "{}", stderr(&o));
 }

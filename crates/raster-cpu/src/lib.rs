@@ -88,6 +88,7 @@ pub enum RasterError {
 #[derive(Default)]
 pub struct CpuRasterizer {
     splats: Vec<Splat>,
+    sort_keys: Vec<u64>,
     order: Vec<u32>,
     tile_counts: Vec<u32>,
     tile_offsets: Vec<u32>,
@@ -113,7 +114,7 @@ fn validate_view(view: &View) -> Result<(), RasterError> {
         return Err(RasterError::InvalidView(format!("non-finite pose {:?}", view.camera_from_world)));
     }
     let o = &view.options;
-    if !(o.near_plane > 0.0 && o.near_plane.is_finite()) || !view.background.iter().all(|b| b.is_finite()) {
+    if !(o.near_plane > 0.0 && o.near_plane.is_finite() && view.background.iter().all(|b| b.is_finite())) {
         return Err(RasterError::InvalidView(format!("bad options {o:?} / background {:?}", view.background)));
     }
     Ok(())
@@ -205,12 +206,19 @@ impl Rasterizer for CpuRasterizer {
         });
 
         // 2. Depth order, then bin into tiles in that order (lists come out sorted).
+        // Keys: depth bits (positive floats order like their bits) above the index.
+        self.sort_keys.clear();
+        self.sort_keys.extend(
+            self.splats
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| s.opacity > 0.0)
+                .map(|(i, s)| ((s.depth.to_bits() as u64) << 32) | i as u64),
+        );
+        self.sort_keys.par_sort_unstable();
         self.order.clear();
-        self.order.extend((0..n as u32).filter(|&i| self.splats[i as usize].opacity > 0.0));
+        self.order.extend(self.sort_keys.iter().map(|k| *k as u32));
         let splats = &self.splats;
-        self.order.par_sort_unstable_by(|&a, &b| {
-            splats[a as usize].depth.total_cmp(&splats[b as usize].depth).then(a.cmp(&b))
-        });
         self.tile_counts.clear();
         self.tile_counts.resize(n_tiles, 0);
         for &g in &self.order {

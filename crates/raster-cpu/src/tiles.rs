@@ -145,7 +145,7 @@ pub fn forward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Rul
             dd[vi] += w * depth;
             t[vi] = contributes.blend(t_new, t_old);
             last[vi] = contributes.blend(kk, last[vi]);
-            alive[vi] = alive[vi] & !stops;
+            alive[vi] &= !stops;
             n_alive -= lanes(stops);
             vis |= contributes & t_old.cmp_gt(half);
         }
