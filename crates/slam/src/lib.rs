@@ -1,5 +1,70 @@
 //! # motiongs-slam
 //!
-//! Will own tracking, the keyframe policies (motion filter, information filter), mapping with
-//! the compact mask, the final refinement and the two-thread system, over the backend traits of
-//! `motiongs-core`. Not implemented yet (see the issue tracker).
+//! The MotionGS system over the backend traits of `motiongs-core`: tracking (motion filter,
+//! constant-velocity initialisation, direct photometric pose optimisation with analytic SE(3)
+//! gradients), the keyframe policies (the paper's dual strategy: motion filter + information
+//! filter; and `every-k`), mapping (growth from depth, joint optimisation of window poses and
+//! Gaussians, isotropic regulariser, compact mask, densify/prune, colour refinement) and the
+//! final refinement. Tracking and mapping run on two threads, or interleaved on one for
+//! deterministic runs. This crate never names a rasterizer: the caller hands one in.
+//!
+//! ## Conventions
+//! Those of `motiongs-core`: OpenCV camera frame, `T_cw` optimised with left perturbations
+//! `T_cw <- Exp(tau) T_cw`, `tau = (rho, theta)`; trajectories out are `world_from_camera` in
+//! TUM format; the first frame defines the map frame (its pose is the identity).
+//!
+//! ## Example
+//! ```
+//! use motiongs_core::{Dataset, SyntheticConfig};
+//! use motiongs_raster_cpu::CpuRasterizer;
+//! use motiongs_slam::{PolicyRegistry, SlamConfig, Threads, run};
+//!
+//! let seq = SyntheticConfig { width: 64, height: 48, frames: 6, ..Default::default() }.generate()?;
+//! let mut cfg = SlamConfig::synthetic();
+//! cfg.threads = Threads::Single;
+//! cfg.mapping.iterations = 5;
+//! cfg.mapping.final_iterations = 5;
+//! cfg.tracking.iterations = 10;
+//! let policy = PolicyRegistry::default().build(&cfg.keyframes)?;
+//! let out = run(&seq, CpuRasterizer::new, policy, &cfg, &mut |_| {})?;
+//! assert_eq!(out.trajectory.len(), 6);
+//! assert!(out.metrics.gaussians > 0);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+mod config;
+pub mod losses;
+pub mod mapping;
+pub mod policy;
+mod system;
+pub mod tracking;
+
+pub use config::{KeyframeConfig, MappingConfig, Mode, SlamConfig, Threads, TrackingConfig};
+pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
+pub use system::{Progress, SlamMetrics, SlamOutput, StageTimes, run};
+
+/// Errors of the SLAM crate.
+#[derive(Debug, thiserror::Error)]
+pub enum SlamError {
+    /// A configuration that cannot be used (unknown policy, bad TOML).
+    #[error("configuration: {0}")]
+    Config(String),
+    /// Input the system cannot run on (no frame, RGB-D mode without depth).
+    #[error("input: {0}")]
+    Input(String),
+    /// Tracking produced a non-finite state (recovered from inside the system).
+    #[error("tracking diverged: {0}")]
+    TrackingDiverged(String),
+    /// The mapping thread failed or stopped.
+    #[error("mapping: {0}")]
+    Mapping(String),
+    /// The rasterizer backend failed.
+    #[error("rasterizer: {0}")]
+    Raster(Box<dyn std::error::Error + Send + Sync>),
+    /// A dataset, image or metric error.
+    #[error(transparent)]
+    Core(#[from] motiongs_core::CoreError),
+    /// A feature-network error.
+    #[error(transparent)]
+    Features(#[from] motiongs_features::FeatureError),
+}

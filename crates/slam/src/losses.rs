@@ -1,0 +1,189 @@
+//! Losses of tracking and mapping and their gradients with respect to the rendered outputs.
+
+use motiongs_core::metrics::{SSIM_RADIUS, gaussian_blur_zero_pad};
+
+/// Pixel masks and weights of the photometric + depth loss.
+#[derive(Debug, Clone, Copy)]
+pub struct LossWeights {
+    /// Weight `a` of the colour term; depth gets `1 - a` (when depth exists).
+    pub color_weight: f32,
+    /// Weight the colour residual by the rendered opacity (tracking).
+    pub opacity_weighted: bool,
+    /// Depth residuals only where the rendered opacity exceeds this.
+    pub depth_opacity_min: f32,
+}
+
+/// Gradient of `a * mean_m(O |I_r - I|) + (1 - a) * mean_d(|D_r - D|)`: `m` the colour pixel
+/// mask (all pixels if `None`), `d` pixels with valid depth and rendered opacity above the
+/// threshold. Writes `d_color`, `d_depth`, `d_opacity`; returns the loss.
+#[allow(clippy::too_many_arguments)]
+pub fn photometric_depth_loss(
+    color: &[f32],
+    depth: &[f32],
+    opacity: &[f32],
+    target_rgb: &[f32],
+    target_depth: Option<&[f32]>,
+    color_mask: Option<&[bool]>,
+    w: &LossWeights,
+    d_color: &mut Vec<f32>,
+    d_depth: &mut Vec<f32>,
+    d_opacity: &mut Vec<f32>,
+) -> f64 {
+    let n = opacity.len();
+    d_color.clear();
+    d_color.resize(3 * n, 0.0);
+    d_depth.clear();
+    d_depth.resize(n, 0.0);
+    d_opacity.clear();
+    d_opacity.resize(n, 0.0);
+    let a = if target_depth.is_some() { w.color_weight } else { 1.0 };
+    let n_color = color_mask.map_or(n, |m| m.iter().filter(|x| **x).count()).max(1);
+    let sc = a / (3 * n_color) as f32;
+    let mut loss = 0.0f64;
+    for i in 0..n {
+        if color_mask.is_some_and(|m| !m[i]) {
+            continue;
+        }
+        let o = if w.opacity_weighted { opacity[i] } else { 1.0 };
+        let mut abs_sum = 0.0;
+        for c in 0..3 {
+            let r = color[3 * i + c] - target_rgb[3 * i + c];
+            abs_sum += r.abs();
+            d_color[3 * i + c] = sc * o * r.signum();
+        }
+        loss += (sc * o * abs_sum) as f64;
+        if w.opacity_weighted {
+            d_opacity[i] += sc * abs_sum;
+        }
+    }
+    if let Some(td) = target_depth {
+        let valid = |i: usize| td[i] > 0.0 && td[i].is_finite() && opacity[i] > w.depth_opacity_min;
+        let n_depth = (0..n).filter(|&i| valid(i)).count().max(1);
+        let sd = (1.0 - a) / n_depth as f32;
+        for i in 0..n {
+            if valid(i) {
+                let r = depth[i] - td[i];
+                loss += (sd * r.abs()) as f64;
+                d_depth[i] = sd * r.signum();
+            }
+        }
+    }
+    loss
+}
+
+/// Pixels whose colour-image gradient magnitude is above the median (the tracking mask).
+pub fn gradient_mask(rgb: &[f32], width: usize, height: usize) -> Vec<bool> {
+    let gray: Vec<f32> = rgb.chunks_exact(3).map(|p| (p[0] + p[1] + p[2]) / 3.0).collect();
+    let mut mag = vec![0.0f32; width * height];
+    for y in 1..height.saturating_sub(1) {
+        for x in 1..width.saturating_sub(1) {
+            let gx = gray[y * width + x + 1] - gray[y * width + x - 1];
+            let gy = gray[(y + 1) * width + x] - gray[(y - 1) * width + x];
+            mag[y * width + x] = (gx * gx + gy * gy).sqrt();
+        }
+    }
+    let mut sorted = mag.clone();
+    sorted.sort_by(f32::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    mag.iter().map(|&m| m > median).collect()
+}
+
+/// `1 - SSIM(x, y)` (3DGS SSIM, channel mean) and its gradient with respect to `x`, added to
+/// `d_x` scaled by `weight`. Returns `weight * (1 - SSIM)`.
+pub fn ssim_loss_grad(x: &[f32], y: &[f32], width: usize, height: usize, weight: f32, d_x: &mut [f32]) -> f64 {
+    const C1: f32 = 0.01 * 0.01;
+    const C2: f32 = 0.03 * 0.03;
+    let n = width * height;
+    let _ = SSIM_RADIUS;
+    let buf = |_: usize| vec![0.0f32; n];
+    let (mut xc, mut yc, mut prod, mut tmp) = (buf(0), buf(0), buf(0), buf(0));
+    let (mut mx, mut my, mut exx, mut eyy, mut exy) = (buf(0), buf(0), buf(0), buf(0), buf(0));
+    let (mut g_m, mut g_e11, mut g_e12) = (buf(0), buf(0), buf(0));
+    let (mut b_m, mut b_e11, mut b_e12) = (buf(0), buf(0), buf(0));
+    let scale = -weight / (3 * n) as f32;
+    let mut total = 0.0f64;
+    for c in 0..3 {
+        for i in 0..n {
+            xc[i] = x[3 * i + c];
+            yc[i] = y[3 * i + c];
+        }
+        gaussian_blur_zero_pad(&xc, width, height, &mut mx, &mut tmp);
+        gaussian_blur_zero_pad(&yc, width, height, &mut my, &mut tmp);
+        for i in 0..n {
+            prod[i] = xc[i] * xc[i];
+        }
+        gaussian_blur_zero_pad(&prod, width, height, &mut exx, &mut tmp);
+        for i in 0..n {
+            prod[i] = yc[i] * yc[i];
+        }
+        gaussian_blur_zero_pad(&prod, width, height, &mut eyy, &mut tmp);
+        for i in 0..n {
+            prod[i] = xc[i] * yc[i];
+        }
+        gaussian_blur_zero_pad(&prod, width, height, &mut exy, &mut tmp);
+        for i in 0..n {
+            let (m1, m2) = (mx[i], my[i]);
+            let a1 = 2.0 * m1 * m2 + C1;
+            let a2 = 2.0 * (exy[i] - m1 * m2) + C2;
+            let b1 = m1 * m1 + m2 * m2 + C1;
+            let b2 = (exx[i] - m1 * m1) + (eyy[i] - m2 * m2) + C2;
+            let s = a1 * a2 / (b1 * b2);
+            total += s as f64;
+            let bb = b1 * b2;
+            g_m[i] = scale * ((2.0 * m2 * a2 - 2.0 * m2 * a1) / bb + s * (-2.0 * m1 / b1 + 2.0 * m1 / b2));
+            g_e11[i] = scale * (-s / b2);
+            g_e12[i] = scale * (2.0 * a1 / bb);
+        }
+        // Adjoint of the symmetric zero-padded blur is the same blur.
+        gaussian_blur_zero_pad(&g_m, width, height, &mut b_m, &mut tmp);
+        gaussian_blur_zero_pad(&g_e11, width, height, &mut b_e11, &mut tmp);
+        gaussian_blur_zero_pad(&g_e12, width, height, &mut b_e12, &mut tmp);
+        for i in 0..n {
+            d_x[3 * i + c] += b_m[i] + 2.0 * xc[i] * b_e11[i] + yc[i] * b_e12[i];
+        }
+    }
+    weight as f64 * (1.0 - total / (3 * n) as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ssim_gradient_matches_finite_differences() {
+        let (w, h) = (14, 11);
+        let mut s = 1u64;
+        let mut rnd = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let x: Vec<f32> = (0..3 * w * h).map(|_| rnd()).collect();
+        let y: Vec<f32> = (0..3 * w * h).map(|_| rnd()).collect();
+        let mut g = vec![0.0f32; 3 * w * h];
+        ssim_loss_grad(&x, &y, w, h, 1.0, &mut g);
+        let mut failures = Vec::new();
+        let mut dummy = vec![0.0f32; 3 * w * h];
+        for &i in &[0usize, 17, 100, 200, 3 * w * h - 1] {
+            let hh = 1e-3;
+            let (mut xp, mut xm) = (x.clone(), x.clone());
+            xp[i] += hh;
+            xm[i] -= hh;
+            let lp = ssim_loss_grad(&xp, &y, w, h, 1.0, &mut dummy);
+            let lm = ssim_loss_grad(&xm, &y, w, h, 1.0, &mut dummy);
+            let fd = ((lp - lm) / (2.0 * hh as f64)) as f32;
+            if (fd - g[i]).abs() > 2e-2 * fd.abs().max(g[i].abs()) + 1e-5 {
+                failures.push(format!("{i}: {} vs fd {fd}", g[i]));
+            }
+        }
+        assert!(failures.is_empty(), "{failures:?}");
+    }
+
+    #[test]
+    fn l1_gradient_signs() {
+        let (mut dc, mut dd, mut dop) = (Vec::new(), Vec::new(), Vec::new());
+        let w = LossWeights { color_weight: 0.9, opacity_weighted: true, depth_opacity_min: 0.95 };
+        let loss = photometric_depth_loss(&[0.5, 0.5, 0.5], &[2.0], &[1.0], &[0.2, 0.7, 0.5], Some(&[1.5]), None, &w, &mut dc, &mut dd, &mut dop);
+        assert!(dc[0] > 0.0 && dc[1] < 0.0 && dd[0] > 0.0 && dop[0] > 0.0);
+        assert!((loss - (0.9 / 3.0 * 0.5 + 0.1 * 0.5)).abs() < 1e-6);
+    }
+}

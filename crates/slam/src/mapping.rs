@@ -1,0 +1,560 @@
+//! Mapping: map growth from information keyframes, joint optimisation of the window poses and
+//! the Gaussians with Adam, the compact mask, densification and pruning, colour refinement and
+//! the final refinement.
+
+use crate::losses::{LossWeights, photometric_depth_loss, ssim_loss_grad};
+use crate::{MappingConfig, Mode, SlamError};
+use glam::{DVec3, Vec3};
+use motiongs_core::{
+    DepthImage, Gaussian, GaussianAdam, GaussianCloud, GaussianGrads, Intrinsics, LearningRates, MaskMode, Optimizer,
+    OutputGrads, Rasterizer, RenderOutput, RgbImage, SH_C0, Se3, View, logit, sigmoid,
+};
+use std::collections::HashMap;
+
+/// A keyframe as mapping keeps it.
+#[derive(Debug, Clone)]
+pub struct Keyframe {
+    /// Frame index in the sequence.
+    pub frame: usize,
+    /// Timestamp.
+    pub timestamp: f64,
+    /// `T_cw`, refined by mapping.
+    pub camera_from_world: Se3,
+    /// Colour.
+    pub rgb: RgbImage,
+    /// Depth (RGB-D mode).
+    pub depth: Option<DepthImage>,
+    /// Affine exposure `(a, b)` found by tracking.
+    pub exposure: [f32; 2],
+}
+
+/// Deterministic SplitMix64.
+#[derive(Debug, Clone)]
+pub struct Rng(u64);
+
+impl Rng {
+    /// Seeded generator.
+    pub fn new(seed: u64) -> Self {
+        Self(seed ^ 0x5DEE_CE66_D1CE_4E5B)
+    }
+    /// Next 64 bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in `[0, 1)`.
+    pub fn uniform(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+    }
+    /// Uniform index below `n`.
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n.max(1) as u64) as usize
+    }
+    /// Standard normal (Box-Muller).
+    pub fn normal(&mut self) -> f32 {
+        let u1 = self.uniform().max(1e-7);
+        let u2 = self.uniform();
+        (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+    }
+}
+
+struct PoseAdam {
+    m: [f64; 6],
+    v: [f64; 6],
+    t: i32,
+}
+
+/// Counters mapping reports.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct MappingStats {
+    /// Gaussians added by growth.
+    pub grown: usize,
+    /// Gaussians added by cloning and splitting.
+    pub densified: usize,
+    /// Gaussians pruned (all reasons).
+    pub pruned: usize,
+    /// Of those, pruned because their mask switched off.
+    pub pruned_by_mask: usize,
+    /// Joint-optimisation iterations run.
+    pub iterations: usize,
+}
+
+/// The mapper, generic over the rasterizer backend.
+pub struct Mapper<R: Rasterizer> {
+    raster: R,
+    cfg: MappingConfig,
+    mode: Mode,
+    intrinsics: Intrinsics,
+    base_view: View,
+    /// The map.
+    pub cloud: GaussianCloud,
+    adam: GaussianAdam,
+    /// Every information keyframe so far.
+    pub keyframes: Vec<Keyframe>,
+    /// Indices into `keyframes` of the current window, oldest first.
+    pub window: Vec<usize>,
+    pose_adam: HashMap<usize, PoseAdam>,
+    pose_lr: [f64; 6],
+    rng: Rng,
+    extent: f32,
+    grad_accum: Vec<f32>,
+    grad_count: Vec<u32>,
+    max_radius: Vec<f32>,
+    out: RenderOutput,
+    grads: GaussianGrads,
+    total: GaussianGrads,
+    d_color: Vec<f32>,
+    d_depth: Vec<f32>,
+    d_opacity: Vec<f32>,
+    since_refine: usize,
+    /// Counters.
+    pub stats: MappingStats,
+}
+
+fn raster_err<E: std::error::Error + Send + Sync + 'static>(e: E) -> SlamError {
+    SlamError::Raster(Box::new(e))
+}
+
+/// How a loss treats a keyframe.
+#[derive(Clone, Copy, PartialEq)]
+enum Objective {
+    /// L1 colour (+ depth).
+    Joint,
+    /// `(1 - l1) L1 + l1 (1 - SSIM)` colour refinement.
+    ColorRefine,
+}
+
+impl<R: Rasterizer> Mapper<R> {
+    /// An empty map. `tracking_lr` are the tracking pose rates `(translation, rotation)`.
+    pub fn new(raster: R, cfg: MappingConfig, mode: Mode, intrinsics: Intrinsics, base_view: View, tracking_lr: (f64, f64), seed: u64) -> Self {
+        let mask = if cfg.mask { MaskMode::Masked } else { MaskMode::Unmasked };
+        let cloud = GaussianCloud::new(0, mask);
+        let adam = GaussianAdam::new(&cloud, Self::rates(&cfg, 1.0));
+        let f = cfg.pose_lr_fraction;
+        let (t, r) = (tracking_lr.0 * f, tracking_lr.1 * f);
+        Self {
+            raster,
+            cfg,
+            mode,
+            intrinsics,
+            base_view,
+            cloud,
+            adam,
+            keyframes: Vec::new(),
+            window: Vec::new(),
+            pose_adam: HashMap::new(),
+            pose_lr: [t, t, t, r, r, r],
+            rng: Rng::new(seed),
+            extent: 1.0,
+            grad_accum: Vec::new(),
+            grad_count: Vec::new(),
+            max_radius: Vec::new(),
+            out: RenderOutput::default(),
+            grads: GaussianGrads::default(),
+            total: GaussianGrads::default(),
+            d_color: Vec::new(),
+            d_depth: Vec::new(),
+            d_opacity: Vec::new(),
+            since_refine: 0,
+            stats: MappingStats::default(),
+        }
+    }
+
+    fn rates(cfg: &MappingConfig, extent: f32) -> LearningRates {
+        LearningRates {
+            means: cfg.lr_means * extent,
+            log_scales: cfg.lr_scales,
+            rotations: cfg.lr_rotation,
+            opacity_logits: cfg.lr_opacity,
+            sh_dc: cfg.lr_color,
+            sh_rest: cfg.lr_color / 20.0,
+            mask_logits: cfg.lr_mask,
+        }
+    }
+
+    fn view_of(&self, kf: &Keyframe) -> View {
+        View { camera_from_world: kf.camera_from_world, intrinsics: self.intrinsics, ..self.base_view }
+    }
+
+    /// Adds an information keyframe: updates the window, grows the map, optimises.
+    pub fn add_keyframe(&mut self, kf: Keyframe, evict: &[usize]) -> Result<(), SlamError> {
+        let first = self.keyframes.is_empty();
+        self.keyframes.push(kf);
+        let idx = self.keyframes.len() - 1;
+        self.window.retain(|&i| !evict.contains(&self.keyframes[i].frame));
+        self.window.push(idx);
+        self.grow(idx)?;
+        if first {
+            // Scene extent from the first map: 3DGS scales position rates by it.
+            let depth_extent = self.median_depth(idx).unwrap_or(self.cfg.mono_initial_depth);
+            self.extent = depth_extent.max(0.5);
+            self.adam.lr = Self::rates(&self.cfg, self.extent);
+        }
+        let iters = if first { self.cfg.iterations * 2 } else { self.cfg.iterations };
+        self.optimise(iters, Objective::Joint, true)?;
+        self.since_refine += 1;
+        if self.cfg.color_refine_every > 0 && self.since_refine >= self.cfg.color_refine_every {
+            self.since_refine = 0;
+            self.optimise(self.cfg.color_refine_iterations, Objective::ColorRefine, false)?;
+        }
+        Ok(())
+    }
+
+    fn median_depth(&self, idx: usize) -> Option<f32> {
+        let kf = &self.keyframes[idx];
+        let mut d: Vec<f32> = kf.depth.as_ref()?.data().iter().copied().filter(|z| DepthImage::is_valid(*z)).collect();
+        if d.is_empty() {
+            return None;
+        }
+        d.sort_by(f32::total_cmp);
+        Some(d[d.len() / 2])
+    }
+
+    /// Back-projects new Gaussians where the map does not explain keyframe `idx` yet.
+    fn grow(&mut self, idx: usize) -> Result<(), SlamError> {
+        let view = self.view_of(&self.keyframes[idx]);
+        self.raster.forward(&view, &self.cloud, &mut self.out).map_err(raster_err)?;
+        let kf = &self.keyframes[idx];
+        let (w, h) = (self.intrinsics.width as usize, self.intrinsics.height as usize);
+        // Depth error statistics where both exist.
+        let mut errs: Vec<f32> = Vec::new();
+        if let Some(d) = &kf.depth {
+            for i in 0..w * h {
+                let (o, z) = (self.out.opacity[i], d.data()[i]);
+                if o > 0.5 && DepthImage::is_valid(z) {
+                    errs.push((self.out.depth[i] / o - z).abs());
+                }
+            }
+        }
+        errs.sort_by(f32::total_cmp);
+        let median_err = errs.get(errs.len() / 2).copied().unwrap_or(f32::INFINITY);
+        // Monocular: depth around the median rendered depth (or the configured prior).
+        let mono_depth = {
+            let mut rd: Vec<f32> = (0..w * h).filter(|&i| self.out.opacity[i] > 0.5).map(|i| self.out.depth[i] / self.out.opacity[i]).collect();
+            rd.sort_by(f32::total_cmp);
+            rd.get(rd.len() / 2).copied().unwrap_or(self.cfg.mono_initial_depth)
+        };
+        let world_from_camera = kf.camera_from_world.inverse();
+        let mut points: Vec<(Vec3, [f32; 3], f32)> = Vec::new();
+        let step = self.cfg.subsample.max(1);
+        for i in 0..w * h {
+            if self.rng.below(step) != 0 {
+                continue;
+            }
+            let o = self.out.opacity[i];
+            let z = match (&kf.depth, self.mode) {
+                (Some(d), Mode::Rgbd) => {
+                    let z = d.data()[i];
+                    if !DepthImage::is_valid(z) {
+                        continue;
+                    }
+                    let err = if o > 0.5 { (self.out.depth[i] / o - z).abs() } else { f32::INFINITY };
+                    if !(o < self.cfg.grow_opacity || err > self.cfg.grow_depth_ratio * median_err) {
+                        continue;
+                    }
+                    z
+                }
+                _ => {
+                    if !(o < self.cfg.grow_opacity) {
+                        continue;
+                    }
+                    mono_depth * (1.0 + 0.2 * (self.rng.uniform() - 0.5))
+                }
+            };
+            let (u, v) = ((i % w) as f64, (i / w) as f64);
+            let p = world_from_camera.act(self.intrinsics.unproject(u, v, z as f64));
+            let rgb = kf.rgb.data();
+            points.push((p.as_vec3(), [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]], z));
+        }
+        if points.is_empty() {
+            return Ok(());
+        }
+        let nn = knn_mean_distance(&points.iter().map(|p| p.0).collect::<Vec<_>>(), 3);
+        let fallback = |z: f32| z / self.intrinsics.fx as f32 * (step as f32).sqrt();
+        let mut added = GaussianCloud::new(0, if self.cloud.mask_logits().is_some() { MaskMode::Masked } else { MaskMode::Unmasked });
+        for ((p, c, z), d) in points.iter().zip(&nn) {
+            let sigma = if d.is_finite() && *d > 0.0 { d.min(4.0 * fallback(*z)) } else { fallback(*z) };
+            let mut g = Gaussian::isotropic(p.to_array(), sigma.max(1e-4), 0.5, *c);
+            g.sh = vec![c.map(|x| (x - 0.5) / SH_C0)];
+            g.mask_logit = logit(0.73);
+            added.push(&g)?;
+        }
+        let n = added.len();
+        self.cloud.append(&added)?;
+        self.adam.append(n);
+        self.grad_accum.resize(self.cloud.len(), 0.0);
+        self.grad_count.resize(self.cloud.len(), 0);
+        self.max_radius.resize(self.cloud.len(), 0.0);
+        self.stats.grown += n;
+        Ok(())
+    }
+
+    /// One loss evaluation and backward on keyframe `idx`; gradients added to `self.total`,
+    /// the pose gradient returned.
+    fn step_keyframe(&mut self, idx: usize, objective: Objective) -> Result<[f64; 6], SlamError> {
+        let kf = &self.keyframes[idx];
+        let view = View { camera_from_world: kf.camera_from_world, intrinsics: self.intrinsics, ..self.base_view };
+        self.raster.forward(&view, &self.cloud, &mut self.out).map_err(raster_err)?;
+        let gain = kf.exposure[0].exp();
+        let exposed: Vec<f32> = self.out.color.iter().map(|c| gain * c + kf.exposure[1]).collect();
+        let depth = if self.mode == Mode::Rgbd { kf.depth.as_ref().map(|d| d.data()) } else { None };
+        let (w, h) = (self.intrinsics.width as usize, self.intrinsics.height as usize);
+        match objective {
+            Objective::Joint => {
+                let lw = LossWeights { color_weight: self.cfg.color_weight, opacity_weighted: false, depth_opacity_min: -1.0 };
+                photometric_depth_loss(&exposed, &self.out.depth, &self.out.opacity, kf.rgb.data(), depth, None, &lw, &mut self.d_color, &mut self.d_depth, &mut self.d_opacity);
+            }
+            Objective::ColorRefine => {
+                let l1 = self.cfg.ssim_weight;
+                let lw = LossWeights { color_weight: 1.0, opacity_weighted: false, depth_opacity_min: -1.0 };
+                photometric_depth_loss(&exposed, &self.out.depth, &self.out.opacity, kf.rgb.data(), None, None, &lw, &mut self.d_color, &mut self.d_depth, &mut self.d_opacity);
+                self.d_color.iter_mut().for_each(|g| *g *= 1.0 - l1);
+                ssim_loss_grad(&exposed, kf.rgb.data(), w, h, l1, &mut self.d_color);
+            }
+        }
+        self.d_color.iter_mut().for_each(|g| *g *= gain);
+        let d_out = OutputGrads { color: &self.d_color, depth: Some(&self.d_depth), opacity: Some(&self.d_opacity) };
+        let twist = self.raster.backward(&view, &self.cloud, &d_out, &mut self.grads).map_err(raster_err)?;
+        self.total.add_assign(&self.grads);
+        // Densification statistics: screen-space gradient of the means.
+        let rot = kf.camera_from_world.rotation.matrix().as_mat3();
+        let t = kf.camera_from_world.translation.as_vec3();
+        let f = self.intrinsics.fx as f32;
+        for i in 0..self.cloud.len() {
+            let r = self.out.radii[i];
+            if r > 0.0 {
+                let p = rot * Vec3::from_array(self.cloud.means()[i]) + t;
+                let g = rot * Vec3::from_array(self.grads.means[i]);
+                let screen = (g.x * g.x + g.y * g.y).sqrt() * p.z / f;
+                self.grad_accum[i] += screen;
+                self.grad_count[i] += 1;
+                self.max_radius[i] = self.max_radius[i].max(r);
+            }
+        }
+        Ok(twist)
+    }
+
+    fn optimise(&mut self, iterations: usize, objective: Objective, poses: bool) -> Result<(), SlamError> {
+        if self.cloud.is_empty() {
+            return Ok(());
+        }
+        for it in 0..iterations {
+            let mut ids = self.window.clone();
+            let older: Vec<usize> = (0..self.keyframes.len()).filter(|i| !ids.contains(i)).collect();
+            match objective {
+                Objective::Joint => {
+                    for _ in 0..self.cfg.random_older.min(older.len()) {
+                        ids.push(older[self.rng.below(older.len())]);
+                    }
+                }
+                Objective::ColorRefine => ids = vec![self.rng.below(self.keyframes.len())],
+            }
+            self.total.reset_for(&self.cloud);
+            let newest: Vec<usize> = self.window.iter().rev().take(self.cfg.optimised_poses).copied().collect();
+            for &idx in &ids {
+                let twist = self.step_keyframe(idx, objective)?;
+                // The first keyframe fixes the gauge.
+                if poses && idx != 0 && newest.contains(&idx) {
+                    self.update_pose(idx, &twist);
+                }
+            }
+            self.add_regularisers(ids.len() as f32);
+            self.adam.step(&mut self.cloud, &self.total);
+            self.stats.iterations += 1;
+            if self.cfg.densify_every > 0 && (it + 1) % self.cfg.densify_every == 0 {
+                self.densify_and_prune()?;
+            }
+        }
+        Ok(())
+    }
+
+    fn update_pose(&mut self, idx: usize, g: &[f64; 6]) {
+        let s = self.pose_adam.entry(idx).or_insert(PoseAdam { m: [0.0; 6], v: [0.0; 6], t: 0 });
+        s.t += 1;
+        let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-8);
+        let (c1, c2) = (1.0 - b1.powi(s.t), 1.0 - b2.powi(s.t));
+        let tau: [f64; 6] = std::array::from_fn(|k| {
+            s.m[k] = b1 * s.m[k] + (1.0 - b1) * g[k];
+            s.v[k] = b2 * s.v[k] + (1.0 - b2) * g[k] * g[k];
+            -self.pose_lr[k] * (s.m[k] / c1) / ((s.v[k] / c2).sqrt() + eps)
+        });
+        if tau.iter().all(|x| x.is_finite()) {
+            let kf = &mut self.keyframes[idx];
+            kf.camera_from_world = Se3::exp(tau) * kf.camera_from_world;
+        }
+    }
+
+    /// Isotropic scale regulariser and compact-mask loss (scaled like one keyframe's loss per
+    /// keyframe in the batch).
+    fn add_regularisers(&mut self, batch: f32) {
+        let n = self.cloud.len() as f32;
+        let beta = self.cfg.isotropic_weight * batch / n;
+        for (g, ls) in self.total.log_scales.iter_mut().zip(self.cloud.log_scales()) {
+            let s = ls.map(f32::exp);
+            let m = (s[0] + s[1] + s[2]) / 3.0;
+            let sg = s.map(|x| (x - m).signum());
+            let mean_sg = (sg[0] + sg[1] + sg[2]) / 3.0;
+            for k in 0..3 {
+                g[k] += beta / 3.0 * (sg[k] - mean_sg) * s[k];
+            }
+        }
+        if let Some(masks) = self.cloud.mask_logits() {
+            let lambda = self.cfg.mask_weight * batch / n;
+            for (g, b) in self.total.mask_logits.iter_mut().zip(masks) {
+                let s = sigmoid(*b);
+                *g += lambda * s * (1.0 - s);
+            }
+        }
+    }
+
+    fn densify_and_prune(&mut self) -> Result<(), SlamError> {
+        let n = self.cloud.len();
+        let extent = self.extent;
+        let mut extra = GaussianCloud::new(self.cloud.sh_degree(), if self.cloud.mask_logits().is_some() { MaskMode::Masked } else { MaskMode::Unmasked });
+        let mut split_src = vec![false; n];
+        for i in 0..n {
+            let avg = if self.grad_count[i] > 0 { self.grad_accum[i] / self.grad_count[i] as f32 } else { 0.0 };
+            if avg > self.cfg.densify_grad {
+                let g = self.cloud.gaussian(i);
+                let max_scale = g.log_scale.iter().copied().fold(f32::NEG_INFINITY, f32::max).exp();
+                if max_scale <= 0.01 * extent {
+                    extra.push(&g)?;
+                } else {
+                    split_src[i] = true;
+                    let r = motiongs_core::So3::from_quat(glam::DQuat::from_xyzw(g.rotation[1] as f64, g.rotation[2] as f64, g.rotation[3] as f64, g.rotation[0] as f64));
+                    for _ in 0..2 {
+                        let local = DVec3::new(
+                            (self.rng.normal() * g.log_scale[0].exp()) as f64,
+                            (self.rng.normal() * g.log_scale[1].exp()) as f64,
+                            (self.rng.normal() * g.log_scale[2].exp()) as f64,
+                        );
+                        let off = r.map_or(local, |r| r.act(local));
+                        let mut c = g.clone();
+                        c.mean = [g.mean[0] + off.x as f32, g.mean[1] + off.y as f32, g.mean[2] + off.z as f32];
+                        c.log_scale = g.log_scale.map(|l| l - 1.6f32.ln());
+                        extra.push(&c)?;
+                    }
+                }
+            }
+        }
+        // Prune: low opacity, too large on screen or in the world, masked out, split sources.
+        let eps = self.cfg.mask_threshold;
+        let mut keep = vec![true; n];
+        let mut by_mask = 0;
+        for i in 0..n {
+            let opacity = sigmoid(self.cloud.opacity_logits()[i]);
+            let max_scale = self.cloud.log_scales()[i].iter().copied().fold(f32::NEG_INFINITY, f32::max).exp();
+            let masked_out = self.cloud.mask_logits().is_some_and(|m| !(sigmoid(m[i]) > eps));
+            by_mask += masked_out as usize;
+            if split_src[i]
+                || !(opacity >= self.cfg.prune_opacity)
+                || self.max_radius[i] > self.cfg.prune_screen_radius
+                || max_scale > self.cfg.prune_world_size * extent
+                || masked_out
+            {
+                keep[i] = false;
+            }
+        }
+        let added = extra.len();
+        self.cloud.append(&extra)?;
+        self.adam.append(added);
+        keep.resize(self.cloud.len(), true);
+        let removed = self.cloud.retain(&keep);
+        self.adam.retain(&keep);
+        self.stats.densified += added;
+        self.stats.pruned += removed;
+        self.stats.pruned_by_mask += by_mask;
+        self.grad_accum = vec![0.0; self.cloud.len()];
+        self.grad_count = vec![0; self.cloud.len()];
+        self.max_radius = vec![0.0; self.cloud.len()];
+        Ok(())
+    }
+
+    /// The final refinement: colour refinement over all keyframes, then redundant (masked-out)
+    /// Gaussians are dropped and the masks discarded.
+    pub fn final_refine(&mut self) -> Result<(), SlamError> {
+        self.window = (0..self.keyframes.len()).collect();
+        self.optimise(self.cfg.final_iterations, Objective::ColorRefine, false)?;
+        if let Some(m) = self.cloud.mask_logits() {
+            let eps = self.cfg.mask_threshold;
+            let keep: Vec<bool> = m.iter().map(|b| sigmoid(*b) > eps).collect();
+            let removed = self.cloud.retain(&keep);
+            self.adam.retain(&keep);
+            self.stats.pruned += removed;
+            self.stats.pruned_by_mask += removed;
+            self.cloud.discard_masks();
+        }
+        Ok(())
+    }
+
+    /// Refined poses of every information keyframe: `(frame, T_cw)`.
+    pub fn poses(&self) -> Vec<(usize, Se3)> {
+        self.keyframes.iter().map(|k| (k.frame, k.camera_from_world)).collect()
+    }
+
+    /// Renders the map from a pose (for evaluation).
+    pub fn render(&mut self, camera_from_world: Se3, out: &mut RenderOutput) -> Result<(), SlamError> {
+        let view = View { camera_from_world, intrinsics: self.intrinsics, ..self.base_view };
+        self.raster.forward(&view, &self.cloud, out).map_err(raster_err)
+    }
+}
+
+/// Mean distance of each point to its `k` nearest neighbours (a voxel hash; `INFINITY` for a
+/// point alone).
+pub fn knn_mean_distance(points: &[Vec3], k: usize) -> Vec<f32> {
+    if points.len() < 2 {
+        return vec![f32::INFINITY; points.len()];
+    }
+    // Cell size from the bounding box and count: about 2 points a cell on a surface.
+    let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+    for p in points {
+        lo = lo.min(*p);
+        hi = hi.max(*p);
+    }
+    let ext = (hi - lo).max(Vec3::splat(1e-6));
+    let area = ext.x * ext.y + ext.y * ext.z + ext.x * ext.z;
+    let cell = (2.0 * area / points.len() as f32).sqrt().max(1e-5);
+    let key = |p: Vec3| {
+        let q = ((p - lo) / cell).floor();
+        (q.x as i32, q.y as i32, q.z as i32)
+    };
+    let mut grid: HashMap<(i32, i32, i32), Vec<u32>> = HashMap::new();
+    for (i, p) in points.iter().enumerate() {
+        grid.entry(key(*p)).or_default().push(i as u32);
+    }
+    points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let c = key(*p);
+            let mut best = vec![f32::INFINITY; k];
+            for ring in 1..4 {
+                for dz in -ring..=ring {
+                    for dy in -ring..=ring {
+                        for dx in -ring..=ring {
+                            if let Some(ids) = grid.get(&(c.0 + dx, c.1 + dy, c.2 + dz)) {
+                                for &j in ids {
+                                    if j as usize != i {
+                                        let d = p.distance(points[j as usize]);
+                                        if d < best[k - 1] && !best.contains(&d) {
+                                            best[k - 1] = d;
+                                            best.sort_by(f32::total_cmp);
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+                if best[k - 1] <= ring as f32 * cell {
+                    break;
+                }
+            }
+            let found: Vec<f32> = best.into_iter().filter(|d| d.is_finite()).collect();
+            if found.is_empty() { f32::INFINITY } else { found.iter().sum::<f32>() / found.len() as f32 }
+        })
+        .collect()
+}

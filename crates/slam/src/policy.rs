@@ -1,0 +1,264 @@
+//! Keyframe policies: which frames are tracked (motion keyframes) and which enter the mapping
+//! window (information keyframes), behind one [`KeyframePolicy`] trait.
+//!
+//! Adding a policy is one type implementing the trait plus one
+//! [`PolicyRegistry::register`] call; the configuration then selects it by name.
+
+use crate::{KeyframeConfig, SlamError};
+use glam::DVec3;
+use motiongs_core::RgbImage;
+use motiongs_features::{GradientFeatures, MotionFilter, MotionFilterConfig};
+use std::collections::BTreeMap;
+
+/// What the policy knows of a tracked frame when deciding about the window.
+#[derive(Debug, Clone)]
+pub struct KeyframeInfo {
+    /// Frame index in the sequence.
+    pub frame: usize,
+    /// Sorted ids of the Gaussians visible from it (the set `G_i`).
+    pub visible: Vec<u32>,
+    /// Camera centre in the world.
+    pub position: DVec3,
+}
+
+/// The motion stage's verdict on a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionVerdict {
+    /// Track this frame (it is a motion keyframe).
+    pub track: bool,
+    /// Measured motion, when the policy measures one.
+    pub motion: Option<f32>,
+}
+
+/// The window stage's decision on a tracked frame.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum WindowDecision {
+    /// Not an information keyframe.
+    Skip,
+    /// Enters the window; these frames (ids) leave it.
+    Add {
+        /// Frames leaving the window.
+        evict: Vec<usize>,
+    },
+}
+
+/// A keyframe policy: the two stages of the dual keyframe strategy.
+pub trait KeyframePolicy: Send {
+    /// Name for reports.
+    fn name(&self) -> String;
+    /// Called for every frame, in order: should it be tracked?
+    fn motion_stage(&mut self, frame: usize, rgb: &RgbImage) -> Result<MotionVerdict, SlamError>;
+    /// Called for every tracked frame after tracking: does it enter the window (the window's
+    /// members are given oldest first), and which members leave?
+    fn window_stage(&mut self, candidate: &KeyframeInfo, window: &[KeyframeInfo]) -> WindowDecision;
+    /// Tracking failed and recovered: the next frame should be tracked.
+    fn reset_motion(&mut self) {}
+}
+
+/// `|a ∩ b|` of two sorted id lists.
+pub fn intersection_size(a: &[u32], b: &[u32]) -> usize {
+    let (mut i, mut j, mut n) = (0, 0, 0);
+    while i < a.len() && j < b.len() {
+        match a[i].cmp(&b[j]) {
+            std::cmp::Ordering::Less => i += 1,
+            std::cmp::Ordering::Greater => j += 1,
+            std::cmp::Ordering::Equal => {
+                n += 1;
+                i += 1;
+                j += 1;
+            }
+        }
+    }
+    n
+}
+
+/// Relative complement as the paper defines it: `RC(i, j) = |G_i - G_i ∩ G_j| / |G_i ∪ G_j|`.
+pub fn relative_complement(gi: &[u32], gj: &[u32]) -> f32 {
+    let inter = intersection_size(gi, gj);
+    let union = gi.len() + gj.len() - inter;
+    if union == 0 { 0.0 } else { (gi.len() - inter) as f32 / union as f32 }
+}
+
+/// Overlap coefficient: `OC(i, j) = |G_i ∩ G_j| / min(|G_i|, |G_j|)`.
+pub fn overlap_coefficient(gi: &[u32], gj: &[u32]) -> f32 {
+    let m = gi.len().min(gj.len());
+    if m == 0 { 0.0 } else { intersection_size(gi, gj) as f32 / m as f32 }
+}
+
+/// The paper's dual keyframe strategy: the motion filter of `motiongs-features` picks motion
+/// keyframes; the information filter keeps the window.
+pub struct DualKeyframes {
+    motion: MotionFilter<GradientFeatures>,
+    cfg: KeyframeConfig,
+}
+
+impl DualKeyframes {
+    /// From the configuration.
+    pub fn new(cfg: &KeyframeConfig) -> Self {
+        let mf = MotionFilterConfig {
+            threshold: cfg.motion_threshold,
+            max_interval: cfg.max_motion_interval,
+            ..MotionFilterConfig::default()
+        };
+        Self { motion: MotionFilter::new(GradientFeatures::default(), mf), cfg: cfg.clone() }
+    }
+}
+
+impl KeyframePolicy for DualKeyframes {
+    fn name(&self) -> String {
+        "dual".into()
+    }
+
+    fn motion_stage(&mut self, _frame: usize, rgb: &RgbImage) -> Result<MotionVerdict, SlamError> {
+        let d = self.motion.process(rgb)?;
+        Ok(MotionVerdict { track: d.is_keyframe, motion: d.motion })
+    }
+
+    fn window_stage(&mut self, candidate: &KeyframeInfo, window: &[KeyframeInfo]) -> WindowDecision {
+        let Some(last) = window.last() else { return WindowDecision::Add { evict: Vec::new() } };
+        let rc = relative_complement(&candidate.visible, &last.visible);
+        let far = candidate.frame.saturating_sub(last.frame) >= self.cfg.min_mapping_distance;
+        if !(rc > self.cfg.rc_threshold || far) {
+            return WindowDecision::Skip;
+        }
+        // Removal: never the two newest (the candidate and the last member).
+        let mut evict = Vec::new();
+        let n = window.len();
+        for (k, m) in window.iter().enumerate().take(n.saturating_sub(1)) {
+            let oc = overlap_coefficient(&m.visible, &candidate.visible);
+            let next = &window[k + 1];
+            let small_move = (next.position - m.position).length() < self.cfg.min_displacement;
+            if oc <= self.cfg.overlap_threshold || small_move {
+                evict.push(m.frame);
+            }
+        }
+        // Keep the window at its size: drop the least overlapping of the remaining old ones.
+        let mut remaining: Vec<&KeyframeInfo> =
+            window[..n.saturating_sub(1)].iter().filter(|m| !evict.contains(&m.frame)).collect();
+        while remaining.len() + 2 > self.cfg.window_size && !remaining.is_empty() {
+            let (idx, _) = remaining
+                .iter()
+                .enumerate()
+                .map(|(i, m)| (i, overlap_coefficient(&m.visible, &candidate.visible)))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .expect("non-empty");
+            evict.push(remaining.remove(idx).frame);
+        }
+        WindowDecision::Add { evict }
+    }
+
+    fn reset_motion(&mut self) {
+        self.motion.reset();
+    }
+}
+
+/// Every k-th frame is tracked and enters the window (the oldest member leaves when full):
+/// the simplest policy, for ablations and as an example of the extension point.
+pub struct EveryK {
+    k: usize,
+    window_size: usize,
+}
+
+impl EveryK {
+    /// Every `k`-th frame, window of `window_size`.
+    pub fn new(k: usize, window_size: usize) -> Self {
+        Self { k: k.max(1), window_size: window_size.max(2) }
+    }
+}
+
+impl KeyframePolicy for EveryK {
+    fn name(&self) -> String {
+        format!("every-{}", self.k)
+    }
+    fn motion_stage(&mut self, frame: usize, _rgb: &RgbImage) -> Result<MotionVerdict, SlamError> {
+        Ok(MotionVerdict { track: frame % self.k == 0, motion: None })
+    }
+    fn window_stage(&mut self, _candidate: &KeyframeInfo, window: &[KeyframeInfo]) -> WindowDecision {
+        let over = (window.len() + 1).saturating_sub(self.window_size);
+        WindowDecision::Add { evict: window.iter().take(over).map(|m| m.frame).collect() }
+    }
+}
+
+type PolicyMaker = Box<dyn Fn(&KeyframeConfig) -> Box<dyn KeyframePolicy> + Send + Sync>;
+
+/// Policies by name. [`PolicyRegistry::default`] knows `dual` and `every-k`.
+pub struct PolicyRegistry {
+    makers: BTreeMap<String, PolicyMaker>,
+}
+
+impl Default for PolicyRegistry {
+    fn default() -> Self {
+        let mut r = Self { makers: BTreeMap::new() };
+        r.register("dual", |c| Box::new(DualKeyframes::new(c)));
+        r.register("every-k", |c| Box::new(EveryK::new(c.k, c.window_size)));
+        r
+    }
+}
+
+impl PolicyRegistry {
+    /// Adds (or replaces) a policy under `name`.
+    pub fn register(&mut self, name: &str, make: impl Fn(&KeyframeConfig) -> Box<dyn KeyframePolicy> + Send + Sync + 'static) {
+        self.makers.insert(name.to_string(), Box::new(make));
+    }
+    /// Builds the policy the configuration names.
+    pub fn build(&self, cfg: &KeyframeConfig) -> Result<Box<dyn KeyframePolicy>, SlamError> {
+        let make = self.makers.get(&cfg.policy).ok_or_else(|| {
+            SlamError::Config(format!(
+                "unknown keyframe policy '{}' (known: {})",
+                cfg.policy,
+                self.makers.keys().cloned().collect::<Vec<_>>().join(", ")
+            ))
+        })?;
+        Ok(make(cfg))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(frame: usize, visible: &[u32], x: f64) -> KeyframeInfo {
+        KeyframeInfo { frame, visible: visible.to_vec(), position: DVec3::new(x, 0.0, 0.0) }
+    }
+
+    #[test]
+    fn set_measures_as_the_paper_defines() {
+        let a = [1, 2, 3, 4];
+        let b = [3, 4, 5, 6, 7, 8];
+        // |A - A∩B| = 2, |A ∪ B| = 8
+        assert!((relative_complement(&a, &b) - 0.25).abs() < 1e-6);
+        // |A ∩ B| = 2, min = 4
+        assert!((overlap_coefficient(&a, &b) - 0.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn information_filter_adds_and_evicts() {
+        let cfg = KeyframeConfig { rc_threshold: 0.2, window_size: 3, min_mapping_distance: 100, ..Default::default() };
+        let mut p = DualKeyframes::new(&cfg);
+        let window = vec![info(0, &[1, 2, 3, 4, 5], 0.0), info(5, &[3, 4, 5, 6, 7], 0.5), info(10, &[5, 6, 7, 8, 9], 1.0)];
+        // Nearly the same view as the last member: skipped.
+        assert_eq!(p.window_stage(&info(12, &[5, 6, 7, 8, 9], 1.1), &window), WindowDecision::Skip);
+        // New content: added; frame 0 shares nothing with it (OC 0) and leaves; the window stays at 3.
+        match p.window_stage(&info(15, &[8, 9, 10, 11, 12], 1.5), &window) {
+            WindowDecision::Add { evict } => assert_eq!(evict, vec![0]),
+            other => panic!("{other:?}"),
+        }
+        // The two newest never leave, even with no overlap.
+        match p.window_stage(&info(20, &[100, 101], 2.0), &window[1..]) {
+            WindowDecision::Add { evict } => assert_eq!(evict, vec![5]),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn registry_knows_policies_and_rejects_unknown() {
+        let r = PolicyRegistry::default();
+        let mut cfg = KeyframeConfig { policy: "every-k".into(), k: 3, ..Default::default() };
+        let mut p = r.build(&cfg).unwrap();
+        let img = RgbImage::new(8, 8);
+        let tracked: Vec<bool> = (0..7).map(|i| p.motion_stage(i, &img).unwrap().track).collect();
+        assert_eq!(tracked, [true, false, false, true, false, false, true]);
+        cfg.policy = "nope".into();
+        assert!(r.build(&cfg).is_err());
+    }
+}
