@@ -55,7 +55,6 @@ mod tiles;
 use motiongs_core::{GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, View};
 use project::{Camera32, Splat, SplatGrad};
 use rayon::prelude::*;
-use std::sync::Mutex;
 use tiles::{Rules, TILE, TILE_PIXELS, TileGeom};
 
 pub use math::exp_neg;
@@ -98,7 +97,9 @@ pub struct CpuRasterizer {
     tile_depth: Vec<f32>,
     tile_final_t: Vec<f32>,
     tile_last: Vec<u32>,
-    accum: Vec<Mutex<Vec<f32>>>,
+    entry_grads: Vec<f32>,
+    accum: Vec<f32>,
+    twists: Vec<[f64; 6]>,
     last: Option<(u64, View)>,
 }
 
@@ -351,20 +352,22 @@ impl Rasterizer for CpuRasterizer {
         let grid = Grid::new(view);
         let n_tiles = grid.count();
 
-        // Per-thread accumulators of screen-space gradients (no atomics, no contention).
-        let threads = rayon::current_num_threads().max(1);
-        if self.accum.len() != threads {
-            self.accum = (0..threads).map(|_| Mutex::new(Vec::new())).collect();
+        // Each tile writes its entries' screen-space gradients to its own slice; a serial pass
+        // then sums them per Gaussian in list order, so results do not depend on threads.
+        let entries = self.tile_lists.len();
+        self.entry_grads.clear();
+        self.entry_grads.resize(entries * SplatGrad::LEN, 0.0);
+        let mut grad_slices: Vec<&mut [f32]> = Vec::with_capacity(n_tiles);
+        let mut rest = self.entry_grads.as_mut_slice();
+        for t in 0..n_tiles {
+            let len = (self.tile_offsets[t + 1] - self.tile_offsets[t]) as usize * SplatGrad::LEN;
+            let (head, tail) = rest.split_at_mut(len);
+            grad_slices.push(head);
+            rest = tail;
         }
-        self.accum.par_iter_mut().for_each(|a| {
-            let a = a.get_mut().expect("accumulator lock poisoned");
-            a.clear();
-            a.resize(n * SplatGrad::LEN, 0.0);
-        });
-
         let (offsets, lists, splats) = (&self.tile_offsets, &self.tile_lists, &self.splats);
-        let (tt, tl, accum) = (&self.tile_final_t, &self.tile_last, &self.accum);
-        (0..n_tiles).into_par_iter().for_each(|t| {
+        let (tt, tl) = (&self.tile_final_t, &self.tile_last);
+        grad_slices.into_par_iter().enumerate().for_each(|(t, entry_grads)| {
             let list = &lists[offsets[t] as usize..offsets[t + 1] as usize];
             if list.is_empty() {
                 return;
@@ -395,17 +398,25 @@ impl Rasterizer for CpuRasterizer {
                 last: &tl[range],
                 background: view.background,
             };
-            let idx = rayon::current_thread_index().unwrap_or(0) % accum.len();
-            let mut acc = accum[idx].lock().expect("accumulator lock poisoned");
-            tiles::backward_tile(&geom, list, splats, &rules, &gin, &mut acc);
+            tiles::backward_tile(&geom, list, splats, &rules, &gin, entry_grads);
         });
+        self.accum.clear();
+        self.accum.resize(n * SplatGrad::LEN, 0.0);
+        for (e, &g) in self.tile_lists.iter().enumerate() {
+            let src = &self.entry_grads[e * SplatGrad::LEN..(e + 1) * SplatGrad::LEN];
+            let dst = &mut self.accum[g as usize * SplatGrad::LEN..(g as usize + 1) * SplatGrad::LEN];
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d += s;
+            }
+        }
 
         // Reduce the accumulators and run the per-Gaussian backward.
         let cam = Camera32::new(view);
         let coeffs = cloud.coeffs();
-        let locked: Vec<_> = self.accum.iter_mut().map(|m| m.get_mut().expect("accumulator lock poisoned")).collect();
-        let locked: Vec<&[f32]> = locked.into_iter().map(|v| v.as_slice()).collect();
-        let twist = grads
+        let (splats, accum) = (&self.splats, &self.accum);
+        self.twists.clear();
+        self.twists.resize(n, [0.0; 6]);
+        grads
             .means
             .par_iter_mut()
             .zip(grads.log_scales.par_iter_mut())
@@ -413,27 +424,29 @@ impl Rasterizer for CpuRasterizer {
             .zip(grads.opacity_logits.par_iter_mut())
             .zip(grads.mask_logits.par_iter_mut())
             .zip(grads.sh.par_chunks_mut(coeffs))
+            .zip(self.twists.par_iter_mut())
             .enumerate()
-            .map(|(i, (((((dm, ds), dr), dop), dmask), dsh))| {
+            .for_each(|(i, ((((((dm, ds), dr), dop), dmask), dsh), tw))| {
                 if !(splats[i].opacity > 0.0) {
-                    return [0.0f64; 6];
+                    return;
                 }
-                let mut sum = [0.0f32; SplatGrad::LEN];
-                for a in &locked {
-                    for (s, x) in sum.iter_mut().zip(&a[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN]) {
-                        *s += x;
-                    }
-                }
-                let Some(pr) = project::project(cloud, i, &cam, view) else { return [0.0; 6] };
-                let pg = project::project_backward(cloud, i, &cam, &pr, &SplatGrad::from_slice(&sum), dsh);
+                let sum = SplatGrad::from_slice(&accum[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN]);
+                let Some(pr) = project::project(cloud, i, &cam, view) else { return };
+                let pg = project::project_backward(cloud, i, &cam, &pr, &sum, dsh);
                 *dm = pg.mean;
                 *ds = pg.log_scale;
                 *dr = pg.rotation;
                 *dop = pg.opacity_logit;
                 *dmask = pg.mask_logit;
-                pg.twist
-            })
-            .reduce(|| [0.0f64; 6], |a, b| std::array::from_fn(|k| a[k] + b[k]));
+                *tw = pg.twist;
+            });
+        // Serial sum: the pose gradient does not depend on the number of threads.
+        let mut twist = [0.0f64; 6];
+        for t in &self.twists {
+            for k in 0..6 {
+                twist[k] += t[k];
+            }
+        }
         Ok(twist)
     }
 }

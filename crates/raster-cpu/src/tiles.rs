@@ -180,9 +180,9 @@ fn load(x: &[f32], vi: usize) -> f32x8 {
     f32x8::from(<[f32; 8]>::try_from(&x[vi * 8..vi * 8 + 8]).expect("8 lanes"))
 }
 
-/// Back-propagates through the tile; adds each Gaussian's screen-space gradient (summed over
-/// the tile's pixels) into `acc[gid * SplatGrad::LEN ..]`.
-pub fn backward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Rules, gin: &TileGradIn<'_>, acc: &mut [f32]) {
+/// Back-propagates through the tile; writes each list entry's screen-space gradient (summed
+/// over the tile's pixels) to `entry_grads[k * SplatGrad::LEN ..]` (zeroed by the caller).
+pub fn backward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Rules, gin: &TileGradIn<'_>, entry_grads: &mut [f32]) {
     let max_last = gin.last.iter().copied().max().unwrap_or(0) as usize;
     if max_last == 0 {
         return;
@@ -266,9 +266,9 @@ pub fn backward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Ru
             last_alpha[vi] = included.blend(alpha, la);
             t[vi] = t_before;
         }
-        let dst = &mut acc[gid * SplatGrad::LEN..(gid + 1) * SplatGrad::LEN];
+        let dst = &mut entry_grads[k * SplatGrad::LEN..(k + 1) * SplatGrad::LEN];
         for j in 0..SplatGrad::LEN {
-            dst[j] += g[j].reduce_add();
+            dst[j] = g[j].reduce_add();
         }
     }
 }
