@@ -10,6 +10,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 mod render;
+mod run;
 
 #[derive(Parser)]
 #[command(name = "motiongs", version, about = "MotionGS: dense visual SLAM with 3D Gaussian Splatting")]
@@ -80,6 +81,23 @@ enum Command {
     },
     /// Render a 3DGS PLY map from a camera pose to a PNG (CPU rasterizer).
     Render(render::RenderArgs),
+    /// Run the SLAM on a TUM RGB-D or Replica sequence folder.
+    Run(run::RunArgs),
+    /// Write the synthetic room to a temporary folder and run the SLAM on it.
+    Demo(run::DemoArgs),
+    /// Print the full default configuration as TOML.
+    Config {
+        /// Defaults of this dataset family.
+        #[arg(long, value_enum, default_value_t = Family::Tum)]
+        family: Family,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Family {
+    Tum,
+    Replica,
+    Synthetic,
 }
 
 fn main() {
@@ -142,6 +160,16 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Render(args) => render::run(&args, cli.quiet)?,
+        Command::Run(args) => run::run(&args, cli.quiet)?,
+        Command::Demo(args) => run::demo(&args, cli.quiet)?,
+        Command::Config { family } => {
+            let c = match family {
+                Family::Tum => motiongs_slam::SlamConfig::tum(),
+                Family::Replica => motiongs_slam::SlamConfig::replica(),
+                Family::Synthetic => motiongs_slam::SlamConfig::synthetic(),
+            };
+            print!("{}", c.to_toml());
+        }
     }
     Ok(())
 }
