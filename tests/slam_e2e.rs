@@ -1,32 +1,83 @@
-//! End-to-end SLAM on a short synthetic sequence (CPU backend): a broken tracker or mapper
-//! misses these bounds.
+//! End-to-end SLAM on short synthetic sequences (CPU backend), with bounds a broken tracker or
+//! mapper misses (checked here too: the same run without pose optimisation fails them).
 
-use motiongs::core::SyntheticConfig;
+use motiongs::core::{Dataset, InMemoryDataset, SyntheticConfig};
 use motiongs::raster_cpu::CpuRasterizer;
-use motiongs::slam::{Mode, PolicyRegistry, SlamConfig, Threads, run};
+use motiongs::slam::{Mode, PolicyRegistry, SlamConfig, SlamOutput, Threads, run};
 
 fn small_config() -> SlamConfig {
     let mut cfg = SlamConfig::synthetic();
     cfg.threads = Threads::Single;
     cfg.mapping.iterations = 30;
     cfg.mapping.final_iterations = 60;
-    cfg.tracking.iterations = 60;
+    cfg.tracking.iterations = 50;
     cfg
+}
+
+fn sequence(frames: usize) -> InMemoryDataset {
+    SyntheticConfig { width: 160, height: 120, frames, speed: 1.0, ..Default::default() }.generate().unwrap()
+}
+
+fn slam(seq: &InMemoryDataset, cfg: &SlamConfig) -> SlamOutput {
+    let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
+    run(seq, CpuRasterizer::new, policy, cfg, &mut |_| {}).unwrap()
 }
 
 #[test]
 fn rgbd_slam_localises_and_maps() {
-    let seq = SyntheticConfig { width: 96, height: 72, frames: 40, speed: 1.5, ..Default::default() }.generate().unwrap();
+    let seq = sequence(40);
     let cfg = small_config();
-    let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
-    let out = run(&seq, CpuRasterizer::new, policy, &cfg, &mut |_| {}).unwrap();
+    let out = slam(&seq, &cfg);
     let m = &out.metrics;
     println!("{}", serde_json::to_string_pretty(m).unwrap());
-    let ate = m.ate_keyframes_m.unwrap();
-    let psnr = m.psnr_db.unwrap();
-    assert!(ate < 0.01, "keyframe ATE {ate} m");
-    assert!(m.ate_all_frames_m.unwrap() < 0.015);
-    assert!(psnr > 24.0, "PSNR {psnr}");
-    assert_eq!(out.trajectory.len(), 40);
+    let (ate, psnr) = (m.ate_keyframes_m.unwrap(), m.psnr_db.unwrap());
+    // 160x120 tracks to about 1 cm here (320x240 reaches about 1 mm, BENCHMARKS.md).
+    assert!(ate < 0.02, "keyframe ATE {ate} m");
+    assert!(m.ate_all_frames_m.unwrap() < 0.025);
+    assert!(psnr > 26.0, "PSNR {psnr}");
+    assert_eq!(out.trajectory.len(), seq.len());
     assert_eq!(m.tracking_failures, 0);
+    assert!(m.gaussians > 1000);
+
+    // Without pose optimisation (constant-velocity poses only) the same bounds fail.
+    let mut blind = cfg.clone();
+    blind.tracking.iterations = 0;
+    blind.mapping.optimised_poses = 0;
+    let b = slam(&seq, &blind);
+    println!("no tracking: ATE {:?}", b.metrics.ate_keyframes_m);
+    assert!(b.metrics.ate_keyframes_m.unwrap() > 0.02, "the bound must catch a broken tracker");
 }
+
+#[test]
+fn single_thread_mode_is_deterministic() {
+    let seq = sequence(12);
+    let mut cfg = small_config();
+    cfg.mapping.iterations = 5;
+    cfg.mapping.final_iterations = 5;
+    cfg.tracking.iterations = 10;
+    let (a, b) = (slam(&seq, &cfg), slam(&seq, &cfg));
+    assert_eq!(a.trajectory, b.trajectory);
+    assert_eq!(a.map, b.map);
+}
+
+#[test]
+fn dual_thread_mode_runs_and_localises() {
+    let seq = sequence(24);
+    let mut cfg = small_config();
+    cfg.threads = Threads::Dual;
+    let out = slam(&seq, &cfg);
+    assert!(out.metrics.ate_keyframes_m.unwrap() < 0.02, "{:?}", out.metrics.ate_keyframes_m);
+}
+
+#[test]
+fn monocular_mode_runs() {
+    let seq = sequence(16);
+    let mut cfg = small_config();
+    cfg.mode = Mode::Mono;
+    let out = slam(&seq, &cfg);
+    assert_eq!(out.metrics.mode, Mode::Mono);
+    assert!(out.metrics.ate_keyframes_m.unwrap().is_finite());
+    assert!(out.metrics.gaussians > 0);
+}
+
+

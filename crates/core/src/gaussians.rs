@@ -72,8 +72,9 @@ impl Gaussian {
     }
 }
 
-/// The Gaussian map. See the module docs for the stored parameters.
-#[derive(Debug, Clone, PartialEq)]
+/// The Gaussian map. See the module docs for the stored parameters. Equality compares
+/// contents, not revisions.
+#[derive(Debug, Clone)]
 pub struct GaussianCloud {
     means: Vec<[f32; 3]>,
     log_scales: Vec<[f32; 3]>,
@@ -83,6 +84,18 @@ pub struct GaussianCloud {
     mask_logits: Option<Vec<f32>>,
     sh_degree: u32,
     revision: u64,
+}
+
+impl PartialEq for GaussianCloud {
+    fn eq(&self, other: &Self) -> bool {
+        self.sh_degree == other.sh_degree
+            && self.means == other.means
+            && self.log_scales == other.log_scales
+            && self.rotations == other.rotations
+            && self.opacity_logits == other.opacity_logits
+            && self.sh == other.sh
+            && self.mask_logits == other.mask_logits
+    }
 }
 
 /// Mutable views of all parameters (taking one gives the cloud a new revision).
