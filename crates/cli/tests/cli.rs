@@ -23,7 +23,7 @@ fn core_fixture(name: &str) -> String {
 fn help_lists_subcommands() {
     let o = motiongs(&["--help"]);
     assert!(o.status.success());
-    for sub in ["synth", "eval", "render"] {
+    for sub in ["synth", "eval", "render", "run", "demo", "config"] {
         assert!(stdout(&o).contains(sub), "{}", stdout(&o));
     }
 }
@@ -129,4 +129,74 @@ fn render_bad_input() {
     let o = motiongs(&["render", "--map", map.to_str().unwrap(), "--pose", "0 0 0 1", "--camera", cam.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("--pose"), "{}", stderr(&o));
+}
+
+#[test]
+fn config_prints_toml_that_loads_back() {
+    let o = motiongs(&["config", "--family", "replica"]);
+    assert!(o.status.success());
+    let text = stdout(&o);
+    assert!(text.contains("window_size = 10"), "{text}");
+    let cfg = motiongs_slam::SlamConfig::from_toml(&text).unwrap();
+    assert_eq!(cfg, motiongs_slam::SlamConfig::replica());
+}
+
+#[test]
+fn run_writes_the_results_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("seq");
+    let o = motiongs(&["synth", "--out", seq.to_str().unwrap(), "--frames", "14", "--width", "64", "--height", "48"]);
+    assert!(o.status.success());
+    // A tiny, fast configuration.
+    let mut cfg = motiongs_slam::SlamConfig::synthetic();
+    cfg.tracking.iterations = 5;
+    cfg.mapping.iterations = 3;
+    cfg.mapping.final_iterations = 3;
+    let cfg_path = dir.path().join("fast.toml");
+    std::fs::write(&cfg_path, cfg.to_toml()).unwrap();
+    let out = dir.path().join("out");
+    let o = motiongs(&["run", seq.to_str().unwrap(), "--config", cfg_path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "single"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("ATE keyframes"), "{}", stdout(&o));
+    for f in ["trajectory.txt", "keyframes.txt", "map.ply", "metrics.json", "config.toml", "views.png", "trajectory.png"] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    let traj = motiongs_core::Trajectory::read_tum(&out.join("trajectory.txt")).unwrap();
+    assert_eq!(traj.len(), 14);
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert!(m["ate_keyframes_m"].as_f64().unwrap() < 0.05, "{m}");
+    assert!(motiongs_core::ply::read_ply(&out.join("map.ply")).unwrap().len() > 10);
+    // eval on what run wrote agrees with metrics.json.
+    let o = motiongs(&["eval", "--gt", seq.join("groundtruth.txt").to_str().unwrap(), "--est", out.join("trajectory.txt").to_str().unwrap(), "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!((v["ate_rmse_m"].as_f64().unwrap() - m["ate_all_frames_m"].as_f64().unwrap()).abs() < 1e-9);
+}
+
+#[test]
+fn run_bad_input() {
+    let o = motiongs(&["run", "/nonexistent/seq"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("/nonexistent/seq") && stderr(&o).lines().count() == 1, "{}", stderr(&o));
+    let dir = tempfile::tempdir().unwrap();
+    let o = motiongs(&["run", dir.path().to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("rgb.txt"), "{}", stderr(&o));
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[tracking]\nnot_a_field = 1\n").unwrap();
+    std::fs::write(dir.path().join("rgb.txt"), "").unwrap();
+    let o = motiongs(&["demo", "--frames", "4", "--width", "32", "--config", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("bad.toml"), "{}", stderr(&o));
+    assert_eq!(motiongs(&["run", "x", "--backend", "metal"]).status.code(), Some(2));
+}
+
+#[test]
+fn demo_runs_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = motiongs(&["demo", "--frames", "10", "--width", "64", "--out", out.to_str().unwrap(), "--threads", "single"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = stdout(&o);
+    assert!(s.contains("ATE keyframes") && s.contains("PSNR") && s.contains("fps"), "{s}");
+    assert!(out.join("metrics.json").exists());
 }

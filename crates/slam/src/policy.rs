@@ -171,7 +171,7 @@ impl KeyframePolicy for EveryK {
         format!("every-{}", self.k)
     }
     fn motion_stage(&mut self, frame: usize, _rgb: &RgbImage) -> Result<MotionVerdict, SlamError> {
-        Ok(MotionVerdict { track: frame % self.k == 0, motion: None })
+        Ok(MotionVerdict { track: frame.is_multiple_of(self.k), motion: None })
     }
     fn window_stage(&mut self, _candidate: &KeyframeInfo, window: &[KeyframeInfo]) -> WindowDecision {
         let over = (window.len() + 1).saturating_sub(self.window_size);
