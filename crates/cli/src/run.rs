@@ -159,9 +159,20 @@ fn execute(dataset: &dyn Dataset, cfg: &SlamConfig, common: &CommonArgs, quiet: 
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} frames {per_sec} {msg}").expect("valid template"),
     );
+    // Running ATE against the ground truth, when the dataset has it.
+    let gt = dataset.ground_truth()?;
+    let align = if cfg.mode == Mode::Rgbd { metrics::Alignment::Se3 } else { metrics::Alignment::Sim3 };
+    let mut so_far = Trajectory::default();
+    let mut ate_text = String::new();
     let out = motiongs_slam::run(dataset, CpuRasterizer::new, policy, cfg, &mut |p| {
         bar.set_position(p.frame as u64);
-        bar.set_message(format!("tracked {} keyframes {}", p.tracked, p.information));
+        if let Some((t, pose)) = p.tracked_pose {
+            so_far.push(t, pose);
+            if let Ok(r) = metrics::ate(&gt, &so_far, align, metrics::DEFAULT_MAX_TIME_DIFF) {
+                ate_text = format!(" ATE {:.2} cm", r.rmse * 100.0);
+            }
+        }
+        bar.set_message(format!("tracked {} keyframes {}{ate_text}", p.tracked, p.information));
     })?;
     bar.finish_and_clear();
     write_results(&out, cfg, &common.out, dataset)?;

@@ -137,7 +137,8 @@ pub struct MappingConfig {
     pub mask_weight: f32,
     /// Densify and prune every this many iterations.
     pub densify_every: usize,
-    /// Clone or split when the mean screen-space gradient norm exceeds this.
+    /// Clone or split when the mean gradient norm of the projected mean exceeds this, in
+    /// normalised device coordinates (as 3DGS: 0.0002).
     pub densify_grad: f32,
     /// Prune below this opacity.
     pub prune_opacity: f32,

@@ -3,6 +3,7 @@
 //! the final refinement.
 
 use crate::losses::{LossWeights, photometric_depth_loss, ssim_loss_grad};
+use crate::tracking::Adam;
 use crate::{MappingConfig, Mode, SlamError};
 use glam::{DVec3, Vec3};
 use motiongs_core::{
@@ -61,12 +62,6 @@ impl Rng {
     }
 }
 
-struct PoseAdam {
-    m: [f64; 6],
-    v: [f64; 6],
-    t: i32,
-}
-
 /// Counters mapping reports.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct MappingStats {
@@ -96,7 +91,7 @@ pub struct Mapper<R: Rasterizer> {
     pub keyframes: Vec<Keyframe>,
     /// Indices into `keyframes` of the current window, oldest first.
     pub window: Vec<usize>,
-    pose_adam: HashMap<usize, PoseAdam>,
+    pose_adam: HashMap<usize, Adam<6>>,
     pose_lr: [f64; 6],
     rng: Rng,
     extent: f32,
@@ -322,13 +317,16 @@ impl<R: Rasterizer> Mapper<R> {
         // Densification statistics: screen-space gradient of the means.
         let rot = kf.camera_from_world.rotation.matrix().as_mat3();
         let t = kf.camera_from_world.translation.as_vec3();
-        let f = self.intrinsics.fx as f32;
+        // dL/du = dL/dx_c * z / fx (pixels), then NDC units (times W/2, H/2) as 3DGS thresholds.
+        let (fx, fy) = (self.intrinsics.fx as f32, self.intrinsics.fy as f32);
+        let (half_w, half_h) = (0.5 * self.intrinsics.width as f32, 0.5 * self.intrinsics.height as f32);
         for i in 0..self.cloud.len() {
             let r = self.out.radii[i];
             if r > 0.0 {
                 let p = rot * Vec3::from_array(self.cloud.means()[i]) + t;
                 let g = rot * Vec3::from_array(self.grads.means[i]);
-                let screen = (g.x * g.x + g.y * g.y).sqrt() * p.z / f;
+                let (gu, gv) = (g.x * p.z / fx * half_w, g.y * p.z / fy * half_h);
+                let screen = (gu * gu + gv * gv).sqrt();
                 self.grad_accum[i] += screen;
                 self.grad_count[i] += 1;
                 self.max_radius[i] = self.max_radius[i].max(r);
@@ -372,15 +370,7 @@ impl<R: Rasterizer> Mapper<R> {
     }
 
     fn update_pose(&mut self, idx: usize, g: &[f64; 6]) {
-        let s = self.pose_adam.entry(idx).or_insert(PoseAdam { m: [0.0; 6], v: [0.0; 6], t: 0 });
-        s.t += 1;
-        let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-8);
-        let (c1, c2) = (1.0 - b1.powi(s.t), 1.0 - b2.powi(s.t));
-        let tau: [f64; 6] = std::array::from_fn(|k| {
-            s.m[k] = b1 * s.m[k] + (1.0 - b1) * g[k];
-            s.v[k] = b2 * s.v[k] + (1.0 - b2) * g[k] * g[k];
-            -self.pose_lr[k] * (s.m[k] / c1) / ((s.v[k] / c2).sqrt() + eps)
-        });
+        let tau = self.pose_adam.entry(idx).or_insert_with(Adam::new).step(g, &self.pose_lr);
         if tau.iter().all(|x| x.is_finite()) {
             let kf = &mut self.keyframes[idx];
             kf.camera_from_world = Se3::exp(tau) * kf.camera_from_world;

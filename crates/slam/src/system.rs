@@ -101,6 +101,8 @@ pub struct Progress {
     pub tracked: usize,
     /// Information keyframes so far.
     pub information: usize,
+    /// The frame just tracked, if this frame was: `(timestamp, world_from_camera)`.
+    pub tracked_pose: Option<(f64, Se3)>,
 }
 
 enum ToMapper {
@@ -228,7 +230,7 @@ where
                 }
             }
             if !(verdict.track || tracked.is_empty()) {
-                progress(Progress { frame: i + 1, frames: n, tracked: tracked.len(), information: info_frames.len() });
+                progress(Progress { frame: i + 1, frames: n, tracked: tracked.len(), information: info_frames.len(), tracked_pose: None });
                 continue;
             }
             let depth = if cfg.mode == Mode::Rgbd { frame.depth.as_ref() } else { None };
@@ -304,7 +306,8 @@ where
                     (None, None) => unreachable!("one of the two mapping modes is set"),
                 }
             }
-            progress(Progress { frame: i + 1, frames: n, tracked: tracked.len(), information: info_frames.len() });
+            let last = tracked.last().map(|t| (t.timestamp, t.camera_from_world.inverse()));
+            progress(Progress { frame: i + 1, frames: n, tracked: tracked.len(), information: info_frames.len(), tracked_pose: last });
         }
         match handle {
             Some(h) => {

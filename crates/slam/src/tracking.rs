@@ -61,17 +61,19 @@ pub struct TrackResult {
     pub visible: Vec<u32>,
 }
 
-struct Adam<const N: usize> {
+/// Adam over a small fixed vector (pose twists, exposure).
+pub(crate) struct Adam<const N: usize> {
     m: [f64; N],
     v: [f64; N],
     t: i32,
 }
 
 impl<const N: usize> Adam<N> {
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self { m: [0.0; N], v: [0.0; N], t: 0 }
     }
-    fn step(&mut self, g: &[f64; N], lr: &[f64; N]) -> [f64; N] {
+    /// The update (to add) for gradient `g` and per-component rates `lr`.
+    pub(crate) fn step(&mut self, g: &[f64; N], lr: &[f64; N]) -> [f64; N] {
         let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-8);
         self.t += 1;
         let (c1, c2) = (1.0 - b1.powi(self.t), 1.0 - b2.powi(self.t));
