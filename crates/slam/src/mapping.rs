@@ -104,6 +104,7 @@ pub struct Mapper<R: Rasterizer> {
     d_color: Vec<f32>,
     d_depth: Vec<f32>,
     d_opacity: Vec<f32>,
+    exposed: Vec<f32>,
     since_refine: usize,
     /// Counters.
     pub stats: MappingStats,
@@ -153,6 +154,7 @@ impl<R: Rasterizer> Mapper<R> {
             d_color: Vec::new(),
             d_depth: Vec::new(),
             d_opacity: Vec::new(),
+            exposed: Vec::new(),
             since_refine: 0,
             stats: MappingStats::default(),
         }
@@ -294,20 +296,22 @@ impl<R: Rasterizer> Mapper<R> {
         let view = View { camera_from_world: kf.camera_from_world, intrinsics: self.intrinsics, ..self.base_view };
         self.raster.forward(&view, &self.cloud, &mut self.out).map_err(raster_err)?;
         let gain = kf.exposure[0].exp();
-        let exposed: Vec<f32> = self.out.color.iter().map(|c| gain * c + kf.exposure[1]).collect();
+        self.exposed.clear();
+        self.exposed.extend(self.out.color.iter().map(|c| gain * c + kf.exposure[1]));
+        let exposed = &self.exposed;
         let depth = if self.mode == Mode::Rgbd { kf.depth.as_ref().map(|d| d.data()) } else { None };
         let (w, h) = (self.intrinsics.width as usize, self.intrinsics.height as usize);
         match objective {
             Objective::Joint => {
                 let lw = LossWeights { color_weight: self.cfg.color_weight, opacity_weighted: false, depth_opacity_min: -1.0 };
-                photometric_depth_loss(&exposed, &self.out.depth, &self.out.opacity, kf.rgb.data(), depth, None, &lw, &mut self.d_color, &mut self.d_depth, &mut self.d_opacity);
+                photometric_depth_loss(exposed, &self.out.depth, &self.out.opacity, kf.rgb.data(), depth, None, &lw, &mut self.d_color, &mut self.d_depth, &mut self.d_opacity);
             }
             Objective::ColorRefine => {
                 let l1 = self.cfg.ssim_weight;
                 let lw = LossWeights { color_weight: 1.0, opacity_weighted: false, depth_opacity_min: -1.0 };
-                photometric_depth_loss(&exposed, &self.out.depth, &self.out.opacity, kf.rgb.data(), None, None, &lw, &mut self.d_color, &mut self.d_depth, &mut self.d_opacity);
+                photometric_depth_loss(exposed, &self.out.depth, &self.out.opacity, kf.rgb.data(), None, None, &lw, &mut self.d_color, &mut self.d_depth, &mut self.d_opacity);
                 self.d_color.iter_mut().for_each(|g| *g *= 1.0 - l1);
-                ssim_loss_grad(&exposed, kf.rgb.data(), w, h, l1, &mut self.d_color);
+                ssim_loss_grad(exposed, kf.rgb.data(), w, h, l1, &mut self.d_color);
             }
         }
         self.d_color.iter_mut().for_each(|g| *g *= gain);

@@ -238,8 +238,9 @@ mod tests {
         let window = vec![info(0, &[1, 2, 3, 4, 5], 0.0), info(5, &[3, 4, 5, 6, 7], 0.5), info(10, &[5, 6, 7, 8, 9], 1.0)];
         // Nearly the same view as the last member: skipped.
         assert_eq!(p.window_stage(&info(12, &[5, 6, 7, 8, 9], 1.1), &window), WindowDecision::Skip);
-        // New content: added; frame 0 shares nothing with it (OC 0) and leaves; the window stays at 3.
-        match p.window_stage(&info(15, &[8, 9, 10, 11, 12], 1.5), &window) {
+        // New content (RC 3/8 against frame 10): added; frame 0 overlaps it by OC 1/5 <= 0.3 and
+        // leaves, frame 5 (OC 3/5) stays; the window stays at 3.
+        match p.window_stage(&info(15, &[5, 6, 7, 8, 9, 10, 11, 12], 1.5), &window) {
             WindowDecision::Add { evict } => assert_eq!(evict, vec![0]),
             other => panic!("{other:?}"),
         }
