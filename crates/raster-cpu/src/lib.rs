@@ -88,6 +88,7 @@ pub enum RasterError {
 pub struct CpuRasterizer {
     splats: Vec<Splat>,
     sort_keys: Vec<u64>,
+    rects: Vec<Option<(usize, usize, usize, usize)>>,
     order: Vec<u32>,
     tile_counts: Vec<u32>,
     tile_offsets: Vec<u32>,
@@ -222,12 +223,12 @@ impl Rasterizer for CpuRasterizer {
         let splats = &self.splats;
         self.tile_counts.clear();
         self.tile_counts.resize(n_tiles, 0);
-        for &g in &self.order {
-            if let Some((x0, x1, y0, y1)) = grid.rect(&splats[g as usize], view, all_tiles) {
-                for ty in y0..y1 {
-                    for tx in x0..x1 {
-                        self.tile_counts[ty * grid.tiles_x + tx] += 1;
-                    }
+        self.rects.clear();
+        self.rects.extend(self.order.iter().map(|&g| grid.rect(&splats[g as usize], view, all_tiles)));
+        for (x0, x1, y0, y1) in self.rects.iter().flatten() {
+            for ty in *y0..*y1 {
+                for tx in *x0..*x1 {
+                    self.tile_counts[ty * grid.tiles_x + tx] += 1;
                 }
             }
         }
@@ -242,8 +243,8 @@ impl Rasterizer for CpuRasterizer {
         self.tile_lists.resize(acc as usize, 0);
         // Reuse the counts as write cursors.
         self.tile_counts.copy_from_slice(&self.tile_offsets[..n_tiles]);
-        for &g in &self.order {
-            if let Some((x0, x1, y0, y1)) = grid.rect(&splats[g as usize], view, all_tiles) {
+        for (&g, rect) in self.order.iter().zip(&self.rects) {
+            if let Some((x0, x1, y0, y1)) = *rect {
                 for ty in y0..y1 {
                     for tx in x0..x1 {
                         let t = ty * grid.tiles_x + tx;

@@ -176,13 +176,20 @@ pub fn project(cloud: &GaussianCloud, i: usize, cam: &Camera32, view: &View) -> 
     let coeffs = cloud.coeffs();
     let sh = cloud.sh_of(i);
     let dir_unnorm = mean - cam.centre;
-    let dir = dir_unnorm.normalize_or_zero();
-    let (mut y, mut dy) = ([0.0f32; 16], [Vec3::ZERO; 16]);
-    sh_basis(dir, coeffs, &mut y, &mut dy);
     let mut color_raw = [0.5f32; 3];
-    for k in 0..coeffs {
+    if coeffs == 1 {
+        // Band 0 only: no view dependence, no basis to evaluate.
         for ch in 0..3 {
-            color_raw[ch] += y[k] * sh[k][ch];
+            color_raw[ch] += motiongs_core::SH_C0 * sh[0][ch];
+        }
+    } else {
+        let dir = dir_unnorm.normalize_or_zero();
+        let (mut y, mut dy) = ([0.0f32; 16], [Vec3::ZERO; 16]);
+        sh_basis(dir, coeffs, &mut y, &mut dy);
+        for k in 0..coeffs {
+            for ch in 0..3 {
+                color_raw[ch] += y[k] * sh[k][ch];
+            }
         }
     }
     if !color_raw.iter().all(|c| c.is_finite()) {
