@@ -42,6 +42,7 @@ pub mod metrics;
 pub mod optim;
 pub mod ply;
 pub mod raster;
+pub mod rng;
 pub mod synthetic;
 pub mod trajectory;
 
@@ -55,6 +56,7 @@ pub use gaussians::{
 pub use image::{DepthImage, RgbImage};
 pub use lie::{Se3, Sim3, So3, hat};
 pub use optim::{GaussianAdam, LearningRates, Optimizer};
+pub use rng::SplitMix64;
 pub use raster::{Cutoff, OutputGrads, Rasterizer, RenderOptions, RenderOutput, View};
 pub use synthetic::{SyntheticConfig, write_tum_layout};
 pub use trajectory::{Trajectory, interpolate_pose};

@@ -322,7 +322,6 @@ impl Rasterizer for CpuRasterizer {
         }
         out.radii.clear();
         out.radii.extend(self.splats.iter().map(|s| s.radius));
-        debug_assert!(h > 0);
         self.last = Some((cloud.revision(), *view));
         Ok(())
     }

@@ -38,7 +38,7 @@ fn fd<F: FnMut(f32) -> GaussianCloud>(r: &mut CpuRasterizer, scene: &Scene, f: &
 
 /// Checks every gradient of one random scene; returns the failures.
 fn check_scene(seed: u64, n: usize, degree: u32) -> Vec<String> {
-    let mut rng = Rng(seed);
+    let mut rng = common::Rng::new(seed);
     let scene = random_scene(&mut rng, n, degree, MaskMode::Masked, Cutoff::Smooth);
     let pixels = (scene.view.intrinsics.width * scene.view.intrinsics.height) as usize;
     let f = Functional::random(&mut rng, pixels);

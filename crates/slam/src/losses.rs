@@ -1,6 +1,6 @@
 //! Losses of tracking and mapping and their gradients with respect to the rendered outputs.
 
-use motiongs_core::metrics::{SSIM_RADIUS, gaussian_blur_zero_pad};
+use motiongs_core::metrics::gaussian_blur_zero_pad;
 
 /// Pixel masks and weights of the photometric + depth loss.
 #[derive(Debug, Clone, Copy)]
@@ -94,7 +94,6 @@ pub fn ssim_loss_grad(x: &[f32], y: &[f32], width: usize, height: usize, weight:
     const C1: f32 = 0.01 * 0.01;
     const C2: f32 = 0.03 * 0.03;
     let n = width * height;
-    let _ = SSIM_RADIUS;
     let buf = |_: usize| vec![0.0f32; n];
     let (mut xc, mut yc, mut prod, mut tmp) = (buf(0), buf(0), buf(0), buf(0));
     let (mut mx, mut my, mut exx, mut eyy, mut exy) = (buf(0), buf(0), buf(0), buf(0), buf(0));

@@ -8,7 +8,7 @@ use crate::{MappingConfig, Mode, SlamError};
 use glam::{DVec3, Vec3};
 use motiongs_core::{
     DepthImage, Gaussian, GaussianAdam, GaussianCloud, GaussianGrads, Intrinsics, LearningRates, MaskMode, Optimizer,
-    OutputGrads, Rasterizer, RenderOutput, RgbImage, SH_C0, Se3, View, logit, sigmoid,
+    OutputGrads, Rasterizer, RenderOutput, RgbImage, SH_C0, Se3, SplitMix64, View, logit, sigmoid,
 };
 use std::collections::HashMap;
 
@@ -27,39 +27,6 @@ pub struct Keyframe {
     pub depth: Option<DepthImage>,
     /// Affine exposure `(a, b)` found by tracking.
     pub exposure: [f32; 2],
-}
-
-/// Deterministic SplitMix64.
-#[derive(Debug, Clone)]
-pub struct Rng(u64);
-
-impl Rng {
-    /// Seeded generator.
-    pub fn new(seed: u64) -> Self {
-        Self(seed ^ 0x5DEE_CE66_D1CE_4E5B)
-    }
-    /// Next 64 bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in `[0, 1)`.
-    pub fn uniform(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
-    }
-    /// Uniform index below `n`.
-    pub fn below(&mut self, n: usize) -> usize {
-        (self.next_u64() % n.max(1) as u64) as usize
-    }
-    /// Standard normal (Box-Muller).
-    pub fn normal(&mut self) -> f32 {
-        let u1 = self.uniform().max(1e-7);
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
-    }
 }
 
 /// Counters mapping reports.
@@ -93,7 +60,7 @@ pub struct Mapper<R: Rasterizer> {
     pub window: Vec<usize>,
     pose_adam: HashMap<usize, Adam<6>>,
     pose_lr: [f64; 6],
-    rng: Rng,
+    rng: SplitMix64,
     extent: f32,
     grad_accum: Vec<f32>,
     grad_count: Vec<u32>,
@@ -143,7 +110,7 @@ impl<R: Rasterizer> Mapper<R> {
             window: Vec::new(),
             pose_adam: HashMap::new(),
             pose_lr: [t, t, t, r, r, r],
-            rng: Rng::new(seed),
+            rng: SplitMix64::new(seed),
             extent: 1.0,
             grad_accum: Vec::new(),
             grad_count: Vec::new(),
@@ -525,10 +492,14 @@ pub fn knn_mean_distance(points: &[Vec3], k: usize) -> Vec<f32> {
         .map(|(i, p)| {
             let c = key(*p);
             let mut best = vec![f32::INFINITY; k];
-            for ring in 1..4 {
+            for ring in 1i32..4 {
                 for dz in -ring..=ring {
                     for dy in -ring..=ring {
                         for dx in -ring..=ring {
+                            // Only the shell: inner cells were searched by the smaller rings.
+                            if dx.abs().max(dy.abs()).max(dz.abs()) != ring && ring > 1 {
+                                continue;
+                            }
                             if let Some(ids) = grid.get(&(c.0 + dx, c.1 + dy, c.2 + dz)) {
                                 for &j in ids {
                                     if j as usize != i {

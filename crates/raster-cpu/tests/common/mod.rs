@@ -4,27 +4,26 @@
 
 use motiongs_core::{
     Cutoff, Gaussian, GaussianCloud, GaussianGrads, Intrinsics, MaskMode, OutputGrads, Rasterizer, RenderOutput,
-    Se3, So3, View,
+    Se3, So3, SplitMix64, View,
 };
 use motiongs_raster_cpu::CpuRasterizer;
 use glam::DVec3;
 
-/// A tiny deterministic generator (tests must not depend on a crate's RNG stream).
-pub struct Rng(pub u64);
+/// The project's seeded generator with the helpers the scenes use.
+pub struct Rng(SplitMix64);
 
 impl Rng {
+    pub fn new(seed: u64) -> Self {
+        Self(SplitMix64::new(seed))
+    }
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
     pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
+        self.0.range(lo, hi)
     }
     pub fn f(&mut self, lo: f32, hi: f32) -> f32 {
-        self.uniform(lo as f64, hi as f64) as f32
+        self.0.range(lo as f64, hi as f64) as f32
     }
 }
 
