@@ -55,6 +55,10 @@ pub struct CommonArgs {
     /// Single- or two-thread system.
     #[arg(long, value_enum)]
     pub threads: Option<ThreadsArg>,
+    /// DROID-SLAM network weights (safetensors) for the motion filter, instead of the
+    /// weight-free features (overrides `keyframes.droid_weights`).
+    #[arg(long)]
+    pub droid_weights: Option<PathBuf>,
 }
 
 /// `motiongs run` arguments.
@@ -101,6 +105,9 @@ fn load_config(common: &CommonArgs, defaults: SlamConfig) -> Result<SlamConfig> 
     }
     if let Some(t) = common.threads {
         cfg.threads = if t == ThreadsArg::Single { Threads::Single } else { Threads::Dual };
+    }
+    if let Some(w) = &common.droid_weights {
+        cfg.keyframes.droid_weights = Some(w.clone());
     }
     Ok(cfg)
 }

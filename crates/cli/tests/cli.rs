@@ -200,3 +200,18 @@ fn demo_runs_end_to_end() {
     assert!(s.contains("ATE keyframes") && s.contains("PSNR") && s.contains("fps"), "{s}");
     assert!(out.join("metrics.json").exists());
 }
+
+#[test]
+fn demo_takes_droid_weights_and_names_a_bad_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let weights = dir.path().join("droid.safetensors");
+    let args = |w: &str| vec!["demo", "--frames", "6", "--width", "64", "--out", out.to_str().unwrap(), "--threads", "single", "--droid-weights", w].into_iter().map(String::from).collect::<Vec<_>>();
+    let o = motiongs(&args(weights.to_str().unwrap()).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("droid.safetensors"), "{}", stderr(&o));
+    std::fs::write(&weights, motiongs_features::DroidWeights::seeded(1).to_safetensors()).unwrap();
+    let o = motiongs(&args(weights.to_str().unwrap()).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("metrics.json").exists());
+}

@@ -19,11 +19,30 @@ pub const CORR_LEVELS: usize = 4;
 pub const CORR_RADIUS: i32 = 3;
 const WIN: usize = ((2 * CORR_RADIUS + 1) * (2 * CORR_RADIUS + 1)) as usize;
 
-/// Level-`l` coordinate of a level-0 target coordinate.
+/// Level-`l` coordinate of a level-0 target coordinate (this crate's convention).
 #[inline]
 fn to_level(x: f32, level: usize) -> f32 {
     let s = (1usize << level) as f32;
     (x - (s - 1.0) * 0.5) / s
+}
+
+/// How a level-0 target coordinate maps to a pooled level `l`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LevelCoords {
+    /// `(x - (2^l - 1) / 2) / 2^l`: pooled cells centred on their children (this crate's).
+    Centred,
+    /// `x / 2^l`: DROID-SLAM's and RAFT's convention (what trained DROID weights expect).
+    Divided,
+}
+
+impl LevelCoords {
+    #[inline]
+    fn map(self, x: f32, level: usize) -> f32 {
+        match self {
+            LevelCoords::Centred => to_level(x, level),
+            LevelCoords::Divided => x / (1usize << level) as f32,
+        }
+    }
 }
 
 /// Something that can look up correlation windows.
@@ -81,6 +100,7 @@ struct Level {
 pub struct CorrPyramid {
     src: (usize, usize),
     dim: usize,
+    coords: LevelCoords,
     levels: Vec<Level>,
 }
 
@@ -92,8 +112,15 @@ fn check_shapes(f1: &FeatureMap, f2: &FeatureMap) -> Result<(), FeatureError> {
 }
 
 impl CorrPyramid {
-    /// Builds the pyramid of `f1` (source) against `f2` (target).
+    /// Builds the pyramid of `f1` (source) against `f2` (target), scaled by `1 / sqrt(D)`,
+    /// with [`LevelCoords::Centred`].
     pub fn new(f1: &FeatureMap, f2: &FeatureMap) -> Result<Self, FeatureError> {
+        Self::with_options(f1, f2, 1.0 / (f1.dim as f32).sqrt(), LevelCoords::Centred)
+    }
+
+    /// Builds the pyramid with the correlation scaled by `scale` and the given level
+    /// coordinates (DROID-SLAM: `1 / 16` and [`LevelCoords::Divided`]).
+    pub fn with_options(f1: &FeatureMap, f2: &FeatureMap, scale: f32, coords: LevelCoords) -> Result<Self, FeatureError> {
         check_shapes(f1, f2)?;
         let (w, h, d) = f1.shape();
         let n = w * h;
@@ -102,7 +129,7 @@ impl CorrPyramid {
             let a = MatRef::from_row_major_slice(&f1.data, n, d);
             let b = MatRef::from_row_major_slice(&f2.data, n, d);
             let dst = MatMut::from_row_major_slice_mut(&mut c0, n, n);
-            faer::linalg::matmul::matmul(dst, Accum::Replace, a, b.transpose(), 1.0 / (d as f32).sqrt(), Par::rayon(0));
+            faer::linalg::matmul::matmul(dst, Accum::Replace, a, b.transpose(), scale, Par::rayon(0));
         }
         let mut levels = vec![Level { w, h, data: c0 }];
         for _ in 1..CORR_LEVELS {
@@ -124,7 +151,7 @@ impl CorrPyramid {
             });
             levels.push(Level { w: lw, h: lh, data });
         }
-        Ok(Self { src: (w, h), dim: d, levels })
+        Ok(Self { src: (w, h), dim: d, coords, levels })
     }
 
     /// Raw volume entry at level `l` (for tests).
@@ -144,7 +171,7 @@ impl CorrLookup for CorrPyramid {
     fn window(&self, src: usize, level: usize, x: f32, y: f32, out: &mut [f32; WIN]) {
         let l = &self.levels[level];
         let row = &l.data[src * l.w * l.h..(src + 1) * l.w * l.h];
-        let (cx, cy) = (to_level(x, level), to_level(y, level));
+        let (cx, cy) = (self.coords.map(x, level), self.coords.map(y, level));
         let r = CORR_RADIUS;
         for dy in -r..=r {
             for dx in -r..=r {

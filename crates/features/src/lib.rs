@@ -4,12 +4,17 @@
 //! map at 1/8 resolution, a correlation pyramid against the last motion keyframe gives the
 //! inter-frame motion, and the [`MotionFilter`] turns that into motion-keyframe decisions.
 //!
+//! Two networks: [`GradientFeatures`], weight-free (the default; motion from the pyramid's
+//! coarse-to-fine search), and [`DroidNet`], DROID-SLAM's encoders and update operator loaded
+//! from safetensors (motion from one update step, as DROID-SLAM's own motion filter; its
+//! conventions are in [`droid`]).
+//!
 //! ## Conventions
 //! - **Cells**: feature cell `(i, j)` covers pixels `[8 i, 8 i + 8) x [8 j, 8 j + 8)`; its centre
 //!   is pixel `(8 i + 3.5, 8 j + 3.5)`. Images whose size is not a multiple of 8 are **cropped**
 //!   at the right and bottom (the last `w % 8` columns and `h % 8` rows are ignored), never padded.
 //! - **Feature maps** are row-major over cells with the `D` channels of a cell contiguous.
-//! - **Correlation** is `<f1, f2> / sqrt(D)` (DROID-SLAM's scaling: `1/16` for `D = 256`); level
+//! - **Correlation** (weight-free path) is `<f1, f2> / sqrt(D)` (`1/16` for `D = 256`); level
 //!   `l` of the pyramid average-pools the *target* dimensions `2^l x 2^l`; level-0 cell coordinate
 //!   `x` is `(x - (2^l - 1) / 2) / 2^l` at level `l` (pooled cells are centred on their children).
 //! - **Motion** is measured in 1/8-resolution pixels (cells), as DROID-SLAM's motion filter.
@@ -29,10 +34,12 @@
 //! ```
 
 mod corr;
+pub mod droid;
 mod motion;
 mod weightfree;
 
-pub use corr::{CORR_LEVELS, CORR_RADIUS, CellFlow, CorrLookup, CorrPyramid, LocalCorr, estimate_flow, mean_motion};
+pub use corr::{CORR_LEVELS, CORR_RADIUS, CellFlow, CorrLookup, CorrPyramid, LevelCoords, LocalCorr, estimate_flow, mean_motion};
+pub use droid::{DroidNet, DroidWeights};
 pub use motion::{KeyframeReason, MotionDecision, MotionFilter, MotionFilterConfig};
 pub use weightfree::GradientFeatures;
 
@@ -54,6 +61,15 @@ pub enum FeatureError {
         a: (usize, usize, usize),
         /// Second shape.
         b: (usize, usize, usize),
+    },
+    /// A weights file that cannot be used: unreadable, empty, not safetensors, or a tensor
+    /// missing, mis-shaped, of an unsupported dtype or not finite.
+    #[error("weights {source_name}: {message}")]
+    Weights {
+        /// The file (or `seeded(..)`).
+        source_name: String,
+        /// What is wrong.
+        message: String,
     },
 }
 
@@ -99,7 +115,20 @@ pub fn cells_of(width: u32, height: u32) -> Result<(usize, usize), FeatureError>
     Ok((w, h))
 }
 
+/// Context features of a keyframe, for networks with a context encoder (empty otherwise).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ContextMap {
+    /// Initial hidden state of the update operator (DROID: `tanh` of the first 128 channels).
+    pub hidden: FeatureMap,
+    /// Context input of the update operator (DROID: `relu` of the last 128 channels).
+    pub input: FeatureMap,
+}
+
 /// A network that turns an image into a feature map at 1/8 resolution.
+///
+/// The two provided methods are for networks with a context encoder and an update operator
+/// (DROID-style): by default there is no context, and the motion comes from the correlation
+/// pyramid's coarse-to-fine search ([`estimate_flow`], [`mean_motion`]).
 pub trait FeatureNet: Send {
     /// A short name for reports.
     fn name(&self) -> &str;
@@ -107,4 +136,34 @@ pub trait FeatureNet: Send {
     fn dim(&self) -> usize;
     /// Computes the matching features of `image` into `out` (resized as needed).
     fn extract(&mut self, image: &motiongs_core::RgbImage, out: &mut FeatureMap) -> Result<(), FeatureError>;
+    /// Computes the context features of a new keyframe `image` into `out`.
+    fn context(&mut self, image: &motiongs_core::RgbImage, out: &mut ContextMap) -> Result<(), FeatureError> {
+        let _ = image;
+        *out = ContextMap::default();
+        Ok(())
+    }
+    /// The mean motion (cells) of `current` against `keyframe` with its `context`, when the
+    /// network estimates it itself; `None` leaves it to the correlation pyramid.
+    fn motion(&mut self, keyframe: &FeatureMap, context: &ContextMap, current: &FeatureMap) -> Result<Option<f32>, FeatureError> {
+        let _ = (keyframe, context, current);
+        Ok(None)
+    }
+}
+
+impl FeatureNet for Box<dyn FeatureNet> {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn dim(&self) -> usize {
+        (**self).dim()
+    }
+    fn extract(&mut self, image: &motiongs_core::RgbImage, out: &mut FeatureMap) -> Result<(), FeatureError> {
+        (**self).extract(image, out)
+    }
+    fn context(&mut self, image: &motiongs_core::RgbImage, out: &mut ContextMap) -> Result<(), FeatureError> {
+        (**self).context(image, out)
+    }
+    fn motion(&mut self, keyframe: &FeatureMap, context: &ContextMap, current: &FeatureMap) -> Result<Option<f32>, FeatureError> {
+        (**self).motion(keyframe, context, current)
+    }
 }

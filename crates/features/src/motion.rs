@@ -1,7 +1,7 @@
 //! The motion filter: motion keyframes from the mean flow against the last motion keyframe.
 
 use crate::corr::{CellFlow, LocalCorr, estimate_flow, mean_motion};
-use crate::{FeatureError, FeatureMap, FeatureNet};
+use crate::{ContextMap, FeatureError, FeatureMap, FeatureNet};
 use motiongs_core::RgbImage;
 
 /// Settings of the motion filter.
@@ -52,6 +52,7 @@ pub struct MotionFilter<N: FeatureNet> {
     net: N,
     config: MotionFilterConfig,
     keyframe: Option<FeatureMap>,
+    context: ContextMap,
     current: FeatureMap,
     since: usize,
     flow: Vec<CellFlow>,
@@ -60,7 +61,7 @@ pub struct MotionFilter<N: FeatureNet> {
 impl<N: FeatureNet> MotionFilter<N> {
     /// A filter with no keyframe yet.
     pub fn new(net: N, config: MotionFilterConfig) -> Self {
-        Self { net, config, keyframe: None, current: FeatureMap::default(), since: 0, flow: Vec::new() }
+        Self { net, config, keyframe: None, context: ContextMap::default(), current: FeatureMap::default(), since: 0, flow: Vec::new() }
     }
 
     /// The settings.
@@ -77,6 +78,9 @@ impl<N: FeatureNet> MotionFilter<N> {
     pub fn measure(&mut self, image: &RgbImage) -> Result<Option<f32>, FeatureError> {
         self.net.extract(image, &mut self.current)?;
         let Some(kf) = &self.keyframe else { return Ok(None) };
+        if let Some(m) = self.net.motion(kf, &self.context, &self.current)? {
+            return Ok(Some(m));
+        }
         let corr = LocalCorr::new(kf, &self.current)?;
         estimate_flow(&corr, self.config.min_confidence, &mut self.flow);
         Ok(Some(mean_motion(&self.flow, kf.width, kf.height, self.config.min_confidence)))
@@ -94,6 +98,7 @@ impl<N: FeatureNet> MotionFilter<N> {
         };
         let is_keyframe = reason != KeyframeReason::None;
         if is_keyframe {
+            self.net.context(image, &mut self.context)?;
             std::mem::swap(self.keyframe.get_or_insert_with(FeatureMap::default), &mut self.current);
             self.since = 0;
         }

@@ -91,6 +91,11 @@ pub struct KeyframeConfig {
     pub min_displacement: f64,
     /// `every-k`: track every k-th frame and make every tracked frame a window keyframe.
     pub k: usize,
+    /// `dual`: a safetensors file with DROID-SLAM's network weights (`fnet.*`, `cnet.*`,
+    /// `update.*`) for the motion filter; absent: the weight-free features. A relative path
+    /// is taken from the working directory.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub droid_weights: Option<std::path::PathBuf>,
 }
 
 /// Mapping: growth, joint optimisation, compact mask, densification, refinement.
@@ -185,6 +190,7 @@ impl Default for KeyframeConfig {
             overlap_threshold: 0.3,
             min_displacement: 0.02,
             k: 5,
+            droid_weights: None,
         }
     }
 }

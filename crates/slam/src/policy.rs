@@ -7,7 +7,7 @@
 use crate::{KeyframeConfig, SlamError};
 use glam::DVec3;
 use motiongs_core::RgbImage;
-use motiongs_features::{GradientFeatures, MotionFilter, MotionFilterConfig};
+use motiongs_features::{DroidNet, FeatureNet, GradientFeatures, MotionFilter, MotionFilterConfig};
 use std::collections::BTreeMap;
 
 /// What the policy knows of a tracked frame when deciding about the window.
@@ -88,19 +88,29 @@ pub fn overlap_coefficient(gi: &[u32], gj: &[u32]) -> f32 {
 /// The paper's dual keyframe strategy: the motion filter of `motiongs-features` picks motion
 /// keyframes; the information filter keeps the window.
 pub struct DualKeyframes {
-    motion: MotionFilter<GradientFeatures>,
+    motion: MotionFilter<Box<dyn FeatureNet>>,
     cfg: KeyframeConfig,
 }
 
 impl DualKeyframes {
-    /// From the configuration.
-    pub fn new(cfg: &KeyframeConfig) -> Self {
+    /// From the configuration: the DROID-style network when `droid_weights` names a file,
+    /// the weight-free features otherwise.
+    pub fn new(cfg: &KeyframeConfig) -> Result<Self, SlamError> {
+        let net: Box<dyn FeatureNet> = match &cfg.droid_weights {
+            Some(path) => Box::new(DroidNet::load(path)?),
+            None => Box::new(GradientFeatures::default()),
+        };
+        Ok(Self::with_net(cfg, net))
+    }
+
+    /// With any feature network.
+    pub fn with_net(cfg: &KeyframeConfig, net: Box<dyn FeatureNet>) -> Self {
         let mf = MotionFilterConfig {
             threshold: cfg.motion_threshold,
             max_interval: cfg.max_motion_interval,
             ..MotionFilterConfig::default()
         };
-        Self { motion: MotionFilter::new(GradientFeatures::default(), mf), cfg: cfg.clone() }
+        Self { motion: MotionFilter::new(net, mf), cfg: cfg.clone() }
     }
 }
 
@@ -179,7 +189,7 @@ impl KeyframePolicy for EveryK {
     }
 }
 
-type PolicyMaker = Box<dyn Fn(&KeyframeConfig) -> Box<dyn KeyframePolicy> + Send + Sync>;
+type PolicyMaker = Box<dyn Fn(&KeyframeConfig) -> Result<Box<dyn KeyframePolicy>, SlamError> + Send + Sync>;
 
 /// Policies by name. [`PolicyRegistry::default`] knows `dual` and `every-k`.
 pub struct PolicyRegistry {
@@ -189,15 +199,19 @@ pub struct PolicyRegistry {
 impl Default for PolicyRegistry {
     fn default() -> Self {
         let mut r = Self { makers: BTreeMap::new() };
-        r.register("dual", |c| Box::new(DualKeyframes::new(c)));
-        r.register("every-k", |c| Box::new(EveryK::new(c.k, c.window_size)));
+        r.register("dual", |c| Ok(Box::new(DualKeyframes::new(c)?)));
+        r.register("every-k", |c| Ok(Box::new(EveryK::new(c.k, c.window_size))));
         r
     }
 }
 
 impl PolicyRegistry {
-    /// Adds (or replaces) a policy under `name`.
-    pub fn register(&mut self, name: &str, make: impl Fn(&KeyframeConfig) -> Box<dyn KeyframePolicy> + Send + Sync + 'static) {
+    /// Adds (or replaces) a policy under `name`; `make` may fail (a file it needs, say).
+    pub fn register(
+        &mut self,
+        name: &str,
+        make: impl Fn(&KeyframeConfig) -> Result<Box<dyn KeyframePolicy>, SlamError> + Send + Sync + 'static,
+    ) {
         self.makers.insert(name.to_string(), Box::new(make));
     }
     /// Builds the policy the configuration names.
@@ -209,7 +223,7 @@ impl PolicyRegistry {
                 self.makers.keys().cloned().collect::<Vec<_>>().join(", ")
             ))
         })?;
-        Ok(make(cfg))
+        make(cfg)
     }
 }
 
@@ -234,7 +248,7 @@ mod tests {
     #[test]
     fn information_filter_adds_and_evicts() {
         let cfg = KeyframeConfig { rc_threshold: 0.2, window_size: 3, min_mapping_distance: 100, ..Default::default() };
-        let mut p = DualKeyframes::new(&cfg);
+        let mut p = DualKeyframes::new(&cfg).unwrap();
         let window = vec![info(0, &[1, 2, 3, 4, 5], 0.0), info(5, &[3, 4, 5, 6, 7], 0.5), info(10, &[5, 6, 7, 8, 9], 1.0)];
         // Nearly the same view as the last member: skipped.
         assert_eq!(p.window_stage(&info(12, &[5, 6, 7, 8, 9], 1.1), &window), WindowDecision::Skip);
@@ -261,5 +275,25 @@ mod tests {
         assert_eq!(tracked, [true, false, false, true, false, false, true]);
         cfg.policy = "nope".into();
         assert!(r.build(&cfg).is_err());
+    }
+
+    #[test]
+    fn dual_policy_runs_the_droid_network_the_config_names() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("droid.safetensors");
+        let mut cfg = KeyframeConfig { droid_weights: Some(path.clone()), ..Default::default() };
+        let err = PolicyRegistry::default().build(&cfg).err().expect("no file yet").to_string();
+        assert!(err.contains("droid.safetensors"), "{err}");
+        std::fs::write(&path, motiongs_features::DroidWeights::seeded(1).to_safetensors()).unwrap();
+        let mut p = PolicyRegistry::default().build(&cfg).unwrap();
+        let img = RgbImage::new(64, 48);
+        assert!(p.motion_stage(0, &img).unwrap().motion.is_none());
+        // One update step of untrained weights: some finite motion, not the weight-free 0.
+        let m = p.motion_stage(1, &img).unwrap().motion.unwrap();
+        assert!(m.is_finite() && m > 0.0, "{m}");
+        cfg.droid_weights = None;
+        let mut p = PolicyRegistry::default().build(&cfg).unwrap();
+        p.motion_stage(0, &img).unwrap();
+        assert_eq!(p.motion_stage(1, &img).unwrap().motion, Some(0.0));
     }
 }
