@@ -1,0 +1,21 @@
+// Start and end of every tile's run in the tile-sorted entries (ranges zeroed before).
+// params.a: entries.
+@group(0) @binding(0) var<uniform> prm: Params;
+@group(0) @binding(1) var<storage, read> keys: array<u32>;
+@group(0) @binding(2) var<storage, read_write> ranges: array<u32>;
+
+@compute @workgroup_size(256)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let e = gid.x;
+    let n = prm.a;
+    if e >= n {
+        return;
+    }
+    let t = keys[e];
+    if e == 0u || keys[e - 1u] != t {
+        ranges[2u * t] = e;
+    }
+    if e + 1u == n || keys[e + 1u] != t {
+        ranges[2u * t + 1u] = e + 1u;
+    }
+}
