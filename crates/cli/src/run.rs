@@ -3,7 +3,9 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use motiongs_core::{Dataset, DatasetOptions, ReplicaDataset, RgbImage, SyntheticConfig, Trajectory, TumDataset, metrics, ply};
+use motiongs_core::Rasterizer;
 use motiongs_raster_cpu::CpuRasterizer;
+use motiongs_raster_gpu::GpuRasterizer;
 use motiongs_slam::{Mode, PolicyRegistry, SlamConfig, SlamOutput, Threads};
 use std::path::{Path, PathBuf};
 
@@ -157,9 +159,17 @@ fn tempfile_dir() -> Result<PathBuf> {
 }
 
 fn execute(dataset: &dyn Dataset, cfg: &SlamConfig, common: &CommonArgs, quiet: bool) -> Result<()> {
-    if common.backend == BackendArg::Wgpu {
-        bail!("the wgpu backend is not built yet (crates/raster-gpu); use --backend cpu");
+    match common.backend {
+        BackendArg::Cpu => execute_with(dataset, cfg, common, quiet, || Ok(CpuRasterizer::new())),
+        BackendArg::Wgpu => execute_with(dataset, cfg, common, quiet, GpuRasterizer::new),
     }
+}
+
+fn execute_with<R, F>(dataset: &dyn Dataset, cfg: &SlamConfig, common: &CommonArgs, quiet: bool, make_raster: F) -> Result<()>
+where
+    R: Rasterizer + Send,
+    F: Fn() -> Result<R, R::Error>,
+{
     std::fs::create_dir_all(&common.out).with_context(|| format!("cannot create {}", common.out.display()))?;
     let policy = PolicyRegistry::default().build(&cfg.keyframes)?;
     let bar = if quiet { indicatif::ProgressBar::hidden() } else { indicatif::ProgressBar::new(dataset.len() as u64) };
@@ -171,7 +181,7 @@ fn execute(dataset: &dyn Dataset, cfg: &SlamConfig, common: &CommonArgs, quiet: 
     let align = if cfg.mode == Mode::Rgbd { metrics::Alignment::Se3 } else { metrics::Alignment::Sim3 };
     let mut so_far = Trajectory::default();
     let mut ate_text = String::new();
-    let out = motiongs_slam::run(dataset, CpuRasterizer::new, policy, cfg, &mut |p| {
+    let out = motiongs_slam::try_run(dataset, make_raster, policy, cfg, &mut |p| {
         bar.set_position(p.frame as u64);
         if let Some((t, pose)) = p.tracked_pose {
             so_far.push(t, pose);

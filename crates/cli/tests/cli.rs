@@ -215,3 +215,17 @@ fn demo_takes_droid_weights_and_names_a_bad_file() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(out.join("metrics.json").exists());
 }
+
+#[test]
+fn demo_runs_on_the_wgpu_backend_or_says_why_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = motiongs(&["demo", "--frames", "3", "--width", "32", "--out", out.to_str().unwrap(), "--threads", "single", "--backend", "wgpu"]);
+    if o.status.success() {
+        assert!(stdout(&o).contains("backend wgpu:"), "{}", stdout(&o));
+        assert!(out.join("metrics.json").exists());
+    } else {
+        assert!(stderr(&o).contains("no GPU adapter"), "{}", stderr(&o));
+        assert!(std::env::var("MOTIONGS_REQUIRE_GPU").as_deref() != Ok("1"), "MOTIONGS_REQUIRE_GPU=1: {}", stderr(&o));
+    }
+}

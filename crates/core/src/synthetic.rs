@@ -493,6 +493,43 @@ impl Scene {
     }
 }
 
+/// The rasterizer benchmarks' "SLAM-like" splat scene: `n` Gaussians whose means project
+/// uniformly over a `width x height` image (10% margin) at depths uniform in [1, 4] m,
+/// anisotropic (axis ratios up to 2), random orientations, opacity in [0.3, 0.95], SH degree 0,
+/// sized so that the screen standard deviation is `sqrt(W H / n)` pixels times a log-uniform
+/// factor in [0.7, 1.4] (about three layers of 1-sigma discs over every pixel), seen from the
+/// identity pose with `f = 525 W / 640`. Deterministic (its own LCG, seed 12345), so that CPU
+/// and GPU benchmarks render the same scene.
+pub fn benchmark_scene(width: u32, height: u32, n: usize) -> (crate::View, crate::GaussianCloud) {
+    struct Lcg(u64);
+    impl Lcg {
+        fn f(&mut self, lo: f32, hi: f32) -> f32 {
+            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            lo + (hi - lo) * ((self.0 >> 40) as f32 / (1u64 << 24) as f32)
+        }
+    }
+    let (w, h) = (width, height);
+    let f = 525.0 * w as f64 / 640.0;
+    let k = crate::Intrinsics { width: w, height: h, fx: f, fy: f, cx: (w as f64 - 1.0) / 2.0, cy: (h as f64 - 1.0) / 2.0 };
+    let mut rng = Lcg(12345);
+    let sigma_px = ((w * h) as f32 / n as f32).sqrt();
+    let mut gs = Vec::with_capacity(n);
+    for _ in 0..n {
+        let z = rng.f(1.0, 4.0);
+        let u = rng.f(-0.1, 1.1) * w as f32;
+        let v = rng.f(-0.1, 1.1) * h as f32;
+        let x = (u - k.cx as f32) / f as f32 * z;
+        let y = (v - k.cy as f32) / f as f32 * z;
+        let s = sigma_px * rng.f(0.7f32.ln(), 1.4f32.ln()).exp() * z / f as f32;
+        let mut g = crate::Gaussian::isotropic([x, y, z], s, rng.f(0.3, 0.95), [rng.f(0.0, 1.0), rng.f(0.0, 1.0), rng.f(0.0, 1.0)]);
+        g.log_scale = [s.ln(), (s * rng.f(0.5, 1.0)).ln(), (s * rng.f(0.5, 1.0)).ln()];
+        g.rotation = [rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0)];
+        gs.push(g);
+    }
+    let cloud = crate::GaussianCloud::from_gaussians(&gs, crate::MaskMode::Unmasked).expect("finite benchmark scene");
+    (crate::View::new(crate::Se3::IDENTITY, k), cloud)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,16 +1,11 @@
 //! Forward and forward+backward of the CPU rasterizer.
 //!
-//! Scene ("SLAM-like"): `n` Gaussians whose means project uniformly over the image (10% margin)
-//! at depths uniform in [1, 4] m, anisotropic (axis ratios up to 2), random orientations,
-//! opacity in [0.3, 0.95], SH degree 0 (as MonoGS), sized so that the screen standard deviation
-//! is `sqrt(W H / n)` pixels times a log-uniform factor in [0.7, 1.4] — about three layers of
-//! 1-sigma discs over every pixel, like a SLAM map seen from a keyframe.
+//! Scene: `motiongs_core::benchmark_scene` ("SLAM-like": about three layers of 1-sigma discs
+//! over every pixel, like a SLAM map seen from a keyframe).
 //!
 //! Run: `cargo bench -p motiongs-raster-cpu --bench raster`.
 
-use motiongs_core::{
-    Gaussian, GaussianCloud, GaussianGrads, Intrinsics, MaskMode, OutputGrads, Rasterizer, RenderOutput, Se3, View,
-};
+use motiongs_core::{GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, View};
 use motiongs_raster_cpu::CpuRasterizer;
 
 fn main() {
@@ -26,24 +21,7 @@ impl Lcg {
 }
 
 fn scene(w: u32, h: u32, n: usize) -> (View, GaussianCloud) {
-    let f = 525.0 * w as f64 / 640.0;
-    let k = Intrinsics { width: w, height: h, fx: f, fy: f, cx: (w as f64 - 1.0) / 2.0, cy: (h as f64 - 1.0) / 2.0 };
-    let mut rng = Lcg(12345);
-    let sigma_px = ((w * h) as f32 / n as f32).sqrt();
-    let mut gs = Vec::with_capacity(n);
-    for _ in 0..n {
-        let z = rng.f(1.0, 4.0);
-        let u = rng.f(-0.1, 1.1) * w as f32;
-        let v = rng.f(-0.1, 1.1) * h as f32;
-        let x = (u - k.cx as f32) / f as f32 * z;
-        let y = (v - k.cy as f32) / f as f32 * z;
-        let s = sigma_px * rng.f(0.7f32.ln(), 1.4f32.ln()).exp() * z / f as f32;
-        let mut g = Gaussian::isotropic([x, y, z], s, rng.f(0.3, 0.95), [rng.f(0.0, 1.0), rng.f(0.0, 1.0), rng.f(0.0, 1.0)]);
-        g.log_scale = [s.ln(), (s * rng.f(0.5, 1.0)).ln(), (s * rng.f(0.5, 1.0)).ln()];
-        g.rotation = [rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0)];
-        gs.push(g);
-    }
-    (View::new(Se3::IDENTITY, k), GaussianCloud::from_gaussians(&gs, MaskMode::Unmasked).unwrap())
+    motiongs_core::benchmark_scene(w, h, n)
 }
 
 const SIZES: [(u32, u32, usize); 6] =

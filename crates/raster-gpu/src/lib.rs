@@ -10,14 +10,16 @@
 //! ## Pipeline (one entry point per file under `src/shaders`)
 //! Forward: `project` (per Gaussian: splat, tile rectangle, tile count, depth key) -> stable
 //! radix sort by depth (`radix_count`, prefix sum `scan_block`/`scan_sums`/`scan_add`,
-//! `radix_scatter`; 4-bit digits) -> `gather_counts` + prefix sum (each Gaussian's first
+//! `radix_scatter`; 8-bit digits) -> `gather_counts` + prefix sum (each Gaussian's first
 //! entry) -> `emit_entries` (key = tile) -> stable radix sort by tile -> `tile_ranges` ->
 //! `raster_forward` (workgroup per tile). Ties in depth keep the index order, so every tile's
-//! list is in the CPU's order. Backward: `raster_backward` (per-tile sums in workgroup memory,
-//! stored per entry: no global float atomics, deterministic) -> `project_backward` (per
+//! list is in the CPU's order. Backward: `raster_backward` (each entry's gradient summed over
+//! the tile in workgroup memory: float adds by compare-and-swap on u32 per tile row, then the
+//! 16 row sums in order; stored per entry, no global atomics) -> `project_backward` (per
 //! Gaussian: its entries summed in order, then every parameter and its twist share) ->
-//! `twist_reduce` (one workgroup, tree). Only integer atomics are used (`atomicMax` on
-//! visibility flags and workgroup maxima), so any adapter works: no float-atomic feature.
+//! `twist_reduce` (one workgroup, tree). Only u32 atomics are used (the CAS adds, `atomicMax`
+//! on visibility flags), so any adapter works without the float-atomic feature. The order of
+//! the CAS adds within a row varies, so gradients may differ from run to run in the last bits.
 //!
 //! ## Residency and traffic
 //! One device, pipelines created once; the cloud stays on the device and is uploaded only when
@@ -144,6 +146,12 @@ struct Buffers {
     map: HashMap<&'static str, Buf>,
 }
 
+/// Dispatches queued for one compute pass.
+#[derive(Default)]
+struct Recorder {
+    list: Vec<(&'static str, wgpu::BindGroup, u32)>,
+}
+
 struct Pipes {
     map: HashMap<&'static str, wgpu::ComputePipeline>,
 }
@@ -213,10 +221,12 @@ impl GpuRasterizer {
         let info = adapter.get_info();
         let name = format!("{} ({:?})", info.name, info.backend);
         let alimits = adapter.limits();
-        let mut limits = wgpu::Limits::default();
-        limits.max_storage_buffer_binding_size = alimits.max_storage_buffer_binding_size;
-        limits.max_buffer_size = alimits.max_buffer_size;
-        limits.max_storage_buffers_per_shader_stage = alimits.max_storage_buffers_per_shader_stage.min(16);
+        let limits = wgpu::Limits {
+            max_storage_buffer_binding_size: alimits.max_storage_buffer_binding_size,
+            max_buffer_size: alimits.max_buffer_size,
+            max_storage_buffers_per_shader_stage: alimits.max_storage_buffers_per_shader_stage.min(16),
+            ..Default::default()
+        };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("motiongs"),
             required_features: wgpu::Features::empty(),
@@ -259,7 +269,7 @@ impl GpuRasterizer {
             device,
             queue,
             adapter: name,
-            max_binding: (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size),
+            max_binding: limits.max_storage_buffer_binding_size.min(limits.max_buffer_size),
             max_groups: limits.max_compute_workgroups_per_dimension,
             pipes,
             globals,
@@ -327,9 +337,9 @@ impl GpuRasterizer {
         off
     }
 
-    /// Records `kernel` with binding 0 = the globals (`slot` None) or a parameter slot, then
-    /// `buffers` at bindings 1...
-    fn dispatch(&self, enc: &mut wgpu::CommandEncoder, kernel: &str, slot: Option<u64>, buffers: &[&str], groups: u32) {
+    /// Queues `kernel` with binding 0 = the globals (`slot` None) or a parameter slot, then
+    /// `buffers` at bindings 1...; [`Self::flush`] records the queue as one compute pass.
+    fn dispatch(&self, enc: &mut Recorder, kernel: &'static str, slot: Option<u64>, buffers: &[&str], groups: u32) {
         let pipe = &self.pipes.map[kernel];
         let first = match slot {
             None => self.globals.as_entire_binding(),
@@ -340,14 +350,21 @@ impl GpuRasterizer {
             entries.push(wgpu::BindGroupEntry { binding: k as u32 + 1, resource: self.buf(b).as_entire_binding() });
         }
         let bg = self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(kernel), layout: &pipe.get_bind_group_layout(0), entries: &entries });
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(kernel), timestamp_writes: None });
-        pass.set_pipeline(pipe);
-        pass.set_bind_group(0, &bg, &[]);
-        pass.dispatch_workgroups(groups, 1, 1);
+        enc.list.push((kernel, bg, groups));
+    }
+
+    /// Records the queued dispatches into `enc` as one compute pass (wgpu orders them).
+    fn flush(&self, enc: &mut wgpu::CommandEncoder, rec: Recorder) {
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("motiongs"), timestamp_writes: None });
+        for (kernel, bg, groups) in &rec.list {
+            pass.set_pipeline(&self.pipes.map[kernel]);
+            pass.set_bind_group(0, bg, &[]);
+            pass.dispatch_workgroups(*groups, 1, 1);
+        }
     }
 
     /// Exclusive prefix sum of `len` u32 of `data` in place; the total lands in `total[idx]`.
-    fn scan(&mut self, enc: &mut wgpu::CommandEncoder, data: &'static str, len: u64, idx: u32) -> Result<(), GpuError> {
+    fn scan(&mut self, enc: &mut Recorder, data: &'static str, len: u64, idx: u32) -> Result<(), GpuError> {
         let blocks = self.groups("prefix sum", len, WG as u64)?;
         self.ensure("sums", blocks as u64 * 4)?;
         let s1 = self.slot([len as u32, 0, 0, 0]);
@@ -360,15 +377,15 @@ impl GpuRasterizer {
 
     /// Stable radix sort of `n` keys (and values) on their low `bits` bits, between the buffer
     /// pairs `keys[0]/keys[1]`, `vals[0]/vals[1]`; returns the index of the pair with the result.
-    fn radix_sort(&mut self, enc: &mut wgpu::CommandEncoder, keys: [&'static str; 2], vals: [&'static str; 2], n: u64, bits: u32) -> Result<usize, GpuError> {
+    fn radix_sort(&mut self, enc: &mut Recorder, keys: [&'static str; 2], vals: [&'static str; 2], n: u64, bits: u32) -> Result<usize, GpuError> {
         let blocks = n.div_ceil(256).max(1);
-        self.ensure("hist", 16 * blocks * 4)?;
+        self.ensure("hist", 256 * blocks * 4)?;
         let groups = self.groups("radix sort", blocks, 64)?;
         let mut cur = 0;
-        for pass in 0..bits.div_ceil(4) {
-            let s = self.slot([n as u32, 4 * pass, blocks as u32, 0]);
+        for pass in 0..bits.div_ceil(8) {
+            let s = self.slot([n as u32, 8 * pass, blocks as u32, 0]);
             self.dispatch(enc, "radix_count", Some(s), &[keys[cur], "hist"], groups);
-            self.scan(enc, "hist", 16 * blocks, 1)?;
+            self.scan(enc, "hist", 256 * blocks, 1)?;
             self.dispatch(enc, "radix_scatter", Some(s), &[keys[cur], vals[cur], "hist", keys[1 - cur], vals[1 - cur]], groups);
             cur = 1 - cur;
         }
@@ -554,15 +571,17 @@ impl Rasterizer for GpuRasterizer {
         // Phase 1: projection, depth order, each Gaussian's first entry.
         let mut enc = self.device.create_command_encoder(&Default::default());
         enc.clear_buffer(self.buf("total"), 0, None);
+        let mut rec = Recorder::default();
         let mut order = "depth_vals0";
         if n > 0 {
-            self.dispatch(&mut enc, "project", None, &["params", "splats", "counts", "rects", "depth_keys0", "depth_vals0", "radii"], gauss_groups);
-            let r = self.radix_sort(&mut enc, ["depth_keys0", "depth_keys1"], ["depth_vals0", "depth_vals1"], n as u64, 32)?;
+            self.dispatch(&mut rec, "project", None, &["params", "splats", "counts", "rects", "depth_keys0", "depth_vals0", "radii"], gauss_groups);
+            let r = self.radix_sort(&mut rec, ["depth_keys0", "depth_keys1"], ["depth_vals0", "depth_vals1"], n as u64, 32)?;
             order = ["depth_vals0", "depth_vals1"][r];
             let s = self.slot([n as u32, 0, 0, 0]);
-            self.dispatch(&mut enc, "gather_counts", Some(s), &[order, "counts", "offsets", "rank"], gauss_groups);
-            self.scan(&mut enc, "offsets", n as u64, 0)?;
+            self.dispatch(&mut rec, "gather_counts", Some(s), &[order, "counts", "offsets", "rank"], gauss_groups);
+            self.scan(&mut rec, "offsets", n as u64, 0)?;
         }
+        self.flush(&mut enc, rec);
         up += self.submit(enc);
         let mut down = self.read_back(&[("total", 4)])?;
         let entries = self.u32_at(0) as u64;
@@ -575,19 +594,21 @@ impl Rasterizer for GpuRasterizer {
         let mut enc = self.device.create_command_encoder(&Default::default());
         enc.clear_buffer(self.buf("ranges"), 0, None);
         enc.clear_buffer(self.buf("visible"), 0, None);
+        let mut rec = Recorder::default();
         let mut tile_vals = "tile_vals0";
         if entries > 0 {
             let s = self.slot([n as u32, w.div_ceil(16) as u32, 0, 0]);
-            self.dispatch(&mut enc, "emit_entries", Some(s), &[order, "offsets", "rects", "tile_keys0", "tile_vals0", "entry_gauss"], gauss_groups);
+            self.dispatch(&mut rec, "emit_entries", Some(s), &[order, "offsets", "rects", "tile_keys0", "tile_vals0", "entry_gauss"], gauss_groups);
             let bits = 32 - (tiles.max(2) - 1).leading_zeros();
-            let r = self.radix_sort(&mut enc, ["tile_keys0", "tile_keys1"], ["tile_vals0", "tile_vals1"], entries, bits)?;
+            let r = self.radix_sort(&mut rec, ["tile_keys0", "tile_keys1"], ["tile_vals0", "tile_vals1"], entries, bits)?;
             tile_vals = ["tile_vals0", "tile_vals1"][r];
             let keys = ["tile_keys0", "tile_keys1"][r];
             let s = self.slot([entries as u32, 0, 0, 0]);
             let eg = self.groups("tile entries", entries, WG as u64)?;
-            self.dispatch(&mut enc, "tile_ranges", Some(s), &[keys, "ranges"], eg);
+            self.dispatch(&mut rec, "tile_ranges", Some(s), &[keys, "ranges"], eg);
         }
-        self.dispatch(&mut enc, "raster_forward", None, &["splats", "ranges", tile_vals, "entry_gauss", "out_pix", "final_t", "last", "visible"], tile_groups);
+        self.dispatch(&mut rec, "raster_forward", None, &["splats", "ranges", tile_vals, "entry_gauss", "out_pix", "final_t", "last", "visible"], tile_groups);
+        self.flush(&mut enc, rec);
         up += self.submit(enc);
         down += self.read_back(&[("out_pix", npix * 20), ("visible", n as u64 * 4), ("radii", n as u64 * 4)])?;
 
@@ -654,11 +675,13 @@ impl Rasterizer for GpuRasterizer {
             enc.clear_buffer(self.buf("entry_grads"), 0, Some(entries * SGRAD * 4));
         }
         let tile_groups = self.groups("tiles of the image", tiles as u64, 1)?;
-        self.dispatch(&mut enc, "raster_backward", None, &["splats", "ranges", tile_vals, "entry_gauss", "final_t", "last", "d_pix", "entry_grads"], tile_groups);
+        let mut rec = Recorder::default();
+        self.dispatch(&mut rec, "raster_backward", None, &["splats", "ranges", tile_vals, "entry_gauss", "final_t", "last", "d_pix", "entry_grads"], tile_groups);
         let gauss_groups = self.groups("gaussians", n as u64, WG as u64)?;
-        self.dispatch(&mut enc, "project_backward", None, &["params", "splats", "counts", "offsets", "rank", "entry_grads", "grads", "twists"], gauss_groups);
+        self.dispatch(&mut rec, "project_backward", None, &["params", "splats", "counts", "offsets", "rank", "entry_grads", "grads", "twists"], gauss_groups);
         let s = self.slot([n as u32, 0, 0, 0]);
-        self.dispatch(&mut enc, "twist_reduce", Some(s), &["twists", "twist_out"], 1);
+        self.dispatch(&mut rec, "twist_reduce", Some(s), &["twists", "twist_out"], 1);
+        self.flush(&mut enc, rec);
         up += self.submit(enc);
         let down = self.read_back(&[("grads", n as u64 * gs * 4), ("twist_out", 24)])?;
         let coeffs = cloud.coeffs();

@@ -41,7 +41,7 @@ pub mod tracking;
 
 pub use config::{KeyframeConfig, MappingConfig, Mode, SlamConfig, Threads, TrackingConfig};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
-pub use system::{Progress, SlamMetrics, SlamOutput, StageTimes, run};
+pub use system::{Progress, SlamMetrics, SlamOutput, StageTimes, run, try_run};
 
 /// Errors of the SLAM crate.
 #[derive(Debug, thiserror::Error)]

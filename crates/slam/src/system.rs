@@ -140,7 +140,7 @@ fn predict(tracked: &[Tracked], frame: usize) -> Se3 {
 pub fn run<R, F>(
     dataset: &dyn Dataset,
     make_raster: F,
-    mut policy: Box<dyn KeyframePolicy>,
+    policy: Box<dyn KeyframePolicy>,
     cfg: &SlamConfig,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<SlamOutput, SlamError>
@@ -148,6 +148,22 @@ where
     R: Rasterizer + Send,
     F: Fn() -> R,
 {
+    try_run(dataset, || Ok(make_raster()), policy, cfg, progress)
+}
+
+/// [`run`] with a fallible rasterizer constructor (a GPU backend that may find no adapter).
+pub fn try_run<R, F>(
+    dataset: &dyn Dataset,
+    make_raster: F,
+    mut policy: Box<dyn KeyframePolicy>,
+    cfg: &SlamConfig,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<SlamOutput, SlamError>
+where
+    R: Rasterizer + Send,
+    F: Fn() -> Result<R, R::Error>,
+{
+    let make_raster = || make_raster().map_err(|e| SlamError::Raster(Box::new(e)));
     let start = Instant::now();
     let n = dataset.len();
     if n == 0 {
@@ -161,9 +177,9 @@ where
     let base_view = View { camera_from_world: Se3::IDENTITY, intrinsics: k, background: [0.0; 3], options };
     let tracking_lr = (cfg.tracking.lr_translation, cfg.tracking.lr_rotation);
     let mut times = StageTimes::default();
-    let mut tracker_raster = make_raster();
+    let mut tracker_raster = make_raster()?;
     let backend = tracker_raster.name();
-    let mapper = Mapper::new(make_raster(), cfg.mapping.clone(), cfg.mode, k, base_view, tracking_lr, cfg.seed);
+    let mapper = Mapper::new(make_raster()?, cfg.mapping.clone(), cfg.mode, k, base_view, tracking_lr, cfg.seed);
 
     let mut tracked: Vec<Tracked> = Vec::new();
     let mut window: Vec<KeyframeInfo> = Vec::new();

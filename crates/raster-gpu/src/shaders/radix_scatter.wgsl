@@ -13,15 +13,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if blk >= prm.c {
         return;
     }
-    var cursor: array<u32, 16>;
-    for (var d = 0u; d < 16u; d++) {
+    var cursor: array<u32, 256>;
+    for (var d = 0u; d < 256u; d++) {
         cursor[d] = hist[d * prm.c + blk];
     }
     let lo = blk * 256u;
     let hi = min(lo + 256u, prm.a);
     for (var i = lo; i < hi; i++) {
         let k = keys_in[i];
-        let d = (k >> prm.b) & 15u;
+        let d = (k >> prm.b) & 255u;
         let dst = cursor[d];
         cursor[d] = dst + 1u;
         keys_out[dst] = k;

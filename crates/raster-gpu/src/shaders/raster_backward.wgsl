@@ -1,7 +1,9 @@
 // Backward of the compositing: one workgroup per tile, one invocation per pixel, the tile's
-// entries back to front. Each entry's screen-space gradient is summed over the tile's pixels
-// in workgroup memory (a fixed two-level tree: deterministic) and stored at the entry's
-// emission position; every entry belongs to one tile, so no global atomics are needed.
+// entries back to front in batches of 16. Each entry's screen-space gradient is summed per
+// tile row in workgroup memory (float adds by compare-and-swap on u32 bit patterns: portable,
+// no float-atomic feature; only pixels that contribute add, at most 16 per address), then the
+// 16 row sums are added in order and stored at the entry's emission position. Every entry
+// belongs to one tile: no global atomics.
 @group(0) @binding(0) var<uniform> g: Globals;
 @group(0) @binding(1) var<storage, read> splats: array<f32>;
 @group(0) @binding(2) var<storage, read> ranges: array<u32>;
@@ -13,14 +15,25 @@
 @group(0) @binding(7) var<storage, read> d_pix: array<f32>;
 @group(0) @binding(8) var<storage, read_write> entry_grads: array<f32>;
 
-const BATCH: u32 = 64u;
+const BATCH: u32 = 16u;
 var<workgroup> sh_splat: array<f32, 640>;
+var<workgroup> sh_box: array<vec4<i32>, 64>;
 var<workgroup> sh_pos: array<u32, 64>;
-var<workgroup> red: array<f32, 2560>; // SGRAD x 256 pixels
-var<workgroup> part: array<f32, 160>; // SGRAD x 16 partial sums
+var<workgroup> acc_grad: array<atomic<u32>, 2560>; // BATCH x 16 rows x SGRAD, f32 bit patterns
 var<workgroup> range_s: vec2<u32>;
 var<workgroup> max_last: atomic<u32>;
 var<workgroup> max_last_s: u32;
+
+fn add_to(idx: u32, v: f32) {
+    var old = atomicLoad(&acc_grad[idx]);
+    loop {
+        let r = atomicCompareExchangeWeak(&acc_grad[idx], old, bitcast<u32>(bitcast<f32>(old) + v));
+        if r.exchanged {
+            break;
+        }
+        old = r.old_value;
+    }
+}
 
 @compute @workgroup_size(16, 16)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>) {
@@ -67,6 +80,9 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         }
         let lo = max(hi, BATCH) - BATCH;
         workgroupBarrier();
+        for (var q = li; q < (hi - lo) * 16u * SGRAD; q += 256u) {
+            atomicStore(&acc_grad[q], 0u);
+        }
         if li < hi - lo {
             let pos = tile_vals[range.x + lo + li];
             sh_pos[li] = pos;
@@ -74,16 +90,16 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             for (var k = 0u; k < 10u; k++) {
                 sh_splat[li * 10u + k] = splats[gi * SPLAT + k];
             }
+            let bb = gi * SPLAT + 12u;
+            sh_box[li] = vec4<i32>(bitcast<i32>(splats[bb]), bitcast<i32>(splats[bb + 1u]), bitcast<i32>(splats[bb + 2u]), bitcast<i32>(splats[bb + 3u]));
         }
         workgroupBarrier();
         for (var kk = hi - lo; kk > 0u; kk--) {
             let k = lo + kk - 1u;
             let s = (kk - 1u) * 10u;
-            var v: array<f32, 10>;
-            for (var j = 0u; j < 10u; j++) {
-                v[j] = 0.0;
-            }
-            if k < last {
+            let bx = sh_box[kk - 1u];
+            let in_box = g.info.w == 1u || (i32(px) >= bx.x && i32(px) <= bx.y && i32(py) >= bx.z && i32(py) <= bx.w);
+            if k < last && in_box {
                 let a = sh_splat[s + 2u];
                 let b = sh_splat[s + 3u];
                 let c = sh_splat[s + 4u];
@@ -104,44 +120,34 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
                     if !(raw_alpha <= g.rules.x) {
                         d_alpha = 0.0;
                     }
-                    v[6] = w * gc.x;
-                    v[7] = w * gc.y;
-                    v[8] = w * gc.z;
-                    v[9] = w * gd;
-                    v[5] = gauss * d_alpha;
                     let d_power = gauss * opacity * d_alpha;
-                    v[0] = -d_power * (a * dx + b * dy);
-                    v[1] = -d_power * (c * dy + b * dx);
-                    v[2] = -0.5 * dx * dx * d_power;
-                    v[3] = -dx * dy * d_power;
-                    v[4] = -0.5 * dy * dy * d_power;
+                    let o = ((kk - 1u) * 16u + lid.y) * SGRAD;
+                    add_to(o, -d_power * (a * dx + b * dy));
+                    add_to(o + 1u, -d_power * (c * dy + b * dx));
+                    add_to(o + 2u, -0.5 * dx * dx * d_power);
+                    add_to(o + 3u, -dx * dy * d_power);
+                    add_to(o + 4u, -0.5 * dy * dy * d_power);
+                    add_to(o + 5u, gauss * d_alpha);
+                    add_to(o + 6u, w * gc.x);
+                    add_to(o + 7u, w * gc.y);
+                    add_to(o + 8u, w * gc.z);
+                    add_to(o + 9u, w * gd);
                     acc = ar;
                     lc = sc;
                     la = alpha;
                     t = t_before;
                 }
             }
-            for (var j = 0u; j < 10u; j++) {
-                red[j * 256u + li] = v[j];
+        }
+        workgroupBarrier();
+        for (var q = li; q < (hi - lo) * SGRAD; q += 256u) {
+            let e = q / SGRAD;
+            let j = q % SGRAD;
+            var sum = 0.0;
+            for (var r = 0u; r < 16u; r++) {
+                sum += bitcast<f32>(atomicLoad(&acc_grad[(e * 16u + r) * SGRAD + j]));
             }
-            workgroupBarrier();
-            if li < 160u {
-                let j = li / 16u;
-                let q = (li % 16u) * 16u;
-                var sum = 0.0;
-                for (var r = 0u; r < 16u; r++) {
-                    sum += red[j * 256u + q + r];
-                }
-                part[li] = sum;
-            }
-            workgroupBarrier();
-            if li < 10u {
-                var sum = 0.0;
-                for (var r = 0u; r < 16u; r++) {
-                    sum += part[li * 16u + r];
-                }
-                entry_grads[sh_pos[kk - 1u] * SGRAD + li] = sum;
-            }
+            entry_grads[sh_pos[e] * SGRAD + j] = sum;
         }
         hi = lo;
     }

@@ -12,7 +12,8 @@
 @group(0) @binding(8) var<storage, read_write> visible: array<atomic<u32>>;
 
 const BATCH: u32 = 64u;
-var<workgroup> sh_splat: array<f32, 640>; // BATCH x (u v A B C opacity r g b depth)
+var<workgroup> sh_splat: array<f32, 64 * 10>; // BATCH x (u v A B C opacity r g b depth)
+var<workgroup> sh_box: array<vec4<i32>, 64>; // opacity-aware pixel boxes
 var<workgroup> sh_gauss: array<u32, 64>;
 var<workgroup> range_s: vec2<u32>;
 
@@ -42,12 +43,20 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             for (var k = 0u; k < 10u; k++) {
                 sh_splat[li * 10u + k] = splats[gi * SPLAT + k];
             }
+            let bb = gi * SPLAT + 12u;
+            sh_box[li] = vec4<i32>(bitcast<i32>(splats[bb]), bitcast<i32>(splats[bb + 1u]), bitcast<i32>(splats[bb + 2u]), bitcast<i32>(splats[bb + 3u]));
         }
         workgroupBarrier();
         let nb = min(BATCH, range.y - b);
         for (var k = 0u; k < nb; k++) {
             if done {
                 break;
+            }
+            // Outside the opacity-aware box alpha < 1/255: skipped without the exponential
+            // (the hard cutoff only; the smooth one has no box).
+            let bx = sh_box[k];
+            if g.info.w == 0u && (i32(px) < bx.x || i32(px) > bx.y || i32(py) < bx.z || i32(py) > bx.w) {
+                continue;
             }
             let s = k * 10u;
             let dx = sh_splat[s] - fx;
