@@ -69,6 +69,20 @@ impl View {
     pub fn new(camera_from_world: Se3, intrinsics: Intrinsics) -> Self {
         Self { camera_from_world, intrinsics, background: [0.0; 3], options: RenderOptions::default() }
     }
+
+    /// Why the view cannot be rendered (bad intrinsics, non-finite pose, near plane or
+    /// background), if it cannot; backends report it as their invalid-view error.
+    pub fn check(&self) -> Result<(), String> {
+        self.intrinsics.validate().map_err(|e| e.to_string())?;
+        if !self.camera_from_world.is_finite() {
+            return Err(format!("non-finite pose {:?}", self.camera_from_world));
+        }
+        let o = &self.options;
+        if !(o.near_plane > 0.0 && o.near_plane.is_finite() && self.background.iter().all(|b| b.is_finite())) {
+            return Err(format!("bad options {o:?} / background {:?}", self.background));
+        }
+        Ok(())
+    }
 }
 
 /// Everything a forward pass produces; buffers are reused across calls.

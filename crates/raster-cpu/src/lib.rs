@@ -111,15 +111,7 @@ impl std::fmt::Debug for CpuRasterizer {
 }
 
 fn validate_view(view: &View) -> Result<(), RasterError> {
-    view.intrinsics.validate().map_err(|e| RasterError::InvalidView(e.to_string()))?;
-    if !view.camera_from_world.is_finite() {
-        return Err(RasterError::InvalidView(format!("non-finite pose {:?}", view.camera_from_world)));
-    }
-    let o = &view.options;
-    if !(o.near_plane > 0.0 && o.near_plane.is_finite() && view.background.iter().all(|b| b.is_finite())) {
-        return Err(RasterError::InvalidView(format!("bad options {o:?} / background {:?}", view.background)));
-    }
-    Ok(())
+    view.check().map_err(RasterError::InvalidView)
 }
 
 struct Grid {

@@ -518,15 +518,7 @@ impl GpuRasterizer {
 }
 
 fn validate_view(view: &View) -> Result<(), GpuError> {
-    view.intrinsics.validate().map_err(|e| GpuError::InvalidView(e.to_string()))?;
-    if !view.camera_from_world.is_finite() {
-        return Err(GpuError::InvalidView(format!("non-finite pose {:?}", view.camera_from_world)));
-    }
-    let o = &view.options;
-    if !(o.near_plane > 0.0 && o.near_plane.is_finite() && view.background.iter().all(|b| b.is_finite())) {
-        return Err(GpuError::InvalidView(format!("bad options {o:?} / background {:?}", view.background)));
-    }
-    Ok(())
+    view.check().map_err(GpuError::InvalidView)
 }
 
 impl Rasterizer for GpuRasterizer {

@@ -15,6 +15,7 @@ const BATCH: u32 = 64u;
 var<workgroup> sh_splat: array<f32, 64 * 10>; // BATCH x (u v A B C opacity r g b depth)
 var<workgroup> sh_box: array<vec4<i32>, 64>; // opacity-aware pixel boxes
 var<workgroup> sh_gauss: array<u32, 64>;
+var<workgroup> sh_vis: array<atomic<u32>, 64>; // some pixel of the tile saw the entry with T > vis
 var<workgroup> range_s: vec2<u32>;
 
 @compute @workgroup_size(16, 16)
@@ -37,6 +38,9 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
     for (var b = range.x; b < range.y; b += BATCH) {
         workgroupBarrier();
         let e = b + li;
+        if li < BATCH {
+            atomicStore(&sh_vis[li], 0u);
+        }
         if li < BATCH && e < range.y {
             let gi = entry_gauss[tile_vals[e]];
             sh_gauss[li] = gi;
@@ -75,10 +79,15 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             color += w * vec3<f32>(sh_splat[s + 6u], sh_splat[s + 7u], sh_splat[s + 8u]);
             depth += w * sh_splat[s + 9u];
             if t > g.rules.w {
-                atomicMax(&visible[sh_gauss[k]], 1u);
+                atomicStore(&sh_vis[k], 1u);
             }
             t = t_new;
             last = b - range.x + k + 1u;
+        }
+        // One global flag write per visible entry, not one per pixel.
+        workgroupBarrier();
+        if li < nb && atomicLoad(&sh_vis[li]) != 0u {
+            atomicMax(&visible[sh_gauss[li]], 1u);
         }
     }
     if inside {

@@ -4,7 +4,7 @@
 @group(0) @binding(1) var<storage, read_write> sums: array<u32>;
 @group(0) @binding(2) var<storage, read_write> total: array<u32>;
 
-var<workgroup> tmp: array<u32, 256>;
+var<workgroup> chunk_total: u32;
 
 @compute @workgroup_size(256)
 fn main(@builtin(local_invocation_index) lid: u32) {
@@ -17,22 +17,14 @@ fn main(@builtin(local_invocation_index) lid: u32) {
         if i < n {
             v = sums[i];
         }
-        tmp[lid] = v;
-        workgroupBarrier();
-        for (var off = 1u; off < 256u; off <<= 1u) {
-            var add = 0u;
-            if lid >= off {
-                add = tmp[lid - off];
-            }
-            workgroupBarrier();
-            tmp[lid] += add;
-            workgroupBarrier();
+        let inclusive = workgroup_inclusive_scan(lid, v);
+        if lid == 255u {
+            chunk_total = inclusive;
         }
         if i < n {
-            sums[i] = carry + tmp[lid] - v;
+            sums[i] = carry + inclusive - v;
         }
-        carry += tmp[255];
-        workgroupBarrier();
+        carry += workgroupUniformLoad(&chunk_total);
     }
     if lid == 0u {
         total[prm.b] = carry;
