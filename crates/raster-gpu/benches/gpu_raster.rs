@@ -14,7 +14,29 @@ fn main() {
             return;
         }
     }
+    report_transfers();
     divan::main();
+}
+
+/// Host-device traffic of one forward+backward at 640x480 with 100k Gaussians: as in tracking
+/// (same map, the pose changes) and as in mapping (the map changed since the last call).
+fn report_transfers() {
+    let (view, mut cloud) = benchmark_scene(640, 480, 100_000);
+    let mut r = GpuRasterizer::new().unwrap();
+    let (mut out, mut g) = (RenderOutput::default(), GaussianGrads::default());
+    let dc = vec![0.5f32; 3 * 640 * 480];
+    let d_out = OutputGrads { color: &dc, depth: None, opacity: None };
+    let mut step = |cloud: &motiongs_core::GaussianCloud, r: &mut GpuRasterizer| {
+        r.forward(&view, cloud, &mut out).unwrap();
+        r.backward(&view, cloud, &d_out, &mut g).unwrap();
+        let t = r.transfers();
+        (t.forward_up + t.backward_up, t.forward_down + t.backward_down)
+    };
+    step(&cloud, &mut r);
+    let (tu, td) = step(&cloud, &mut r);
+    let _ = cloud.params_mut();
+    let (mu, md) = step(&cloud, &mut r);
+    eprintln!("640x480, 100k: tracking-like iteration {tu} B up, {td} B down; mapping-like iteration {mu} B up, {md} B down");
 }
 
 const SIZES: [(u32, u32, usize); 3] = [(160, 120, 20_000), (320, 240, 100_000), (640, 480, 100_000)];
