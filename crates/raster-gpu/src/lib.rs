@@ -182,6 +182,7 @@ pub struct GpuRasterizer {
     transfers: Transfers,
     read: Option<Buf>,
     staging: Vec<u8>,
+    host: Vec<f32>,
 }
 
 impl std::fmt::Debug for GpuRasterizer {
@@ -281,6 +282,7 @@ impl GpuRasterizer {
             transfers: Transfers::default(),
             read: None,
             staging: Vec::new(),
+            host: Vec::new(),
         })
     }
 
@@ -498,7 +500,8 @@ impl GpuRasterizer {
         if self.uploaded == Some(cloud.revision()) {
             return Ok(0);
         }
-        let mut data = Vec::with_capacity(n * stride);
+        let mut data = std::mem::take(&mut self.host);
+        data.clear();
         let masks = cloud.mask_logits();
         for i in 0..n {
             data.extend_from_slice(&cloud.means()[i]);
@@ -510,10 +513,11 @@ impl GpuRasterizer {
                 data.extend_from_slice(c);
             }
         }
-        let bytes: &[u8] = bytemuck::cast_slice(&data);
-        self.queue.write_buffer(self.buf("params"), 0, bytes);
+        let bytes = (data.len() * 4) as u64;
+        self.queue.write_buffer(self.buf("params"), 0, bytemuck::cast_slice(&data));
+        self.host = data;
         self.uploaded = Some(cloud.revision());
-        Ok(bytes.len() as u64)
+        Ok(bytes)
     }
 }
 
@@ -653,7 +657,8 @@ impl Rasterizer for GpuRasterizer {
         self.ensure("grads", n as u64 * gs * 4)?;
         self.ensure("twists", n as u64 * 24)?;
         self.ensure("twist_out", 32)?;
-        let mut d = Vec::with_capacity(5 * npix);
+        let mut d = std::mem::take(&mut self.host);
+        d.clear();
         for p in 0..npix {
             d.extend_from_slice(&d_out.color[3 * p..3 * p + 3]);
             d.push(d_out.depth.map_or(0.0, |v| v[p]));
@@ -662,6 +667,7 @@ impl Rasterizer for GpuRasterizer {
         let mut up = self.write_globals(view, cloud);
         self.queue.write_buffer(self.buf("d_pix"), 0, bytemuck::cast_slice(&d));
         up += d.len() as u64 * 4;
+        self.host = d;
         let mut enc = self.device.create_command_encoder(&Default::default());
         if entries > 0 {
             enc.clear_buffer(self.buf("entry_grads"), 0, Some(entries * SGRAD * 4));
