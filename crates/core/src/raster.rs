@@ -127,6 +127,24 @@ pub struct OutputGrads<'a> {
     pub opacity: Option<&'a [f32]>,
 }
 
+impl OutputGrads<'_> {
+    /// The first output whose gradient has the wrong length for `pixels` pixels, as
+    /// `(name, got, expected)`; backends report it as their gradient-shape error.
+    pub fn check(&self, pixels: usize) -> Result<(), (&'static str, usize, usize)> {
+        let sizes = [
+            ("color", Some(self.color.len()), 3 * pixels),
+            ("depth", self.depth.map(<[f32]>::len), pixels),
+            ("opacity", self.opacity.map(<[f32]>::len), pixels),
+        ];
+        for (name, got, expected) in sizes {
+            if let Some(got) = got.filter(|&g| g != expected) {
+                return Err((name, got, expected));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// A differentiable Gaussian rasterizer. See the module docs for the contract.
 pub trait Rasterizer {
     /// The backend's error type.

@@ -328,16 +328,7 @@ impl Rasterizer for CpuRasterizer {
         self.check_current(view, cloud)?;
         let (w, h) = (view.intrinsics.width as usize, view.intrinsics.height as usize);
         let npix = w * h;
-        let check = |name: &'static str, got: usize, expected: usize| {
-            if got == expected { Ok(()) } else { Err(RasterError::GradientShape { name, got, expected }) }
-        };
-        check("color", d_out.color.len(), 3 * npix)?;
-        if let Some(d) = d_out.depth {
-            check("depth", d.len(), npix)?;
-        }
-        if let Some(o) = d_out.opacity {
-            check("opacity", o.len(), npix)?;
-        }
+        d_out.check(npix).map_err(|(name, got, expected)| RasterError::GradientShape { name, got, expected })?;
         let n = cloud.len();
         grads.reset_for(cloud);
         let rules = Rules::new(view.options.cutoff);

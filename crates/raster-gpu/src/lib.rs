@@ -638,16 +638,7 @@ impl Rasterizer for GpuRasterizer {
             _ => return Err(GpuError::StaleForward),
         };
         let npix = view.intrinsics.width as usize * view.intrinsics.height as usize;
-        let check = |name: &'static str, got: usize, expected: usize| {
-            if got == expected { Ok(()) } else { Err(GpuError::GradientShape { name, got, expected }) }
-        };
-        check("color", d_out.color.len(), 3 * npix)?;
-        if let Some(d) = d_out.depth {
-            check("depth", d.len(), npix)?;
-        }
-        if let Some(o) = d_out.opacity {
-            check("opacity", o.len(), npix)?;
-        }
+        d_out.check(npix).map_err(|(name, got, expected)| GpuError::GradientShape { name, got, expected })?;
         grads.reset_for(cloud);
         if n == 0 {
             return Ok([0.0; 6]);
