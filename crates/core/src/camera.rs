@@ -25,22 +25,42 @@ pub struct Intrinsics {
     pub cy: f64,
 }
 
+/// Smallest focal length accepted, as a fraction of the larger image side: about 170 degrees of
+/// field of view, beyond what a pinhole model describes.
+pub const MIN_FOCAL_PER_SIDE: f64 = 0.05;
+/// Largest focal length accepted, as a multiple of the larger image side: about 0.06 degrees
+/// of field of view, a telescope rather than a SLAM camera.
+pub const MAX_FOCAL_PER_SIDE: f64 = 1000.0;
+
 impl Intrinsics {
-    /// Checks that sizes are non-zero and focal lengths finite and positive.
+    /// Checks the camera: sizes non-zero and at most [`crate::io::MAX_IMAGE_SIDE`] a side and
+    /// [`crate::io::MAX_IMAGE_PIXELS`] in all; focal lengths finite and within
+    /// [`MIN_FOCAL_PER_SIDE`]..=[`MAX_FOCAL_PER_SIDE`] times the larger side; the principal
+    /// point finite and no further than one image size outside the image. The error names the
+    /// offending value.
     pub fn validate(&self) -> Result<(), CoreError> {
-        let ok = self.width > 0
-            && self.height > 0
-            && self.fx > 0.0
-            && self.fy > 0.0
-            && self.cx.is_finite()
-            && self.cy.is_finite()
-            && self.fx.is_finite()
-            && self.fy.is_finite();
-        if ok {
-            Ok(())
-        } else {
-            Err(CoreError::InvalidCamera(format!("{self:?}")))
+        use crate::io::{MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE};
+        let bad = |m: String| Err(CoreError::InvalidCamera(m));
+        let (w, h) = (self.width, self.height);
+        if w == 0 || h == 0 || w > MAX_IMAGE_SIDE || h > MAX_IMAGE_SIDE || w as u64 * h as u64 > MAX_IMAGE_PIXELS {
+            return bad(format!(
+                "image size {w}x{h}: each side must be 1..={MAX_IMAGE_SIDE} and the area at most {MAX_IMAGE_PIXELS} pixels"
+            ));
         }
+        let side = w.max(h) as f64;
+        let (lo, hi) = (MIN_FOCAL_PER_SIDE * side, MAX_FOCAL_PER_SIDE * side);
+        for (name, f) in [("fx", self.fx), ("fy", self.fy)] {
+            // Phrased so that NaN fails.
+            if !(f >= lo && f <= hi) {
+                return bad(format!("{name} = {f}: must be within [{lo}, {hi}] pixels for a {w}x{h} image"));
+            }
+        }
+        for (name, c, n) in [("cx", self.cx, w as f64), ("cy", self.cy, h as f64)] {
+            if !(c >= -n && c <= 2.0 * n) {
+                return bad(format!("{name} = {c}: must be within [{}, {}] for a {w}x{h} image", -n, 2.0 * n));
+            }
+        }
+        Ok(())
     }
 
     /// Projects a point in the camera frame to pixel coordinates (`z` must be positive).
@@ -166,6 +186,30 @@ mod tests {
 
     fn k() -> Intrinsics {
         Intrinsics { width: 64, height: 48, fx: 50.0, fy: 52.0, cx: 31.5, cy: 23.5 }
+    }
+
+    #[test]
+    fn absurd_cameras_are_rejected_naming_the_value() {
+        assert!(k().validate().is_ok());
+        let cases: [(Intrinsics, &str); 8] = [
+            (Intrinsics { width: 100_000, height: 100_000, ..k() }, "100000x100000"),
+            (Intrinsics { width: 16_000, height: 16_000, ..k() }, "16000x16000"),
+            (Intrinsics { width: 0, ..k() }, "0x48"),
+            (Intrinsics { fx: 1e30, ..k() }, "fx = 1000000000000000000000000000000"),
+            (Intrinsics { fy: 1e-9, ..k() }, "fy = 0.000000001"),
+            (Intrinsics { fx: f64::NAN, ..k() }, "fx = NaN"),
+            (Intrinsics { cx: f64::INFINITY, ..k() }, "cx = inf"),
+            (Intrinsics { cy: -500.0, ..k() }, "cy = -500"),
+        ];
+        let mut failures = Vec::new();
+        for (cam, expected) in cases {
+            match cam.validate() {
+                Ok(()) => failures.push(format!("accepted {cam:?}")),
+                Err(e) if !e.to_string().contains(expected) => failures.push(format!("{expected}: {e}")),
+                Err(_) => {}
+            }
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
     }
 
     #[test]

@@ -141,19 +141,31 @@ impl Calibration {
     }
     /// Reads a `calibration.json`.
     pub fn read(path: &Path) -> Result<Self, CoreError> {
-        let text = std::fs::read_to_string(path).map_err(|e| CoreError::io(path, e))?;
-        let c: Calibration = serde_json::from_str(&text)
-            .map_err(|e| CoreError::parse(path, e.line(), e.to_string()))?;
+        Self::parse(&read_text(path)?, path)
+    }
+
+    /// Parses the text of a `calibration.json` (`path` names it in errors) and checks it: the
+    /// camera as [`Intrinsics::validate`] (bounded sizes, sane focal lengths), a positive finite
+    /// depth factor and finite distortion coefficients.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, CoreError> {
+        let c: Calibration =
+            serde_json::from_str(text).map_err(|e| CoreError::parse(path, e.line(), e.to_string()))?;
         c.intrinsics().validate().map_err(|e| CoreError::parse(path, 0, e.to_string()))?;
-        if c.depth_factor.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
-            return Err(CoreError::parse(path, 0, "depth_factor must be positive"));
+        if !(c.depth_factor > 0.0 && c.depth_factor.is_finite()) {
+            return Err(CoreError::parse(path, 0, format!("depth_factor = {}: must be positive and finite", c.depth_factor)));
+        }
+        for (name, k) in [("k1", c.k1), ("k2", c.k2), ("p1", c.p1), ("p2", c.p2), ("k3", c.k3)] {
+            if !k.is_finite() {
+                return Err(CoreError::parse(path, 0, format!("{name} = {k}: must be finite")));
+            }
         }
         Ok(c)
     }
-    /// Writes a `calibration.json`.
+
+    /// Writes a `calibration.json`, atomically.
     pub fn write(&self, path: &Path) -> Result<(), CoreError> {
         let text = serde_json::to_string_pretty(self).expect("serialisable");
-        std::fs::write(path, text).map_err(|e| CoreError::io(path, e))
+        crate::io::write_bytes_atomically(path, text.as_bytes())
     }
 
     /// The TUM RGB-D intrinsics of a sequence family (`1`, `2` or `3` for fr1/fr2/fr3).
@@ -216,10 +228,12 @@ fn read_text(path: &Path) -> Result<String, CoreError> {
     std::fs::read_to_string(path).map_err(|e| CoreError::io(path, e))
 }
 
-/// A `timestamp filename` list (`rgb.txt`, `depth.txt`).
-fn parse_file_list(path: &Path) -> Result<Vec<(f64, String)>, CoreError> {
-    let mut out = Vec::new();
-    for (i, line) in read_text(path)?.lines().enumerate() {
+/// Parses the text of a `timestamp filename` list (`rgb.txt`, `depth.txt`); `path` names it in
+/// errors. Timestamps must be finite and strictly increasing (a repeated or earlier timestamp
+/// is an error naming its line), as TUM's lists are.
+pub fn parse_file_list(text: &str, path: &Path) -> Result<Vec<(f64, String)>, CoreError> {
+    let mut out: Vec<(f64, String)> = Vec::new();
+    for (i, line) in text.lines().enumerate() {
         let line = line.trim();
         if line.is_empty() || line.starts_with('#') {
             continue;
@@ -232,9 +246,35 @@ fn parse_file_list(path: &Path) -> Result<Vec<(f64, String)>, CoreError> {
         if !t.is_finite() {
             return Err(CoreError::parse(path, i + 1, format!("'{ts}' is not finite")));
         }
+        if let Some((last, _)) = out.last() {
+            if !(t > *last) {
+                return Err(CoreError::parse(
+                    path,
+                    i + 1,
+                    format!("timestamp {ts} does not increase (the previous line has {last})"),
+                ));
+            }
+        }
         out.push((t, file.to_string()));
     }
     Ok(out)
+}
+
+fn read_file_list(path: &Path) -> Result<Vec<(f64, String)>, CoreError> {
+    parse_file_list(&read_text(path)?, path)
+}
+
+/// Checks before a run starts that every file of the sequence exists, so that a missing image
+/// fails in the first second rather than after an hour of tracking.
+fn check_files_exist(frames: &[FrameRef]) -> Result<(), CoreError> {
+    for f in frames {
+        for p in std::iter::once(&f.rgb).chain(f.depth.as_ref()) {
+            if !p.is_file() {
+                return Err(CoreError::dataset(p, format!("listed for the frame at t = {} s but not found", f.timestamp)));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Nearest entry of the sorted `stamps` to `t` within `max_diff`.
@@ -280,12 +320,16 @@ impl FrameStore {
                 Ok(())
             }
         };
+        // Sizes from the headers first: a wrong-sized (or absurdly large) image is an error
+        // before anything is decoded.
+        let (w, h) = crate::image::image_size(&r.rgb)?;
+        check(w, h, &r.rgb)?;
         let rgb = RgbImage::read(&r.rgb)?;
-        check(rgb.width(), rgb.height(), &r.rgb)?;
         let depth = match &r.depth {
             Some(p) => {
+                let (w, h) = crate::image::image_size(p)?;
+                check(w, h, p)?;
                 let d = DepthImage::read_png16(p, self.calibration.depth_factor)?;
-                check(d.width(), d.height(), p)?;
                 Some(cam.undistort_depth(&d))
             }
             None => None,
@@ -347,16 +391,15 @@ impl TumDataset {
                 CoreError::dataset(root, "no calibration.json and the folder name names no freiburg1/2/3 family")
             })?,
         };
-        let rgb_list = parse_file_list(&root.join("rgb.txt"))?;
+        let rgb_list = read_file_list(&root.join("rgb.txt"))?;
         if rgb_list.is_empty() {
             return Err(CoreError::dataset(&root.join("rgb.txt"), "lists no image"));
         }
         let depth_path = root.join("depth.txt");
-        let depth_list = if depth_path.exists() { Some(parse_file_list(&depth_path)?) } else { None };
+        let depth_list = if depth_path.exists() { Some(read_file_list(&depth_path)?) } else { None };
         let gt_path = root.join("groundtruth.txt");
         let gt = if gt_path.exists() { Some(Trajectory::read_tum(&gt_path)?) } else { None };
-        let mut depth_sorted = depth_list.clone().unwrap_or_default();
-        depth_sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let depth_sorted = depth_list.clone().unwrap_or_default();
 
         let mut all = Vec::new();
         for (t, file) in &rgb_list {
@@ -376,7 +419,8 @@ impl TumDataset {
                 format!("no RGB image has a depth image within {} s", options.max_time_diff),
             ));
         }
-        let frames = options.select(all.len()).into_iter().map(|i| all[i].clone()).collect();
+        let frames: Vec<FrameRef> = options.select(all.len()).into_iter().map(|i| all[i].clone()).collect();
+        check_files_exist(&frames)?;
         let name = root.file_name().map_or_else(|| "tum".into(), |n| n.to_string_lossy().into_owned());
         Ok(Self {
             store: FrameStore { name, root: root.to_path_buf(), calibration, frames, has_depth: depth_list.is_some() },
@@ -545,11 +589,17 @@ mod tests {
         write_tum(d.path(), "1.0 rgb/0.png\n", "5.0 depth/0.png\n", GT, (8, 6));
         let e = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap_err().to_string();
         assert!(e.contains("no RGB image has a depth"), "{e}");
-        // Missing file.
+        // Missing file: found when the dataset is opened, before any frame is processed.
         write_tum(d.path(), "1.0 rgb/missing.png\n", "1.0 depth/0.png\n", GT, (8, 6));
-        let ds = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap();
-        let e = ds.frame(0).unwrap_err().to_string();
-        assert!(e.contains("missing.png"), "{e}");
+        let e = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap_err().to_string();
+        assert!(e.contains("missing.png") && e.contains("not found"), "{e}");
+        // Unsorted and repeated timestamps name their line.
+        write_tum(d.path(), "1.1 rgb/1.png\n1.0 rgb/0.png\n", "1.0 depth/0.png\n", GT, (8, 6));
+        let e = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap_err().to_string();
+        assert!(e.contains("rgb.txt:2") && e.contains("does not increase"), "{e}");
+        write_tum(d.path(), "1.0 rgb/0.png\n", "1.0 depth/0.png\n1.0 depth/0.png\n", GT, (8, 6));
+        let e = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap_err().to_string();
+        assert!(e.contains("depth.txt:2") && e.contains("does not increase"), "{e}");
         // Wrong size.
         write_tum(d.path(), "1.0 rgb/0.png\n", "1.0 depth/0.png\n", GT, (9, 6));
         let e = TumDataset::open(d.path(), &DatasetOptions::default()).unwrap().frame(0).unwrap_err().to_string();

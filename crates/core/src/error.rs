@@ -37,13 +37,15 @@ pub enum CoreError {
     /// Intrinsics with a zero size or a non-positive or non-finite focal length.
     #[error("invalid camera: {0}")]
     InvalidCamera(String),
-    /// A file that could not be opened, read or written.
-    #[error("{path}: {source}")]
+    /// A file that could not be opened, read or written. The OS error is part of the message
+    /// and deliberately not a `source()`, so that error-chain printers (anyhow's `{:#}`) do not
+    /// print it twice.
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// A malformed line of a text file.
     #[error("{path}:{line}: {message}")]
@@ -74,6 +76,15 @@ pub enum CoreError {
     /// Metric inputs that cannot be evaluated (too few poses, size mismatch).
     #[error("metric: {0}")]
     Metric(String),
+    /// A size read from a file (or given) beyond what the file holds or a sane limit
+    /// (see [`crate::io`]); checked before anything is allocated.
+    #[error("{path}: {message}")]
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// Which size, its value and the bound.
+        message: String,
+    },
     /// A function argument outside its documented domain.
     #[error("invalid input: {0}")]
     InvalidInput(String),
@@ -83,8 +94,8 @@ impl CoreError {
     pub(crate) fn image(path: &Path, e: impl std::fmt::Display) -> Self {
         CoreError::Image { path: path.to_path_buf(), message: e.to_string() }
     }
-    pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
-        CoreError::Io { path: path.to_path_buf(), source }
+    pub(crate) fn io(path: &Path, error: std::io::Error) -> Self {
+        CoreError::Io { path: path.to_path_buf(), error }
     }
     pub(crate) fn parse(path: &Path, line: usize, message: impl Into<String>) -> Self {
         CoreError::Parse { path: path.to_path_buf(), line, message: message.into() }

@@ -129,7 +129,7 @@ impl RgbImage {
     pub fn write(&self, path: &Path) -> Result<(), CoreError> {
         let bytes: Vec<u8> = self.data.iter().map(|&x| (x.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
         let buf = image::RgbImage::from_raw(self.width, self.height, bytes).expect("size checked at construction");
-        buf.save(path).map_err(|e| CoreError::image(path, e))
+        write_image_atomically(path, |w, format| buf.write_to(w, format))
     }
 }
 
@@ -229,8 +229,25 @@ impl DepthImage {
             .collect();
         let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(self.width, self.height, raw)
             .expect("size checked at construction");
-        buf.save(path).map_err(|e| CoreError::image(path, e))
+        write_image_atomically(path, |w, format| buf.write_to(w, format))
     }
+}
+
+/// Encodes an image atomically into `path` in the format its extension names (see
+/// [`crate::io::write_atomically`]: no torn or empty file is left on failure).
+fn write_image_atomically(
+    path: &Path,
+    encode: impl FnOnce(&mut std::io::Cursor<Vec<u8>>, image::ImageFormat) -> image::ImageResult<()>,
+) -> Result<(), CoreError> {
+    let format = image::ImageFormat::from_path(path).map_err(|e| CoreError::image(path, e))?;
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    encode(&mut bytes, format).map_err(|e| CoreError::image(path, e))?;
+    crate::io::write_bytes_atomically(path, bytes.get_ref())
+}
+
+/// The size of the image in `path`, read from its header only (nothing is decoded).
+pub fn image_size(path: &Path) -> Result<(u32, u32), CoreError> {
+    image::image_dimensions(path).map_err(|e| CoreError::image(path, e))
 }
 
 #[cfg(test)]

@@ -37,6 +37,7 @@ pub mod dataset;
 pub mod error;
 pub mod gaussians;
 pub mod image;
+pub mod io;
 pub mod lie;
 pub mod metrics;
 pub mod optim;

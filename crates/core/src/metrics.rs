@@ -121,6 +121,16 @@ pub fn associate(reference: &Trajectory, estimate: &Trajectory, max_diff: f64) -
     }
 }
 
+/// Smallest rms spread of matched positions (m) that a Sim(3) alignment accepts.
+pub const MIN_SIM3_SPREAD_M: f64 = 1e-6;
+
+/// Root-mean-square distance of points from their centroid.
+fn rms_spread(points: &[DVec3]) -> f64 {
+    let n = points.len().max(1) as f64;
+    let mean = points.iter().copied().sum::<DVec3>() / n;
+    (points.iter().map(|p| (*p - mean).length_squared()).sum::<f64>() / n).sqrt()
+}
+
 /// Default timestamp tolerance of the association, seconds (as `evo`).
 pub const DEFAULT_MAX_TIME_DIFF: f64 = 0.01;
 
@@ -136,6 +146,19 @@ pub fn ate(reference: &Trajectory, estimate: &Trajectory, alignment: Alignment, 
     }
     let refs: Vec<DVec3> = pairs.iter().map(|&(r, _)| reference.poses[r].translation).collect();
     let ests: Vec<DVec3> = pairs.iter().map(|&(_, e)| estimate.poses[e].translation).collect();
+    if alignment == Alignment::Sim3 {
+        // A scale is found from the spread of both point sets: a trajectory that never moves
+        // would give scale 0 (or infinity) and a meaningless "perfect" score.
+        for (what, pts) in [("reference", &refs), ("estimate", &ests)] {
+            let spread = rms_spread(pts);
+            if !(spread > MIN_SIM3_SPREAD_M) {
+                return Err(CoreError::Metric(format!(
+                    "Sim(3) alignment needs a {what} trajectory that moves: its matched positions spread {spread:.3e} m (rms), \
+                     at most {MIN_SIM3_SPREAD_M} m, so no scale can be found"
+                )));
+            }
+        }
+    }
     let align = match alignment {
         Alignment::None => Sim3::IDENTITY,
         Alignment::Se3 => umeyama(&ests, &refs, false)?,
@@ -325,6 +348,23 @@ mod tests {
             t.push(i as f64 * 0.1, Se3::new(So3::exp(DVec3::new(0.0, 0.01 * i as f64, 0.0)), *p));
         }
         t
+    }
+
+    #[test]
+    fn sim3_against_a_trajectory_that_never_moves_is_an_error_not_a_perfect_score() {
+        let stamps = |n: usize| (0..n).map(|i| i as f64).collect::<Vec<_>>();
+        let still = Trajectory { stamps: stamps(10), poses: vec![Se3::IDENTITY; 10] };
+        let moving = Trajectory {
+            stamps: stamps(10),
+            poses: (0..10).map(|i| Se3::new(So3::IDENTITY, DVec3::new(i as f64 * 0.1, (i * i) as f64 * 0.01, 0.0))).collect(),
+        };
+        let e = ate(&still, &moving, Alignment::Sim3, 0.01).unwrap_err().to_string();
+        assert!(e.contains("reference trajectory that moves"), "{e}");
+        let e = ate(&moving, &still, Alignment::Sim3, 0.01).unwrap_err().to_string();
+        assert!(e.contains("estimate trajectory that moves"), "{e}");
+        // SE(3) has no scale to collapse: the still estimate's error is the reference's spread.
+        let r = ate(&moving, &still, Alignment::Se3, 0.01).unwrap();
+        assert!(r.rmse > 0.1, "{}", r.rmse);
     }
 
     #[test]

@@ -8,7 +8,8 @@
 
 use crate::{CoreError, GaussianCloud, MaskMode, sh_coeffs_for_degree};
 use std::collections::HashMap;
-use std::io::{BufRead, BufReader, Write};
+use crate::io::{MAX_PLY_HEADER_LINE, MAX_PLY_HEADER_LINES, MAX_PLY_PROPERTIES, MAX_PLY_VERTICES};
+use std::io::{BufRead, BufReader, Read, Write};
 use std::path::Path;
 
 /// Property names in file order for a cloud of SH degree `degree`.
@@ -57,9 +58,9 @@ pub fn encode_ply(cloud: &GaussianCloud) -> Vec<u8> {
     out
 }
 
-/// Writes a cloud as a 3DGS PLY file.
+/// Writes a cloud as a 3DGS PLY file, atomically (see [`crate::io::write_atomically`]).
 pub fn write_ply(cloud: &GaussianCloud, path: &Path) -> Result<(), CoreError> {
-    std::fs::write(path, encode_ply(cloud)).map_err(|e| CoreError::io(path, e))
+    crate::io::write_bytes_atomically(path, &encode_ply(cloud))
 }
 
 #[derive(Clone, Copy)]
@@ -94,6 +95,48 @@ impl Scalar {
     }
 }
 
+/// The values of one vertex row in property order.
+fn row_values<'a>(row: &'a [u8], props: &'a [(String, Scalar)]) -> impl Iterator<Item = f32> + 'a {
+    let mut offset = 0;
+    props.iter().map(move |(_, s)| {
+        let x = s.read(&row[offset..]);
+        offset += s.size();
+        x
+    })
+}
+
+/// Reads up to `len` bytes, growing the buffer in bounded chunks as data arrives (a length
+/// that a header claims is never allocated up front).
+fn read_at_most(reader: &mut impl Read, len: usize) -> std::io::Result<Vec<u8>> {
+    const CHUNK: usize = 1 << 20;
+    let mut data = Vec::new();
+    while data.len() < len {
+        let want = (len - data.len()).min(CHUNK);
+        let start = data.len();
+        data.resize(start + want, 0);
+        let got = read_full(reader, &mut data[start..])?;
+        data.truncate(start + got);
+        if got < want {
+            break;
+        }
+    }
+    Ok(data)
+}
+
+/// Fills `buf` as far as the reader has data; returns the bytes read.
+fn read_full(reader: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut done = 0;
+    while done < buf.len() {
+        match reader.read(&mut buf[done..]) {
+            Ok(0) => break,
+            Ok(k) => done += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(done)
+}
+
 /// Reads a 3DGS PLY file (binary little endian; float, double or uchar properties in any order).
 pub fn read_ply(path: &Path) -> Result<GaussianCloud, CoreError> {
     let file = std::fs::File::open(path).map_err(|e| CoreError::io(path, e))?;
@@ -101,14 +144,31 @@ pub fn read_ply(path: &Path) -> Result<GaussianCloud, CoreError> {
 }
 
 /// Decodes 3DGS PLY from a reader; `path` names the source in errors.
+///
+/// Hostile input is an error, never an abort: header lines, their number and the properties are
+/// bounded ([`crate::io`]), the vertex count is bounded by [`MAX_PLY_VERTICES`] and the data
+/// size computed with checked arithmetic, and the vertex data is read in bounded chunks, so
+/// memory grows only with the bytes the file really holds.
 pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud, CoreError> {
     let err = |m: String| CoreError::Ply { path: path.to_path_buf(), message: m };
     let mut line = String::new();
+    let mut lines_read = 0usize;
     let mut read_line = |line: &mut String| -> Result<(), CoreError> {
         line.clear();
-        let n = reader.read_line(line).map_err(|e| CoreError::io(path, e))?;
+        lines_read += 1;
+        if lines_read > MAX_PLY_HEADER_LINES {
+            return Err(err(format!("header has more than {MAX_PLY_HEADER_LINES} lines")));
+        }
+        let limit = MAX_PLY_HEADER_LINE as u64 + 1;
+        let n = (&mut reader).take(limit).read_line(line).map_err(|e| match e.kind() {
+            std::io::ErrorKind::InvalidData => err(format!("header line {lines_read} is not UTF-8 text")),
+            _ => CoreError::io(path, e),
+        })?;
         if n == 0 {
-            return Err(CoreError::Ply { path: path.to_path_buf(), message: "header ends before end_header".into() });
+            return Err(err("header ends before end_header".into()));
+        }
+        if n as u64 == limit && !line.ends_with('\n') {
+            return Err(err(format!("header line {lines_read} is longer than {MAX_PLY_HEADER_LINE} bytes")));
         }
         Ok(())
     };
@@ -116,9 +176,10 @@ pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud
     if line.trim() != "ply" {
         return Err(err("not a PLY file (no 'ply' magic)".into()));
     }
-    let mut count: Option<usize> = None;
+    let mut count: Option<u64> = None;
     let mut props: Vec<(String, Scalar)> = Vec::new();
     let mut in_vertex = false;
+    let mut format_seen = false;
     loop {
         read_line(&mut line)?;
         let toks: Vec<&str> = line.split_whitespace().collect();
@@ -128,6 +189,7 @@ pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud
                 if *fmt != "binary_little_endian" {
                     return Err(err(format!("format '{fmt}' is not supported (binary_little_endian only)")));
                 }
+                format_seen = true;
             }
             ["element", name, n] => {
                 if count.is_some() {
@@ -136,17 +198,33 @@ pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud
                 if *name != "vertex" {
                     return Err(err(format!("element '{name}' before 'vertex' is not supported")));
                 }
-                count = Some(n.parse().map_err(|_| err(format!("bad vertex count '{n}'")))?);
+                let c: u64 = n.parse().map_err(|_| err(format!("bad vertex count '{n}'")))?;
+                if c > MAX_PLY_VERTICES {
+                    return Err(CoreError::TooLarge {
+                        path: path.to_path_buf(),
+                        message: format!("PLY header declares {c} vertices, more than the limit of {MAX_PLY_VERTICES}"),
+                    });
+                }
+                count = Some(c);
                 in_vertex = true;
             }
+            ["property", "list", ..] => return Err(err("list properties are not supported".into())),
             ["property", ty, name] if in_vertex => {
                 let s = Scalar::parse(ty).ok_or_else(|| err(format!("property '{name}' has unsupported type '{ty}'")))?;
+                if props.iter().any(|(n, _)| n == name) {
+                    return Err(err(format!("property '{name}' is declared twice")));
+                }
+                if props.len() == MAX_PLY_PROPERTIES {
+                    return Err(err(format!("more than {MAX_PLY_PROPERTIES} vertex properties")));
+                }
                 props.push((name.to_string(), s));
             }
-            ["property", "list", ..] => return Err(err("list properties are not supported".into())),
             ["comment", ..] | ["obj_info", ..] | [] => {}
             other => return Err(err(format!("unexpected header line '{}'", other.join(" ")))),
         }
+    }
+    if !format_seen {
+        return Err(err("no 'format' line".into()));
     }
     let n = count.ok_or_else(|| err("no vertex element".into()))?;
     let mut offsets: HashMap<&str, (usize, Scalar)> = HashMap::new();
@@ -171,15 +249,27 @@ pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud
     let rot = req(&["rot_0", "rot_1", "rot_2", "rot_3"])?;
     let mask = offsets.get("mask_logit").copied();
 
-    let mut data = vec![0u8; n * stride];
-    reader
-        .read_exact(&mut data)
-        .map_err(|_| err(format!("file holds fewer than the {n} vertices its header declares")))?;
+    let too_large = || CoreError::TooLarge {
+        path: path.to_path_buf(),
+        message: format!("{n} vertices of {stride} bytes overflow the address space"),
+    };
+    let bytes = n.checked_mul(stride as u64).ok_or_else(too_large)?;
+    let bytes = usize::try_from(bytes).map_err(|_| too_large())?;
+    let data = read_at_most(&mut reader, bytes).map_err(|e| CoreError::io(path, e))?;
+    if data.len() < bytes {
+        return Err(err(format!(
+            "file holds fewer than the {n} vertices its header declares ({} of {bytes} data bytes)",
+            data.len()
+        )));
+    }
     let mut cloud = GaussianCloud::new(degree, if mask.is_some() { MaskMode::Masked } else { MaskMode::Unmasked });
     let mut g = crate::Gaussian::isotropic([0.0; 3], 1.0, 0.5, [0.5; 3]);
     g.sh = vec![[0.0; 3]; k];
     let rd = |row: &[u8], (o, s): (usize, Scalar)| s.read(&row[o..]);
-    for row in data.chunks_exact(stride) {
+    for (v, row) in data.chunks_exact(stride).enumerate() {
+        if let Some(((name, _), _)) = props.iter().zip(row_values(row, &props)).find(|(_, x)| !x.is_finite()) {
+            return Err(err(format!("vertex {v}: property '{name}' is not finite")));
+        }
         g.mean = [rd(row, pos[0]), rd(row, pos[1]), rd(row, pos[2])];
         g.sh[0] = [rd(row, dc[0]), rd(row, dc[1]), rd(row, dc[2])];
         for c in 0..3 {
@@ -238,5 +328,44 @@ mod tests {
         bytes.truncate(bytes.len() - 3);
         let e = decode_ply(std::io::Cursor::new(bytes), p).unwrap_err();
         assert!(e.to_string().contains("fewer"), "{e}");
+    }
+
+    /// A header over the given body.
+    fn with_header(count: &str, props: &[&str], body: &[u8]) -> Vec<u8> {
+        let mut b = format!("ply\nformat binary_little_endian 1.0\nelement vertex {count}\n").into_bytes();
+        for p in props {
+            b.extend_from_slice(format!("property float {p}\n").as_bytes());
+        }
+        b.extend_from_slice(b"end_header\n");
+        b.extend_from_slice(body);
+        b
+    }
+
+    #[test]
+    fn hostile_headers_are_errors_before_any_allocation() {
+        let p = Path::new("hostile.ply");
+        let names = property_names(0, false);
+        let props: Vec<&str> = names.iter().map(String::as_str).collect();
+        let decode = |b: Vec<u8>| decode_ply(std::io::Cursor::new(b), p).unwrap_err().to_string();
+        // A count far beyond the data (and beyond the limit), and one whose byte size wraps u64.
+        let e = decode(with_header("50000000", &props, &[0u8; 100]));
+        assert!(e.contains("fewer than the 50000000 vertices") && e.contains("hostile.ply"), "{e}");
+        let e = decode(with_header("18446744073709551615", &props, &[]));
+        assert!(e.contains("more than the limit"), "{e}");
+        let e = decode(with_header("99999999999999999999999", &props, &[]));
+        assert!(e.contains("bad vertex count"), "{e}");
+        // A header line without end, duplicate properties, a non-finite value.
+        let mut long = b"ply\ncomment ".to_vec();
+        long.extend(std::iter::repeat_n(b'x', 1 << 20));
+        let e = decode(long);
+        assert!(e.contains("longer than"), "{e}");
+        let mut dup = props.clone();
+        dup.push("x");
+        let e = decode(with_header("0", &dup, &[]));
+        assert!(e.contains("declared twice"), "{e}");
+        let mut body = vec![0u8; 4 * props.len()];
+        body[4 * 7..4 * 8].copy_from_slice(&f32::NAN.to_le_bytes());
+        let e = decode(with_header("1", &props, &body));
+        assert!(e.contains("vertex 0") && e.contains("f_dc_1") && e.contains("not finite"), "{e}");
     }
 }

@@ -71,9 +71,9 @@ impl Trajectory {
         s
     }
 
-    /// Writes a TUM trajectory file.
+    /// Writes a TUM trajectory file, atomically (see [`crate::io::write_atomically`]).
     pub fn write_tum(&self, path: &Path) -> Result<(), CoreError> {
-        std::fs::write(path, self.to_tum()).map_err(|e| CoreError::io(path, e))
+        crate::io::write_bytes_atomically(path, self.to_tum().as_bytes())
     }
 
     /// The pose at time `t`: linear in translation, slerp in rotation between the bracketing

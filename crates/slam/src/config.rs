@@ -140,7 +140,7 @@ pub struct MappingConfig {
     pub mask_threshold: f32,
     /// Mask loss weight `lambda_mask` (`l2` in the colour refinement loss).
     pub mask_weight: f32,
-    /// Densify and prune every this many iterations.
+    /// Densify and prune every this many iterations (0 = never).
     pub densify_every: usize,
     /// Clone or split when the mean gradient norm of the projected mean exceeds this, in
     /// normalised device coordinates (as 3DGS: 0.0002).
@@ -236,6 +236,96 @@ impl Default for SlamConfig {
     }
 }
 
+/// The default configurations, one per dataset family. A configuration file fills the fields it
+/// leaves out from the preset of the dataset it runs on ([`SlamConfig::from_toml_over`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// [`SlamConfig::tum`].
+    Tum,
+    /// [`SlamConfig::replica`].
+    Replica,
+    /// [`SlamConfig::synthetic`].
+    Synthetic,
+}
+
+impl Preset {
+    /// The configuration of this preset.
+    pub fn config(self) -> SlamConfig {
+        match self {
+            Preset::Tum => SlamConfig::tum(),
+            Preset::Replica => SlamConfig::replica(),
+            Preset::Synthetic => SlamConfig::synthetic(),
+        }
+    }
+    /// Lower-case name, as in TOML and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Tum => "tum",
+            Preset::Replica => "replica",
+            Preset::Synthetic => "synthetic",
+        }
+    }
+}
+
+/// The range a numeric field must lie in (NaN is outside every range).
+#[derive(Clone, Copy)]
+enum Range {
+    /// Finite and `> 0`.
+    Positive,
+    /// Finite and `>= 0`.
+    NonNegative,
+    /// Within `[0, 1]`.
+    Unit,
+    /// Finite and `>= lo`.
+    AtLeast(f64),
+    /// Within `[lo, hi]`.
+    Within(f64, f64),
+}
+
+impl Range {
+    fn holds(self, v: f64) -> bool {
+        // Phrased so that NaN fails every arm.
+        match self {
+            Range::Positive => v > 0.0 && v.is_finite(),
+            Range::NonNegative => v >= 0.0 && v.is_finite(),
+            Range::Unit => (0.0..=1.0).contains(&v),
+            Range::AtLeast(lo) => v >= lo && v.is_finite(),
+            Range::Within(lo, hi) => v >= lo && v <= hi,
+        }
+    }
+    fn describe(self) -> String {
+        match self {
+            Range::Positive => "must be a finite positive number".into(),
+            Range::NonNegative => "must be a finite number >= 0".into(),
+            Range::Unit => "must be within [0, 1]".into(),
+            Range::AtLeast(lo) => format!("must be a finite number >= {lo}"),
+            Range::Within(lo, hi) => format!("must be within [{lo}, {hi}]"),
+        }
+    }
+}
+
+/// Collects every out-of-range field of a configuration.
+#[derive(Default)]
+struct Checker(Vec<String>);
+
+impl Checker {
+    fn check(&mut self, field: &str, value: impl Into<f64> + std::fmt::Display + Copy, range: Range) {
+        if !range.holds(value.into()) {
+            self.0.push(format!("{field} = {value}: {}", range.describe()));
+        }
+    }
+    fn count(&mut self, field: &str, value: usize, lo: usize, hi: usize) {
+        if !(lo..=hi).contains(&value) {
+            self.0.push(format!("{field} = {value}: must be within [{lo}, {hi}]"));
+        }
+    }
+}
+
+/// Upper bound of iteration counts, window sizes and intervals: far beyond any useful value,
+/// low enough that a typo cannot make a run last forever or allocate without bound.
+const MAX_COUNT: usize = 1_000_000;
+
 impl SlamConfig {
     /// TUM RGB-D defaults (window 8, overlap 0.3, colour weight 0.9, exposure on).
     pub fn tum() -> Self {
@@ -271,14 +361,102 @@ impl SlamConfig {
         c
     }
 
-    /// Parses TOML.
+    /// Parses TOML; fields it leaves out come from [`SlamConfig::tum`]. The result is
+    /// [validated](SlamConfig::validate).
     pub fn from_toml(text: &str) -> Result<Self, crate::SlamError> {
-        toml::from_str(text).map_err(|e| crate::SlamError::Config(e.to_string()))
+        Self::from_toml_over(text, &Self::tum())
+    }
+
+    /// Parses TOML, taking every field the text leaves out from `base` (usually the preset of
+    /// the dataset's family). Unknown fields, wrong types and out-of-range values are errors
+    /// naming the field.
+    pub fn from_toml_over(text: &str, base: &SlamConfig) -> Result<Self, crate::SlamError> {
+        let config_err = |e: toml::de::Error| crate::SlamError::Config(e.to_string().trim_end().to_string());
+        // First pass: types and field names, with the line of the error.
+        toml::from_str::<SlamConfig>(text).map_err(config_err)?;
+        let given: toml::Table = toml::from_str(text).map_err(config_err)?;
+        let mut merged = toml::Table::try_from(base).expect("a configuration serialises to a table");
+        merge_tables(&mut merged, given);
+        let cfg: SlamConfig = toml::Value::Table(merged).try_into().map_err(config_err)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks every numeric field for finiteness and its range; the error lists each bad field
+    /// (`mapping.lr_color = NaN: must be a finite number >= 0`).
+    pub fn validate(&self) -> Result<(), crate::SlamError> {
+        let mut c = Checker::default();
+        let t = &self.tracking;
+        c.check("tracking.lr_rotation", t.lr_rotation, Range::NonNegative);
+        c.check("tracking.lr_translation", t.lr_translation, Range::NonNegative);
+        c.count("tracking.iterations", t.iterations, 0, MAX_COUNT);
+        c.check("tracking.convergence", t.convergence, Range::NonNegative);
+        c.check("tracking.color_weight", t.color_weight, Range::Unit);
+        c.check("tracking.depth_opacity_min", t.depth_opacity_min, Range::Unit);
+        c.check("tracking.pyramid_levels", t.pyramid_levels, Range::Within(1.0, 8.0));
+        c.check("tracking.failure_ratio", t.failure_ratio, Range::AtLeast(1.0));
+        let k = &self.keyframes;
+        if k.policy.trim().is_empty() {
+            c.0.push("keyframes.policy is empty: name a registered policy (dual, every-k)".into());
+        }
+        c.check("keyframes.motion_threshold", k.motion_threshold, Range::NonNegative);
+        c.count("keyframes.max_motion_interval", k.max_motion_interval, 1, MAX_COUNT);
+        c.check("keyframes.rc_threshold", k.rc_threshold, Range::Unit);
+        c.count("keyframes.min_mapping_distance", k.min_mapping_distance, 0, MAX_COUNT);
+        c.count("keyframes.window_size", k.window_size, 1, 10_000);
+        c.check("keyframes.overlap_threshold", k.overlap_threshold, Range::Unit);
+        c.check("keyframes.min_displacement", k.min_displacement, Range::NonNegative);
+        c.count("keyframes.k", k.k, 1, MAX_COUNT);
+        let m = &self.mapping;
+        c.count("mapping.iterations", m.iterations, 0, MAX_COUNT);
+        c.count("mapping.random_older", m.random_older, 0, 10_000);
+        c.count("mapping.subsample", m.subsample, 1, MAX_COUNT);
+        c.check("mapping.grow_opacity", m.grow_opacity, Range::Unit);
+        c.check("mapping.grow_depth_ratio", m.grow_depth_ratio, Range::Positive);
+        c.check("mapping.mono_initial_depth", m.mono_initial_depth, Range::Positive);
+        c.check("mapping.isotropic_weight", m.isotropic_weight, Range::NonNegative);
+        c.check("mapping.color_weight", m.color_weight, Range::Unit);
+        for (name, lr) in [
+            ("mapping.lr_means", m.lr_means),
+            ("mapping.lr_color", m.lr_color),
+            ("mapping.lr_opacity", m.lr_opacity),
+            ("mapping.lr_scales", m.lr_scales),
+            ("mapping.lr_rotation", m.lr_rotation),
+            ("mapping.lr_mask", m.lr_mask),
+        ] {
+            c.check(name, lr, Range::NonNegative);
+        }
+        c.check("mapping.pose_lr_fraction", m.pose_lr_fraction, Range::NonNegative);
+        c.count("mapping.optimised_poses", m.optimised_poses, 0, 10_000);
+        c.check("mapping.mask_threshold", m.mask_threshold, Range::Unit);
+        c.check("mapping.mask_weight", m.mask_weight, Range::NonNegative);
+        c.count("mapping.densify_every", m.densify_every, 0, MAX_COUNT);
+        c.check("mapping.densify_grad", m.densify_grad, Range::Positive);
+        c.check("mapping.prune_opacity", m.prune_opacity, Range::Unit);
+        c.check("mapping.prune_screen_radius", m.prune_screen_radius, Range::Positive);
+        c.check("mapping.prune_world_size", m.prune_world_size, Range::Positive);
+        c.count("mapping.color_refine_every", m.color_refine_every, 0, MAX_COUNT);
+        c.count("mapping.color_refine_iterations", m.color_refine_iterations, 0, MAX_COUNT);
+        c.check("mapping.ssim_weight", m.ssim_weight, Range::Unit);
+        c.count("mapping.final_iterations", m.final_iterations, 0, MAX_COUNT);
+        if c.0.is_empty() { Ok(()) } else { Err(crate::SlamError::Config(c.0.join("; "))) }
     }
 
     /// Formats as TOML.
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("configuration serialises")
+    }
+}
+
+/// Overwrites `base` with `given`, table by table (a sub-table merges; any other value replaces).
+fn merge_tables(base: &mut toml::Table, given: toml::Table) {
+    for (key, value) in given {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(g)) => merge_tables(b, g),
+            (_, v) => {
+                base.insert(key, v);
+            }
+        }
     }
 }
 
@@ -295,5 +473,53 @@ mod tests {
         assert_eq!(partial.tracking.iterations, 7);
         assert_eq!(partial.mapping, MappingConfig::default());
         assert!(SlamConfig::from_toml("[tracking]\niteration = 7\n").is_err());
+    }
+
+    #[test]
+    fn missing_fields_come_from_the_given_preset() {
+        let text = "[tracking]\niterations = 7\n";
+        let c = SlamConfig::from_toml_over(text, &Preset::Synthetic.config()).unwrap();
+        let mut expected = SlamConfig::synthetic();
+        expected.tracking.iterations = 7;
+        assert_eq!(c, expected);
+        // The TUM preset differs from the synthetic one in these fields: they were filled from
+        // the base, not from the TUM defaults.
+        assert_ne!(SlamConfig::tum().keyframes.motion_threshold, c.keyframes.motion_threshold);
+        let e = SlamConfig::from_toml_over("[tracking]\niterations = \"many\"\n", &SlamConfig::replica()).unwrap_err();
+        assert!(e.to_string().contains("iterations"), "{e}");
+    }
+
+    #[test]
+    fn nonsense_values_are_rejected_naming_the_field() {
+        let cases = [
+            ("[mapping]\nlr_color = nan\n", "mapping.lr_color = NaN"),
+            ("[mapping]\nlr_means = -1.0\n", "mapping.lr_means = -1"),
+            ("[tracking]\nlr_rotation = inf\n", "tracking.lr_rotation = inf"),
+            ("[keyframes]\nwindow_size = 0\n", "keyframes.window_size = 0"),
+            ("[tracking]\npyramid_levels = 0\n", "tracking.pyramid_levels = 0"),
+            ("[keyframes]\nmotion_threshold = -0.5\n", "keyframes.motion_threshold = -0.5"),
+            ("[tracking]\ncolor_weight = 1.5\n", "tracking.color_weight = 1.5"),
+            ("[mapping]\nsubsample = 0\n", "mapping.subsample = 0"),
+            ("[keyframes]\npolicy = \"\"\n", "keyframes.policy is empty"),
+        ];
+        let mut failures = Vec::new();
+        for (text, expected) in cases {
+            match SlamConfig::from_toml(text) {
+                Ok(_) => failures.push(format!("accepted {text:?}")),
+                Err(e) if !e.to_string().contains(expected) => failures.push(format!("{text:?}: {e}")),
+                Err(_) => {}
+            }
+        }
+        // Several bad fields are all named at once.
+        let e = SlamConfig::from_toml("[mapping]\nlr_color = nan\nlr_opacity = -2.0\n").unwrap_err().to_string();
+        if !(e.contains("lr_color") && e.contains("lr_opacity")) {
+            failures.push(e);
+        }
+        for preset in [Preset::Tum, Preset::Replica, Preset::Synthetic] {
+            if let Err(e) = preset.config().validate() {
+                failures.push(format!("preset {}: {e}", preset.name()));
+            }
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
     }
 }

@@ -39,7 +39,7 @@ pub mod policy;
 mod system;
 pub mod tracking;
 
-pub use config::{KeyframeConfig, MappingConfig, Mode, SlamConfig, Threads, TrackingConfig};
+pub use config::{KeyframeConfig, MappingConfig, Mode, Preset, SlamConfig, Threads, TrackingConfig};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use system::{Progress, SlamMetrics, SlamOutput, StageTimes, run, try_run};
 
