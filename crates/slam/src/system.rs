@@ -31,6 +31,24 @@ pub struct StageTimes {
     pub total: f64,
 }
 
+/// A frame the run could not use fully, and what was done instead.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FrameIssue {
+    /// Index in the (strided) sequence.
+    pub frame: usize,
+    /// What was wrong and how the frame was degraded.
+    pub problem: String,
+}
+
+/// An RGB-D frame with fewer valid depth pixels than this fraction is treated as having no
+/// depth: it is tracked from colour alone (once a map exists) and not mapped.
+pub const MIN_VALID_DEPTH_FRACTION: f64 = 0.01;
+
+fn valid_depth_fraction(depth: &motiongs_core::DepthImage) -> f64 {
+    let valid = depth.data().iter().filter(|z| motiongs_core::DepthImage::is_valid(**z)).count();
+    valid as f64 / depth.data().len().max(1) as f64
+}
+
 /// What a run reports (written as `metrics.json`).
 #[derive(Debug, Clone, Serialize)]
 pub struct SlamMetrics {
@@ -72,6 +90,8 @@ pub struct SlamMetrics {
     pub seconds: StageTimes,
     /// Mapping counters.
     pub mapping: MappingStats,
+    /// Frames that could not be loaded or used fully (each with its index), in order.
+    pub degraded_frames: Vec<FrameIssue>,
 }
 
 /// Everything a run produces.
@@ -164,6 +184,7 @@ where
     F: Fn() -> Result<R, R::Error>,
 {
     let make_raster = || make_raster().map_err(|e| SlamError::Raster(Box::new(e)));
+    cfg.validate()?;
     let start = Instant::now();
     let n = dataset.len();
     if n == 0 {
@@ -188,7 +209,9 @@ where
     let mut losses: Vec<f64> = Vec::new();
     let mut scratch = TrackScratch::default();
     let mut map = GaussianCloud::new(0, motiongs_core::MaskMode::Unmasked);
-    let mut stamps = Vec::with_capacity(n);
+    // (frame index, timestamp) of every frame that loaded.
+    let mut stamps: Vec<(usize, f64)> = Vec::with_capacity(n);
+    let mut issues: Vec<FrameIssue> = Vec::new();
     let mut mapping_seconds = 0.0;
 
     let result: Result<(Mapper<R>, f64), SlamError> = std::thread::scope(|scope| {
@@ -233,8 +256,16 @@ where
 
         for i in 0..n {
             let t0 = Instant::now();
-            let frame = dataset.frame(i)?;
-            stamps.push(frame.timestamp);
+            let frame = match dataset.frame(i) {
+                Ok(f) => f,
+                Err(e) => {
+                    tracing::warn!(frame = i, error = %e, "frame skipped: it could not be loaded");
+                    issues.push(FrameIssue { frame: i, problem: format!("not loaded ({e}); skipped") });
+                    progress(Progress { frame: i + 1, frames: n, tracked: tracked.len(), information: info_frames.len(), tracked_pose: None });
+                    continue;
+                }
+            };
+            stamps.push((i, frame.timestamp));
             times.loading += t0.elapsed().as_secs_f64();
             let t1 = Instant::now();
             let verdict = policy.motion_stage(i, &frame.rgb)?;
@@ -249,7 +280,28 @@ where
                 progress(Progress { frame: i + 1, frames: n, tracked: tracked.len(), information: info_frames.len(), tracked_pose: None });
                 continue;
             }
-            let depth = if cfg.mode == Mode::Rgbd { frame.depth.as_ref() } else { None };
+            // An RGB-D frame without usable depth is tracked from colour alone and not mapped;
+            // before the map exists it cannot start one, so it is skipped.
+            let depth_fraction = match (cfg.mode, &frame.depth) {
+                (Mode::Rgbd, Some(d)) => valid_depth_fraction(d),
+                _ => 1.0,
+            };
+            let depth_usable = depth_fraction >= MIN_VALID_DEPTH_FRACTION;
+            if !depth_usable {
+                let what = format!("{:.2}% valid depth (below {}%)", 100.0 * depth_fraction, 100.0 * MIN_VALID_DEPTH_FRACTION);
+                let problem = if tracked.is_empty() {
+                    format!("{what}; skipped: the map starts at the first frame with depth")
+                } else {
+                    format!("{what}; tracked from colour only, not mapped")
+                };
+                tracing::warn!(frame = i, %problem, "degraded frame");
+                issues.push(FrameIssue { frame: i, problem });
+                if tracked.is_empty() {
+                    progress(Progress { frame: i + 1, frames: n, tracked: 0, information: 0, tracked_pose: None });
+                    continue;
+                }
+            }
+            let depth = if cfg.mode == Mode::Rgbd && depth_usable { frame.depth.as_ref() } else { None };
             let t2 = Instant::now();
             let (pose, visible, exposure) = if tracked.is_empty() {
                 (Se3::IDENTITY, Vec::new(), [0.0f32; 2])
@@ -286,8 +338,8 @@ where
             let info = KeyframeInfo { frame: i, visible, position: pose.inverse().translation };
             let decision = if info_frames.is_empty() {
                 WindowDecision::Add { evict: Vec::new() }
-            } else if info.visible.is_empty() {
-                WindowDecision::Skip // a failed frame is not mapped
+            } else if info.visible.is_empty() || !depth_usable {
+                WindowDecision::Skip // a failed frame, or one without depth, is not mapped
             } else {
                 policy.window_stage(&info, &window)
             };
@@ -339,6 +391,10 @@ where
         }
     });
     let (mut mapper, mapping_secs) = result?;
+    if tracked.is_empty() {
+        let first: Vec<String> = issues.iter().take(3).map(|f| format!("frame {}: {}", f.frame, f.problem)).collect();
+        return Err(SlamError::Input(format!("no frame could be tracked ({})", first.join("; "))));
+    }
     times.mapping = mapping_secs;
     let t3 = Instant::now();
     mapper.final_refine()?;
@@ -356,7 +412,7 @@ where
     }
     let mut trajectory = Trajectory::default();
     let mut j = 0;
-    for (i, &ts) in stamps.iter().enumerate() {
+    for &(i, ts) in &stamps {
         while j + 1 < tracked.len() && tracked[j + 1].frame <= i {
             j += 1;
         }
@@ -380,23 +436,38 @@ where
     };
     let (ate_keyframes_m, ate_all_frames_m) = (ate(&keyframes), ate(&trajectory));
     let tracked_set: std::collections::HashSet<usize> = tracked.iter().map(|t| t.frame).collect();
-    let eval_ids: Vec<usize> = (0..n).filter(|i| !tracked_set.contains(i)).step_by(5).collect();
-    let (mut psnr_sum, mut ssim_sum, mut views) = (0.0, 0.0, Vec::new());
+    // Every 5th loaded frame that was not tracked: `(frame, position in the trajectory)`.
+    let eval_ids: Vec<(usize, usize)> =
+        stamps.iter().enumerate().filter(|(_, (i, _))| !tracked_set.contains(i)).map(|(pos, &(i, _))| (i, pos)).step_by(5).collect();
+    let (mut psnr_sum, mut ssim_sum, mut ne, mut views) = (0.0, 0.0, 0usize, Vec::new());
     let mut out = RenderOutput::default();
-    for (e, &i) in eval_ids.iter().enumerate() {
-        let frame = dataset.frame(i)?;
-        mapper.render(trajectory.poses[i].inverse(), &mut out)?;
-        let rendered = RgbImage::from_vec(k.width, k.height, out.color.clone())?;
+    for (e, &(i, pos)) in eval_ids.iter().enumerate() {
+        let frame = match dataset.frame(i) {
+            Ok(f) => f,
+            Err(e) => {
+                issues.push(FrameIssue { frame: i, problem: format!("not loaded for evaluation ({e}); left out of PSNR/SSIM") });
+                continue;
+            }
+        };
+        // PSNR over valid depth when the frame has depth: a frame without valid depth has no
+        // pixel to compare and is left out, not fatal.
         let mask: Option<Vec<bool>> = frame.depth.as_ref().map(|d| d.data().iter().map(|z| motiongs_core::DepthImage::is_valid(*z)).collect());
+        if mask.as_ref().is_some_and(|m| !m.iter().any(|v| *v)) {
+            issues.push(FrameIssue { frame: i, problem: "no valid depth; left out of PSNR/SSIM".into() });
+            continue;
+        }
+        mapper.render(trajectory.poses[pos].inverse(), &mut out)?;
+        let rendered = RgbImage::from_vec(k.width, k.height, out.color.clone())?;
         psnr_sum += metrics::psnr(&rendered, &frame.rgb, mask.as_deref())?;
         ssim_sum += metrics::ssim(&rendered, &frame.rgb)?.mean;
+        ne += 1;
         if e % (eval_ids.len() / 3).max(1) == 0 && views.len() < 3 {
             views.push((i, rendered, frame.rgb));
         }
     }
+    issues.sort_by_key(|f| f.frame);
     times.evaluation = t4.elapsed().as_secs_f64();
     times.total = start.elapsed().as_secs_f64();
-    let ne = eval_ids.len();
     let metrics = SlamMetrics {
         dataset: dataset.name(),
         mode: cfg.mode,
@@ -417,6 +488,7 @@ where
         fps: n as f64 / (times.total - times.evaluation).max(1e-9),
         seconds: times,
         mapping: mapper.stats.clone(),
+        degraded_frames: issues,
     };
     Ok(SlamOutput { keyframes, trajectory, information_keyframes: info_frames, map: mapper.cloud, metrics, views })
 }

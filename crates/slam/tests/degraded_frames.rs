@@ -1,0 +1,105 @@
+//! Per-frame problems during a run degrade that frame and are reported with its index; they
+//! do not end the run (issue: late failures that throw away the run).
+
+use motiongs_core::{CoreError, Dataset, Frame, InMemoryDataset, Intrinsics, SyntheticConfig, Trajectory};
+use motiongs_raster_cpu::CpuRasterizer;
+use motiongs_slam::{PolicyRegistry, SlamConfig, SlamError, SlamOutput, Threads, run};
+
+fn config() -> SlamConfig {
+    let mut cfg = SlamConfig::synthetic();
+    cfg.threads = Threads::Single;
+    cfg.tracking.iterations = 10;
+    cfg.mapping.iterations = 5;
+    cfg.mapping.final_iterations = 5;
+    cfg
+}
+
+fn sequence(frames: usize) -> InMemoryDataset {
+    SyntheticConfig { width: 64, height: 48, frames, ..Default::default() }.generate().unwrap()
+}
+
+fn slam(ds: &dyn Dataset) -> Result<SlamOutput, SlamError> {
+    let cfg = config();
+    run(ds, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {})
+}
+
+/// A dataset whose listed frames fail to load (as a corrupt file on disk would).
+struct Unreadable {
+    inner: InMemoryDataset,
+    broken: Vec<usize>,
+}
+
+impl Dataset for Unreadable {
+    fn name(&self) -> String {
+        "unreadable".into()
+    }
+    fn camera(&self) -> Intrinsics {
+        self.inner.camera()
+    }
+    fn len(&self) -> usize {
+        self.inner.len()
+    }
+    fn has_depth(&self) -> bool {
+        true
+    }
+    fn frame(&self, index: usize) -> Result<Frame, CoreError> {
+        if self.broken.contains(&index) {
+            return Err(CoreError::InvalidInput(format!("frame{index:04}.png: corrupt")));
+        }
+        self.inner.frame(index)
+    }
+    fn ground_truth(&self) -> Result<Trajectory, CoreError> {
+        self.inner.ground_truth()
+    }
+}
+
+#[test]
+fn frames_without_valid_depth_are_degraded_and_reported() {
+    let mut seq = sequence(24);
+    // The first frame (which would start the map) and frames 4-9 (at least one of which are tracked
+    // whatever the policy picks) lose all depth.
+    let zeroed: Vec<usize> = [0].into_iter().chain(4..=9).collect();
+    for &i in &zeroed {
+        seq.frames[i].depth.as_mut().unwrap().data_mut().fill(0.0);
+    }
+    let out = slam(&seq).expect("the run survives frames without depth");
+    let m = &out.metrics;
+    assert!(m.degraded_frames.iter().all(|f| zeroed.contains(&f.frame)), "{:?}", m.degraded_frames);
+    let has = |frame: Option<usize>, text: &str| {
+        m.degraded_frames.iter().any(|f| frame.is_none_or(|i| f.frame == i) && f.problem.contains(text))
+    };
+    assert!(has(Some(0), "skipped: the map starts at the first frame with depth"), "{:?}", m.degraded_frames);
+    assert!(has(None, "tracked from colour only, not mapped"), "{:?}", m.degraded_frames);
+    // Frame 0 was not tracked, so it is held out for evaluation, where it has no pixel to compare.
+    assert!(has(Some(0), "left out of PSNR/SSIM"), "{:?}", m.degraded_frames);
+    // No frame without depth is mapped, and the trajectory still covers every frame.
+    assert!(!out.information_keyframes.iter().any(|i| zeroed.contains(i)), "{:?}", out.information_keyframes);
+    assert_eq!(out.trajectory.len(), 24);
+    assert!(m.psnr_db.is_some_and(f64::is_finite) && m.ate_keyframes_m.is_some_and(f64::is_finite), "{m:?}");
+}
+
+#[test]
+fn frames_that_fail_to_load_are_skipped_and_reported() {
+    let ds = Unreadable { inner: sequence(10), broken: vec![3, 7] };
+    let out = slam(&ds).expect("the run survives unreadable frames");
+    let issues = &out.metrics.degraded_frames;
+    assert!(issues.iter().any(|f| f.frame == 3 && f.problem.contains("frame0003.png: corrupt")), "{issues:?}");
+    assert!(issues.iter().any(|f| f.frame == 7), "{issues:?}");
+    assert_eq!(out.trajectory.len(), 8, "the two unreadable frames have no pose");
+    // Nothing readable at all is an error that names the first problems.
+    let none = Unreadable { inner: sequence(4), broken: (0..4).collect() };
+    let e = slam(&none).err().expect("no frame can be tracked").to_string();
+    assert!(e.contains("no frame could be tracked") && e.contains("frame 0"), "{e}");
+}
+
+#[test]
+fn an_invalid_configuration_is_refused_before_the_run() {
+    let mut cfg = config();
+    cfg.mapping.lr_color = f32::NAN;
+    let seq = sequence(3);
+    let e = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {})
+        .err()
+        .expect("NaN learning rate refused")
+        .to_string();
+    assert!(e.contains("mapping.lr_color = NaN"), "{e}");
+}
