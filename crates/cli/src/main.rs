@@ -6,10 +6,12 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use motiongs_core::metrics::{self, Alignment};
 use motiongs_core::{Dataset, DatasetOptions, SyntheticConfig, Trajectory, TumDataset};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+mod interrupt;
 mod render;
+mod results;
 mod run;
 
 #[derive(Parser)]
@@ -36,12 +38,16 @@ enum AlignArg {
 enum Command {
     /// Write a synthetic room sequence in the TUM RGB-D layout (with calibration.json).
     Synth {
-        /// Output folder (created).
+        /// Output folder (created; an existing non-empty folder is refused unless --force).
         #[arg(long)]
         out: PathBuf,
+        /// Write into an existing non-empty folder (files of the sequence's names are replaced,
+        /// others stay).
+        #[arg(long)]
+        force: bool,
         /// Number of frames.
-        #[arg(long, default_value_t = 100)]
-        frames: usize,
+        #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+        frames: u32,
         /// Image width.
         #[arg(long, default_value_t = 320)]
         width: u32,
@@ -88,16 +94,9 @@ enum Command {
     /// Print the full default configuration as TOML.
     Config {
         /// Defaults of this dataset family.
-        #[arg(long, value_enum, default_value_t = Family::Tum)]
-        family: Family,
+        #[arg(long, value_enum, default_value_t = run::Family::Tum)]
+        family: run::Family,
     },
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum Family {
-    Tum,
-    Replica,
-    Synthetic,
 }
 
 fn main() {
@@ -106,7 +105,7 @@ fn main() {
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
         .init();
-    if let Err(e) = run(cli) {
+    if let Err(e) = interrupt::install().and_then(|()| run(cli)) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }
@@ -114,11 +113,10 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Synth { out, frames, width, height, seed, speed, depth_noise, depth_holes } => {
-            let cfg = SyntheticConfig { width, height, frames, seed, speed, depth_noise, depth_holes, ..Default::default() };
+        Command::Synth { out, force, frames, width, height, seed, speed, depth_noise, depth_holes } => {
+            let cfg = SyntheticConfig { width, height, frames: frames as usize, seed, speed, depth_noise, depth_holes, ..Default::default() };
             let start = Instant::now();
-            std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-            motiongs_core::write_tum_layout(&cfg, &out)?;
+            write_synthetic(&cfg, &out, force)?;
             let secs = start.elapsed().as_secs_f64();
             // Read it back through the TUM loader: the summary describes what a user will load.
             let ds = TumDataset::open(&out, &DatasetOptions::default())?;
@@ -162,14 +160,40 @@ fn run(cli: Cli) -> Result<()> {
         Command::Render(args) => render::run(&args, cli.quiet)?,
         Command::Run(args) => run::run(&args, cli.quiet)?,
         Command::Demo(args) => run::demo(&args, cli.quiet)?,
-        Command::Config { family } => {
-            let c = match family {
-                Family::Tum => motiongs_slam::SlamConfig::tum(),
-                Family::Replica => motiongs_slam::SlamConfig::replica(),
-                Family::Synthetic => motiongs_slam::SlamConfig::synthetic(),
-            };
-            print!("{}", c.to_toml());
-        }
+        Command::Config { family } => print!("{}", motiongs_slam::Preset::from(family).config().to_toml()),
     }
     Ok(())
+}
+
+/// Writes the synthetic sequence to `out`. A new folder is built beside it under a temporary
+/// name and renamed into place, so `out` appears complete or not at all; an existing non-empty
+/// folder is refused unless `force`, which writes the sequence's files into it.
+fn write_synthetic(cfg: &SyntheticConfig, out: &Path, force: bool) -> Result<()> {
+    let existing = match std::fs::read_dir(out) {
+        Ok(mut entries) => Some(entries.next().is_some()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => bail!("{}: {e}", out.display()),
+    };
+    match existing {
+        Some(true) if !force => {
+            bail!("{}: the folder is not empty; choose another --out or pass --force to write the sequence into it", out.display())
+        }
+        Some(_) => Ok(motiongs_core::write_tum_layout(cfg, out)?),
+        None => {
+            let parent = match out.parent() {
+                Some(p) if !p.as_os_str().is_empty() => p,
+                _ => Path::new("."),
+            };
+            std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+            let staging = tempfile::Builder::new()
+                .prefix(".motiongs-synth-")
+                .tempdir_in(parent)
+                .with_context(|| format!("cannot create a folder in {}", parent.display()))?;
+            let _cleanup = interrupt::RemoveOnInterrupt::new(staging.path());
+            motiongs_core::write_tum_layout(cfg, staging.path())?;
+            std::fs::rename(staging.path(), out).with_context(|| format!("cannot move the sequence to {}", out.display()))?;
+            // `staging` now names nothing; dropping it removes nothing.
+            Ok(())
+        }
+    }
 }

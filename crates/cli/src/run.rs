@@ -2,12 +2,31 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
+use crate::results::{Overwrite, ResultsDir};
 use motiongs_core::{Dataset, DatasetOptions, ReplicaDataset, RgbImage, SyntheticConfig, Trajectory, TumDataset, metrics, ply};
 use motiongs_core::Rasterizer;
 use motiongs_raster_cpu::CpuRasterizer;
 use motiongs_raster_gpu::GpuRasterizer;
-use motiongs_slam::{Mode, PolicyRegistry, SlamConfig, SlamOutput, Threads};
+use motiongs_slam::{Mode, PolicyRegistry, Preset, SlamConfig, SlamOutput, Threads};
 use std::path::{Path, PathBuf};
+
+/// Dataset family, for the default configuration.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq)]
+pub enum Family {
+    Tum,
+    Replica,
+    Synthetic,
+}
+
+impl From<Family> for Preset {
+    fn from(f: Family) -> Self {
+        match f {
+            Family::Tum => Preset::Tum,
+            Family::Replica => Preset::Replica,
+            Family::Synthetic => Preset::Synthetic,
+        }
+    }
+}
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq)]
 pub enum DatasetKind {
@@ -51,9 +70,18 @@ pub struct CommonArgs {
     /// Configuration file (TOML; `motiongs config` prints every field).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Results folder.
+    /// Results folder. A folder holding files this program did not write is refused unless
+    /// `--force`; a previous result there is replaced.
     #[arg(long, default_value = "motiongs-out")]
     pub out: PathBuf,
+    /// Write the results into a folder that holds other files (they stay untouched; files of
+    /// the same names as the results are replaced).
+    #[arg(long)]
+    pub force: bool,
+    /// Preset that fills the fields the `--config` file leaves out (default: the dataset's
+    /// family).
+    #[arg(long, value_enum)]
+    pub family: Option<Family>,
     /// Single- or two-thread system.
     #[arg(long, value_enum)]
     pub threads: Option<ThreadsArg>,
@@ -72,11 +100,11 @@ pub struct RunArgs {
     #[arg(long, value_enum, default_value_t = DatasetKind::Auto)]
     pub dataset: DatasetKind,
     /// Stop after this many frames.
-    #[arg(long)]
-    pub max_frames: Option<usize>,
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub max_frames: Option<u32>,
     /// Take every k-th frame.
-    #[arg(long, default_value_t = 1)]
-    pub stride: usize,
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub stride: u32,
     #[command(flatten)]
     pub common: CommonArgs,
 }
@@ -85,22 +113,43 @@ pub struct RunArgs {
 #[derive(Args, Debug)]
 pub struct DemoArgs {
     /// Frames of the synthetic sequence.
-    #[arg(long, default_value_t = 120)]
-    pub frames: usize,
+    #[arg(long, default_value_t = 120, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub frames: u32,
     /// Width (height is 3/4 of it).
-    #[arg(long, default_value_t = 160)]
+    #[arg(long, default_value_t = 160, value_parser = clap::value_parser!(u32).range(32..=4096))]
     pub width: u32,
     #[command(flatten)]
     pub common: CommonArgs,
 }
 
-fn load_config(common: &CommonArgs, defaults: SlamConfig) -> Result<SlamConfig> {
+/// A configuration and where its values came from.
+pub struct LoadedConfig {
+    config: SlamConfig,
+    preset: Preset,
+    file: Option<PathBuf>,
+}
+
+impl LoadedConfig {
+    /// The configuration as TOML, headed by a comment that says which preset filled the fields
+    /// the file left out.
+    fn to_toml(&self) -> String {
+        let source = match &self.file {
+            Some(f) => format!("# Fields {} leaves out came from the '{}' preset.\n", f.display(), self.preset.name()),
+            None => format!("# The '{}' preset (no --config file).\n", self.preset.name()),
+        };
+        format!("# motiongs {} configuration of this run.\n{source}{}", env!("CARGO_PKG_VERSION"), self.config.to_toml())
+    }
+}
+
+fn load_config(common: &CommonArgs, dataset_preset: Preset) -> Result<LoadedConfig> {
+    let preset = common.family.map_or(dataset_preset, Preset::from);
+    let base = preset.config();
     let mut cfg = match &common.config {
         Some(p) => {
             let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
-            SlamConfig::from_toml(&text).with_context(|| format!("{}", p.display()))?
+            SlamConfig::from_toml_over(&text, &base).with_context(|| format!("{}", p.display()))?
         }
-        None => defaults,
+        None => base,
     };
     if let Some(m) = common.mode {
         cfg.mode = if m == ModeArg::Rgbd { Mode::Rgbd } else { Mode::Mono };
@@ -111,7 +160,20 @@ fn load_config(common: &CommonArgs, defaults: SlamConfig) -> Result<SlamConfig> 
     if let Some(w) = &common.droid_weights {
         cfg.keyframes.droid_weights = Some(w.clone());
     }
-    Ok(cfg)
+    Ok(LoadedConfig { config: cfg, preset, file: common.config.clone() })
+}
+
+/// The layout of a sequence folder, from what it holds: TUM has `rgb.txt`; Replica has
+/// `traj.txt` and `results/`. A folder with both is ambiguous and needs `--dataset`.
+fn detect_layout(path: &Path) -> Result<DatasetKind> {
+    let tum = path.join("rgb.txt").is_file();
+    let replica = path.join("traj.txt").is_file() && path.join("results").is_dir();
+    match (tum, replica) {
+        (true, false) => Ok(DatasetKind::Tum),
+        (false, true) => Ok(DatasetKind::Replica),
+        (true, true) => bail!("{}: holds both a TUM (rgb.txt) and a Replica (traj.txt, results/) sequence; say which with --dataset", path.display()),
+        (false, false) => bail!("{}: neither rgb.txt (TUM) nor traj.txt with results/ (Replica) found", path.display()),
+    }
 }
 
 pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
@@ -119,58 +181,59 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
         bail!("{}: not a folder", args.path.display());
     }
     let kind = match args.dataset {
-        DatasetKind::Auto if args.path.join("traj.txt").exists() => DatasetKind::Replica,
-        DatasetKind::Auto if args.path.join("rgb.txt").exists() => DatasetKind::Tum,
-        DatasetKind::Auto => bail!("{}: neither rgb.txt (TUM) nor traj.txt (Replica) found", args.path.display()),
+        DatasetKind::Auto => detect_layout(&args.path)?,
         k => k,
     };
-    let opts = DatasetOptions { stride: args.stride.max(1), max_frames: args.max_frames, ..Default::default() };
-    let (dataset, defaults): (Box<dyn Dataset>, SlamConfig) = match kind {
-        DatasetKind::Replica => (Box::new(ReplicaDataset::open(&args.path, &opts)?), SlamConfig::replica()),
+    let opts = DatasetOptions {
+        stride: args.stride as usize,
+        max_frames: args.max_frames.map(|m| m as usize),
+        ..Default::default()
+    };
+    let (dataset, preset): (Box<dyn Dataset>, Preset) = match kind {
+        DatasetKind::Replica => (Box::new(ReplicaDataset::open(&args.path, &opts)?), Preset::Replica),
         _ => {
             let synthetic = args.path.join("calibration.json").exists();
             let d = TumDataset::open(&args.path, &opts)?;
-            (Box::new(d), if synthetic { SlamConfig::synthetic() } else { SlamConfig::tum() })
+            (Box::new(d), if synthetic { Preset::Synthetic } else { Preset::Tum })
         }
     };
-    let cfg = load_config(&args.common, defaults)?;
+    let cfg = load_config(&args.common, preset)?;
     execute(dataset.as_ref(), &cfg, &args.common, quiet)
 }
 
 pub fn demo(args: &DemoArgs, quiet: bool) -> Result<()> {
-    let dir = tempfile_dir()?;
-    let w = args.width.max(32) / 8 * 8;
-    let synth = SyntheticConfig { width: w, height: w * 3 / 4, frames: args.frames, ..Default::default() };
+    // Checked before the synthetic room is written: a bad --out or --config fails at once.
+    let cfg = load_config(&args.common, Preset::Synthetic)?;
+    // A fresh, unpredictable folder (tempfile), removed when `dir` drops on every return path,
+    // and by the interrupt handler on Ctrl-C.
+    let dir = tempfile::Builder::new().prefix("motiongs-demo-").tempdir().context("cannot create a temporary folder")?;
+    let _cleanup = crate::interrupt::RemoveOnInterrupt::new(dir.path());
+    let w = args.width / 8 * 8;
+    let synth = SyntheticConfig { width: w, height: w * 3 / 4, frames: args.frames as usize, ..Default::default() };
     if !quiet {
-        eprintln!("writing the synthetic room ({} frames, {}x{}) to {}", synth.frames, synth.width, synth.height, dir.display());
+        eprintln!("writing the synthetic room ({} frames, {}x{}) to {}", synth.frames, synth.width, synth.height, dir.path().display());
     }
-    motiongs_core::write_tum_layout(&synth, &dir)?;
-    let dataset = TumDataset::open(&dir, &DatasetOptions::default())?;
-    let cfg = load_config(&args.common, SlamConfig::synthetic())?;
-    let r = execute(&dataset, &cfg, &args.common, quiet);
-    let _ = std::fs::remove_dir_all(&dir);
-    r
+    motiongs_core::write_tum_layout(&synth, dir.path())?;
+    let dataset = TumDataset::open(dir.path(), &DatasetOptions::default())?;
+    execute(&dataset, &cfg, &args.common, quiet)
 }
 
-fn tempfile_dir() -> Result<PathBuf> {
-    let dir = std::env::temp_dir().join(format!("motiongs-demo-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    Ok(dir)
-}
-
-fn execute(dataset: &dyn Dataset, cfg: &SlamConfig, common: &CommonArgs, quiet: bool) -> Result<()> {
+fn execute(dataset: &dyn Dataset, cfg: &LoadedConfig, common: &CommonArgs, quiet: bool) -> Result<()> {
     match common.backend {
         BackendArg::Cpu => execute_with(dataset, cfg, common, quiet, || Ok(CpuRasterizer::new())),
         BackendArg::Wgpu => execute_with(dataset, cfg, common, quiet, GpuRasterizer::new),
     }
 }
 
-fn execute_with<R, F>(dataset: &dyn Dataset, cfg: &SlamConfig, common: &CommonArgs, quiet: bool, make_raster: F) -> Result<()>
+fn execute_with<R, F>(dataset: &dyn Dataset, loaded: &LoadedConfig, common: &CommonArgs, quiet: bool, make_raster: F) -> Result<()>
 where
     R: Rasterizer + Send,
     F: Fn() -> Result<R, R::Error>,
 {
-    std::fs::create_dir_all(&common.out).with_context(|| format!("cannot create {}", common.out.display()))?;
+    let cfg = &loaded.config;
+    cfg.validate()?;
+    // Before the run: the results folder exists, is writable and is ours to write.
+    let results = ResultsDir::prepare(&common.out, Overwrite::from(common.force))?;
     let policy = PolicyRegistry::default().build(&cfg.keyframes)?;
     let bar = if quiet { indicatif::ProgressBar::hidden() } else { indicatif::ProgressBar::new(dataset.len() as u64) };
     bar.set_style(
@@ -192,7 +255,7 @@ where
         bar.set_message(format!("tracked {} keyframes {}{ate_text}", p.tracked, p.information));
     })?;
     bar.finish_and_clear();
-    write_results(&out, cfg, &common.out, dataset)?;
+    write_results(&out, loaded, results, dataset)?;
     if !quiet {
         let m = &out.metrics;
         let cm = |x: Option<f64>| x.map_or("n/a".into(), |v| format!("{:.2} cm", v * 100.0));
@@ -205,17 +268,25 @@ where
             m.eval_frames
         );
         println!("map {} Gaussians, {:.2} MB | {:.2} fps ({:.1} s)", m.gaussians, m.map_bytes as f64 / 1e6, m.fps, m.seconds.total);
+        if !m.degraded_frames.is_empty() {
+            println!("{} frame problems (metrics.json lists them all):", m.degraded_frames.len());
+            for f in m.degraded_frames.iter().take(5) {
+                println!("  frame {}: {}", f.frame, f.problem);
+            }
+        }
         println!("results in {}", common.out.display());
     }
     Ok(())
 }
 
-fn write_results(out: &SlamOutput, cfg: &SlamConfig, dir: &Path, dataset: &dyn Dataset) -> Result<()> {
-    out.trajectory.write_tum(&dir.join("trajectory.txt"))?;
-    out.keyframes.write_tum(&dir.join("keyframes.txt"))?;
-    ply::write_ply(&out.map, &dir.join("map.ply"))?;
-    std::fs::write(dir.join("metrics.json"), serde_json::to_string_pretty(&out.metrics)?)?;
-    std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
+fn write_results(out: &SlamOutput, cfg: &LoadedConfig, results: ResultsDir, dataset: &dyn Dataset) -> Result<()> {
+    let mut files: Vec<(&'static str, Vec<u8>)> = vec![
+        ("trajectory.txt", out.trajectory.to_tum().into_bytes()),
+        ("keyframes.txt", out.keyframes.to_tum().into_bytes()),
+        ("map.ply", ply::encode_ply(&out.map)),
+        ("metrics.json", serde_json::to_vec_pretty(&out.metrics)?),
+        ("config.toml", cfg.to_toml().into_bytes()),
+    ];
     if let Some((_, first, _)) = out.views.first() {
         // Rendered (top) above ground truth (bottom), one column per view.
         let (w, h) = (first.width(), first.height());
@@ -228,16 +299,19 @@ fn write_results(out: &SlamOutput, cfg: &SlamConfig, dir: &Path, dataset: &dyn D
                 }
             }
         }
-        sheet.write(&dir.join("views.png"))?;
+        files.push(("views.png", sheet.to_png()?));
     }
     let gt = dataset.ground_truth()?;
-    plot_trajectories(&gt, &out.trajectory, cfg.mode, &dir.join("trajectory.png"))?;
-    Ok(())
+    if let Some(plot) = plot_trajectories(&gt, &out.trajectory, cfg.config.mode)? {
+        files.push(("trajectory.png", plot));
+    }
+    let dir = results.path().to_path_buf();
+    results.commit(files).with_context(|| format!("writing the results to {}", dir.display()))
 }
 
 /// Top-down (x, y) plot of the estimate (red, aligned to the ground truth) and the ground truth
-/// (black).
-fn plot_trajectories(gt: &Trajectory, est: &Trajectory, mode: Mode, path: &Path) -> Result<()> {
+/// (black), as PNG bytes; `None` when there is nothing to draw.
+fn plot_trajectories(gt: &Trajectory, est: &Trajectory, mode: Mode) -> Result<Option<Vec<u8>>> {
     use plotters::prelude::*;
     let align = if mode == Mode::Rgbd { metrics::Alignment::Se3 } else { metrics::Alignment::Sim3 };
     let aligned = match metrics::ate(gt, est, align, metrics::DEFAULT_MAX_TIME_DIFF) {
@@ -248,7 +322,7 @@ fn plot_trajectories(gt: &Trajectory, est: &Trajectory, mode: Mode, path: &Path)
     let (g, e) = (pts(gt), pts(&aligned));
     let all: Vec<&(f64, f64)> = g.iter().chain(e.iter()).collect();
     if all.is_empty() {
-        return Ok(());
+        return Ok(None);
     }
     let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     for (x, y) in &all {
@@ -258,14 +332,19 @@ fn plot_trajectories(gt: &Trajectory, est: &Trajectory, mode: Mode, path: &Path)
         y1 = y1.max(*y);
     }
     let pad = 0.05 * (x1 - x0).max(y1 - y0).max(1e-3);
-    let root = BitMapBackend::new(path, (640, 640)).into_drawing_area();
-    root.fill(&WHITE).context("plot")?;
-    let mut chart = ChartBuilder::on(&root)
-        .margin(20)
-        .build_cartesian_2d((x0 - pad)..(x1 + pad), (y0 - pad)..(y1 + pad))
-        .context("plot")?;
-    chart.draw_series(LineSeries::new(g, BLACK.stroke_width(2))).context("plot")?;
-    chart.draw_series(LineSeries::new(e, RED.stroke_width(2))).context("plot")?;
-    root.present().with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
+    const SIZE: u32 = 640;
+    let mut pixels = vec![0u8; (SIZE * SIZE * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, (SIZE, SIZE)).into_drawing_area();
+        root.fill(&WHITE).context("plot")?;
+        let mut chart = ChartBuilder::on(&root)
+            .margin(20)
+            .build_cartesian_2d((x0 - pad)..(x1 + pad), (y0 - pad)..(y1 + pad))
+            .context("plot")?;
+        chart.draw_series(LineSeries::new(g, BLACK.stroke_width(2))).context("plot")?;
+        chart.draw_series(LineSeries::new(e, RED.stroke_width(2))).context("plot")?;
+        root.present().context("plot")?;
+    }
+    let image = RgbImage::from_vec(SIZE, SIZE, pixels.iter().map(|&b| b as f32 / 255.0).collect())?;
+    Ok(Some(image.to_png()?))
 }

@@ -229,3 +229,250 @@ fn demo_runs_on_the_wgpu_backend_or_says_why_not() {
         assert!(std::env::var("MOTIONGS_REQUIRE_GPU").as_deref() != Ok("1"), "MOTIONGS_REQUIRE_GPU=1: {}", stderr(&o));
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Reliability: results written atomically, nothing of the user's overwritten, clear errors.
+
+/// A synthetic sequence and a fast configuration for runs of a few seconds.
+fn small_run_inputs(dir: &std::path::Path) -> (PathBuf, PathBuf) {
+    let seq = dir.join("seq");
+    let o = motiongs(&["synth", "--out", seq.to_str().unwrap(), "--frames", "10", "--width", "48", "--height", "36"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = dir.join("fast.toml");
+    std::fs::write(&cfg, "[tracking]\niterations = 4\n[mapping]\niterations = 2\nfinal_iterations = 2\n").unwrap();
+    (seq, cfg)
+}
+
+fn run_args<'a>(seq: &'a std::path::Path, cfg: &'a std::path::Path, out: &'a std::path::Path) -> Vec<&'a str> {
+    vec!["run", seq.to_str().unwrap(), "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "single", "--quiet"]
+}
+
+/// 64-bit FNV-1a, written here independently of the program's, as the test's oracle.
+fn fnv(bytes: &[u8]) -> String {
+    let mut h: u64 = 0xcbf29ce484222325;
+    for &b in bytes {
+        h = (h ^ b as u64).wrapping_mul(0x100000001b3);
+    }
+    format!("{h:016x}")
+}
+
+/// The folder's manifest, after checking that every file it lists is there, whole.
+fn verified_manifest(out: &std::path::Path) -> serde_json::Value {
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("motiongs-results.json")).unwrap()).unwrap();
+    for f in m["files"].as_array().unwrap() {
+        let bytes = std::fs::read(out.join(f["name"].as_str().unwrap())).unwrap();
+        assert_eq!(bytes.len() as u64, f["bytes"].as_u64().unwrap(), "{f}");
+        assert_eq!(fnv(&bytes), f["fnv1a64"].as_str().unwrap(), "{f}");
+    }
+    m
+}
+
+/// Runs `args` with the pause hook, kills the child (SIGKILL) when stderr announces `marker`.
+fn kill_at(args: &[&str], marker: &str) {
+    use std::io::BufRead;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_motiongs"))
+        .args(args)
+        .env("MOTIONGS_TEST_PAUSE_MS", "3000")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let err = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut seen = Vec::new();
+    for line in err.lines() {
+        let line = line.unwrap();
+        let hit = line.contains(marker);
+        seen.push(line);
+        if hit {
+            child.kill().unwrap();
+            child.wait().unwrap();
+            return;
+        }
+    }
+    panic!("the child ended without reaching '{marker}': {seen:?} {:?}", child.wait());
+}
+
+#[test]
+fn a_killed_run_leaves_the_previous_complete_result() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, cfg) = small_run_inputs(dir.path());
+    let out = dir.path().join("out");
+    let o = motiongs(&run_args(&seq, &cfg, &out));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let first = verified_manifest(&out);
+    let map_before = std::fs::read(out.join("map.ply")).unwrap();
+
+    // Killed while the new files are being staged: the old result stands, complete.
+    kill_at(&run_args(&seq, &cfg, &out), "paused after staging map.ply");
+    assert_eq!(verified_manifest(&out), first);
+    assert_eq!(std::fs::read(out.join("map.ply")).unwrap(), map_before);
+
+    // Killed while the files are renamed into place: no manifest claims a mixed folder, and
+    // the journal marks it as this program's own.
+    kill_at(&run_args(&seq, &cfg, &out), "paused after placing keyframes.txt");
+    assert!(!out.join("motiongs-results.json").exists());
+    assert!(out.join(".motiongs-writing.json").exists());
+
+    // The next run recognises the folder (no --force needed) and leaves a complete result with
+    // none of the leftovers.
+    let o = motiongs(&run_args(&seq, &cfg, &out));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let last = verified_manifest(&out);
+    let names: Vec<String> = std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
+    assert_eq!(names.len(), last["files"].as_array().unwrap().len() + 1, "{names:?}");
+}
+
+#[test]
+fn a_folder_of_the_users_is_refused_unless_forced_and_its_files_survive() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, cfg) = small_run_inputs(dir.path());
+    let out = dir.path().join("mine");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("config.toml"), "my own notes").unwrap();
+    std::fs::write(out.join("paper.tex"), "keep").unwrap();
+    let o = motiongs(&run_args(&seq, &cfg, &out));
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("did not write") && stderr(&o).contains("--force"), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(out.join("config.toml")).unwrap(), "my own notes");
+    // It fails at once, before any frame is processed.
+    assert!(!out.join("map.ply").exists());
+    let mut forced = run_args(&seq, &cfg, &out);
+    forced.push("--force");
+    let o = motiongs(&forced);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(out.join("paper.tex")).unwrap(), "keep");
+    verified_manifest(&out);
+    // The results' config.toml says which preset filled the fields fast.toml left out.
+    let written = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(written.contains("fast.toml leaves out came from the 'synthetic' preset"), "{written}");
+    let back = motiongs_slam::SlamConfig::from_toml(&written).unwrap();
+    assert_eq!(back.keyframes, motiongs_slam::SlamConfig::synthetic().keyframes, "fields from the dataset's preset, not TUM's");
+    assert_eq!(back.tracking.iterations, 4);
+}
+
+#[test]
+fn an_unwritable_results_folder_fails_before_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, cfg) = small_run_inputs(dir.path());
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    let start = std::time::Instant::now();
+    let o = motiongs(&run_args(&seq, &cfg, &file.join("out")));
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("a-file"), "{}", stderr(&o));
+    assert!(start.elapsed().as_secs() < 10);
+}
+
+#[test]
+fn synth_does_not_overwrite_an_existing_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("seq");
+    let args = ["synth", "--out", seq.to_str().unwrap(), "--frames", "3", "--width", "16", "--height", "12"];
+    assert!(motiongs(&args).status.success());
+    std::fs::write(seq.join("rgb.txt"), "edited by the user").unwrap();
+    let o = motiongs(&args);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("not empty") && stderr(&o).contains("--force"), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(seq.join("rgb.txt")).unwrap(), "edited by the user");
+    let mut forced = args.to_vec();
+    forced.push("--force");
+    assert!(motiongs(&forced).status.success());
+    assert!(std::fs::read_to_string(seq.join("rgb.txt")).unwrap().contains("rgb/"));
+    // Nothing was left beside it.
+    let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names, vec![std::ffi::OsString::from("seq")]);
+}
+
+#[test]
+fn demo_removes_its_temporary_folder_on_ctrl_c() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_motiongs"))
+        .args(["demo", "--frames", "400", "--width", "64", "--out", out.to_str().unwrap(), "--threads", "single"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    err.read_line(&mut line).unwrap();
+    let tmp = PathBuf::from(line.trim().rsplit(" to ").next().unwrap());
+    assert!(tmp.file_name().unwrap().to_string_lossy().starts_with("motiongs-demo-"), "{line}");
+    // Wait until the run has started (the sequence is written), then interrupt it.
+    let t = std::time::Instant::now();
+    while !tmp.join("groundtruth.txt").exists() && t.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let kill = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(kill.success());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{status:?}");
+    assert!(!tmp.exists(), "{} left behind", tmp.display());
+}
+
+#[test]
+fn nonsense_options_and_files_are_refused_with_a_clear_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, cfg) = small_run_inputs(dir.path());
+    let out = dir.path().join("out");
+    // --stride 0 and --max-frames 0 are usage errors.
+    for bad in [["--stride", "0"], ["--max-frames", "0"]] {
+        let mut a = run_args(&seq, &cfg, &out);
+        a.extend(bad);
+        assert_eq!(motiongs(&a).status.code(), Some(2), "{bad:?}");
+    }
+    // A NaN learning rate is named.
+    let nan = dir.path().join("nan.toml");
+    std::fs::write(&nan, "[mapping]\nlr_color = nan\n").unwrap();
+    let o = motiongs(&run_args(&seq, &nan, &out));
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("mapping.lr_color = NaN") && stderr(&o).contains("nan.toml"), "{}", stderr(&o));
+    // An absurd camera is refused before anything is allocated for it.
+    let cam = dir.path().join("calibration.json");
+    std::fs::write(&cam, r#"{"width": 200000, "height": 200000, "fx": 500, "fy": 500, "cx": 100, "cy": 100}"#).unwrap();
+    let map = dir.path().join("m.ply");
+    motiongs_core::ply::write_ply(&motiongs_core::GaussianCloud::new(0, motiongs_core::MaskMode::Unmasked), &map).unwrap();
+    let view = dir.path().join("v.png");
+    let o = motiongs(&["render", "--map", map.to_str().unwrap(), "--pose", "0 0 0 0 0 0 1", "--camera", cam.to_str().unwrap(), "--out", view.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("calibration.json") && stderr(&o).contains("200000x200000"), "{}", stderr(&o));
+    assert!(!view.exists(), "no empty output file");
+    // A PLY that claims more vertices than it holds.
+    let mut bytes = std::fs::read(&map).unwrap();
+    let text = String::from_utf8_lossy(&bytes).replacen("element vertex 0", "element vertex 90000000", 1);
+    bytes = text.into_bytes();
+    std::fs::write(&map, &bytes).unwrap();
+    std::fs::write(&cam, r#"{"width": 8, "height": 8, "fx": 10, "fy": 10, "cx": 3.5, "cy": 3.5}"#).unwrap();
+    let o = motiongs(&["render", "--map", map.to_str().unwrap(), "--pose", "0 0 0 0 0 0 1", "--camera", cam.to_str().unwrap(), "--out", view.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("m.ply") && stderr(&o).contains("fewer than the 90000000"), "{}", stderr(&o));
+    assert!(!view.exists());
+    // A missing file's OS error is printed once.
+    let o = motiongs(&["eval", "--gt", "/nonexistent/gt.txt", "--est", "/nonexistent/est.txt"]);
+    assert_eq!(stderr(&o).matches("No such file").count(), 1, "{}", stderr(&o));
+    // Sim(3) against a ground truth that never moves is an error, not a perfect score.
+    let still = dir.path().join("still.txt");
+    std::fs::write(&still, (0..10).map(|i| format!("{i}.0 0 0 0 0 0 0 1\n")).collect::<String>()).unwrap();
+    let moving = dir.path().join("moving.txt");
+    std::fs::write(&moving, (0..10).map(|i| format!("{i}.0 {} 0 {} 0 0 0 1\n", i as f64 * 0.1, (i * i) as f64 * 0.01)).collect::<String>()).unwrap();
+    let o = motiongs(&["eval", "--gt", still.to_str().unwrap(), "--est", moving.to_str().unwrap(), "--align", "sim3"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("moves"), "{}", stderr(&o));
+}
+
+#[test]
+fn auto_detection_prefers_no_guess_when_a_folder_holds_two_layouts() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, cfg) = small_run_inputs(dir.path());
+    // A TUM folder with a stray traj.txt is still TUM (Replica needs results/ too).
+    std::fs::write(seq.join("traj.txt"), "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n").unwrap();
+    let out = dir.path().join("out");
+    let o = motiongs(&run_args(&seq, &cfg, &out));
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Both layouts complete: ambiguous, say which.
+    std::fs::create_dir(seq.join("results")).unwrap();
+    let o = motiongs(&run_args(&seq, &cfg, &out));
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--dataset"), "{}", stderr(&o));
+}

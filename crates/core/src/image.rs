@@ -125,6 +125,15 @@ impl RgbImage {
         Self::from_vec(w, h, rgb.into_raw())
     }
 
+    /// Encodes as an 8-bit PNG, clamping to `[0, 1]`.
+    pub fn to_png(&self) -> Result<Vec<u8>, CoreError> {
+        let bytes: Vec<u8> = self.data.iter().map(|&x| (x.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+        let buf = image::RgbImage::from_raw(self.width, self.height, bytes).expect("size checked at construction");
+        let mut out = std::io::Cursor::new(Vec::new());
+        buf.write_to(&mut out, image::ImageFormat::Png).map_err(|e| CoreError::image(Path::new("<png>"), e))?;
+        Ok(out.into_inner())
+    }
+
     /// Writes an 8-bit image (PNG or JPEG by extension), clamping to `[0, 1]`.
     pub fn write(&self, path: &Path) -> Result<(), CoreError> {
         let bytes: Vec<u8> = self.data.iter().map(|&x| (x.clamp(0.0, 1.0) * 255.0).round() as u8).collect();

@@ -101,11 +101,17 @@ impl SyntheticConfig {
     }
 
     fn check(&self) -> Result<(), CoreError> {
+        use crate::io::{MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE};
         let ok = self.width >= 8
             && self.height >= 8
+            && self.width <= MAX_IMAGE_SIDE
+            && self.height <= MAX_IMAGE_SIDE
+            && self.width as u64 * self.height as u64 <= MAX_IMAGE_PIXELS
             && self.fps > 0.0
+            && self.fps.is_finite()
             && self.speed.is_finite()
             && self.depth_noise >= 0.0
+            && self.depth_noise.is_finite()
             && (0.0..1.0).contains(&self.depth_holes);
         if ok { Ok(()) } else { Err(CoreError::InvalidInput(format!("synthetic config out of range: {self:?}"))) }
     }
@@ -137,8 +143,7 @@ pub fn write_tum_layout(config: &SyntheticConfig, dir: &Path) -> Result<(), Core
         depth_txt += &format!("{t:.6} depth/{t:.6}.png\n");
     }
     let write = |name: &str, text: String| {
-        let p = dir.join(name);
-        std::fs::write(&p, text).map_err(|e| io(&p, e))
+        crate::io::write_bytes_atomically(&dir.join(name), text.as_bytes())
     };
     write("rgb.txt", rgb_txt)?;
     write("depth.txt", depth_txt)?;
