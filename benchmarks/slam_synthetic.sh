@@ -13,10 +13,10 @@ seq="$out/room-320x240-300"
 cfg=benchmarks/synthetic-fast.toml
 sed 's/^mask = true/mask = false/' "$cfg" > "$out/no-mask.toml"
 sed 's/^policy = "dual"/policy = "every-k"/' "$cfg" > "$out/every-k.toml"
-$bin --quiet run "$seq" --config "$cfg" --out "$out/rgbd"
-$bin --quiet run "$seq" --config "$cfg" --mode mono --out "$out/mono"
-$bin --quiet run "$seq" --config "$out/no-mask.toml" --out "$out/no-mask"
-$bin --quiet run "$seq" --config "$out/every-k.toml" --out "$out/every-k"
+$bin --quiet run "$seq" --config "$cfg" --out "$out/rgbd" --force
+$bin --quiet run "$seq" --config "$cfg" --mode mono --out "$out/mono" --force
+$bin --quiet run "$seq" --config "$out/no-mask.toml" --out "$out/no-mask" --force
+$bin --quiet run "$seq" --config "$out/every-k.toml" --out "$out/every-k" --force
 for r in rgbd mono no-mask every-k; do
     echo "== $r"
     python3 - "$out/$r/metrics.json" <<'PY'
