@@ -458,7 +458,7 @@ fn nonsense_options_and_files_are_refused_with_a_clear_message() {
     std::fs::write(&moving, (0..10).map(|i| format!("{i}.0 {} 0 {} 0 0 0 1\n", i as f64 * 0.1, (i * i) as f64 * 0.01)).collect::<String>()).unwrap();
     let o = motiongs(&["eval", "--gt", still.to_str().unwrap(), "--est", moving.to_str().unwrap(), "--align", "sim3"]);
     assert_eq!(o.status.code(), Some(1));
-    assert!(stderr(&o).contains("moves"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("trajectory to move"), "{}", stderr(&o));
 }
 
 #[test]

@@ -52,12 +52,12 @@ impl Intrinsics {
         for (name, f) in [("fx", self.fx), ("fy", self.fy)] {
             // Phrased so that NaN fails.
             if !(f >= lo && f <= hi) {
-                return bad(format!("{name} = {f}: must be within [{lo}, {hi}] pixels for a {w}x{h} image"));
+                return bad(format!("{name} = {f:?}: must be within [{lo}, {hi}] pixels for a {w}x{h} image"));
             }
         }
         for (name, c, n) in [("cx", self.cx, w as f64), ("cy", self.cy, h as f64)] {
             if !(c >= -n && c <= 2.0 * n) {
-                return bad(format!("{name} = {c}: must be within [{}, {}] for a {w}x{h} image", -n, 2.0 * n));
+                return bad(format!("{name} = {c:?}: must be within [{}, {}] for a {w}x{h} image", -n, 2.0 * n));
             }
         }
         Ok(())
@@ -195,11 +195,11 @@ mod tests {
             (Intrinsics { width: 100_000, height: 100_000, ..k() }, "100000x100000"),
             (Intrinsics { width: 16_000, height: 16_000, ..k() }, "16000x16000"),
             (Intrinsics { width: 0, ..k() }, "0x48"),
-            (Intrinsics { fx: 1e30, ..k() }, "fx = 1000000000000000000000000000000"),
-            (Intrinsics { fy: 1e-9, ..k() }, "fy = 0.000000001"),
+            (Intrinsics { fx: 1e30, ..k() }, "fx = 1e30"),
+            (Intrinsics { fy: 1e-9, ..k() }, "fy = 1e-9"),
             (Intrinsics { fx: f64::NAN, ..k() }, "fx = NaN"),
             (Intrinsics { cx: f64::INFINITY, ..k() }, "cx = inf"),
-            (Intrinsics { cy: -500.0, ..k() }, "cy = -500"),
+            (Intrinsics { cy: -500.0, ..k() }, "cy = -500.0"),
         ];
         let mut failures = Vec::new();
         for (cam, expected) in cases {

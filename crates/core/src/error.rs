@@ -48,7 +48,7 @@ pub enum CoreError {
         error: std::io::Error,
     },
     /// A malformed line of a text file.
-    #[error("{path}:{line}: {message}")]
+    #[error("{}{}: {message}", path.display(), line_suffix(*line))]
     Parse {
         /// The file.
         path: PathBuf,
@@ -88,6 +88,11 @@ pub enum CoreError {
     /// A function argument outside its documented domain.
     #[error("invalid input: {0}")]
     InvalidInput(String),
+}
+
+/// `:LINE` for a known line, nothing for 0 (a problem of the whole file).
+fn line_suffix(line: usize) -> String {
+    if line == 0 { String::new() } else { format!(":{line}") }
 }
 
 impl CoreError {

@@ -153,8 +153,8 @@ pub fn ate(reference: &Trajectory, estimate: &Trajectory, alignment: Alignment, 
             let spread = rms_spread(pts);
             if !(spread > MIN_SIM3_SPREAD_M) {
                 return Err(CoreError::Metric(format!(
-                    "Sim(3) alignment needs a {what} trajectory that moves: its matched positions spread {spread:.3e} m (rms), \
-                     at most {MIN_SIM3_SPREAD_M} m, so no scale can be found"
+                    "Sim(3) alignment needs the {what} trajectory to move: its matched positions spread {spread:.3e} m (rms), \
+                     at most {MIN_SIM3_SPREAD_M:e} m, so no scale can be found"
                 )));
             }
         }
@@ -359,9 +359,9 @@ mod tests {
             poses: (0..10).map(|i| Se3::new(So3::IDENTITY, DVec3::new(i as f64 * 0.1, (i * i) as f64 * 0.01, 0.0))).collect(),
         };
         let e = ate(&still, &moving, Alignment::Sim3, 0.01).unwrap_err().to_string();
-        assert!(e.contains("reference trajectory that moves"), "{e}");
+        assert!(e.contains("reference trajectory to move"), "{e}");
         let e = ate(&moving, &still, Alignment::Sim3, 0.01).unwrap_err().to_string();
-        assert!(e.contains("estimate trajectory that moves"), "{e}");
+        assert!(e.contains("estimate trajectory to move"), "{e}");
         // SE(3) has no scale to collapse: the still estimate's error is the reference's spread.
         let r = ate(&moving, &still, Alignment::Se3, 0.01).unwrap();
         assert!(r.rmse > 0.1, "{}", r.rmse);

@@ -310,9 +310,10 @@ impl Range {
 struct Checker(Vec<String>);
 
 impl Checker {
-    fn check(&mut self, field: &str, value: impl Into<f64> + std::fmt::Display + Copy, range: Range) {
+    fn check(&mut self, field: &str, value: impl Into<f64> + std::fmt::Debug + Copy, range: Range) {
         if !range.holds(value.into()) {
-            self.0.push(format!("{field} = {value}: {}", range.describe()));
+            // Debug: `1e30` rather than thirty zeros, `NaN` and `inf` as TOML spells them.
+            self.0.push(format!("{field} = {value:?}: {}", range.describe()));
         }
     }
     fn count(&mut self, field: &str, value: usize, lo: usize, hi: usize) {
