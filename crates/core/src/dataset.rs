@@ -246,14 +246,10 @@ pub fn parse_file_list(text: &str, path: &Path) -> Result<Vec<(f64, String)>, Co
         if !t.is_finite() {
             return Err(CoreError::parse(path, i + 1, format!("'{ts}' is not finite")));
         }
-        if let Some((last, _)) = out.last() {
-            if !(t > *last) {
-                return Err(CoreError::parse(
-                    path,
-                    i + 1,
-                    format!("timestamp {ts} does not increase (the previous line has {last})"),
-                ));
-            }
+        if let Some((last, _)) = out.last()
+            && !(t > *last)
+        {
+            return Err(CoreError::parse(path, i + 1, format!("timestamp {ts} does not increase (the previous line has {last})")));
         }
         out.push((t, file.to_string()));
     }

@@ -64,10 +64,10 @@ fn config_parser_never_panics_and_accepts_only_valid_values() {
             let mut l = lines.clone();
             let at = l.iter().position(|x| x == line).unwrap();
             l[at] = format!("{key} = {value}");
-            if let Err(e) = SlamConfig::from_toml_over(&l.join("\n"), &base) {
-                if !e.to_string().contains(key.trim()) {
-                    unnamed.push(format!("{key} = {value}: {e}"));
-                }
+            if let Err(e) = SlamConfig::from_toml_over(&l.join("\n"), &base)
+                && !e.to_string().contains(key.trim())
+            {
+                unnamed.push(format!("{key} = {value}: {e}"));
             }
         }
     }
