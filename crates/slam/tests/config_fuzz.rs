@@ -56,20 +56,22 @@ fn config_parser_never_panics_and_accepts_only_valid_values() {
             Ok(())
         })
         .unwrap();
-    // Every hostile value in every numeric field is either accepted as valid or named.
+    // Every hostile value in every numeric field is either accepted as valid or named, and NaN
+    // is refused in every float field (so a field added without validation fails here).
     let mut unnamed = Vec::new();
     for line in &lines {
-        let Some((key, _)) = line.split_once(" = ") else { continue };
+        let Some((key, current)) = line.split_once(" = ") else { continue };
+        let is_float = current.parse::<f64>().is_ok() && current.contains(['.', 'e']);
         for value in ["nan", "-1", "inf"] {
             let mut l = lines.clone();
             let at = l.iter().position(|x| x == line).unwrap();
             l[at] = format!("{key} = {value}");
-            if let Err(e) = SlamConfig::from_toml_over(&l.join("\n"), &base)
-                && !e.to_string().contains(key.trim())
-            {
-                unnamed.push(format!("{key} = {value}: {e}"));
+            match SlamConfig::from_toml_over(&l.join("\n"), &base) {
+                Err(e) if !e.to_string().contains(key.trim()) => unnamed.push(format!("{key} = {value}: {e}")),
+                Ok(_) if is_float && value == "nan" => unnamed.push(format!("{key} = nan was accepted")),
+                _ => {}
             }
         }
     }
-    assert!(unnamed.is_empty(), "errors that do not name their field: {unnamed:#?}");
+    assert!(unnamed.is_empty(), "fields not validated or errors that do not name them: {unnamed:#?}");
 }
