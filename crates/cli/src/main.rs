@@ -191,6 +191,10 @@ fn write_synthetic(cfg: &SyntheticConfig, out: &Path, force: bool) -> Result<()>
                 .with_context(|| format!("cannot create a folder in {}", parent.display()))?;
             let _cleanup = interrupt::RemoveOnInterrupt::new(staging.path());
             motiongs_core::write_tum_layout(cfg, staging.path())?;
+            // A temporary folder is private (0700); the dataset gets an ordinary folder's mode.
+            #[cfg(unix)]
+            std::fs::set_permissions(staging.path(), std::os::unix::fs::PermissionsExt::from_mode(0o755))
+                .with_context(|| format!("cannot set the permissions of {}", staging.path().display()))?;
             std::fs::rename(staging.path(), out).with_context(|| format!("cannot move the sequence to {}", out.display()))?;
             // `staging` now names nothing; dropping it removes nothing.
             Ok(())

@@ -149,10 +149,7 @@ impl ResultsDir {
                 );
             }
         }
-        let probe = tempfile::Builder::new()
-            .prefix(motiongs_core::io::TEMP_PREFIX)
-            .suffix(motiongs_core::io::TEMP_SUFFIX)
-            .tempfile_in(dir)
+        let probe = motiongs_core::io::temp_file_in(dir)
             .with_context(|| format!("--out {}: the folder is not writable", dir.display()))?;
         probe.close().with_context(|| format!("--out {}: cannot remove a probe file", dir.display()))?;
         let mut previous: Vec<String> = manifest.map(|m| m.files.into_iter().map(|f| f.name).collect()).unwrap_or_default();
@@ -171,10 +168,7 @@ impl ResultsDir {
         let mut staged = Vec::with_capacity(files.len());
         let mut entries = Vec::with_capacity(files.len());
         for (name, bytes) in &files {
-            let mut tmp = tempfile::Builder::new()
-                .prefix(motiongs_core::io::TEMP_PREFIX)
-                .suffix(motiongs_core::io::TEMP_SUFFIX)
-                .tempfile_in(dir)
+            let mut tmp = motiongs_core::io::temp_file_in(dir)
                 .with_context(|| format!("cannot write into {}", dir.display()))?;
             let target = dir.join(name);
             let io = |e: std::io::Error| anyhow::anyhow!("{}: {e}", target.display());

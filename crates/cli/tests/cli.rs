@@ -378,9 +378,15 @@ fn synth_does_not_overwrite_an_existing_dataset() {
     forced.push("--force");
     assert!(motiongs(&forced).status.success());
     assert!(std::fs::read_to_string(seq.join("rgb.txt")).unwrap().contains("rgb/"));
-    // Nothing was left beside it.
+    // Nothing was left beside it, and it is an ordinary folder, not a private temporary one.
     let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(names, vec![std::ffi::OsString::from("seq")]);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        assert_eq!(std::fs::metadata(&seq).unwrap().permissions().mode() & 0o777, 0o755);
+        assert_eq!(std::fs::metadata(seq.join("rgb.txt")).unwrap().permissions().mode() & 0o777, 0o644);
+    }
 }
 
 #[test]
@@ -404,7 +410,8 @@ fn demo_removes_its_temporary_folder_on_ctrl_c() {
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
     std::thread::sleep(std::time::Duration::from_millis(300));
-    let kill = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    // The shell's builtin kill: no procps needed on the machine.
+    let kill = Command::new("sh").args(["-c", &format!("kill -INT {}", child.id())]).status().unwrap();
     assert!(kill.success());
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(130), "{status:?}");

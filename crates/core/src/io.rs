@@ -47,7 +47,7 @@ pub fn write_atomically(
         _ => Path::new("."),
     };
     let io = |e: std::io::Error| CoreError::io(path, e);
-    let mut tmp = tempfile::Builder::new().prefix(TEMP_PREFIX).suffix(TEMP_SUFFIX).tempfile_in(dir).map_err(io)?;
+    let mut tmp = temp_file_in(dir).map_err(io)?;
     {
         let mut buffered = std::io::BufWriter::new(tmp.as_file_mut());
         write(&mut buffered).map_err(io)?;
@@ -56,6 +56,21 @@ pub fn write_atomically(
     tmp.as_file().sync_all().map_err(io)?;
     tmp.persist(path).map_err(|e| io(e.error))?;
     Ok(())
+}
+
+/// Permissions of the files written: what `umask 022` gives a new file (the temporary files of
+/// `tempfile` are private, `0600`, which would make results unreadable to others).
+#[cfg(unix)]
+const FILE_MODE: u32 = 0o644;
+
+/// A new temporary file in `dir`, named [`TEMP_PREFIX`]`*`[`TEMP_SUFFIX`], with the permissions
+/// of an ordinary new file; removed when dropped unless persisted.
+pub fn temp_file_in(dir: &Path) -> std::io::Result<tempfile::NamedTempFile> {
+    let mut b = tempfile::Builder::new();
+    b.prefix(TEMP_PREFIX).suffix(TEMP_SUFFIX);
+    #[cfg(unix)]
+    b.permissions(std::os::unix::fs::PermissionsExt::from_mode(FILE_MODE));
+    b.tempfile_in(dir)
 }
 
 /// [`write_atomically`] of a byte buffer.
@@ -82,6 +97,12 @@ mod tests {
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "temporary file left behind");
         write_bytes_atomically(&p, b"new").unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"new");
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(&p).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode, FILE_MODE, "{mode:o}");
+        }
     }
 
     #[test]
