@@ -1,0 +1,45 @@
+//! The streaming `Session` gives exactly what the one-shot `run` gave before it existed: the
+//! fixture was written by the pre-`Session` `run` (commit "slam: session equivalence fixture",
+//! `MOTIONGS_BLESS=1 cargo test --release -p motiongs-slam --test session_equivalence`), and
+//! `run` is now a loop over `Session::push`. Single-thread mode in a one-thread rayon pool, so
+//! every float operation happens in the same order.
+
+use motiongs_core::{SyntheticConfig, ply};
+use motiongs_raster_cpu::CpuRasterizer;
+use motiongs_slam::{PolicyRegistry, SlamConfig, Threads, run};
+use std::path::PathBuf;
+
+fn fnv1a64(bytes: &[u8]) -> String {
+    let h = bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3));
+    format!("{h:016x}")
+}
+
+#[test]
+fn session_reproduces_the_pre_session_run_bit_for_bit() {
+    let seq = SyntheticConfig { width: 96, height: 72, frames: 60, ..Default::default() }.generate().unwrap();
+    let mut cfg = SlamConfig::synthetic();
+    cfg.threads = Threads::Single;
+    cfg.tracking.iterations = 12;
+    cfg.mapping.iterations = 8;
+    cfg.mapping.final_iterations = 10;
+    // A small window, so that keyframes leave it (the window has one owner now).
+    cfg.keyframes.window_size = 3;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let out = pool.install(|| {
+        let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
+        run(&seq, CpuRasterizer::new, policy, &cfg, &mut |_| {}).unwrap()
+    });
+    let got = serde_json::json!({
+        "trajectory_tum": out.trajectory.to_tum(),
+        "keyframes_tum": out.keyframes.to_tum(),
+        "information_keyframes": out.information_keyframes,
+        "map_gaussians": out.map.len(),
+        "map_ply_fnv1a64": fnv1a64(&ply::encode_ply(&out.map)),
+    });
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/session_equivalence.json");
+    if std::env::var("MOTIONGS_BLESS").as_deref() == Ok("1") {
+        std::fs::write(&path, serde_json::to_string_pretty(&got).unwrap()).unwrap();
+    }
+    let expected: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert_eq!(got, expected);
+}
