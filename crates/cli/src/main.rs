@@ -109,6 +109,10 @@ fn main() {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }
+    if interrupt::stop_requested() {
+        // The run stopped early on Ctrl-C and wrote the results of the frames it processed.
+        std::process::exit(interrupt::INTERRUPTED_EXIT);
+    }
 }
 
 fn run(cli: Cli) -> Result<()> {

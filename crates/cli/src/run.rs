@@ -3,7 +3,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use crate::results::{Overwrite, ResultsDir};
-use motiongs_core::{Dataset, DatasetOptions, ReplicaDataset, RgbImage, SyntheticConfig, Trajectory, TumDataset, metrics, ply};
+use motiongs_core::{Dataset, DatasetOptions, ReplicaDataset, RgbImage, Sim3, SyntheticConfig, Trajectory, TumDataset, metrics, ply};
 use motiongs_core::Rasterizer;
 use motiongs_raster_cpu::CpuRasterizer;
 use motiongs_raster_gpu::GpuRasterizer;
@@ -227,7 +227,7 @@ fn execute(dataset: &dyn Dataset, cfg: &LoadedConfig, common: &CommonArgs, quiet
 
 fn execute_with<R, F>(dataset: &dyn Dataset, loaded: &LoadedConfig, common: &CommonArgs, quiet: bool, make_raster: F) -> Result<()>
 where
-    R: Rasterizer + Send,
+    R: Rasterizer + Send + 'static,
     F: Fn() -> Result<R, R::Error>,
 {
     let cfg = &loaded.config;
@@ -239,21 +239,25 @@ where
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} frames {per_sec} {msg}").expect("valid template"),
     );
-    // Running ATE against the ground truth, when the dataset has it.
-    let gt = dataset.ground_truth()?;
-    let align = if cfg.mode == Mode::Rgbd { metrics::Alignment::Se3 } else { metrics::Alignment::Sim3 };
-    let mut so_far = Trajectory::default();
     let mut ate_text = String::new();
-    let out = motiongs_slam::try_run(dataset, make_raster, policy, cfg, &mut |p| {
-        bar.set_position(p.frame as u64);
-        if let Some((t, pose)) = p.tracked_pose {
-            so_far.push(t, pose);
-            if let Ok(r) = metrics::ate(&gt, &so_far, align, metrics::DEFAULT_MAX_TIME_DIFF) {
-                ate_text = format!(" ATE {:.2} cm", r.rmse * 100.0);
+    let _graceful = crate::interrupt::Graceful::new();
+    if !quiet {
+        eprintln!("running on {} frames (Ctrl-C stops and writes the results of the frames so far)", dataset.len());
+    }
+    let out = motiongs_slam::try_run(
+        dataset,
+        make_raster,
+        policy,
+        cfg,
+        &mut |p| {
+            bar.set_position(p.frame as u64);
+            if let Some(ate) = p.running_ate_m {
+                ate_text = format!(" ATE {:.2} cm", ate * 100.0);
             }
-        }
-        bar.set_message(format!("tracked {} keyframes {}{ate_text}", p.tracked, p.information));
-    })?;
+            bar.set_message(format!("tracked {} keyframes {}{ate_text}", p.tracked, p.information));
+        },
+        &crate::interrupt::stop_requested,
+    )?;
     bar.finish_and_clear();
     write_results(&out, loaded, results, dataset)?;
     if !quiet {
@@ -302,21 +306,21 @@ fn write_results(out: &SlamOutput, cfg: &LoadedConfig, results: ResultsDir, data
         files.push(("views.png", sheet.to_png()?));
     }
     let gt = dataset.ground_truth()?;
-    if let Some(plot) = plot_trajectories(&gt, &out.trajectory, cfg.config.mode)? {
+    if let Some(plot) = plot_trajectories(&gt, &out.trajectory, out.alignment.as_ref())? {
         files.push(("trajectory.png", plot));
     }
     let dir = results.path().to_path_buf();
     results.commit(files).with_context(|| format!("writing the results to {}", dir.display()))
 }
 
-/// Top-down (x, y) plot of the estimate (red, aligned to the ground truth) and the ground truth
-/// (black), as PNG bytes; `None` when there is nothing to draw.
-fn plot_trajectories(gt: &Trajectory, est: &Trajectory, mode: Mode) -> Result<Option<Vec<u8>>> {
+/// Top-down (x, y) plot of the estimate (red, aligned to the ground truth with the evaluation's
+/// alignment when there is one) and the ground truth (black), as PNG bytes; `None` when there is
+/// nothing to draw.
+fn plot_trajectories(gt: &Trajectory, est: &Trajectory, alignment: Option<&Sim3>) -> Result<Option<Vec<u8>>> {
     use plotters::prelude::*;
-    let align = if mode == Mode::Rgbd { metrics::Alignment::Se3 } else { metrics::Alignment::Sim3 };
-    let aligned = match metrics::ate(gt, est, align, metrics::DEFAULT_MAX_TIME_DIFF) {
-        Ok(r) => metrics::apply_alignment(est, &r.alignment),
-        Err(_) => est.clone(),
+    let aligned = match alignment {
+        Some(a) => metrics::apply_alignment(est, a),
+        None => est.clone(),
     };
     let pts = |t: &Trajectory| t.poses.iter().map(|p| (p.translation.x, p.translation.y)).collect::<Vec<_>>();
     let (g, e) = (pts(gt), pts(&aligned));

@@ -390,7 +390,7 @@ fn synth_does_not_overwrite_an_existing_dataset() {
 }
 
 #[test]
-fn demo_removes_its_temporary_folder_on_ctrl_c() {
+fn ctrl_c_during_a_run_writes_complete_results_and_removes_the_demo_folder() {
     use std::io::BufRead;
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("demo");
@@ -404,18 +404,24 @@ fn demo_removes_its_temporary_folder_on_ctrl_c() {
     err.read_line(&mut line).unwrap();
     let tmp = PathBuf::from(line.trim().rsplit(" to ").next().unwrap());
     assert!(tmp.file_name().unwrap().to_string_lossy().starts_with("motiongs-demo-"), "{line}");
-    // Wait until the run has started (the sequence is written), then interrupt it.
-    let t = std::time::Instant::now();
-    while !tmp.join("groundtruth.txt").exists() && t.elapsed().as_secs() < 60 {
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    // Wait until the run is under way, let it track a few frames, then interrupt it.
+    line.clear();
+    err.read_line(&mut line).unwrap();
+    assert!(line.starts_with("running on 400 frames"), "{line}");
+    std::thread::sleep(std::time::Duration::from_millis(1500));
     // The shell's builtin kill: no procps needed on the machine.
     let kill = Command::new("sh").args(["-c", &format!("kill -INT {}", child.id())]).status().unwrap();
     assert!(kill.success());
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(130), "{status:?}");
     assert!(!tmp.exists(), "{} left behind", tmp.display());
+    // The frames processed before the interrupt have complete, consistent results.
+    verified_manifest(&out);
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    let frames = m["frames"].as_u64().unwrap();
+    assert!(frames > 0 && frames < 400, "{m}");
+    let traj = motiongs_core::Trajectory::read_tum(&out.join("trajectory.txt")).unwrap();
+    assert_eq!(traj.len() as u64, frames);
 }
 
 #[test]

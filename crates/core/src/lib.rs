@@ -35,6 +35,7 @@
 pub mod camera;
 pub mod dataset;
 pub mod error;
+pub mod folder;
 pub mod gaussians;
 pub mod image;
 pub mod io;
@@ -50,6 +51,7 @@ pub mod trajectory;
 pub use camera::{Camera, Distortion, Intrinsics};
 pub use dataset::{Calibration, Dataset, DatasetOptions, Frame, InMemoryDataset, ReplicaDataset, TumDataset};
 pub use error::CoreError;
+pub use folder::{DatasetFrames, FolderDataset, FolderFollower, FolderOptions, FollowOptions, FrameSource};
 pub use gaussians::{
     DEFAULT_MASK_LOGIT, Gaussian, GaussianCloud, GaussianGrads, GaussianParamsMut, MaskMode, SH_C0, logit,
     sh_coeffs_for_degree, sigmoid,

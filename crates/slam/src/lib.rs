@@ -36,12 +36,16 @@ mod config;
 pub mod losses;
 pub mod mapping;
 pub mod policy;
+mod session;
 mod system;
 pub mod tracking;
 
 pub use config::{KeyframeConfig, MappingConfig, Mode, Preset, SlamConfig, Threads, TrackingConfig};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
-pub use system::{Progress, SlamMetrics, SlamOutput, StageTimes, run, try_run};
+pub use session::{
+    FrameIssue, FrameReport, Finished, KeyframeDecision, MIN_VALID_DEPTH_FRACTION, Session, SlamMetrics, SlamOutput, StageTimes,
+};
+pub use system::{Progress, run, run_source, try_run};
 
 /// Errors of the SLAM crate.
 #[derive(Debug, thiserror::Error)]

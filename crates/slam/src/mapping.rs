@@ -56,8 +56,9 @@ pub struct Mapper<R: Rasterizer> {
     adam: GaussianAdam,
     /// Every information keyframe so far.
     pub keyframes: Vec<Keyframe>,
-    /// Indices into `keyframes` of the current window, oldest first.
-    pub window: Vec<usize>,
+    /// Indices into `keyframes` of the current window, oldest first: derived from the window
+    /// the session owns and sends with each keyframe.
+    window: Vec<usize>,
     pose_adam: HashMap<usize, Adam<6>>,
     pose_lr: [f64; 6],
     rng: SplitMix64,
@@ -143,13 +144,18 @@ impl<R: Rasterizer> Mapper<R> {
         View { camera_from_world: kf.camera_from_world, intrinsics: self.intrinsics, ..self.base_view }
     }
 
-    /// Adds an information keyframe: updates the window, grows the map, optimises.
-    pub fn add_keyframe(&mut self, kf: Keyframe, evict: &[usize]) -> Result<(), SlamError> {
+    /// Adds an information keyframe, grows the map and optimises over `window`: the frame
+    /// indices of the window's members after adding `kf`, oldest first (the session owns the
+    /// window; members that are not keyframes here are ignored).
+    pub fn add_keyframe(&mut self, kf: Keyframe, window: &[usize]) -> Result<(), SlamError> {
         let first = self.keyframes.is_empty();
         self.keyframes.push(kf);
         let idx = self.keyframes.len() - 1;
-        self.window.retain(|&i| !evict.contains(&self.keyframes[i].frame));
-        self.window.push(idx);
+        self.window = window.iter().filter_map(|f| self.keyframes.iter().position(|k| k.frame == *f)).collect();
+        if self.window.last() != Some(&idx) {
+            self.window.retain(|&i| i != idx);
+            self.window.push(idx);
+        }
         self.grow(idx)?;
         if first {
             // Scene extent from the first map: 3DGS scales position rates by it.

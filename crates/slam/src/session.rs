@@ -1,0 +1,728 @@
+//! The streaming system: a [`Session`] takes frames one at a time from any source (a dataset,
+//! a folder another program writes into, the user's own camera), tracks them, hands information
+//! keyframes to mapping (inline or on its own thread), and at [`Session::finish`] runs the final
+//! refinement. [`Finished::evaluate`] then measures it against a dataset's ground truth.
+//!
+//! ```
+//! use motiongs_core::{Dataset, SyntheticConfig};
+//! use motiongs_raster_cpu::CpuRasterizer;
+//! use motiongs_slam::{PolicyRegistry, Session, SlamConfig, Threads};
+//!
+//! let seq = SyntheticConfig { width: 64, height: 48, frames: 5, ..Default::default() }.generate()?;
+//! let mut cfg = SlamConfig::synthetic();
+//! cfg.threads = Threads::Single;
+//! (cfg.tracking.iterations, cfg.mapping.iterations, cfg.mapping.final_iterations) = (5, 3, 3);
+//! let policy = PolicyRegistry::default().build(&cfg.keyframes)?;
+//! let mut session = Session::new(seq.camera(), cfg, || Ok::<_, std::convert::Infallible>(CpuRasterizer::new()), policy)?;
+//! for i in 0..seq.len() {
+//!     let report = session.push(seq.frame(i)?)?;
+//!     println!("frame {}: tracked {}", report.frame, report.tracked);
+//! }
+//! let finished = session.finish()?;
+//! assert_eq!(finished.output.trajectory.len(), 5);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use crate::mapping::{Keyframe, Mapper, MappingStats};
+use crate::policy::{KeyframeInfo, KeyframePolicy, WindowDecision};
+use crate::tracking::{FramePyramid, TrackScratch, track};
+use crate::{Mode, SlamConfig, SlamError, Threads};
+use motiongs_core::metrics::{self, Alignment};
+use motiongs_core::{
+    Dataset, DepthImage, Frame, GaussianCloud, Intrinsics, MaskMode, Rasterizer, RenderOptions, RenderOutput, RgbImage,
+    Se3, Sim3, Trajectory, View, interpolate_pose,
+};
+use serde::Serialize;
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+/// Seconds spent per stage.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct StageTimes {
+    /// Loading frames (by the caller's source; see [`Session::add_loading_time`]).
+    pub loading: f64,
+    /// Keyframe policy (motion filter).
+    pub keyframe_policy: f64,
+    /// Pose optimisation.
+    pub tracking: f64,
+    /// Mapping (on its thread in dual mode: overlaps tracking).
+    pub mapping: f64,
+    /// Final refinement.
+    pub final_refinement: f64,
+    /// Evaluation renders.
+    pub evaluation: f64,
+    /// Wall clock of the whole run.
+    pub total: f64,
+}
+
+/// A frame the run could not use fully, and what was done instead.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FrameIssue {
+    /// Index in the (strided) sequence.
+    pub frame: usize,
+    /// What was wrong and how the frame was degraded.
+    pub problem: String,
+}
+
+/// An RGB-D frame with fewer valid depth pixels than this fraction is treated as having no
+/// depth: it is tracked from colour alone (once a map exists) and not mapped.
+pub const MIN_VALID_DEPTH_FRACTION: f64 = 0.01;
+
+fn valid_depth_fraction(depth: &DepthImage) -> f64 {
+    let valid = depth.data().iter().filter(|z| DepthImage::is_valid(**z)).count();
+    valid as f64 / depth.data().len().max(1) as f64
+}
+
+/// What a run reports (written as `metrics.json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct SlamMetrics {
+    /// Dataset name.
+    pub dataset: String,
+    /// `rgbd` or `mono`.
+    pub mode: Mode,
+    /// Keyframe policy.
+    pub policy: String,
+    /// Rasterizer backend.
+    pub backend: String,
+    /// Frames processed.
+    pub frames: usize,
+    /// Frames tracked (motion keyframes).
+    pub tracked_frames: usize,
+    /// Information keyframes (mapped).
+    pub information_keyframes: usize,
+    /// Tracking failures detected and recovered from.
+    pub tracking_failures: usize,
+    /// Whether the run was measured against a ground truth (`false`: the ATE fields are
+    /// absent because the data has none, not because they failed).
+    pub has_ground_truth: bool,
+    /// ATE RMSE over tracked frames (m), when ground truth exists.
+    pub ate_keyframes_m: Option<f64>,
+    /// ATE RMSE over all frames (non-keyframe poses interpolated) (m).
+    pub ate_all_frames_m: Option<f64>,
+    /// Alignment used for the ATE.
+    pub ate_alignment: Alignment,
+    /// PSNR (dB) on every 5th non-keyframe frame, over pixels with valid depth when depth exists.
+    pub psnr_db: Option<f64>,
+    /// SSIM on the same frames.
+    pub ssim: Option<f64>,
+    /// Frames rendered for PSNR/SSIM.
+    pub eval_frames: usize,
+    /// Gaussians in the final map.
+    pub gaussians: usize,
+    /// Bytes of the final map's parameters.
+    pub map_bytes: usize,
+    /// Frames per second of the whole run.
+    pub fps: f64,
+    /// Time per stage.
+    pub seconds: StageTimes,
+    /// Mapping counters.
+    pub mapping: MappingStats,
+    /// Frames that could not be loaded or used fully (each with its index), in order.
+    pub degraded_frames: Vec<FrameIssue>,
+}
+
+/// Everything a run produces.
+pub struct SlamOutput {
+    /// Tracked frames, `world_from_camera` (information keyframes with mapping's refinement).
+    pub keyframes: Trajectory,
+    /// Every frame (non-keyframes interpolated).
+    pub trajectory: Trajectory,
+    /// Frame indices of the information keyframes.
+    pub information_keyframes: Vec<usize>,
+    /// The final map.
+    pub map: GaussianCloud,
+    /// Figures.
+    pub metrics: SlamMetrics,
+    /// The similarity that aligns [`SlamOutput::trajectory`] to the ground truth (what the
+    /// all-frame ATE used), when there is a ground truth.
+    pub alignment: Option<Sim3>,
+    /// A few `(frame, rendered, ground truth)` views for reports.
+    pub views: Vec<(usize, RgbImage, RgbImage)>,
+}
+
+/// How a frame entered the keyframe strategy.
+#[derive(Debug, Clone, PartialEq)]
+pub enum KeyframeDecision {
+    /// Not tracked (the motion filter let it pass).
+    None,
+    /// Tracked (a motion keyframe), not added to the window.
+    Motion,
+    /// Tracked and added to the window as an information keyframe; `evicted` left it.
+    Information {
+        /// Frames that left the window.
+        evicted: Vec<usize>,
+    },
+}
+
+/// What [`Session::push`] did with one frame.
+#[derive(Debug, Clone)]
+pub struct FrameReport {
+    /// The frame's index.
+    pub frame: usize,
+    /// Its timestamp.
+    pub timestamp: f64,
+    /// Whether its pose was optimised (it is a motion keyframe).
+    pub tracked: bool,
+    /// Its camera pose in the world, when tracked.
+    pub world_from_camera: Option<Se3>,
+    /// Keyframe decisions.
+    pub keyframe: KeyframeDecision,
+    /// Tracking failed and the motion-model pose was kept.
+    pub tracking_failure: bool,
+    /// The frame was degraded (no usable depth, ...).
+    pub issue: Option<FrameIssue>,
+    /// Optimiser iterations spent on the pose.
+    pub tracking_iterations: usize,
+    /// Seconds of this frame in the keyframe policy, tracking and (inline) mapping.
+    pub seconds: [f64; 3],
+    /// Running ATE RMSE (m) of the tracked poses so far against the ground truth given with
+    /// [`Session::set_ground_truth`], once enough poses match.
+    pub running_ate_m: Option<f64>,
+}
+
+enum ToMapper {
+    Keyframe(Box<Keyframe>, Vec<usize>),
+    Finish,
+}
+
+struct FromMapper {
+    cloud: GaussianCloud,
+    poses: Vec<(usize, Se3)>,
+}
+
+type MapperResult<R> = Result<(Mapper<R>, f64), SlamError>;
+
+/// Where mapping runs: on the calling thread, or on its own.
+enum Mapping<R: Rasterizer + Send + 'static> {
+    Inline { mapper: Box<Mapper<R>>, seconds: f64 },
+    Thread { to: mpsc::Sender<ToMapper>, from: mpsc::Receiver<Result<FromMapper, SlamError>>, handle: JoinHandle<MapperResult<R>> },
+}
+
+fn mapper_thread<R: Rasterizer + Send + 'static>(
+    mut mapper: Mapper<R>,
+    to_rx: mpsc::Receiver<ToMapper>,
+    from_tx: mpsc::Sender<Result<FromMapper, SlamError>>,
+) -> MapperResult<R> {
+    let mut secs = 0.0;
+    while let Ok(msg) = to_rx.recv() {
+        match msg {
+            ToMapper::Keyframe(kf, window) => {
+                let t = Instant::now();
+                let r = mapper.add_keyframe(*kf, &window);
+                secs += t.elapsed().as_secs_f64();
+                let failed = r.is_err();
+                let reply = r.map(|_| FromMapper { cloud: mapper.cloud.clone(), poses: mapper.poses() });
+                // The session may be gone (dropped without finish): then nobody needs the map.
+                if from_tx.send(reply).is_err() || failed {
+                    break;
+                }
+            }
+            ToMapper::Finish => break,
+        }
+    }
+    Ok((mapper, secs))
+}
+
+struct Tracked {
+    frame: usize,
+    timestamp: f64,
+    camera_from_world: Se3,
+}
+
+fn predict(tracked: &[Tracked], frame: usize) -> Se3 {
+    match tracked {
+        [] => Se3::IDENTITY,
+        [only] => only.camera_from_world,
+        [.., a, b] => {
+            // Constant velocity over the last two motion keyframes, scaled to the frame gap.
+            let rel = b.camera_from_world * a.camera_from_world.inverse();
+            let s = (frame - b.frame) as f64 / (b.frame - a.frame).max(1) as f64;
+            let tau = rel.log().map(|x| x * s);
+            Se3::exp(tau) * b.camera_from_world
+        }
+    }
+}
+
+/// Takes a map mapping published: the map, and its refinement of the keyframe poses.
+fn apply(update: FromMapper, map: &mut GaussianCloud, tracked: &mut [Tracked]) {
+    *map = update.cloud;
+    refine_poses(tracked, &update.poses);
+}
+
+fn refine_poses(tracked: &mut [Tracked], poses: &[(usize, Se3)]) {
+    for &(frame, pose) in poses {
+        if let Some(t) = tracked.iter_mut().find(|t| t.frame == frame) {
+            t.camera_from_world = pose;
+        }
+    }
+}
+
+fn mapping_stopped() -> SlamError {
+    SlamError::Mapping("mapping thread stopped".into())
+}
+
+/// A running SLAM session over frames pushed one at a time (see the module docs).
+pub struct Session<R: Rasterizer + Send + 'static> {
+    cfg: SlamConfig,
+    intrinsics: Intrinsics,
+    base_view: View,
+    policy: Box<dyn KeyframePolicy>,
+    tracker: R,
+    backend: String,
+    mapping: Mapping<R>,
+    /// The newest map mapping has published (what tracking renders).
+    map: GaussianCloud,
+    tracked: Vec<Tracked>,
+    /// The keyframe window: its one owner (mapping is told its members with each keyframe).
+    window: Vec<KeyframeInfo>,
+    info_frames: Vec<usize>,
+    failures: usize,
+    losses: Vec<f64>,
+    scratch: TrackScratch,
+    /// `(frame, timestamp)` of every frame pushed, in order.
+    stamps: Vec<(usize, f64)>,
+    issues: Vec<FrameIssue>,
+    /// Frames the caller could not load ([`Session::skip_frame`]).
+    skipped: usize,
+    times: StageTimes,
+    start: Instant,
+    ground_truth: Option<Trajectory>,
+    dataset_name: String,
+}
+
+impl<R: Rasterizer + Send + 'static> Session<R> {
+    /// A session for frames of camera `intrinsics`, with rasterizers from `make_raster` (one
+    /// for tracking, one for mapping) and the given keyframe policy. The configuration is
+    /// validated first.
+    pub fn new<F, E>(intrinsics: Intrinsics, cfg: SlamConfig, make_raster: F, policy: Box<dyn KeyframePolicy>) -> Result<Self, SlamError>
+    where
+        F: Fn() -> Result<R, E>,
+        E: std::error::Error + Send + Sync + 'static,
+    {
+        cfg.validate()?;
+        intrinsics.validate()?;
+        let make = || make_raster().map_err(|e| SlamError::Raster(Box::new(e)));
+        let options = RenderOptions { mask_threshold: cfg.mapping.mask_threshold, ..RenderOptions::default() };
+        let base_view = View { camera_from_world: Se3::IDENTITY, intrinsics, background: [0.0; 3], options };
+        let tracking_lr = (cfg.tracking.lr_translation, cfg.tracking.lr_rotation);
+        let tracker = make()?;
+        let backend = tracker.name();
+        let mapper = Mapper::new(make()?, cfg.mapping.clone(), cfg.mode, intrinsics, base_view, tracking_lr, cfg.seed);
+        let mapping = match cfg.threads {
+            Threads::Single => Mapping::Inline { mapper: Box::new(mapper), seconds: 0.0 },
+            Threads::Dual => {
+                let (to, to_rx) = mpsc::channel();
+                let (from_tx, from) = mpsc::channel();
+                let handle = std::thread::Builder::new()
+                    .name("motiongs-mapping".into())
+                    .spawn(move || mapper_thread(mapper, to_rx, from_tx))
+                    .map_err(|e| SlamError::Mapping(format!("cannot start the mapping thread: {e}")))?;
+                Mapping::Thread { to, from, handle }
+            }
+        };
+        Ok(Self {
+            cfg,
+            intrinsics,
+            base_view,
+            policy,
+            tracker,
+            backend,
+            mapping,
+            map: GaussianCloud::new(0, MaskMode::Unmasked),
+            tracked: Vec::new(),
+            window: Vec::new(),
+            info_frames: Vec::new(),
+            failures: 0,
+            losses: Vec::new(),
+            scratch: TrackScratch::default(),
+            stamps: Vec::new(),
+            issues: Vec::new(),
+            skipped: 0,
+            times: StageTimes::default(),
+            start: Instant::now(),
+            ground_truth: None,
+            dataset_name: "session".into(),
+        })
+    }
+
+    /// Names the data in reports (default `session`).
+    pub fn set_name(&mut self, name: impl Into<String>) {
+        self.dataset_name = name.into();
+    }
+
+    /// A ground truth to report a running ATE against in each [`FrameReport`].
+    pub fn set_ground_truth(&mut self, ground_truth: Trajectory) {
+        self.ground_truth = (!ground_truth.is_empty()).then_some(ground_truth);
+    }
+
+    /// Adds seconds the caller spent loading frames (reported as `seconds.loading`).
+    pub fn add_loading_time(&mut self, seconds: f64) {
+        self.times.loading += seconds;
+    }
+
+    /// Records a frame the caller could not load: it is reported in `degraded_frames`.
+    pub fn skip_frame(&mut self, frame: usize, problem: impl Into<String>) {
+        let problem = problem.into();
+        tracing::warn!(frame, %problem, "frame skipped");
+        self.skipped += 1;
+        self.issues.push(FrameIssue { frame, problem });
+    }
+
+    /// The newest map tracking renders against (mapping's latest published state).
+    pub fn map(&self) -> &GaussianCloud {
+        &self.map
+    }
+
+    /// The tracked poses so far (`world_from_camera`, mapping's refinements applied).
+    pub fn trajectory(&self) -> Trajectory {
+        let mut t = Trajectory::default();
+        for k in &self.tracked {
+            t.push(k.timestamp, k.camera_from_world.inverse());
+        }
+        t
+    }
+
+    /// Frames pushed so far.
+    pub fn frames(&self) -> usize {
+        self.stamps.len()
+    }
+
+    /// Mode, so that a caller can drop depth it does not need.
+    pub fn mode(&self) -> Mode {
+        self.cfg.mode
+    }
+
+    /// Takes the newest maps the mapping thread published, if any.
+    fn poll_mapping(&mut self) -> Result<(), SlamError> {
+        let mut updates = Vec::new();
+        if let Mapping::Thread { from, .. } = &self.mapping {
+            while let Ok(update) = from.try_recv() {
+                updates.push(update?);
+            }
+        }
+        for u in updates {
+            apply(u, &mut self.map, &mut self.tracked);
+        }
+        Ok(())
+    }
+
+    /// Processes one frame: motion filter, tracking, keyframe decisions, mapping. Frames must
+    /// come in order of increasing index and timestamp, in the session's camera.
+    pub fn push(&mut self, frame: Frame) -> Result<FrameReport, SlamError> {
+        let i = frame.index;
+        let k = self.intrinsics;
+        if (frame.rgb.width(), frame.rgb.height()) != (k.width, k.height) {
+            return Err(SlamError::Input(format!(
+                "frame {i} is {}x{}, the session's camera {}x{}",
+                frame.rgb.width(),
+                frame.rgb.height(),
+                k.width,
+                k.height
+            )));
+        }
+        if let Some(&(last, t)) = self.stamps.last()
+            && !(i > last && frame.timestamp > t)
+        {
+            return Err(SlamError::Input(format!(
+                "frame {i} at {} s comes after frame {last} at {t} s: frames must come in order",
+                frame.timestamp
+            )));
+        }
+        if self.cfg.mode == Mode::Rgbd && frame.depth.is_none() {
+            return Err(SlamError::Input(format!("frame {i} has no depth: RGB-D mode needs depth; use mono mode for colour-only data")));
+        }
+        self.stamps.push((i, frame.timestamp));
+        let mut report = FrameReport {
+            frame: i,
+            timestamp: frame.timestamp,
+            tracked: false,
+            world_from_camera: None,
+            keyframe: KeyframeDecision::None,
+            tracking_failure: false,
+            issue: None,
+            tracking_iterations: 0,
+            seconds: [0.0; 3],
+            running_ate_m: None,
+        };
+        let t1 = Instant::now();
+        let verdict = self.policy.motion_stage(i, &frame.rgb)?;
+        report.seconds[0] = t1.elapsed().as_secs_f64();
+        self.times.keyframe_policy += report.seconds[0];
+        self.poll_mapping()?;
+        if !(verdict.track || self.tracked.is_empty()) {
+            return Ok(report);
+        }
+        // An RGB-D frame without usable depth is tracked from colour alone and not mapped;
+        // before the map exists it cannot start one, so it is skipped.
+        let depth_fraction = match (self.cfg.mode, &frame.depth) {
+            (Mode::Rgbd, Some(d)) => valid_depth_fraction(d),
+            _ => 1.0,
+        };
+        let depth_usable = depth_fraction >= MIN_VALID_DEPTH_FRACTION;
+        if !depth_usable {
+            let what = format!("{:.2}% valid depth (below {}%)", 100.0 * depth_fraction, 100.0 * MIN_VALID_DEPTH_FRACTION);
+            let problem = if self.tracked.is_empty() {
+                format!("{what}; skipped: the map starts at the first frame with depth")
+            } else {
+                format!("{what}; tracked from colour only, not mapped")
+            };
+            tracing::warn!(frame = i, %problem, "degraded frame");
+            let issue = FrameIssue { frame: i, problem };
+            self.issues.push(issue.clone());
+            report.issue = Some(issue);
+            if self.tracked.is_empty() {
+                return Ok(report);
+            }
+        }
+        let depth = if self.cfg.mode == Mode::Rgbd && depth_usable { frame.depth.as_ref() } else { None };
+        let t2 = Instant::now();
+        let (pose, visible, exposure) = if self.tracked.is_empty() {
+            (Se3::IDENTITY, Vec::new(), [0.0f32; 2])
+        } else {
+            let init = predict(&self.tracked, i);
+            let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.pyramid_levels);
+            let last_exposure = [0.0f32; 2];
+            let cfg = &self.cfg.tracking;
+            match track(&mut self.tracker, &self.map, &pyramid, init, last_exposure, cfg, &self.base_view, &mut self.scratch) {
+                Ok(r) => {
+                    report.tracking_iterations = r.iterations;
+                    let mut sorted = self.losses.clone();
+                    sorted.sort_by(f64::total_cmp);
+                    let median = sorted.get(sorted.len() / 2).copied();
+                    if median.is_some_and(|m| r.loss > cfg.failure_ratio * m) {
+                        tracing::warn!(frame = i, loss = r.loss, "tracking failure: loss far above its running level; keeping the motion-model pose");
+                        self.failures += 1;
+                        report.tracking_failure = true;
+                        self.policy.reset_motion();
+                        (init, Vec::new(), [0.0; 2])
+                    } else {
+                        self.losses.push(r.loss);
+                        (r.camera_from_world, r.visible, r.exposure)
+                    }
+                }
+                Err(SlamError::TrackingDiverged(why)) => {
+                    tracing::warn!(frame = i, %why, "tracking failure; keeping the motion-model pose");
+                    self.failures += 1;
+                    report.tracking_failure = true;
+                    self.policy.reset_motion();
+                    (init, Vec::new(), [0.0; 2])
+                }
+                Err(e) => return Err(e),
+            }
+        };
+        report.seconds[1] = t2.elapsed().as_secs_f64();
+        self.times.tracking += report.seconds[1];
+        self.tracked.push(Tracked { frame: i, timestamp: frame.timestamp, camera_from_world: pose });
+        report.tracked = true;
+        report.keyframe = KeyframeDecision::Motion;
+        let info = KeyframeInfo { frame: i, visible, position: pose.inverse().translation };
+        let decision = if self.info_frames.is_empty() {
+            WindowDecision::Add { evict: Vec::new() }
+        } else if info.visible.is_empty() || !depth_usable {
+            WindowDecision::Skip // a failed frame, or one without depth, is not mapped
+        } else {
+            self.policy.window_stage(&info, &self.window)
+        };
+        if let WindowDecision::Add { evict } = decision {
+            self.window.retain(|m| !evict.contains(&m.frame));
+            self.window.push(info);
+            self.info_frames.push(i);
+            let members: Vec<usize> = self.window.iter().map(|m| m.frame).collect();
+            let kf = Keyframe { frame: i, timestamp: frame.timestamp, camera_from_world: pose, rgb: frame.rgb, depth: frame.depth, exposure };
+            let first = self.info_frames.len() == 1;
+            let t3 = Instant::now();
+            let update = match &mut self.mapping {
+                Mapping::Thread { to, from, .. } => {
+                    to.send(ToMapper::Keyframe(Box::new(kf), members)).map_err(|_| mapping_stopped())?;
+                    // Nothing to track against before the first map exists.
+                    if first { Some(from.recv().map_err(|_| mapping_stopped())??) } else { None }
+                }
+                Mapping::Inline { mapper, seconds } => {
+                    mapper.add_keyframe(kf, &members)?;
+                    *seconds += t3.elapsed().as_secs_f64();
+                    Some(FromMapper { cloud: mapper.cloud.clone(), poses: mapper.poses() })
+                }
+            };
+            report.seconds[2] = t3.elapsed().as_secs_f64();
+            if let Some(u) = update {
+                apply(u, &mut self.map, &mut self.tracked);
+            }
+            report.keyframe = KeyframeDecision::Information { evicted: evict };
+        }
+        let newest = self.tracked.last().expect("just pushed");
+        report.world_from_camera = Some(newest.camera_from_world.inverse());
+        if let Some(gt) = &self.ground_truth {
+            let align = if self.cfg.mode == Mode::Rgbd { Alignment::Se3 } else { Alignment::Sim3 };
+            report.running_ate_m = metrics::ate(gt, &self.trajectory(), align, metrics::DEFAULT_MAX_TIME_DIFF).ok().map(|r| r.rmse);
+        }
+        Ok(report)
+    }
+
+    /// Stops mapping (waiting for the keyframes it holds), runs the final refinement, and
+    /// builds the trajectories and the map. Evaluation against a dataset is
+    /// [`Finished::evaluate`].
+    pub fn finish(mut self) -> Result<Finished<R>, SlamError> {
+        let (mut mapper, mapping_secs) = match self.mapping {
+            Mapping::Inline { mapper, seconds } => (*mapper, seconds),
+            Mapping::Thread { to, from, handle } => {
+                // A send error means the thread already ended; join tells why.
+                if to.send(ToMapper::Finish).is_err() {
+                    tracing::debug!("mapping thread ended before Finish");
+                }
+                drop(to);
+                let joined = handle.join().map_err(|_| SlamError::Mapping("mapping thread panicked".into()))??;
+                while let Ok(update) = from.try_recv() {
+                    apply(update?, &mut self.map, &mut self.tracked);
+                }
+                joined
+            }
+        };
+        if self.tracked.is_empty() {
+            let first: Vec<String> = self.issues.iter().take(3).map(|f| format!("frame {}: {}", f.frame, f.problem)).collect();
+            return Err(SlamError::Input(format!("no frame could be tracked ({})", first.join("; "))));
+        }
+        self.times.mapping = mapping_secs;
+        let t3 = Instant::now();
+        mapper.final_refine()?;
+        self.times.final_refinement = t3.elapsed().as_secs_f64();
+        refine_poses(&mut self.tracked, &mapper.poses());
+        let mut keyframes = Trajectory::default();
+        for k in &self.tracked {
+            keyframes.push(k.timestamp, k.camera_from_world.inverse());
+        }
+        let tracked = &self.tracked;
+        let mut trajectory = Trajectory::default();
+        let mut j = 0;
+        for &(i, ts) in &self.stamps {
+            while j + 1 < tracked.len() && tracked[j + 1].frame <= i {
+                j += 1;
+            }
+            let a = &tracked[j];
+            let pose = match tracked.get(j + 1) {
+                Some(b) if a.frame < i => {
+                    let s = (ts - a.timestamp) / (b.timestamp - a.timestamp);
+                    interpolate_pose(&a.camera_from_world.inverse(), &b.camera_from_world.inverse(), s)
+                }
+                _ => a.camera_from_world.inverse(),
+            };
+            trajectory.push(ts, pose);
+        }
+        self.issues.sort_by_key(|f| f.frame);
+        self.times.total = self.start.elapsed().as_secs_f64();
+        let n = self.stamps.len() + self.skipped;
+        let metrics = SlamMetrics {
+            dataset: self.dataset_name,
+            mode: self.cfg.mode,
+            policy: self.policy.name(),
+            backend: self.backend,
+            frames: n,
+            tracked_frames: tracked.len(),
+            information_keyframes: self.info_frames.len(),
+            tracking_failures: self.failures,
+            has_ground_truth: false,
+            ate_keyframes_m: None,
+            ate_all_frames_m: None,
+            ate_alignment: if self.cfg.mode == Mode::Rgbd { Alignment::Se3 } else { Alignment::Sim3 },
+            psnr_db: None,
+            ssim: None,
+            eval_frames: 0,
+            gaussians: mapper.cloud.len(),
+            map_bytes: mapper.cloud.storage_bytes(),
+            fps: n as f64 / self.times.total.max(1e-9),
+            seconds: self.times,
+            mapping: mapper.stats.clone(),
+            degraded_frames: self.issues,
+        };
+        let tracked_frames = tracked.iter().map(|t| t.frame).collect();
+        let map = mapper.cloud.clone();
+        Ok(Finished {
+            output: SlamOutput { keyframes, trajectory, information_keyframes: self.info_frames, map, metrics, alignment: None, views: Vec::new() },
+            mapper,
+            stamps: self.stamps,
+            tracked_frames,
+            start: self.start,
+        })
+    }
+}
+
+/// A finished session: its output, and the final map's renderer for evaluation.
+pub struct Finished<R: Rasterizer> {
+    /// Trajectories, map and metrics (without the ground-truth figures until
+    /// [`Finished::evaluate`]).
+    pub output: SlamOutput,
+    mapper: Mapper<R>,
+    stamps: Vec<(usize, f64)>,
+    tracked_frames: std::collections::HashSet<usize>,
+    start: Instant,
+}
+
+impl<R: Rasterizer> Finished<R> {
+    /// Measures the output against `dataset` (the frames the session was given): ATE of the
+    /// keyframes and of all frames against its ground truth (with the alignment kept in
+    /// [`SlamOutput::alignment`]), PSNR/SSIM on every 5th frame that was not tracked (over
+    /// valid depth where there is depth; a frame without valid depth, or that cannot be
+    /// loaded, is left out and reported), and a few views.
+    pub fn evaluate(&mut self, dataset: &dyn Dataset) -> Result<(), SlamError> {
+        let t4 = Instant::now();
+        let out = &mut self.output;
+        let m = &mut out.metrics;
+        let gt = dataset.ground_truth()?;
+        m.has_ground_truth = !gt.is_empty();
+        let ate = |est: &Trajectory| (gt.len() >= 3).then(|| metrics::ate(&gt, est, m.ate_alignment, metrics::DEFAULT_MAX_TIME_DIFF).ok()).flatten();
+        m.ate_keyframes_m = ate(&out.keyframes).map(|r| r.rmse);
+        let all = ate(&out.trajectory);
+        m.ate_all_frames_m = all.as_ref().map(|r| r.rmse);
+        out.alignment = all.map(|r| r.alignment);
+        let k = dataset.camera();
+        // Every 5th loaded frame that was not tracked: `(frame, position in the trajectory)`.
+        let eval_ids: Vec<(usize, usize)> = self
+            .stamps
+            .iter()
+            .enumerate()
+            .filter(|(_, (i, _))| !self.tracked_frames.contains(i))
+            .map(|(pos, &(i, _))| (i, pos))
+            .step_by(5)
+            .collect();
+        let (mut psnr_sum, mut ssim_sum, mut ne) = (0.0, 0.0, 0usize);
+        let mut render = RenderOutput::default();
+        for (e, &(i, pos)) in eval_ids.iter().enumerate() {
+            let frame = match dataset.frame(i) {
+                Ok(f) => f,
+                Err(err) => {
+                    m.degraded_frames.push(FrameIssue { frame: i, problem: format!("not loaded for evaluation ({err}); left out of PSNR/SSIM") });
+                    continue;
+                }
+            };
+            // PSNR over valid depth when the frame has depth: a frame without valid depth has
+            // no pixel to compare and is left out, not fatal.
+            let mask: Option<Vec<bool>> = frame.depth.as_ref().map(|d| d.data().iter().map(|z| DepthImage::is_valid(*z)).collect());
+            if mask.as_ref().is_some_and(|v| !v.iter().any(|x| *x)) {
+                m.degraded_frames.push(FrameIssue { frame: i, problem: "no valid depth; left out of PSNR/SSIM".into() });
+                continue;
+            }
+            self.mapper.render(out.trajectory.poses[pos].inverse(), &mut render)?;
+            let rendered = RgbImage::from_vec(k.width, k.height, render.color.clone())?;
+            psnr_sum += metrics::psnr(&rendered, &frame.rgb, mask.as_deref())?;
+            ssim_sum += metrics::ssim(&rendered, &frame.rgb)?.mean;
+            ne += 1;
+            if e % (eval_ids.len() / 3).max(1) == 0 && out.views.len() < 3 {
+                out.views.push((i, rendered, frame.rgb));
+            }
+        }
+        m.degraded_frames.sort_by_key(|f| f.frame);
+        m.psnr_db = (ne > 0).then(|| psnr_sum / ne as f64);
+        m.ssim = (ne > 0).then(|| ssim_sum / ne as f64);
+        m.eval_frames = ne;
+        m.dataset = dataset.name();
+        m.seconds.evaluation = t4.elapsed().as_secs_f64();
+        m.seconds.total = self.start.elapsed().as_secs_f64();
+        m.fps = m.frames as f64 / (m.seconds.total - m.seconds.evaluation).max(1e-9);
+        Ok(())
+    }
+
+    /// The output.
+    pub fn into_output(self) -> SlamOutput {
+        self.output
+    }
+}
