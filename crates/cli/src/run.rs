@@ -3,7 +3,10 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use crate::results::{Overwrite, ResultsDir};
-use motiongs_core::{Dataset, DatasetOptions, ReplicaDataset, RgbImage, Sim3, SyntheticConfig, Trajectory, TumDataset, metrics, ply};
+use motiongs_core::{
+    Dataset, DatasetOptions, FolderDataset, FolderFollower, FolderOptions, FollowOptions, ReplicaDataset, RgbImage, Sim3,
+    SyntheticConfig, Trajectory, TumDataset, metrics, ply,
+};
 use motiongs_core::Rasterizer;
 use motiongs_raster_cpu::CpuRasterizer;
 use motiongs_raster_gpu::GpuRasterizer;
@@ -34,6 +37,8 @@ pub enum DatasetKind {
     Tum,
     /// Replica in the NICE-SLAM layout (results/, traj.txt).
     Replica,
+    /// A plain folder: rgb/, optional depth/, calibration.json; no ground truth needed.
+    Folder,
     /// Guess from the folder's contents.
     Auto,
 }
@@ -105,6 +110,19 @@ pub struct RunArgs {
     /// Take every k-th frame.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     pub stride: u32,
+    /// Frame rate of a plain folder whose file names are not timestamps.
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Process the frames of a plain folder as another program writes them; stop on the stop
+    /// file, after --follow-timeout seconds without a new frame, or on Ctrl-C.
+    #[arg(long)]
+    pub follow: bool,
+    /// With --follow: seconds without a new frame before the run ends.
+    #[arg(long, default_value_t = 10.0)]
+    pub follow_timeout: f64,
+    /// With --follow: the run ends when this file appears (default: DIR/STOP).
+    #[arg(long)]
+    pub stop_file: Option<PathBuf>,
     #[command(flatten)]
     pub common: CommonArgs,
 }
@@ -164,7 +182,8 @@ fn load_config(common: &CommonArgs, dataset_preset: Preset) -> Result<LoadedConf
 }
 
 /// The layout of a sequence folder, from what it holds: TUM has `rgb.txt`; Replica has
-/// `traj.txt` and `results/`. A folder with both is ambiguous and needs `--dataset`.
+/// `traj.txt` and `results/`; the plain folder has `calibration.json` and `rgb/` without TUM
+/// lists. A folder with both TUM and Replica layouts is ambiguous and needs `--dataset`.
 fn detect_layout(path: &Path) -> Result<DatasetKind> {
     let tum = path.join("rgb.txt").is_file();
     let replica = path.join("traj.txt").is_file() && path.join("results").is_dir();
@@ -172,7 +191,11 @@ fn detect_layout(path: &Path) -> Result<DatasetKind> {
         (true, false) => Ok(DatasetKind::Tum),
         (false, true) => Ok(DatasetKind::Replica),
         (true, true) => bail!("{}: holds both a TUM (rgb.txt) and a Replica (traj.txt, results/) sequence; say which with --dataset", path.display()),
-        (false, false) => bail!("{}: neither rgb.txt (TUM) nor traj.txt with results/ (Replica) found", path.display()),
+        (false, false) if FolderDataset::recognise(path) => Ok(DatasetKind::Folder),
+        (false, false) => bail!(
+            "{}: no known layout: neither rgb.txt (TUM), traj.txt with results/ (Replica), nor calibration.json with rgb/ (folder)",
+            path.display()
+        ),
     }
 }
 
@@ -184,21 +207,53 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
         DatasetKind::Auto => detect_layout(&args.path)?,
         k => k,
     };
+    if args.follow && kind != DatasetKind::Folder {
+        bail!("--follow works on the plain folder layout (rgb/, depth/, calibration.json), not on {kind:?}");
+    }
     let opts = DatasetOptions {
         stride: args.stride as usize,
         max_frames: args.max_frames.map(|m| m as usize),
         ..Default::default()
     };
-    let (dataset, preset): (Box<dyn Dataset>, Preset) = match kind {
-        DatasetKind::Replica => (Box::new(ReplicaDataset::open(&args.path, &opts)?), Preset::Replica),
-        _ => {
-            let synthetic = args.path.join("calibration.json").exists();
-            let d = TumDataset::open(&args.path, &opts)?;
-            (Box::new(d), if synthetic { Preset::Synthetic } else { Preset::Tum })
-        }
+    let preset = match kind {
+        DatasetKind::Replica => Preset::Replica,
+        DatasetKind::Tum if args.path.join("calibration.json").exists() => Preset::Synthetic,
+        _ => Preset::Tum,
     };
     let cfg = load_config(&args.common, preset)?;
-    execute(dataset.as_ref(), &cfg, &args.common, quiet)
+    match kind {
+        DatasetKind::Replica => execute(Input::Dataset(&ReplicaDataset::open(&args.path, &opts)?), &cfg, &args.common, quiet),
+        DatasetKind::Folder => {
+            let folder_opts = FolderOptions { fps: args.fps, with_depth: cfg.config.mode == Mode::Rgbd };
+            let folder = FolderDataset::open(&args.path, folder_opts)?;
+            if args.follow {
+                if !(args.follow_timeout > 0.0 && args.follow_timeout.is_finite()) {
+                    bail!("--follow-timeout {}: must be a positive number of seconds", args.follow_timeout);
+                }
+                let mut follow = FollowOptions::for_folder(&args.path);
+                follow.idle_timeout = std::time::Duration::from_secs_f64(args.follow_timeout);
+                if let Some(f) = &args.stop_file {
+                    follow.stop_file = f.clone();
+                }
+                let follower = FolderFollower::new(folder, follow, Box::new(crate::interrupt::stop_requested));
+                execute(Input::Follow(follower), &cfg, &args.common, quiet)
+            } else {
+                if folder.is_empty() {
+                    bail!("{}: the folder holds no complete frame (rgb/ images{})", args.path.display(), if cfg.config.mode == Mode::Rgbd { " with depth/ images of the same names" } else { "" });
+                }
+                execute(Input::Dataset(&folder), &cfg, &args.common, quiet)
+            }
+        }
+        _ => execute(Input::Dataset(&TumDataset::open(&args.path, &opts)?), &cfg, &args.common, quiet),
+    }
+}
+
+/// Where the frames come from.
+pub enum Input<'a> {
+    /// A whole dataset, known in advance.
+    Dataset(&'a dyn Dataset),
+    /// A folder another program is writing.
+    Follow(FolderFollower),
 }
 
 pub fn demo(args: &DemoArgs, quiet: bool) -> Result<()> {
@@ -215,17 +270,17 @@ pub fn demo(args: &DemoArgs, quiet: bool) -> Result<()> {
     }
     motiongs_core::write_tum_layout(&synth, dir.path())?;
     let dataset = TumDataset::open(dir.path(), &DatasetOptions::default())?;
-    execute(&dataset, &cfg, &args.common, quiet)
+    execute(Input::Dataset(&dataset), &cfg, &args.common, quiet)
 }
 
-fn execute(dataset: &dyn Dataset, cfg: &LoadedConfig, common: &CommonArgs, quiet: bool) -> Result<()> {
+fn execute(input: Input<'_>, cfg: &LoadedConfig, common: &CommonArgs, quiet: bool) -> Result<()> {
     match common.backend {
-        BackendArg::Cpu => execute_with(dataset, cfg, common, quiet, || Ok(CpuRasterizer::new())),
-        BackendArg::Wgpu => execute_with(dataset, cfg, common, quiet, GpuRasterizer::new),
+        BackendArg::Cpu => execute_with(input, cfg, common, quiet, || Ok(CpuRasterizer::new())),
+        BackendArg::Wgpu => execute_with(input, cfg, common, quiet, GpuRasterizer::new),
     }
 }
 
-fn execute_with<R, F>(dataset: &dyn Dataset, loaded: &LoadedConfig, common: &CommonArgs, quiet: bool, make_raster: F) -> Result<()>
+fn execute_with<R, F>(input: Input<'_>, loaded: &LoadedConfig, common: &CommonArgs, quiet: bool, make_raster: F) -> Result<()>
 where
     R: Rasterizer + Send + 'static,
     F: Fn() -> Result<R, R::Error>,
@@ -235,36 +290,55 @@ where
     // Before the run: the results folder exists, is writable and is ours to write.
     let results = ResultsDir::prepare(&common.out, Overwrite::from(common.force))?;
     let policy = PolicyRegistry::default().build(&cfg.keyframes)?;
-    let bar = if quiet { indicatif::ProgressBar::hidden() } else { indicatif::ProgressBar::new(dataset.len() as u64) };
+    let frames = match &input {
+        Input::Dataset(d) => Some(d.len()),
+        Input::Follow(_) => None,
+    };
+    let bar = match (quiet, frames) {
+        (true, _) => indicatif::ProgressBar::hidden(),
+        (false, Some(n)) => indicatif::ProgressBar::new(n as u64),
+        (false, None) => indicatif::ProgressBar::new_spinner(),
+    };
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} frames {per_sec} {msg}").expect("valid template"),
     );
     let mut ate_text = String::new();
+    let mut on_progress = |p: motiongs_slam::Progress| {
+        bar.set_position(p.frame as u64);
+        if let Some(ate) = p.running_ate_m {
+            ate_text = format!(" ATE {:.2} cm", ate * 100.0);
+        }
+        bar.set_message(format!("tracked {} keyframes {}{ate_text}", p.tracked, p.information));
+    };
     let _graceful = crate::interrupt::Graceful::new();
     if !quiet {
-        eprintln!("running on {} frames (Ctrl-C stops and writes the results of the frames so far)", dataset.len());
+        match frames {
+            Some(n) => eprintln!("running on {n} frames (Ctrl-C stops and writes the results of the frames so far)"),
+            None => eprintln!("following the folder (stops on the stop file, a timeout without frames, or Ctrl-C)"),
+        }
     }
-    let out = motiongs_slam::try_run(
-        dataset,
-        make_raster,
-        policy,
-        cfg,
-        &mut |p| {
-            bar.set_position(p.frame as u64);
-            if let Some(ate) = p.running_ate_m {
-                ate_text = format!(" ATE {:.2} cm", ate * 100.0);
-            }
-            bar.set_message(format!("tracked {} keyframes {}{ate_text}", p.tracked, p.information));
-        },
-        &crate::interrupt::stop_requested,
-    )?;
+    let stop = crate::interrupt::stop_requested;
+    let (out, gt) = match input {
+        Input::Dataset(d) => (motiongs_slam::try_run(d, make_raster, policy, cfg, &mut on_progress, &stop)?, d.ground_truth()?),
+        Input::Follow(mut follower) => {
+            let mut finished = motiongs_slam::run_source(&mut follower, None, make_raster, policy, cfg, &mut on_progress, &stop)?;
+            // Every frame served is in the folder now: evaluate against it.
+            let folder = follower.into_folder();
+            finished.evaluate(&folder)?;
+            (finished.into_output(), folder.ground_truth()?)
+        }
+    };
     bar.finish_and_clear();
-    write_results(&out, loaded, results, dataset)?;
+    write_results(&out, loaded, results, &gt)?;
     if !quiet {
         let m = &out.metrics;
         let cm = |x: Option<f64>| x.map_or("n/a".into(), |v| format!("{:.2} cm", v * 100.0));
         println!("{}: {} frames, {} tracked, {} keyframes, backend {}", m.dataset, m.frames, m.tracked_frames, m.information_keyframes, m.backend);
-        println!("ATE keyframes {} | all frames {} ({:?} aligned)", cm(m.ate_keyframes_m), cm(m.ate_all_frames_m), m.ate_alignment);
+        if m.has_ground_truth {
+            println!("ATE keyframes {} | all frames {} ({:?} aligned)", cm(m.ate_keyframes_m), cm(m.ate_all_frames_m), m.ate_alignment);
+        } else {
+            println!("ATE: no ground truth for this data");
+        }
         println!(
             "PSNR {} | SSIM {} over {} held-out frames",
             m.psnr_db.map_or("n/a".into(), |v| format!("{v:.2} dB")),
@@ -283,7 +357,7 @@ where
     Ok(())
 }
 
-fn write_results(out: &SlamOutput, cfg: &LoadedConfig, results: ResultsDir, dataset: &dyn Dataset) -> Result<()> {
+fn write_results(out: &SlamOutput, cfg: &LoadedConfig, results: ResultsDir, gt: &Trajectory) -> Result<()> {
     let mut files: Vec<(&'static str, Vec<u8>)> = vec![
         ("trajectory.txt", out.trajectory.to_tum().into_bytes()),
         ("keyframes.txt", out.keyframes.to_tum().into_bytes()),
@@ -305,8 +379,7 @@ fn write_results(out: &SlamOutput, cfg: &LoadedConfig, results: ResultsDir, data
         }
         files.push(("views.png", sheet.to_png()?));
     }
-    let gt = dataset.ground_truth()?;
-    if let Some(plot) = plot_trajectories(&gt, &out.trajectory, out.alignment.as_ref())? {
+    if let Some(plot) = plot_trajectories(gt, &out.trajectory, out.alignment.as_ref())? {
         files.push(("trajectory.png", plot));
     }
     let dir = results.path().to_path_buf();

@@ -489,3 +489,88 @@ fn auto_detection_prefers_no_guess_when_a_folder_holds_two_layouts() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("--dataset"), "{}", stderr(&o));
 }
+
+// ---------------------------------------------------------------------------------------------
+// The user's own camera folders: the plain layout, and following a folder being written.
+
+/// Writes frames `range` of a synthetic sequence in the plain folder layout (`rgb/NNNNNN.png`,
+/// `depth/NNNNNN.png`, `calibration.json`), no ground truth.
+fn write_folder_frames(dir: &std::path::Path, seq: &motiongs_core::InMemoryDataset, range: std::ops::Range<usize>) {
+    use motiongs_core::Dataset;
+    std::fs::create_dir_all(dir.join("rgb")).unwrap();
+    std::fs::create_dir_all(dir.join("depth")).unwrap();
+    let calib = dir.join("calibration.json");
+    if !calib.exists() {
+        motiongs_core::Calibration::from_intrinsics(&seq.camera(), 5000.0).write(&calib).unwrap();
+    }
+    for i in range {
+        let f = seq.frame(i).unwrap();
+        // Depth first: the frame counts once its colour image is there too.
+        f.depth.unwrap().write_png16(&dir.join(format!("depth/{i:06}.png")), 5000.0).unwrap();
+        f.rgb.write(&dir.join(format!("rgb/{i:06}.png"))).unwrap();
+    }
+}
+
+fn synthetic(frames: usize) -> motiongs_core::InMemoryDataset {
+    motiongs_core::SyntheticConfig { width: 48, height: 36, frames, ..Default::default() }.generate().unwrap()
+}
+
+#[test]
+fn a_plain_folder_without_ground_truth_runs_and_says_there_is_none() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, cfg) = small_run_inputs(dir.path());
+    let cam = dir.path().join("camera");
+    write_folder_frames(&cam, &synthetic(10), 0..10);
+    let out = dir.path().join("out");
+    let o = motiongs(&["run", cam.to_str().unwrap(), "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "single", "--fps", "30"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("no ground truth"), "{}", stdout(&o));
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(m["has_ground_truth"], false, "{m}");
+    assert!(m["ate_keyframes_m"].is_null() && m["psnr_db"].as_f64().is_some(), "{m}");
+    let traj = motiongs_core::Trajectory::read_tum(&out.join("trajectory.txt")).unwrap();
+    assert_eq!(traj.len(), 10);
+    assert!((traj.stamps[3] - 0.1).abs() < 1e-9, "timestamps from the frame rate: {:?}", traj.stamps);
+    verified_manifest(&out);
+}
+
+#[test]
+fn follow_processes_frames_as_a_writer_thread_adds_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, cfg) = small_run_inputs(dir.path());
+    let cam = dir.path().join("live");
+    let seq = synthetic(12);
+    write_folder_frames(&cam, &seq, 0..2);
+    let out = dir.path().join("out");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_motiongs"))
+        .args(["run", cam.to_str().unwrap(), "--follow", "--follow-timeout", "30", "--config", cfg.to_str().unwrap()])
+        .args(["--out", out.to_str().unwrap(), "--threads", "single", "--quiet"])
+        .spawn()
+        .unwrap();
+    let writer = {
+        let cam = cam.clone();
+        std::thread::spawn(move || {
+            for i in 2..12 {
+                std::thread::sleep(std::time::Duration::from_millis(150));
+                write_folder_frames(&cam, &seq, i..i + 1);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(500));
+            std::fs::write(cam.join("STOP"), "").unwrap();
+        })
+    };
+    writer.join().unwrap();
+    let t = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t.elapsed().as_secs() < 120, "the follower did not stop on the stop file");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    assert!(status.success(), "{status:?}");
+    let traj = motiongs_core::Trajectory::read_tum(&out.join("trajectory.txt")).unwrap();
+    assert_eq!(traj.len(), 12, "every frame written while following was processed");
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(m["frames"], 12, "{m}");
+    verified_manifest(&out);
+}
