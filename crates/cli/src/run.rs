@@ -94,6 +94,10 @@ pub struct CommonArgs {
     /// weight-free features (overrides `keyframes.droid_weights`).
     #[arg(long)]
     pub droid_weights: Option<PathBuf>,
+    /// Keyframe policy by its registered name (overrides `keyframes.policy`; built in: dual,
+    /// every-k).
+    #[arg(long)]
+    pub policy: Option<String>,
 }
 
 /// `motiongs run` arguments.
@@ -178,6 +182,9 @@ fn load_config(common: &CommonArgs, dataset_preset: Preset) -> Result<LoadedConf
     if let Some(w) = &common.droid_weights {
         cfg.keyframes.droid_weights = Some(w.clone());
     }
+    if let Some(p) = &common.policy {
+        cfg.keyframes.policy = p.clone();
+    }
     Ok(LoadedConfig { config: cfg, preset, file: common.config.clone() })
 }
 
@@ -199,7 +206,7 @@ fn detect_layout(path: &Path) -> Result<DatasetKind> {
     }
 }
 
-pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
+pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()> {
     if !args.path.is_dir() {
         bail!("{}: not a folder", args.path.display());
     }
@@ -222,7 +229,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     };
     let cfg = load_config(&args.common, preset)?;
     match kind {
-        DatasetKind::Replica => execute(Input::Dataset(&ReplicaDataset::open(&args.path, &opts)?), &cfg, &args.common, quiet),
+        DatasetKind::Replica => execute(Input::Dataset(&ReplicaDataset::open(&args.path, &opts)?), &cfg, &args.common, policies, quiet),
         DatasetKind::Folder => {
             let folder_opts = FolderOptions { fps: args.fps, with_depth: cfg.config.mode == Mode::Rgbd };
             let folder = FolderDataset::open(&args.path, folder_opts)?;
@@ -236,15 +243,15 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
                     follow.stop_file = f.clone();
                 }
                 let follower = FolderFollower::new(folder, follow, Box::new(crate::interrupt::stop_requested));
-                execute(Input::Follow(follower), &cfg, &args.common, quiet)
+                execute(Input::Follow(follower), &cfg, &args.common, policies, quiet)
             } else {
                 if folder.is_empty() {
                     bail!("{}: the folder holds no complete frame (rgb/ images{})", args.path.display(), if cfg.config.mode == Mode::Rgbd { " with depth/ images of the same names" } else { "" });
                 }
-                execute(Input::Dataset(&folder), &cfg, &args.common, quiet)
+                execute(Input::Dataset(&folder), &cfg, &args.common, policies, quiet)
             }
         }
-        _ => execute(Input::Dataset(&TumDataset::open(&args.path, &opts)?), &cfg, &args.common, quiet),
+        _ => execute(Input::Dataset(&TumDataset::open(&args.path, &opts)?), &cfg, &args.common, policies, quiet),
     }
 }
 
@@ -256,7 +263,7 @@ pub enum Input<'a> {
     Follow(FolderFollower),
 }
 
-pub fn demo(args: &DemoArgs, quiet: bool) -> Result<()> {
+pub fn demo(args: &DemoArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()> {
     // Checked before the synthetic room is written: a bad --out or --config fails at once.
     let cfg = load_config(&args.common, Preset::Synthetic)?;
     // A fresh, unpredictable folder (tempfile), removed when `dir` drops on every return path,
@@ -270,17 +277,24 @@ pub fn demo(args: &DemoArgs, quiet: bool) -> Result<()> {
     }
     motiongs_core::write_tum_layout(&synth, dir.path())?;
     let dataset = TumDataset::open(dir.path(), &DatasetOptions::default())?;
-    execute(Input::Dataset(&dataset), &cfg, &args.common, quiet)
+    execute(Input::Dataset(&dataset), &cfg, &args.common, policies, quiet)
 }
 
-fn execute(input: Input<'_>, cfg: &LoadedConfig, common: &CommonArgs, quiet: bool) -> Result<()> {
+fn execute(input: Input<'_>, cfg: &LoadedConfig, common: &CommonArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()> {
     match common.backend {
-        BackendArg::Cpu => execute_with(input, cfg, common, quiet, || Ok(CpuRasterizer::new())),
-        BackendArg::Wgpu => execute_with(input, cfg, common, quiet, GpuRasterizer::new),
+        BackendArg::Cpu => execute_with(input, cfg, common, policies, quiet, || Ok(CpuRasterizer::new())),
+        BackendArg::Wgpu => execute_with(input, cfg, common, policies, quiet, GpuRasterizer::new),
     }
 }
 
-fn execute_with<R, F>(input: Input<'_>, loaded: &LoadedConfig, common: &CommonArgs, quiet: bool, make_raster: F) -> Result<()>
+fn execute_with<R, F>(
+    input: Input<'_>,
+    loaded: &LoadedConfig,
+    common: &CommonArgs,
+    policies: &PolicyRegistry,
+    quiet: bool,
+    make_raster: F,
+) -> Result<()>
 where
     R: Rasterizer + Send + 'static,
     F: Fn() -> Result<R, R::Error>,
@@ -289,7 +303,7 @@ where
     cfg.validate()?;
     // Before the run: the results folder exists, is writable and is ours to write.
     let results = ResultsDir::prepare(&common.out, Overwrite::from(common.force))?;
-    let policy = PolicyRegistry::default().build(&cfg.keyframes)?;
+    let policy = policies.build(&cfg.keyframes)?;
     let frames = match &input {
         Input::Dataset(d) => Some(d.len()),
         Input::Follow(_) => None,

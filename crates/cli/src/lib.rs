@@ -1,0 +1,237 @@
+//! `motiongs`: the command-line program of MotionGS-rs, as a library so that users can build
+//! their own `motiongs` with their own keyframe policies:
+//!
+//! ```no_run
+//! use motiongs_slam::{EveryK, PolicyRegistry};
+//!
+//! fn main() -> std::process::ExitCode {
+//!     let mut policies = PolicyRegistry::default();
+//!     // `--policy every-third` or `keyframes.policy = "every-third"` selects it.
+//!     policies.register("every-third", |c| Ok(Box::new(EveryK::new(3, c.window_size))));
+//!     motiongs_cli::main_with(policies)
+//! }
+//! ```
+//!
+//! Exit codes: 0 success, 1 runtime failure (bad file, failed run), 2 usage error, 130
+//! interrupted.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use motiongs_core::metrics::{self, Alignment};
+use motiongs_core::{Dataset, DatasetOptions, SyntheticConfig, Trajectory, TumDataset};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+mod interrupt;
+mod render;
+mod results;
+mod run;
+
+/// The command line.
+#[derive(Parser)]
+#[command(name = "motiongs", version, about = "MotionGS: dense visual SLAM with 3D Gaussian Splatting")]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+    /// Print nothing but errors.
+    #[arg(long, global = true)]
+    quiet: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum AlignArg {
+    /// Rotation and translation (RGB-D).
+    Se3,
+    /// Rotation, translation and scale (monocular).
+    Sim3,
+    /// No alignment.
+    None,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write a synthetic room sequence in the TUM RGB-D layout (with calibration.json).
+    Synth {
+        /// Output folder (created; an existing non-empty folder is refused unless --force).
+        #[arg(long)]
+        out: PathBuf,
+        /// Write into an existing non-empty folder (files of the sequence's names are replaced,
+        /// others stay).
+        #[arg(long)]
+        force: bool,
+        /// Number of frames.
+        #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+        frames: u32,
+        /// Image width.
+        #[arg(long, default_value_t = 320)]
+        width: u32,
+        /// Image height.
+        #[arg(long, default_value_t = 240)]
+        height: u32,
+        /// Seed of the scene and noise.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Motion speed multiplier.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Multiplicative depth noise (standard deviation).
+        #[arg(long, default_value_t = 0.0)]
+        depth_noise: f64,
+        /// Fraction of depth cells with holes.
+        #[arg(long, default_value_t = 0.0)]
+        depth_holes: f64,
+    },
+    /// Absolute trajectory error (RMSE, metres) of an estimate against ground truth (TUM files).
+    Eval {
+        /// Ground-truth trajectory (TUM format).
+        #[arg(long)]
+        gt: PathBuf,
+        /// Estimated trajectory (TUM format).
+        #[arg(long)]
+        est: PathBuf,
+        /// Alignment before the error.
+        #[arg(long, value_enum, default_value_t = AlignArg::Se3)]
+        align: AlignArg,
+        /// Largest timestamp difference of a match, seconds.
+        #[arg(long, default_value_t = metrics::DEFAULT_MAX_TIME_DIFF)]
+        max_time_diff: f64,
+        /// Print JSON for scripts.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Render a 3DGS PLY map from a camera pose to a PNG (CPU rasterizer).
+    Render(render::RenderArgs),
+    /// Run the SLAM on a TUM RGB-D or Replica sequence folder.
+    Run(run::RunArgs),
+    /// Write the synthetic room to a temporary folder and run the SLAM on it.
+    Demo(run::DemoArgs),
+    /// Print the full default configuration as TOML.
+    Config {
+        /// Defaults of this dataset family.
+        #[arg(long, value_enum, default_value_t = run::Family::Tum)]
+        family: run::Family,
+    },
+}
+
+/// The program: parses `std::env::args`, runs, and gives the exit status (see the crate docs).
+/// `policies` are the keyframe policies `--policy` and `keyframes.policy` can name.
+pub fn main_with(policies: motiongs_slam::PolicyRegistry) -> std::process::ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            // Help and version print to stdout and exit 0; usage errors exit 2.
+            let code = e.exit_code();
+            if let Err(io) = e.print() {
+                eprintln!("error: {io}");
+            }
+            return std::process::ExitCode::from(code as u8);
+        }
+    };
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = interrupt::install().and_then(|()| execute(cli, &policies)) {
+        eprintln!("error: {e:#}");
+        return std::process::ExitCode::FAILURE;
+    }
+    if interrupt::stop_requested() {
+        // The run stopped early on Ctrl-C and wrote the results of the frames it processed.
+        return std::process::ExitCode::from(interrupt::INTERRUPTED_EXIT as u8);
+    }
+    std::process::ExitCode::SUCCESS
+}
+
+/// Runs a parsed command line with the given keyframe policies (no signal handler is
+/// installed: that is [`main_with`]'s job), for programs and tests that drive the CLI in
+/// process.
+pub fn execute(cli: Cli, policies: &motiongs_slam::PolicyRegistry) -> Result<()> {
+    match cli.command {
+        Command::Synth { out, force, frames, width, height, seed, speed, depth_noise, depth_holes } => {
+            let cfg = SyntheticConfig { width, height, frames: frames as usize, seed, speed, depth_noise, depth_holes, ..Default::default() };
+            let start = Instant::now();
+            write_synthetic(&cfg, &out, force)?;
+            let secs = start.elapsed().as_secs_f64();
+            // Read it back through the TUM loader: the summary describes what a user will load.
+            let ds = TumDataset::open(&out, &DatasetOptions::default())?;
+            let gt = ds.ground_truth()?;
+            let path_len: f64 = gt.poses.windows(2).map(|w| (w[1].translation - w[0].translation).length()).sum();
+            if !cli.quiet {
+                let k = ds.camera();
+                println!("wrote {} frames of {}x{} to {} in {secs:.2} s", ds.len(), k.width, k.height, out.display());
+                println!("camera fx={:.2} fy={:.2} cx={:.2} cy={:.2}, depth factor 5000", k.fx, k.fy, k.cx, k.cy);
+                println!(
+                    "duration {:.2} s, path length {path_len:.3} m, ground truth for {} frames",
+                    gt.stamps.last().unwrap_or(&0.0) - gt.stamps.first().unwrap_or(&0.0),
+                    gt.len()
+                );
+            }
+        }
+        Command::Eval { gt, est, align, max_time_diff, json } => {
+            let reference = Trajectory::read_tum(&gt)?;
+            let estimate = Trajectory::read_tum(&est)?;
+            if reference.is_empty() {
+                bail!("{}: no pose", gt.display());
+            }
+            if estimate.is_empty() {
+                bail!("{}: no pose", est.display());
+            }
+            let alignment = match align {
+                AlignArg::Se3 => Alignment::Se3,
+                AlignArg::Sim3 => Alignment::Sim3,
+                AlignArg::None => Alignment::None,
+            };
+            let r = metrics::ate(&reference, &estimate, alignment, max_time_diff)?;
+            if json {
+                println!("{}", serde_json::json!({
+                    "ate_rmse_m": r.rmse, "ate_mean_m": r.mean, "ate_max_m": r.max,
+                    "matched": r.matched, "alignment": alignment, "scale": r.alignment.scale,
+                }));
+            } else if !cli.quiet {
+                println!("ATE RMSE {:.6} m over {} matched poses (mean {:.6} m, max {:.6} m, scale {:.6})", r.rmse, r.matched, r.mean, r.max, r.alignment.scale);
+            }
+        }
+        Command::Render(args) => render::run(&args, cli.quiet)?,
+        Command::Run(args) => run::run(&args, policies, cli.quiet)?,
+        Command::Demo(args) => run::demo(&args, policies, cli.quiet)?,
+        Command::Config { family } => print!("{}", motiongs_slam::Preset::from(family).config().to_toml()),
+    }
+    Ok(())
+}
+
+/// Writes the synthetic sequence to `out`. A new folder is built beside it under a temporary
+/// name and renamed into place, so `out` appears complete or not at all; an existing non-empty
+/// folder is refused unless `force`, which writes the sequence's files into it.
+fn write_synthetic(cfg: &SyntheticConfig, out: &Path, force: bool) -> Result<()> {
+    let existing = match std::fs::read_dir(out) {
+        Ok(mut entries) => Some(entries.next().is_some()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => bail!("{}: {e}", out.display()),
+    };
+    match existing {
+        Some(true) if !force => {
+            bail!("{}: the folder is not empty; choose another --out or pass --force to write the sequence into it", out.display())
+        }
+        Some(_) => Ok(motiongs_core::write_tum_layout(cfg, out)?),
+        None => {
+            let parent = match out.parent() {
+                Some(p) if !p.as_os_str().is_empty() => p,
+                _ => Path::new("."),
+            };
+            std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+            let staging = tempfile::Builder::new()
+                .prefix(".motiongs-synth-")
+                .tempdir_in(parent)
+                .with_context(|| format!("cannot create a folder in {}", parent.display()))?;
+            let _cleanup = interrupt::RemoveOnInterrupt::new(staging.path());
+            motiongs_core::write_tum_layout(cfg, staging.path())?;
+            // A temporary folder is private (0700); the dataset gets an ordinary folder's mode.
+            #[cfg(unix)]
+            std::fs::set_permissions(staging.path(), std::os::unix::fs::PermissionsExt::from_mode(0o755))
+                .with_context(|| format!("cannot set the permissions of {}", staging.path().display()))?;
+            std::fs::rename(staging.path(), out).with_context(|| format!("cannot move the sequence to {}", out.display()))?;
+            // `staging` now names nothing; dropping it removes nothing.
+            Ok(())
+        }
+    }
+}
