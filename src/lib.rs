@@ -14,3 +14,8 @@ pub use motiongs_features as features;
 pub use motiongs_raster_cpu as raster_cpu;
 pub use motiongs_raster_gpu as raster_gpu;
 pub use motiongs_slam as slam;
+
+/// The README's Rust examples, compiled as doctests so that they cannot go stale.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;
