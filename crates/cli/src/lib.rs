@@ -26,6 +26,7 @@ mod interrupt;
 mod render;
 mod results;
 mod run;
+mod viewer;
 
 /// The command line.
 #[derive(Parser)]

@@ -94,6 +94,14 @@ pub struct CommonArgs {
     /// weight-free features (overrides `keyframes.droid_weights`).
     #[arg(long)]
     pub droid_weights: Option<PathBuf>,
+    /// Record the run for the Rerun viewer into this `.rrd` file (camera poses, input and
+    /// rendered images, trajectory, map).
+    #[arg(long)]
+    pub rerun: Option<PathBuf>,
+    /// Stream the recording to a running Rerun viewer (its gRPC address; default: the viewer's
+    /// default address on this machine).
+    #[arg(long, num_args = 0..=1, value_name = "ADDR")]
+    pub rerun_connect: Option<Option<String>>,
     /// Keyframe policy by its registered name (overrides `keyframes.policy`; built in: dual,
     /// every-k).
     #[arg(long)]
@@ -255,6 +263,41 @@ pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()>
     }
 }
 
+/// The CLI's view of a run: the progress bar and, when asked for, the Rerun recording.
+struct Observer<'a> {
+    bar: &'a indicatif::ProgressBar,
+    ate_text: String,
+    recorder: Option<crate::viewer::Recorder>,
+}
+
+impl Observer<'_> {
+    /// A recording error does not end the run: it is reported once and the recording stops.
+    fn record(&mut self, f: impl FnOnce(&mut crate::viewer::Recorder) -> Result<()>) {
+        if let Some(r) = self.recorder.as_mut()
+            && let Err(e) = f(r)
+        {
+            eprintln!("warning: the Rerun recording stopped: {e:#}");
+            self.recorder = None;
+        }
+    }
+}
+
+impl<R: Rasterizer + Send + 'static> motiongs_slam::RunObserver<R> for Observer<'_> {
+    fn frame_in(&mut self, frame: &motiongs_core::Frame) {
+        self.record(|r| r.frame_in(frame));
+    }
+    fn frame_done(&mut self, report: &motiongs_slam::FrameReport, session: &mut motiongs_slam::Session<R>) {
+        self.record(|r| r.frame_done(report, session));
+    }
+    fn progress(&mut self, p: motiongs_slam::Progress) {
+        self.bar.set_position(p.frame as u64);
+        if let Some(ate) = p.running_ate_m {
+            self.ate_text = format!(" ATE {:.2} cm", ate * 100.0);
+        }
+        self.bar.set_message(format!("tracked {} keyframes {}{}", p.tracked, p.information, self.ate_text));
+    }
+}
+
 /// Where the frames come from.
 pub enum Input<'a> {
     /// A whole dataset, known in advance.
@@ -316,14 +359,18 @@ where
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} frames {per_sec} {msg}").expect("valid template"),
     );
-    let mut ate_text = String::new();
-    let mut on_progress = |p: motiongs_slam::Progress| {
-        bar.set_position(p.frame as u64);
-        if let Some(ate) = p.running_ate_m {
-            ate_text = format!(" ATE {:.2} cm", ate * 100.0);
-        }
-        bar.set_message(format!("tracked {} keyframes {}{ate_text}", p.tracked, p.information));
+    let sink = match (&common.rerun, &common.rerun_connect) {
+        (Some(_), Some(_)) => bail!("--rerun and --rerun-connect: choose one"),
+        (Some(f), None) => Some(crate::viewer::Sink::File(f.clone())),
+        (None, Some(addr)) => Some(crate::viewer::Sink::Connect(addr.clone())),
+        (None, None) => None,
     };
+    let camera = match &input {
+        Input::Dataset(d) => d.camera(),
+        Input::Follow(f) => motiongs_core::FrameSource::camera(f),
+    };
+    let recorder = sink.map(|s| crate::viewer::Recorder::new(&s, camera)).transpose()?;
+    let mut on_progress = Observer { bar: &bar, ate_text: String::new(), recorder };
     let _graceful = crate::interrupt::Graceful::new();
     if !quiet {
         match frames {
@@ -343,6 +390,9 @@ where
         }
     };
     bar.finish_and_clear();
+    if let Some(r) = on_progress.recorder.take() {
+        r.finish()?;
+    }
     write_results(&out, loaded, results, &gt)?;
     if !quiet {
         let m = &out.metrics;

@@ -574,3 +574,48 @@ fn follow_processes_frames_as_a_writer_thread_adds_them() {
     assert_eq!(m["frames"], 12, "{m}");
     verified_manifest(&out);
 }
+
+// ---------------------------------------------------------------------------------------------
+// Rerun recordings.
+
+#[test]
+fn rerun_recording_holds_poses_images_and_map_updates() {
+    use rerun::log::{Chunk, LogMsg};
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, cfg) = small_run_inputs(dir.path());
+    let out = dir.path().join("out");
+    let rrd = dir.path().join("run.rrd");
+    let mut args = run_args(&seq, &cfg, &out);
+    args.extend(["--rerun", rrd.to_str().unwrap()]);
+    let o = motiongs(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+
+    // Read it back with rerun's own decoder: rows per entity path of the recording store.
+    let reader = std::io::BufReader::new(std::fs::File::open(&rrd).unwrap());
+    let mut rows: std::collections::BTreeMap<String, usize> = Default::default();
+    let mut blueprint = false;
+    for msg in rerun::external::re_log_encoding::Decoder::<LogMsg>::decode_eager(reader).unwrap() {
+        let msg = msg.unwrap();
+        let recording = msg.store_id().is_recording();
+        blueprint |= !recording;
+        if let LogMsg::ArrowMsg(_, arrow) = &msg
+            && recording
+        {
+            let chunk = Chunk::from_arrow_msg(arrow).unwrap();
+            *rows.entry(chunk.entity_path().to_string()).or_default() += chunk.num_rows();
+        }
+    }
+    let n = |path: &str| rows.get(path).copied().unwrap_or(0) as u64;
+    let (frames, tracked, keyframes) =
+        (m["frames"].as_u64().unwrap(), m["tracked_frames"].as_u64().unwrap(), m["information_keyframes"].as_u64().unwrap());
+    assert!(tracked >= 2 && keyframes >= 1, "{m}");
+    assert_eq!(n("/world/camera"), tracked, "one pose per tracked frame: {rows:?}");
+    assert_eq!(n("/world/trajectory"), tracked, "{rows:?}");
+    assert_eq!(n("/world/camera/image/rgb"), frames, "one input image per frame: {rows:?}");
+    assert_eq!(n("/world/camera/image"), 1, "the pinhole, once: {rows:?}");
+    for path in ["/world/map", "/rendered/rgb", "/rendered/depth"] {
+        assert_eq!(n(path), keyframes, "{path} at each information keyframe: {rows:?}");
+    }
+    assert!(blueprint, "the recording carries a blueprint");
+}

@@ -45,7 +45,7 @@ pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerd
 pub use session::{
     FrameIssue, FrameReport, Finished, KeyframeDecision, MIN_VALID_DEPTH_FRACTION, Session, SlamMetrics, SlamOutput, StageTimes,
 };
-pub use system::{Progress, run, run_source, try_run};
+pub use system::{Progress, RunObserver, run, run_source, try_run};
 
 /// Errors of the SLAM crate.
 #[derive(Debug, thiserror::Error)]

@@ -388,6 +388,18 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         self.stamps.len()
     }
 
+    /// Renders the current map (what tracking sees) from `camera_from_world` with the tracking
+    /// rasterizer: for viewers and reports.
+    pub fn render(&mut self, camera_from_world: Se3, out: &mut RenderOutput) -> Result<(), SlamError> {
+        let view = View { camera_from_world, ..self.base_view };
+        self.tracker.forward(&view, &self.map, out).map_err(|e| SlamError::Raster(Box::new(e)))
+    }
+
+    /// The camera of the session.
+    pub fn intrinsics(&self) -> Intrinsics {
+        self.intrinsics
+    }
+
     /// Mode, so that a caller can drop depth it does not need.
     pub fn mode(&self) -> Mode {
         self.cfg.mode

@@ -2,9 +2,9 @@
 //! refinement and the evaluation against the dataset's ground truth.
 
 use crate::policy::KeyframePolicy;
-use crate::session::{Finished, Session, SlamOutput};
+use crate::session::{Finished, FrameReport, Session, SlamOutput};
 use crate::{SlamConfig, SlamError};
-use motiongs_core::{Dataset, DatasetFrames, FrameSource, Rasterizer, Se3, Trajectory};
+use motiongs_core::{Dataset, DatasetFrames, Frame, FrameSource, Rasterizer, Se3, Trajectory};
 use std::time::Instant;
 
 /// Progress of a run, for progress bars.
@@ -24,6 +24,24 @@ pub struct Progress {
     pub running_ate_m: Option<f64>,
 }
 
+/// Watches a run: each frame before it is pushed, each report after, and the progress. Every
+/// method has a default that does nothing; any `FnMut(Progress)` closure is an observer that
+/// only watches the progress.
+pub trait RunObserver<R: Rasterizer + Send + 'static> {
+    /// A frame about to be pushed.
+    fn frame_in(&mut self, _frame: &Frame) {}
+    /// What the session did with it; the session can be asked for its map or a render.
+    fn frame_done(&mut self, _report: &FrameReport, _session: &mut Session<R>) {}
+    /// Progress after each frame.
+    fn progress(&mut self, _progress: Progress) {}
+}
+
+impl<R: Rasterizer + Send + 'static, F: FnMut(Progress)> RunObserver<R> for F {
+    fn progress(&mut self, progress: Progress) {
+        self(progress)
+    }
+}
+
 /// Runs MotionGS on `dataset` with rasterizers from `make_raster` (one per thread) and the given
 /// keyframe policy.
 pub fn run<R, F>(
@@ -37,7 +55,7 @@ where
     R: Rasterizer + Send + 'static,
     F: Fn() -> R,
 {
-    try_run(dataset, || Ok::<_, std::convert::Infallible>(make_raster()), policy, cfg, progress, &|| false)
+    try_run(dataset, || Ok::<_, std::convert::Infallible>(make_raster()), policy, cfg, &mut |p| progress(p), &|| false)
 }
 
 /// [`run`] with a fallible rasterizer constructor (a GPU backend that may find no adapter) and
@@ -48,7 +66,7 @@ pub fn try_run<R, F, E>(
     make_raster: F,
     policy: Box<dyn KeyframePolicy>,
     cfg: &SlamConfig,
-    progress: &mut dyn FnMut(Progress),
+    observer: &mut dyn RunObserver<R>,
     stop: &dyn Fn() -> bool,
 ) -> Result<SlamOutput, SlamError>
 where
@@ -60,7 +78,7 @@ where
         return Err(SlamError::Input("the dataset has no frame".into()));
     }
     let gt = dataset.ground_truth()?;
-    let mut finished = run_source(&mut DatasetFrames::new(dataset), Some(gt), make_raster, policy, cfg, progress, stop)?;
+    let mut finished = run_source(&mut DatasetFrames::new(dataset), Some(gt), make_raster, policy, cfg, observer, stop)?;
     finished.evaluate(dataset)?;
     Ok(finished.into_output())
 }
@@ -74,7 +92,7 @@ pub fn run_source<R, F, E>(
     make_raster: F,
     policy: Box<dyn KeyframePolicy>,
     cfg: &SlamConfig,
-    progress: &mut dyn FnMut(Progress),
+    observer: &mut dyn RunObserver<R>,
     stop: &dyn Fn() -> bool,
 ) -> Result<Finished<R>, SlamError>
 where
@@ -102,17 +120,22 @@ where
         session.add_loading_time(t0.elapsed().as_secs_f64());
         done += 1;
         let report = match next {
-            Ok(frame) => session.push(frame)?,
+            Ok(frame) => {
+                observer.frame_in(&frame);
+                let report = session.push(frame)?;
+                observer.frame_done(&report, &mut session);
+                report
+            }
             Err((i, e)) => {
                 session.skip_frame(i, format!("not loaded ({e}); skipped"));
-                progress(Progress { frame: done, frames: frames.max(done), tracked, information, tracked_pose: None, running_ate_m: None });
+                observer.progress(Progress { frame: done, frames: frames.max(done), tracked, information, tracked_pose: None, running_ate_m: None });
                 continue;
             }
         };
         tracked += report.tracked as usize;
         information += matches!(report.keyframe, crate::KeyframeDecision::Information { .. }) as usize;
         let tracked_pose = report.world_from_camera.map(|p| (report.timestamp, p));
-        progress(Progress { frame: done, frames: frames.max(done), tracked, information, tracked_pose, running_ate_m: report.running_ate_m });
+        observer.progress(Progress { frame: done, frames: frames.max(done), tracked, information, tracked_pose, running_ate_m: report.running_ate_m });
     }
     session.finish()
 }
