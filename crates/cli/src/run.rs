@@ -251,7 +251,7 @@ pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()>
                     follow.stop_file = f.clone();
                 }
                 let follower = FolderFollower::new(folder, follow, Box::new(crate::interrupt::stop_requested));
-                execute(Input::Follow(follower), &cfg, &args.common, policies, quiet)
+                execute(Input::Follow(Box::new(follower)), &cfg, &args.common, policies, quiet)
             } else {
                 if folder.is_empty() {
                     bail!("{}: the folder holds no complete frame (rgb/ images{})", args.path.display(), if cfg.config.mode == Mode::Rgbd { " with depth/ images of the same names" } else { "" });
@@ -303,7 +303,7 @@ pub enum Input<'a> {
     /// A whole dataset, known in advance.
     Dataset(&'a dyn Dataset),
     /// A folder another program is writing.
-    Follow(FolderFollower),
+    Follow(Box<FolderFollower>),
 }
 
 pub fn demo(args: &DemoArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()> {
@@ -367,7 +367,7 @@ where
     };
     let camera = match &input {
         Input::Dataset(d) => d.camera(),
-        Input::Follow(f) => motiongs_core::FrameSource::camera(f),
+        Input::Follow(f) => motiongs_core::FrameSource::camera(f.as_ref()),
     };
     let recorder = sink.map(|s| crate::viewer::Recorder::new(&s, camera)).transpose()?;
     let mut on_progress = Observer { bar: &bar, ate_text: String::new(), recorder };
@@ -382,7 +382,7 @@ where
     let (out, gt) = match input {
         Input::Dataset(d) => (motiongs_slam::try_run(d, make_raster, policy, cfg, &mut on_progress, &stop)?, d.ground_truth()?),
         Input::Follow(mut follower) => {
-            let mut finished = motiongs_slam::run_source(&mut follower, None, make_raster, policy, cfg, &mut on_progress, &stop)?;
+            let mut finished = motiongs_slam::run_source(follower.as_mut(), None, make_raster, policy, cfg, &mut on_progress, &stop)?;
             // Every frame served is in the folder now: evaluate against it.
             let folder = follower.into_folder();
             finished.evaluate(&folder)?;
