@@ -43,7 +43,7 @@ pub mod tracking;
 pub use config::{KeyframeConfig, MappingConfig, Mode, Preset, SlamConfig, Threads, TrackingConfig};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
-    FrameIssue, FrameReport, Finished, KeyframeDecision, MIN_VALID_DEPTH_FRACTION, Session, SlamMetrics, SlamOutput, StageTimes,
+    FrameIssue, FrameReport, FrameSeconds, Finished, KeyframeDecision, MIN_VALID_DEPTH_FRACTION, Session, SlamMetrics, SlamOutput, StageTimes,
 };
 pub use system::{Progress, RunObserver, run, run_source, try_run};
 

@@ -155,6 +155,18 @@ pub enum KeyframeDecision {
     },
 }
 
+/// Seconds one frame spent per stage.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FrameSeconds {
+    /// The keyframe policy's motion stage.
+    pub keyframe_policy: f64,
+    /// Pose optimisation.
+    pub tracking: f64,
+    /// Mapping its keyframe: inline mapping in single-thread mode; in two-thread mode only the
+    /// hand-over (and, for the first keyframe, the wait for the first map).
+    pub mapping: f64,
+}
+
 /// What [`Session::push`] did with one frame.
 #[derive(Debug, Clone)]
 pub struct FrameReport {
@@ -174,8 +186,8 @@ pub struct FrameReport {
     pub issue: Option<FrameIssue>,
     /// Optimiser iterations spent on the pose.
     pub tracking_iterations: usize,
-    /// Seconds of this frame in the keyframe policy, tracking and (inline) mapping.
-    pub seconds: [f64; 3],
+    /// Where this frame's time went.
+    pub seconds: FrameSeconds,
     /// Running ATE RMSE (m) of the tracked poses so far against the ground truth given with
     /// [`Session::set_ground_truth`], once enough poses match.
     pub running_ate_m: Option<f64>,
@@ -454,13 +466,13 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             tracking_failure: false,
             issue: None,
             tracking_iterations: 0,
-            seconds: [0.0; 3],
+            seconds: FrameSeconds::default(),
             running_ate_m: None,
         };
         let t1 = Instant::now();
         let verdict = self.policy.motion_stage(i, &frame.rgb)?;
-        report.seconds[0] = t1.elapsed().as_secs_f64();
-        self.times.keyframe_policy += report.seconds[0];
+        report.seconds.keyframe_policy = t1.elapsed().as_secs_f64();
+        self.times.keyframe_policy += report.seconds.keyframe_policy;
         self.poll_mapping()?;
         if !(verdict.track || self.tracked.is_empty()) {
             return Ok(report);
@@ -523,8 +535,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                 Err(e) => return Err(e),
             }
         };
-        report.seconds[1] = t2.elapsed().as_secs_f64();
-        self.times.tracking += report.seconds[1];
+        report.seconds.tracking = t2.elapsed().as_secs_f64();
+        self.times.tracking += report.seconds.tracking;
         self.tracked.push(Tracked { frame: i, timestamp: frame.timestamp, camera_from_world: pose });
         report.tracked = true;
         report.keyframe = KeyframeDecision::Motion;
@@ -556,7 +568,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                     Some(FromMapper { cloud: mapper.cloud.clone(), poses: mapper.poses() })
                 }
             };
-            report.seconds[2] = t3.elapsed().as_secs_f64();
+            report.seconds.mapping = t3.elapsed().as_secs_f64();
             if let Some(u) = update {
                 apply(u, &mut self.map, &mut self.tracked);
             }
