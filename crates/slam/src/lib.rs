@@ -8,6 +8,12 @@
 //! final refinement. Tracking and mapping run on two threads, or interleaved on one for
 //! deterministic runs. This crate never names a rasterizer: the caller hands one in.
 //!
+//! ## Entry points
+//! - [`Session`]: frames pushed one at a time (live cameras, embedding); see its module docs.
+//! - [`run`] / [`try_run`]: a whole [`motiongs_core::Dataset`], evaluated against its ground
+//!   truth; [`run_source`]: any [`motiongs_core::FrameSource`]. All three are a loop over
+//!   [`Session::push`], watched by a [`RunObserver`].
+//!
 //! ## Conventions
 //! Those of `motiongs-core`: OpenCV camera frame, `T_cw` optimised with left perturbations
 //! `T_cw <- Exp(tau) T_cw`, `tau = (rho, theta)`; trajectories out are `world_from_camera` in
