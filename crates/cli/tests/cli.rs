@@ -578,6 +578,26 @@ fn follow_processes_frames_as_a_writer_thread_adds_them() {
 // ---------------------------------------------------------------------------------------------
 // Rerun recordings.
 
+/// Built without the `rerun` feature, asking for a recording is refused before the run starts,
+/// with the way to get a build that records.
+#[cfg(not(feature = "rerun"))]
+#[test]
+fn rerun_flags_without_the_feature_are_refused_with_the_way_to_build_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, cfg) = small_run_inputs(dir.path());
+    let out = dir.path().join("out");
+    let rrd = dir.path().join("run.rrd");
+    let mut args = run_args(&seq, &cfg, &out);
+    args.extend(["--rerun", rrd.to_str().unwrap()]);
+    let o = motiongs(&args);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(e.contains("--rerun") && e.contains("--features rerun"), "{e}");
+    assert!(!rrd.exists() && !out.join("metrics.json").exists(), "nothing is written");
+}
+
+/// Run with `cargo test -p motiongs-cli --release --features rerun`.
+#[cfg(feature = "rerun")]
 #[test]
 fn rerun_recording_holds_poses_images_and_map_updates() {
     use rerun::log::{Chunk, LogMsg};

@@ -1,32 +1,10 @@
-//! Rerun recordings of a run (`--rerun FILE.rrd`, `--rerun-connect [ADDR]`).
-//!
-//! Entity paths (world = the first camera's frame, OpenCV axes: x right, y down, z forward):
-//! - `world/camera`: the camera pose of each tracked frame (`Transform3D`, camera to world);
-//! - `world/camera/image`: its pinhole, and `world/camera/image/rgb` the input image of every
-//!   frame;
-//! - `world/trajectory`: the tracked positions so far (`LineStrips3D`);
-//! - `world/map`: the Gaussian centres with their colours, at each new information keyframe;
-//! - `rendered/rgb` and `rendered/depth`: the map rendered from each information keyframe.
-//!
-//! Timelines: `frame` (the frame index) and `time` (the frame's timestamp, seconds). A blueprint
-//! opens the 3D map beside the input and the rendered views.
+//! The Rerun recorder (feature `rerun`).
 
+use super::{APPLICATION_ID, Sink};
 use anyhow::{Context, Result};
 use motiongs_core::{Frame, Intrinsics, RenderOutput, RgbImage, SH_C0, Se3};
 use motiongs_slam::{FrameReport, KeyframeDecision, Session};
 use rerun::blueprint::{Blueprint, BlueprintActivation, Horizontal, Spatial2DView, Spatial3DView, Vertical};
-
-/// Application id of the recordings.
-pub const APPLICATION_ID: &str = "motiongs";
-
-/// Where a recording goes.
-#[derive(Debug, Clone)]
-pub enum Sink {
-    /// An `.rrd` file.
-    File(std::path::PathBuf),
-    /// A running viewer (gRPC address; `None`: the viewer's default on this machine).
-    Connect(Option<String>),
-}
 
 /// Logs a run to Rerun.
 pub struct Recorder {
