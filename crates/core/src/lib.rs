@@ -60,7 +60,7 @@ pub use image::{DepthImage, RgbImage};
 pub use lie::{Se3, Sim3, So3, hat};
 pub use optim::{GaussianAdam, LearningRates, Optimizer};
 pub use rng::SplitMix64;
-pub use raster::{Cutoff, OutputGrads, Rasterizer, RenderOptions, RenderOutput, View};
+pub use raster::{Capabilities, Cutoff, OutputGrads, PoseJacobians, Rasterizer, RenderOptions, RenderOutput, View};
 pub use synthetic::{SyntheticConfig, benchmark_scene, write_tum_layout};
 pub use trajectory::{Trajectory, interpolate_pose};
 

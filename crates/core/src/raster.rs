@@ -11,6 +11,11 @@
 //!   [`GaussianCloud::revision`] with what they hold and upload only when it changed.
 //! - **State**: `backward` uses what the last `forward` saved; calling it for another view or
 //!   revision is an error the backend reports.
+//! - **Pose Jacobians** (optional, see [`Capabilities`]): a forward variant that also writes, for
+//!   every pixel, the derivatives of colour, expected depth and accumulated opacity with respect
+//!   to the same left twist `tau` ([`PoseJacobians`]), for second-order pose solvers. A backend
+//!   without it returns `None` from [`Rasterizer::forward_with_pose_jacobians`] and callers use
+//!   the first-order path ([`Rasterizer::backward`]).
 //! - **Smooth cutoff**: [`Cutoff::Smooth`] removes every discontinuity of the forward pass
 //!   (alpha clamp, the 1/255 skip, early termination, tile culling, the straight-through mask
 //!   becomes the plain sigmoid) so that finite differences can check gradients. Production
@@ -145,6 +150,43 @@ impl OutputGrads<'_> {
     }
 }
 
+/// Optional abilities of a backend (what the trait's optional methods do on it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Capabilities {
+    /// [`Rasterizer::forward_with_pose_jacobians`] is implemented (returns `Some`).
+    pub pose_jacobians: bool,
+}
+
+/// Per-pixel derivatives of the outputs of a forward pass with respect to the left twist
+/// `tau = (rho, theta)` of `T_cw <- Exp(tau) T_cw` at `tau = 0` (forward mode), row-major like
+/// [`RenderOutput`]. Buffers are reused across calls (allocation-free once sized).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PoseJacobians {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// `d colour / d tau`: `3 * width * height` rows (pixel-major, then channel), background
+    /// composited like [`RenderOutput::color`].
+    pub color: Vec<[f32; 6]>,
+    /// `d expected depth / d tau`, `width * height` rows.
+    pub depth: Vec<[f32; 6]>,
+    /// `d accumulated opacity / d tau`, `width * height` rows.
+    pub opacity: Vec<[f32; 6]>,
+}
+
+impl PoseJacobians {
+    /// Sizes the buffers for a `width x height` image (keeps their capacity).
+    pub fn resize(&mut self, width: u32, height: u32) {
+        let n = width as usize * height as usize;
+        self.width = width;
+        self.height = height;
+        self.color.resize(3 * n, [0.0; 6]);
+        self.depth.resize(n, [0.0; 6]);
+        self.opacity.resize(n, [0.0; 6]);
+    }
+}
+
 /// A differentiable Gaussian rasterizer. See the module docs for the contract.
 pub trait Rasterizer {
     /// The backend's error type.
@@ -166,4 +208,23 @@ pub trait Rasterizer {
         d_out: &OutputGrads<'_>,
         grads: &mut GaussianGrads,
     ) -> Result<[f64; 6], Self::Error>;
+
+    /// What the optional methods do on this backend (none by default).
+    fn capabilities(&self) -> Capabilities {
+        Capabilities::default()
+    }
+
+    /// A forward pass (the same outputs as [`Rasterizer::forward`]) that also writes the
+    /// per-pixel pose Jacobians into `jacobians` (resized as needed). `None` when the backend
+    /// does not provide them ([`Capabilities::pose_jacobians`] is `false`), the default.
+    /// A following [`Rasterizer::backward`] for the same view and revision is valid.
+    fn forward_with_pose_jacobians(
+        &mut self,
+        _view: &View,
+        _cloud: &GaussianCloud,
+        _out: &mut RenderOutput,
+        _jacobians: &mut PoseJacobians,
+    ) -> Option<Result<(), Self::Error>> {
+        None
+    }
 }

@@ -52,10 +52,10 @@ mod math;
 mod project;
 mod tiles;
 
-use motiongs_core::{GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, View};
-use project::{Camera32, Splat, SplatGrad};
+use motiongs_core::{Capabilities, GaussianCloud, GaussianGrads, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, View};
+use project::{Camera32, Splat, SplatGrad, SplatTangent};
 use rayon::prelude::*;
-use tiles::{Rules, TILE, TILE_PIXELS, TileGeom};
+use tiles::{JACOBIAN_ROWS, Rules, TILE, TILE_PIXELS, TileGeom};
 
 pub use math::exp_neg;
 pub use project::LOW_PASS;
@@ -87,6 +87,8 @@ pub enum RasterError {
 #[derive(Default)]
 pub struct CpuRasterizer {
     splats: Vec<Splat>,
+    tangents: Vec<SplatTangent>,
+    tile_jacobians: Vec<[f32; 6]>,
     sort_keys: Vec<u64>,
     rects: Vec<Option<(usize, usize, usize, usize)>>,
     order: Vec<u32>,
@@ -160,22 +162,15 @@ impl CpuRasterizer {
         Self::default()
     }
 
-    fn check_current(&self, view: &View, cloud: &GaussianCloud) -> Result<(), RasterError> {
-        match &self.last {
-            Some((rev, v)) if *rev == cloud.revision() && v == view => Ok(()),
-            _ => Err(RasterError::StaleForward),
-        }
-    }
-}
-
-impl Rasterizer for CpuRasterizer {
-    type Error = RasterError;
-
-    fn name(&self) -> String {
-        "cpu".into()
-    }
-
-    fn forward(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput) -> Result<(), RasterError> {
+    /// The forward pass; with `jacobians`, the pose Jacobian kernel composites instead of the
+    /// plain one (same outputs) and the Jacobians are written too.
+    fn forward_impl(
+        &mut self,
+        view: &View,
+        cloud: &GaussianCloud,
+        out: &mut RenderOutput,
+        mut jacobians: Option<&mut PoseJacobians>,
+    ) -> Result<(), RasterError> {
         validate_view(view)?;
         self.last = None;
         let cam = Camera32::new(view);
@@ -188,9 +183,20 @@ impl Rasterizer for CpuRasterizer {
         // 1. Project every Gaussian.
         self.splats.clear();
         self.splats.resize(n, Splat::default());
-        self.splats.par_iter_mut().enumerate().for_each(|(i, s)| {
-            *s = project::project(cloud, i, &cam, view).map_or(Splat::default(), |p| p.splat);
-        });
+        if jacobians.is_some() {
+            self.tangents.clear();
+            self.tangents.resize(n, SplatTangent::default());
+            self.splats.par_iter_mut().zip(self.tangents.par_iter_mut()).enumerate().for_each(|(i, (s, tg))| {
+                if let Some(p) = project::project(cloud, i, &cam, view) {
+                    *tg = project::pose_tangent(cloud, i, &cam, &p);
+                    *s = p.splat;
+                }
+            });
+        } else {
+            self.splats.par_iter_mut().enumerate().for_each(|(i, s)| {
+                *s = project::project(cloud, i, &cam, view).map_or(Splat::default(), |p| p.splat);
+            });
+        }
         // Off-screen splats are culled too.
         self.splats.par_iter_mut().for_each(|s| {
             let on_screen = s.opacity > 0.0 && s.mean[0].is_finite() && s.mean[1].is_finite() && grid.rect(s, view, all_tiles).is_some();
@@ -266,18 +272,29 @@ impl Rasterizer for CpuRasterizer {
         }
         let offsets = &self.tile_offsets;
         let lists = &self.tile_lists;
-        self.tile_color
+        let tiles_out = self
+            .tile_color
             .par_chunks_mut(3 * TILE_PIXELS)
             .zip(self.tile_depth.par_chunks_mut(TILE_PIXELS))
             .zip(self.tile_final_t.par_chunks_mut(TILE_PIXELS))
             .zip(self.tile_last.par_chunks_mut(TILE_PIXELS))
             .zip(vis_slices.into_par_iter())
-            .enumerate()
-            .for_each(|(t, ((((color, depth), final_t), last), visible))| {
+            .map(|((((color, depth), final_t), last), visible)| tiles::TileOut { color, depth, final_t, last, visible })
+            .enumerate();
+        if jacobians.is_some() {
+            self.tile_jacobians.clear();
+            self.tile_jacobians.resize(n_tiles * TILE_PIXELS * JACOBIAN_ROWS, [0.0; 6]);
+            let tangents = &self.tangents;
+            tiles_out.zip(self.tile_jacobians.par_chunks_mut(TILE_PIXELS * JACOBIAN_ROWS)).for_each(|((t, tile_out), jac)| {
                 let list = &lists[offsets[t] as usize..offsets[t + 1] as usize];
-                let geom = grid.geom(t, view);
-                tiles::forward_tile(&geom, list, splats, &rules, tiles::TileOut { color, depth, final_t, last, visible });
+                tiles::forward_tile_jacobian(&grid.geom(t, view), list, splats, tangents, &rules, tile_out, jac);
             });
+        } else {
+            tiles_out.for_each(|(t, tile_out)| {
+                let list = &lists[offsets[t] as usize..offsets[t + 1] as usize];
+                tiles::forward_tile(&grid.geom(t, view), list, splats, &rules, tile_out);
+            });
+        }
 
         // 4. Scatter to row-major outputs.
         let (w, h) = (view.intrinsics.width as usize, view.intrinsics.height as usize);
@@ -305,6 +322,29 @@ impl Rasterizer for CpuRasterizer {
                     orow[x] = 1.0 - tf;
                 }
             });
+        if let Some(jac) = jacobians.as_deref_mut() {
+            jac.resize(w as u32, h as u32);
+            let tj = &self.tile_jacobians;
+            jac.color
+                .par_chunks_mut(3 * w)
+                .zip(jac.depth.par_chunks_mut(w))
+                .zip(jac.opacity.par_chunks_mut(w))
+                .enumerate()
+                .for_each(|(y, ((crow, drow), orow))| {
+                    for x in 0..w {
+                        let t = (y / TILE) * grid.tiles_x + x / TILE;
+                        let p = t * TILE_PIXELS + (y % TILE) * TILE + x % TILE;
+                        let rows = &tj[JACOBIAN_ROWS * p..JACOBIAN_ROWS * (p + 1)];
+                        let d_t = rows[4];
+                        // colour = C + T_final bg, opacity = 1 - T_final.
+                        for c in 0..3 {
+                            crow[3 * x + c] = std::array::from_fn(|j| rows[c][j] + d_t[j] * bg[c]);
+                        }
+                        drow[x] = rows[3];
+                        orow[x] = d_t.map(|v| -v);
+                    }
+                });
+        }
         out.visible.clear();
         out.visible.resize(n, false);
         for (g, &v) in self.tile_lists.iter().zip(&self.tile_vis) {
@@ -316,6 +356,39 @@ impl Rasterizer for CpuRasterizer {
         out.radii.extend(self.splats.iter().map(|s| s.radius));
         self.last = Some((cloud.revision(), *view));
         Ok(())
+    }
+
+    fn check_current(&self, view: &View, cloud: &GaussianCloud) -> Result<(), RasterError> {
+        match &self.last {
+            Some((rev, v)) if *rev == cloud.revision() && v == view => Ok(()),
+            _ => Err(RasterError::StaleForward),
+        }
+    }
+}
+
+impl Rasterizer for CpuRasterizer {
+    type Error = RasterError;
+
+    fn name(&self) -> String {
+        "cpu".into()
+    }
+
+    fn forward(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput) -> Result<(), RasterError> {
+        self.forward_impl(view, cloud, out, None)
+    }
+
+    fn capabilities(&self) -> Capabilities {
+        Capabilities { pose_jacobians: true }
+    }
+
+    fn forward_with_pose_jacobians(
+        &mut self,
+        view: &View,
+        cloud: &GaussianCloud,
+        out: &mut RenderOutput,
+        jacobians: &mut PoseJacobians,
+    ) -> Option<Result<(), RasterError>> {
+        Some(self.forward_impl(view, cloud, out, Some(jacobians)))
     }
 
     fn backward(

@@ -241,6 +241,102 @@ pub fn project(cloud: &GaussianCloud, i: usize, cam: &Camera32, view: &View) -> 
     })
 }
 
+/// Forward-mode derivatives of a splat's pose-dependent fields with respect to the left twist
+/// `tau = (rho, theta)`: rows [`SplatTangent::MEAN_U`] .. [`SplatTangent::DEPTH`], one column per
+/// twist component. Opacity does not depend on the pose.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SplatTangent {
+    pub rows: [[f32; 6]; 9],
+    /// Whether the colour rows are not all zero (view-dependent colour and unclamped).
+    pub color_moves: bool,
+}
+
+impl SplatTangent {
+    pub const MEAN_U: usize = 0;
+    pub const MEAN_V: usize = 1;
+    pub const CONIC_A: usize = 2;
+    pub const CONIC_B: usize = 3;
+    pub const CONIC_C: usize = 4;
+    pub const COLOR: usize = 5;
+    pub const DEPTH: usize = 8;
+}
+
+/// Forward mode of [`project`] for the six twist directions: through the camera point
+/// (`dp = rho + theta x p`), through `W` in the screen covariance (`dW = [theta]x W`) and
+/// through the SH view direction (the camera centre moves by `-W^T rho`).
+pub fn pose_tangent(cloud: &GaussianCloud, i: usize, cam: &Camera32, pr: &Projection) -> SplatTangent {
+    let p = pr.point_in_camera;
+    let inv_z = 1.0 / p.z;
+    let inv_z2 = inv_z * inv_z;
+    let (fx, fy) = (cam.fx, cam.fy);
+    let (xr_raw, yr_raw) = (p.x * inv_z, p.y * inv_z);
+    let w = cam.rot;
+    let w_rows = [w.row(0), w.row(1), w.row(2)];
+    let [j00, j02, j11, j12] = pr.j;
+    let [t0, t1] = pr.t_rows;
+    let st0 = pr.sigma * t0;
+    let st1 = pr.sigma * t1;
+    let [qa, qb, qc] = pr.conic_m;
+    let coeffs = cloud.coeffs();
+    let dir_len = pr.dir_unnorm.length();
+    let view_dependent = coeffs > 1 && dir_len > 0.0;
+    let (mut y, mut dy) = ([0.0f32; 16], [Vec3::ZERO; 16]);
+    let dir = if dir_len > 0.0 { pr.dir_unnorm / dir_len } else { Vec3::ZERO };
+    if view_dependent {
+        sh_basis(dir, coeffs, &mut y, &mut dy);
+    }
+    let sh = cloud.sh_of(i);
+    let mut out = SplatTangent::default();
+    for k in 0..6 {
+        let (rho, theta) = if k < 3 { (Vec3::AXES[k], Vec3::ZERO) } else { (Vec3::ZERO, Vec3::AXES[k - 3]) };
+        let dp = rho + theta.cross(p);
+        // dW = [theta]x W, row by row: row i of [theta]x W.
+        let dw_cols = [theta.cross(w.x_axis), theta.cross(w.y_axis), theta.cross(w.z_axis)];
+        let dw_row = |r: usize| Vec3::new(dw_cols[0][r], dw_cols[1][r], dw_cols[2][r]);
+        let du = fx * (dp.x - xr_raw * dp.z) * inv_z;
+        let dv = fy * (dp.y - yr_raw * dp.z) * inv_z;
+        let dj00 = -fx * dp.z * inv_z2;
+        let dj11 = -fy * dp.z * inv_z2;
+        let dj02 = if pr.clamped_x { fx * pr.xr * dp.z * inv_z2 } else { -fx * (dp.x * inv_z2 - 2.0 * p.x * dp.z * inv_z2 * inv_z) };
+        let dj12 = if pr.clamped_y { fy * pr.yr * dp.z * inv_z2 } else { -fy * (dp.y * inv_z2 - 2.0 * p.y * dp.z * inv_z2 * inv_z) };
+        let dt0 = w_rows[0] * dj00 + dw_row(0) * j00 + w_rows[2] * dj02 + dw_row(2) * j02;
+        let dt1 = w_rows[1] * dj11 + dw_row(1) * j11 + w_rows[2] * dj12 + dw_row(2) * j12;
+        // cov = T Sigma T^T (+ low-pass): symmetric product rule.
+        let da = 2.0 * dt0.dot(st0);
+        let db = dt0.dot(st1) + dt1.dot(st0);
+        let dc = 2.0 * dt1.dot(st1);
+        // Conic Q = cov^-1: dQ = -Q dCov Q.
+        let p00 = qa * da + qb * db;
+        let p01 = qa * db + qb * dc;
+        let p10 = qb * da + qc * db;
+        let p11 = qb * db + qc * dc;
+        let rows = &mut out.rows;
+        rows[SplatTangent::MEAN_U][k] = du;
+        rows[SplatTangent::MEAN_V][k] = dv;
+        rows[SplatTangent::CONIC_A][k] = -(p00 * qa + p01 * qb);
+        rows[SplatTangent::CONIC_B][k] = -(p00 * qb + p01 * qc);
+        rows[SplatTangent::CONIC_C][k] = -(p10 * qb + p11 * qc);
+        rows[SplatTangent::DEPTH][k] = dp.z;
+        if view_dependent && k < 3 {
+            // The view direction (mu - c) / |mu - c| with the centre moving by -W^T rho.
+            let d_unnorm = w.transpose() * rho;
+            let d_dir = (d_unnorm - dir * dir.dot(d_unnorm)) / dir_len;
+            for ch in 0..3 {
+                if pr.color_raw[ch] < 0.0 {
+                    continue; // clamped at 0: no derivative
+                }
+                let mut d = 0.0;
+                for b in 0..coeffs {
+                    d += dy[b].dot(d_dir) * sh[b][ch];
+                }
+                rows[SplatTangent::COLOR + ch][k] = d;
+            }
+        }
+    }
+    out.color_moves = out.rows[SplatTangent::COLOR..SplatTangent::COLOR + 3].iter().flatten().any(|&x| x != 0.0);
+    out
+}
+
 /// Screen-space gradients of one Gaussian, summed over pixels by the tile backward.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SplatGrad {
