@@ -62,3 +62,15 @@ fn forward_backward(bencher: divan::Bencher, i: usize) {
         r.backward(&view, &cloud, &d_out, &mut g).unwrap()
     });
 }
+
+/// The forward that also writes per-pixel pose Jacobians (what the Gauss-Newton tracker runs).
+#[divan::bench(args = 0..6, sample_count = 20)]
+fn forward_pose_jacobians(bencher: divan::Bencher, i: usize) {
+    let (w, h, n) = SIZES[i];
+    let (view, cloud) = scene(w, h, n);
+    let mut r = CpuRasterizer::new();
+    let mut out = RenderOutput::default();
+    let mut jac = motiongs_core::PoseJacobians::default();
+    r.forward_with_pose_jacobians(&view, &cloud, &mut out, &mut jac).expect("capability").unwrap();
+    bencher.bench_local(|| r.forward_with_pose_jacobians(&view, &cloud, &mut out, &mut jac).expect("capability").unwrap());
+}

@@ -42,17 +42,39 @@ pub struct SlamConfig {
     pub mapping: MappingConfig,
 }
 
+/// The pose optimiser of tracking.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Solver {
+    /// Levenberg-Marquardt on the per-pixel pose Jacobians (robust Huber weights, exposure in
+    /// the same system); needs a backend with [`motiongs_core::Capabilities::pose_jacobians`],
+    /// and falls back to Adam on one without.
+    GaussNewton,
+    /// Adam on the rasterizer's twist gradient (the paper's choice, MonoGS-style).
+    Adam,
+}
+
 /// Direct pose optimisation (MonoGS-style).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrackingConfig {
+    /// The pose optimiser.
+    pub solver: Solver,
+    /// Gauss-Newton: evaluations (renders with Jacobians) at most per pyramid level.
+    pub gauss_newton_iterations: usize,
+    /// Gauss-Newton: Huber threshold of the colour residuals (intensity units, 0..1).
+    pub huber_color: f32,
+    /// Gauss-Newton: Huber threshold of the depth residuals (m).
+    pub huber_depth: f32,
+    /// Gauss-Newton: initial Levenberg-Marquardt damping (times the diagonal of `J^T W J`).
+    pub damping: f64,
     /// Adam learning rate of the rotation part of the twist.
     pub lr_rotation: f64,
     /// Adam learning rate of the translation part.
     pub lr_translation: f64,
-    /// Iterations at most (per pyramid level).
+    /// Adam: iterations at most (per pyramid level).
     pub iterations: usize,
-    /// Stop when the norm of the update falls below this.
+    /// Stop a level when the norm of the twist update falls below this (both solvers).
     pub convergence: f64,
     /// Weight of the colour term (`a`); depth gets `1 - a`.
     pub color_weight: f32,
@@ -164,6 +186,11 @@ pub struct MappingConfig {
 impl Default for TrackingConfig {
     fn default() -> Self {
         Self {
+            solver: Solver::GaussNewton,
+            gauss_newton_iterations: 10,
+            huber_color: 0.02,
+            huber_depth: 0.01,
+            damping: 1e-4,
             lr_rotation: 0.003,
             lr_translation: 0.001,
             iterations: 100,
@@ -391,6 +418,10 @@ impl SlamConfig {
         c.check("tracking.lr_rotation", t.lr_rotation, Range::NonNegative);
         c.check("tracking.lr_translation", t.lr_translation, Range::NonNegative);
         c.count("tracking.iterations", t.iterations, 0, MAX_COUNT);
+        c.count("tracking.gauss_newton_iterations", t.gauss_newton_iterations, 0, MAX_COUNT);
+        c.check("tracking.huber_color", t.huber_color, Range::Positive);
+        c.check("tracking.huber_depth", t.huber_depth, Range::Positive);
+        c.check("tracking.damping", t.damping, Range::Within(0.0, 1e6));
         c.check("tracking.convergence", t.convergence, Range::NonNegative);
         c.check("tracking.color_weight", t.color_weight, Range::Unit);
         c.check("tracking.depth_opacity_min", t.depth_opacity_min, Range::Unit);

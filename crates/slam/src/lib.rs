@@ -46,7 +46,7 @@ mod session;
 mod system;
 pub mod tracking;
 
-pub use config::{KeyframeConfig, MappingConfig, Mode, Preset, SlamConfig, Threads, TrackingConfig};
+pub use config::{KeyframeConfig, MappingConfig, Mode, Preset, SlamConfig, Solver, Threads, TrackingConfig};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
     FrameIssue, FrameReport, FrameSeconds, Finished, KeyframeDecision, MIN_VALID_DEPTH_FRACTION, Session, SlamMetrics, SlamOutput, StageTimes,

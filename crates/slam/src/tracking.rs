@@ -1,11 +1,28 @@
-//! Direct pose optimisation against the rendered map (MonoGS-style): opacity-weighted L1 colour
-//! residual on high-gradient pixels, L1 depth residual where depth is valid and the map opaque,
-//! optional affine exposure, Adam on the left-perturbation twist with the rasterizer's analytic
-//! pose gradient, coarse-to-fine over an image pyramid.
+//! Direct pose optimisation against the rendered map (MonoGS-style): opacity-weighted colour
+//! residual on high-gradient pixels, depth residual where depth is valid and the map opaque,
+//! optional affine exposure `exp(a) I + b`, coarse-to-fine over an image pyramid, on the
+//! left-perturbation twist `T_cw <- Exp(tau) T_cw`, `tau = (rho, theta)`.
+//!
+//! Two solvers ([`Solver`]):
+//! - **Gauss-Newton** (Levenberg-Marquardt): the rasterizer's per-pixel pose Jacobians give
+//!   `H = J^T W J` and `g = J^T W r` over the twist and the two exposure parameters (8 unknowns,
+//!   6 without exposure); `W` holds the loss's weights (`a / (3 n_colour)` times the rendered
+//!   opacity for colour, `(1 - a) / n_depth` for depth) times the Huber IRLS weight
+//!   (`1 / delta` inside the threshold, `1 / |r|` outside), so that the robust cost has the L1
+//!   loss's slope for large residuals. A step `(H + lambda diag H) delta = -g` is accepted when
+//!   it lowers the robust cost (then `lambda /= 3`), otherwise `lambda *= 10`; a level stops
+//!   when the twist step is below `convergence` or after `gauss_newton_iterations`
+//!   evaluations. The opacity weight is held fixed within a linearisation (IRLS).
+//! - **Adam** on the analytic twist gradient of the L1 loss (the paper's choice), up to
+//!   `iterations` a level.
 
 use crate::losses::{LossWeights, gradient_mask, photometric_depth_loss};
-use crate::{SlamError, TrackingConfig};
-use motiongs_core::{DepthImage, GaussianCloud, GaussianGrads, Intrinsics, OutputGrads, Rasterizer, RenderOutput, RgbImage, Se3, View};
+use crate::{SlamError, Solver, TrackingConfig};
+use motiongs_core::{
+    DepthImage, GaussianCloud, GaussianGrads, Intrinsics, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, RgbImage,
+    Se3, View,
+};
+use rayon::prelude::*;
 
 /// One level of a frame's pyramid.
 pub struct FrameLevel {
@@ -94,6 +111,9 @@ pub struct TrackScratch {
     d_color: Vec<f32>,
     d_depth: Vec<f32>,
     d_opacity: Vec<f32>,
+    jac: PoseJacobians,
+    /// Per-row-chunk sums of the normal equations (reduced in order: thread-independent).
+    partial: Vec<NormalEquations>,
 }
 
 fn raster_err<E: std::error::Error + Send + Sync + 'static>(e: E) -> SlamError {
@@ -143,6 +163,222 @@ fn evaluate<R: Rasterizer>(
     Ok((loss, twist, [da, db]))
 }
 
+/// Unknowns of the Gauss-Newton system: the twist, then log-gain and bias of the exposure.
+const UNKNOWNS: usize = 8;
+
+/// `J^T W J`, `J^T W r` and the robust cost, summed over some pixels.
+#[derive(Debug, Clone, Copy)]
+struct NormalEquations {
+    h: [[f64; UNKNOWNS]; UNKNOWNS],
+    g: [f64; UNKNOWNS],
+    cost: f64,
+}
+
+impl NormalEquations {
+    const ZERO: Self = Self { h: [[0.0; UNKNOWNS]; UNKNOWNS], g: [0.0; UNKNOWNS], cost: 0.0 };
+
+    /// Adds one residual `r` with Jacobian row `j`, loss weight `scale` and Huber threshold
+    /// `delta`: cost `scale * huber(r)`, IRLS weight `scale * huber'(r) / r`.
+    #[inline]
+    fn add(&mut self, j: &[f32; UNKNOWNS], r: f32, scale: f32, delta: f32) {
+        let a = r.abs();
+        let (rho, w) = if a <= delta { (0.5 * r * r / delta, 1.0 / delta) } else { (a - 0.5 * delta, 1.0 / a) };
+        self.cost += (scale * rho) as f64;
+        let sw = scale * w;
+        for p in 0..UNKNOWNS {
+            let wj = (sw * j[p]) as f64;
+            if wj == 0.0 {
+                continue;
+            }
+            self.g[p] += wj * r as f64;
+            for q in p..UNKNOWNS {
+                self.h[p][q] += wj * j[q] as f64;
+            }
+        }
+    }
+
+    fn add_assign(&mut self, o: &Self) {
+        self.cost += o.cost;
+        for p in 0..UNKNOWNS {
+            self.g[p] += o.g[p];
+            for q in p..UNKNOWNS {
+                self.h[p][q] += o.h[p][q];
+            }
+        }
+    }
+
+    /// Solves `(H + lambda diag H) x = -g` over the first `n` unknowns (Cholesky; the damped
+    /// matrix is positive definite unless `H` is degenerate, then `None`). Hand-written: an
+    /// 8x8 solve per iteration needs no allocation and no linear-algebra crate.
+    fn solve(&self, n: usize, lambda: f64) -> Option<[f64; UNKNOWNS]> {
+        let mut a = [[0.0f64; UNKNOWNS]; UNKNOWNS];
+        for p in 0..n {
+            for q in p..n {
+                a[p][q] = self.h[p][q];
+                a[q][p] = self.h[p][q];
+            }
+            a[p][p] += lambda * self.h[p][p] + 1e-12;
+        }
+        // In-place Cholesky: lower triangle L with A = L L^T.
+        for j in 0..n {
+            let mut d = a[j][j];
+            for k in 0..j {
+                d -= a[j][k] * a[j][k];
+            }
+            if !(d > 0.0 && d.is_finite()) {
+                return None;
+            }
+            let d = d.sqrt();
+            a[j][j] = d;
+            for i in j + 1..n {
+                let mut v = a[i][j];
+                for k in 0..j {
+                    v -= a[i][k] * a[j][k];
+                }
+                a[i][j] = v / d;
+            }
+        }
+        let mut x = [0.0f64; UNKNOWNS];
+        for i in 0..n {
+            let mut v = -self.g[i];
+            for k in 0..i {
+                v -= a[i][k] * x[k];
+            }
+            x[i] = v / a[i][i];
+        }
+        for i in (0..n).rev() {
+            let mut v = x[i];
+            for k in i + 1..n {
+                v -= a[k][i] * x[k];
+            }
+            x[i] = v / a[i][i];
+        }
+        x.iter().all(|v| v.is_finite()).then_some(x)
+    }
+}
+
+/// Rows of pixels each parallel task of the normal equations sums.
+const ROWS_PER_TASK: usize = 8;
+
+/// Renders with pose Jacobians at `view` and sums the normal equations; `None` when the
+/// backend has no pose Jacobians.
+fn normal_equations<R: Rasterizer>(
+    raster: &mut R,
+    cloud: &GaussianCloud,
+    level: &FrameLevel,
+    view: &View,
+    exposure: [f32; 2],
+    cfg: &TrackingConfig,
+    s: &mut TrackScratch,
+) -> Result<Option<NormalEquations>, SlamError> {
+    match raster.forward_with_pose_jacobians(view, cloud, &mut s.out, &mut s.jac) {
+        None => return Ok(None),
+        Some(r) => r.map_err(raster_err)?,
+    }
+    let (w, h) = (level.rgb.width() as usize, level.rgb.height() as usize);
+    let n = w * h;
+    let out = &s.out;
+    let jac = &s.jac;
+    let target = level.rgb.data();
+    let mask = cfg.gradient_mask.then_some(level.mask.as_slice());
+    let target_depth = level.depth.as_ref().map(|d| d.data());
+    let depth_valid = |i: usize, td: &[f32]| td[i] > 0.0 && td[i].is_finite() && out.opacity[i] > cfg.depth_opacity_min;
+    // The L1 loss's normalisation (see `photometric_depth_loss`).
+    let a = if target_depth.is_some() { cfg.color_weight } else { 1.0 };
+    let n_color = mask.map_or(n, |m| m.iter().filter(|x| **x).count()).max(1);
+    let n_depth = target_depth.map_or(0, |td| (0..n).filter(|&i| depth_valid(i, td)).count()).max(1);
+    let (sc, sd) = (a / (3 * n_color) as f32, (1.0 - a) / n_depth as f32);
+    let gain = exposure[0].exp();
+    let tasks = h.div_ceil(ROWS_PER_TASK);
+    s.partial.clear();
+    s.partial.resize(tasks, NormalEquations::ZERO);
+    s.partial.par_iter_mut().enumerate().for_each(|(task, ne)| {
+        let rows = task * ROWS_PER_TASK..((task + 1) * ROWS_PER_TASK).min(h);
+        for i in rows.start * w..rows.end * w {
+            if mask.is_none_or(|m| m[i]) {
+                let o = out.opacity[i];
+                for c in 0..3 {
+                    let rendered = out.color[3 * i + c];
+                    let r = gain * rendered + exposure[1] - target[3 * i + c];
+                    let d = &jac.color[3 * i + c];
+                    let row = [gain * d[0], gain * d[1], gain * d[2], gain * d[3], gain * d[4], gain * d[5], gain * rendered, 1.0];
+                    ne.add(&row, r, sc * o, cfg.huber_color);
+                }
+            }
+            if let Some(td) = target_depth
+                && depth_valid(i, td)
+            {
+                let d = &jac.depth[i];
+                let row = [d[0], d[1], d[2], d[3], d[4], d[5], 0.0, 0.0];
+                ne.add(&row, out.depth[i] - td[i], sd, cfg.huber_depth);
+            }
+        }
+    });
+    let mut total = NormalEquations::ZERO;
+    for p in &s.partial {
+        total.add_assign(p);
+    }
+    Ok(Some(total))
+}
+
+/// Levenberg-Marquardt over the pyramid (see the module docs). `None` when the backend has no
+/// pose Jacobians (the caller falls back to Adam).
+#[allow(clippy::too_many_arguments)]
+fn track_gauss_newton<R: Rasterizer>(
+    raster: &mut R,
+    cloud: &GaussianCloud,
+    frame: &FramePyramid,
+    init: Se3,
+    exposure: [f32; 2],
+    cfg: &TrackingConfig,
+    base_view: &View,
+    s: &mut TrackScratch,
+) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
+    let (mut pose, mut expo) = (init, exposure);
+    let unknowns = if cfg.exposure { UNKNOWNS } else { 6 };
+    let mut iterations = 0;
+    for level in frame.levels.iter().rev() {
+        let view_at = |pose: Se3| View { camera_from_world: pose, intrinsics: level.intrinsics, ..*base_view };
+        let Some(mut current) = normal_equations(raster, cloud, level, &view_at(pose), expo, cfg, s)? else {
+            return Ok(None);
+        };
+        iterations += 1;
+        let mut level_evaluations = 1;
+        let mut lambda = cfg.damping;
+        while level_evaluations < cfg.gauss_newton_iterations {
+            let Some(step) = current.solve(unknowns, lambda) else { break };
+            let tau: [f64; 6] = std::array::from_fn(|k| step[k]);
+            let candidate = Se3::exp(tau) * pose;
+            let candidate_expo = if cfg.exposure { [expo[0] + step[6] as f32, expo[1] + step[7] as f32] } else { expo };
+            if !candidate.is_finite() {
+                return Err(SlamError::TrackingDiverged("non-finite Gauss-Newton step".into()));
+            }
+            let next = normal_equations(raster, cloud, level, &view_at(candidate), candidate_expo, cfg, s)?
+                .expect("the backend gave pose Jacobians a moment ago");
+            iterations += 1;
+            level_evaluations += 1;
+            let step_norm = tau.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if next.cost < current.cost {
+                (pose, expo, current) = (candidate, candidate_expo, next);
+                lambda = (lambda / 3.0).max(MIN_DAMPING);
+                if step_norm < cfg.convergence {
+                    break;
+                }
+            } else {
+                lambda *= 10.0;
+                if !(lambda < MAX_DAMPING) || step_norm < cfg.convergence {
+                    break; // no descent left at this level
+                }
+            }
+        }
+    }
+    Ok(Some((pose, expo, iterations)))
+}
+
+/// Levenberg-Marquardt damping stays within these.
+const MIN_DAMPING: f64 = 1e-9;
+const MAX_DAMPING: f64 = 1e8;
+
 /// Tracks one frame from `init` (`T_cw`) against `cloud`.
 pub fn track<R: Rasterizer>(
     raster: &mut R,
@@ -154,6 +390,35 @@ pub fn track<R: Rasterizer>(
     base_view: &View,
     s: &mut TrackScratch,
 ) -> Result<TrackResult, SlamError> {
+    let gauss_newton = match cfg.solver {
+        Solver::GaussNewton => track_gauss_newton(raster, cloud, frame, init, exposure, cfg, base_view, s)?,
+        Solver::Adam => None,
+    };
+    let (pose, expo, iterations) = match gauss_newton {
+        Some(r) => r,
+        None => track_adam(raster, cloud, frame, init, exposure, cfg, base_view, s)?,
+    };
+    let fine = &frame.levels[0];
+    let view = View { camera_from_world: pose, intrinsics: fine.intrinsics, ..*base_view };
+    let (loss, _, _) = evaluate(raster, cloud, fine, &view, expo, cfg, s, false)?;
+    if !(loss.is_finite() && pose.is_finite()) {
+        return Err(SlamError::TrackingDiverged(format!("loss {loss}")));
+    }
+    Ok(TrackResult { camera_from_world: pose, loss, iterations, exposure: expo, visible: s.out.visible_set() })
+}
+
+/// Adam over the pyramid: `(pose, exposure, iterations)`.
+#[allow(clippy::too_many_arguments)]
+fn track_adam<R: Rasterizer>(
+    raster: &mut R,
+    cloud: &GaussianCloud,
+    frame: &FramePyramid,
+    init: Se3,
+    exposure: [f32; 2],
+    cfg: &TrackingConfig,
+    base_view: &View,
+    s: &mut TrackScratch,
+) -> Result<(Se3, [f32; 2], usize), SlamError> {
     let mut pose = init;
     let mut expo = exposure;
     let mut iterations = 0;
@@ -180,11 +445,5 @@ pub fn track<R: Rasterizer>(
             }
         }
     }
-    let fine = &frame.levels[0];
-    let view = View { camera_from_world: pose, intrinsics: fine.intrinsics, ..*base_view };
-    let (loss, _, _) = evaluate(raster, cloud, fine, &view, expo, cfg, s, false)?;
-    if !(loss.is_finite() && pose.is_finite()) {
-        return Err(SlamError::TrackingDiverged(format!("loss {loss}")));
-    }
-    Ok(TrackResult { camera_from_world: pose, loss, iterations, exposure: expo, visible: s.out.visible_set() })
+    Ok((pose, expo, iterations))
 }

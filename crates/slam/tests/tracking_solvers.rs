@@ -1,0 +1,105 @@
+//! Both pose solvers on one synthetic frame: the map mapping makes of frame 0 (160x120, exact
+//! depth), the frame tracked again from its pose moved by 1.3 cm and 0.5 degrees. Gauss-Newton
+//! must reach at most Adam's loss in under a third of its evaluations; a backend without pose
+//! Jacobians must fall back to Adam and still converge.
+
+use motiongs_core::{Dataset, GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, Se3, SyntheticConfig, View};
+use motiongs_slam::mapping::{Keyframe, Mapper};
+use motiongs_slam::Mode;
+use motiongs_raster_cpu::CpuRasterizer;
+use motiongs_slam::tracking::{FramePyramid, TrackScratch, track};
+use motiongs_slam::{SlamConfig, Solver};
+
+/// A rasterizer without the optional pose Jacobians (the trait's defaults).
+struct FirstOrderOnly(CpuRasterizer);
+
+impl Rasterizer for FirstOrderOnly {
+    type Error = motiongs_raster_cpu::RasterError;
+    fn name(&self) -> String {
+        "first-order-only".into()
+    }
+    fn forward(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput) -> Result<(), Self::Error> {
+        self.0.forward(view, cloud, out)
+    }
+    fn backward(&mut self, view: &View, cloud: &GaussianCloud, d_out: &OutputGrads<'_>, grads: &mut GaussianGrads) -> Result<[f64; 6], Self::Error> {
+        self.0.backward(view, cloud, d_out, grads)
+    }
+}
+
+struct Setup {
+    cloud: GaussianCloud,
+    pyramid: FramePyramid,
+    truth: Se3,
+    init: Se3,
+    view: View,
+}
+
+fn setup() -> Setup {
+    let seq = SyntheticConfig { width: 160, height: 120, frames: 1, ..Default::default() }.generate().unwrap();
+    let k = seq.camera();
+    let mut cfg = SlamConfig::synthetic();
+    cfg.mapping.iterations = 150;
+    // The map: what mapping makes of frame 0.
+    let view = View::new(Se3::IDENTITY, k);
+    let mut mapper = Mapper::new(CpuRasterizer::new(), cfg.mapping.clone(), Mode::Rgbd, k, view, (0.001, 0.003), 0);
+    let first = seq.frame(0).unwrap();
+    let first_pose = first.gt_world_from_camera.unwrap().inverse();
+    let kf = Keyframe { frame: 0, timestamp: first.timestamp, camera_from_world: first_pose, rgb: first.rgb, depth: first.depth, exposure: [0.0; 2] };
+    mapper.add_keyframe(kf, &[0]).unwrap();
+    // Frame 0 tracked from its pose moved by 1.3 cm and about 0.5 degrees.
+    let frame = seq.frame(0).unwrap();
+    let truth = first_pose;
+    let init = Se3::exp([0.008, -0.006, 0.008, 0.006, -0.005, 0.004]) * first_pose;
+    let pyramid = FramePyramid::new(&frame.rgb, frame.depth.as_ref(), k, 2);
+    Setup { cloud: mapper.cloud.clone(), pyramid, truth, init, view }
+}
+
+/// Translation (m) and rotation (degrees) error of `pose` against `truth`.
+fn error(pose: Se3, truth: Se3) -> (f64, f64) {
+    let d = (pose * truth.inverse()).log();
+    let t = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    let r = (d[3] * d[3] + d[4] * d[4] + d[5] * d[5]).sqrt().to_degrees();
+    (t, r)
+}
+
+fn run<R: Rasterizer>(raster: &mut R, s: &Setup, solver: Solver) -> (f64, f64, usize, f64) {
+    let mut cfg = SlamConfig::synthetic().tracking;
+    cfg.solver = solver;
+    let mut scratch = TrackScratch::default();
+    let r = track(raster, &s.cloud, &s.pyramid, s.init, [0.0; 2], &cfg, &s.view, &mut scratch).unwrap();
+    let (t, deg) = error(r.camera_from_world, s.truth);
+    (t, deg, r.iterations, r.loss)
+}
+
+#[test]
+fn gauss_newton_reaches_adams_loss_in_fewer_evaluations() {
+    let s = setup();
+    let (t0, r0) = error(s.init, s.truth);
+    let (t_gn, r_gn, it_gn, loss_gn) = run(&mut CpuRasterizer::new(), &s, Solver::GaussNewton);
+    let (t_adam, r_adam, it_adam, loss_adam) = run(&mut CpuRasterizer::new(), &s, Solver::Adam);
+    let report = format!(
+        "start {:.2} mm {r0:.3} deg; gauss-newton {:.3} mm {r_gn:.4} deg, loss {loss_gn:.6} in {it_gn}; adam {:.3} mm {r_adam:.4} deg, loss {loss_adam:.6} in {it_adam}",
+        t0 * 1e3,
+        t_gn * 1e3,
+        t_adam * 1e3
+    );
+    eprintln!("{report}");
+    // The loss's minimum on this one-keyframe map lies a few millimetres from the true pose
+    // (both solvers end there; Gauss-Newton's loss is the lower): judge the optimiser by the
+    // loss it reaches and the pose by a bound well inside the starting error.
+    assert!(loss_gn <= loss_adam * 1.001, "{report}");
+    assert!(t_gn < 0.5 * t0 && r_gn < 0.1, "{report}");
+    assert!(3 * it_gn < it_adam, "{report}");
+}
+
+#[test]
+fn a_backend_without_pose_jacobians_falls_back_to_adam() {
+    let s = setup();
+    let mut raster = FirstOrderOnly(CpuRasterizer::new());
+    assert!(!raster.capabilities().pose_jacobians);
+    let fallback = run(&mut raster, &s, Solver::GaussNewton);
+    let adam = run(&mut CpuRasterizer::new(), &s, Solver::Adam);
+    assert_eq!(fallback, adam, "the fallback is Adam itself");
+    let (t0, _) = error(s.init, s.truth);
+    assert!(fallback.0 < 0.5 * t0, "Adam still tracks: {} m from {t0} m", fallback.0);
+}
