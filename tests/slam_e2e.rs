@@ -42,6 +42,7 @@ fn rgbd_slam_localises_and_maps() {
     // Without pose optimisation (constant-velocity poses only) the same bounds fail.
     let mut blind = cfg.clone();
     blind.tracking.iterations = 0;
+    blind.tracking.gauss_newton_iterations = 0;
     blind.mapping.optimised_poses = 0;
     let b = slam(&seq, &blind);
     println!("no tracking: ATE {:?}", b.metrics.ate_keyframes_m);

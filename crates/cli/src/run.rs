@@ -267,6 +267,8 @@ pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()>
 struct Observer<'a> {
     bar: &'a indicatif::ProgressBar,
     ate_text: String,
+    /// The last pose solve's milliseconds and iterations, and the mapping queue.
+    timing_text: String,
     recorder: Option<crate::viewer::Recorder>,
 }
 
@@ -287,6 +289,14 @@ impl<R: Rasterizer + Send + 'static> motiongs_slam::RunObserver<R> for Observer<
         self.record(|r| r.frame_in(frame));
     }
     fn frame_done(&mut self, report: &motiongs_slam::FrameReport, session: &mut motiongs_slam::Session<R>) {
+        if report.tracking_iterations > 0 {
+            self.timing_text = format!(
+                " | track {:.0} ms ({} it) | mapping queue {}",
+                1e3 * report.seconds.tracking,
+                report.tracking_iterations,
+                report.mapping_queue
+            );
+        }
         self.record(|r| r.frame_done(report, session));
     }
     fn progress(&mut self, p: motiongs_slam::Progress) {
@@ -294,7 +304,7 @@ impl<R: Rasterizer + Send + 'static> motiongs_slam::RunObserver<R> for Observer<
         if let Some(ate) = p.running_ate_m {
             self.ate_text = format!(" ATE {:.2} cm", ate * 100.0);
         }
-        self.bar.set_message(format!("tracked {} keyframes {}{}", p.tracked, p.information, self.ate_text));
+        self.bar.set_message(format!("tracked {} keyframes {}{}{}", p.tracked, p.information, self.ate_text, self.timing_text));
     }
 }
 
@@ -370,7 +380,7 @@ where
         Input::Follow(f) => motiongs_core::FrameSource::camera(f.as_ref()),
     };
     let recorder = sink.map(|s| crate::viewer::Recorder::new(&s, camera)).transpose()?;
-    let mut on_progress = Observer { bar: &bar, ate_text: String::new(), recorder };
+    let mut on_progress = Observer { bar: &bar, ate_text: String::new(), timing_text: String::new(), recorder };
     let _graceful = crate::interrupt::Graceful::new();
     if !quiet {
         match frames {
@@ -410,6 +420,11 @@ where
             m.eval_frames
         );
         println!("map {} Gaussians, {:.2} MB | {:.2} fps ({:.1} s)", m.gaussians, m.map_bytes as f64 / 1e6, m.fps, m.seconds.total);
+        let pf = &m.per_frame;
+        println!(
+            "tracking {:.0} ms and {:.1} iterations per tracked frame | mapping {:.0} ms per keyframe | mapping queue mean {:.2}, max {}",
+            pf.tracking_ms_per_tracked_frame, pf.tracking_iterations_per_tracked_frame, pf.mapping_ms_per_keyframe, pf.mapping_queue_mean, pf.mapping_queue_max
+        );
         if !m.degraded_frames.is_empty() {
             println!("{} frame problems (metrics.json lists them all):", m.degraded_frames.len());
             for f in m.degraded_frames.iter().take(5) {

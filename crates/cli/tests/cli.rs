@@ -147,10 +147,13 @@ fn run_writes_the_results_folder() {
     let seq = dir.path().join("seq");
     let o = motiongs(&["synth", "--out", seq.to_str().unwrap(), "--frames", "14", "--width", "64", "--height", "48"]);
     assert!(o.status.success());
-    // A tiny, fast configuration.
+    // A tiny, fast configuration. Mapping gets 20 iterations: on the map of 3 (PSNR 23 dB at
+    // 64x48) the loss's minimum lies centimetres from the true pose, and the Gauss-Newton
+    // tracker (which reaches it, where 5 Adam steps barely leave the motion model) misses the
+    // ATE bound below.
     let mut cfg = motiongs_slam::SlamConfig::synthetic();
     cfg.tracking.iterations = 5;
-    cfg.mapping.iterations = 3;
+    cfg.mapping.iterations = 20;
     cfg.mapping.final_iterations = 3;
     let cfg_path = dir.path().join("fast.toml");
     std::fs::write(&cfg_path, cfg.to_toml()).unwrap();

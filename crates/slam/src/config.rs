@@ -68,6 +68,10 @@ pub struct TrackingConfig {
     pub huber_depth: f32,
     /// Gauss-Newton: initial Levenberg-Marquardt damping (times the diagonal of `J^T W J`).
     pub damping: f64,
+    /// Gauss-Newton: longest translation of one step (m); longer steps are shortened.
+    pub max_step_translation: f64,
+    /// Gauss-Newton: largest rotation of one step (rad); larger steps are shortened.
+    pub max_step_rotation: f64,
     /// Adam learning rate of the rotation part of the twist.
     pub lr_rotation: f64,
     /// Adam learning rate of the translation part.
@@ -126,6 +130,13 @@ pub struct KeyframeConfig {
 pub struct MappingConfig {
     /// Joint-optimisation iterations per new information keyframe.
     pub iterations: usize,
+    /// Two-thread mode: tracking waits while the mapping thread has more than this many
+    /// keyframes it has not published a map for (0: wait for every keyframe's map), so that
+    /// the map tracking renders stays fresh and the queue stays bounded.
+    pub max_keyframes_ahead: usize,
+    /// Stop a keyframe's joint optimisation after this many seconds (0: no time budget; the
+    /// iteration count alone bounds it). A budget makes runs depend on the machine's speed.
+    pub seconds_per_keyframe: f64,
     /// Random older keyframes added to the window each iteration.
     pub random_older: usize,
     /// Keep one in this many candidate pixels when growing the map.
@@ -191,6 +202,8 @@ impl Default for TrackingConfig {
             huber_color: 0.02,
             huber_depth: 0.01,
             damping: 1e-4,
+            max_step_translation: 0.01,
+            max_step_rotation: 0.01,
             lr_rotation: 0.003,
             lr_translation: 0.001,
             iterations: 100,
@@ -226,6 +239,8 @@ impl Default for MappingConfig {
     fn default() -> Self {
         Self {
             iterations: 60,
+            max_keyframes_ahead: 1,
+            seconds_per_keyframe: 0.0,
             random_older: 2,
             subsample: 16,
             grow_opacity: 0.5,
@@ -422,6 +437,8 @@ impl SlamConfig {
         c.check("tracking.huber_color", t.huber_color, Range::Positive);
         c.check("tracking.huber_depth", t.huber_depth, Range::Positive);
         c.check("tracking.damping", t.damping, Range::Within(0.0, 1e6));
+        c.check("tracking.max_step_translation", t.max_step_translation, Range::Positive);
+        c.check("tracking.max_step_rotation", t.max_step_rotation, Range::Positive);
         c.check("tracking.convergence", t.convergence, Range::NonNegative);
         c.check("tracking.color_weight", t.color_weight, Range::Unit);
         c.check("tracking.depth_opacity_min", t.depth_opacity_min, Range::Unit);
@@ -441,6 +458,8 @@ impl SlamConfig {
         c.count("keyframes.k", k.k, 1, MAX_COUNT);
         let m = &self.mapping;
         c.count("mapping.iterations", m.iterations, 0, MAX_COUNT);
+        c.count("mapping.max_keyframes_ahead", m.max_keyframes_ahead, 0, 10_000);
+        c.check("mapping.seconds_per_keyframe", m.seconds_per_keyframe, Range::NonNegative);
         c.count("mapping.random_older", m.random_older, 0, 10_000);
         c.count("mapping.subsample", m.subsample, 1, MAX_COUNT);
         c.check("mapping.grow_opacity", m.grow_opacity, Range::Unit);

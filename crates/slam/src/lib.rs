@@ -49,7 +49,7 @@ pub mod tracking;
 pub use config::{KeyframeConfig, MappingConfig, Mode, Preset, SlamConfig, Solver, Threads, TrackingConfig};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
-    FrameIssue, FrameReport, FrameSeconds, Finished, KeyframeDecision, MIN_VALID_DEPTH_FRACTION, Session, SlamMetrics, SlamOutput, StageTimes,
+    FrameIssue, FrameReport, FrameSeconds, Finished, KeyframeDecision, MIN_VALID_DEPTH_FRACTION, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,
 };
 pub use system::{Progress, RunObserver, run, run_source, try_run};
 

@@ -42,6 +42,8 @@ pub struct MappingStats {
     pub pruned_by_mask: usize,
     /// Joint-optimisation iterations run.
     pub iterations: usize,
+    /// Keyframes whose joint optimisation stopped at `mapping.seconds_per_keyframe`.
+    pub budget_stops: usize,
 }
 
 /// The mapper, generic over the rasterizer backend.
@@ -316,7 +318,13 @@ impl<R: Rasterizer> Mapper<R> {
         if self.cloud.is_empty() {
             return Ok(());
         }
+        let start = std::time::Instant::now();
+        let budget = (poses && self.cfg.seconds_per_keyframe > 0.0).then_some(self.cfg.seconds_per_keyframe);
         for it in 0..iterations {
+            if budget.is_some_and(|b| start.elapsed().as_secs_f64() >= b) {
+                self.stats.budget_stops += 1;
+                break;
+            }
             let mut ids = self.window.clone();
             let older: Vec<usize> = (0..self.keyframes.len()).filter(|i| !ids.contains(i)).collect();
             match objective {

@@ -56,6 +56,25 @@ pub struct StageTimes {
     pub total: f64,
 }
 
+/// Where the time of a run went, per unit of work (written in `metrics.json` as `per_frame`).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct PerFrameFigures {
+    /// Pose solves run (tracked frames after the first).
+    pub pose_solves: usize,
+    /// Milliseconds of pose optimisation per pose solve.
+    pub tracking_ms_per_tracked_frame: f64,
+    /// Optimiser iterations (renders) per pose solve.
+    pub tracking_iterations_per_tracked_frame: f64,
+    /// Milliseconds of mapping per information keyframe (growth, joint optimisation, colour
+    /// refinement; on the mapping thread in two-thread mode).
+    pub mapping_ms_per_keyframe: f64,
+    /// Mean and largest number of keyframes the mapping thread had not published a map for
+    /// after a tracked frame.
+    pub mapping_queue_mean: f64,
+    /// See `mapping_queue_mean`.
+    pub mapping_queue_max: usize,
+}
+
 /// A frame the run could not use fully, and what was done instead.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FrameIssue {
@@ -116,6 +135,8 @@ pub struct SlamMetrics {
     pub fps: f64,
     /// Time per stage.
     pub seconds: StageTimes,
+    /// Time per tracked frame and per keyframe, iterations, the mapping queue.
+    pub per_frame: PerFrameFigures,
     /// Mapping counters.
     pub mapping: MappingStats,
     /// Frames that could not be loaded or used fully (each with its index), in order.
@@ -184,8 +205,12 @@ pub struct FrameReport {
     pub tracking_failure: bool,
     /// The frame was degraded (no usable depth, ...).
     pub issue: Option<FrameIssue>,
-    /// Optimiser iterations spent on the pose.
+    /// Optimiser iterations spent on the pose (renders: with Jacobians for Gauss-Newton,
+    /// forward+backward for Adam).
     pub tracking_iterations: usize,
+    /// Keyframes the mapping thread still had to publish a map for after this frame (0 with
+    /// inline mapping; at most `mapping.max_keyframes_ahead` once the first map exists).
+    pub mapping_queue: usize,
     /// Where this frame's time went.
     pub seconds: FrameSeconds,
     /// Running ATE RMSE (m) of the tracked poses so far against the ground truth given with
@@ -285,6 +310,14 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     mapping: Mapping<R>,
     /// The newest map mapping has published (what tracking renders).
     map: GaussianCloud,
+    /// Keyframes handed to the mapping thread that it has not published a map for yet.
+    in_flight: usize,
+    /// Sum of `in_flight` after each tracked frame, and its maximum (for the metrics).
+    queue_sum: usize,
+    queue_max: usize,
+    /// Tracking iterations summed over the pose solves, and their number.
+    tracking_iterations: usize,
+    pose_solves: usize,
     tracked: Vec<Tracked>,
     /// The keyframe window: its one owner (mapping is told its members with each keyframe).
     window: Vec<KeyframeInfo>,
@@ -342,6 +375,11 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             backend,
             mapping,
             map: GaussianCloud::new(0, MaskMode::Unmasked),
+            in_flight: 0,
+            queue_sum: 0,
+            queue_max: 0,
+            tracking_iterations: 0,
+            pose_solves: 0,
             tracked: Vec::new(),
             window: Vec::new(),
             info_frames: Vec::new(),
@@ -425,6 +463,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                 updates.push(update?);
             }
         }
+        self.in_flight = self.in_flight.saturating_sub(updates.len());
         for u in updates {
             apply(u, &mut self.map, &mut self.tracked);
         }
@@ -466,6 +505,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             tracking_failure: false,
             issue: None,
             tracking_iterations: 0,
+            mapping_queue: 0,
             seconds: FrameSeconds::default(),
             running_ate_m: None,
         };
@@ -508,9 +548,11 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.pyramid_levels);
             let last_exposure = [0.0f32; 2];
             let cfg = &self.cfg.tracking;
+            self.pose_solves += 1;
             match track(&mut self.tracker, &self.map, &pyramid, init, last_exposure, cfg, &self.base_view, &mut self.scratch) {
                 Ok(r) => {
                     report.tracking_iterations = r.iterations;
+                    self.tracking_iterations += r.iterations;
                     let mut sorted = self.losses.clone();
                     sorted.sort_by(f64::total_cmp);
                     let median = sorted.get(sorted.len() / 2).copied();
@@ -559,8 +601,20 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             let update = match &mut self.mapping {
                 Mapping::Thread { to, from, .. } => {
                     to.send(ToMapper::Keyframe(Box::new(kf), members)).map_err(|_| mapping_stopped())?;
-                    // Nothing to track against before the first map exists.
-                    if first { Some(from.recv().map_err(|_| mapping_stopped())??) } else { None }
+                    self.in_flight += 1;
+                    // Nothing to track against before the first map exists; later, tracking
+                    // waits while mapping is more than `max_keyframes_ahead` keyframes behind,
+                    // so that the map it tracks against stays fresh.
+                    let limit = if first { 0 } else { self.cfg.mapping.max_keyframes_ahead };
+                    let mut newest = None;
+                    while self.in_flight > limit {
+                        let u = from.recv().map_err(|_| mapping_stopped())??;
+                        self.in_flight -= 1;
+                        if let Some(older) = newest.replace(u) {
+                            apply(older, &mut self.map, &mut self.tracked);
+                        }
+                    }
+                    newest
                 }
                 Mapping::Inline { mapper, seconds } => {
                     mapper.add_keyframe(kf, &members)?;
@@ -574,6 +628,9 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             }
             report.keyframe = KeyframeDecision::Information { evicted: evict };
         }
+        report.mapping_queue = self.in_flight;
+        self.queue_sum += self.in_flight;
+        self.queue_max = self.queue_max.max(self.in_flight);
         let newest = self.tracked.last().expect("just pushed");
         report.world_from_camera = Some(newest.camera_from_world.inverse());
         if let Some(gt) = &self.ground_truth {
@@ -654,6 +711,14 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             gaussians: mapper.cloud.len(),
             map_bytes: mapper.cloud.storage_bytes(),
             fps: n as f64 / self.times.total.max(1e-9),
+            per_frame: PerFrameFigures {
+                pose_solves: self.pose_solves,
+                tracking_ms_per_tracked_frame: 1e3 * self.times.tracking / self.pose_solves.max(1) as f64,
+                tracking_iterations_per_tracked_frame: self.tracking_iterations as f64 / self.pose_solves.max(1) as f64,
+                mapping_ms_per_keyframe: 1e3 * self.times.mapping / self.info_frames.len().max(1) as f64,
+                mapping_queue_mean: self.queue_sum as f64 / tracked.len().max(1) as f64,
+                mapping_queue_max: self.queue_max,
+            },
             seconds: self.times,
             mapping: mapper.stats.clone(),
             degraded_frames: self.issues,

@@ -12,7 +12,12 @@
 //!   loss's slope for large residuals. A step `(H + lambda diag H) delta = -g` is accepted when
 //!   it lowers the robust cost (then `lambda /= 3`), otherwise `lambda *= 10`; a level stops
 //!   when the twist step is below `convergence` or after `gauss_newton_iterations`
-//!   evaluations. The opacity weight is held fixed within a linearisation (IRLS).
+//!   evaluations. The opacity weight is held fixed within a linearisation (IRLS), and a step is
+//!   judged by its cost under the weights it was computed with (a step cannot win by turning
+//!   the camera away from the map). Steps longer than `max_step_translation` /
+//!   `max_step_rotation` are shortened (a trust region: on a poorly converged map the cost's
+//!   minimum can lie far from the camera, and one frame's correction of the motion model is
+//!   small).
 //! - **Adam** on the analytic twist gradient of the L1 loss (the paper's choice), up to
 //!   `iterations` a level.
 
@@ -114,6 +119,17 @@ pub struct TrackScratch {
     jac: PoseJacobians,
     /// Per-row-chunk sums of the normal equations (reduced in order: thread-independent).
     partial: Vec<NormalEquations>,
+    /// The weights of the last accepted linearisation (`None` at a level's first evaluation).
+    previous: Option<Linearisation>,
+    spare: Linearisation,
+}
+
+impl TrackScratch {
+    /// The weights of the evaluation just made become those the next step is judged by.
+    fn accept_linearisation(&mut self) {
+        let previous = self.previous.get_or_insert_with(Linearisation::default);
+        std::mem::swap(previous, &mut self.spare);
+    }
 }
 
 fn raster_err<E: std::error::Error + Send + Sync + 'static>(e: E) -> SlamError {
@@ -172,18 +188,38 @@ struct NormalEquations {
     h: [[f64; UNKNOWNS]; UNKNOWNS],
     g: [f64; UNKNOWNS],
     cost: f64,
+    /// The robust cost of these residuals with the weights of the previous linearisation
+    /// (its rendered opacity and depth-valid pixels): what a step is judged by, so that a step
+    /// cannot lower the cost by turning the camera away from the map (where the opacity weight
+    /// would vanish).
+    cost_at_previous_weights: f64,
+}
+
+/// The opacity weights and depth-valid pixels of a linearisation, for judging the next step.
+#[derive(Default)]
+struct Linearisation {
+    opacity: Vec<f32>,
+    depth_valid: Vec<bool>,
+    color_scale: f32,
+    depth_scale: f32,
+}
+
+#[inline]
+fn huber(r: f32, delta: f32) -> f32 {
+    let a = r.abs();
+    if a <= delta { 0.5 * r * r / delta } else { a - 0.5 * delta }
 }
 
 impl NormalEquations {
-    const ZERO: Self = Self { h: [[0.0; UNKNOWNS]; UNKNOWNS], g: [0.0; UNKNOWNS], cost: 0.0 };
+    const ZERO: Self = Self { h: [[0.0; UNKNOWNS]; UNKNOWNS], g: [0.0; UNKNOWNS], cost: 0.0, cost_at_previous_weights: 0.0 };
 
     /// Adds one residual `r` with Jacobian row `j`, loss weight `scale` and Huber threshold
     /// `delta`: cost `scale * huber(r)`, IRLS weight `scale * huber'(r) / r`.
     #[inline]
     fn add(&mut self, j: &[f32; UNKNOWNS], r: f32, scale: f32, delta: f32) {
         let a = r.abs();
-        let (rho, w) = if a <= delta { (0.5 * r * r / delta, 1.0 / delta) } else { (a - 0.5 * delta, 1.0 / a) };
-        self.cost += (scale * rho) as f64;
+        let w = if a <= delta { 1.0 / delta } else { 1.0 / a };
+        self.cost += (scale * huber(r, delta)) as f64;
         let sw = scale * w;
         for p in 0..UNKNOWNS {
             let wj = (sw * j[p]) as f64;
@@ -199,6 +235,7 @@ impl NormalEquations {
 
     fn add_assign(&mut self, o: &Self) {
         self.cost += o.cost;
+        self.cost_at_previous_weights += o.cost_at_previous_weights;
         for p in 0..UNKNOWNS {
             self.g[p] += o.g[p];
             for q in p..UNKNOWNS {
@@ -292,32 +329,56 @@ fn normal_equations<R: Rasterizer>(
     let tasks = h.div_ceil(ROWS_PER_TASK);
     s.partial.clear();
     s.partial.resize(tasks, NormalEquations::ZERO);
+    let previous = s.previous.as_ref();
+    let (hc, hd) = (cfg.huber_color, cfg.huber_depth);
     s.partial.par_iter_mut().enumerate().for_each(|(task, ne)| {
         let rows = task * ROWS_PER_TASK..((task + 1) * ROWS_PER_TASK).min(h);
+        let mut at_previous = 0.0f32;
         for i in rows.start * w..rows.end * w {
             if mask.is_none_or(|m| m[i]) {
                 let o = out.opacity[i];
+                let o_prev = previous.map_or(0.0, |p| p.color_scale * p.opacity[i]);
                 for c in 0..3 {
                     let rendered = out.color[3 * i + c];
                     let r = gain * rendered + exposure[1] - target[3 * i + c];
                     let d = &jac.color[3 * i + c];
                     let row = [gain * d[0], gain * d[1], gain * d[2], gain * d[3], gain * d[4], gain * d[5], gain * rendered, 1.0];
-                    ne.add(&row, r, sc * o, cfg.huber_color);
+                    ne.add(&row, r, sc * o, hc);
+                    at_previous += o_prev * huber(r, hc);
                 }
             }
-            if let Some(td) = target_depth
-                && depth_valid(i, td)
-            {
-                let d = &jac.depth[i];
-                let row = [d[0], d[1], d[2], d[3], d[4], d[5], 0.0, 0.0];
-                ne.add(&row, out.depth[i] - td[i], sd, cfg.huber_depth);
+            if let Some(td) = target_depth {
+                let r = out.depth[i] - td[i];
+                if depth_valid(i, td) {
+                    let d = &jac.depth[i];
+                    let row = [d[0], d[1], d[2], d[3], d[4], d[5], 0.0, 0.0];
+                    ne.add(&row, r, sd, hd);
+                }
+                if let Some(p) = previous
+                    && p.depth_valid[i]
+                {
+                    // A pixel valid before but not rendered now counts at least the threshold.
+                    let r = if r.is_finite() { r } else { hd };
+                    at_previous += p.depth_scale * huber(r, hd);
+                }
             }
         }
+        ne.cost_at_previous_weights = at_previous as f64;
     });
     let mut total = NormalEquations::ZERO;
     for p in &s.partial {
         total.add_assign(p);
     }
+    if s.previous.is_none() {
+        total.cost_at_previous_weights = total.cost;
+    }
+    // These weights, kept for judging the next step (taken if this point is accepted).
+    let lin = &mut s.spare;
+    lin.opacity.clear();
+    lin.opacity.extend_from_slice(&out.opacity);
+    lin.depth_valid.clear();
+    lin.depth_valid.extend((0..n).map(|i| target_depth.is_some_and(|td| depth_valid(i, td))));
+    (lin.color_scale, lin.depth_scale) = (sc, sd);
     Ok(Some(total))
 }
 
@@ -335,18 +396,29 @@ fn track_gauss_newton<R: Rasterizer>(
     s: &mut TrackScratch,
 ) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
     let (mut pose, mut expo) = (init, exposure);
+    if cfg.gauss_newton_iterations == 0 {
+        return Ok(Some((pose, expo, 0)));
+    }
     let unknowns = if cfg.exposure { UNKNOWNS } else { 6 };
     let mut iterations = 0;
     for level in frame.levels.iter().rev() {
         let view_at = |pose: Se3| View { camera_from_world: pose, intrinsics: level.intrinsics, ..*base_view };
+        s.previous = None;
         let Some(mut current) = normal_equations(raster, cloud, level, &view_at(pose), expo, cfg, s)? else {
             return Ok(None);
         };
+        s.accept_linearisation();
         iterations += 1;
         let mut level_evaluations = 1;
         let mut lambda = cfg.damping;
         while level_evaluations < cfg.gauss_newton_iterations {
-            let Some(step) = current.solve(unknowns, lambda) else { break };
+            let Some(mut step) = current.solve(unknowns, lambda) else { break };
+            // Trust region: a step longer than the bounds is shortened (all unknowns alike).
+            let norm3 = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let shrink = (cfg.max_step_translation / norm3(&step[0..3])).min(cfg.max_step_rotation / norm3(&step[3..6])).min(1.0);
+            if shrink < 1.0 {
+                step.iter_mut().for_each(|x| *x *= shrink);
+            }
             let tau: [f64; 6] = std::array::from_fn(|k| step[k]);
             let candidate = Se3::exp(tau) * pose;
             let candidate_expo = if cfg.exposure { [expo[0] + step[6] as f32, expo[1] + step[7] as f32] } else { expo };
@@ -358,8 +430,9 @@ fn track_gauss_newton<R: Rasterizer>(
             iterations += 1;
             level_evaluations += 1;
             let step_norm = tau.iter().map(|x| x * x).sum::<f64>().sqrt();
-            if next.cost < current.cost {
+            if next.cost_at_previous_weights < current.cost {
                 (pose, expo, current) = (candidate, candidate_expo, next);
+                s.accept_linearisation();
                 lambda = (lambda / 3.0).max(MIN_DAMPING);
                 if step_norm < cfg.convergence {
                     break;

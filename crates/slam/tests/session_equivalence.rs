@@ -19,6 +19,8 @@ fn session_reproduces_the_pre_session_run_bit_for_bit() {
     let seq = SyntheticConfig { width: 96, height: 72, frames: 60, ..Default::default() }.generate().unwrap();
     let mut cfg = SlamConfig::synthetic();
     cfg.threads = Threads::Single;
+    // The fixture was written with Adam, the only solver of the pre-Session code.
+    cfg.tracking.solver = motiongs_slam::Solver::Adam;
     cfg.tracking.iterations = 12;
     cfg.mapping.iterations = 8;
     cfg.mapping.final_iterations = 10;

@@ -1,0 +1,47 @@
+//! Tracking one frame against a map: `motiongs_slam::tracking::track` with each solver.
+//!
+//! Scene: `motiongs_core::benchmark_scene` (the rasterizer benchmarks' "SLAM-like" cloud); the
+//! frame to track is the map's own render (colour and expected depth normalised by opacity) at
+//! the identity pose, and tracking starts 1 cm and about 0.5 degrees away. Two pyramid levels,
+//! the TUM defaults otherwise (exposure on, gradient mask). The figure of issue #13 is
+//! `gauss_newton` at 640x480 / 100k.
+//!
+//! Run: `cargo bench -p motiongs-slam --bench tracking`.
+
+use motiongs_core::{DepthImage, Rasterizer, RenderOutput, RgbImage, Se3};
+use motiongs_raster_cpu::CpuRasterizer;
+use motiongs_slam::tracking::{FramePyramid, TrackScratch, track};
+use motiongs_slam::{SlamConfig, Solver};
+
+fn main() {
+    divan::main();
+}
+
+const SIZES: [(u32, u32, usize); 2] = [(320, 240, 30_000), (640, 480, 100_000)];
+
+fn bench_solver(bencher: divan::Bencher, i: usize, solver: Solver) {
+    let (w, h, n) = SIZES[i];
+    let (view, cloud) = motiongs_core::benchmark_scene(w, h, n);
+    let mut raster = CpuRasterizer::new();
+    let mut out = RenderOutput::default();
+    raster.forward(&view, &cloud, &mut out).expect("renders");
+    let depth: Vec<f32> = out.depth.iter().zip(&out.opacity).map(|(d, o)| if *o > 0.5 { d / o } else { 0.0 }).collect();
+    let rgb = RgbImage::from_vec(w, h, out.color.clone()).expect("sized");
+    let depth = DepthImage::from_vec(w, h, depth).expect("sized");
+    let pyramid = FramePyramid::new(&rgb, Some(&depth), view.intrinsics, 2);
+    let mut cfg = SlamConfig::tum().tracking;
+    cfg.solver = solver;
+    let init = Se3::exp([0.006, -0.005, 0.006, 0.005, -0.004, 0.004]);
+    let mut scratch = TrackScratch::default();
+    bencher.bench_local(|| track(&mut raster, &cloud, &pyramid, init, [0.0; 2], &cfg, &view, &mut scratch).expect("tracks"));
+}
+
+#[divan::bench(args = 0..2, sample_count = 5)]
+fn gauss_newton(bencher: divan::Bencher, i: usize) {
+    bench_solver(bencher, i, Solver::GaussNewton);
+}
+
+#[divan::bench(args = 0..2, sample_count = 3)]
+fn adam(bencher: divan::Bencher, i: usize) {
+    bench_solver(bencher, i, Solver::Adam);
+}
