@@ -86,6 +86,21 @@ impl Rasterizer for Counting {
         self.backwards.fetch_add(1, Ordering::Relaxed);
         self.inner.backward(view, cloud, d_out, grads)
     }
+    // A wrapper forwards the optional methods too; left to the defaults, it would hide the
+    // inner backend's pose Jacobians and tracking would fall back to Adam.
+    fn capabilities(&self) -> motiongs_core::Capabilities {
+        self.inner.capabilities()
+    }
+    fn forward_with_pose_jacobians(
+        &mut self,
+        view: &View,
+        cloud: &GaussianCloud,
+        out: &mut RenderOutput,
+        jacobians: &mut motiongs_core::PoseJacobians,
+    ) -> Option<Result<(), Self::Error>> {
+        self.forwards.fetch_add(1, Ordering::Relaxed);
+        self.inner.forward_with_pose_jacobians(view, cloud, out, jacobians)
+    }
 }
 
 #[test]
