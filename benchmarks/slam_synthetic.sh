@@ -1,23 +1,31 @@
 #!/usr/bin/env bash
-# The SLAM figures of BENCHMARKS.md: synthetic room, 300 frames at 320x240, CPU backend.
-# RGB-D, monocular, without the compact mask, and with the every-k policy.
-# Usage: bash benchmarks/slam_synthetic.sh [OUT_DIR]   (about half an hour on 2 cores)
+# The SLAM figures of BENCHMARKS.md: synthetic room, 300 frames at 320x240, CPU backend, with the
+# defaults `motiongs run` takes for it (the synthetic preset; no --config), two threads.
+# Runs: rgbd (the method), adam (tracking.solver = "adam": the solver ablation), mono, no-mask,
+# every-k. Usage: bash benchmarks/slam_synthetic.sh [OUT_DIR [RUN...]]   (default: all five;
+# each takes several minutes to tens of minutes on 2 cores)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-target/slam-bench}
+shift || true
+runs=("$@")
+[ ${#runs[@]} -gt 0 ] || runs=(rgbd adam mono no-mask every-k)
 mkdir -p "$out"
 cargo build --release -p motiongs-cli
 bin=target/release/motiongs
 seq="$out/room-320x240-300"
 [ -f "$seq/rgb.txt" ] || $bin synth --out "$seq" --frames 300 --width 320 --height 240
-cfg=benchmarks/synthetic-fast.toml
-sed 's/^mask = true/mask = false/' "$cfg" > "$out/no-mask.toml"
-sed 's/^policy = "dual"/policy = "every-k"/' "$cfg" > "$out/every-k.toml"
-$bin --quiet run "$seq" --config "$cfg" --out "$out/rgbd" --force
-$bin --quiet run "$seq" --config "$cfg" --mode mono --out "$out/mono" --force
-$bin --quiet run "$seq" --config "$out/no-mask.toml" --out "$out/no-mask" --force
-$bin --quiet run "$seq" --config "$out/every-k.toml" --out "$out/every-k" --force
-for r in rgbd mono no-mask every-k; do
+# One-field overrides of the preset (every other field is the preset's).
+printf '[tracking]\nsolver = "adam"\n' > "$out/adam.toml"
+printf '[mapping]\nmask = false\n' > "$out/no-mask.toml"
+printf '[keyframes]\npolicy = "every-k"\n' > "$out/every-k.toml"
+for r in "${runs[@]}"; do
+    case $r in
+        rgbd) $bin --quiet run "$seq" --out "$out/rgbd" --force ;;
+        mono) $bin --quiet run "$seq" --mode mono --out "$out/mono" --force ;;
+        adam|no-mask|every-k) $bin --quiet run "$seq" --config "$out/$r.toml" --out "$out/$r" --force ;;
+        *) echo "unknown run $r" >&2; exit 2 ;;
+    esac
     echo "== $r"
     python3 - "$out/$r/metrics.json" <<'PY'
 import json, sys
@@ -25,6 +33,7 @@ m = json.load(open(sys.argv[1]))
 keys = ["frames", "tracked_frames", "information_keyframes", "tracking_failures", "ate_keyframes_m",
         "ate_all_frames_m", "psnr_db", "ssim", "gaussians", "map_bytes", "fps"]
 print({k: m[k] for k in keys})
+print("per_frame", m["per_frame"])
 print("seconds", m["seconds"])
 PY
 done

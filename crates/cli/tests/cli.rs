@@ -581,18 +581,23 @@ fn follow_processes_frames_as_a_writer_thread_adds_them() {
 // ---------------------------------------------------------------------------------------------
 // Rerun recordings.
 
+/// A small run asked to record `run.rrd`: `(output, results folder, recording path)`.
+fn run_recording(dir: &std::path::Path) -> (std::process::Output, PathBuf, PathBuf) {
+    let (seq, cfg) = small_run_inputs(dir);
+    let out = dir.join("out");
+    let rrd = dir.join("run.rrd");
+    let mut args = run_args(&seq, &cfg, &out);
+    args.extend(["--rerun", rrd.to_str().unwrap()]);
+    (motiongs(&args), out, rrd)
+}
+
 /// Built without the `rerun` feature, asking for a recording is refused before the run starts,
 /// with the way to get a build that records.
 #[cfg(not(feature = "rerun"))]
 #[test]
 fn rerun_flags_without_the_feature_are_refused_with_the_way_to_build_it() {
     let dir = tempfile::tempdir().unwrap();
-    let (seq, cfg) = small_run_inputs(dir.path());
-    let out = dir.path().join("out");
-    let rrd = dir.path().join("run.rrd");
-    let mut args = run_args(&seq, &cfg, &out);
-    args.extend(["--rerun", rrd.to_str().unwrap()]);
-    let o = motiongs(&args);
+    let (o, out, rrd) = run_recording(dir.path());
     assert!(!o.status.success());
     let e = stderr(&o);
     assert!(e.contains("--rerun") && e.contains("--features rerun"), "{e}");
@@ -605,12 +610,7 @@ fn rerun_flags_without_the_feature_are_refused_with_the_way_to_build_it() {
 fn rerun_recording_holds_poses_images_and_map_updates() {
     use rerun::log::{Chunk, LogMsg};
     let dir = tempfile::tempdir().unwrap();
-    let (seq, cfg) = small_run_inputs(dir.path());
-    let out = dir.path().join("out");
-    let rrd = dir.path().join("run.rrd");
-    let mut args = run_args(&seq, &cfg, &out);
-    args.extend(["--rerun", rrd.to_str().unwrap()]);
-    let o = motiongs(&args);
+    let (o, out, rrd) = run_recording(dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
     let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
 

@@ -209,6 +209,19 @@ pub trait Rasterizer {
         grads: &mut GaussianGrads,
     ) -> Result<[f64; 6], Self::Error>;
 
+    /// Only the pose gradient of [`Rasterizer::backward`] (the same value), for pose-only
+    /// optimisation: a backend may skip the Gaussian-parameter gradients, and may leave
+    /// `scratch` in any state (the default runs the full backward into it).
+    fn backward_pose(
+        &mut self,
+        view: &View,
+        cloud: &GaussianCloud,
+        d_out: &OutputGrads<'_>,
+        scratch: &mut GaussianGrads,
+    ) -> Result<[f64; 6], Self::Error> {
+        self.backward(view, cloud, d_out, scratch)
+    }
+
     /// What the optional methods do on this backend (none by default).
     fn capabilities(&self) -> Capabilities {
         Capabilities::default()

@@ -21,6 +21,13 @@
 //!   function the analytic gradient differentiates.
 //! - Pose gradient: `dL/dtau` for `T_cw <- Exp(tau) T_cw`, `tau = (rho, theta)`, flowing through
 //!   the means, through `W` in the screen covariance and through the SH view direction.
+//! - Pose Jacobians ([`Rasterizer::forward_with_pose_jacobians`]): forward mode of the same
+//!   function. Per Gaussian, the derivatives of the screen mean, the conic (through the camera
+//!   point and through `W` in `J W Sigma W^T J^T`), the SH colour (view direction) and the depth
+//!   with respect to the six twist components; per pixel, `(T, dT)` carried front to back:
+//!   `d alpha = alpha d power` (0 where alpha is clamped at 0.99), `dC += dc w + c (d alpha T +
+//!   alpha dT)`, `dT <- dT (1 - alpha) - T d alpha`. Colour adds the background's `bg dT_final`,
+//!   opacity is `-dT_final`. The outputs are bit-identical to `forward`'s.
 //! - Culled (defined skips, never NaN): means at or behind the near plane, non-finite
 //!   parameters, zero quaternions, masked-out Gaussians, degenerate covariances, splats off
 //!   screen. Their gradients are zero.
@@ -398,12 +405,35 @@ impl Rasterizer for CpuRasterizer {
         d_out: &OutputGrads<'_>,
         grads: &mut GaussianGrads,
     ) -> Result<[f64; 6], RasterError> {
+        self.backward_impl(view, cloud, d_out, Some(grads))
+    }
+
+    /// Skips the Gaussian-parameter gradients (`scratch` is not touched).
+    fn backward_pose(
+        &mut self,
+        view: &View,
+        cloud: &GaussianCloud,
+        d_out: &OutputGrads<'_>,
+        _scratch: &mut GaussianGrads,
+    ) -> Result<[f64; 6], RasterError> {
+        self.backward_impl(view, cloud, d_out, None)
+    }
+}
+
+impl CpuRasterizer {
+    /// The backward pass; without `grads`, only the pose gradient.
+    fn backward_impl(
+        &mut self,
+        view: &View,
+        cloud: &GaussianCloud,
+        d_out: &OutputGrads<'_>,
+        grads: Option<&mut GaussianGrads>,
+    ) -> Result<[f64; 6], RasterError> {
         self.check_current(view, cloud)?;
         let (w, h) = (view.intrinsics.width as usize, view.intrinsics.height as usize);
         let npix = w * h;
         d_out.check(npix).map_err(|(name, got, expected)| RasterError::GradientShape { name, got, expected })?;
         let n = cloud.len();
-        grads.reset_for(cloud);
         let rules = Rules::new(view.options.cutoff);
         let grid = Grid::new(view);
         let n_tiles = grid.count();
@@ -472,6 +502,19 @@ impl Rasterizer for CpuRasterizer {
         let (splats, accum) = (&self.splats, &self.accum);
         self.twists.clear();
         self.twists.resize(n, [0.0; 6]);
+        let Some(grads) = grads else {
+            self.twists.par_iter_mut().enumerate().for_each(|(i, tw)| {
+                if !(splats[i].opacity > 0.0) {
+                    return;
+                }
+                let sum = SplatGrad::from_slice(&accum[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN]);
+                let Some(pr) = project::project(cloud, i, &cam, view) else { return };
+                let mut d_sh = [[0.0f32; 3]; 16];
+                *tw = project::project_backward(cloud, i, &cam, &pr, &sum, &mut d_sh[..coeffs]).twist;
+            });
+            return Ok(self.serial_twist_sum());
+        };
+        grads.reset_for(cloud);
         grads
             .means
             .par_iter_mut()
@@ -496,13 +539,18 @@ impl Rasterizer for CpuRasterizer {
                 *dmask = pg.mask_logit;
                 *tw = pg.twist;
             });
-        // Serial sum: the pose gradient does not depend on the number of threads.
+        Ok(self.serial_twist_sum())
+    }
+
+    /// Serial sum of the per-Gaussian pose gradients: it does not depend on the number of
+    /// threads.
+    fn serial_twist_sum(&self) -> [f64; 6] {
         let mut twist = [0.0f64; 6];
         for t in &self.twists {
             for k in 0..6 {
                 twist[k] += t[k];
             }
         }
-        Ok(twist)
+        twist
     }
 }

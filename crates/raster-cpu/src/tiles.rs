@@ -102,70 +102,6 @@ pub struct TileOut<'a> {
     pub visible: &'a mut [bool], // one per list entry
 }
 
-/// Composites the tile's Gaussians (`list`, depth-ordered ids into `splats`).
-pub fn forward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Rules, out: TileOut<'_>) {
-    let zero = f32x8::ZERO;
-    let mut t = [f32x8::ONE; TILE_VECS];
-    let mut alive: [f32x8; TILE_VECS] = std::array::from_fn(|v| valid_mask(tile, v));
-    let mut last = [zero; TILE_VECS];
-    let (mut cr, mut cg, mut cb, mut dd) = ([zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS]);
-    let mut n_alive: u32 = alive.iter().map(|&m| lanes(m)).sum();
-    let (xs, ys) = pixel_coords(tile);
-    let (amax, amin, tmin) = (f32x8::splat(rules.alpha_max), f32x8::splat(rules.alpha_min), f32x8::splat(rules.t_min));
-    let half = f32x8::splat(0.5);
-    for (k, &gid) in list.iter().enumerate() {
-        if n_alive == 0 {
-            break;
-        }
-        let s = &splats[gid as usize];
-        let (r0, r1, c0, c1) = tile_span(s, tile, rules);
-        let (a, b, c) = (f32x8::splat(s.conic[0]), f32x8::splat(s.conic[1]), f32x8::splat(s.conic[2]));
-        let (u, v) = (f32x8::splat(s.mean[0]), f32x8::splat(s.mean[1]));
-        let (opacity, depth) = (f32x8::splat(s.opacity), f32x8::splat(s.depth));
-        let (sr, sg, sb) = (f32x8::splat(s.color[0]), f32x8::splat(s.color[1]), f32x8::splat(s.color[2]));
-        let kk = f32x8::splat((k + 1) as f32);
-        let mut vis = zero;
-        for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * ROW_VECS + c)) {
-            if alive[vi].none() {
-                continue;
-            }
-            let dx = u - xs[vi];
-            let dy = v - ys[vi];
-            let power = -half * (a * dx * dx + c * dy * dy) - b * dx * dy;
-            let alpha = (opacity * exp_neg8(power)).fast_min(amax);
-            let passes = power.cmp_le(zero) & alpha.cmp_ge(amin) & alive[vi];
-            let t_old = t[vi];
-            let t_new = t_old * (f32x8::ONE - alpha);
-            let stops = passes & t_new.cmp_lt(tmin);
-            let contributes = passes & !stops;
-            let w = (alpha * t_old) & contributes;
-            cr[vi] += w * sr;
-            cg[vi] += w * sg;
-            cb[vi] += w * sb;
-            dd[vi] += w * depth;
-            t[vi] = contributes.blend(t_new, t_old);
-            last[vi] = contributes.blend(kk, last[vi]);
-            alive[vi] &= !stops;
-            n_alive -= lanes(stops);
-            vis |= contributes & t_old.cmp_gt(half);
-        }
-        out.visible[k] = vis.any();
-    }
-    for vi in 0..TILE_VECS {
-        let (r, g, bl) = (cr[vi].to_array(), cg[vi].to_array(), cb[vi].to_array());
-        let (d, tt, l) = (dd[vi].to_array(), t[vi].to_array(), last[vi].to_array());
-        for lane in 0..8 {
-            let i = vi * 8 + lane;
-            out.color[3 * i] = r[lane];
-            out.color[3 * i + 1] = g[lane];
-            out.color[3 * i + 2] = bl[lane];
-            out.depth[i] = d[lane];
-            out.final_t[i] = tt[lane];
-            out.last[i] = l[lane] as u32;
-        }
-    }
-}
-
 /// Rows of the pose Jacobian a tile writes per pixel: d colour (3), d expected depth, d final
 /// transmittance (the host turns the last into opacity and the background's share of colour).
 pub const JACOBIAN_ROWS: usize = 5;
@@ -192,6 +128,26 @@ pub fn forward_tile_jacobian(
     out: TileOut<'_>,
     jac: &mut [[f32; 6]],
 ) {
+    composite::<true>(tile, list, splats, tangents, rules, out, jac);
+}
+
+/// Composites the tile's Gaussians (`list`, depth-ordered ids into `splats`).
+pub fn forward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Rules, out: TileOut<'_>) {
+    composite::<false>(tile, list, splats, &[], rules, out, &mut []);
+}
+
+/// The compositing of both kernels; `JACOBIANS` adds the forward-mode pose derivatives (one
+/// body, so that the outputs cannot differ).
+#[inline(always)]
+fn composite<const JACOBIANS: bool>(
+    tile: &TileGeom,
+    list: &[u32],
+    splats: &[Splat],
+    tangents: &[SplatTangent],
+    rules: &Rules,
+    out: TileOut<'_>,
+    jac: &mut [[f32; 6]],
+) {
     let zero = f32x8::ZERO;
     let one = f32x8::ONE;
     let mut t = [f32x8::ONE; TILE_VECS];
@@ -208,13 +164,18 @@ pub fn forward_tile_jacobian(
             break;
         }
         let s = &splats[gid as usize];
-        let tg = &tangents[gid as usize];
         let (r0, r1, c0, c1) = tile_span(s, tile, rules);
         let (a, b, c) = (f32x8::splat(s.conic[0]), f32x8::splat(s.conic[1]), f32x8::splat(s.conic[2]));
         let (u, v) = (f32x8::splat(s.mean[0]), f32x8::splat(s.mean[1]));
         let (opacity, depth) = (f32x8::splat(s.opacity), f32x8::splat(s.depth));
         let (sr, sg, sb) = (f32x8::splat(s.color[0]), f32x8::splat(s.color[1]), f32x8::splat(s.color[2]));
-        let rows: [[f32x8; 6]; 9] = std::array::from_fn(|r| std::array::from_fn(|j| f32x8::splat(tg.rows[r][j])));
+        let (tg, rows) = if JACOBIANS {
+            let tg = &tangents[gid as usize];
+            (Some(tg), std::array::from_fn(|r| std::array::from_fn(|j| f32x8::splat(tg.rows[r][j]))))
+        } else {
+            (None, [[zero; 6]; 9])
+        };
+        let rows: [[f32x8; 6]; 9] = rows;
         let kk = f32x8::splat((k + 1) as f32);
         let mut vis = zero;
         for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * ROW_VECS + c)) {
@@ -227,6 +188,9 @@ pub fn forward_tile_jacobian(
             let raw_alpha = opacity * exp_neg8(power);
             let alpha = raw_alpha.fast_min(amax);
             let passes = power.cmp_le(zero) & alpha.cmp_ge(amin) & alive[vi];
+            if passes.none() {
+                continue; // outside the ellipse in all eight pixels: nothing changes
+            }
             let t_old = t[vi];
             let t_new = t_old * (one - alpha);
             let stops = passes & t_new.cmp_lt(tmin);
@@ -241,7 +205,7 @@ pub fn forward_tile_jacobian(
             alive[vi] &= !stops;
             n_alive -= lanes(stops);
             vis |= contributes & t_old.cmp_gt(half);
-            if contributes.none() {
+            if !JACOBIANS || contributes.none() {
                 continue;
             }
             // Forward mode: lanes that do not contribute see alpha = 0 (no change).
@@ -264,7 +228,7 @@ pub fn forward_tile_jacobian(
                 st.depth[j] += d_w * depth + w * rows[SplatTangent::DEPTH][j];
                 st.t[j] = st.t[j] * (one - a_eff) - t_old * d_alpha;
             }
-            if tg.color_moves {
+            if tg.is_some_and(|tg| tg.color_moves) {
                 for ch in 0..3 {
                     for j in 0..6 {
                         st.color[ch][j] += w * rows[SplatTangent::COLOR + ch][j];
@@ -277,9 +241,6 @@ pub fn forward_tile_jacobian(
     for vi in 0..TILE_VECS {
         let (r, g, bl) = (cr[vi].to_array(), cg[vi].to_array(), cb[vi].to_array());
         let (d, tt, l) = (dd[vi].to_array(), t[vi].to_array(), last[vi].to_array());
-        let st = &tan[vi];
-        let lanes6 = |x: &[f32x8; 6]| -> [[f32; 8]; 6] { std::array::from_fn(|j| x[j].to_array()) };
-        let (jc, jd, jt) = ([lanes6(&st.color[0]), lanes6(&st.color[1]), lanes6(&st.color[2])], lanes6(&st.depth), lanes6(&st.t));
         for lane in 0..8 {
             let i = vi * 8 + lane;
             out.color[3 * i] = r[lane];
@@ -288,12 +249,20 @@ pub fn forward_tile_jacobian(
             out.depth[i] = d[lane];
             out.final_t[i] = tt[lane];
             out.last[i] = l[lane] as u32;
-            let rows = &mut jac[JACOBIAN_ROWS * i..JACOBIAN_ROWS * (i + 1)];
-            for ch in 0..3 {
-                rows[ch] = std::array::from_fn(|j| jc[ch][j][lane]);
+        }
+        if JACOBIANS {
+            let st = &tan[vi];
+            let lanes6 = |x: &[f32x8; 6]| -> [[f32; 8]; 6] { std::array::from_fn(|j| x[j].to_array()) };
+            let (jc, jd, jt) = ([lanes6(&st.color[0]), lanes6(&st.color[1]), lanes6(&st.color[2])], lanes6(&st.depth), lanes6(&st.t));
+            for lane in 0..8 {
+                let i = vi * 8 + lane;
+                let rows = &mut jac[JACOBIAN_ROWS * i..JACOBIAN_ROWS * (i + 1)];
+                for ch in 0..3 {
+                    rows[ch] = std::array::from_fn(|j| jc[ch][j][lane]);
+                }
+                rows[3] = std::array::from_fn(|j| jd[j][lane]);
+                rows[4] = std::array::from_fn(|j| jt[j][lane]);
             }
-            rows[3] = std::array::from_fn(|j| jd[j][lane]);
-            rows[4] = std::array::from_fn(|j| jt[j][lane]);
         }
     }
 }
@@ -364,6 +333,9 @@ pub fn backward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Ru
             let not_clamped = raw_alpha.cmp_le(amax);
             let alpha = raw_alpha.fast_min(amax);
             let included = walked & power.cmp_le(zero) & alpha.cmp_ge(amin);
+            if included.none() {
+                continue; // no pixel of the eight composited it: every update below is masked out
+            }
             let one_minus = one - alpha;
             let t_before = included.blend(t[vi] / one_minus, t[vi]);
             let w = (alpha * t_before) & included;

@@ -164,3 +164,20 @@ fn jacobian_buffers_follow_the_image_size() {
         assert!(j.depth.iter().flatten().any(|v| *v != 0.0), "some pixel depends on the pose");
     }
 }
+
+/// The pose-only backward gives the full backward's twist gradient, bit for bit.
+#[test]
+fn pose_only_backward_equals_the_full_backwards_twist() {
+    for (seed, cutoff) in [(11, Cutoff::Hard), (12, Cutoff::Smooth)] {
+        let mut rng = common::Rng::new(seed);
+        let scene = random_scene(&mut rng, 10, 2, MaskMode::Masked, cutoff);
+        let pixels = (scene.view.intrinsics.width * scene.view.intrinsics.height) as usize;
+        let f = Functional::random(&mut rng, pixels);
+        let mut r = CpuRasterizer::new();
+        let (_, full) = analytic(&mut r, &scene, &f);
+        let mut scratch = motiongs_core::GaussianGrads::default();
+        let pose_only = r.backward_pose(&scene.view, &scene.cloud, &f.grads(), &mut scratch).unwrap();
+        assert_eq!(full, pose_only, "seed {seed}");
+        assert!(full.iter().any(|x| *x != 0.0));
+    }
+}

@@ -175,7 +175,7 @@ fn evaluate<R: Rasterizer>(
         *dc *= gain;
     }
     let d_out = OutputGrads { color: &s.d_color, depth: Some(&s.d_depth), opacity: Some(&s.d_opacity) };
-    let twist = raster.backward(view, cloud, &d_out, &mut s.grads).map_err(raster_err)?;
+    let twist = raster.backward_pose(view, cloud, &d_out, &mut s.grads).map_err(raster_err)?;
     Ok((loss, twist, [da, db]))
 }
 
