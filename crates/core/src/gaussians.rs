@@ -84,6 +84,10 @@ pub struct GaussianCloud {
     mask_logits: Option<Vec<f32>>,
     sh_degree: u32,
     revision: u64,
+    /// Lineage id of each Gaussian: unique when it is added, kept through pruning (which
+    /// compacts indices), inherited by the Gaussians densification derives from it.
+    ids: Vec<u32>,
+    next_id: u32,
 }
 
 impl PartialEq for GaussianCloud {
@@ -136,7 +140,42 @@ impl GaussianCloud {
             mask_logits: (mask == MaskMode::Masked).then(Vec::new),
             sh_degree,
             revision: next_revision(),
+            ids: Vec::new(),
+            next_id: 0,
         }
+    }
+
+    /// Fresh lineage ids for `count` new Gaussians.
+    fn new_ids(&mut self, count: usize) {
+        for _ in 0..count {
+            self.ids.push(self.next_id);
+            self.next_id = self.next_id.wrapping_add(1);
+        }
+    }
+
+    /// Lineage ids, one per Gaussian (see [`GaussianCloud::append_derived`]): unlike indices,
+    /// they stay valid across pruning, so sets of visible Gaussians taken at different map
+    /// revisions can be compared.
+    pub fn ids(&self) -> &[u32] {
+        &self.ids
+    }
+
+    /// Appends Gaussians derived from existing ones (clones and splits of densification):
+    /// Gaussian `k` of `other` takes the lineage id of this cloud's Gaussian `parents[k]`.
+    pub fn append_derived(&mut self, other: &GaussianCloud, parents: &[usize]) -> Result<(), CoreError> {
+        if parents.len() != other.len() || parents.iter().any(|&p| p >= self.len()) {
+            return Err(CoreError::InvalidInput(format!(
+                "{} parents for {} derived Gaussians of a cloud of {}",
+                parents.len(),
+                other.len(),
+                self.len()
+            )));
+        }
+        let inherited: Vec<u32> = parents.iter().map(|&p| self.ids[p]).collect();
+        self.append(other)?;
+        let n = self.ids.len();
+        self.ids[n - inherited.len()..].copy_from_slice(&inherited);
+        Ok(())
     }
 
     /// A cloud from Gaussians (SH degree inferred from the first; all must agree).
@@ -162,6 +201,7 @@ impl GaussianCloud {
                 self.coeffs()
             )));
         }
+        self.new_ids(1);
         self.means.push(g.mean);
         self.log_scales.push(g.log_scale);
         self.rotations.push(g.rotation);
@@ -182,6 +222,7 @@ impl GaussianCloud {
                 other.sh_degree, self.sh_degree
             )));
         }
+        self.new_ids(other.len());
         self.means.extend_from_slice(&other.means);
         self.log_scales.extend_from_slice(&other.log_scales);
         self.rotations.extend_from_slice(&other.rotations);
@@ -210,6 +251,7 @@ impl GaussianCloud {
         if let Some(m) = &mut self.mask_logits {
             retain_by(m, keep, 1);
         }
+        retain_by(&mut self.ids, keep, 1);
         self.revision = next_revision();
         before - self.len()
     }
@@ -414,6 +456,24 @@ impl GaussianGrads {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lineage_ids_survive_pruning_and_pass_to_derived_gaussians() {
+        let g = |x: f32| Gaussian::isotropic([x, 0.0, 1.0], 0.1, 0.5, [0.5; 3]);
+        let mut c = GaussianCloud::from_gaussians(&[g(0.0), g(1.0), g(2.0), g(3.0)], MaskMode::Masked).unwrap();
+        assert_eq!(c.ids(), &[0, 1, 2, 3]);
+        c.retain(&[true, false, true, true]);
+        assert_eq!(c.ids(), &[0, 2, 3], "pruning compacts indices, not ids");
+        let more = GaussianCloud::from_gaussians(&[g(4.0)], MaskMode::Masked).unwrap();
+        c.append(&more).unwrap();
+        assert_eq!(c.ids(), &[0, 2, 3, 4], "appended Gaussians are new");
+        let children = GaussianCloud::from_gaussians(&[g(2.1), g(2.2)], MaskMode::Masked).unwrap();
+        c.append_derived(&children, &[1, 1]).unwrap();
+        assert_eq!(c.ids(), &[0, 2, 3, 4, 2, 2], "derived Gaussians inherit their parent's id");
+        assert!(c.append_derived(&children, &[0]).is_err());
+        assert!(c.append_derived(&children, &[0, 99]).is_err());
+        assert_eq!(c.ids().len(), c.len());
+    }
 
     fn cloud(n: usize) -> GaussianCloud {
         let gs: Vec<_> = (0..n).map(|i| Gaussian::isotropic([i as f32, 0.0, 2.0], 0.1, 0.5, [0.2, 0.4, 0.6])).collect();

@@ -390,6 +390,8 @@ impl<R: Rasterizer> Mapper<R> {
         let extent = self.extent;
         let mut extra = GaussianCloud::new(self.cloud.sh_degree(), if self.cloud.mask_logits().is_some() { MaskMode::Masked } else { MaskMode::Unmasked });
         let mut split_src = vec![false; n];
+        // Clones and split children inherit their source's lineage id.
+        let mut parents = Vec::new();
         for i in 0..n {
             let avg = if self.grad_count[i] > 0 { self.grad_accum[i] / self.grad_count[i] as f32 } else { 0.0 };
             if avg > self.cfg.densify_grad {
@@ -397,6 +399,7 @@ impl<R: Rasterizer> Mapper<R> {
                 let max_scale = g.log_scale.iter().copied().fold(f32::NEG_INFINITY, f32::max).exp();
                 if max_scale <= 0.01 * extent {
                     extra.push(&g)?;
+                    parents.push(i);
                 } else {
                     split_src[i] = true;
                     let r = motiongs_core::So3::from_quat(glam::DQuat::from_xyzw(g.rotation[1] as f64, g.rotation[2] as f64, g.rotation[3] as f64, g.rotation[0] as f64));
@@ -411,6 +414,7 @@ impl<R: Rasterizer> Mapper<R> {
                         c.mean = [g.mean[0] + off.x as f32, g.mean[1] + off.y as f32, g.mean[2] + off.z as f32];
                         c.log_scale = g.log_scale.map(|l| l - 1.6f32.ln());
                         extra.push(&c)?;
+                        parents.push(i);
                     }
                 }
             }
@@ -434,7 +438,7 @@ impl<R: Rasterizer> Mapper<R> {
             }
         }
         let added = extra.len();
-        self.cloud.append(&extra)?;
+        self.cloud.append_derived(&extra, &parents)?;
         self.adam.append(added);
         keep.resize(self.cloud.len(), true);
         let removed = self.cloud.retain(&keep);

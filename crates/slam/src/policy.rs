@@ -15,7 +15,8 @@ use std::collections::BTreeMap;
 pub struct KeyframeInfo {
     /// Frame index in the sequence.
     pub frame: usize,
-    /// Sorted ids of the Gaussians visible from it (the set `G_i`).
+    /// Sorted lineage ids ([`motiongs_core::GaussianCloud::ids`]) of the Gaussians visible from
+    /// it (the set `G_i`): comparable across map revisions (pruning compacts indices).
     pub visible: Vec<u32>,
     /// Camera centre in the world.
     pub position: DVec3,

@@ -79,7 +79,8 @@ pub struct TrackResult {
     pub iterations: usize,
     /// Affine exposure `(a, b)`: `exp(a) I + b`.
     pub exposure: [f32; 2],
-    /// Sorted ids of the Gaussians visible at the final pose.
+    /// Sorted lineage ids ([`GaussianCloud::ids`]) of the Gaussians visible at the final pose:
+    /// comparable across map revisions, unlike indices.
     pub visible: Vec<u32>,
 }
 
@@ -177,6 +178,15 @@ fn evaluate<R: Rasterizer>(
     let d_out = OutputGrads { color: &s.d_color, depth: Some(&s.d_depth), opacity: Some(&s.d_opacity) };
     let twist = raster.backward_pose(view, cloud, &d_out, &mut s.grads).map_err(raster_err)?;
     Ok((loss, twist, [da, db]))
+}
+
+/// The lineage ids of the Gaussians `out` saw as visible, sorted and without repeats.
+pub fn visible_lineages(out: &RenderOutput, cloud: &GaussianCloud) -> Vec<u32> {
+    let ids = cloud.ids();
+    let mut v: Vec<u32> = out.visible.iter().zip(ids).filter(|(vis, _)| **vis).map(|(_, id)| *id).collect();
+    v.sort_unstable();
+    v.dedup();
+    v
 }
 
 /// Unknowns of the Gauss-Newton system: the twist, then log-gain and bias of the exposure.
@@ -477,7 +487,7 @@ pub fn track<R: Rasterizer>(
     if !(loss.is_finite() && pose.is_finite()) {
         return Err(SlamError::TrackingDiverged(format!("loss {loss}")));
     }
-    Ok(TrackResult { camera_from_world: pose, loss, iterations, exposure: expo, visible: s.out.visible_set() })
+    Ok(TrackResult { camera_from_world: pose, loss, iterations, exposure: expo, visible: visible_lineages(&s.out, cloud) })
 }
 
 /// Adam over the pyramid: `(pose, exposure, iterations)`.
