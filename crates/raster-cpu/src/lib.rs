@@ -176,7 +176,7 @@ impl CpuRasterizer {
         view: &View,
         cloud: &GaussianCloud,
         out: &mut RenderOutput,
-        mut jacobians: Option<&mut PoseJacobians>,
+        jacobians: Option<&mut PoseJacobians>,
     ) -> Result<(), RasterError> {
         validate_view(view)?;
         self.last = None;
@@ -329,7 +329,7 @@ impl CpuRasterizer {
                     orow[x] = 1.0 - tf;
                 }
             });
-        if let Some(jac) = jacobians.as_deref_mut() {
+        if let Some(jac) = jacobians {
             jac.resize(w as u32, h as u32);
             let tj = &self.tile_jacobians;
             jac.color

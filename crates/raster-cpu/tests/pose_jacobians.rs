@@ -34,6 +34,9 @@ fn jacobians(r: &mut CpuRasterizer, scene: &Scene) -> (RenderOutput, PoseJacobia
     (out, jac)
 }
 
+/// `(name, output at +h, output at -h, analytic Jacobian rows)`.
+type OutputAndJacobian<'a> = (&'a str, &'a [f32], &'a [f32], &'a [[f32; 6]]);
+
 /// Every per-pixel Jacobian entry of one random smooth-cutoff scene against central differences.
 fn check_against_finite_differences(seed: u64, n: usize, degree: u32) -> Vec<String> {
     let mut rng = common::Rng::new(seed);
@@ -51,7 +54,7 @@ fn check_against_finite_differences(seed: u64, n: usize, degree: u32) -> Vec<Str
         let mut vm = scene.view;
         vm.camera_from_world = Se3::exp(tau) * scene.view.camera_from_world;
         let (op, om) = (render(&mut r, &vp, &scene.cloud), render(&mut r, &vm, &scene.cloud));
-        let outputs: [(&str, &[f32], &[f32], &[[f32; 6]]); 3] = [
+        let outputs: [OutputAndJacobian<'_>; 3] = [
             ("colour", &op.color, &om.color, &jac.color),
             ("depth", &op.depth, &om.depth, &jac.depth),
             ("opacity", &op.opacity, &om.opacity, &jac.opacity),
