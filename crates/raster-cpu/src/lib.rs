@@ -146,6 +146,10 @@ impl Grid {
             rows: (view.intrinsics.height - y0).min(TILE as u32),
         }
     }
+    /// Index in the tile-major buffers of pixel `(x, y)`.
+    fn tile_major(&self, x: usize, y: usize) -> usize {
+        ((y / TILE) * self.tiles_x + x / TILE) * TILE_PIXELS + (y % TILE) * TILE + x % TILE
+    }
     /// Tile rectangle `[x0, x1) x [y0, y1)` of a splat, or `None` when off screen.
     fn rect(&self, s: &Splat, view: &View, all: bool) -> Option<(usize, usize, usize, usize)> {
         if all {
@@ -319,8 +323,7 @@ impl CpuRasterizer {
             .enumerate()
             .for_each(|(y, ((crow, drow), orow))| {
                 for x in 0..w {
-                    let t = (y / TILE) * grid.tiles_x + x / TILE;
-                    let p = t * TILE_PIXELS + (y % TILE) * TILE + x % TILE;
+                    let p = grid.tile_major(x, y);
                     let tf = tt[p];
                     for c in 0..3 {
                         crow[3 * x + c] = tc[3 * p + c] + tf * bg[c];
@@ -339,8 +342,7 @@ impl CpuRasterizer {
                 .enumerate()
                 .for_each(|(y, ((crow, drow), orow))| {
                     for x in 0..w {
-                        let t = (y / TILE) * grid.tiles_x + x / TILE;
-                        let p = t * TILE_PIXELS + (y % TILE) * TILE + x % TILE;
+                        let p = grid.tile_major(x, y);
                         let rows = &tj[JACOBIAN_ROWS * p..JACOBIAN_ROWS * (p + 1)];
                         let d_t = rows[4];
                         // colour = C + T_final bg, opacity = 1 - T_final.

@@ -13,6 +13,20 @@ pub struct LossWeights {
     pub depth_opacity_min: f32,
 }
 
+/// Whether a pixel has a depth residual: valid target depth under a render opaque enough.
+#[inline]
+pub fn has_depth_residual(target_depth: f32, rendered_opacity: f32, opacity_min: f32) -> bool {
+    target_depth > 0.0 && target_depth.is_finite() && rendered_opacity > opacity_min
+}
+
+/// The weight of one residual in the loss: `(a / (3 n_colour), (1 - a) / n_depth)` for the
+/// colour channels and the depth, `a = color_weight` when there is depth, 1 without (the counts
+/// are floored at 1).
+pub fn residual_scales(color_weight: f32, has_depth: bool, n_color: usize, n_depth: usize) -> (f32, f32) {
+    let a = if has_depth { color_weight } else { 1.0 };
+    (a / (3 * n_color.max(1)) as f32, (1.0 - a) / n_depth.max(1) as f32)
+}
+
 /// Gradient of `a * mean_m(O |I_r - I|) + (1 - a) * mean_d(|D_r - D|)`: `m` the colour pixel
 /// mask (all pixels if `None`), `d` pixels with valid depth and rendered opacity above the
 /// threshold. Writes `d_color`, `d_depth`, `d_opacity`; returns the loss.
@@ -36,9 +50,10 @@ pub fn photometric_depth_loss(
     d_depth.resize(n, 0.0);
     d_opacity.clear();
     d_opacity.resize(n, 0.0);
-    let a = if target_depth.is_some() { w.color_weight } else { 1.0 };
-    let n_color = color_mask.map_or(n, |m| m.iter().filter(|x| **x).count()).max(1);
-    let sc = a / (3 * n_color) as f32;
+    let n_color = color_mask.map_or(n, |m| m.iter().filter(|x| **x).count());
+    let valid = |i: usize, td: &[f32]| has_depth_residual(td[i], opacity[i], w.depth_opacity_min);
+    let n_depth = target_depth.map_or(0, |td| (0..n).filter(|&i| valid(i, td)).count());
+    let (sc, sd) = residual_scales(w.color_weight, target_depth.is_some(), n_color, n_depth);
     let mut loss = 0.0f64;
     for i in 0..n {
         if color_mask.is_some_and(|m| !m[i]) {
@@ -57,11 +72,8 @@ pub fn photometric_depth_loss(
         }
     }
     if let Some(td) = target_depth {
-        let valid = |i: usize| td[i] > 0.0 && td[i].is_finite() && opacity[i] > w.depth_opacity_min;
-        let n_depth = (0..n).filter(|&i| valid(i)).count().max(1);
-        let sd = (1.0 - a) / n_depth as f32;
         for i in 0..n {
-            if valid(i) {
+            if valid(i, td) {
                 let r = depth[i] - td[i];
                 loss += (sd * r.abs()) as f64;
                 d_depth[i] = sd * r.signum();

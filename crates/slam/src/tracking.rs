@@ -21,7 +21,7 @@
 //! - **Adam** on the analytic twist gradient of the L1 loss (the paper's choice), up to
 //!   `iterations` a level.
 
-use crate::losses::{LossWeights, gradient_mask, photometric_depth_loss};
+use crate::losses::{LossWeights, gradient_mask, has_depth_residual, photometric_depth_loss, residual_scales};
 use crate::{SlamError, Solver, TrackingConfig};
 use motiongs_core::{
     DepthImage, GaussianCloud, GaussianGrads, Intrinsics, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, RgbImage,
@@ -214,10 +214,11 @@ struct Linearisation {
     depth_scale: f32,
 }
 
+/// Huber cost of residual `r` and its IRLS weight `huber'(r) / r`.
 #[inline]
-fn huber(r: f32, delta: f32) -> f32 {
+fn huber(r: f32, delta: f32) -> (f32, f32) {
     let a = r.abs();
-    if a <= delta { 0.5 * r * r / delta } else { a - 0.5 * delta }
+    if a <= delta { (0.5 * r * r / delta, 1.0 / delta) } else { (a - 0.5 * delta, 1.0 / a) }
 }
 
 impl NormalEquations {
@@ -227,9 +228,8 @@ impl NormalEquations {
     /// `delta`: cost `scale * huber(r)`, IRLS weight `scale * huber'(r) / r`.
     #[inline]
     fn add(&mut self, j: &[f32; UNKNOWNS], r: f32, scale: f32, delta: f32) {
-        let a = r.abs();
-        let w = if a <= delta { 1.0 / delta } else { 1.0 / a };
-        self.cost += (scale * huber(r, delta)) as f64;
+        let (rho, w) = huber(r, delta);
+        self.cost += (scale * rho) as f64;
         let sw = scale * w;
         for p in 0..UNKNOWNS {
             let wj = (sw * j[p]) as f64;
@@ -329,12 +329,18 @@ fn normal_equations<R: Rasterizer>(
     let target = level.rgb.data();
     let mask = cfg.gradient_mask.then_some(level.mask.as_slice());
     let target_depth = level.depth.as_ref().map(|d| d.data());
-    let depth_valid = |i: usize, td: &[f32]| td[i] > 0.0 && td[i].is_finite() && out.opacity[i] > cfg.depth_opacity_min;
-    // The L1 loss's normalisation (see `photometric_depth_loss`).
-    let a = if target_depth.is_some() { cfg.color_weight } else { 1.0 };
-    let n_color = mask.map_or(n, |m| m.iter().filter(|x| **x).count()).max(1);
-    let n_depth = target_depth.map_or(0, |td| (0..n).filter(|&i| depth_valid(i, td)).count()).max(1);
-    let (sc, sd) = (a / (3 * n_color) as f32, (1.0 - a) / n_depth as f32);
+    // This evaluation's weights (kept to judge the next step if this point is accepted): the
+    // rendered opacity and the pixels with a depth residual, with the L1 loss's normalisation.
+    let lin = &mut s.spare;
+    lin.opacity.clear();
+    lin.opacity.extend_from_slice(&out.opacity);
+    lin.depth_valid.clear();
+    lin.depth_valid.extend((0..n).map(|i| target_depth.is_some_and(|td| has_depth_residual(td[i], out.opacity[i], cfg.depth_opacity_min))));
+    let n_color = mask.map_or(n, |m| m.iter().filter(|x| **x).count());
+    let n_depth = lin.depth_valid.iter().filter(|v| **v).count();
+    let (sc, sd) = residual_scales(cfg.color_weight, target_depth.is_some(), n_color, n_depth);
+    (lin.color_scale, lin.depth_scale) = (sc, sd);
+    let depth_valid = &lin.depth_valid;
     let gain = exposure[0].exp();
     let tasks = h.div_ceil(ROWS_PER_TASK);
     s.partial.clear();
@@ -354,12 +360,12 @@ fn normal_equations<R: Rasterizer>(
                     let d = &jac.color[3 * i + c];
                     let row = [gain * d[0], gain * d[1], gain * d[2], gain * d[3], gain * d[4], gain * d[5], gain * rendered, 1.0];
                     ne.add(&row, r, sc * o, hc);
-                    at_previous += o_prev * huber(r, hc);
+                    at_previous += o_prev * huber(r, hc).0;
                 }
             }
             if let Some(td) = target_depth {
                 let r = out.depth[i] - td[i];
-                if depth_valid(i, td) {
+                if depth_valid[i] {
                     let d = &jac.depth[i];
                     let row = [d[0], d[1], d[2], d[3], d[4], d[5], 0.0, 0.0];
                     ne.add(&row, r, sd, hd);
@@ -369,7 +375,7 @@ fn normal_equations<R: Rasterizer>(
                 {
                     // A pixel valid before but not rendered now counts at least the threshold.
                     let r = if r.is_finite() { r } else { hd };
-                    at_previous += p.depth_scale * huber(r, hd);
+                    at_previous += p.depth_scale * huber(r, hd).0;
                 }
             }
         }
@@ -382,13 +388,6 @@ fn normal_equations<R: Rasterizer>(
     if s.previous.is_none() {
         total.cost_at_previous_weights = total.cost;
     }
-    // These weights, kept for judging the next step (taken if this point is accepted).
-    let lin = &mut s.spare;
-    lin.opacity.clear();
-    lin.opacity.extend_from_slice(&out.opacity);
-    lin.depth_valid.clear();
-    lin.depth_valid.extend((0..n).map(|i| target_depth.is_some_and(|td| depth_valid(i, td))));
-    (lin.color_scale, lin.depth_scale) = (sc, sd);
     Ok(Some(total))
 }
 
@@ -424,8 +423,8 @@ fn track_gauss_newton<R: Rasterizer>(
         while level_evaluations < cfg.gauss_newton_iterations {
             let Some(mut step) = current.solve(unknowns, lambda) else { break };
             // Trust region: a step longer than the bounds is shortened (all unknowns alike).
-            let norm3 = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
-            let shrink = (cfg.max_step_translation / norm3(&step[0..3])).min(cfg.max_step_rotation / norm3(&step[3..6])).min(1.0);
+            let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let shrink = (cfg.max_step_translation / norm(&step[0..3])).min(cfg.max_step_rotation / norm(&step[3..6])).min(1.0);
             if shrink < 1.0 {
                 step.iter_mut().for_each(|x| *x *= shrink);
             }
@@ -439,7 +438,7 @@ fn track_gauss_newton<R: Rasterizer>(
                 .expect("the backend gave pose Jacobians a moment ago");
             iterations += 1;
             level_evaluations += 1;
-            let step_norm = tau.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let step_norm = norm(&tau);
             if next.cost_at_previous_weights < current.cost {
                 (pose, expo, current) = (candidate, candidate_expo, next);
                 s.accept_linearisation();
@@ -481,6 +480,8 @@ pub fn track<R: Rasterizer>(
         Some(r) => r,
         None => track_adam(raster, cloud, frame, init, exposure, cfg, base_view, s)?,
     };
+    // The L1 loss at the result, for both solvers alike (the session compares it with its
+    // running median to detect failures), and the visible set at the final pose.
     let fine = &frame.levels[0];
     let view = View { camera_from_world: pose, intrinsics: fine.intrinsics, ..*base_view };
     let (loss, _, _) = evaluate(raster, cloud, fine, &view, expo, cfg, s, false)?;

@@ -16,10 +16,6 @@
 //! parser, and a run that asks for a recording is refused before it starts, saying how to build
 //! a `motiongs` that records.
 
-/// Application id of the recordings.
-#[cfg_attr(not(feature = "rerun"), allow(dead_code))]
-pub const APPLICATION_ID: &str = "motiongs";
-
 /// Where a recording goes.
 #[derive(Debug, Clone)]
 pub enum Sink {

@@ -1,10 +1,13 @@
 //! The Rerun recorder (feature `rerun`).
 
-use super::{APPLICATION_ID, Sink};
+use super::Sink;
 use anyhow::{Context, Result};
 use motiongs_core::{Frame, Intrinsics, RenderOutput, RgbImage, SH_C0, Se3};
 use motiongs_slam::{FrameReport, KeyframeDecision, Session};
 use rerun::blueprint::{Blueprint, BlueprintActivation, Horizontal, Spatial2DView, Spatial3DView, Vertical};
+
+/// Application id of the recordings.
+pub const APPLICATION_ID: &str = "motiongs";
 
 /// Logs a run to Rerun.
 pub struct Recorder {
