@@ -3,13 +3,67 @@
 //! Scene: `motiongs_core::benchmark_scene` ("SLAM-like": about three layers of 1-sigma discs
 //! over every pixel, like a SLAM map seen from a keyframe).
 //!
-//! Run: `cargo bench -p motiongs-raster-cpu --bench raster`.
+//! Run: `cargo bench -p motiongs-raster-cpu --bench raster`. The size tables run on the fastest
+//! SIMD path of the machine (printed first); the `*_per_path` groups run 640x480 / 100k on
+//! every path the machine has.
 
 use motiongs_core::{GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, View};
-use motiongs_raster_cpu::CpuRasterizer;
+use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
 
 fn main() {
+    println!("SIMD path of the size tables: {} (available: {:?})", SimdPath::best(), SimdPath::available());
     divan::main();
+}
+
+/// The SIMD paths of this machine, for the `*_per_path` groups.
+fn paths() -> Vec<SimdPath> {
+    SimdPath::available()
+}
+
+/// 640x480 / 100k: the size the targets name.
+const TARGET_SIZE: usize = 4;
+
+#[divan::bench(args = paths(), sample_count = 20)]
+fn forward_per_path(bencher: divan::Bencher, path: SimdPath) {
+    let (w, h, n) = SIZES[TARGET_SIZE];
+    let (view, cloud) = scene(w, h, n);
+    let mut r = CpuRasterizer::with_simd(path).unwrap();
+    let mut out = RenderOutput::default();
+    r.forward(&view, &cloud, &mut out).unwrap();
+    bencher.bench_local(|| r.forward(&view, &cloud, &mut out).unwrap());
+}
+
+#[divan::bench(args = paths(), sample_count = 20)]
+fn forward_backward_per_path(bencher: divan::Bencher, path: SimdPath) {
+    let (w, h, n) = SIZES[TARGET_SIZE];
+    let (view, cloud) = scene(w, h, n);
+    let mut r = CpuRasterizer::with_simd(path).unwrap();
+    let (dc, dd) = random_output_grads(w, h);
+    let d_out = OutputGrads { color: &dc, depth: Some(&dd), opacity: Some(&dd) };
+    let (mut out, mut g) = (RenderOutput::default(), GaussianGrads::default());
+    bencher.bench_local(|| {
+        r.forward(&view, &cloud, &mut out).unwrap();
+        r.backward(&view, &cloud, &d_out, &mut g).unwrap()
+    });
+}
+
+#[divan::bench(args = paths(), sample_count = 20)]
+fn forward_pose_jacobians_per_path(bencher: divan::Bencher, path: SimdPath) {
+    let (w, h, n) = SIZES[TARGET_SIZE];
+    let (view, cloud) = scene(w, h, n);
+    let mut r = CpuRasterizer::with_simd(path).unwrap();
+    let mut out = RenderOutput::default();
+    let mut jac = motiongs_core::PoseJacobians::default();
+    bencher.bench_local(|| r.forward_with_pose_jacobians(&view, &cloud, &mut out, &mut jac).expect("capability").unwrap());
+}
+
+/// Random colour and depth (also used for opacity) gradients, fixed seed.
+fn random_output_grads(w: u32, h: u32) -> (Vec<f32>, Vec<f32>) {
+    let mut rng = Lcg(7);
+    let px = (w * h) as usize;
+    let dc: Vec<f32> = (0..3 * px).map(|_| rng.f(-1.0, 1.0)).collect();
+    let dd: Vec<f32> = (0..px).map(|_| rng.f(-1.0, 1.0)).collect();
+    (dc, dd)
 }
 
 struct Lcg(u64);
@@ -50,10 +104,7 @@ fn forward_backward(bencher: divan::Bencher, i: usize) {
     let mut r = CpuRasterizer::new();
     let mut out = RenderOutput::default();
     let mut g = GaussianGrads::default();
-    let mut rng = Lcg(7);
-    let px = (w * h) as usize;
-    let dc: Vec<f32> = (0..3 * px).map(|_| rng.f(-1.0, 1.0)).collect();
-    let dd: Vec<f32> = (0..px).map(|_| rng.f(-1.0, 1.0)).collect();
+    let (dc, dd) = random_output_grads(w, h);
     let d_out = OutputGrads { color: &dc, depth: Some(&dd), opacity: Some(&dd) };
     r.forward(&view, &cloud, &mut out).unwrap();
     r.backward(&view, &cloud, &d_out, &mut g).unwrap();

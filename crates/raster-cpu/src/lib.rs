@@ -57,15 +57,18 @@
 
 mod math;
 mod project;
+mod simd;
 mod tiles;
 
 use motiongs_core::{Capabilities, GaussianCloud, GaussianGrads, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, View};
 use project::{Camera32, Splat, SplatGrad, SplatTangent};
 use rayon::prelude::*;
-use tiles::{JACOBIAN_ROWS, Rules, TILE, TILE_PIXELS, TileGeom};
+use simd::Isa;
+use tiles::{JACOBIAN_ROWS, Rules, TILE, TILE_PIXELS, TileGeom, TileJob};
 
 pub use math::exp_neg;
 pub use project::LOW_PASS;
+pub use simd::SimdPath;
 pub use tiles::{ALPHA_MAX, ALPHA_MIN, T_MIN};
 
 /// Errors of the CPU rasterizer.
@@ -87,12 +90,23 @@ pub enum RasterError {
         /// Length expected.
         expected: usize,
     },
+    /// A SIMD path name that is not one of `portable`, `avx2`, `avx512`.
+    #[error("unknown SIMD path '{0}' (expected one of: portable, avx2, avx512)")]
+    UnknownSimd(String),
+    /// A SIMD path this CPU cannot run.
+    #[error("this CPU cannot run the '{path}' SIMD path (available: {available})")]
+    UnsupportedSimd {
+        /// The path asked for.
+        path: SimdPath,
+        /// The paths this CPU runs, comma-separated.
+        available: String,
+    },
 }
 
 /// The CPU rasterizer. Holds the buffers of the last forward pass for the backward pass and
-/// reuses them across calls.
-#[derive(Default)]
+/// reuses them across calls, and the instruction set its tile kernels run on.
 pub struct CpuRasterizer {
+    isa: Isa,
     splats: Vec<Splat>,
     tangents: Vec<SplatTangent>,
     tile_jacobians: Vec<[f32; 6]>,
@@ -115,7 +129,14 @@ pub struct CpuRasterizer {
 
 impl std::fmt::Debug for CpuRasterizer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("CpuRasterizer").field("gaussians", &self.splats.len()).finish()
+        f.debug_struct("CpuRasterizer").field("simd", &self.isa.path()).field("gaussians", &self.splats.len()).finish()
+    }
+}
+
+impl Default for CpuRasterizer {
+    /// [`CpuRasterizer::new`].
+    fn default() -> Self {
+        Self::new()
     }
 }
 
@@ -168,9 +189,47 @@ impl Grid {
 }
 
 impl CpuRasterizer {
-    /// A rasterizer with empty buffers (they grow on first use).
+    /// A rasterizer with empty buffers (they grow on first use), its kernels on the fastest
+    /// SIMD path of this CPU ([`SimdPath::best`]).
     pub fn new() -> Self {
-        Self::default()
+        let path = SimdPath::best();
+        Self::with_simd(path).unwrap_or_else(|_| unreachable!("the best path is available"))
+    }
+
+    /// A rasterizer whose kernels run on `path`; an error where this CPU cannot run it.
+    /// Every path gives the same images to about 1e-6 relative (FMA rounding differs).
+    pub fn with_simd(path: SimdPath) -> Result<Self, RasterError> {
+        let isa = Isa::new(path).ok_or_else(|| RasterError::UnsupportedSimd {
+            path,
+            available: SimdPath::available().iter().map(|p| p.name()).collect::<Vec<_>>().join(", "),
+        })?;
+        tracing::info!(simd = path.name(), "CPU rasterizer kernels");
+        Ok(Self {
+            isa,
+            splats: Vec::new(),
+            tangents: Vec::new(),
+            tile_jacobians: Vec::new(),
+            sort_keys: Vec::new(),
+            rects: Vec::new(),
+            order: Vec::new(),
+            tile_counts: Vec::new(),
+            tile_offsets: Vec::new(),
+            tile_lists: Vec::new(),
+            tile_vis: Vec::new(),
+            tile_color: Vec::new(),
+            tile_depth: Vec::new(),
+            tile_final_t: Vec::new(),
+            tile_last: Vec::new(),
+            entry_grads: Vec::new(),
+            accum: Vec::new(),
+            twists: Vec::new(),
+            last: None,
+        })
+    }
+
+    /// The SIMD path the kernels run on.
+    pub fn simd_path(&self) -> SimdPath {
+        self.isa.path()
     }
 
     /// The forward pass; with `jacobians`, the pose Jacobian kernel composites instead of the
@@ -281,8 +340,14 @@ impl CpuRasterizer {
             vis_slices.push(head);
             rest = tail;
         }
-        let offsets = &self.tile_offsets;
-        let lists = &self.tile_lists;
+        let (isa, offsets, lists, tangents) = (self.isa, &self.tile_offsets, &self.tile_lists, &self.tangents);
+        let job = |t: usize| TileJob {
+            tile: grid.geom(t, view),
+            list: &lists[offsets[t] as usize..offsets[t + 1] as usize],
+            splats,
+            tangents,
+            rules,
+        };
         let tiles_out = self
             .tile_color
             .par_chunks_mut(3 * TILE_PIXELS)
@@ -295,16 +360,11 @@ impl CpuRasterizer {
         if jacobians.is_some() {
             self.tile_jacobians.clear();
             self.tile_jacobians.resize(n_tiles * TILE_PIXELS * JACOBIAN_ROWS, [0.0; 6]);
-            let tangents = &self.tangents;
             tiles_out.zip(self.tile_jacobians.par_chunks_mut(TILE_PIXELS * JACOBIAN_ROWS)).for_each(|((t, tile_out), jac)| {
-                let list = &lists[offsets[t] as usize..offsets[t + 1] as usize];
-                tiles::forward_tile_jacobian(&grid.geom(t, view), list, splats, tangents, &rules, tile_out, jac);
+                tiles::forward_tile_jacobian(isa, &job(t), tile_out, jac);
             });
         } else {
-            tiles_out.for_each(|(t, tile_out)| {
-                let list = &lists[offsets[t] as usize..offsets[t + 1] as usize];
-                tiles::forward_tile(&grid.geom(t, view), list, splats, &rules, tile_out);
-            });
+            tiles_out.for_each(|(t, tile_out)| tiles::forward_tile(isa, &job(t), tile_out));
         }
 
         // 4. Scatter to row-major outputs.
@@ -453,7 +513,7 @@ impl CpuRasterizer {
             grad_slices.push(head);
             rest = tail;
         }
-        let (offsets, lists, splats) = (&self.tile_offsets, &self.tile_lists, &self.splats);
+        let (isa, offsets, lists, splats) = (self.isa, &self.tile_offsets, &self.tile_lists, &self.splats);
         let (tt, tl) = (&self.tile_final_t, &self.tile_last);
         grad_slices.into_par_iter().enumerate().for_each(|(t, entry_grads)| {
             let list = &lists[offsets[t] as usize..offsets[t + 1] as usize];
@@ -486,7 +546,8 @@ impl CpuRasterizer {
                 last: &tl[range],
                 background: view.background,
             };
-            tiles::backward_tile(&geom, list, splats, &rules, &gin, entry_grads);
+            let job = TileJob { tile: geom, list, splats, tangents: &[], rules };
+            tiles::backward_tile(isa, &job, &gin, entry_grads);
         });
         self.accum.clear();
         self.accum.resize(n * SplatGrad::LEN, 0.0);

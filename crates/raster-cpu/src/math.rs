@@ -2,7 +2,7 @@
 //! derivatives, and the quaternion-to-rotation map with its backward.
 
 use glam::{Mat3, Vec3};
-use wide::f32x8;
+use crate::simd::Simd;
 
 /// `exp(x)` for `x <= 0`, written with adds, multiplies and bit operations only so that LLVM
 /// vectorises loops that call it on the baseline x86-64 / aarch64 targets (libm's `expf` is a
@@ -30,21 +30,25 @@ pub fn exp_neg(x: f32) -> f32 {
     p * f32::from_bits(biased << 23)
 }
 
-/// Eight lanes of [`exp_neg`], with the same operations lane by lane (bit-identical results).
+/// [`exp_neg`] on a vector, with the same operations lane by lane: bit-identical to it on
+/// [`crate::simd::Portable`]; the FMA paths fuse the range reduction and the polynomial's
+/// steps (within 2e-7 relative of `exp` as well).
 #[inline(always)]
-pub fn exp_neg8(x: f32x8) -> f32x8 {
-    let x = x.fast_max(f32x8::splat(-87.0)).fast_min(f32x8::ZERO);
-    let n = (x * f32x8::splat(std::f32::consts::LOG2_E) + f32x8::splat(12_582_912.0)) - f32x8::splat(12_582_912.0);
-    let r = x - n * f32x8::splat(0.693_145_75) - n * f32x8::splat(1.428_606_8e-6);
-    let c = |v: f32| f32x8::splat(v);
-    let p = c(1.0)
-        + r * (c(1.0)
-            + r * (c(0.5)
-                + r * (c(1.0 / 6.0)
-                    + r * (c(1.0 / 24.0) + r * (c(1.0 / 120.0) + r * (c(1.0 / 720.0) + r * c(1.0 / 5040.0)))))));
-    let biased: wide::u32x8 = bytemuck::cast((n + c(127.0)) + c(8_388_608.0));
-    let bits = (biased & wide::u32x8::splat(0x007F_FFFF)) << 23;
-    p * bytemuck::cast::<wide::u32x8, f32x8>(bits)
+pub fn exp_neg_v<S: Simd>(s: S, x: S::V) -> S::V {
+    let x = s.min(s.max(x, s.splat(-87.0)), s.splat(0.0));
+    let round = s.splat(12_582_912.0);
+    let n = s.mul_add(x, s.splat(std::f32::consts::LOG2_E), round) - round;
+    let r = s.mul_add(-n, s.splat(0.693_145_75), x);
+    let r = s.mul_add(-n, s.splat(1.428_606_8e-6), r);
+    let c = |v: f32| s.splat(v);
+    let p = s.mul_add(r, c(1.0 / 5040.0), c(1.0 / 720.0));
+    let p = s.mul_add(r, p, c(1.0 / 120.0));
+    let p = s.mul_add(r, p, c(1.0 / 24.0));
+    let p = s.mul_add(r, p, c(1.0 / 6.0));
+    let p = s.mul_add(r, p, c(0.5));
+    let p = s.mul_add(r, p, c(1.0));
+    let p = s.mul_add(r, p, c(1.0));
+    p * s.pow2i(n)
 }
 
 /// SH basis constants of 3DGS, band 1 to 3.
@@ -163,13 +167,56 @@ mod tests {
         assert!(exp_neg(-1e9) > 0.0 && exp_neg(-1e9) < 1e-37);
     }
 
-    #[test]
-    fn vector_exp_matches_scalar_exp_bitwise() {
+    /// Lane 3 of the vector exp on every path: bit-identical to the scalar one on the portable
+    /// path, within 3e-7 relative (FMA rounding) on the others.
+    #[inline(always)]
+    fn vector_exp_on<S: Simd>(s: S) -> Vec<String> {
+        let mut failures = Vec::new();
         for i in 0..1000 {
             let x = -(i as f32) * 0.0917;
-            let v = exp_neg8(f32x8::splat(x)).to_array();
-            assert_eq!(v[3].to_bits(), exp_neg(x).to_bits(), "x = {x}");
+            let mut lanes = [0.0f32; 16];
+            s.store(exp_neg_v(s, s.splat(x)), &mut lanes);
+            let (v, e) = (lanes[3], exp_neg(x));
+            let ok = if S::LANES == 8 && std::any::type_name::<S>().ends_with("Portable") {
+                v.to_bits() == e.to_bits()
+            } else {
+                ((v as f64 - e as f64) / e as f64).abs() <= 3e-7
+            };
+            if !ok {
+                failures.push(format!("{}: x = {x}: {v} vs {e}", std::any::type_name::<S>()));
+            }
         }
+        failures
+    }
+
+    #[test]
+    #[allow(unsafe_code)] // enters the `#[target_feature]` functions below
+    fn vector_exp_matches_scalar_exp_on_every_path() {
+        let mut failures = vector_exp_on(crate::simd::Portable);
+        #[cfg(target_arch = "x86_64")]
+        {
+            if let Some(s) = crate::simd::Avx2::new() {
+                // SAFETY: the token says the CPU has AVX2 + FMA.
+                failures.extend(unsafe { avx2_exp(s) });
+            }
+            if let Some(s) = crate::simd::Avx512::new() {
+                // SAFETY: the token says the CPU has AVX-512F.
+                failures.extend(unsafe { avx512_exp(s) });
+            }
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn avx2_exp(s: crate::simd::Avx2) -> Vec<String> {
+        vector_exp_on(s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn avx512_exp(s: crate::simd::Avx512) -> Vec<String> {
+        vector_exp_on(s)
     }
 
     #[test]

@@ -1,14 +1,15 @@
 //! Tile kernels: front-to-back compositing of one 16x16 tile and its backward.
 //!
 //! Both kernels walk the tile's depth-ordered Gaussians and, for each, the vectors of the tile
-//! that meet the Gaussian's opacity-aware box (everything with the smooth cutoff), eight
-//! pixels at a time with `wide::f32x8` (portable SIMD: SSE2 on baseline x86-64, NEON on
-//! aarch64, AVX when the build enables it). Lanes of a vector are independent pixels; masks
-//! replace branches.
+//! that meet the Gaussian's opacity-aware box (everything with the smooth cutoff), `S::LANES`
+//! pixels at a time. They are written once, generic over [`Simd`], and entered through
+//! [`Isa`] (runtime dispatch: the `#[target_feature]` entry points below inline the generic
+//! body for AVX2 + FMA and AVX-512). Lanes of a vector are independent pixels of one tile row;
+//! masks replace branches.
 
-use crate::math::exp_neg8;
-use wide::{CmpGe, CmpGt, CmpLe, CmpLt, f32x8};
+use crate::math::exp_neg_v;
 use crate::project::{Splat, SplatGrad, SplatTangent};
+use crate::simd::{Isa, MAX_TILE_VECS, Portable, Simd};
 use motiongs_core::Cutoff;
 
 /// Tile side, pixels.
@@ -51,10 +52,10 @@ pub struct TileGeom {
 }
 
 /// Rows `[first, last)` and column vectors `[first, last)` of the tile a splat can touch.
-#[inline]
-fn tile_span(s: &Splat, tile: &TileGeom, rules: &Rules) -> (usize, usize, usize, usize) {
+#[inline(always)]
+fn tile_span<S: Simd>(s: &Splat, tile: &TileGeom, rules: &Rules) -> (usize, usize, usize, usize) {
     if !rules.use_box {
-        return (0, tile.rows as usize, 0, ROW_VECS);
+        return (0, tile.rows as usize, 0, S::ROW_VECS);
     }
     let [xmin, xmax, ymin, ymax] = s.bbox;
     let (x0, y0) = (tile.x0 as i32, tile.y0 as i32);
@@ -65,32 +66,25 @@ fn tile_span(s: &Splat, tile: &TileGeom, rules: &Rules) -> (usize, usize, usize,
     if r1 <= r0 || c1 < c0 {
         return (0, 0, 0, 0);
     }
-    (r0 as usize, r1 as usize, c0 as usize / 8, c1 as usize / 8 + 1)
+    (r0 as usize, r1 as usize, c0 as usize / S::LANES, c1 as usize / S::LANES + 1)
 }
 
-/// Vectors per tile row and per tile.
-const ROW_VECS: usize = TILE / 8;
-const TILE_VECS: usize = TILE_PIXELS / 8;
-
-/// Pixel-centre coordinates of the tile's pixels, tile-major, eight to a vector.
-fn pixel_coords(tile: &TileGeom) -> ([f32x8; TILE_VECS], [f32x8; TILE_VECS]) {
-    let xs = std::array::from_fn(|v| {
-        let c0 = (v % ROW_VECS) * 8;
-        f32x8::from(std::array::from_fn::<f32, 8, _>(|l| (tile.x0 as usize + c0 + l) as f32))
-    });
-    let ys = std::array::from_fn(|v| f32x8::splat((tile.y0 as usize + v / ROW_VECS) as f32));
+/// Pixel-centre coordinates of the tile's pixels, tile-major, `LANES` to a vector (entries
+/// past `S::TILE_VECS` are unused).
+#[inline(always)]
+fn pixel_coords<S: Simd>(s: S, tile: &TileGeom) -> ([S::V; MAX_TILE_VECS], [S::V; MAX_TILE_VECS]) {
+    let iota = s.iota();
+    let xs = std::array::from_fn(|v| iota + s.splat((tile.x0 as usize + (v % S::ROW_VECS) * S::LANES) as f32));
+    let ys = std::array::from_fn(|v| s.splat((tile.y0 as usize + v / S::ROW_VECS) as f32));
     (xs, ys)
 }
 
-/// Mask (all bits set) of the lanes that are real pixels of the tile.
-fn valid_mask(tile: &TileGeom, v: usize) -> f32x8 {
-    let (row, c0) = (v / ROW_VECS, (v % ROW_VECS) * 8);
-    let on = |l: usize| (row < tile.rows as usize && c0 + l < tile.cols as usize) as u32 * u32::MAX;
-    bytemuck::cast(wide::u32x8::from(std::array::from_fn::<u32, 8, _>(on)))
-}
-
-fn lanes(x: f32x8) -> u32 {
-    (x.move_mask() as u32).count_ones()
+/// Mask of the lanes of vector `v` that are real pixels of the tile.
+#[inline(always)]
+fn valid_mask<S: Simd>(s: S, tile: &TileGeom, v: usize) -> S::M {
+    let (row, c0) = (v / S::ROW_VECS, (v % S::ROW_VECS) * S::LANES);
+    let cols = s.lt(s.iota() + s.splat(c0 as f32), s.splat(tile.cols as f32));
+    cols & s.mask_all(row < tile.rows as usize)
 }
 
 /// Per-tile forward results (tile-major).
@@ -106,143 +100,211 @@ pub struct TileOut<'a> {
 /// transmittance (the host turns the last into opacity and the background's share of colour).
 pub const JACOBIAN_ROWS: usize = 5;
 
-/// Forward-mode state of eight pixels: derivatives of transmittance, composited colour and
-/// expected depth with respect to the six twist components.
+/// Forward-mode state of a vector of pixels: derivatives of transmittance, composited colour
+/// and expected depth with respect to the six twist components.
 #[derive(Clone, Copy)]
-struct PixelTangents {
-    t: [f32x8; 6],
-    color: [[f32x8; 6]; 3],
-    depth: [f32x8; 6],
+struct PixelTangents<V> {
+    t: [V; 6],
+    color: [[V; 6]; 3],
+    depth: [V; 6],
+}
+
+/// What a tile kernel reads: the tile, its depth-ordered list (ids into `splats`), the
+/// splats, their pose tangents (forward with Jacobians only) and the compositing rules.
+#[derive(Clone, Copy)]
+pub struct TileJob<'a> {
+    pub tile: TileGeom,
+    pub list: &'a [u32],
+    pub splats: &'a [Splat],
+    pub tangents: &'a [SplatTangent],
+    pub rules: Rules,
+}
+
+/// Composites the tile's Gaussians on `isa`.
+pub fn forward_tile(isa: Isa, job: &TileJob<'_>, out: TileOut<'_>) {
+    dispatch_composite::<false>(isa, job, out, &mut []);
 }
 
 /// [`forward_tile`] that also carries the pose derivatives through the compositing
 /// (forward mode): `d alpha = alpha d power` (zero where alpha is clamped), `d w = d alpha T +
 /// alpha d T`, `d T' = d T (1 - alpha) - T d alpha`. The outputs in `out` are bit-identical
-/// to [`forward_tile`]'s; `jac` gets [`JACOBIAN_ROWS`] rows per pixel (tile-major).
-pub fn forward_tile_jacobian(
-    tile: &TileGeom,
-    list: &[u32],
-    splats: &[Splat],
-    tangents: &[SplatTangent],
-    rules: &Rules,
-    out: TileOut<'_>,
-    jac: &mut [[f32; 6]],
-) {
-    composite::<true>(tile, list, splats, tangents, rules, out, jac);
+/// to [`forward_tile`]'s on the same path; `jac` gets [`JACOBIAN_ROWS`] rows per pixel
+/// (tile-major).
+pub fn forward_tile_jacobian(isa: Isa, job: &TileJob<'_>, out: TileOut<'_>, jac: &mut [[f32; 6]]) {
+    dispatch_composite::<true>(isa, job, out, jac);
 }
 
-/// Composites the tile's Gaussians (`list`, depth-ordered ids into `splats`).
-pub fn forward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Rules, out: TileOut<'_>) {
-    composite::<false>(tile, list, splats, &[], rules, out, &mut []);
-}
-
-/// The compositing of both kernels; `JACOBIANS` adds the forward-mode pose derivatives (one
-/// body, so that the outputs cannot differ).
 #[inline(always)]
-fn composite<const JACOBIANS: bool>(
-    tile: &TileGeom,
-    list: &[u32],
-    splats: &[Splat],
-    tangents: &[SplatTangent],
-    rules: &Rules,
-    out: TileOut<'_>,
-    jac: &mut [[f32; 6]],
-) {
-    let zero = f32x8::ZERO;
-    let one = f32x8::ONE;
-    let mut t = [f32x8::ONE; TILE_VECS];
-    let mut alive: [f32x8; TILE_VECS] = std::array::from_fn(|v| valid_mask(tile, v));
-    let mut last = [zero; TILE_VECS];
-    let (mut cr, mut cg, mut cb, mut dd) = ([zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS]);
-    let mut tan = [PixelTangents { t: [zero; 6], color: [[zero; 6]; 3], depth: [zero; 6] }; TILE_VECS];
-    let mut n_alive: u32 = alive.iter().map(|&m| lanes(m)).sum();
-    let (xs, ys) = pixel_coords(tile);
-    let (amax, amin, tmin) = (f32x8::splat(rules.alpha_max), f32x8::splat(rules.alpha_min), f32x8::splat(rules.t_min));
-    let half = f32x8::splat(0.5);
-    for (k, &gid) in list.iter().enumerate() {
+#[allow(unsafe_code)] // calls the `#[target_feature]` entry points (see `simd`)
+fn dispatch_composite<const JACOBIANS: bool>(isa: Isa, job: &TileJob<'_>, out: TileOut<'_>, jac: &mut [[f32; 6]]) {
+    match isa {
+        Isa::Portable => composite::<Portable, JACOBIANS>(Portable, job, out, jac),
+        // SAFETY: an `Isa` holds a token only where the CPU has its instruction set.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2(s) => unsafe { x86_entry::composite_avx2::<JACOBIANS>(s, job, out, jac) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512(s) => unsafe { x86_entry::composite_avx512::<JACOBIANS>(s, job, out, jac) },
+    }
+}
+
+/// Back-propagates through the tile on `isa`; writes each list entry's screen-space gradient
+/// (summed over the tile's pixels) to `entry_grads[k * SplatGrad::LEN ..]` (zeroed by the
+/// caller).
+#[allow(unsafe_code)] // calls the `#[target_feature]` entry points (see `simd`)
+pub fn backward_tile(isa: Isa, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads: &mut [f32]) {
+    match isa {
+        Isa::Portable => backward::<Portable>(Portable, job, gin, entry_grads),
+        // SAFETY: as in `dispatch_composite`.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2(s) => unsafe { x86_entry::backward_avx2(s, job, gin, entry_grads) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512(s) => unsafe { x86_entry::backward_avx512(s, job, gin, entry_grads) },
+    }
+}
+
+/// The `#[target_feature]` entry points: the generic kernels inlined for each instruction set.
+#[cfg(target_arch = "x86_64")]
+mod x86_entry {
+    use super::*;
+    use crate::simd::{Avx2, Avx512};
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn composite_avx2<const J: bool>(s: Avx2, job: &TileJob<'_>, out: TileOut<'_>, jac: &mut [[f32; 6]]) {
+        composite::<Avx2, J>(s, job, out, jac);
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn composite_avx512<const J: bool>(s: Avx512, job: &TileJob<'_>, out: TileOut<'_>, jac: &mut [[f32; 6]]) {
+        composite::<Avx512, J>(s, job, out, jac);
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn backward_avx2(s: Avx2, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads: &mut [f32]) {
+        backward::<Avx2>(s, job, gin, entry_grads);
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn backward_avx512(s: Avx512, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads: &mut [f32]) {
+        backward::<Avx512>(s, job, gin, entry_grads);
+    }
+}
+
+/// The compositing of both forward kernels; `JACOBIANS` adds the forward-mode pose derivatives
+/// (one body, so that the outputs cannot differ).
+#[inline(always)]
+fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileOut<'_>, jac: &mut [[f32; 6]]) {
+    let (tile, rules) = (&job.tile, &job.rules);
+    let vecs = S::TILE_VECS;
+    let zero = s.splat(0.0);
+    let one = s.splat(1.0);
+    let mut t = [one; MAX_TILE_VECS];
+    let mut alive: [S::M; MAX_TILE_VECS] = std::array::from_fn(|v| valid_mask(s, tile, v));
+    let mut last = [zero; MAX_TILE_VECS];
+    let (mut cr, mut cg, mut cb, mut dd) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
+    let mut tan = [PixelTangents { t: [zero; 6], color: [[zero; 6]; 3], depth: [zero; 6] }; MAX_TILE_VECS];
+    let mut n_alive: u32 = alive[..vecs].iter().map(|&m| s.count(m)).sum();
+    let (xs, ys) = pixel_coords(s, tile);
+    let (amax, amin, tmin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min), s.splat(rules.t_min));
+    let half = s.splat(0.5);
+    let neg_half = s.splat(-0.5);
+    for (k, &gid) in job.list.iter().enumerate() {
         if n_alive == 0 {
             break;
         }
-        let s = &splats[gid as usize];
-        let (r0, r1, c0, c1) = tile_span(s, tile, rules);
-        let (a, b, c) = (f32x8::splat(s.conic[0]), f32x8::splat(s.conic[1]), f32x8::splat(s.conic[2]));
-        let (u, v) = (f32x8::splat(s.mean[0]), f32x8::splat(s.mean[1]));
-        let (opacity, depth) = (f32x8::splat(s.opacity), f32x8::splat(s.depth));
-        let (sr, sg, sb) = (f32x8::splat(s.color[0]), f32x8::splat(s.color[1]), f32x8::splat(s.color[2]));
+        let sp = &job.splats[gid as usize];
+        let (r0, r1, c0, c1) = tile_span::<S>(sp, tile, rules);
+        let (a, b, c) = (s.splat(sp.conic[0]), s.splat(sp.conic[1]), s.splat(sp.conic[2]));
+        let (u, v) = (s.splat(sp.mean[0]), s.splat(sp.mean[1]));
+        let (opacity, depth) = (s.splat(sp.opacity), s.splat(sp.depth));
+        let (sr, sg, sb) = (s.splat(sp.color[0]), s.splat(sp.color[1]), s.splat(sp.color[2]));
         let (tg, rows) = if JACOBIANS {
-            let tg = &tangents[gid as usize];
-            (Some(tg), std::array::from_fn(|r| std::array::from_fn(|j| f32x8::splat(tg.rows[r][j]))))
+            let tg = &job.tangents[gid as usize];
+            (Some(tg), std::array::from_fn(|r| std::array::from_fn(|j| s.splat(tg.rows[r][j]))))
         } else {
             (None, [[zero; 6]; 9])
         };
-        let rows: [[f32x8; 6]; 9] = rows;
-        let kk = f32x8::splat((k + 1) as f32);
-        let mut vis = zero;
-        for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * ROW_VECS + c)) {
-            if alive[vi].none() {
+        let rows: [[S::V; 6]; 9] = rows;
+        let kk = s.splat((k + 1) as f32);
+        let mut vis = s.mask_all(false);
+        for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * S::ROW_VECS + c)) {
+            if !s.any(alive[vi]) {
                 continue;
             }
             let dx = u - xs[vi];
             let dy = v - ys[vi];
-            let power = -half * (a * dx * dx + c * dy * dy) - b * dx * dy;
-            let raw_alpha = opacity * exp_neg8(power);
-            let alpha = raw_alpha.fast_min(amax);
-            let passes = power.cmp_le(zero) & alpha.cmp_ge(amin) & alive[vi];
-            if passes.none() {
-                continue; // outside the ellipse in all eight pixels: nothing changes
+            // -(a dx^2 + c dy^2) / 2 - b dx dy
+            let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
+            let raw_alpha = opacity * exp_neg_v(s, power);
+            let alpha = s.min(raw_alpha, amax);
+            let passes = s.le(power, zero) & s.ge(alpha, amin) & alive[vi];
+            if !s.any(passes) {
+                continue; // outside the ellipse in every lane: nothing changes
             }
             let t_old = t[vi];
             let t_new = t_old * (one - alpha);
-            let stops = passes & t_new.cmp_lt(tmin);
+            let stops = passes & s.lt(t_new, tmin);
             let contributes = passes & !stops;
-            let w = (alpha * t_old) & contributes;
-            cr[vi] += w * sr;
-            cg[vi] += w * sg;
-            cb[vi] += w * sb;
-            dd[vi] += w * depth;
-            t[vi] = contributes.blend(t_new, t_old);
-            last[vi] = contributes.blend(kk, last[vi]);
+            let w = s.keep(contributes, alpha * t_old);
+            cr[vi] = s.mul_add(w, sr, cr[vi]);
+            cg[vi] = s.mul_add(w, sg, cg[vi]);
+            cb[vi] = s.mul_add(w, sb, cb[vi]);
+            dd[vi] = s.mul_add(w, depth, dd[vi]);
+            t[vi] = s.select(contributes, t_new, t_old);
+            last[vi] = s.select(contributes, kk, last[vi]);
             alive[vi] &= !stops;
-            n_alive -= lanes(stops);
-            vis |= contributes & t_old.cmp_gt(half);
-            if !JACOBIANS || contributes.none() {
+            n_alive -= s.count(stops);
+            vis |= contributes & s.gt(t_old, half);
+            if !JACOBIANS || !s.any(contributes) {
                 continue;
             }
             // Forward mode: lanes that do not contribute see alpha = 0 (no change).
-            let a_eff = alpha & contributes;
-            let slope = (raw_alpha & raw_alpha.cmp_le(amax)) & contributes; // d alpha / d power
-            let (pu, pv) = (-(a * dx + b * dy), -(c * dy + b * dx));
-            let (pa, pb, pc) = (-half * dx * dx, -(dx * dy), -half * dy * dy);
+            let a_eff = s.keep(contributes, alpha);
+            let one_minus_a = one - a_eff;
+            let slope = s.keep(contributes & s.le(raw_alpha, amax), raw_alpha); // d alpha / d power
+            let (pu, pv) = (-s.mul_add(a, dx, b * dy), -s.mul_add(c, dy, b * dx));
+            let (pa, pb, pc) = (neg_half * dx * dx, -(dx * dy), neg_half * dy * dy);
             let st = &mut tan[vi];
             for j in 0..6 {
-                let d_power = pu * rows[SplatTangent::MEAN_U][j]
-                    + pv * rows[SplatTangent::MEAN_V][j]
-                    + pa * rows[SplatTangent::CONIC_A][j]
-                    + pb * rows[SplatTangent::CONIC_B][j]
-                    + pc * rows[SplatTangent::CONIC_C][j];
+                let d_power = s.mul_add(
+                    pc,
+                    rows[SplatTangent::CONIC_C][j],
+                    s.mul_add(
+                        pb,
+                        rows[SplatTangent::CONIC_B][j],
+                        s.mul_add(
+                            pa,
+                            rows[SplatTangent::CONIC_A][j],
+                            s.mul_add(pv, rows[SplatTangent::MEAN_V][j], pu * rows[SplatTangent::MEAN_U][j]),
+                        ),
+                    ),
+                );
                 let d_alpha = slope * d_power;
-                let d_w = d_alpha * t_old + a_eff * st.t[j];
-                st.color[0][j] += d_w * sr;
-                st.color[1][j] += d_w * sg;
-                st.color[2][j] += d_w * sb;
-                st.depth[j] += d_w * depth + w * rows[SplatTangent::DEPTH][j];
-                st.t[j] = st.t[j] * (one - a_eff) - t_old * d_alpha;
+                let d_w = s.mul_add(a_eff, st.t[j], d_alpha * t_old);
+                st.color[0][j] = s.mul_add(d_w, sr, st.color[0][j]);
+                st.color[1][j] = s.mul_add(d_w, sg, st.color[1][j]);
+                st.color[2][j] = s.mul_add(d_w, sb, st.color[2][j]);
+                st.depth[j] += s.mul_add(w, rows[SplatTangent::DEPTH][j], d_w * depth);
+                st.t[j] = s.mul_add(st.t[j], one_minus_a, -(t_old * d_alpha));
             }
             if tg.is_some_and(|tg| tg.color_moves) {
                 for ch in 0..3 {
                     for j in 0..6 {
-                        st.color[ch][j] += w * rows[SplatTangent::COLOR + ch][j];
+                        st.color[ch][j] = s.mul_add(w, rows[SplatTangent::COLOR + ch][j], st.color[ch][j]);
                     }
                 }
             }
         }
-        out.visible[k] = vis.any();
+        out.visible[k] = s.any(vis);
     }
-    for vi in 0..TILE_VECS {
-        let (r, g, bl) = (cr[vi].to_array(), cg[vi].to_array(), cb[vi].to_array());
-        let (d, tt, l) = (dd[vi].to_array(), t[vi].to_array(), last[vi].to_array());
-        for lane in 0..8 {
-            let i = vi * 8 + lane;
+    let mut buf = [[0.0f32; 16]; 6];
+    for vi in 0..vecs {
+        let base = vi * S::LANES;
+        for (arr, x) in buf.iter_mut().zip([cr[vi], cg[vi], cb[vi], dd[vi], t[vi], last[vi]]) {
+            s.store(x, arr);
+        }
+        let [r, g, bl, d, tt, l] = &buf;
+        for lane in 0..S::LANES {
+            let i = base + lane;
             out.color[3 * i] = r[lane];
             out.color[3 * i + 1] = g[lane];
             out.color[3 * i + 2] = bl[lane];
@@ -252,16 +314,14 @@ fn composite<const JACOBIANS: bool>(
         }
         if JACOBIANS {
             let st = &tan[vi];
-            let lanes6 = |x: &[f32x8; 6]| -> [[f32; 8]; 6] { std::array::from_fn(|j| x[j].to_array()) };
-            let (jc, jd, jt) = ([lanes6(&st.color[0]), lanes6(&st.color[1]), lanes6(&st.color[2])], lanes6(&st.depth), lanes6(&st.t));
-            for lane in 0..8 {
-                let i = vi * 8 + lane;
-                let rows = &mut jac[JACOBIAN_ROWS * i..JACOBIAN_ROWS * (i + 1)];
-                for ch in 0..3 {
-                    rows[ch] = std::array::from_fn(|j| jc[ch][j][lane]);
+            let mut lanes = [[0.0f32; 16]; 6];
+            for (row, src) in [&st.color[0], &st.color[1], &st.color[2], &st.depth, &st.t].into_iter().enumerate() {
+                for j in 0..6 {
+                    s.store(src[j], &mut lanes[j]);
                 }
-                rows[3] = std::array::from_fn(|j| jd[j][lane]);
-                rows[4] = std::array::from_fn(|j| jt[j][lane]);
+                for lane in 0..S::LANES {
+                    jac[JACOBIAN_ROWS * (base + lane) + row] = std::array::from_fn(|j| lanes[j][lane]);
+                }
             }
         }
     }
@@ -277,85 +337,99 @@ pub struct TileGradIn<'a> {
     pub background: [f32; 3],
 }
 
-fn load(x: &[f32], vi: usize) -> f32x8 {
-    f32x8::from(<[f32; 8]>::try_from(&x[vi * 8..vi * 8 + 8]).expect("8 lanes"))
-}
-
-/// Back-propagates through the tile; writes each list entry's screen-space gradient (summed
-/// over the tile's pixels) to `entry_grads[k * SplatGrad::LEN ..]` (zeroed by the caller).
-pub fn backward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Rules, gin: &TileGradIn<'_>, entry_grads: &mut [f32]) {
+/// The backward of [`composite`], back to front over each pixel's walked entries.
+#[inline(always)]
+fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads: &mut [f32]) {
     let max_last = gin.last.iter().copied().max().unwrap_or(0) as usize;
     if max_last == 0 {
         return;
     }
-    let zero = f32x8::ZERO;
-    let one = f32x8::ONE;
-    let mut t: [f32x8; TILE_VECS] = std::array::from_fn(|vi| load(gin.final_t, vi));
-    let last_i: [f32x8; TILE_VECS] =
-        std::array::from_fn(|vi| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| gin.last[vi * 8 + l] as f32)));
-    let deinterleave = |c: usize| -> [f32x8; TILE_VECS] {
-        std::array::from_fn(|vi| f32x8::from(std::array::from_fn::<f32, 8, _>(|l| gin.color[3 * (vi * 8 + l) + c])))
+    let (tile, rules) = (&job.tile, &job.rules);
+    let vecs = S::TILE_VECS;
+    let zero = s.splat(0.0);
+    let one = s.splat(1.0);
+    let lanes_of = |f: &dyn Fn(usize) -> f32, vi: usize| -> S::V {
+        let mut tmp = [0.0f32; 16];
+        for (l, x) in tmp[..S::LANES].iter_mut().enumerate() {
+            *x = f(vi * S::LANES + l);
+        }
+        s.load(&tmp)
+    };
+    let load = |x: &[f32], vi: usize| s.load(&x[vi * S::LANES..]);
+    let mut t: [S::V; MAX_TILE_VECS] = std::array::from_fn(|vi| if vi < vecs { load(gin.final_t, vi) } else { zero });
+    let last_i: [S::V; MAX_TILE_VECS] =
+        std::array::from_fn(|vi| if vi < vecs { lanes_of(&|i| gin.last[i] as f32, vi) } else { zero });
+    let deinterleave = |c: usize| -> [S::V; MAX_TILE_VECS] {
+        std::array::from_fn(|vi| if vi < vecs { lanes_of(&|i| gin.color[3 * i + c], vi) } else { zero })
     };
     let (gcr, gcg, gcb) = (deinterleave(0), deinterleave(1), deinterleave(2));
-    let gdep: [f32x8; TILE_VECS] = std::array::from_fn(|vi| load(gin.depth, vi));
+    let gdep: [S::V; MAX_TILE_VECS] = std::array::from_fn(|vi| if vi < vecs { load(gin.depth, vi) } else { zero });
     let bg = gin.background;
     // Terms of dL/dalpha that do not depend on the Gaussian: T_final * (dL/dO - bg . dL/dC).
-    let extra: [f32x8; TILE_VECS] = std::array::from_fn(|vi| {
-        let bg_dot = gcr[vi] * f32x8::splat(bg[0]) + gcg[vi] * f32x8::splat(bg[1]) + gcb[vi] * f32x8::splat(bg[2]);
+    let extra: [S::V; MAX_TILE_VECS] = std::array::from_fn(|vi| {
+        if vi >= vecs {
+            return zero;
+        }
+        let bg_dot = gcr[vi] * s.splat(bg[0]) + gcg[vi] * s.splat(bg[1]) + gcb[vi] * s.splat(bg[2]);
         t[vi] * (load(gin.opacity, vi) - bg_dot)
     });
-    let (mut acc_r, mut acc_g, mut acc_b, mut acc_d) = ([zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS]);
-    let mut last_alpha = [zero; TILE_VECS];
-    let (mut lr, mut lg, mut lb, mut ld) = ([zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS], [zero; TILE_VECS]);
-    let (xs, ys) = pixel_coords(tile);
-    let (amax, amin) = (f32x8::splat(rules.alpha_max), f32x8::splat(rules.alpha_min));
-    let half = f32x8::splat(0.5);
+    let (mut acc_r, mut acc_g, mut acc_b, mut acc_d) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
+    let mut last_alpha = [zero; MAX_TILE_VECS];
+    let (mut lr, mut lg, mut lb, mut ld) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
+    let (xs, ys) = pixel_coords(s, tile);
+    let (amax, amin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min));
+    let (half, neg_half) = (s.splat(0.5), s.splat(-0.5));
     for k in (0..max_last).rev() {
-        let gid = list[k] as usize;
-        let s = &splats[gid];
-        let (r0, r1, c0, c1) = tile_span(s, tile, rules);
-        let (a, b, c) = (f32x8::splat(s.conic[0]), f32x8::splat(s.conic[1]), f32x8::splat(s.conic[2]));
-        let (u, v) = (f32x8::splat(s.mean[0]), f32x8::splat(s.mean[1]));
-        let (opacity, depth) = (f32x8::splat(s.opacity), f32x8::splat(s.depth));
-        let (sr, sg, sb) = (f32x8::splat(s.color[0]), f32x8::splat(s.color[1]), f32x8::splat(s.color[2]));
-        let kf = f32x8::splat(k as f32);
+        let gid = job.list[k] as usize;
+        let sp = &job.splats[gid];
+        let (r0, r1, c0, c1) = tile_span::<S>(sp, tile, rules);
+        let (a, b, c) = (s.splat(sp.conic[0]), s.splat(sp.conic[1]), s.splat(sp.conic[2]));
+        let (u, v) = (s.splat(sp.mean[0]), s.splat(sp.mean[1]));
+        let (opacity, depth) = (s.splat(sp.opacity), s.splat(sp.depth));
+        let (sr, sg, sb) = (s.splat(sp.color[0]), s.splat(sp.color[1]), s.splat(sp.color[2]));
+        let kf = s.splat(k as f32);
         let mut g = [zero; SplatGrad::LEN];
-        for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * ROW_VECS + c)) {
-            let walked = kf.cmp_lt(last_i[vi]);
-            if walked.none() {
+        for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * S::ROW_VECS + c)) {
+            let walked = s.lt(kf, last_i[vi]);
+            if !s.any(walked) {
                 continue;
             }
             let dx = u - xs[vi];
             let dy = v - ys[vi];
-            let power = -half * (a * dx * dx + c * dy * dy) - b * dx * dy;
-            let gauss = exp_neg8(power);
+            let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
+            let gauss = exp_neg_v(s, power);
             let raw_alpha = opacity * gauss;
-            let not_clamped = raw_alpha.cmp_le(amax);
-            let alpha = raw_alpha.fast_min(amax);
-            let included = walked & power.cmp_le(zero) & alpha.cmp_ge(amin);
-            if included.none() {
-                continue; // no pixel of the eight composited it: every update below is masked out
+            let not_clamped = s.le(raw_alpha, amax);
+            let alpha = s.min(raw_alpha, amax);
+            let included = walked & s.le(power, zero) & s.ge(alpha, amin);
+            if !s.any(included) {
+                continue; // no pixel of the vector composited it: every update below is masked out
             }
             let one_minus = one - alpha;
-            let t_before = included.blend(t[vi] / one_minus, t[vi]);
-            let w = (alpha * t_before) & included;
+            let t_before = s.select(included, t[vi] / one_minus, t[vi]);
+            let w = s.keep(included, alpha * t_before);
             // Colour and depth behind this Gaussian (normalised to the transmittance after it).
             let la = last_alpha[vi];
-            let ar = included.blend(la * lr[vi] + (one - la) * acc_r[vi], acc_r[vi]);
-            let ag = included.blend(la * lg[vi] + (one - la) * acc_g[vi], acc_g[vi]);
-            let ab = included.blend(la * lb[vi] + (one - la) * acc_b[vi], acc_b[vi]);
-            let ad = included.blend(la * ld[vi] + (one - la) * acc_d[vi], acc_d[vi]);
-            let d_alpha = t_before * ((sr - ar) * gcr[vi] + (sg - ag) * gcg[vi] + (sb - ab) * gcb[vi] + (depth - ad) * gdep[vi])
-                + extra[vi] / one_minus;
-            let d_alpha = d_alpha & (included & not_clamped);
-            g[6] += w * gcr[vi];
-            g[7] += w * gcg[vi];
-            g[8] += w * gcb[vi];
-            g[9] += w * gdep[vi];
-            g[5] += gauss * d_alpha;
+            let one_minus_la = one - la;
+            let ar = s.select(included, s.mul_add(la, lr[vi], one_minus_la * acc_r[vi]), acc_r[vi]);
+            let ag = s.select(included, s.mul_add(la, lg[vi], one_minus_la * acc_g[vi]), acc_g[vi]);
+            let ab = s.select(included, s.mul_add(la, lb[vi], one_minus_la * acc_b[vi]), acc_b[vi]);
+            let ad = s.select(included, s.mul_add(la, ld[vi], one_minus_la * acc_d[vi]), acc_d[vi]);
+            let behind = s.mul_add(
+                depth - ad,
+                gdep[vi],
+                s.mul_add(sb - ab, gcb[vi], s.mul_add(sg - ag, gcg[vi], (sr - ar) * gcr[vi])),
+            );
+            let d_alpha = s.mul_add(t_before, behind, extra[vi] / one_minus);
+            let d_alpha = s.keep(included & not_clamped, d_alpha);
+            g[6] = s.mul_add(w, gcr[vi], g[6]);
+            g[7] = s.mul_add(w, gcg[vi], g[7]);
+            g[8] = s.mul_add(w, gcb[vi], g[8]);
+            g[9] = s.mul_add(w, gdep[vi], g[9]);
+            g[5] = s.mul_add(gauss, d_alpha, g[5]);
             let d_power = gauss * opacity * d_alpha;
-            g[0] -= d_power * (a * dx + b * dy);
-            g[1] -= d_power * (c * dy + b * dx);
+            g[0] -= d_power * s.mul_add(a, dx, b * dy);
+            g[1] -= d_power * s.mul_add(c, dy, b * dx);
             g[2] -= half * dx * dx * d_power;
             g[3] -= dx * dy * d_power;
             g[4] -= half * dy * dy * d_power;
@@ -363,16 +437,16 @@ pub fn backward_tile(tile: &TileGeom, list: &[u32], splats: &[Splat], rules: &Ru
             acc_g[vi] = ag;
             acc_b[vi] = ab;
             acc_d[vi] = ad;
-            lr[vi] = included.blend(sr, lr[vi]);
-            lg[vi] = included.blend(sg, lg[vi]);
-            lb[vi] = included.blend(sb, lb[vi]);
-            ld[vi] = included.blend(depth, ld[vi]);
-            last_alpha[vi] = included.blend(alpha, la);
+            lr[vi] = s.select(included, sr, lr[vi]);
+            lg[vi] = s.select(included, sg, lg[vi]);
+            lb[vi] = s.select(included, sb, lb[vi]);
+            ld[vi] = s.select(included, depth, ld[vi]);
+            last_alpha[vi] = s.select(included, alpha, la);
             t[vi] = t_before;
         }
         let dst = &mut entry_grads[k * SplatGrad::LEN..(k + 1) * SplatGrad::LEN];
         for j in 0..SplatGrad::LEN {
-            dst[j] = g[j].reduce_add();
+            dst[j] = s.reduce_add(g[j]);
         }
     }
 }

@@ -10,7 +10,7 @@ mod common;
 
 use common::*;
 use motiongs_core::{Cutoff, GaussianCloud, MaskMode, Se3};
-use motiongs_raster_cpu::CpuRasterizer;
+use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
 use proptest::prelude::*;
 
 struct Check {
@@ -36,13 +36,17 @@ fn fd<F: FnMut(f32) -> GaussianCloud>(r: &mut CpuRasterizer, scene: &Scene, f: &
     (lp - lm) / (2.0 * h as f64)
 }
 
-/// Checks every gradient of one random scene; returns the failures.
+/// Checks every gradient of one random scene on every SIMD path; returns the failures.
 fn check_scene(seed: u64, n: usize, degree: u32) -> Vec<String> {
+    SimdPath::available().into_iter().flat_map(|path| check_scene_on(path, seed, n, degree)).collect()
+}
+
+fn check_scene_on(path: SimdPath, seed: u64, n: usize, degree: u32) -> Vec<String> {
     let mut rng = common::Rng::new(seed);
     let scene = random_scene(&mut rng, n, degree, MaskMode::Masked, Cutoff::Smooth);
     let pixels = (scene.view.intrinsics.width * scene.view.intrinsics.height) as usize;
     let f = Functional::random(&mut rng, pixels);
-    let mut r = CpuRasterizer::new();
+    let mut r = CpuRasterizer::with_simd(path).unwrap();
     let (g, twist) = analytic(&mut r, &scene, &f);
     let mut check = Check { failures: Vec::new() };
     let h = 1e-3f32;
@@ -147,7 +151,7 @@ fn check_scene(seed: u64, n: usize, degree: u32) -> Vec<String> {
         tw.push((format!("tau[{k}]"), twist[k], d));
     }
     check.group("twist", &tw);
-    check.failures.into_iter().map(|s| format!("seed {seed} n {n} deg {degree}: {s}")).collect()
+    check.failures.into_iter().map(|s| format!("[{path}] seed {seed} n {n} deg {degree}: {s}")).collect()
 }
 
 proptest! {

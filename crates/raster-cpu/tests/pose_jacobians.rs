@@ -18,7 +18,7 @@ mod common;
 
 use common::*;
 use motiongs_core::{Cutoff, MaskMode, PoseJacobians, Rasterizer, RenderOutput, Se3, View};
-use motiongs_raster_cpu::CpuRasterizer;
+use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
 use proptest::prelude::*;
 
 fn render(r: &mut CpuRasterizer, view: &View, cloud: &motiongs_core::GaussianCloud) -> RenderOutput {
@@ -37,11 +37,16 @@ fn jacobians(r: &mut CpuRasterizer, scene: &Scene) -> (RenderOutput, PoseJacobia
 /// `(name, output at +h, output at -h, analytic Jacobian rows)`.
 type OutputAndJacobian<'a> = (&'a str, &'a [f32], &'a [f32], &'a [[f32; 6]]);
 
-/// Every per-pixel Jacobian entry of one random smooth-cutoff scene against central differences.
+/// Every per-pixel Jacobian entry of one random smooth-cutoff scene against central
+/// differences, on every SIMD path.
 fn check_against_finite_differences(seed: u64, n: usize, degree: u32) -> Vec<String> {
+    SimdPath::available().into_iter().flat_map(|path| finite_differences_on(path, seed, n, degree)).collect()
+}
+
+fn finite_differences_on(path: SimdPath, seed: u64, n: usize, degree: u32) -> Vec<String> {
     let mut rng = common::Rng::new(seed);
     let scene = random_scene(&mut rng, n, degree, MaskMode::Masked, Cutoff::Smooth);
-    let mut r = CpuRasterizer::new();
+    let mut r = CpuRasterizer::with_simd(path).unwrap();
     let (_, jac) = jacobians(&mut r, &scene);
     let h = 5e-4;
     let mut failures = Vec::new();
@@ -66,7 +71,7 @@ fn check_against_finite_differences(seed: u64, n: usize, degree: u32) -> Vec<Str
             for (p, (d, a)) in fd.iter().zip(analytic).enumerate() {
                 let a = a[k] as f64;
                 if !((a - d).abs() <= 2e-2 * a.abs().max(d.abs()) + atol) {
-                    failures.push(format!("seed {seed} n {n} deg {degree}: {name}[{p}] tau[{k}]: analytic {a:.6} vs fd {d:.6}"));
+                    failures.push(format!("[{path}] seed {seed} n {n} deg {degree}: {name}[{p}] tau[{k}]: analytic {a:.6} vs fd {d:.6}"));
                 }
             }
         }
@@ -81,11 +86,19 @@ fn check_forward_reverse_identity(seed: u64, n: usize, degree: u32, cutoff: Cuto
     identity_on(scene, &mut rng, seed, n, degree, cutoff)
 }
 
+/// [`identity_on_path`] on every SIMD path.
 fn identity_on(scene: Scene, rng: &mut common::Rng, seed: u64, n: usize, degree: u32, cutoff: Cutoff) -> Result<(), String> {
     let pixels = (scene.view.intrinsics.width * scene.view.intrinsics.height) as usize;
     let f = Functional::random(rng, pixels);
-    let mut r = CpuRasterizer::new();
-    let (out, jac) = jacobians(&mut r, &scene);
+    for path in SimdPath::available() {
+        identity_on_path(path, &scene, &f, seed, n, degree, cutoff).map_err(|e| format!("[{path}] {e}"))?;
+    }
+    Ok(())
+}
+
+fn identity_on_path(path: SimdPath, scene: &Scene, f: &Functional, seed: u64, n: usize, degree: u32, cutoff: Cutoff) -> Result<(), String> {
+    let mut r = CpuRasterizer::with_simd(path).unwrap();
+    let (out, jac) = jacobians(&mut r, scene);
     let plain = render(&mut r, &scene.view, &scene.cloud);
     if out != plain {
         return Err(format!("seed {seed}: the Jacobian forward's outputs differ from the plain forward's"));
@@ -100,7 +113,7 @@ fn identity_on(scene: Scene, rng: &mut common::Rng, seed: u64, n: usize, degree:
         }
     }
     // The backward needs the forward of the same view just before it.
-    let (_, reverse) = analytic(&mut r, &scene, &f);
+    let (_, reverse) = analytic(&mut r, scene, f);
     let norm = |v: &[f64; 6]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
     let diff: [f64; 6] = std::array::from_fn(|k| forward_mode[k] - reverse[k]);
     let scale = norm(&reverse);
@@ -154,33 +167,37 @@ fn clamped_alpha_has_no_pose_derivative_in_either_mode() {
 /// Buffers are sized by the call, and a second call of another size reuses them correctly.
 #[test]
 fn jacobian_buffers_follow_the_image_size() {
-    let mut rng = common::Rng::new(3);
-    let a = random_scene(&mut rng, 6, 0, MaskMode::Unmasked, Cutoff::Hard);
-    let b = random_scene(&mut rng, 6, 0, MaskMode::Unmasked, Cutoff::Hard);
-    let mut r = CpuRasterizer::new();
-    assert!(r.capabilities().pose_jacobians);
-    let (_, ja) = jacobians(&mut r, &a);
-    let (_, jb) = jacobians(&mut r, &b);
-    for (s, j) in [(&a, &ja), (&b, &jb)] {
-        let px = (s.view.intrinsics.width * s.view.intrinsics.height) as usize;
-        assert_eq!((j.color.len(), j.depth.len(), j.opacity.len()), (3 * px, px, px));
-        assert!(j.depth.iter().flatten().any(|v| *v != 0.0), "some pixel depends on the pose");
+    for path in SimdPath::available() {
+        let mut rng = common::Rng::new(3);
+        let a = random_scene(&mut rng, 6, 0, MaskMode::Unmasked, Cutoff::Hard);
+        let b = random_scene(&mut rng, 6, 0, MaskMode::Unmasked, Cutoff::Hard);
+        let mut r = CpuRasterizer::with_simd(path).unwrap();
+        assert!(r.capabilities().pose_jacobians);
+        let (_, ja) = jacobians(&mut r, &a);
+        let (_, jb) = jacobians(&mut r, &b);
+        for (s, j) in [(&a, &ja), (&b, &jb)] {
+            let px = (s.view.intrinsics.width * s.view.intrinsics.height) as usize;
+            assert_eq!((j.color.len(), j.depth.len(), j.opacity.len()), (3 * px, px, px));
+            assert!(j.depth.iter().flatten().any(|v| *v != 0.0), "some pixel depends on the pose");
+        }
     }
 }
 
 /// The pose-only backward gives the full backward's twist gradient, bit for bit.
 #[test]
 fn pose_only_backward_equals_the_full_backwards_twist() {
-    for (seed, cutoff) in [(11, Cutoff::Hard), (12, Cutoff::Smooth)] {
-        let mut rng = common::Rng::new(seed);
-        let scene = random_scene(&mut rng, 10, 2, MaskMode::Masked, cutoff);
-        let pixels = (scene.view.intrinsics.width * scene.view.intrinsics.height) as usize;
-        let f = Functional::random(&mut rng, pixels);
-        let mut r = CpuRasterizer::new();
-        let (_, full) = analytic(&mut r, &scene, &f);
-        let mut scratch = motiongs_core::GaussianGrads::default();
-        let pose_only = r.backward_pose(&scene.view, &scene.cloud, &f.grads(), &mut scratch).unwrap();
-        assert_eq!(full, pose_only, "seed {seed}");
-        assert!(full.iter().any(|x| *x != 0.0));
+    for path in SimdPath::available() {
+        for (seed, cutoff) in [(11, Cutoff::Hard), (12, Cutoff::Smooth)] {
+            let mut rng = common::Rng::new(seed);
+            let scene = random_scene(&mut rng, 10, 2, MaskMode::Masked, cutoff);
+            let pixels = (scene.view.intrinsics.width * scene.view.intrinsics.height) as usize;
+            let f = Functional::random(&mut rng, pixels);
+            let mut r = CpuRasterizer::with_simd(path).unwrap();
+            let (_, full) = analytic(&mut r, &scene, &f);
+            let mut scratch = motiongs_core::GaussianGrads::default();
+            let pose_only = r.backward_pose(&scene.view, &scene.cloud, &f.grads(), &mut scratch).unwrap();
+            assert_eq!(full, pose_only, "{path} seed {seed}");
+            assert!(full.iter().any(|x| *x != 0.0));
+        }
     }
 }
