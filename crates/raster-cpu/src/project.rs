@@ -46,8 +46,9 @@ impl Camera32 {
     }
 }
 
-/// What the tile kernels need of a projected Gaussian.
+/// What the tile kernels need of a projected Gaussian: one cache line.
 #[derive(Debug, Clone, Copy, Default)]
+#[repr(C, align(64))]
 pub struct Splat {
     /// Pixel coordinates of the mean.
     pub mean: [f32; 2],
@@ -64,7 +65,15 @@ pub struct Splat {
     /// Inclusive pixel box `[x_min, x_max, y_min, y_max]` outside which `alpha < 1/255`
     /// (the opacity-aware extent `|dx| <= sqrt(2 ln(255 o) cov_xx)`, likewise in y).
     pub bbox: [i32; 4],
+    /// A lower bound of `power` wherever `alpha >= 1/255` can hold (`-ln(255 o)`, less a margin
+    /// of 1e-3 for the rounding of `exp`): the hard-cutoff kernels skip the `exp` of vectors
+    /// below it in every lane. It never changes a result.
+    pub power_floor: f32,
 }
+
+/// Margin of [`Splat::power_floor`] below the exact `-ln(255 o)`: far above the rounding of
+/// `exp_neg` (relative 2e-7) and of `power` itself.
+const POWER_FLOOR_MARGIN: f32 = 1e-3;
 
 /// Inclusive box of the pixels within `ex` of `u` and `ey` of `v` (empty when off the
 /// representable range; callers clip to the image).
@@ -216,6 +225,7 @@ pub fn project(cloud: &GaussianCloud, i: usize, cam: &Camera32, view: &View) -> 
         depth: p.z,
         radius,
         bbox,
+        power_floor: -0.5 * level - POWER_FLOOR_MARGIN,
     };
     Some(Projection {
         splat,

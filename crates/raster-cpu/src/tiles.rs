@@ -87,6 +87,23 @@ fn valid_mask<S: Simd>(s: S, tile: &TileGeom, v: usize) -> S::M {
     cols & s.mask_all(row < tile.rows as usize)
 }
 
+/// How many list entries ahead the kernels prefetch a splat (tile lists are in depth order,
+/// so their splats are scattered over the whole array).
+const PREFETCH_AHEAD: usize = 8;
+
+/// Starts loading `x`'s cache line (a hint: no effect on results).
+#[inline(always)]
+fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    // SAFETY: a prefetch reads nothing architecturally; SSE is part of baseline x86-64.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((x as *const T).cast::<i8>());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x; // no portable prefetch on stable Rust; the hardware prefetcher does what it can
+}
+
 /// Per-tile forward results (tile-major).
 pub struct TileOut<'a> {
     pub color: &'a mut [f32],   // 3 * TILE_PIXELS
@@ -225,6 +242,10 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
         };
         let rows: [[S::V; 6]; 9] = rows;
         let kk = s.splat((k + 1) as f32);
+        let floor = s.splat(if rules.use_box { sp.power_floor } else { f32::NEG_INFINITY });
+        if let Some(&ahead) = job.list.get(k + PREFETCH_AHEAD) {
+            prefetch(&job.splats[ahead as usize]);
+        }
         let mut vis = s.mask_all(false);
         for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * S::ROW_VECS + c)) {
             if !s.any(alive[vi]) {
@@ -234,6 +255,9 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
             let dy = v - ys[vi];
             // -(a dx^2 + c dy^2) / 2 - b dx dy
             let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
+            if !s.any(s.ge(power, floor) & s.le(power, zero) & alive[vi]) {
+                continue; // alpha < 1/255 (or outside) in every lane: skip the exp
+            }
             let raw_alpha = opacity * exp_neg_v(s, power);
             let alpha = s.min(raw_alpha, amax);
             let passes = s.le(power, zero) & s.ge(alpha, amin) & alive[vi];
@@ -388,6 +412,10 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
         let (opacity, depth) = (s.splat(sp.opacity), s.splat(sp.depth));
         let (sr, sg, sb) = (s.splat(sp.color[0]), s.splat(sp.color[1]), s.splat(sp.color[2]));
         let kf = s.splat(k as f32);
+        let floor = s.splat(if rules.use_box { sp.power_floor } else { f32::NEG_INFINITY });
+        if let Some(ahead) = k.checked_sub(PREFETCH_AHEAD) {
+            prefetch(&job.splats[job.list[ahead] as usize]);
+        }
         let mut g = [zero; SplatGrad::LEN];
         for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * S::ROW_VECS + c)) {
             let walked = s.lt(kf, last_i[vi]);
@@ -397,6 +425,9 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
             let dx = u - xs[vi];
             let dy = v - ys[vi];
             let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
+            if !s.any(s.ge(power, floor) & s.le(power, zero) & walked) {
+                continue; // alpha < 1/255 (or outside) in every lane: nothing was composited
+            }
             let gauss = exp_neg_v(s, power);
             let raw_alpha = opacity * gauss;
             let not_clamped = s.le(raw_alpha, amax);
