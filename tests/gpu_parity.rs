@@ -9,7 +9,7 @@ use motiongs::core::{
     Cutoff, Gaussian, GaussianCloud, GaussianGrads, Intrinsics, MaskMode, OutputGrads, Rasterizer, RenderOutput, Se3,
     SplitMix64, View,
 };
-use motiongs::raster_cpu::CpuRasterizer;
+use motiongs::raster_cpu::{CpuRasterizer, SimdPath};
 use motiongs::raster_gpu::{AdapterChoice, GpuError, GpuRasterizer};
 
 fn gpu() -> Option<GpuRasterizer> {
@@ -87,11 +87,12 @@ fn flat3(v: &[[f32; 3]]) -> Vec<f32> {
 #[test]
 fn gpu_matches_cpu_forward_and_gradients() {
     let Some(mut g) = gpu() else { return };
-    let mut c = CpuRasterizer::new();
     let mut failures = Vec::new();
     let mut worst_fwd = 0.0f32;
     let mut cases = 0;
-    for seed in 0..12u64 {
+    // Against every SIMD path of the CPU backend.
+    for (seed, path) in (0..12u64).flat_map(|seed| SimdPath::available().into_iter().map(move |p| (seed, p))) {
+        let mut c = CpuRasterizer::with_simd(path).unwrap();
         let degree = (seed % 4) as u32;
         let masked = seed % 3 == 1;
         let (cloud, mut view) = scene(seed, 40 + 25 * seed as usize, degree, masked);
@@ -103,12 +104,12 @@ fn gpu_matches_cpu_forward_and_gradients() {
             let e = max_abs_diff(a, b);
             worst_fwd = worst_fwd.max(e);
             if !(e <= 1e-4) {
-                failures.push(format!("seed {seed}: forward {what} differs by {e:e}"));
+                failures.push(format!("seed {seed} {path}: forward {what} differs by {e:e}"));
             }
         }
         let vis_diff = og.visible.iter().zip(&oc.visible).filter(|(a, b)| a != b).count();
         if vis_diff > 0 || og.radii != oc.radii {
-            failures.push(format!("seed {seed}: {vis_diff} visibility flags differ / radii equal: {}", og.radii == oc.radii));
+            failures.push(format!("seed {seed} {path}: {vis_diff} visibility flags differ / radii equal: {}", og.radii == oc.radii));
         }
         // A random linear loss of colour, depth and opacity.
         let mut rng = SplitMix64::new(1000 + seed);
@@ -120,7 +121,7 @@ fn gpu_matches_cpu_forward_and_gradients() {
         let (mut gg, mut gc) = (GaussianGrads::default(), GaussianGrads::default());
         let tg = g.backward(&view, &cloud, &d_out, &mut gg).unwrap();
         let tc = c.backward(&view, &cloud, &d_out, &mut gc).unwrap();
-        let tag = |s: &str| format!("seed {seed} ({:?}, degree {degree}, masked {masked}): {s}", view.options.cutoff);
+        let tag = |s: &str| format!("seed {seed} {path} ({:?}, degree {degree}, masked {masked}): {s}", view.options.cutoff);
         compare_group(&tag("means"), &flat3(&gg.means), &flat3(&gc.means), &mut failures);
         compare_group(&tag("log_scales"), &flat3(&gg.log_scales), &flat3(&gc.log_scales), &mut failures);
         let rot = |v: &[[f32; 4]]| v.iter().flatten().copied().collect::<Vec<f32>>();

@@ -8,7 +8,7 @@ use motiongs_core::{
     SyntheticConfig, Trajectory, TumDataset, metrics, ply,
 };
 use motiongs_core::Rasterizer;
-use motiongs_raster_cpu::CpuRasterizer;
+use motiongs_raster_cpu::{CpuRasterizer, RasterError, SimdPath};
 use motiongs_raster_gpu::GpuRasterizer;
 use motiongs_slam::{Mode, PolicyRegistry, Preset, SlamConfig, SlamOutput, Threads};
 use std::path::{Path, PathBuf};
@@ -57,6 +57,31 @@ pub enum BackendArg {
     Wgpu,
 }
 
+/// Instruction set of the CPU rasterizer's kernels.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq)]
+pub enum CpuSimdArg {
+    /// The fastest this CPU runs (AVX-512, then AVX2 + FMA, then portable).
+    Auto,
+    /// `wide::f32x8` for the build target (SSE2 on x86-64, NEON on aarch64).
+    Portable,
+    /// AVX2 + FMA.
+    Avx2,
+    /// AVX-512F.
+    Avx512,
+}
+
+/// The CPU rasterizer on the chosen instruction set; an error naming the available ones where
+/// this CPU lacks it.
+pub fn cpu_rasterizer(simd: CpuSimdArg) -> Result<CpuRasterizer, RasterError> {
+    let path = match simd {
+        CpuSimdArg::Auto => return Ok(CpuRasterizer::new()),
+        CpuSimdArg::Portable => SimdPath::Portable,
+        CpuSimdArg::Avx2 => SimdPath::Avx2,
+        CpuSimdArg::Avx512 => SimdPath::Avx512,
+    };
+    CpuRasterizer::with_simd(path)
+}
+
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq)]
 pub enum ThreadsArg {
     Single,
@@ -72,6 +97,10 @@ pub struct CommonArgs {
     /// Rasterizer backend.
     #[arg(long, value_enum, default_value_t = BackendArg::Cpu)]
     pub backend: BackendArg,
+    /// Instruction set of the CPU backend's kernels (every choice gives the same results to
+    /// about 1e-6; `auto` picks the fastest the CPU has).
+    #[arg(long, value_enum, env = "MOTIONGS_CPU_SIMD", default_value_t = CpuSimdArg::Auto)]
+    pub cpu_simd: CpuSimdArg,
     /// Configuration file (TOML; `motiongs config` prints every field).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -335,7 +364,7 @@ pub fn demo(args: &DemoArgs, policies: &PolicyRegistry, quiet: bool) -> Result<(
 
 fn execute(input: Input<'_>, cfg: &LoadedConfig, common: &CommonArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()> {
     match common.backend {
-        BackendArg::Cpu => execute_with(input, cfg, common, policies, quiet, || Ok(CpuRasterizer::new())),
+        BackendArg::Cpu => execute_with(input, cfg, common, policies, quiet, || cpu_rasterizer(common.cpu_simd)),
         BackendArg::Wgpu => execute_with(input, cfg, common, policies, quiet, GpuRasterizer::new),
     }
 }

@@ -220,6 +220,40 @@ fn demo_takes_droid_weights_and_names_a_bad_file() {
 }
 
 #[test]
+fn the_cpu_kernels_instruction_set_is_chosen_by_option_or_environment_and_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let demo = |extra: &[&str], env: Option<&str>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_motiongs"));
+        c.args(["demo", "--frames", "3", "--width", "32", "--out", out.to_str().unwrap(), "--threads", "single"]).args(extra);
+        match env {
+            Some(v) => c.env("MOTIONGS_CPU_SIMD", v),
+            None => c.env_remove("MOTIONGS_CPU_SIMD"),
+        };
+        c.output().expect("runs")
+    };
+    let o = demo(&["--cpu-simd", "portable"], None);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("backend cpu-portable"), "{}", stdout(&o));
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(m["backend"], "cpu-portable", "{m}");
+    let o = demo(&[], Some("portable"));
+    assert!(o.status.success() && stdout(&o).contains("backend cpu-portable"), "{}{}", stdout(&o), stderr(&o));
+    // The option wins over the environment; `auto` picks the fastest path.
+    let o = demo(&["--cpu-simd", "auto"], Some("portable"));
+    let best = format!("backend cpu-{}", motiongs_raster_cpu::SimdPath::best());
+    assert!(o.status.success() && stdout(&o).contains(&best), "{}", stdout(&o));
+    let o = demo(&[], Some("avx9"));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("avx9"), "{}", stderr(&o));
+    for path in motiongs_raster_cpu::SimdPath::ALL.into_iter().filter(|p| !p.is_available()) {
+        let o = demo(&["--cpu-simd", path.name()], None);
+        assert_eq!(o.status.code(), Some(1), "{path}: {}", stderr(&o));
+        assert!(stderr(&o).contains("cannot run"), "{}", stderr(&o));
+    }
+}
+
+#[test]
 fn demo_runs_on_the_wgpu_backend_or_says_why_not() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("demo");

@@ -121,7 +121,7 @@ fn a_wrapper_backend_handed_to_a_session_sees_every_call_and_changes_nothing() {
     let mut counted = session.finish().unwrap();
     counted.evaluate(&seq).unwrap();
     let counted = counted.into_output();
-    assert_eq!(counted.metrics.backend, "counting(cpu)");
+    assert_eq!(counted.metrics.backend, format!("counting(cpu-{})", motiongs_raster_cpu::SimdPath::best()));
     let (f, b) = (forwards.load(Ordering::Relaxed), backwards.load(Ordering::Relaxed));
     // Every backward follows a forward; evaluation renders add forwards without backwards.
     assert!(b > 0 && f > b, "forward {f}, backward {b}");

@@ -28,6 +28,12 @@
 //!   `d alpha = alpha d power` (0 where alpha is clamped at 0.99), `dC += dc w + c (d alpha T +
 //!   alpha dT)`, `dT <- dT (1 - alpha) - T d alpha`. Colour adds the background's `bg dT_final`,
 //!   opacity is `-dT_final`. The outputs are bit-identical to `forward`'s.
+//! - **SIMD paths** ([`SimdPath`]): the tile kernels are generic over a small vector trait and
+//!   built for AVX-512F (16 lanes), AVX2 + FMA (8 lanes) and portable `wide::f32x8` (SSE2 /
+//!   NEON); [`CpuRasterizer::new`] picks the fastest the CPU runs, [`CpuRasterizer::with_simd`]
+//!   forces one. Paths agree to about 1e-6 relative (FMA rounds once); the portable path gives
+//!   the same bits as the kernels before runtime dispatch. Each path is deterministic for any
+//!   number of threads.
 //! - Culled (defined skips, never NaN): means at or behind the near plane, non-finite
 //!   parameters, zero quaternions, masked-out Gaussians, degenerate covariances, splats off
 //!   screen. Their gradients are zero.
@@ -438,8 +444,9 @@ impl CpuRasterizer {
 impl Rasterizer for CpuRasterizer {
     type Error = RasterError;
 
+    /// `cpu-<simd path>`, e.g. `cpu-avx2`: results files record which kernels ran.
     fn name(&self) -> String {
-        "cpu".into()
+        format!("cpu-{}", self.isa.path())
     }
 
     fn forward(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput) -> Result<(), RasterError> {

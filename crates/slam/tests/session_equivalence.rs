@@ -2,10 +2,12 @@
 //! fixture was written by the pre-`Session` `run` (commit "slam: session equivalence fixture",
 //! `MOTIONGS_BLESS=1 cargo test --release -p motiongs-slam --test session_equivalence`), and
 //! `run` is now a loop over `Session::push`. Single-thread mode in a one-thread rayon pool, so
-//! every float operation happens in the same order.
+//! every float operation happens in the same order. The CPU rasterizer runs its portable SIMD
+//! path, whose float operations are those of the kernels before runtime dispatch (the AVX2 and
+//! AVX-512 paths fuse multiply-adds, which rounds differently).
 
 use motiongs_core::{SyntheticConfig, ply};
-use motiongs_raster_cpu::CpuRasterizer;
+use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
 use motiongs_slam::{PolicyRegistry, SlamConfig, Threads, run};
 use std::path::PathBuf;
 
@@ -29,7 +31,7 @@ fn session_reproduces_the_pre_session_run_bit_for_bit() {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
     let out = pool.install(|| {
         let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
-        run(&seq, CpuRasterizer::new, policy, &cfg, &mut |_| {}).unwrap()
+        run(&seq, || CpuRasterizer::with_simd(SimdPath::Portable).expect("the portable path runs everywhere"), policy, &cfg, &mut |_| {}).unwrap()
     });
     let got = serde_json::json!({
         "trajectory_tum": out.trajectory.to_tum(),
