@@ -117,7 +117,9 @@ pub struct CpuRasterizer {
     tangents: Vec<SplatTangent>,
     tile_jacobians: Vec<[f32; 6]>,
     sort_keys: Vec<u64>,
-    rects: Vec<Option<(usize, usize, usize, usize)>>,
+    /// Tile rectangle of each splat (index order) and of each sorted splat.
+    splat_rects: Vec<Option<TileRect>>,
+    rects: Vec<Option<TileRect>>,
     order: Vec<u32>,
     tile_counts: Vec<u32>,
     tile_offsets: Vec<u32>,
@@ -150,6 +152,9 @@ fn validate_view(view: &View) -> Result<(), RasterError> {
     view.check().map_err(RasterError::InvalidView)
 }
 
+/// Tiles `[x0, x1) x [y0, y1)` as `(x0, x1, y0, y1)`.
+type TileRect = (usize, usize, usize, usize);
+
 struct Grid {
     tiles_x: usize,
     tiles_y: usize,
@@ -178,7 +183,7 @@ impl Grid {
         ((y / TILE) * self.tiles_x + x / TILE) * TILE_PIXELS + (y % TILE) * TILE + x % TILE
     }
     /// Tile rectangle `[x0, x1) x [y0, y1)` of a splat, or `None` when off screen.
-    fn rect(&self, s: &Splat, view: &View, all: bool) -> Option<(usize, usize, usize, usize)> {
+    fn rect(&self, s: &Splat, view: &View, all: bool) -> Option<TileRect> {
         if all {
             return Some((0, self.tiles_x, 0, self.tiles_y));
         }
@@ -216,6 +221,7 @@ impl CpuRasterizer {
             tangents: Vec::new(),
             tile_jacobians: Vec::new(),
             sort_keys: Vec::new(),
+            splat_rects: Vec::new(),
             rects: Vec::new(),
             order: Vec::new(),
             tile_counts: Vec::new(),
@@ -273,10 +279,12 @@ impl CpuRasterizer {
                 *s = project::project(cloud, i, &cam, view).map_or(Splat::default(), |p| p.splat);
             });
         }
-        // Off-screen splats are culled too.
-        self.splats.par_iter_mut().for_each(|s| {
-            let on_screen = s.opacity > 0.0 && s.mean[0].is_finite() && s.mean[1].is_finite() && grid.rect(s, view, all_tiles).is_some();
-            if !on_screen {
+        // Off-screen splats are culled too; the tile rectangles of the others, in parallel.
+        self.splat_rects.clear();
+        self.splat_rects.resize(n, None);
+        self.splats.par_iter_mut().zip(self.splat_rects.par_iter_mut()).for_each(|(s, rect)| {
+            *rect = if s.opacity > 0.0 && s.mean[0].is_finite() && s.mean[1].is_finite() { grid.rect(s, view, all_tiles) } else { None };
+            if rect.is_none() {
                 *s = Splat::default();
             }
         });
@@ -291,14 +299,17 @@ impl CpuRasterizer {
                 .filter(|(_, s)| s.opacity > 0.0)
                 .map(|(i, s)| ((s.depth.to_bits() as u64) << 32) | i as u64),
         );
-        self.sort_keys.par_sort_unstable();
+        // Stable LSD radix sort on the depth bits (4 passes; keys were pushed in index order,
+        // so ties keep it): the order of sorting the whole keys, at a fraction of the cost of
+        // a comparison sort (rayon's took 13% of a forward's instructions).
+        radsort::sort_by_key(&mut self.sort_keys, |k| (*k >> 32) as u32);
         self.order.clear();
         self.order.extend(self.sort_keys.iter().map(|k| *k as u32));
         let splats = &self.splats;
         self.tile_counts.clear();
         self.tile_counts.resize(n_tiles, 0);
         self.rects.clear();
-        self.rects.extend(self.order.iter().map(|&g| grid.rect(&splats[g as usize], view, all_tiles)));
+        self.rects.extend(self.order.iter().map(|&g| self.splat_rects[g as usize]));
         for (x0, x1, y0, y1) in self.rects.iter().flatten() {
             for ty in *y0..*y1 {
                 for tx in *x0..*x1 {

@@ -83,7 +83,25 @@ fn pixel_box(u: f32, v: f32, ex: f32, ey: f32) -> [i32; 4] {
     if !ok {
         return [1, 0, 1, 0];
     }
-    [(u - ex).ceil() as i32, (u + ex).floor() as i32, (v - ey).ceil() as i32, (v + ey).floor() as i32]
+    [ceil_i(u - ex) as i32, floor_i(u + ex) as i32, ceil_i(v - ey) as i32, floor_i(v + ey) as i32]
+}
+
+/// `x.ceil()` through an integer conversion where `|x| < 2^23` (exact there), which baseline
+/// x86-64 has no instruction for (`ceil` is a libm call); `x.ceil()` elsewhere.
+#[inline(always)]
+fn ceil_i(x: f32) -> f32 {
+    if x.abs() < 8_388_608.0 {
+        let t = x as i32 as f32; // truncation toward zero
+        if t < x { t + 1.0 } else { t }
+    } else {
+        x.ceil()
+    }
+}
+
+/// `x.floor()`, as [`ceil_i`].
+#[inline(always)]
+fn floor_i(x: f32) -> f32 {
+    -ceil_i(-x)
 }
 
 /// Everything of the projection of one Gaussian the backward pass needs.
@@ -126,6 +144,10 @@ fn mask_of(cloud: &GaussianCloud, i: usize, view: &View) -> (f32, f32) {
 
 /// Projects Gaussian `i`; `None` when it is culled (behind the near plane, masked out,
 /// non-finite, zero quaternion, degenerate covariance).
+///
+/// Always inlined: the forward needs only [`Projection::splat`], and inlining lets the compiler
+/// drop what only the backward reads.
+#[inline(always)]
 pub fn project(cloud: &GaussianCloud, i: usize, cam: &Camera32, view: &View) -> Option<Projection> {
     let mean = Vec3::from_array(cloud.means()[i]);
     let log_scale = Vec3::from_array(cloud.log_scales()[i]);
@@ -176,7 +198,7 @@ pub fn project(cloud: &GaussianCloud, i: usize, cam: &Camera32, view: &View) -> 
     let conic = [c * inv_det, -b * inv_det, a * inv_det];
     let mid = 0.5 * (a + c);
     let lambda = mid + (mid * mid - det).max(0.1).sqrt();
-    let radius = (3.0 * lambda.sqrt()).ceil();
+    let radius = ceil_i(3.0 * lambda.sqrt());
 
     let u = cam.fx * xr_raw + cam.cx;
     let v = cam.fy * yr_raw + cam.cy;

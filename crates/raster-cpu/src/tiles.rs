@@ -247,73 +247,75 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
             prefetch(&job.splats[ahead as usize]);
         }
         let mut vis = s.mask_all(false);
-        for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * S::ROW_VECS + c)) {
-            if !s.any(alive[vi]) {
-                continue;
-            }
-            let dx = u - xs[vi];
-            let dy = v - ys[vi];
-            // -(a dx^2 + c dy^2) / 2 - b dx dy
-            let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
-            if !s.any(s.ge(power, floor) & s.le(power, zero) & alive[vi]) {
-                continue; // alpha < 1/255 (or outside) in every lane: skip the exp
-            }
-            let raw_alpha = opacity * exp_neg_v(s, power);
-            let alpha = s.min(raw_alpha, amax);
-            let passes = s.le(power, zero) & s.ge(alpha, amin) & alive[vi];
-            if !s.any(passes) {
-                continue; // outside the ellipse in every lane: nothing changes
-            }
-            let t_old = t[vi];
-            let t_new = t_old * (one - alpha);
-            let stops = passes & s.lt(t_new, tmin);
-            let contributes = passes & !stops;
-            let w = s.keep(contributes, alpha * t_old);
-            cr[vi] = s.mul_add(w, sr, cr[vi]);
-            cg[vi] = s.mul_add(w, sg, cg[vi]);
-            cb[vi] = s.mul_add(w, sb, cb[vi]);
-            dd[vi] = s.mul_add(w, depth, dd[vi]);
-            t[vi] = s.select(contributes, t_new, t_old);
-            last[vi] = s.select(contributes, kk, last[vi]);
-            alive[vi] &= !stops;
-            n_alive -= s.count(stops);
-            vis |= contributes & s.gt(t_old, half);
-            if !JACOBIANS || !s.any(contributes) {
-                continue;
-            }
-            // Forward mode: lanes that do not contribute see alpha = 0 (no change).
-            let a_eff = s.keep(contributes, alpha);
-            let one_minus_a = one - a_eff;
-            let slope = s.keep(contributes & s.le(raw_alpha, amax), raw_alpha); // d alpha / d power
-            let (pu, pv) = (-s.mul_add(a, dx, b * dy), -s.mul_add(c, dy, b * dx));
-            let (pa, pb, pc) = (neg_half * dx * dx, -(dx * dy), neg_half * dy * dy);
-            let st = &mut tan[vi];
-            for j in 0..6 {
-                let d_power = s.mul_add(
-                    pc,
-                    rows[SplatTangent::CONIC_C][j],
-                    s.mul_add(
-                        pb,
-                        rows[SplatTangent::CONIC_B][j],
+        for r in r0..r1 {
+            for vi in r * S::ROW_VECS + c0..r * S::ROW_VECS + c1 {
+                if !s.any(alive[vi]) {
+                    continue;
+                }
+                let dx = u - xs[vi];
+                let dy = v - ys[vi];
+                // -(a dx^2 + c dy^2) / 2 - b dx dy
+                let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
+                if !s.any(s.ge(power, floor) & s.le(power, zero) & alive[vi]) {
+                    continue; // alpha < 1/255 (or outside) in every lane: skip the exp
+                }
+                let raw_alpha = opacity * exp_neg_v(s, power);
+                let alpha = s.min(raw_alpha, amax);
+                let passes = s.le(power, zero) & s.ge(alpha, amin) & alive[vi];
+                if !s.any(passes) {
+                    continue; // outside the ellipse in every lane: nothing changes
+                }
+                let t_old = t[vi];
+                let t_new = t_old * (one - alpha);
+                let stops = passes & s.lt(t_new, tmin);
+                let contributes = passes & !stops;
+                let w = s.keep(contributes, alpha * t_old);
+                cr[vi] = s.mul_add(w, sr, cr[vi]);
+                cg[vi] = s.mul_add(w, sg, cg[vi]);
+                cb[vi] = s.mul_add(w, sb, cb[vi]);
+                dd[vi] = s.mul_add(w, depth, dd[vi]);
+                t[vi] = s.select(contributes, t_new, t_old);
+                last[vi] = s.select(contributes, kk, last[vi]);
+                alive[vi] &= !stops;
+                n_alive -= s.count(stops);
+                vis |= contributes & s.gt(t_old, half);
+                if !JACOBIANS || !s.any(contributes) {
+                    continue;
+                }
+                // Forward mode: lanes that do not contribute see alpha = 0 (no change).
+                let a_eff = s.keep(contributes, alpha);
+                let one_minus_a = one - a_eff;
+                let slope = s.keep(contributes & s.le(raw_alpha, amax), raw_alpha); // d alpha / d power
+                let (pu, pv) = (-s.mul_add(a, dx, b * dy), -s.mul_add(c, dy, b * dx));
+                let (pa, pb, pc) = (neg_half * dx * dx, -(dx * dy), neg_half * dy * dy);
+                let st = &mut tan[vi];
+                for j in 0..6 {
+                    let d_power = s.mul_add(
+                        pc,
+                        rows[SplatTangent::CONIC_C][j],
                         s.mul_add(
-                            pa,
-                            rows[SplatTangent::CONIC_A][j],
-                            s.mul_add(pv, rows[SplatTangent::MEAN_V][j], pu * rows[SplatTangent::MEAN_U][j]),
+                            pb,
+                            rows[SplatTangent::CONIC_B][j],
+                            s.mul_add(
+                                pa,
+                                rows[SplatTangent::CONIC_A][j],
+                                s.mul_add(pv, rows[SplatTangent::MEAN_V][j], pu * rows[SplatTangent::MEAN_U][j]),
+                            ),
                         ),
-                    ),
-                );
-                let d_alpha = slope * d_power;
-                let d_w = s.mul_add(a_eff, st.t[j], d_alpha * t_old);
-                st.color[0][j] = s.mul_add(d_w, sr, st.color[0][j]);
-                st.color[1][j] = s.mul_add(d_w, sg, st.color[1][j]);
-                st.color[2][j] = s.mul_add(d_w, sb, st.color[2][j]);
-                st.depth[j] += s.mul_add(w, rows[SplatTangent::DEPTH][j], d_w * depth);
-                st.t[j] = s.mul_add(st.t[j], one_minus_a, -(t_old * d_alpha));
-            }
-            if tg.is_some_and(|tg| tg.color_moves) {
-                for ch in 0..3 {
-                    for j in 0..6 {
-                        st.color[ch][j] = s.mul_add(w, rows[SplatTangent::COLOR + ch][j], st.color[ch][j]);
+                    );
+                    let d_alpha = slope * d_power;
+                    let d_w = s.mul_add(a_eff, st.t[j], d_alpha * t_old);
+                    st.color[0][j] = s.mul_add(d_w, sr, st.color[0][j]);
+                    st.color[1][j] = s.mul_add(d_w, sg, st.color[1][j]);
+                    st.color[2][j] = s.mul_add(d_w, sb, st.color[2][j]);
+                    st.depth[j] += s.mul_add(w, rows[SplatTangent::DEPTH][j], d_w * depth);
+                    st.t[j] = s.mul_add(st.t[j], one_minus_a, -(t_old * d_alpha));
+                }
+                if tg.is_some_and(|tg| tg.color_moves) {
+                    for ch in 0..3 {
+                        for j in 0..6 {
+                            st.color[ch][j] = s.mul_add(w, rows[SplatTangent::COLOR + ch][j], st.color[ch][j]);
+                        }
                     }
                 }
             }
@@ -417,63 +419,65 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
             prefetch(&job.splats[job.list[ahead] as usize]);
         }
         let mut g = [zero; SplatGrad::LEN];
-        for vi in (r0..r1).flat_map(|r| (c0..c1).map(move |c| r * S::ROW_VECS + c)) {
-            let walked = s.lt(kf, last_i[vi]);
-            if !s.any(walked) {
-                continue;
+        for r in r0..r1 {
+            for vi in r * S::ROW_VECS + c0..r * S::ROW_VECS + c1 {
+                let walked = s.lt(kf, last_i[vi]);
+                if !s.any(walked) {
+                    continue;
+                }
+                let dx = u - xs[vi];
+                let dy = v - ys[vi];
+                let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
+                if !s.any(s.ge(power, floor) & s.le(power, zero) & walked) {
+                    continue; // alpha < 1/255 (or outside) in every lane: nothing was composited
+                }
+                let gauss = exp_neg_v(s, power);
+                let raw_alpha = opacity * gauss;
+                let not_clamped = s.le(raw_alpha, amax);
+                let alpha = s.min(raw_alpha, amax);
+                let included = walked & s.le(power, zero) & s.ge(alpha, amin);
+                if !s.any(included) {
+                    continue; // no pixel of the vector composited it: every update below is masked out
+                }
+                let one_minus = one - alpha;
+                let t_before = s.select(included, t[vi] / one_minus, t[vi]);
+                let w = s.keep(included, alpha * t_before);
+                // Colour and depth behind this Gaussian (normalised to the transmittance after it).
+                let la = last_alpha[vi];
+                let one_minus_la = one - la;
+                let ar = s.select(included, s.mul_add(la, lr[vi], one_minus_la * acc_r[vi]), acc_r[vi]);
+                let ag = s.select(included, s.mul_add(la, lg[vi], one_minus_la * acc_g[vi]), acc_g[vi]);
+                let ab = s.select(included, s.mul_add(la, lb[vi], one_minus_la * acc_b[vi]), acc_b[vi]);
+                let ad = s.select(included, s.mul_add(la, ld[vi], one_minus_la * acc_d[vi]), acc_d[vi]);
+                let behind = s.mul_add(
+                    depth - ad,
+                    gdep[vi],
+                    s.mul_add(sb - ab, gcb[vi], s.mul_add(sg - ag, gcg[vi], (sr - ar) * gcr[vi])),
+                );
+                let d_alpha = s.mul_add(t_before, behind, extra[vi] / one_minus);
+                let d_alpha = s.keep(included & not_clamped, d_alpha);
+                g[6] = s.mul_add(w, gcr[vi], g[6]);
+                g[7] = s.mul_add(w, gcg[vi], g[7]);
+                g[8] = s.mul_add(w, gcb[vi], g[8]);
+                g[9] = s.mul_add(w, gdep[vi], g[9]);
+                g[5] = s.mul_add(gauss, d_alpha, g[5]);
+                let d_power = gauss * opacity * d_alpha;
+                g[0] -= d_power * s.mul_add(a, dx, b * dy);
+                g[1] -= d_power * s.mul_add(c, dy, b * dx);
+                g[2] -= half * dx * dx * d_power;
+                g[3] -= dx * dy * d_power;
+                g[4] -= half * dy * dy * d_power;
+                acc_r[vi] = ar;
+                acc_g[vi] = ag;
+                acc_b[vi] = ab;
+                acc_d[vi] = ad;
+                lr[vi] = s.select(included, sr, lr[vi]);
+                lg[vi] = s.select(included, sg, lg[vi]);
+                lb[vi] = s.select(included, sb, lb[vi]);
+                ld[vi] = s.select(included, depth, ld[vi]);
+                last_alpha[vi] = s.select(included, alpha, la);
+                t[vi] = t_before;
             }
-            let dx = u - xs[vi];
-            let dy = v - ys[vi];
-            let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
-            if !s.any(s.ge(power, floor) & s.le(power, zero) & walked) {
-                continue; // alpha < 1/255 (or outside) in every lane: nothing was composited
-            }
-            let gauss = exp_neg_v(s, power);
-            let raw_alpha = opacity * gauss;
-            let not_clamped = s.le(raw_alpha, amax);
-            let alpha = s.min(raw_alpha, amax);
-            let included = walked & s.le(power, zero) & s.ge(alpha, amin);
-            if !s.any(included) {
-                continue; // no pixel of the vector composited it: every update below is masked out
-            }
-            let one_minus = one - alpha;
-            let t_before = s.select(included, t[vi] / one_minus, t[vi]);
-            let w = s.keep(included, alpha * t_before);
-            // Colour and depth behind this Gaussian (normalised to the transmittance after it).
-            let la = last_alpha[vi];
-            let one_minus_la = one - la;
-            let ar = s.select(included, s.mul_add(la, lr[vi], one_minus_la * acc_r[vi]), acc_r[vi]);
-            let ag = s.select(included, s.mul_add(la, lg[vi], one_minus_la * acc_g[vi]), acc_g[vi]);
-            let ab = s.select(included, s.mul_add(la, lb[vi], one_minus_la * acc_b[vi]), acc_b[vi]);
-            let ad = s.select(included, s.mul_add(la, ld[vi], one_minus_la * acc_d[vi]), acc_d[vi]);
-            let behind = s.mul_add(
-                depth - ad,
-                gdep[vi],
-                s.mul_add(sb - ab, gcb[vi], s.mul_add(sg - ag, gcg[vi], (sr - ar) * gcr[vi])),
-            );
-            let d_alpha = s.mul_add(t_before, behind, extra[vi] / one_minus);
-            let d_alpha = s.keep(included & not_clamped, d_alpha);
-            g[6] = s.mul_add(w, gcr[vi], g[6]);
-            g[7] = s.mul_add(w, gcg[vi], g[7]);
-            g[8] = s.mul_add(w, gcb[vi], g[8]);
-            g[9] = s.mul_add(w, gdep[vi], g[9]);
-            g[5] = s.mul_add(gauss, d_alpha, g[5]);
-            let d_power = gauss * opacity * d_alpha;
-            g[0] -= d_power * s.mul_add(a, dx, b * dy);
-            g[1] -= d_power * s.mul_add(c, dy, b * dx);
-            g[2] -= half * dx * dx * d_power;
-            g[3] -= dx * dy * d_power;
-            g[4] -= half * dy * dy * d_power;
-            acc_r[vi] = ar;
-            acc_g[vi] = ag;
-            acc_b[vi] = ab;
-            acc_d[vi] = ad;
-            lr[vi] = s.select(included, sr, lr[vi]);
-            lg[vi] = s.select(included, sg, lg[vi]);
-            lb[vi] = s.select(included, sb, lb[vi]);
-            ld[vi] = s.select(included, depth, ld[vi]);
-            last_alpha[vi] = s.select(included, alpha, la);
-            t[vi] = t_before;
         }
         let dst = &mut entry_grads[k * SplatGrad::LEN..(k + 1) * SplatGrad::LEN];
         for j in 0..SplatGrad::LEN {
