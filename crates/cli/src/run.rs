@@ -60,7 +60,8 @@ pub enum BackendArg {
 /// Instruction set of the CPU rasterizer's kernels.
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq)]
 pub enum CpuSimdArg {
-    /// The fastest this CPU runs (AVX-512, then AVX2 + FMA, then portable).
+    /// AVX2 + FMA where the CPU has it, else AVX-512, else portable (AVX-512 measured no
+    /// faster; BENCHMARKS.md).
     Auto,
     /// `wide::f32x8` for the build target (SSE2 on x86-64, NEON on aarch64).
     Portable,
@@ -98,7 +99,7 @@ pub struct CommonArgs {
     #[arg(long, value_enum, default_value_t = BackendArg::Cpu)]
     pub backend: BackendArg,
     /// Instruction set of the CPU backend's kernels (every choice gives the same results to
-    /// about 1e-6; `auto` picks the fastest the CPU has).
+    /// about 1e-6; `auto` picks AVX2 + FMA where the CPU has it).
     #[arg(long, value_enum, env = "MOTIONGS_CPU_SIMD", default_value_t = CpuSimdArg::Auto)]
     pub cpu_simd: CpuSimdArg,
     /// Configuration file (TOML; `motiongs config` prints every field).

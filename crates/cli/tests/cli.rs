@@ -239,7 +239,7 @@ fn the_cpu_kernels_instruction_set_is_chosen_by_option_or_environment_and_record
     assert_eq!(m["backend"], "cpu-portable", "{m}");
     let o = demo(&[], Some("portable"));
     assert!(o.status.success() && stdout(&o).contains("backend cpu-portable"), "{}{}", stdout(&o), stderr(&o));
-    // The option wins over the environment; `auto` picks the fastest path.
+    // The option wins over the environment; `auto` picks the preferred path.
     let o = demo(&["--cpu-simd", "auto"], Some("portable"));
     let best = format!("backend cpu-{}", motiongs_raster_cpu::SimdPath::best());
     assert!(o.status.success() && stdout(&o).contains(&best), "{}", stdout(&o));

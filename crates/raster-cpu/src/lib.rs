@@ -29,9 +29,9 @@
 //!   alpha dT)`, `dT <- dT (1 - alpha) - T d alpha`. Colour adds the background's `bg dT_final`,
 //!   opacity is `-dT_final`. The outputs are bit-identical to `forward`'s.
 //! - **SIMD paths** ([`SimdPath`]): the tile kernels are generic over a small vector trait and
-//!   built for AVX-512F (16 lanes), AVX2 + FMA (8 lanes) and portable `wide::f32x8` (SSE2 /
-//!   NEON); [`CpuRasterizer::new`] picks the fastest the CPU runs, [`CpuRasterizer::with_simd`]
-//!   forces one. Paths agree to about 1e-6 relative (FMA rounds once); the portable path gives
+//!   built for AVX2 + FMA (8 lanes), AVX-512F (16 lanes) and portable `wide::f32x8` (SSE2 /
+//!   NEON); [`CpuRasterizer::new`] picks AVX2 where the CPU has it (measured no slower than
+//!   AVX-512, and faster on small splats), [`CpuRasterizer::with_simd`] forces one. Paths agree to about 1e-6 relative (FMA rounds once); the portable path gives
 //!   the same bits as the kernels before runtime dispatch. Each path is deterministic for any
 //!   number of threads.
 //! - Culled (defined skips, never NaN): means at or behind the near plane, non-finite
@@ -200,8 +200,8 @@ impl Grid {
 }
 
 impl CpuRasterizer {
-    /// A rasterizer with empty buffers (they grow on first use), its kernels on the fastest
-    /// SIMD path of this CPU ([`SimdPath::best`]).
+    /// A rasterizer with empty buffers (they grow on first use), its kernels on the preferred
+    /// SIMD path of this CPU ([`SimdPath::best`]: AVX2 + FMA where the CPU has it).
     pub fn new() -> Self {
         let path = SimdPath::best();
         Self::with_simd(path).unwrap_or_else(|_| unreachable!("the best path is available"))

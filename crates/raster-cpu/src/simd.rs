@@ -103,8 +103,11 @@ pub enum SimdPath {
 }
 
 impl SimdPath {
-    /// Every path, fastest first.
-    pub const ALL: [SimdPath; 3] = [SimdPath::Avx512, SimdPath::Avx2, SimdPath::Portable];
+    /// Every path, in the order [`SimdPath::best`] prefers them: AVX2 + FMA before AVX-512,
+    /// because on the Xeon measured (BENCHMARKS.md) the 16-lane rows of the AVX-512 path were
+    /// no faster at 640x480 / 100k and 20-25% slower with many small splats (most lanes of a
+    /// 16-pixel row lie outside a splat a few pixels wide).
+    pub const ALL: [SimdPath; 3] = [SimdPath::Avx2, SimdPath::Avx512, SimdPath::Portable];
 
     /// The name used by the CLI and in logs.
     pub fn name(self) -> &'static str {
@@ -128,12 +131,12 @@ impl SimdPath {
         }
     }
 
-    /// The paths this CPU can run, fastest first.
+    /// The paths this CPU can run, in the order of [`SimdPath::ALL`].
     pub fn available() -> Vec<SimdPath> {
         Self::ALL.into_iter().filter(|p| p.is_available()).collect()
     }
 
-    /// The fastest path this CPU can run.
+    /// The preferred path this CPU can run: AVX2 + FMA, else AVX-512, else portable.
     pub fn best() -> SimdPath {
         Self::ALL.into_iter().find(|p| p.is_available()).unwrap_or(SimdPath::Portable)
     }
