@@ -399,9 +399,8 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
         let bg_dot = gcr[vi] * s.splat(bg[0]) + gcg[vi] * s.splat(bg[1]) + gcb[vi] * s.splat(bg[2]);
         t[vi] * (load(gin.opacity, vi) - bg_dot)
     });
-    let (mut acc_r, mut acc_g, mut acc_b, mut acc_d) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
-    let mut last_alpha = [zero; MAX_TILE_VECS];
-    let (mut lr, mut lg, mut lb, mut ld) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
+    // Per pixel: g . (colour and depth composited behind the current entry), back to front.
+    let mut behind = [zero; MAX_TILE_VECS];
     let (xs, ys) = pixel_coords(s, tile);
     let (amax, amin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min));
     let (half, neg_half) = (s.splat(0.5), s.splat(-0.5));
@@ -442,19 +441,11 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
                 let one_minus = one - alpha;
                 let t_before = s.select(included, t[vi] / one_minus, t[vi]);
                 let w = s.keep(included, alpha * t_before);
-                // Colour and depth behind this Gaussian (normalised to the transmittance after it).
-                let la = last_alpha[vi];
-                let one_minus_la = one - la;
-                let ar = s.select(included, s.mul_add(la, lr[vi], one_minus_la * acc_r[vi]), acc_r[vi]);
-                let ag = s.select(included, s.mul_add(la, lg[vi], one_minus_la * acc_g[vi]), acc_g[vi]);
-                let ab = s.select(included, s.mul_add(la, lb[vi], one_minus_la * acc_b[vi]), acc_b[vi]);
-                let ad = s.select(included, s.mul_add(la, ld[vi], one_minus_la * acc_d[vi]), acc_d[vi]);
-                let behind = s.mul_add(
-                    depth - ad,
-                    gdep[vi],
-                    s.mul_add(sb - ab, gcb[vi], s.mul_add(sg - ag, gcg[vi], (sr - ar) * gcr[vi])),
-                );
-                let d_alpha = s.mul_add(t_before, behind, extra[vi] / one_minus);
+                // dC/d alpha_k = c_k T_k - S_k / (1 - alpha_k), with S_k = sum_{j > k} w_j c_j the
+                // colour (and depth) composited behind; only its product with the pixel's output
+                // gradient is needed: P_k = g . S_k, accumulated back to front.
+                let g_dot_c = s.mul_add(depth, gdep[vi], s.mul_add(sb, gcb[vi], s.mul_add(sg, gcg[vi], sr * gcr[vi])));
+                let d_alpha = s.mul_add(t_before, g_dot_c, -((behind[vi] - extra[vi]) / one_minus));
                 let d_alpha = s.keep(included & not_clamped, d_alpha);
                 g[6] = s.mul_add(w, gcr[vi], g[6]);
                 g[7] = s.mul_add(w, gcg[vi], g[7]);
@@ -467,15 +458,7 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
                 g[2] -= half * dx * dx * d_power;
                 g[3] -= dx * dy * d_power;
                 g[4] -= half * dy * dy * d_power;
-                acc_r[vi] = ar;
-                acc_g[vi] = ag;
-                acc_b[vi] = ab;
-                acc_d[vi] = ad;
-                lr[vi] = s.select(included, sr, lr[vi]);
-                lg[vi] = s.select(included, sg, lg[vi]);
-                lb[vi] = s.select(included, sb, lb[vi]);
-                ld[vi] = s.select(included, depth, ld[vi]);
-                last_alpha[vi] = s.select(included, alpha, la);
+                behind[vi] = s.mul_add(w, g_dot_c, behind[vi]); // w = 0 where not included
                 t[vi] = t_before;
             }
         }

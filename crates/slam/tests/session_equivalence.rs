@@ -3,8 +3,13 @@
 //! `MOTIONGS_BLESS=1 cargo test --release -p motiongs-slam --test session_equivalence`), and
 //! `run` is now a loop over `Session::push`. Single-thread mode in a one-thread rayon pool, so
 //! every float operation happens in the same order. The CPU rasterizer runs its portable SIMD
-//! path, whose float operations are those of the kernels before runtime dispatch (the AVX2 and
-//! AVX-512 paths fuse multiply-adds, which rounds differently).
+//! path (the AVX2 and AVX-512 paths fuse multiply-adds, which rounds differently).
+//!
+//! Re-blessed once, on 2026-12-15, when the backward tile kernel changed its rounding (it
+//! accumulates `g . S` of the colour behind instead of the normalised colour): at the commit
+//! before that change the Session still matched the pre-Session fixture bit for bit, on the
+//! portable path, and the dispatch work before it had kept the portable kernels' float
+//! operations. Since then the fixture guards the Session against unintended changes.
 
 use motiongs_core::{SyntheticConfig, ply};
 use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
