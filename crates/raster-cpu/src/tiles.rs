@@ -403,7 +403,7 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
     let mut behind = [zero; MAX_TILE_VECS];
     let (xs, ys) = pixel_coords(s, tile);
     let (amax, amin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min));
-    let (half, neg_half) = (s.splat(0.5), s.splat(-0.5));
+    let neg_half = s.splat(-0.5);
     for k in (0..max_last).rev() {
         let gid = job.list[k] as usize;
         let sp = &job.splats[gid];
@@ -452,12 +452,15 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
                 g[8] = s.mul_add(w, gcb[vi], g[8]);
                 g[9] = s.mul_add(w, gdep[vi], g[9]);
                 g[5] = s.mul_add(gauss, d_alpha, g[5]);
+                // Moments of d_power over the pixels; the conic and mean gradients are linear in
+                // them (combined once per entry, below).
                 let d_power = gauss * opacity * d_alpha;
-                g[0] -= d_power * s.mul_add(a, dx, b * dy);
-                g[1] -= d_power * s.mul_add(c, dy, b * dx);
-                g[2] -= half * dx * dx * d_power;
-                g[3] -= dx * dy * d_power;
-                g[4] -= half * dy * dy * d_power;
+                let (px, py) = (d_power * dx, d_power * dy);
+                g[0] += px;
+                g[1] += py;
+                g[2] = s.mul_add(px, dx, g[2]);
+                g[3] = s.mul_add(px, dy, g[3]);
+                g[4] = s.mul_add(py, dy, g[4]);
                 behind[vi] = s.mul_add(w, g_dot_c, behind[vi]); // w = 0 where not included
                 t[vi] = t_before;
             }
@@ -466,5 +469,14 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
         for j in 0..SplatGrad::LEN {
             dst[j] = s.reduce_add(g[j]);
         }
+        // d power / d mean = -(A dx + B dy, C dy + B dx); d power / d conic = -(dx^2 / 2, dx dy,
+        // dy^2 / 2): from the moments sum(d_power dx), sum(d_power dy), sum(d_power dx^2), ...
+        let [conic_a, conic_b, conic_c] = sp.conic;
+        let [sx, sy, sxx, sxy, syy] = [dst[0], dst[1], dst[2], dst[3], dst[4]];
+        dst[0] = -(conic_a * sx + conic_b * sy);
+        dst[1] = -(conic_c * sy + conic_b * sx);
+        dst[2] = -0.5 * sxx;
+        dst[3] = -sxy;
+        dst[4] = -0.5 * syy;
     }
 }
