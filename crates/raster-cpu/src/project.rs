@@ -157,16 +157,18 @@ pub fn project(cloud: &GaussianCloud, i: usize, cam: &Camera32, view: &View) -> 
     if !(mean.is_finite() && log_scale.is_finite() && opacity_logit.is_finite()) {
         return None;
     }
+    // The near-plane cull first: in a SLAM map seen from one keyframe many Gaussians are
+    // behind the camera, and this is the cheapest test.
+    let p = cam.rot * mean + cam.trans;
+    if !(p.z > view.options.near_plane) {
+        return None;
+    }
     let q_norm = (q_raw[0] * q_raw[0] + q_raw[1] * q_raw[1] + q_raw[2] * q_raw[2] + q_raw[3] * q_raw[3]).sqrt();
     if !(q_norm > 1e-12 && q_norm.is_finite()) {
         return None;
     }
     let (mask_value, mask_sigmoid) = mask_of(cloud, i, view);
     if !(mask_value > 0.0) {
-        return None;
-    }
-    let p = cam.rot * mean + cam.trans;
-    if !(p.z > view.options.near_plane) {
         return None;
     }
     let q_unit = q_raw.map(|c| c / q_norm);

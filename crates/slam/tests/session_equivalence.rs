@@ -5,8 +5,9 @@
 //! every float operation happens in the same order. The CPU rasterizer runs its portable SIMD
 //! path (the AVX2 and AVX-512 paths fuse multiply-adds, which rounds differently).
 //!
-//! Re-blessed once, on 2026-12-15, when the backward tile kernel changed its rounding (it
-//! accumulates `g . S` of the colour behind instead of the normalised colour): at the commit
+//! Re-blessed on 2026-12-15, when the backward tile kernel changed its rounding (it
+//! accumulates `g . S` of the colour behind instead of the normalised colour, and the moments
+//! of `d_power` instead of the conic gradients themselves): at the commit
 //! before that change the Session still matched the pre-Session fixture bit for bit, on the
 //! portable path, and the dispatch work before it had kept the portable kernels' float
 //! operations. Since then the fixture guards the Session against unintended changes.
