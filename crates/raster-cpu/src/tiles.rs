@@ -391,16 +391,16 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
     let (gcr, gcg, gcb) = (deinterleave(0), deinterleave(1), deinterleave(2));
     let gdep: [S::V; MAX_TILE_VECS] = std::array::from_fn(|vi| if vi < vecs { load(gin.depth, vi) } else { zero });
     let bg = gin.background;
-    // Terms of dL/dalpha that do not depend on the Gaussian: T_final * (dL/dO - bg . dL/dC).
-    let extra: [S::V; MAX_TILE_VECS] = std::array::from_fn(|vi| {
+    // Per pixel, accumulated back to front: g . (colour and depth composited behind the current
+    // entry) less the terms of dL/dalpha that do not depend on the Gaussian, T_final (dL/dO -
+    // bg . dL/dC), which start it.
+    let mut behind: [S::V; MAX_TILE_VECS] = std::array::from_fn(|vi| {
         if vi >= vecs {
             return zero;
         }
         let bg_dot = gcr[vi] * s.splat(bg[0]) + gcg[vi] * s.splat(bg[1]) + gcb[vi] * s.splat(bg[2]);
-        t[vi] * (load(gin.opacity, vi) - bg_dot)
+        -(t[vi] * (load(gin.opacity, vi) - bg_dot))
     });
-    // Per pixel: g . (colour and depth composited behind the current entry), back to front.
-    let mut behind = [zero; MAX_TILE_VECS];
     let (xs, ys) = pixel_coords(s, tile);
     let (amax, amin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min));
     let neg_half = s.splat(-0.5);
@@ -418,6 +418,7 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
             prefetch(&job.splats[job.list[ahead] as usize]);
         }
         let mut g = [zero; SplatGrad::LEN];
+        let mut touched = false;
         for r in r0..r1 {
             for vi in r * S::ROW_VECS + c0..r * S::ROW_VECS + c1 {
                 let walked = s.lt(kf, last_i[vi]);
@@ -438,6 +439,7 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
                 if !s.any(included) {
                     continue; // no pixel of the vector composited it: every update below is masked out
                 }
+                touched = true;
                 let one_minus = one - alpha;
                 let t_before = s.select(included, t[vi] / one_minus, t[vi]);
                 let w = s.keep(included, alpha * t_before);
@@ -445,7 +447,7 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
                 // colour (and depth) composited behind; only its product with the pixel's output
                 // gradient is needed: P_k = g . S_k, accumulated back to front.
                 let g_dot_c = s.mul_add(depth, gdep[vi], s.mul_add(sb, gcb[vi], s.mul_add(sg, gcg[vi], sr * gcr[vi])));
-                let d_alpha = s.mul_add(t_before, g_dot_c, -((behind[vi] - extra[vi]) / one_minus));
+                let d_alpha = s.mul_add(t_before, g_dot_c, -(behind[vi] / one_minus));
                 let d_alpha = s.keep(included & not_clamped, d_alpha);
                 g[6] = s.mul_add(w, gcr[vi], g[6]);
                 g[7] = s.mul_add(w, gcg[vi], g[7]);
@@ -464,6 +466,9 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
                 behind[vi] = s.mul_add(w, g_dot_c, behind[vi]); // w = 0 where not included
                 t[vi] = t_before;
             }
+        }
+        if !touched {
+            continue; // no pixel composited the entry: its gradient stays the caller's zeros
         }
         let dst = &mut entry_grads[k * SplatGrad::LEN..(k + 1) * SplatGrad::LEN];
         for j in 0..SplatGrad::LEN {
