@@ -262,17 +262,20 @@ impl CpuRasterizer {
         let grid = Grid::new(view);
         let n_tiles = grid.count();
 
-        // 1. Project every Gaussian.
-        self.splats.clear();
+        // 1. Project every Gaussian. Buffers that every element of is written below keep their
+        // old contents (`resize` without `clear`: no zeroing pass in steady state).
         self.splats.resize(n, Splat::default());
         if jacobians.is_some() {
-            self.tangents.clear();
+            // Read only for projected splats (those in tile lists), which are all written.
             self.tangents.resize(n, SplatTangent::default());
             self.splats.par_iter_mut().zip(self.tangents.par_iter_mut()).enumerate().for_each(|(i, (s, tg))| {
-                if let Some(p) = project::project(cloud, i, &cam, view) {
-                    *tg = project::pose_tangent(cloud, i, &cam, &p);
-                    *s = p.splat;
-                }
+                *s = match project::project(cloud, i, &cam, view) {
+                    Some(p) => {
+                        *tg = project::pose_tangent(cloud, i, &cam, &p);
+                        p.splat
+                    }
+                    None => Splat::default(),
+                };
             });
         } else {
             self.splats.par_iter_mut().enumerate().for_each(|(i, s)| {
@@ -343,11 +346,10 @@ impl CpuRasterizer {
         // 3. Composite every tile.
         self.tile_vis.clear();
         self.tile_vis.resize(acc as usize, false);
+        // Every pixel of every tile is written by the tile kernels.
         for (buf, per) in [(&mut self.tile_color, 3usize), (&mut self.tile_depth, 1), (&mut self.tile_final_t, 1)] {
-            buf.clear();
             buf.resize(n_tiles * TILE_PIXELS * per, 0.0);
         }
-        self.tile_last.clear();
         self.tile_last.resize(n_tiles * TILE_PIXELS, 0);
         let mut vis_slices: Vec<&mut [bool]> = Vec::with_capacity(n_tiles);
         let mut rest = self.tile_vis.as_mut_slice();
@@ -375,7 +377,6 @@ impl CpuRasterizer {
             .map(|((((color, depth), final_t), last), visible)| tiles::TileOut { color, depth, final_t, last, visible })
             .enumerate();
         if jacobians.is_some() {
-            self.tile_jacobians.clear();
             self.tile_jacobians.resize(n_tiles * TILE_PIXELS * JACOBIAN_ROWS, [0.0; 6]);
             tiles_out.zip(self.tile_jacobians.par_chunks_mut(TILE_PIXELS * JACOBIAN_ROWS)).for_each(|((t, tile_out), jac)| {
                 tiles::forward_tile_jacobian(isa, &job(t), tile_out, jac);
