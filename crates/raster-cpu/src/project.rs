@@ -322,11 +322,16 @@ pub fn pose_tangent(cloud: &GaussianCloud, i: usize, cam: &Camera32, pr: &Projec
     let sh = cloud.sh_of(i);
     let mut out = SplatTangent::default();
     for k in 0..6 {
-        let (rho, theta) = if k < 3 { (Vec3::AXES[k], Vec3::ZERO) } else { (Vec3::ZERO, Vec3::AXES[k - 3]) };
-        let dp = rho + theta.cross(p);
-        // dW = [theta]x W, row by row: row i of [theta]x W.
-        let dw_cols = [theta.cross(w.x_axis), theta.cross(w.y_axis), theta.cross(w.z_axis)];
-        let dw_row = |r: usize| Vec3::new(dw_cols[0][r], dw_cols[1][r], dw_cols[2][r]);
+        // tau = e_k: a translation (rho = e_k, W fixed) or a rotation about axis a = k - 3
+        // (dp = e_a x p, dW = [e_a]x W, whose rows are rows of W up to sign, or zero).
+        let (dp, dw_rows) = match k {
+            0..3 => (Vec3::AXES[k], [Vec3::ZERO; 3]),
+            3 => (Vec3::new(0.0, -p.z, p.y), [Vec3::ZERO, -w_rows[2], w_rows[1]]),
+            4 => (Vec3::new(p.z, 0.0, -p.x), [w_rows[2], Vec3::ZERO, -w_rows[0]]),
+            _ => (Vec3::new(-p.y, p.x, 0.0), [-w_rows[1], w_rows[0], Vec3::ZERO]),
+        };
+        let rho = if k < 3 { Vec3::AXES[k] } else { Vec3::ZERO };
+        let dw_row = |r: usize| dw_rows[r];
         let du = fx * (dp.x - xr_raw * dp.z) * inv_z;
         let dv = fy * (dp.y - yr_raw * dp.z) * inv_z;
         let dj00 = -fx * dp.z * inv_z2;
