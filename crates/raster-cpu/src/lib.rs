@@ -262,35 +262,33 @@ impl CpuRasterizer {
         let grid = Grid::new(view);
         let n_tiles = grid.count();
 
-        // 1. Project every Gaussian. Buffers that every element of is written below keep their
-        // old contents (`resize` without `clear`: no zeroing pass in steady state).
+        // 1. Project every Gaussian, cull those off screen, and find the tile rectangles of the
+        // others, in one parallel pass. Buffers that every element of is written keep their old
+        // contents (`resize` without `clear`: no zeroing pass in steady state).
         self.splats.resize(n, Splat::default());
+        self.splat_rects.resize(n, None);
+        let on_screen = |s: Splat| -> (Splat, Option<TileRect>) {
+            let rect = if s.opacity > 0.0 && s.mean[0].is_finite() && s.mean[1].is_finite() { grid.rect(&s, view, all_tiles) } else { None };
+            (if rect.is_some() { s } else { Splat::default() }, rect)
+        };
+        let projected = self.splats.par_iter_mut().zip(self.splat_rects.par_iter_mut()).enumerate();
         if jacobians.is_some() {
             // Read only for projected splats (those in tile lists), which are all written.
             self.tangents.resize(n, SplatTangent::default());
-            self.splats.par_iter_mut().zip(self.tangents.par_iter_mut()).enumerate().for_each(|(i, (s, tg))| {
-                *s = match project::project(cloud, i, &cam, view) {
+            projected.zip(self.tangents.par_iter_mut()).for_each(|((i, (s, rect)), tg)| {
+                (*s, *rect) = match project::project(cloud, i, &cam, view) {
                     Some(p) => {
                         *tg = project::pose_tangent(cloud, i, &cam, &p);
-                        p.splat
+                        on_screen(p.splat)
                     }
-                    None => Splat::default(),
+                    None => (Splat::default(), None),
                 };
             });
         } else {
-            self.splats.par_iter_mut().enumerate().for_each(|(i, s)| {
-                *s = project::project(cloud, i, &cam, view).map_or(Splat::default(), |p| p.splat);
+            projected.for_each(|(i, (s, rect))| {
+                (*s, *rect) = project::project(cloud, i, &cam, view).map_or((Splat::default(), None), |p| on_screen(p.splat));
             });
         }
-        // Off-screen splats are culled too; the tile rectangles of the others, in parallel.
-        self.splat_rects.clear();
-        self.splat_rects.resize(n, None);
-        self.splats.par_iter_mut().zip(self.splat_rects.par_iter_mut()).for_each(|(s, rect)| {
-            *rect = if s.opacity > 0.0 && s.mean[0].is_finite() && s.mean[1].is_finite() { grid.rect(s, view, all_tiles) } else { None };
-            if rect.is_none() {
-                *s = Splat::default();
-            }
-        });
 
         // 2. Depth order, then bin into tiles in that order (lists come out sorted).
         // Keys: depth bits (positive floats order like their bits) above the index.
