@@ -3,11 +3,12 @@
 //! Scene: `motiongs_core::benchmark_scene` ("SLAM-like": about three layers of 1-sigma discs
 //! over every pixel, like a SLAM map seen from a keyframe).
 //!
-//! Run: `cargo bench -p motiongs-raster-cpu --bench raster`. The size tables run on the fastest
-//! SIMD path of the machine (printed first); the `*_per_path` groups run 640x480 / 100k on
-//! every path the machine has.
+//! Run: `cargo bench -p motiongs-raster-cpu --bench raster`. The size tables (`forward`,
+//! `forward_backward`, `forward_pose_jacobians`, args 0..6 = `SIZES`) run on the machine's
+//! preferred SIMD path (printed first); the `*_per_path` groups run 640x480 / 100k on every
+//! path the machine has.
 
-use motiongs_core::{GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, View};
+use motiongs_core::{GaussianGrads, OutputGrads, PoseJacobians, Rasterizer, RenderOutput};
 use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
 
 fn main() {
@@ -15,46 +16,77 @@ fn main() {
     divan::main();
 }
 
+/// Image width, height and Gaussian count of each row of the size tables.
+const SIZES: [(u32, u32, usize); 6] =
+    [(320, 240, 10_000), (320, 240, 100_000), (320, 240, 300_000), (640, 480, 10_000), (640, 480, 100_000), (640, 480, 300_000)];
+
+/// 640x480 / 100k: the size the targets name.
+const TARGET_SIZE: usize = 4;
+
 /// The SIMD paths of this machine, for the `*_per_path` groups.
 fn paths() -> Vec<SimdPath> {
     SimdPath::available()
 }
 
-/// 640x480 / 100k: the size the targets name.
-const TARGET_SIZE: usize = 4;
+/// Which pass a benchmark times.
+#[derive(Clone, Copy)]
+enum Pass {
+    Forward,
+    ForwardBackward,
+    /// The forward that also writes per-pixel pose Jacobians (what the Gauss-Newton tracker runs).
+    PoseJacobians,
+}
+
+/// Times `pass` on the benchmark scene of `SIZES[size]` with the kernels on `path`, after one
+/// untimed pass (buffers grown).
+fn bench_pass(bencher: divan::Bencher, size: usize, path: SimdPath, pass: Pass) {
+    let (w, h, n) = SIZES[size];
+    let (view, cloud) = motiongs_core::benchmark_scene(w, h, n);
+    let mut r = CpuRasterizer::with_simd(path).unwrap();
+    let (mut out, mut grads, mut jac) = (RenderOutput::default(), GaussianGrads::default(), PoseJacobians::default());
+    let (dc, dd) = random_output_grads(w, h);
+    let d_out = OutputGrads { color: &dc, depth: Some(&dd), opacity: Some(&dd) };
+    let mut run = || match pass {
+        Pass::Forward => r.forward(&view, &cloud, &mut out).unwrap(),
+        Pass::ForwardBackward => {
+            r.forward(&view, &cloud, &mut out).unwrap();
+            let twist = r.backward(&view, &cloud, &d_out, &mut grads).unwrap();
+            divan::black_box(twist);
+        }
+        Pass::PoseJacobians => r.forward_with_pose_jacobians(&view, &cloud, &mut out, &mut jac).expect("capability").unwrap(),
+    };
+    run();
+    bencher.bench_local(run);
+}
+
+#[divan::bench(args = 0..6, sample_count = 20)]
+fn forward(bencher: divan::Bencher, size: usize) {
+    bench_pass(bencher, size, SimdPath::best(), Pass::Forward);
+}
+
+#[divan::bench(args = 0..6, sample_count = 20)]
+fn forward_backward(bencher: divan::Bencher, size: usize) {
+    bench_pass(bencher, size, SimdPath::best(), Pass::ForwardBackward);
+}
+
+#[divan::bench(args = 0..6, sample_count = 20)]
+fn forward_pose_jacobians(bencher: divan::Bencher, size: usize) {
+    bench_pass(bencher, size, SimdPath::best(), Pass::PoseJacobians);
+}
 
 #[divan::bench(args = paths(), sample_count = 20)]
 fn forward_per_path(bencher: divan::Bencher, path: SimdPath) {
-    let (w, h, n) = SIZES[TARGET_SIZE];
-    let (view, cloud) = scene(w, h, n);
-    let mut r = CpuRasterizer::with_simd(path).unwrap();
-    let mut out = RenderOutput::default();
-    r.forward(&view, &cloud, &mut out).unwrap();
-    bencher.bench_local(|| r.forward(&view, &cloud, &mut out).unwrap());
+    bench_pass(bencher, TARGET_SIZE, path, Pass::Forward);
 }
 
 #[divan::bench(args = paths(), sample_count = 20)]
 fn forward_backward_per_path(bencher: divan::Bencher, path: SimdPath) {
-    let (w, h, n) = SIZES[TARGET_SIZE];
-    let (view, cloud) = scene(w, h, n);
-    let mut r = CpuRasterizer::with_simd(path).unwrap();
-    let (dc, dd) = random_output_grads(w, h);
-    let d_out = OutputGrads { color: &dc, depth: Some(&dd), opacity: Some(&dd) };
-    let (mut out, mut g) = (RenderOutput::default(), GaussianGrads::default());
-    bencher.bench_local(|| {
-        r.forward(&view, &cloud, &mut out).unwrap();
-        r.backward(&view, &cloud, &d_out, &mut g).unwrap()
-    });
+    bench_pass(bencher, TARGET_SIZE, path, Pass::ForwardBackward);
 }
 
 #[divan::bench(args = paths(), sample_count = 20)]
 fn forward_pose_jacobians_per_path(bencher: divan::Bencher, path: SimdPath) {
-    let (w, h, n) = SIZES[TARGET_SIZE];
-    let (view, cloud) = scene(w, h, n);
-    let mut r = CpuRasterizer::with_simd(path).unwrap();
-    let mut out = RenderOutput::default();
-    let mut jac = motiongs_core::PoseJacobians::default();
-    bencher.bench_local(|| r.forward_with_pose_jacobians(&view, &cloud, &mut out, &mut jac).expect("capability").unwrap());
+    bench_pass(bencher, TARGET_SIZE, path, Pass::PoseJacobians);
 }
 
 /// Random colour and depth (also used for opacity) gradients, fixed seed.
@@ -72,56 +104,4 @@ impl Lcg {
         self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         lo + (hi - lo) * ((self.0 >> 40) as f32 / (1u64 << 24) as f32)
     }
-}
-
-fn scene(w: u32, h: u32, n: usize) -> (View, GaussianCloud) {
-    motiongs_core::benchmark_scene(w, h, n)
-}
-
-const SIZES: [(u32, u32, usize); 6] =
-    [(320, 240, 10_000), (320, 240, 100_000), (320, 240, 300_000), (640, 480, 10_000), (640, 480, 100_000), (640, 480, 300_000)];
-
-fn label(i: usize) -> String {
-    let (w, h, n) = SIZES[i];
-    format!("{w}x{h} {}k", n / 1000)
-}
-
-#[divan::bench(args = 0..6, sample_count = 20)]
-fn forward(bencher: divan::Bencher, i: usize) {
-    let (w, h, n) = SIZES[i];
-    let (view, cloud) = scene(w, h, n);
-    let mut r = CpuRasterizer::new();
-    let mut out = RenderOutput::default();
-    r.forward(&view, &cloud, &mut out).unwrap();
-    let _ = label(i);
-    bencher.bench_local(|| r.forward(&view, &cloud, &mut out).unwrap());
-}
-
-#[divan::bench(args = 0..6, sample_count = 20)]
-fn forward_backward(bencher: divan::Bencher, i: usize) {
-    let (w, h, n) = SIZES[i];
-    let (view, cloud) = scene(w, h, n);
-    let mut r = CpuRasterizer::new();
-    let mut out = RenderOutput::default();
-    let mut g = GaussianGrads::default();
-    let (dc, dd) = random_output_grads(w, h);
-    let d_out = OutputGrads { color: &dc, depth: Some(&dd), opacity: Some(&dd) };
-    r.forward(&view, &cloud, &mut out).unwrap();
-    r.backward(&view, &cloud, &d_out, &mut g).unwrap();
-    bencher.bench_local(|| {
-        r.forward(&view, &cloud, &mut out).unwrap();
-        r.backward(&view, &cloud, &d_out, &mut g).unwrap()
-    });
-}
-
-/// The forward that also writes per-pixel pose Jacobians (what the Gauss-Newton tracker runs).
-#[divan::bench(args = 0..6, sample_count = 20)]
-fn forward_pose_jacobians(bencher: divan::Bencher, i: usize) {
-    let (w, h, n) = SIZES[i];
-    let (view, cloud) = scene(w, h, n);
-    let mut r = CpuRasterizer::new();
-    let mut out = RenderOutput::default();
-    let mut jac = motiongs_core::PoseJacobians::default();
-    r.forward_with_pose_jacobians(&view, &cloud, &mut out, &mut jac).expect("capability").unwrap();
-    bencher.bench_local(|| r.forward_with_pose_jacobians(&view, &cloud, &mut out, &mut jac).expect("capability").unwrap());
 }

@@ -31,9 +31,9 @@
 //! - **SIMD paths** ([`SimdPath`]): the tile kernels are generic over a small vector trait and
 //!   built for AVX2 + FMA (8 lanes), AVX-512F (16 lanes) and portable `wide::f32x8` (SSE2 /
 //!   NEON); [`CpuRasterizer::new`] picks AVX2 where the CPU has it (measured no slower than
-//!   AVX-512, and faster on small splats), [`CpuRasterizer::with_simd`] forces one. Paths agree to about 1e-6 relative (FMA rounds once); the portable path gives
-//!   the same bits as the kernels before runtime dispatch. Each path is deterministic for any
-//!   number of threads.
+//!   AVX-512, and faster on small splats), [`CpuRasterizer::with_simd`] forces one. Paths
+//!   agree to about 1e-6 relative (FMA rounds once). Each path is deterministic for any number
+//!   of threads.
 //! - Culled (defined skips, never NaN): means at or behind the near plane, non-finite
 //!   parameters, zero quaternions, masked-out Gaussians, degenerate covariances, splats off
 //!   screen. Their gradients are zero.

@@ -167,23 +167,34 @@ mod tests {
         assert!(exp_neg(-1e9) > 0.0 && exp_neg(-1e9) < 1e-37);
     }
 
-    /// Lane 3 of the vector exp on every path: bit-identical to the scalar one on the portable
-    /// path, within 3e-7 relative (FMA rounding) on the others.
+    /// How closely a path's vector exp must match the scalar one.
+    #[derive(Clone, Copy)]
+    enum Expect {
+        /// The portable path: the same operations, the same bits.
+        Bits,
+        /// The FMA paths: within 3e-7 relative.
+        Close,
+    }
+
+    /// Every lane of the vector exp (a different input in each) against the scalar one.
     #[inline(always)]
-    fn vector_exp_on<S: Simd>(s: S) -> Vec<String> {
+    fn vector_exp_on<S: Simd>(s: S, expect: Expect) -> Vec<String> {
         let mut failures = Vec::new();
+        let (mut xs, mut got) = ([0.0f32; crate::simd::MAX_LANES], [0.0f32; crate::simd::MAX_LANES]);
         for i in 0..1000 {
-            let x = -(i as f32) * 0.0917;
-            let mut lanes = [0.0f32; 16];
-            s.store(exp_neg_v(s, s.splat(x)), &mut lanes);
-            let (v, e) = (lanes[3], exp_neg(x));
-            let ok = if S::LANES == 8 && std::any::type_name::<S>().ends_with("Portable") {
-                v.to_bits() == e.to_bits()
-            } else {
-                ((v as f64 - e as f64) / e as f64).abs() <= 3e-7
-            };
-            if !ok {
-                failures.push(format!("{}: x = {x}: {v} vs {e}", std::any::type_name::<S>()));
+            for (l, x) in xs[..S::LANES].iter_mut().enumerate() {
+                *x = -((i * S::LANES + l) as f32) * 0.00573;
+            }
+            s.store(exp_neg_v(s, s.load(&xs)), &mut got);
+            for l in 0..S::LANES {
+                let (x, v, e) = (xs[l], got[l], exp_neg(xs[l]));
+                let ok = match expect {
+                    Expect::Bits => v.to_bits() == e.to_bits(),
+                    Expect::Close => ((v as f64 - e as f64) / e as f64).abs() <= 3e-7,
+                };
+                if !ok {
+                    failures.push(format!("{}: lane {l}, x = {x}: {v} vs {e}", std::any::type_name::<S>()));
+                }
             }
         }
         failures
@@ -192,7 +203,7 @@ mod tests {
     #[test]
     #[allow(unsafe_code)] // enters the `#[target_feature]` functions below
     fn vector_exp_matches_scalar_exp_on_every_path() {
-        let mut failures = vector_exp_on(crate::simd::Portable);
+        let mut failures = vector_exp_on(crate::simd::Portable, Expect::Bits);
         #[cfg(target_arch = "x86_64")]
         {
             if let Some(s) = crate::simd::Avx2::new() {
@@ -210,13 +221,13 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     fn avx2_exp(s: crate::simd::Avx2) -> Vec<String> {
-        vector_exp_on(s)
+        vector_exp_on(s, Expect::Close)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     fn avx512_exp(s: crate::simd::Avx512) -> Vec<String> {
-        vector_exp_on(s)
+        vector_exp_on(s, Expect::Close)
     }
 
     #[test]

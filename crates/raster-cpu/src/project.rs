@@ -330,16 +330,14 @@ pub fn pose_tangent(cloud: &GaussianCloud, i: usize, cam: &Camera32, pr: &Projec
             4 => (Vec3::new(p.z, 0.0, -p.x), [w_rows[2], Vec3::ZERO, -w_rows[0]]),
             _ => (Vec3::new(-p.y, p.x, 0.0), [-w_rows[1], w_rows[0], Vec3::ZERO]),
         };
-        let rho = if k < 3 { Vec3::AXES[k] } else { Vec3::ZERO };
-        let dw_row = |r: usize| dw_rows[r];
         let du = fx * (dp.x - xr_raw * dp.z) * inv_z;
         let dv = fy * (dp.y - yr_raw * dp.z) * inv_z;
         let dj00 = -fx * dp.z * inv_z2;
         let dj11 = -fy * dp.z * inv_z2;
         let dj02 = if pr.clamped_x { fx * pr.xr * dp.z * inv_z2 } else { -fx * (dp.x * inv_z2 - 2.0 * p.x * dp.z * inv_z2 * inv_z) };
         let dj12 = if pr.clamped_y { fy * pr.yr * dp.z * inv_z2 } else { -fy * (dp.y * inv_z2 - 2.0 * p.y * dp.z * inv_z2 * inv_z) };
-        let dt0 = w_rows[0] * dj00 + dw_row(0) * j00 + w_rows[2] * dj02 + dw_row(2) * j02;
-        let dt1 = w_rows[1] * dj11 + dw_row(1) * j11 + w_rows[2] * dj12 + dw_row(2) * j12;
+        let dt0 = w_rows[0] * dj00 + dw_rows[0] * j00 + w_rows[2] * dj02 + dw_rows[2] * j02;
+        let dt1 = w_rows[1] * dj11 + dw_rows[1] * j11 + w_rows[2] * dj12 + dw_rows[2] * j12;
         // cov = T Sigma T^T (+ low-pass): symmetric product rule.
         let da = 2.0 * dt0.dot(st0);
         let db = dt0.dot(st1) + dt1.dot(st0);
@@ -357,8 +355,8 @@ pub fn pose_tangent(cloud: &GaussianCloud, i: usize, cam: &Camera32, pr: &Projec
         rows[SplatTangent::CONIC_C][k] = -(p10 * qb + p11 * qc);
         rows[SplatTangent::DEPTH][k] = dp.z;
         if view_dependent && k < 3 {
-            // The view direction (mu - c) / |mu - c| with the centre moving by -W^T rho.
-            let d_unnorm = w.transpose() * rho;
+            // The view direction (mu - c) / |mu - c| with the centre moving by -W^T rho, rho = e_k.
+            let d_unnorm = w.transpose() * Vec3::AXES[k];
             let d_dir = (d_unnorm - dir * dir.dot(d_unnorm)) / dir_len;
             for ch in 0..3 {
                 if pr.color_raw[ch] < 0.0 {

@@ -18,16 +18,19 @@
 //! is the operations the kernels use and nothing more: about forty one-line wrappers.
 //!
 //! **Soundness**: the vector and mask types of the `Avx2` and `Avx512` implementations can only
-//! be made through their token ([`Avx2`], [`Avx512`]), and a token only by
-//! [`SimdPath::token`]-style constructors that check the CPU first. Their operations are safe
+//! be made through their token ([`Avx2`], [`Avx512`]), and a token only by `Avx2::new` /
+//! `Avx512::new` (through [`Isa::new`]), which check the CPU first. Their operations are safe
 //! functions that call the intrinsics; they are `#[inline(always)]` so that they inline into
 //! the `#[target_feature]` entry points of [`crate::tiles`].
 //!
-//! **Rounding**: `Portable` computes `mul_add(a, b, c)` as `a * b + c` (two roundings), so its
-//! results are bit-identical to the kernels before this module; the FMA paths round once, and
-//! agree with it to about 1e-6 relative.
+//! **Rounding**: `Portable` computes `mul_add(a, b, c)` as `a * b + c` (two roundings), the
+//! float operations the kernels had before this module (its forward still gives their bits);
+//! the FMA paths round once, and agree with it to about 1e-6 relative.
 
 use std::ops::{Add, AddAssign, BitAnd, BitAndAssign, BitOr, BitOrAssign, Div, Mul, Neg, Not, Sub, SubAssign};
+
+/// The most lanes a vector has (AVX-512): the size of scratch arrays of one vector's lanes.
+pub const MAX_LANES: usize = 16;
 
 /// Vectors a tile needs at the smallest lane count (8): array sizes of the kernels' state.
 pub const MAX_TILE_VECS: usize = crate::tiles::TILE_PIXELS / 8;

@@ -9,7 +9,7 @@
 
 use crate::math::exp_neg_v;
 use crate::project::{Splat, SplatGrad, SplatTangent};
-use crate::simd::{Isa, MAX_TILE_VECS, Portable, Simd};
+use crate::simd::{Isa, MAX_LANES, MAX_TILE_VECS, Portable, Simd};
 use motiongs_core::Cutoff;
 
 /// Tile side, pixels.
@@ -73,9 +73,14 @@ fn tile_span<S: Simd>(s: &Splat, tile: &TileGeom, rules: &Rules) -> (usize, usiz
 /// past `S::TILE_VECS` are unused).
 #[inline(always)]
 fn pixel_coords<S: Simd>(s: S, tile: &TileGeom) -> ([S::V; MAX_TILE_VECS], [S::V; MAX_TILE_VECS]) {
-    let iota = s.iota();
-    let xs = std::array::from_fn(|v| iota + s.splat((tile.x0 as usize + (v % S::ROW_VECS) * S::LANES) as f32));
-    let ys = std::array::from_fn(|v| s.splat((tile.y0 as usize + v / S::ROW_VECS) as f32));
+    let (iota, zero) = (s.iota(), s.splat(0.0));
+    let (mut xs, mut ys) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
+    // A loop, not `array::from_fn`: closures would not inline into the `#[target_feature]`
+    // entry points.
+    for v in 0..S::TILE_VECS {
+        xs[v] = iota + s.splat((tile.x0 as usize + (v % S::ROW_VECS) * S::LANES) as f32);
+        ys[v] = s.splat((tile.y0 as usize + v / S::ROW_VECS) as f32);
+    }
     (xs, ys)
 }
 
@@ -215,7 +220,10 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
     let zero = s.splat(0.0);
     let one = s.splat(1.0);
     let mut t = [one; MAX_TILE_VECS];
-    let mut alive: [S::M; MAX_TILE_VECS] = std::array::from_fn(|v| valid_mask(s, tile, v));
+    let mut alive = [s.mask_all(false); MAX_TILE_VECS];
+    for (v, m) in alive[..vecs].iter_mut().enumerate() {
+        *m = valid_mask(s, tile, v);
+    }
     let mut last = [zero; MAX_TILE_VECS];
     let (mut cr, mut cg, mut cb, mut dd) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
     let mut tan = [PixelTangents { t: [zero; 6], color: [[zero; 6]; 3], depth: [zero; 6] }; MAX_TILE_VECS];
@@ -234,13 +242,18 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
         let (u, v) = (s.splat(sp.mean[0]), s.splat(sp.mean[1]));
         let (opacity, depth) = (s.splat(sp.opacity), s.splat(sp.depth));
         let (sr, sg, sb) = (s.splat(sp.color[0]), s.splat(sp.color[1]), s.splat(sp.color[2]));
-        let (tg, rows) = if JACOBIANS {
+        let mut rows = [[zero; 6]; 9];
+        let tg = if JACOBIANS {
             let tg = &job.tangents[gid as usize];
-            (Some(tg), std::array::from_fn(|r| std::array::from_fn(|j| s.splat(tg.rows[r][j]))))
+            for (row, src) in rows.iter_mut().zip(&tg.rows) {
+                for (x, &v) in row.iter_mut().zip(src) {
+                    *x = s.splat(v);
+                }
+            }
+            Some(tg)
         } else {
-            (None, [[zero; 6]; 9])
+            None
         };
-        let rows: [[S::V; 6]; 9] = rows;
         let kk = s.splat((k + 1) as f32);
         let floor = s.splat(if rules.use_box { sp.power_floor } else { f32::NEG_INFINITY });
         if let Some(&ahead) = job.list.get(k + PREFETCH_AHEAD) {
@@ -256,14 +269,15 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
                 let dy = v - ys[vi];
                 // -(a dx^2 + c dy^2) / 2 - b dx dy
                 let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
-                if !s.any(s.ge(power, floor) & s.le(power, zero) & alive[vi]) {
+                let candidates = s.le(power, zero) & alive[vi];
+                if !s.any(s.ge(power, floor) & candidates) {
                     continue; // alpha < 1/255 (or outside) in every lane: skip the exp
                 }
                 let raw_alpha = opacity * exp_neg_v(s, power);
                 let alpha = s.min(raw_alpha, amax);
-                let passes = s.le(power, zero) & s.ge(alpha, amin) & alive[vi];
+                let passes = candidates & s.ge(alpha, amin);
                 if !s.any(passes) {
-                    continue; // outside the ellipse in every lane: nothing changes
+                    continue; // alpha < 1/255 in every lane: nothing changes
                 }
                 let t_old = t[vi];
                 let t_new = t_old * (one - alpha);
@@ -322,7 +336,7 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
         }
         out.visible[k] = s.any(vis);
     }
-    let mut buf = [[0.0f32; 16]; 6];
+    let mut buf = [[0.0f32; MAX_LANES]; 6];
     for vi in 0..vecs {
         let base = vi * S::LANES;
         for (arr, x) in buf.iter_mut().zip([cr[vi], cg[vi], cb[vi], dd[vi], t[vi], last[vi]]) {
@@ -340,7 +354,7 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
         }
         if JACOBIANS {
             let st = &tan[vi];
-            let mut lanes = [[0.0f32; 16]; 6];
+            let mut lanes = [[0.0f32; MAX_LANES]; 6];
             for (row, src) in [&st.color[0], &st.color[1], &st.color[2], &st.depth, &st.t].into_iter().enumerate() {
                 for j in 0..6 {
                     s.store(src[j], &mut lanes[j]);
@@ -374,33 +388,30 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
     let vecs = S::TILE_VECS;
     let zero = s.splat(0.0);
     let one = s.splat(1.0);
-    let lanes_of = |f: &dyn Fn(usize) -> f32, vi: usize| -> S::V {
-        let mut tmp = [0.0f32; 16];
-        for (l, x) in tmp[..S::LANES].iter_mut().enumerate() {
-            *x = f(vi * S::LANES + l);
+    // Per-pixel inputs as vectors (plain loops: closures would not inline into the
+    // `#[target_feature]` entry points). `behind` is, per pixel and accumulated back to front,
+    // P = g . (colour and depth composited behind the current entry) less the terms of dL/dalpha
+    // that do not depend on the Gaussian, T_final (dL/dO - bg . dL/dC), which start it.
+    let (mut t, mut last_i, mut behind) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
+    let (mut gcr, mut gcg, mut gcb, mut gdep) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
+    let (bg_r, bg_g, bg_b) = (s.splat(gin.background[0]), s.splat(gin.background[1]), s.splat(gin.background[2]));
+    let mut lanes = [[0.0f32; MAX_LANES]; 4];
+    for vi in 0..vecs {
+        let base = vi * S::LANES;
+        for l in 0..S::LANES {
+            let i = base + l;
+            lanes[0][l] = gin.last[i] as f32;
+            lanes[1][l] = gin.color[3 * i];
+            lanes[2][l] = gin.color[3 * i + 1];
+            lanes[3][l] = gin.color[3 * i + 2];
         }
-        s.load(&tmp)
-    };
-    let load = |x: &[f32], vi: usize| s.load(&x[vi * S::LANES..]);
-    let mut t: [S::V; MAX_TILE_VECS] = std::array::from_fn(|vi| if vi < vecs { load(gin.final_t, vi) } else { zero });
-    let last_i: [S::V; MAX_TILE_VECS] =
-        std::array::from_fn(|vi| if vi < vecs { lanes_of(&|i| gin.last[i] as f32, vi) } else { zero });
-    let deinterleave = |c: usize| -> [S::V; MAX_TILE_VECS] {
-        std::array::from_fn(|vi| if vi < vecs { lanes_of(&|i| gin.color[3 * i + c], vi) } else { zero })
-    };
-    let (gcr, gcg, gcb) = (deinterleave(0), deinterleave(1), deinterleave(2));
-    let gdep: [S::V; MAX_TILE_VECS] = std::array::from_fn(|vi| if vi < vecs { load(gin.depth, vi) } else { zero });
-    let bg = gin.background;
-    // Per pixel, accumulated back to front: g . (colour and depth composited behind the current
-    // entry) less the terms of dL/dalpha that do not depend on the Gaussian, T_final (dL/dO -
-    // bg . dL/dC), which start it.
-    let mut behind: [S::V; MAX_TILE_VECS] = std::array::from_fn(|vi| {
-        if vi >= vecs {
-            return zero;
-        }
-        let bg_dot = gcr[vi] * s.splat(bg[0]) + gcg[vi] * s.splat(bg[1]) + gcb[vi] * s.splat(bg[2]);
-        -(t[vi] * (load(gin.opacity, vi) - bg_dot))
-    });
+        last_i[vi] = s.load(&lanes[0]);
+        (gcr[vi], gcg[vi], gcb[vi]) = (s.load(&lanes[1]), s.load(&lanes[2]), s.load(&lanes[3]));
+        gdep[vi] = s.load(&gin.depth[base..]);
+        t[vi] = s.load(&gin.final_t[base..]);
+        let bg_dot = gcr[vi] * bg_r + gcg[vi] * bg_g + gcb[vi] * bg_b;
+        behind[vi] = -(t[vi] * (s.load(&gin.opacity[base..]) - bg_dot));
+    }
     let (xs, ys) = pixel_coords(s, tile);
     let (amax, amin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min));
     let neg_half = s.splat(-0.5);
@@ -428,14 +439,15 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
                 let dx = u - xs[vi];
                 let dy = v - ys[vi];
                 let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
-                if !s.any(s.ge(power, floor) & s.le(power, zero) & walked) {
+                let candidates = s.le(power, zero) & walked;
+                if !s.any(s.ge(power, floor) & candidates) {
                     continue; // alpha < 1/255 (or outside) in every lane: nothing was composited
                 }
                 let gauss = exp_neg_v(s, power);
                 let raw_alpha = opacity * gauss;
                 let not_clamped = s.le(raw_alpha, amax);
                 let alpha = s.min(raw_alpha, amax);
-                let included = walked & s.le(power, zero) & s.ge(alpha, amin);
+                let included = candidates & s.ge(alpha, amin);
                 if !s.any(included) {
                     continue; // no pixel of the vector composited it: every update below is masked out
                 }
@@ -445,7 +457,7 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
                 let w = s.keep(included, alpha * t_before);
                 // dC/d alpha_k = c_k T_k - S_k / (1 - alpha_k), with S_k = sum_{j > k} w_j c_j the
                 // colour (and depth) composited behind; only its product with the pixel's output
-                // gradient is needed: P_k = g . S_k, accumulated back to front.
+                // gradient is needed, P_k = g . S_k, which `behind` carries (less the constant).
                 let g_dot_c = s.mul_add(depth, gdep[vi], s.mul_add(sb, gcb[vi], s.mul_add(sg, gcg[vi], sr * gcr[vi])));
                 let d_alpha = s.mul_add(t_before, g_dot_c, -(behind[vi] / one_minus));
                 let d_alpha = s.keep(included & not_clamped, d_alpha);

@@ -139,19 +139,20 @@ fn masked_out_gaussians_vanish() {
 
 #[test]
 fn results_do_not_depend_on_the_thread_count() {
+    // A scene of many overlapping Gaussians across tiles, rendered in pools of 1 and 3 threads,
+    // on every SIMD path.
+    let gs: Vec<Gaussian> = (0..200)
+        .map(|i| {
+            let f = i as f32;
+            Gaussian::isotropic([(f * 0.37).sin() * 0.8, (f * 0.23).cos() * 0.6, 2.0 + (f * 0.11).sin()], 0.08, 0.6, [0.5 + 0.4 * (f * 0.7).sin(), 0.4, 0.6])
+        })
+        .collect();
+    let cloud = GaussianCloud::from_gaussians(&gs, MaskMode::Unmasked).unwrap();
+    let view = View::new(Se3::IDENTITY, Intrinsics { width: 70, height: 50, fx: 40.0, fy: 40.0, cx: 34.5, cy: 24.5 });
     for path in SimdPath::available() {
-        // A scene of many overlapping Gaussians across tiles, rendered in pools of 1 and 3 threads.
-        let gs: Vec<Gaussian> = (0..200)
-            .map(|i| {
-                let f = i as f32;
-                Gaussian::isotropic([(f * 0.37).sin() * 0.8, (f * 0.23).cos() * 0.6, 2.0 + (f * 0.11).sin()], 0.08, 0.6, [0.5 + 0.4 * (f * 0.7).sin(), 0.4, 0.6])
-            })
-            .collect();
-        let cloud = GaussianCloud::from_gaussians(&gs, MaskMode::Unmasked).unwrap();
-        let view = View::new(Se3::IDENTITY, Intrinsics { width: 70, height: 50, fx: 40.0, fy: 40.0, cx: 34.5, cy: 24.5 });
         let run = |threads: usize| {
             rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| {
-                let mut r = CpuRasterizer::new();
+                let mut r = CpuRasterizer::with_simd(path).unwrap();
                 let mut out = RenderOutput::default();
                 r.forward(&view, &cloud, &mut out).unwrap();
                 let d: Vec<f32> = (0..out.color.len()).map(|i| ((i * 31) % 17) as f32 / 17.0 - 0.5).collect();
@@ -161,6 +162,7 @@ fn results_do_not_depend_on_the_thread_count() {
             })
         };
         let (a, b) = (run(1), run(3));
+        assert!(a.0.opacity.iter().any(|o| *o > 0.5), "the scene shows something");
         assert_eq!(a.0, b.0, "{path}");
         assert_eq!(a.1, b.1, "{path}");
         assert_eq!(a.2, b.2, "{path}");
