@@ -63,6 +63,7 @@
 
 mod math;
 mod project;
+mod project_batch;
 mod simd;
 mod tiles;
 
@@ -151,6 +152,9 @@ impl Default for CpuRasterizer {
 fn validate_view(view: &View) -> Result<(), RasterError> {
     view.check().map_err(RasterError::InvalidView)
 }
+
+/// Gaussians per parallel task of the projection (a multiple of every path's lanes).
+const PROJECT_CHUNK: usize = 1024;
 
 /// Tiles `[x0, x1) x [y0, y1)` as `(x0, x1, y0, y1)`.
 type TileRect = (usize, usize, usize, usize);
@@ -262,31 +266,32 @@ impl CpuRasterizer {
         let grid = Grid::new(view);
         let n_tiles = grid.count();
 
-        // 1. Project every Gaussian, cull those off screen, and find the tile rectangles of the
-        // others, in one parallel pass. Buffers that every element of is written keep their old
+        // 1. Project every Gaussian (in SIMD lanes, `project_batch`), cull those off screen, and
+        // find the tile rectangles of the others, in one parallel pass. Buffers that every element of is written keep their old
         // contents (`resize` without `clear`: no zeroing pass in steady state).
         self.splats.resize(n, Splat::default());
         self.splat_rects.resize(n, None);
-        let on_screen = |s: Splat| -> (Splat, Option<TileRect>) {
-            let rect = if s.opacity > 0.0 && s.mean[0].is_finite() && s.mean[1].is_finite() { grid.rect(&s, view, all_tiles) } else { None };
-            (if rect.is_some() { s } else { Splat::default() }, rect)
-        };
-        let projected = self.splats.par_iter_mut().zip(self.splat_rects.par_iter_mut()).enumerate();
-        if jacobians.is_some() {
-            // Read only for projected splats (those in tile lists), which are all written.
-            self.tangents.resize(n, SplatTangent::default());
-            projected.zip(self.tangents.par_iter_mut()).for_each(|((i, (s, rect)), tg)| {
-                (*s, *rect) = match project::project(cloud, i, &cam, view) {
-                    Some(p) => {
-                        *tg = project::pose_tangent(cloud, i, &cam, &p);
-                        on_screen(p.splat)
+        let (isa, splats) = (self.isa, &mut self.splats);
+        splats.par_chunks_mut(PROJECT_CHUNK).zip(self.splat_rects.par_chunks_mut(PROJECT_CHUNK)).enumerate().for_each(
+            |(chunk, (splats, rects))| {
+                project_batch::project_splats(isa, cloud, chunk * PROJECT_CHUNK, &cam, view, splats);
+                for (s, rect) in splats.iter_mut().zip(rects.iter_mut()) {
+                    let on_screen = s.opacity > 0.0 && s.mean[0].is_finite() && s.mean[1].is_finite();
+                    *rect = if on_screen { grid.rect(s, view, all_tiles) } else { None };
+                    if rect.is_none() {
+                        *s = Splat::default();
                     }
-                    None => (Splat::default(), None),
-                };
-            });
-        } else {
-            projected.for_each(|(i, (s, rect))| {
-                (*s, *rect) = project::project(cloud, i, &cam, view).map_or((Splat::default(), None), |p| on_screen(p.splat));
+                }
+            },
+        );
+        if jacobians.is_some() {
+            // The pose tangents of the splats in tile lists (only those are read), from the
+            // scalar projection's intermediates.
+            self.tangents.resize(n, SplatTangent::default());
+            self.tangents.par_iter_mut().zip(self.splat_rects.par_iter()).enumerate().for_each(|(i, (tg, rect))| {
+                if rect.is_some() {
+                    *tg = project::project(cloud, i, &cam, view).map_or(SplatTangent::default(), |p| project::pose_tangent(cloud, i, &cam, &p));
+                }
             });
         }
 

@@ -35,20 +35,74 @@ pub fn exp_neg(x: f32) -> f32 {
 /// steps (within 2e-7 relative of `exp` as well).
 #[inline(always)]
 pub fn exp_neg_v<S: Simd>(s: S, x: S::V) -> S::V {
-    let x = s.min(s.max(x, s.splat(-87.0)), s.splat(0.0));
+    exp_reduced::<S, true>(s, s.min(s.max(x, s.splat(-87.0)), s.splat(0.0)))
+}
+
+/// `exp(x)` on a vector for any `x`: inputs are clamped to `[-87, 88]` (so the result is
+/// within `[exp(-87), exp(88)]`, finite and normal); relative error below 2e-7 there.
+/// Unfused multiply-adds: the same bits on every path (the projection relies on it).
+#[inline(always)]
+pub fn exp_v<S: Simd>(s: S, x: S::V) -> S::V {
+    exp_reduced::<S, false>(s, s.min(s.max(x, s.splat(-87.0)), s.splat(88.0)))
+}
+
+/// `a * b + c`, fused (one rounding, where the path has FMA) or not (two roundings: the same
+/// bits on every path).
+#[inline(always)]
+fn madd<S: Simd, const FUSED: bool>(s: S, a: S::V, b: S::V, c: S::V) -> S::V {
+    if FUSED { s.mul_add(a, b, c) } else { a * b + c }
+}
+
+/// `exp(x)` for `x` in `[-87, 88]`: Cody-Waite reduction to `r` in `[-ln 2 / 2, ln 2 / 2]`,
+/// a degree-7 Taylor polynomial, and `2^n` from the exponent bits.
+#[inline(always)]
+fn exp_reduced<S: Simd, const FUSED: bool>(s: S, x: S::V) -> S::V {
+    let mul_add = |a, b, c| madd::<S, FUSED>(s, a, b, c);
     let round = s.splat(12_582_912.0);
-    let n = s.mul_add(x, s.splat(std::f32::consts::LOG2_E), round) - round;
-    let r = s.mul_add(-n, s.splat(0.693_145_75), x);
-    let r = s.mul_add(-n, s.splat(1.428_606_8e-6), r);
+    let n = mul_add(x, s.splat(std::f32::consts::LOG2_E), round) - round;
+    let r = mul_add(-n, s.splat(0.693_145_75), x);
+    let r = mul_add(-n, s.splat(1.428_606_8e-6), r);
     let c = |v: f32| s.splat(v);
-    let p = s.mul_add(r, c(1.0 / 5040.0), c(1.0 / 720.0));
-    let p = s.mul_add(r, p, c(1.0 / 120.0));
-    let p = s.mul_add(r, p, c(1.0 / 24.0));
-    let p = s.mul_add(r, p, c(1.0 / 6.0));
-    let p = s.mul_add(r, p, c(0.5));
-    let p = s.mul_add(r, p, c(1.0));
-    let p = s.mul_add(r, p, c(1.0));
+    let p = mul_add(r, c(1.0 / 5040.0), c(1.0 / 720.0));
+    let p = mul_add(r, p, c(1.0 / 120.0));
+    let p = mul_add(r, p, c(1.0 / 24.0));
+    let p = mul_add(r, p, c(1.0 / 6.0));
+    let p = mul_add(r, p, c(0.5));
+    let p = mul_add(r, p, c(1.0));
+    let p = mul_add(r, p, c(1.0));
     p * s.pow2i(n)
+}
+
+/// `ln(x)` on a vector for positive normal `x` (callers clamp: zero, denormals, infinities and
+/// NaN give meaningless lanes). `x = m 2^e` with `m` in `[sqrt(1/2), sqrt(2))`, then
+/// `ln m = 2 atanh(s)`, `s = (m - 1) / (m + 1)`, by its series to `s^9` (`|s| <= 0.172`:
+/// truncation below 3e-9 relative); relative error about 2e-7. Unfused: the same bits on
+/// every path.
+#[inline(always)]
+pub fn ln_v<S: Simd>(s: S, x: S::V) -> S::V {
+    let mul_add = |a, b, c| madd::<S, false>(s, a, b, c);
+    let (m, e) = s.frexp(x);
+    let big = s.gt(m, s.splat(std::f32::consts::SQRT_2));
+    let m = s.select(big, m * s.splat(0.5), m);
+    let e = s.select(big, e + s.splat(1.0), e);
+    let f = m - s.splat(1.0);
+    let t = f / (f + s.splat(2.0));
+    let z = t * t;
+    let c = |v: f32| s.splat(v);
+    let p = mul_add(z, c(2.0 / 9.0), c(2.0 / 7.0));
+    let p = mul_add(z, p, c(2.0 / 5.0));
+    let p = mul_add(z, p, c(2.0 / 3.0));
+    let ln_m = mul_add(t * z, p, t + t);
+    mul_add(e, s.splat(0.693_145_75), mul_add(e, s.splat(1.428_606_8e-6), ln_m))
+}
+
+/// The logistic sigmoid on a vector through [`exp_v`]: `1 / (1 + exp(-x))`. Exactly 0 below
+/// `-ln(f32::MAX)`, where the scalar form's `exp` overflows and it gives 0 too (so a Gaussian
+/// of such an opacity logit is culled by both); between that and -88 a denormal, as there.
+#[inline(always)]
+pub fn sigmoid_v<S: Simd>(s: S, x: S::V) -> S::V {
+    let one = s.splat(1.0);
+    s.select(s.lt(x, s.splat(-88.722_84)), s.splat(0.0), one / (one + exp_v(s, -x)))
 }
 
 /// SH basis constants of 3DGS, band 1 to 3.
@@ -218,6 +272,71 @@ mod tests {
         assert!(failures.is_empty(), "{failures:#?}");
     }
 
+    /// The projection's vector `exp`, `ln` and sigmoid, every lane a different input, against
+    /// f64 references: relative error at most `tol` (`ln` absolute near `x = 1`, where its
+    /// value vanishes).
+    #[inline(always)]
+    fn vector_functions_on<S: Simd>(s: S) -> Vec<String> {
+        let mut failures = Vec::new();
+        let (mut xs, mut got) = ([0.0f32; crate::simd::MAX_LANES], [0.0f32; crate::simd::MAX_LANES]);
+        let mut check = |name: &str, xs: &[f32], got: &[f32], reference: &dyn Fn(f64) -> f64, tol: f64| {
+            for l in 0..S::LANES {
+                let (x, v) = (xs[l] as f64, got[l] as f64);
+                let e = reference(x);
+                let err = (v - e).abs() / e.abs().max(if name == "ln" { 1.0 } else { f64::MIN_POSITIVE });
+                if !(err <= tol) {
+                    failures.push(format!("{}: {name} lane {l}, x = {x}: {v} vs {e} (error {err:e})", std::any::type_name::<S>()));
+                }
+            }
+        };
+        let steps = 2000;
+        for i in 0..steps {
+            // exp on [-87, 88], sigmoid on [-40, 40].
+            for (l, x) in xs[..S::LANES].iter_mut().enumerate() {
+                *x = -87.0 + 175.0 * (i * S::LANES + l) as f32 / (steps * S::LANES) as f32;
+            }
+            s.store(exp_v(s, s.load(&xs)), &mut got);
+            check("exp", &xs, &got, &f64::exp, 3e-7);
+            for x in &mut xs[..S::LANES] {
+                *x *= 40.0 / 88.0;
+            }
+            s.store(sigmoid_v(s, s.load(&xs)), &mut got);
+            check("sigmoid", &xs, &got, &|x| 1.0 / (1.0 + (-x).exp()), 5e-7);
+            // ln over 2^-120 .. 2^120, dense near 1 as well.
+            for (l, x) in xs[..S::LANES].iter_mut().enumerate() {
+                let k = (i * S::LANES + l) as f32 / (steps * S::LANES) as f32;
+                *x = if l % 2 == 0 { (2.0f32).powf(-120.0 + 240.0 * k) } else { 0.5 + 1.5 * k };
+            }
+            s.store(ln_v(s, s.load(&xs)), &mut got);
+            check("ln", &xs, &got, &f64::ln, 3e-7);
+        }
+        // Outside the clamp range the exp saturates instead of overflowing.
+        xs[..S::LANES].fill(1e4);
+        s.store(exp_v(s, s.load(&xs)), &mut got);
+        if !got[..S::LANES].iter().all(|v| v.is_finite() && *v > 1e38) {
+            failures.push(format!("{}: exp(1e4) = {:?}", std::any::type_name::<S>(), &got[..S::LANES]));
+        }
+        failures
+    }
+
+    #[test]
+    #[allow(unsafe_code)] // enters the `#[target_feature]` functions below
+    fn vector_exp_ln_and_sigmoid_are_accurate_on_every_path() {
+        let mut failures = vector_functions_on(crate::simd::Portable);
+        #[cfg(target_arch = "x86_64")]
+        {
+            if let Some(s) = crate::simd::Avx2::new() {
+                // SAFETY: the token says the CPU has AVX2 + FMA.
+                failures.extend(unsafe { avx2_functions(s) });
+            }
+            if let Some(s) = crate::simd::Avx512::new() {
+                // SAFETY: the token says the CPU has AVX-512F.
+                failures.extend(unsafe { avx512_functions(s) });
+            }
+        }
+        assert!(failures.is_empty(), "{} failures: {:#?}", failures.len(), &failures[..failures.len().min(20)]);
+    }
+
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     fn avx2_exp(s: crate::simd::Avx2) -> Vec<String> {
@@ -228,6 +347,18 @@ mod tests {
     #[target_feature(enable = "avx512f")]
     fn avx512_exp(s: crate::simd::Avx512) -> Vec<String> {
         vector_exp_on(s, Expect::Close)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn avx2_functions(s: crate::simd::Avx2) -> Vec<String> {
+        vector_functions_on(s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn avx512_functions(s: crate::simd::Avx512) -> Vec<String> {
+        vector_functions_on(s)
     }
 
     #[test]

@@ -106,6 +106,9 @@ fn floor_i(x: f32) -> f32 {
 
 /// Everything of the projection of one Gaussian the backward pass needs.
 pub struct Projection {
+    /// The forward's splat as the scalar projection makes it: the forward itself uses
+    /// `project_batch`, and the tests compare the two.
+    #[cfg_attr(not(test), expect(dead_code, reason = "read by the tests of project_batch"))]
     pub splat: Splat,
     point_in_camera: Vec3,
     clamped_x: bool,
@@ -129,7 +132,7 @@ pub struct Projection {
 }
 
 /// Mask value and sigmoid for Gaussian `i` (value 1 and sigmoid 1 without masks).
-fn mask_of(cloud: &GaussianCloud, i: usize, view: &View) -> (f32, f32) {
+pub(crate) fn mask_of(cloud: &GaussianCloud, i: usize, view: &View) -> (f32, f32) {
     match cloud.mask_logits() {
         None => (1.0, 1.0),
         Some(m) => {
@@ -140,6 +143,75 @@ fn mask_of(cloud: &GaussianCloud, i: usize, view: &View) -> (f32, f32) {
             }
         }
     }
+}
+
+/// A projected Gaussian in screen space, from the scalar [`project`] or the vector
+/// [`crate::project_batch`]: what [`finish_splat`] turns into a [`Splat`].
+pub(crate) struct Screen {
+    pub mean: [f32; 2],
+    pub conic: [f32; 3],
+    /// `3 sqrt(lambda_max)` of the screen covariance, pixels.
+    pub three_sigma: f32,
+    /// Opacity after the mask.
+    pub opacity: f32,
+    /// `2 ln(255 opacity)`: `alpha = o exp(power)` reaches 1/255 where `power >= -level / 2`.
+    pub level: f32,
+    /// `sqrt(level cov_xx)`, `sqrt(level cov_yy)`: the half-widths of that region (read only
+    /// where `level > 0`).
+    pub extent: [f32; 2],
+    /// Colour before the clamp at 0.
+    pub color_raw: [f32; 3],
+    pub depth: f32,
+}
+
+/// The splat of a Gaussian in screen space; `None` where the hard cutoff culls it (its alpha
+/// never reaches 1/255 in a representable pixel box).
+#[inline(always)]
+pub(crate) fn finish_splat(sc: &Screen, cutoff: Cutoff) -> Option<Splat> {
+    let [u, v] = sc.mean;
+    let bbox = if sc.level > 0.0 {
+        pixel_box(u, v, sc.extent[0], sc.extent[1])
+    } else {
+        [1, 0, 1, 0] // never reaches 1/255
+    };
+    if cutoff == Cutoff::Hard && bbox[0] > bbox[1] {
+        return None;
+    }
+    Some(Splat {
+        mean: sc.mean,
+        conic: sc.conic,
+        opacity: sc.opacity,
+        color: sc.color_raw.map(|c| c.max(0.0)),
+        depth: sc.depth,
+        radius: ceil_i(sc.three_sigma),
+        bbox,
+        power_floor: -0.5 * sc.level - POWER_FLOOR_MARGIN,
+    })
+}
+
+/// Colour of Gaussian `i` before the clamp at 0: `0.5 + sum_k Y_k(d) sh_k`, with `d` the
+/// unit direction of `dir_unnorm` (the mean less the camera centre).
+#[inline(always)]
+pub(crate) fn sh_color(cloud: &GaussianCloud, i: usize, dir_unnorm: Vec3) -> [f32; 3] {
+    let coeffs = cloud.coeffs();
+    let sh = cloud.sh_of(i);
+    let mut color_raw = [0.5f32; 3];
+    if coeffs == 1 {
+        // Band 0 only: no view dependence, no basis to evaluate.
+        for ch in 0..3 {
+            color_raw[ch] += motiongs_core::SH_C0 * sh[0][ch];
+        }
+    } else {
+        let dir = dir_unnorm.normalize_or_zero();
+        let (mut y, mut dy) = ([0.0f32; 16], [Vec3::ZERO; 16]);
+        sh_basis(dir, coeffs, &mut y, &mut dy);
+        for k in 0..coeffs {
+            for ch in 0..3 {
+                color_raw[ch] += y[k] * sh[k][ch];
+            }
+        }
+    }
+    color_raw
 }
 
 /// Projects Gaussian `i`; `None` when it is culled (behind the near plane, masked out,
@@ -200,57 +272,32 @@ pub fn project(cloud: &GaussianCloud, i: usize, cam: &Camera32, view: &View) -> 
     let conic = [c * inv_det, -b * inv_det, a * inv_det];
     let mid = 0.5 * (a + c);
     let lambda = mid + (mid * mid - det).max(0.1).sqrt();
-    let radius = ceil_i(3.0 * lambda.sqrt());
 
     let u = cam.fx * xr_raw + cam.cx;
     let v = cam.fy * yr_raw + cam.cy;
 
     // Colour from SH, view direction from the camera centre.
-    let coeffs = cloud.coeffs();
-    let sh = cloud.sh_of(i);
     let dir_unnorm = mean - cam.centre;
-    let mut color_raw = [0.5f32; 3];
-    if coeffs == 1 {
-        // Band 0 only: no view dependence, no basis to evaluate.
-        for ch in 0..3 {
-            color_raw[ch] += motiongs_core::SH_C0 * sh[0][ch];
-        }
-    } else {
-        let dir = dir_unnorm.normalize_or_zero();
-        let (mut y, mut dy) = ([0.0f32; 16], [Vec3::ZERO; 16]);
-        sh_basis(dir, coeffs, &mut y, &mut dy);
-        for k in 0..coeffs {
-            for ch in 0..3 {
-                color_raw[ch] += y[k] * sh[k][ch];
-            }
-        }
-    }
+    let color_raw = sh_color(cloud, i, dir_unnorm);
     if !color_raw.iter().all(|c| c.is_finite()) {
         return None;
     }
     let opacity_raw = sigmoid(opacity_logit);
     let opacity = opacity_raw * mask_value;
-    // Extent where alpha = o exp(power) can reach 1/255: power >= -ln(255 o).
     let level = 2.0 * (255.0 * opacity).ln();
-    let bbox = if level > 0.0 {
-        let (ex, ey) = ((level * a).sqrt(), (level * c).sqrt());
-        pixel_box(u, v, ex, ey)
-    } else {
-        [1, 0, 1, 0] // never reaches 1/255
-    };
-    if view.options.cutoff == Cutoff::Hard && bbox[0] > bbox[1] {
-        return None;
-    }
-    let splat = Splat {
-        mean: [u, v],
-        conic,
-        opacity,
-        color: color_raw.map(|c| c.max(0.0)),
-        depth: p.z,
-        radius,
-        bbox,
-        power_floor: -0.5 * level - POWER_FLOOR_MARGIN,
-    };
+    let splat = finish_splat(
+        &Screen {
+            mean: [u, v],
+            conic,
+            three_sigma: 3.0 * lambda.sqrt(),
+            opacity,
+            level,
+            extent: [(level * a).sqrt(), (level * c).sqrt()],
+            color_raw,
+            depth: p.z,
+        },
+        view.options.cutoff,
+    )?;
     Some(Projection {
         splat,
         point_in_camera: p,

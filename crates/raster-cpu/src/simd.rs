@@ -90,8 +90,13 @@ pub trait Simd: Copy + Send + Sync {
     fn mask_all(self, on: bool) -> Self::M;
     /// Sum of the lanes (a fixed order per path).
     fn reduce_add(self, v: Self::V) -> f32;
-    /// `2^n` for integer-valued `n` in `[-126, 0]`, from the exponent bits.
+    /// `2^n` for integer-valued `n` in `[-126, 127]`, from the exponent bits.
     fn pow2i(self, n: Self::V) -> Self::V;
+    /// Square root (IEEE, correctly rounded on every path).
+    fn sqrt(self, v: Self::V) -> Self::V;
+    /// `(m, e)` with `x = m * 2^e`, `m` in `[1, 2)` and `e` an integer, for positive normal
+    /// `x` (from the exponent and mantissa bits; other inputs give meaningless lanes).
+    fn frexp(self, x: Self::V) -> (Self::V, Self::V);
 }
 
 /// Which instruction set the tile kernels run on.
@@ -282,6 +287,17 @@ impl Simd for Portable {
         // Biased exponent n + 127 in [1, 127]: adding 2^23 puts it in the mantissa bits.
         let biased: wide::u32x8 = bytemuck::cast((n + wide::f32x8::splat(127.0)) + wide::f32x8::splat(8_388_608.0));
         bytemuck::cast((biased & wide::u32x8::splat(0x007F_FFFF)) << 23)
+    }
+    #[inline(always)]
+    fn sqrt(self, v: Self::V) -> Self::V {
+        v.sqrt()
+    }
+    #[inline(always)]
+    fn frexp(self, x: Self::V) -> (Self::V, Self::V) {
+        let bits: wide::i32x8 = bytemuck::cast(x);
+        let m: wide::f32x8 = bytemuck::cast((bits & wide::i32x8::splat(0x007F_FFFF)) | wide::i32x8::splat(0x3F80_0000));
+        let e: wide::i32x8 = ((bits >> 23_i32) & wide::i32x8::splat(0xFF)) - wide::i32x8::splat(127);
+        (m, e.round_float())
     }
 }
 
@@ -505,6 +521,19 @@ mod x86 {
                 F8(_mm256_castsi256_ps(bits))
             }
         }
+        #[inline(always)]
+        fn sqrt(self, v: F8) -> F8 {
+            F8(unsafe { _mm256_sqrt_ps(v.0) })
+        }
+        #[inline(always)]
+        fn frexp(self, x: F8) -> (F8, F8) {
+            unsafe {
+                let bits = _mm256_castps_si256(x.0);
+                let m = _mm256_or_si256(_mm256_and_si256(bits, _mm256_set1_epi32(0x007F_FFFF)), _mm256_set1_epi32(0x3F80_0000));
+                let e = _mm256_sub_epi32(_mm256_and_si256(_mm256_srli_epi32::<23>(bits), _mm256_set1_epi32(0xFF)), _mm256_set1_epi32(127));
+                (F8(_mm256_castsi256_ps(m)), F8(_mm256_cvtepi32_ps(e)))
+            }
+        }
     }
 
     /// Token of the AVX-512F path; [`Avx512::new`] checks the CPU.
@@ -655,6 +684,19 @@ mod x86 {
                 ));
                 let bits = _mm512_slli_epi32::<23>(_mm512_and_si512(biased, _mm512_set1_epi32(0x007F_FFFF)));
                 F16(_mm512_castsi512_ps(bits))
+            }
+        }
+        #[inline(always)]
+        fn sqrt(self, v: F16) -> F16 {
+            F16(unsafe { _mm512_sqrt_ps(v.0) })
+        }
+        #[inline(always)]
+        fn frexp(self, x: F16) -> (F16, F16) {
+            unsafe {
+                let bits = _mm512_castps_si512(x.0);
+                let m = _mm512_or_si512(_mm512_and_si512(bits, _mm512_set1_epi32(0x007F_FFFF)), _mm512_set1_epi32(0x3F80_0000));
+                let e = _mm512_sub_epi32(_mm512_and_si512(_mm512_srli_epi32::<23>(bits), _mm512_set1_epi32(0xFF)), _mm512_set1_epi32(127));
+                (F16(_mm512_castsi512_ps(m)), F16(_mm512_cvtepi32_ps(e)))
             }
         }
     }

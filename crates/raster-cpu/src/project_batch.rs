@@ -1,0 +1,412 @@
+//! The forward's projection across Gaussians: one SIMD lane per Gaussian.
+//!
+//! The same EWA projection as the scalar [`crate::project::project`] (which the backward and
+//! the pose tangents keep: they need its intermediates), for the forward's splats only. The
+//! inputs of `LANES` Gaussians are gathered into vectors, the geometry, the opacity and the
+//! band-0 colour are computed in vectors (`exp`, `ln` and the sigmoid by the polynomials of
+//! [`crate::math`], not libm), and each lane's [`Splat`] is finished by the scalar
+//! [`finish_splat`] (pixel box, radius), as the scalar projection finishes its own. Higher SH
+//! bands are evaluated per lane by the scalar [`sh_color`].
+//!
+//! It agrees with the scalar projection to the rounding of those functions (about 2e-7
+//! relative). It uses no fused multiply-add, so it gives the same bits on every SIMD path:
+//! FMA's rounding differences would be amplified by the conic's inversion and the
+//! compositing's `exp` beyond the 1e-6 by which the paths' images must agree.
+
+use crate::math::{exp_v, ln_v, sigmoid_v};
+use crate::project::{Camera32, LOW_PASS, Screen, Splat, finish_splat, sh_color};
+use crate::simd::{Isa, MAX_LANES, Portable, Simd};
+use glam::Vec3;
+use motiongs_core::{Cutoff, GaussianCloud, SH_C0, View};
+
+/// Projects Gaussians `first .. first + out.len()` of `cloud` into `out` on `isa`; culled
+/// Gaussians get [`Splat::default`] (opacity 0).
+#[allow(unsafe_code)] // calls the `#[target_feature]` entry points (see `simd`)
+pub fn project_splats(isa: Isa, cloud: &GaussianCloud, first: usize, cam: &Camera32, view: &View, out: &mut [Splat]) {
+    match isa {
+        Isa::Portable => project_block_run::<Portable>(Portable, cloud, first, cam, view, out),
+        // SAFETY: an `Isa` holds a token only where the CPU has its instruction set.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2(s) => unsafe { x86_entry::project_avx2(s, cloud, first, cam, view, out) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512(s) => unsafe { x86_entry::project_avx512(s, cloud, first, cam, view, out) },
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86_entry {
+    use super::*;
+    use crate::simd::{Avx2, Avx512};
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn project_avx2(s: Avx2, cloud: &GaussianCloud, first: usize, cam: &Camera32, view: &View, out: &mut [Splat]) {
+        project_block_run::<Avx2>(s, cloud, first, cam, view, out);
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn project_avx512(s: Avx512, cloud: &GaussianCloud, first: usize, cam: &Camera32, view: &View, out: &mut [Splat]) {
+        project_block_run::<Avx512>(s, cloud, first, cam, view, out);
+    }
+}
+
+/// Fields gathered per Gaussian, one array of lanes each.
+const MEAN: usize = 0; // 3
+const LOG_SCALE: usize = 3; // 3
+const QUAT: usize = 6; // 4
+const OPACITY_LOGIT: usize = 10;
+const MASK_LOGIT: usize = 11;
+const SH0: usize = 12; // 3
+const FIELDS: usize = 15;
+
+/// Per-lane outputs of the vector part, read by the scalar finish.
+const OUT_U: usize = 0;
+const OUT_V: usize = 1;
+const OUT_CONIC: usize = 2; // 3
+const OUT_THREE_SIGMA: usize = 5;
+const OUT_OPACITY: usize = 6;
+const OUT_LEVEL: usize = 7;
+const OUT_EXTENT: usize = 8; // 2
+const OUT_COLOR: usize = 10; // 3
+const OUT_DEPTH: usize = 13;
+const OUT_VALID: usize = 14;
+const OUTS: usize = 15;
+
+#[inline(always)]
+fn project_block_run<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camera32, view: &View, out: &mut [Splat]) {
+    let lanes = S::LANES;
+    let mut base = 0;
+    while base < out.len() {
+        let k = lanes.min(out.len() - base);
+        project_block(s, cloud, first + base, cam, view, &mut out[base..base + k]);
+        base += k;
+    }
+}
+
+/// `x` is finite (neither infinite nor NaN): `x - x` is 0 exactly then, NaN otherwise.
+#[inline(always)]
+#[allow(clippy::eq_op)] // `x - x` is the test, not a mistake
+fn finite<S: Simd>(s: S, x: S::V) -> S::M {
+    s.le(x - x, s.splat(0.0))
+}
+
+/// Projects `out.len() <= LANES` Gaussians from `first`.
+#[inline(always)]
+fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camera32, view: &View, out: &mut [Splat]) {
+    let k = out.len();
+    let coeffs = cloud.coeffs();
+    let (means, log_scales, rotations, logits, masks) =
+        (cloud.means(), cloud.log_scales(), cloud.rotations(), cloud.opacity_logits(), cloud.mask_logits());
+
+    // Gather (lanes past `k` stay 0 and are culled by `valid`).
+    let mut g = [[0.0f32; MAX_LANES]; FIELDS];
+    for l in 0..k {
+        let i = first + l;
+        for a in 0..3 {
+            g[MEAN + a][l] = means[i][a];
+            g[LOG_SCALE + a][l] = log_scales[i][a];
+        }
+        for a in 0..4 {
+            g[QUAT + a][l] = rotations[i][a];
+        }
+        g[OPACITY_LOGIT][l] = logits[i];
+        if let Some(m) = masks {
+            g[MASK_LOGIT][l] = m[i];
+        }
+        if coeffs == 1 {
+            let sh = cloud.sh_of(i)[0];
+            for ch in 0..3 {
+                g[SH0 + ch][l] = sh[ch];
+            }
+        }
+    }
+    let ld = |f: usize| s.load(&g[f]);
+    // Unfused: the projection gives the same bits on every path.
+    let mul_add = |a: S::V, b: S::V, c: S::V| a * b + c;
+    let c = |x: f32| s.splat(x);
+    let (zero, one) = (c(0.0), c(1.0));
+
+    let mut valid = s.lt(s.iota(), c(k as f32));
+    let mean = [ld(MEAN), ld(MEAN + 1), ld(MEAN + 2)];
+    let log_scale = [ld(LOG_SCALE), ld(LOG_SCALE + 1), ld(LOG_SCALE + 2)];
+    let opacity_logit = ld(OPACITY_LOGIT);
+    for v in mean.iter().chain(&log_scale) {
+        valid &= finite(s, *v);
+    }
+    valid &= finite(s, opacity_logit);
+
+    // Camera frame, near plane.
+    let rot = cam.rot;
+    let row = |r: usize| [c(rot.col(0)[r]), c(rot.col(1)[r]), c(rot.col(2)[r])];
+    let w_rows = [row(0), row(1), row(2)];
+    let trans = [c(cam.trans.x), c(cam.trans.y), c(cam.trans.z)];
+    // The scalar projection's order of operations (glam's `W * mean + t`): a point near the
+    // camera is a difference of large terms, and another order would round it differently.
+    let p: [S::V; 3] = std::array::from_fn(|r| mul_add(w_rows[r][2], mean[2], mul_add(w_rows[r][1], mean[1], w_rows[r][0] * mean[0])) + trans[r]);
+    valid &= s.gt(p[2], c(view.options.near_plane));
+
+    // Rotation from the normalised quaternion.
+    let q = [ld(QUAT), ld(QUAT + 1), ld(QUAT + 2), ld(QUAT + 3)];
+    let q_norm = s.sqrt(mul_add(q[3], q[3], mul_add(q[2], q[2], mul_add(q[1], q[1], q[0] * q[0]))));
+    valid &= s.gt(q_norm, c(1e-12)) & finite(s, q_norm);
+    let [w, x, y, z] = [q[0] / q_norm, q[1] / q_norm, q[2] / q_norm, q[3] / q_norm];
+
+    // Mask (value 1 without masks).
+    let mask_value = match masks {
+        None => one,
+        Some(_) => {
+            let sig = sigmoid_v(s, ld(MASK_LOGIT));
+            match view.options.cutoff {
+                Cutoff::Hard => s.select(s.gt(sig, c(view.options.mask_threshold)), one, zero),
+                Cutoff::Smooth => sig,
+            }
+        }
+    };
+    valid &= s.gt(mask_value, zero);
+
+    let two = c(2.0);
+    // R (row-major r[i][j]) as in `quat_to_mat`.
+    let r = [
+        [one - two * (y * y + z * z), two * (x * y - w * z), two * (x * z + w * y)],
+        [two * (x * y + w * z), one - two * (x * x + z * z), two * (y * z - w * x)],
+        [two * (x * z - w * y), two * (y * z + w * x), one - two * (x * x + y * y)],
+    ];
+    let scale = [exp_v(s, log_scale[0]) * mask_value, exp_v(s, log_scale[1]) * mask_value, exp_v(s, log_scale[2]) * mask_value];
+    // M = R diag(scale); Sigma = M M^T (symmetric: six entries).
+    let m: [[S::V; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| r[i][j] * scale[j]));
+    let dot3 = |a: &[S::V; 3], b: &[S::V; 3]| mul_add(a[2], b[2], mul_add(a[1], b[1], a[0] * b[0]));
+    let s00 = dot3(&m[0], &m[0]);
+    let s01 = dot3(&m[0], &m[1]);
+    let s02 = dot3(&m[0], &m[2]);
+    let s11 = dot3(&m[1], &m[1]);
+    let s12 = dot3(&m[1], &m[2]);
+    let s22 = dot3(&m[2], &m[2]);
+    let sigma = [[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]];
+
+    // The projection's Jacobian J (x / z and y / z clamped), T = J W.
+    let inv_z = one / p[2];
+    let (xr_raw, yr_raw) = (p[0] * inv_z, p[1] * inv_z);
+    let xr = s.min(s.max(xr_raw, c(cam.lim_x.0)), c(cam.lim_x.1));
+    let yr = s.min(s.max(yr_raw, c(cam.lim_y.0)), c(cam.lim_y.1));
+    let (fx, fy) = (c(cam.fx), c(cam.fy));
+    let j = [fx * inv_z, -(fx * xr * inv_z), fy * inv_z, -(fy * yr * inv_z)];
+    let t0: [S::V; 3] = std::array::from_fn(|a| mul_add(w_rows[2][a], j[1], w_rows[0][a] * j[0]));
+    let t1: [S::V; 3] = std::array::from_fn(|a| mul_add(w_rows[2][a], j[3], w_rows[1][a] * j[2]));
+    let st0: [S::V; 3] = std::array::from_fn(|a| dot3(&sigma[a], &t0));
+    let st1: [S::V; 3] = std::array::from_fn(|a| dot3(&sigma[a], &t1));
+    let ca = dot3(&t0, &st0) + c(LOW_PASS);
+    let cb = dot3(&t0, &st1);
+    let cc = dot3(&t1, &st1) + c(LOW_PASS);
+    let det = ca * cc - cb * cb;
+    valid &= s.gt(det, zero) & finite(s, det);
+    let inv_det = one / det;
+    let mid = c(0.5) * (ca + cc);
+    let lambda = mid + s.sqrt(s.max(mid * mid - det, c(0.1)));
+
+    // Band-0 colour (higher bands per lane below), opacity and its alpha >= 1/255 level.
+    let color: [S::V; 3] = std::array::from_fn(|ch| mul_add(c(SH_C0), ld(SH0 + ch), c(0.5)));
+    if coeffs == 1 {
+        for v in &color {
+            valid &= finite(s, *v);
+        }
+    }
+    let opacity = sigmoid_v(s, opacity_logit) * mask_value;
+    // ln of at least the smallest normal float: below it the level is far under 0 anyway.
+    let level = two * ln_v(s, s.max(c(255.0) * opacity, c(f32::MIN_POSITIVE)));
+
+    let mut o = [[0.0f32; MAX_LANES]; OUTS];
+    let mut st = |f: usize, v: S::V| s.store(v, &mut o[f]);
+    st(OUT_U, mul_add(fx, xr_raw, c(cam.cx)));
+    st(OUT_V, mul_add(fy, yr_raw, c(cam.cy)));
+    st(OUT_CONIC, cc * inv_det);
+    st(OUT_CONIC + 1, -(cb * inv_det));
+    st(OUT_CONIC + 2, ca * inv_det);
+    st(OUT_THREE_SIGMA, c(3.0) * s.sqrt(lambda));
+    st(OUT_OPACITY, opacity);
+    st(OUT_LEVEL, level);
+    st(OUT_EXTENT, s.sqrt(level * ca));
+    st(OUT_EXTENT + 1, s.sqrt(level * cc));
+    for (ch, v) in color.iter().enumerate() {
+        st(OUT_COLOR + ch, *v);
+    }
+    st(OUT_DEPTH, p[2]);
+    st(OUT_VALID, s.select(valid, one, zero));
+
+    for (l, splat) in out.iter_mut().enumerate() {
+        *splat = Splat::default();
+        if !(o[OUT_VALID][l] > 0.0) {
+            continue;
+        }
+        let color_raw = if coeffs == 1 {
+            [o[OUT_COLOR][l], o[OUT_COLOR + 1][l], o[OUT_COLOR + 2][l]]
+        } else {
+            let i = first + l;
+            let color = sh_color(cloud, i, Vec3::from_array(means[i]) - cam.centre);
+            if !color.iter().all(|c| c.is_finite()) {
+                continue;
+            }
+            color
+        };
+        let screen = Screen {
+            mean: [o[OUT_U][l], o[OUT_V][l]],
+            conic: [o[OUT_CONIC][l], o[OUT_CONIC + 1][l], o[OUT_CONIC + 2][l]],
+            three_sigma: o[OUT_THREE_SIGMA][l],
+            opacity: o[OUT_OPACITY][l],
+            level: o[OUT_LEVEL][l],
+            extent: [o[OUT_EXTENT][l], o[OUT_EXTENT + 1][l]],
+            color_raw,
+            depth: o[OUT_DEPTH][l],
+        };
+        if let Some(sp) = finish_splat(&screen, view.options.cutoff) {
+            *splat = sp;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::project::project;
+    use crate::simd::SimdPath;
+    use glam::DVec3;
+    use motiongs_core::{Gaussian, Intrinsics, MaskMode, Se3, So3};
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn f(&mut self, lo: f32, hi: f32) -> f32 {
+            self.0 = self.0.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+            lo + (hi - lo) * ((self.0 >> 40) as f32 / (1u64 << 24) as f32)
+        }
+    }
+
+    /// A cloud with Gaussians in front, behind and beside the camera, some degenerate
+    /// (zero quaternion, non-finite fields, tiny opacity, masked out), in a 64x48 view.
+    fn scene(seed: u64, sh_degree: u32, mask: MaskMode, cutoff: Cutoff) -> (GaussianCloud, View) {
+        let mut rng = Lcg(seed);
+        let coeffs = motiongs_core::sh_coeffs_for_degree(sh_degree);
+        let mut gaussians = Vec::new();
+        for i in 0..203 {
+            let mut g = Gaussian::isotropic([rng.f(-3.0, 3.0), rng.f(-2.0, 2.0), rng.f(-1.0, 6.0)], 0.1, 0.5, [0.5; 3]);
+            g.log_scale = [rng.f(-5.0, 0.5), rng.f(-5.0, 0.5), rng.f(-5.0, 0.5)];
+            g.rotation = [rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0)];
+            g.opacity_logit = rng.f(-8.0, 6.0);
+            g.mask_logit = rng.f(-3.0, 3.0);
+            g.sh = (0..coeffs).map(|_| [rng.f(-1.0, 1.5), rng.f(-1.0, 1.5), rng.f(-1.0, 1.5)]).collect();
+            match i % 29 {
+                3 => g.rotation = [0.0; 4],
+                7 => g.mean[1] = f32::NAN,
+                11 => g.log_scale[2] = f32::INFINITY,
+                13 => g.opacity_logit = -100.0,
+                17 => g.opacity_logit = f32::NAN,
+                _ => {}
+            }
+            gaussians.push(g);
+        }
+        let cloud = GaussianCloud::from_gaussians(&gaussians, mask).unwrap();
+        let k = Intrinsics { width: 64, height: 48, fx: 50.0, fy: 52.0, cx: 31.5, cy: 24.2 };
+        let pose = Se3::new(So3::exp(DVec3::new(0.1, -0.2, 0.05)), DVec3::new(0.2, -0.1, 0.3));
+        let mut view = View::new(pose, k);
+        view.options.cutoff = cutoff;
+        (cloud, view)
+    }
+
+    fn run(path: SimdPath, cloud: &GaussianCloud, view: &View) -> Vec<Splat> {
+        let isa = Isa::new(path).expect("available");
+        let cam = Camera32::new(view);
+        let mut out = vec![Splat::default(); cloud.len()];
+        // Uneven chunks, so that blocks with fewer than LANES Gaussians are covered.
+        let mut first = 0;
+        for len in [5, 37, 1, 100, 60] {
+            project_splats(isa, cloud, first, &cam, view, &mut out[first..first + len]);
+            first += len;
+        }
+        assert_eq!(first, cloud.len());
+        out
+    }
+
+    fn close(a: f32, b: f32) -> bool {
+        (a - b).abs() <= 2e-5 * a.abs().max(b.abs()).max(1.0)
+    }
+
+    /// The batch projection against the scalar one (the same culling, fields within the
+    /// rounding of the vector `exp` / `ln`), and bit-identical across the SIMD paths.
+    #[test]
+    fn the_batch_projection_matches_the_scalar_one_on_every_path() {
+        let mut failures = Vec::new();
+        let mut shown = 0;
+        for (seed, degree, mask, cutoff) in [
+            (1, 0, MaskMode::Unmasked, Cutoff::Hard),
+            (2, 0, MaskMode::Masked, Cutoff::Hard),
+            (3, 0, MaskMode::Masked, Cutoff::Smooth),
+            (4, 2, MaskMode::Masked, Cutoff::Hard),
+            (5, 3, MaskMode::Unmasked, Cutoff::Smooth),
+        ] {
+            let (cloud, view) = scene(seed, degree, mask, cutoff);
+            let cam = Camera32::new(&view);
+            let reference = run(SimdPath::Portable, &cloud, &view);
+            for (i, got) in reference.iter().enumerate() {
+                let want = project(&cloud, i, &cam, &view).map_or(Splat::default(), |p| p.splat);
+                let tag = format!("seed {seed} Gaussian {i}");
+                if (got.opacity > 0.0) != (want.opacity > 0.0) {
+                    failures.push(format!("{tag}: culled differently ({} vs scalar {})", got.opacity, want.opacity));
+                    continue;
+                }
+                if !(want.opacity > 0.0) {
+                    continue;
+                }
+                shown += 1;
+                let fields = [
+                    ("u", got.mean[0], want.mean[0]),
+                    ("v", got.mean[1], want.mean[1]),
+                    ("A", got.conic[0], want.conic[0]),
+                    ("B", got.conic[1], want.conic[1]),
+                    ("C", got.conic[2], want.conic[2]),
+                    ("opacity", got.opacity, want.opacity),
+                    ("r", got.color[0], want.color[0]),
+                    ("g", got.color[1], want.color[1]),
+                    ("b", got.color[2], want.color[2]),
+                    ("depth", got.depth, want.depth),
+                    ("radius", got.radius, want.radius),
+                ];
+                // The conic is the inverse of the screen covariance: rounding differences grow
+                // with its condition number (thin Gaussians), by the usual bound.
+                let [ca, cb, cc] = want.conic;
+                let (tr, det) = (ca + cc, ca * cc - cb * cb);
+                let root = (tr * tr - 4.0 * det).max(0.0).sqrt();
+                let kappa = (tr + root) / (tr - root).max(1e-30);
+                let conic_tol = 2e-6 * kappa * ca.abs().max(cc.abs());
+                for (name, a, b) in fields {
+                    let conic = matches!(name, "A" | "B" | "C");
+                    if conic && !((a - b).abs() <= conic_tol) || !conic && !close(a, b) {
+                        failures.push(format!("{tag}: {name} {a} vs scalar {b} (condition {kappa:.1})"));
+                    }
+                }
+                if (cutoff == Cutoff::Hard || want.power_floor.is_finite()) && !close(got.power_floor, want.power_floor) {
+                    failures.push(format!("{tag}: power floor {} vs scalar {}", got.power_floor, want.power_floor));
+                }
+                // Box ends are floor / ceil of values within rounding: equal or one apart.
+                if got.bbox.iter().zip(&want.bbox).any(|(a, b)| (a - b).abs() > 1) {
+                    failures.push(format!("{tag}: box {:?} vs scalar {:?}", got.bbox, want.bbox));
+                }
+            }
+            for path in SimdPath::available().into_iter().filter(|p| *p != SimdPath::Portable) {
+                let got = run(path, &cloud, &view);
+                for (i, (a, b)) in got.iter().zip(&reference).enumerate() {
+                    let bits = |s: &Splat| {
+                        let mut v: Vec<u32> = [s.mean.as_slice(), &s.conic, &[s.opacity], &s.color, &[s.depth, s.radius, s.power_floor]]
+                            .concat()
+                            .iter()
+                            .map(|x| x.to_bits())
+                            .collect();
+                        v.extend(s.bbox.map(|x| x as u32));
+                        v
+                    };
+                    if bits(a) != bits(b) {
+                        failures.push(format!("{path} seed {seed} Gaussian {i}: not the portable bits"));
+                    }
+                }
+            }
+        }
+        assert!(shown > 300, "the scenes project enough Gaussians ({shown})");
+        assert!(failures.is_empty(), "{} failures:\n{}", failures.len(), failures[..failures.len().min(30)].join("\n"));
+    }
+}
