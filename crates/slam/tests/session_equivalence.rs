@@ -10,7 +10,9 @@
 //! of `d_power` instead of the conic gradients themselves): at the commit
 //! before that change the Session still matched the pre-Session fixture bit for bit, on the
 //! portable path, and the dispatch work before it had kept the portable kernels' float
-//! operations. Since then the fixture guards the Session against unintended changes.
+//! operations. Re-blessed again the same day when the forward's projection moved to SIMD lanes
+//! (`project_batch`: polynomial `exp` / `ln` / sigmoid instead of libm's, within 2e-7 relative).
+//! Since then the fixture guards the Session against unintended changes.
 
 use motiongs_core::{SyntheticConfig, ply};
 use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
