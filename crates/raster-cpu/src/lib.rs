@@ -267,8 +267,9 @@ impl CpuRasterizer {
         let n_tiles = grid.count();
 
         // 1. Project every Gaussian (in SIMD lanes, `project_batch`), cull those off screen, and
-        // find the tile rectangles of the others, in one parallel pass. Buffers that every element of is written keep their old
-        // contents (`resize` without `clear`: no zeroing pass in steady state).
+        // find the tile rectangles of the others, in one parallel pass. Buffers that every
+        // element of is written keep their old contents (`resize` without `clear`: no zeroing
+        // pass in steady state).
         self.splats.resize(n, Splat::default());
         self.splat_rects.resize(n, None);
         let (isa, splats) = (self.isa, &mut self.splats);
