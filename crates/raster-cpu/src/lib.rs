@@ -153,6 +153,13 @@ fn validate_view(view: &View) -> Result<(), RasterError> {
     view.check().map_err(RasterError::InvalidView)
 }
 
+/// Whether a Gaussian's screen-space gradient is exactly zero (no pixel composited it, e.g.
+/// hidden behind others): its parameter and pose gradients are zero too, which the caller's
+/// zeroed buffers already hold, so the per-Gaussian backward is skipped. NaN is not zero.
+fn untouched(screen_grad: &[f32]) -> bool {
+    screen_grad.iter().all(|g| *g == 0.0)
+}
+
 /// Gaussians per parallel task of the projection (a multiple of every path's lanes).
 const PROJECT_CHUNK: usize = 1024;
 
@@ -404,14 +411,20 @@ impl CpuRasterizer {
             .zip(out.opacity.par_chunks_mut(w))
             .enumerate()
             .for_each(|(y, ((crow, drow), orow))| {
-                for x in 0..w {
-                    let p = grid.tile_major(x, y);
-                    let tf = tt[p];
-                    for c in 0..3 {
-                        crow[3 * x + c] = tc[3 * p + c] + tf * bg[c];
+                // Each tile's part of the row is contiguous in the tile-major buffers: copy
+                // it as slices (loops the compiler vectorises).
+                for x0 in (0..w).step_by(TILE) {
+                    let (p0, len) = (grid.tile_major(x0, y), TILE.min(w - x0));
+                    let tf = &tt[p0..p0 + len];
+                    for ((dst, src), t) in crow[3 * x0..3 * (x0 + len)].chunks_exact_mut(3).zip(tc[3 * p0..3 * (p0 + len)].chunks_exact(3)).zip(tf) {
+                        for c in 0..3 {
+                            dst[c] = src[c] + t * bg[c];
+                        }
                     }
-                    drow[x] = td[p];
-                    orow[x] = 1.0 - tf;
+                    drow[x0..x0 + len].copy_from_slice(&td[p0..p0 + len]);
+                    for (o, t) in orow[x0..x0 + len].iter_mut().zip(tf) {
+                        *o = 1.0 - t;
+                    }
                 }
             });
         if let Some(jac) = jacobians {
@@ -547,17 +560,16 @@ impl CpuRasterizer {
             let mut gc = [0.0f32; 3 * TILE_PIXELS];
             let mut gd = [0.0f32; TILE_PIXELS];
             let mut go = [0.0f32; TILE_PIXELS];
+            // Each row of the tile is contiguous in the row-major gradients.
+            let cols = geom.cols as usize;
             for r in 0..geom.rows as usize {
-                for c in 0..geom.cols as usize {
-                    let p = (geom.y0 as usize + r) * w + geom.x0 as usize + c;
-                    let i = r * TILE + c;
-                    gc[3 * i..3 * i + 3].copy_from_slice(&d_out.color[3 * p..3 * p + 3]);
-                    if let Some(d) = d_out.depth {
-                        gd[i] = d[p];
-                    }
-                    if let Some(o) = d_out.opacity {
-                        go[i] = o[p];
-                    }
+                let (p, i) = ((geom.y0 as usize + r) * w + geom.x0 as usize, r * TILE);
+                gc[3 * i..3 * (i + cols)].copy_from_slice(&d_out.color[3 * p..3 * (p + cols)]);
+                if let Some(d) = d_out.depth {
+                    gd[i..i + cols].copy_from_slice(&d[p..p + cols]);
+                }
+                if let Some(o) = d_out.opacity {
+                    go[i..i + cols].copy_from_slice(&o[p..p + cols]);
                 }
             }
             let range = t * TILE_PIXELS..(t + 1) * TILE_PIXELS;
@@ -593,7 +605,11 @@ impl CpuRasterizer {
                 if !(splats[i].opacity > 0.0) {
                     return;
                 }
-                let sum = SplatGrad::from_slice(&accum[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN]);
+                let g = &accum[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN];
+                if untouched(g) {
+                    return;
+                }
+                let sum = SplatGrad::from_slice(g);
                 let Some(pr) = project::project(cloud, i, &cam, view) else { return };
                 let mut d_sh = [[0.0f32; 3]; 16];
                 *tw = project::project_backward(cloud, i, &cam, &pr, &sum, &mut d_sh[..coeffs]).twist;
@@ -615,7 +631,11 @@ impl CpuRasterizer {
                 if !(splats[i].opacity > 0.0) {
                     return;
                 }
-                let sum = SplatGrad::from_slice(&accum[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN]);
+                let g = &accum[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN];
+                if untouched(g) {
+                    return;
+                }
+                let sum = SplatGrad::from_slice(g);
                 let Some(pr) = project::project(cloud, i, &cam, view) else { return };
                 let pg = project::project_backward(cloud, i, &cam, &pr, &sum, dsh);
                 *dm = pg.mean;

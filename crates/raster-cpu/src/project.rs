@@ -75,10 +75,13 @@ pub struct Splat {
 /// `exp_neg` (relative 2e-7) and of `power` itself.
 const POWER_FLOOR_MARGIN: f32 = 1e-3;
 
+/// Coordinates of a pixel box beyond this are not representable: the box is empty.
+pub(crate) const PIXEL_BOX_LIMIT: f32 = 1.0e8;
+
 /// Inclusive box of the pixels within `ex` of `u` and `ey` of `v` (empty when off the
 /// representable range; callers clip to the image).
 fn pixel_box(u: f32, v: f32, ex: f32, ey: f32) -> [i32; 4] {
-    let lim = 1.0e8;
+    let lim = PIXEL_BOX_LIMIT;
     let ok = (u - ex).abs() < lim && (u + ex).abs() < lim && (v - ey).abs() < lim && (v + ey).abs() < lim;
     if !ok {
         return [1, 0, 1, 0];
@@ -150,31 +153,35 @@ pub(crate) fn mask_of(cloud: &GaussianCloud, i: usize, view: &View) -> (f32, f32
 pub(crate) struct Screen {
     pub mean: [f32; 2],
     pub conic: [f32; 3],
-    /// `3 sqrt(lambda_max)` of the screen covariance, pixels.
-    pub three_sigma: f32,
+    /// `ceil(3 sqrt(lambda_max))` of the screen covariance, pixels.
+    pub radius: f32,
     /// Opacity after the mask.
     pub opacity: f32,
     /// `2 ln(255 opacity)`: `alpha = o exp(power)` reaches 1/255 where `power >= -level / 2`.
     pub level: f32,
-    /// `sqrt(level cov_xx)`, `sqrt(level cov_yy)`: the half-widths of that region (read only
-    /// where `level > 0`).
-    pub extent: [f32; 2],
+    /// Inclusive pixel box of that region ([`alpha_box`]).
+    pub bbox: [i32; 4],
     /// Colour before the clamp at 0.
     pub color_raw: [f32; 3],
     pub depth: f32,
+}
+
+/// The pixel box outside which `alpha < 1/255`: `|dx| <= sqrt(level cov_xx)`, likewise in y,
+/// about the mean `(u, v)`; empty where `level <= 0` (the opacity never reaches 1/255).
+#[inline(always)]
+pub(crate) fn alpha_box(u: f32, v: f32, level: f32, cov_xx: f32, cov_yy: f32) -> [i32; 4] {
+    if level > 0.0 {
+        pixel_box(u, v, (level * cov_xx).sqrt(), (level * cov_yy).sqrt())
+    } else {
+        [1, 0, 1, 0]
+    }
 }
 
 /// The splat of a Gaussian in screen space; `None` where the hard cutoff culls it (its alpha
 /// never reaches 1/255 in a representable pixel box).
 #[inline(always)]
 pub(crate) fn finish_splat(sc: &Screen, cutoff: Cutoff) -> Option<Splat> {
-    let [u, v] = sc.mean;
-    let bbox = if sc.level > 0.0 {
-        pixel_box(u, v, sc.extent[0], sc.extent[1])
-    } else {
-        [1, 0, 1, 0] // never reaches 1/255
-    };
-    if cutoff == Cutoff::Hard && bbox[0] > bbox[1] {
+    if cutoff == Cutoff::Hard && sc.bbox[0] > sc.bbox[1] {
         return None;
     }
     Some(Splat {
@@ -183,8 +190,8 @@ pub(crate) fn finish_splat(sc: &Screen, cutoff: Cutoff) -> Option<Splat> {
         opacity: sc.opacity,
         color: sc.color_raw.map(|c| c.max(0.0)),
         depth: sc.depth,
-        radius: ceil_i(sc.three_sigma),
-        bbox,
+        radius: sc.radius,
+        bbox: sc.bbox,
         power_floor: -0.5 * sc.level - POWER_FLOOR_MARGIN,
     })
 }
@@ -289,10 +296,10 @@ pub fn project(cloud: &GaussianCloud, i: usize, cam: &Camera32, view: &View) -> 
         &Screen {
             mean: [u, v],
             conic,
-            three_sigma: 3.0 * lambda.sqrt(),
+            radius: ceil_i(3.0 * lambda.sqrt()),
             opacity,
             level,
-            extent: [(level * a).sqrt(), (level * c).sqrt()],
+            bbox: alpha_box(u, v, level, a, c),
             color_raw,
             depth: p.z,
         },

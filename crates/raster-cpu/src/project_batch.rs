@@ -4,9 +4,9 @@
 //! the pose tangents keep: they need its intermediates), for the forward's splats only. The
 //! inputs of `LANES` Gaussians are gathered into vectors, the geometry, the opacity and the
 //! band-0 colour are computed in vectors (`exp`, `ln` and the sigmoid by the polynomials of
-//! [`crate::math`], not libm), and each lane's [`Splat`] is finished by the scalar
-//! [`finish_splat`] (pixel box, radius), as the scalar projection finishes its own. Higher SH
-//! bands are evaluated per lane by the scalar [`sh_color`].
+//! [`crate::math`], not libm), the pixel box and the radius too, and each lane's [`Splat`] is
+//! finished by the scalar [`finish_splat`], as the scalar projection finishes its own. Higher
+//! SH bands are evaluated per lane by the scalar [`sh_color`].
 //!
 //! It agrees with the scalar projection to the rounding of those functions (about 2e-7
 //! relative). It uses no fused multiply-add, so it gives the same bits on every SIMD path:
@@ -14,7 +14,7 @@
 //! compositing's `exp` beyond the 1e-6 by which the paths' images must agree.
 
 use crate::math::{exp_v, ln_v, sigmoid_v};
-use crate::project::{Camera32, LOW_PASS, Screen, Splat, finish_splat, sh_color};
+use crate::project::{Camera32, LOW_PASS, PIXEL_BOX_LIMIT, Screen, Splat, finish_splat, sh_color};
 use crate::simd::{Isa, MAX_LANES, Portable, Simd};
 use glam::Vec3;
 use motiongs_core::{Cutoff, GaussianCloud, SH_C0, View};
@@ -62,22 +62,30 @@ const FIELDS: usize = 15;
 const OUT_U: usize = 0;
 const OUT_V: usize = 1;
 const OUT_CONIC: usize = 2; // 3
-const OUT_THREE_SIGMA: usize = 5;
+const OUT_RADIUS: usize = 5;
 const OUT_OPACITY: usize = 6;
 const OUT_LEVEL: usize = 7;
-const OUT_EXTENT: usize = 8; // 2
-const OUT_COLOR: usize = 10; // 3
-const OUT_DEPTH: usize = 13;
-const OUT_VALID: usize = 14;
-const OUTS: usize = 15;
+const OUT_BOX: usize = 8; // 4
+const OUT_COLOR: usize = 12; // 3
+const OUT_DEPTH: usize = 15;
+const OUT_VALID: usize = 16;
+const OUTS: usize = 17;
+
+/// Lanes of the gathered inputs and of the outputs, reused from block to block (lanes past a
+/// short last block keep the previous block's values, which `valid` masks out).
+struct Scratch {
+    inputs: [[f32; MAX_LANES]; FIELDS],
+    outputs: [[f32; MAX_LANES]; OUTS],
+}
 
 #[inline(always)]
 fn project_block_run<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camera32, view: &View, out: &mut [Splat]) {
     let lanes = S::LANES;
+    let mut scratch = Scratch { inputs: [[0.0; MAX_LANES]; FIELDS], outputs: [[0.0; MAX_LANES]; OUTS] };
     let mut base = 0;
     while base < out.len() {
         let k = lanes.min(out.len() - base);
-        project_block(s, cloud, first + base, cam, view, &mut out[base..base + k]);
+        project_block(s, cloud, first + base, cam, view, &mut scratch, &mut out[base..base + k]);
         base += k;
     }
 }
@@ -91,14 +99,14 @@ fn finite<S: Simd>(s: S, x: S::V) -> S::M {
 
 /// Projects `out.len() <= LANES` Gaussians from `first`.
 #[inline(always)]
-fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camera32, view: &View, out: &mut [Splat]) {
+fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camera32, view: &View, scratch: &mut Scratch, out: &mut [Splat]) {
     let k = out.len();
     let coeffs = cloud.coeffs();
-    let (means, log_scales, rotations, logits, masks) =
-        (cloud.means(), cloud.log_scales(), cloud.rotations(), cloud.opacity_logits(), cloud.mask_logits());
+    let (means, log_scales, rotations, logits, masks, sh) =
+        (cloud.means(), cloud.log_scales(), cloud.rotations(), cloud.opacity_logits(), cloud.mask_logits(), cloud.sh());
 
-    // Gather (lanes past `k` stay 0 and are culled by `valid`).
-    let mut g = [[0.0f32; MAX_LANES]; FIELDS];
+    // Gather (lanes past `k` are culled by `valid`).
+    let g = &mut scratch.inputs;
     for l in 0..k {
         let i = first + l;
         for a in 0..3 {
@@ -113,9 +121,8 @@ fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camer
             g[MASK_LOGIT][l] = m[i];
         }
         if coeffs == 1 {
-            let sh = cloud.sh_of(i)[0];
             for ch in 0..3 {
-                g[SH0 + ch][l] = sh[ch];
+                g[SH0 + ch][l] = sh[i][ch];
             }
         }
     }
@@ -213,18 +220,43 @@ fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camer
     // ln of at least the smallest normal float: below it the level is far under 0 anyway.
     let level = two * ln_v(s, s.max(c(255.0) * opacity, c(f32::MIN_POSITIVE)));
 
-    let mut o = [[0.0f32; MAX_LANES]; OUTS];
+    // The alpha >= 1/255 box (`project::alpha_box`) and the radius, rounded as `ceil_i` /
+    // `floor_i` round (exact through i32 below 2^31; the box is empty beyond its limit).
+    let ceil = |x: S::V| {
+        let t = s.trunc(x);
+        t + s.select(s.lt(t, x), one, zero)
+    };
+    let u = mul_add(fx, xr_raw, c(cam.cx));
+    let v = mul_add(fy, yr_raw, c(cam.cy));
+    let (ex, ey) = (s.sqrt(level * ca), s.sqrt(level * cc));
+    let ends = [u - ex, u + ex, v - ey, v + ey];
+    let lim = c(PIXEL_BOX_LIMIT);
+    let mut in_range = s.gt(level, zero);
+    for e in &ends {
+        in_range &= s.lt(s.max(*e, -*e), lim);
+    }
+    let bbox = [
+        s.select(in_range, ceil(ends[0]), one),
+        s.select(in_range, -ceil(-ends[1]), zero),
+        s.select(in_range, ceil(ends[2]), one),
+        s.select(in_range, -ceil(-ends[3]), zero),
+    ];
+    let three_sigma = c(3.0) * s.sqrt(lambda);
+    let radius = s.select(s.lt(s.max(three_sigma, -three_sigma), c(8_388_608.0)), ceil(three_sigma), three_sigma);
+
+    let o = &mut scratch.outputs;
     let mut st = |f: usize, v: S::V| s.store(v, &mut o[f]);
-    st(OUT_U, mul_add(fx, xr_raw, c(cam.cx)));
-    st(OUT_V, mul_add(fy, yr_raw, c(cam.cy)));
+    st(OUT_U, u);
+    st(OUT_V, v);
     st(OUT_CONIC, cc * inv_det);
     st(OUT_CONIC + 1, -(cb * inv_det));
     st(OUT_CONIC + 2, ca * inv_det);
-    st(OUT_THREE_SIGMA, c(3.0) * s.sqrt(lambda));
+    st(OUT_RADIUS, radius);
     st(OUT_OPACITY, opacity);
     st(OUT_LEVEL, level);
-    st(OUT_EXTENT, s.sqrt(level * ca));
-    st(OUT_EXTENT + 1, s.sqrt(level * cc));
+    for (e, v) in bbox.iter().enumerate() {
+        st(OUT_BOX + e, *v);
+    }
     for (ch, v) in color.iter().enumerate() {
         st(OUT_COLOR + ch, *v);
     }
@@ -249,10 +281,10 @@ fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camer
         let screen = Screen {
             mean: [o[OUT_U][l], o[OUT_V][l]],
             conic: [o[OUT_CONIC][l], o[OUT_CONIC + 1][l], o[OUT_CONIC + 2][l]],
-            three_sigma: o[OUT_THREE_SIGMA][l],
+            radius: o[OUT_RADIUS][l],
             opacity: o[OUT_OPACITY][l],
             level: o[OUT_LEVEL][l],
-            extent: [o[OUT_EXTENT][l], o[OUT_EXTENT + 1][l]],
+            bbox: std::array::from_fn(|e| o[OUT_BOX + e][l] as i32),
             color_raw,
             depth: o[OUT_DEPTH][l],
         };

@@ -97,6 +97,9 @@ pub trait Simd: Copy + Send + Sync {
     /// `(m, e)` with `x = m * 2^e`, `m` in `[1, 2)` and `e` an integer, for positive normal
     /// `x` (from the exponent and mantissa bits; other inputs give meaningless lanes).
     fn frexp(self, x: Self::V) -> (Self::V, Self::V);
+    /// `x` truncated toward zero (through a conversion to i32 and back), for `|x| < 2^31`;
+    /// other lanes (NaN included) are meaningless.
+    fn trunc(self, x: Self::V) -> Self::V;
 }
 
 /// Which instruction set the tile kernels run on.
@@ -298,6 +301,10 @@ impl Simd for Portable {
         let m: wide::f32x8 = bytemuck::cast((bits & wide::i32x8::splat(0x007F_FFFF)) | wide::i32x8::splat(0x3F80_0000));
         let e: wide::i32x8 = ((bits >> 23_i32) & wide::i32x8::splat(0xFF)) - wide::i32x8::splat(127);
         (m, e.round_float())
+    }
+    #[inline(always)]
+    fn trunc(self, x: Self::V) -> Self::V {
+        x.fast_trunc_int().round_float()
     }
 }
 
@@ -534,6 +541,10 @@ mod x86 {
                 (F8(_mm256_castsi256_ps(m)), F8(_mm256_cvtepi32_ps(e)))
             }
         }
+        #[inline(always)]
+        fn trunc(self, x: F8) -> F8 {
+            F8(unsafe { _mm256_cvtepi32_ps(_mm256_cvttps_epi32(x.0)) })
+        }
     }
 
     /// Token of the AVX-512F path; [`Avx512::new`] checks the CPU.
@@ -698,6 +709,10 @@ mod x86 {
                 let e = _mm512_sub_epi32(_mm512_and_si512(_mm512_srli_epi32::<23>(bits), _mm512_set1_epi32(0xFF)), _mm512_set1_epi32(127));
                 (F16(_mm512_castsi512_ps(m)), F16(_mm512_cvtepi32_ps(e)))
             }
+        }
+        #[inline(always)]
+        fn trunc(self, x: F16) -> F16 {
+            F16(unsafe { _mm512_cvtepi32_ps(_mm512_cvttps_epi32(x.0)) })
         }
     }
 }
