@@ -69,19 +69,57 @@ fn tile_span<S: Simd>(s: &Splat, tile: &TileGeom, rules: &Rules) -> (usize, usiz
     (r0 as usize, r1 as usize, c0 as usize / S::LANES, c1 as usize / S::LANES + 1)
 }
 
-/// Pixel-centre coordinates of the tile's pixels, tile-major, `LANES` to a vector (entries
-/// past `S::TILE_VECS` are unused).
-#[inline(always)]
-fn pixel_coords<S: Simd>(s: S, tile: &TileGeom) -> ([S::V; MAX_TILE_VECS], [S::V; MAX_TILE_VECS]) {
-    let (iota, zero) = (s.iota(), s.splat(0.0));
-    let (mut xs, mut ys) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
-    // A loop, not `array::from_fn`: closures would not inline into the `#[target_feature]`
-    // entry points.
-    for v in 0..S::TILE_VECS {
-        xs[v] = iota + s.splat((tile.x0 as usize + (v % S::ROW_VECS) * S::LANES) as f32);
-        ys[v] = s.splat((tile.y0 as usize + v / S::ROW_VECS) as f32);
+/// Most vectors in a tile row (8 lanes).
+const MAX_ROW_VECS: usize = TILE / 8;
+
+/// A splat's exponent over a tile, split into column and row terms: with `dx = u - x` and
+/// `dy = v - y`, `power = -(A dx^2 + C dy^2) / 2 - B dx dy = col_term + row_term + col_slope dy`,
+/// where the column terms are vectors (one per column vector of the tile row) made once per
+/// list entry and the row terms scalars made once per row. The forward and the backward both
+/// evaluate it this way, so the backward recomputes the forward's alphas bit for bit.
+#[derive(Clone, Copy)]
+struct Footprint<S: Simd> {
+    /// `u - x` of each column vector.
+    dx: [S::V; MAX_ROW_VECS],
+    /// `-A dx^2 / 2`.
+    col_term: [S::V; MAX_ROW_VECS],
+    /// `-B dx`.
+    col_slope: [S::V; MAX_ROW_VECS],
+    /// `-C / 2` and the mean's `v`, for the row terms.
+    neg_half_c: f32,
+    v: f32,
+    y0: f32,
+}
+
+impl<S: Simd> Footprint<S> {
+    #[inline(always)]
+    fn new(s: S, sp: &Splat, tile: &TileGeom) -> Self {
+        let zero = s.splat(0.0);
+        let (mut dx, mut col_term, mut col_slope) = ([zero; MAX_ROW_VECS], [zero; MAX_ROW_VECS], [zero; MAX_ROW_VECS]);
+        let (neg_half_a, neg_b) = (s.splat(-0.5 * sp.conic[0]), s.splat(-sp.conic[1]));
+        let u = s.splat(sp.mean[0]);
+        // A loop, not `array::from_fn`: closures would not inline into the `#[target_feature]`
+        // entry points.
+        for c in 0..S::ROW_VECS {
+            dx[c] = u - (s.iota() + s.splat((tile.x0 as usize + c * S::LANES) as f32));
+            col_term[c] = neg_half_a * dx[c] * dx[c];
+            col_slope[c] = neg_b * dx[c];
+        }
+        Self { dx, col_term, col_slope, neg_half_c: -0.5 * sp.conic[2], v: sp.mean[1], y0: tile.y0 as f32 }
     }
-    (xs, ys)
+
+    /// `dy` and the row term of tile row `r`, broadcast.
+    #[inline(always)]
+    fn row(&self, s: S, r: usize) -> (S::V, S::V) {
+        let dy = self.v - (self.y0 + r as f32);
+        (s.splat(dy), s.splat(self.neg_half_c * dy * dy))
+    }
+
+    /// The exponent at column vector `c` of a row with `(dy, row_term)`.
+    #[inline(always)]
+    fn power(&self, s: S, c: usize, dy: S::V, row_term: S::V) -> S::V {
+        s.mul_add(self.col_slope[c], dy, self.col_term[c] + row_term)
+    }
 }
 
 /// Mask of the lanes of vector `v` that are real pixels of the tile.
@@ -228,7 +266,6 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
     let (mut cr, mut cg, mut cb, mut dd) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
     let mut tan = [PixelTangents { t: [zero; 6], color: [[zero; 6]; 3], depth: [zero; 6] }; MAX_TILE_VECS];
     let mut n_alive: u32 = alive[..vecs].iter().map(|&m| s.count(m)).sum();
-    let (xs, ys) = pixel_coords(s, tile);
     let (amax, amin, tmin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min), s.splat(rules.t_min));
     let half = s.splat(0.5);
     let neg_half = s.splat(-0.5);
@@ -238,8 +275,7 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
         }
         let sp = &job.splats[gid as usize];
         let (r0, r1, c0, c1) = tile_span::<S>(sp, tile, rules);
-        let (a, b, c) = (s.splat(sp.conic[0]), s.splat(sp.conic[1]), s.splat(sp.conic[2]));
-        let (u, v) = (s.splat(sp.mean[0]), s.splat(sp.mean[1]));
+        let fp = Footprint::new(s, sp, tile);
         let (opacity, depth) = (s.splat(sp.opacity), s.splat(sp.depth));
         let (sr, sg, sb) = (s.splat(sp.color[0]), s.splat(sp.color[1]), s.splat(sp.color[2]));
         let mut rows = [[zero; 6]; 9];
@@ -261,14 +297,13 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
         }
         let mut vis = s.mask_all(false);
         for r in r0..r1 {
-            for vi in r * S::ROW_VECS + c0..r * S::ROW_VECS + c1 {
+            let (dy, row_term) = fp.row(s, r);
+            for col in c0..c1 {
+                let vi = r * S::ROW_VECS + col;
                 if !s.any(alive[vi]) {
                     continue;
                 }
-                let dx = u - xs[vi];
-                let dy = v - ys[vi];
-                // -(a dx^2 + c dy^2) / 2 - b dx dy
-                let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
+                let power = fp.power(s, col, dy, row_term);
                 let candidates = s.le(power, zero) & alive[vi];
                 if !s.any(s.ge(power, floor) & candidates) {
                     continue; // alpha < 1/255 (or outside) in every lane: skip the exp
@@ -290,8 +325,11 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
                 dd[vi] = s.mul_add(w, depth, dd[vi]);
                 t[vi] = s.select(contributes, t_new, t_old);
                 last[vi] = s.select(contributes, kk, last[vi]);
-                alive[vi] &= !stops;
-                n_alive -= s.count(stops);
+                if s.any(stops) {
+                    // Rare (a pixel saturates once): the count stays off the common path.
+                    alive[vi] &= !stops;
+                    n_alive -= s.count(stops);
+                }
                 vis |= contributes & s.gt(t_old, half);
                 if !JACOBIANS || !s.any(contributes) {
                     continue;
@@ -300,6 +338,8 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
                 let a_eff = s.keep(contributes, alpha);
                 let one_minus_a = one - a_eff;
                 let slope = s.keep(contributes & s.le(raw_alpha, amax), raw_alpha); // d alpha / d power
+                let dx = fp.dx[col];
+                let (a, b, c) = (s.splat(sp.conic[0]), s.splat(sp.conic[1]), s.splat(sp.conic[2]));
                 let (pu, pv) = (-s.mul_add(a, dx, b * dy), -s.mul_add(c, dy, b * dx));
                 let (pa, pb, pc) = (neg_half * dx * dx, -(dx * dy), neg_half * dy * dy);
                 let st = &mut tan[vi];
@@ -412,15 +452,12 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
         let bg_dot = gcr[vi] * bg_r + gcg[vi] * bg_g + gcb[vi] * bg_b;
         behind[vi] = -(t[vi] * (s.load(&gin.opacity[base..]) - bg_dot));
     }
-    let (xs, ys) = pixel_coords(s, tile);
     let (amax, amin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min));
-    let neg_half = s.splat(-0.5);
     for k in (0..max_last).rev() {
         let gid = job.list[k] as usize;
         let sp = &job.splats[gid];
         let (r0, r1, c0, c1) = tile_span::<S>(sp, tile, rules);
-        let (a, b, c) = (s.splat(sp.conic[0]), s.splat(sp.conic[1]), s.splat(sp.conic[2]));
-        let (u, v) = (s.splat(sp.mean[0]), s.splat(sp.mean[1]));
+        let fp = Footprint::new(s, sp, tile);
         let (opacity, depth) = (s.splat(sp.opacity), s.splat(sp.depth));
         let (sr, sg, sb) = (s.splat(sp.color[0]), s.splat(sp.color[1]), s.splat(sp.color[2]));
         let kf = s.splat(k as f32);
@@ -431,14 +468,15 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
         let mut g = [zero; SplatGrad::LEN];
         let mut touched = false;
         for r in r0..r1 {
-            for vi in r * S::ROW_VECS + c0..r * S::ROW_VECS + c1 {
+            let (dy, row_term) = fp.row(s, r);
+            for col in c0..c1 {
+                let vi = r * S::ROW_VECS + col;
                 let walked = s.lt(kf, last_i[vi]);
                 if !s.any(walked) {
                     continue;
                 }
-                let dx = u - xs[vi];
-                let dy = v - ys[vi];
-                let power = s.mul_add(neg_half, s.mul_add(a * dx, dx, c * dy * dy), -(b * dx * dy));
+                let dx = fp.dx[col];
+                let power = fp.power(s, col, dy, row_term);
                 let candidates = s.le(power, zero) & walked;
                 if !s.any(s.ge(power, floor) & candidates) {
                     continue; // alpha < 1/255 (or outside) in every lane: nothing was composited
