@@ -28,12 +28,15 @@
 //!   `d alpha = alpha d power` (0 where alpha is clamped at 0.99), `dC += dc w + c (d alpha T +
 //!   alpha dT)`, `dT <- dT (1 - alpha) - T d alpha`. Colour adds the background's `bg dT_final`,
 //!   opacity is `-dT_final`. The outputs are bit-identical to `forward`'s.
-//! - **SIMD paths** ([`SimdPath`]): the tile kernels are generic over a small vector trait and
-//!   built for AVX2 + FMA (8 lanes), AVX-512F (16 lanes) and portable `wide::f32x8` (SSE2 /
-//!   NEON); [`CpuRasterizer::new`] picks AVX2 where the CPU has it (measured no slower than
-//!   AVX-512, and faster on small splats), [`CpuRasterizer::with_simd`] forces one. Paths
-//!   agree to about 1e-6 relative (FMA rounds once). Each path is deterministic for any number
-//!   of threads.
+//! - **SIMD paths** ([`SimdPath`]): the tile kernels and the forward's projection (one
+//!   Gaussian per lane) are generic over a small vector trait and built for AVX2 + FMA (8
+//!   lanes), AVX-512F (16 lanes) and portable `wide::f32x8` (SSE2 / NEON);
+//!   [`CpuRasterizer::new`] picks AVX2 where the CPU has it (measured no slower than AVX-512,
+//!   and faster on small splats), [`CpuRasterizer::with_simd`] forces one. Paths agree to about
+//!   1e-6 relative (the tile kernels' FMA rounds once; the projection uses no FMA and gives
+//!   the same bits on every path). Its `exp`, `ln` and sigmoid are polynomials within 2e-7
+//!   relative of libm's, which the backward's scalar projection uses. Each path is
+//!   deterministic for any number of threads.
 //! - Culled (defined skips, never NaN): means at or behind the near plane, non-finite
 //!   parameters, zero quaternions, masked-out Gaussians, degenerate covariances, splats off
 //!   screen. Their gradients are zero.

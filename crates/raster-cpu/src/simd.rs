@@ -1,6 +1,7 @@
-//! Runtime-dispatched SIMD for the tile kernels.
+//! Runtime-dispatched SIMD for the tile kernels and the projection.
 //!
-//! The kernels are written once, generic over [`Simd`], and built for three instruction sets:
+//! The kernels (tile compositing and its backward, the forward's projection) are written once,
+//! generic over [`Simd`], and built for three instruction sets:
 //!
 //! | [`SimdPath`] | lanes | built with | where |
 //! | --- | --- | --- | --- |
@@ -21,7 +22,7 @@
 //! be made through their token ([`Avx2`], [`Avx512`]), and a token only by `Avx2::new` /
 //! `Avx512::new` (through [`Isa::new`]), which check the CPU first. Their operations are safe
 //! functions that call the intrinsics; they are `#[inline(always)]` so that they inline into
-//! the `#[target_feature]` entry points of [`crate::tiles`].
+//! the `#[target_feature]` entry points of [`crate::tiles`] and [`crate::project_batch`].
 //!
 //! **Rounding**: `Portable` computes `mul_add(a, b, c)` as `a * b + c` (two roundings), the
 //! float operations the kernels had before this module (its forward still gives their bits);
@@ -311,8 +312,9 @@ impl Simd for Portable {
 #[cfg(target_arch = "x86_64")]
 pub use x86::{Avx2, Avx512};
 
-// The one place (with the entry points in `tiles::x86_entry` and the test in `math`) where the
-// crate uses `unsafe`: intrinsics behind tokens that prove the CPU has them.
+// The one place (with the entry points in `tiles::x86_entry` and `project_batch::x86_entry`, and
+// the tests in `math`) where the crate uses `unsafe`: intrinsics behind tokens that prove the
+// CPU has them.
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 mod x86 {
