@@ -603,6 +603,33 @@ impl CpuRasterizer {
         let (splats, accum) = (&self.splats, &self.accum);
         self.twists.clear();
         self.twists.resize(n, [0.0; 6]);
+        if coeffs == 1 {
+            // SH band 0 (what SLAM maps use): the chain rule in SIMD lanes.
+            let isa = self.isa;
+            let (chunk_splats, chunk_grads) = (splats.par_chunks(PROJECT_CHUNK), accum.par_chunks(PROJECT_CHUNK * SplatGrad::LEN));
+            let chunks = chunk_splats.zip(chunk_grads).zip(self.twists.par_chunks_mut(PROJECT_CHUNK)).enumerate();
+            match grads {
+                None => chunks.for_each(|(c, ((sp, sg), tw))| {
+                    project_batch::backward_splats(isa, cloud, c * PROJECT_CHUNK, &cam, view, sp, sg, tw, None);
+                }),
+                Some(grads) => {
+                    grads.reset_for(cloud);
+                    let outs = grads
+                        .means
+                        .par_chunks_mut(PROJECT_CHUNK)
+                        .zip(grads.log_scales.par_chunks_mut(PROJECT_CHUNK))
+                        .zip(grads.rotations.par_chunks_mut(PROJECT_CHUNK))
+                        .zip(grads.opacity_logits.par_chunks_mut(PROJECT_CHUNK))
+                        .zip(grads.mask_logits.par_chunks_mut(PROJECT_CHUNK))
+                        .zip(grads.sh.par_chunks_mut(PROJECT_CHUNK));
+                    chunks.zip(outs).for_each(|((c, ((sp, sg), tw)), (((((means, log_scales), rotations), opacity_logits), mask_logits), sh))| {
+                        let out = project_batch::GradChunk { means, log_scales, rotations, opacity_logits, mask_logits, sh };
+                        project_batch::backward_splats(isa, cloud, c * PROJECT_CHUNK, &cam, view, sp, sg, tw, Some(out));
+                    });
+                }
+            }
+            return Ok(self.serial_twist_sum());
+        }
         let Some(grads) = grads else {
             self.twists.par_iter_mut().enumerate().for_each(|(i, tw)| {
                 if !(splats[i].opacity > 0.0) {

@@ -14,7 +14,7 @@
 //! compositing's `exp` beyond the 1e-6 by which the paths' images must agree.
 
 use crate::math::{exp_v, ln_v, sigmoid_v};
-use crate::project::{Camera32, LOW_PASS, PIXEL_BOX_LIMIT, Screen, Splat, finish_splat, sh_color};
+use crate::project::{Camera32, LOW_PASS, PIXEL_BOX_LIMIT, Screen, Splat, SplatGrad, finish_splat, sh_color};
 use crate::simd::{Isa, MAX_LANES, Portable, Simd};
 use glam::Vec3;
 use motiongs_core::{Cutoff, GaussianCloud, SH_C0, View};
@@ -97,16 +97,13 @@ fn finite<S: Simd>(s: S, x: S::V) -> S::M {
     s.le(x - x, s.splat(0.0))
 }
 
-/// Projects `out.len() <= LANES` Gaussians from `first`.
+/// Gathers the inputs of Gaussians `first .. first + k` into lanes (lanes past `k` keep
+/// stale values, which `valid` masks out).
 #[inline(always)]
-fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camera32, view: &View, scratch: &mut Scratch, out: &mut [Splat]) {
-    let k = out.len();
+fn gather(cloud: &GaussianCloud, first: usize, k: usize, g: &mut [[f32; MAX_LANES]; FIELDS]) {
     let coeffs = cloud.coeffs();
     let (means, log_scales, rotations, logits, masks, sh) =
         (cloud.means(), cloud.log_scales(), cloud.rotations(), cloud.opacity_logits(), cloud.mask_logits(), cloud.sh());
-
-    // Gather (lanes past `k` are culled by `valid`).
-    let g = &mut scratch.inputs;
     for l in 0..k {
         let i = first + l;
         for a in 0..3 {
@@ -126,6 +123,57 @@ fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camer
             }
         }
     }
+}
+
+/// The projection of a block of Gaussians in lanes: what the forward's splats and the
+/// backward need.
+struct Lanes<S: Simd> {
+    /// Lanes that are real Gaussians and not culled.
+    valid: S::M,
+    /// Camera-frame mean.
+    p: [S::V; 3],
+    /// Unit quaternion and the raw one's norm.
+    q_unit: [S::V; 4],
+    q_norm: S::V,
+    /// Mask value (1 or 0 with the hard cutoff, the sigmoid with the smooth one) and sigmoid.
+    mask_value: S::V,
+    mask_sigmoid: S::V,
+    /// Rotation (row-major), masked scales, `M = R diag(scale)` (row-major).
+    r: [[S::V; 3]; 3],
+    scale: [S::V; 3],
+    m: [[S::V; 3]; 3],
+    inv_z: S::V,
+    /// Clamped `x / z`, `y / z`, and where the clamp acted.
+    xr: S::V,
+    yr: S::V,
+    clamped_x: S::M,
+    clamped_y: S::M,
+    xr_raw: S::V,
+    yr_raw: S::V,
+    /// `J00, J02, J11, J12`, the rows of `T = J W`, and `Sigma T^T` (`Sigma = M M^T`).
+    j: [S::V; 4],
+    t0: [S::V; 3],
+    t1: [S::V; 3],
+    st0: [S::V; 3],
+    st1: [S::V; 3],
+    /// Screen covariance `[[ca, cb], [cb, cc]]`, its determinant's inverse, largest eigenvalue.
+    ca: S::V,
+    cb: S::V,
+    cc: S::V,
+    inv_det: S::V,
+    lambda: S::V,
+    /// Band-0 colour before the clamp, opacity before and after the mask, `2 ln(255 o)`.
+    color: [S::V; 3],
+    opacity_raw: S::V,
+    opacity: S::V,
+    level: S::V,
+}
+
+/// Projects the gathered lanes `g` (the first `k` real).
+#[inline(always)]
+fn compute<S: Simd>(s: S, g: &[[f32; MAX_LANES]; FIELDS], k: usize, cloud: &GaussianCloud, cam: &Camera32, view: &View) -> Lanes<S> {
+    let coeffs = cloud.coeffs();
+    let masks = cloud.mask_logits();
     let ld = |f: usize| s.load(&g[f]);
     // Unfused: the projection gives the same bits on every path.
     let mul_add = |a: S::V, b: S::V, c: S::V| a * b + c;
@@ -155,16 +203,17 @@ fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camer
     let q = [ld(QUAT), ld(QUAT + 1), ld(QUAT + 2), ld(QUAT + 3)];
     let q_norm = s.sqrt(mul_add(q[3], q[3], mul_add(q[2], q[2], mul_add(q[1], q[1], q[0] * q[0]))));
     valid &= s.gt(q_norm, c(1e-12)) & finite(s, q_norm);
-    let [w, x, y, z] = [q[0] / q_norm, q[1] / q_norm, q[2] / q_norm, q[3] / q_norm];
+    let q_unit = [q[0] / q_norm, q[1] / q_norm, q[2] / q_norm, q[3] / q_norm];
+    let [w, x, y, z] = q_unit;
 
     // Mask (value 1 without masks).
-    let mask_value = match masks {
-        None => one,
+    let (mask_value, mask_sigmoid) = match masks {
+        None => (one, one),
         Some(_) => {
             let sig = sigmoid_v(s, ld(MASK_LOGIT));
             match view.options.cutoff {
-                Cutoff::Hard => s.select(s.gt(sig, c(view.options.mask_threshold)), one, zero),
-                Cutoff::Smooth => sig,
+                Cutoff::Hard => (s.select(s.gt(sig, c(view.options.mask_threshold)), one, zero), sig),
+                Cutoff::Smooth => (sig, sig),
             }
         }
     };
@@ -216,9 +265,57 @@ fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camer
             valid &= finite(s, *v);
         }
     }
-    let opacity = sigmoid_v(s, opacity_logit) * mask_value;
+    let opacity_raw = sigmoid_v(s, opacity_logit);
+    let opacity = opacity_raw * mask_value;
     // ln of at least the smallest normal float: below it the level is far under 0 anyway.
     let level = two * ln_v(s, s.max(c(255.0) * opacity, c(f32::MIN_POSITIVE)));
+    let not_eq = |a: S::V, b: S::V| !(s.le(a, b) & s.ge(a, b));
+    Lanes {
+        valid,
+        p,
+        q_unit,
+        q_norm,
+        mask_value,
+        mask_sigmoid,
+        r,
+        scale,
+        m,
+        inv_z,
+        xr,
+        yr,
+        clamped_x: not_eq(xr, xr_raw),
+        clamped_y: not_eq(yr, yr_raw),
+        xr_raw,
+        yr_raw,
+        j,
+        t0,
+        t1,
+        st0,
+        st1,
+        ca,
+        cb,
+        cc,
+        inv_det,
+        lambda,
+        color,
+        opacity_raw,
+        opacity,
+        level,
+    }
+}
+
+/// Projects `out.len() <= LANES` Gaussians from `first`.
+#[inline(always)]
+fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camera32, view: &View, scratch: &mut Scratch, out: &mut [Splat]) {
+    let k = out.len();
+    let coeffs = cloud.coeffs();
+    let means = cloud.means();
+    gather(cloud, first, k, &mut scratch.inputs);
+    let Lanes { valid, p, ca, cb, cc, inv_det, lambda, color, opacity, level, xr_raw, yr_raw, .. } = compute(s, &scratch.inputs, k, cloud, cam, view);
+    let c = |x: f32| s.splat(x);
+    let (zero, one) = (c(0.0), c(1.0));
+    let mul_add = |a: S::V, b: S::V, c: S::V| a * b + c;
+    let (fx, fy) = (c(cam.fx), c(cam.fy));
 
     // The alpha >= 1/255 box (`project::alpha_box`) and the radius, rounded as `ceil_i` /
     // `floor_i` round (exact through i32 below 2^31; the box is empty beyond its limit).
@@ -290,6 +387,265 @@ fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camer
         };
         if let Some(sp) = finish_splat(&screen, view.options.cutoff) {
             *splat = sp;
+        }
+    }
+}
+
+/// Where the per-Gaussian backward of one chunk writes (index 0 is Gaussian `first`); the
+/// SH slice has one coefficient per Gaussian (band 0 only).
+pub struct GradChunk<'a> {
+    pub means: &'a mut [[f32; 3]],
+    pub log_scales: &'a mut [[f32; 3]],
+    pub rotations: &'a mut [[f32; 4]],
+    pub opacity_logits: &'a mut [f32],
+    pub mask_logits: &'a mut [f32],
+    pub sh: &'a mut [[f32; 3]],
+}
+
+/// The per-Gaussian backward (the chain rule from the screen-space gradients `screen_grads`,
+/// [`SplatGrad::LEN`] per Gaussian, to the parameters and the pose twist) of Gaussians
+/// `first .. first + splats.len()` on `isa`, one Gaussian per lane, for clouds of SH band 0
+/// (`cloud.coeffs() == 1`; callers use the scalar `project_backward` otherwise). Gaussians
+/// that were not drawn (`splats[i].opacity == 0`), whose screen gradient is exactly zero, or
+/// that the projection culls are left as the caller zeroed them. With `grads` `None` only the
+/// twists are written. The projection is the forward's (`compute`), so the gradient is that
+/// of the function the forward evaluated.
+#[allow(unsafe_code)] // calls the `#[target_feature]` entry points (see `simd`)
+#[allow(clippy::too_many_arguments)]
+pub fn backward_splats(
+    isa: Isa,
+    cloud: &GaussianCloud,
+    first: usize,
+    cam: &Camera32,
+    view: &View,
+    splats: &[Splat],
+    screen_grads: &[f32],
+    twists: &mut [[f64; 6]],
+    grads: Option<GradChunk<'_>>,
+) {
+    assert_eq!(cloud.coeffs(), 1, "the vector backward covers SH band 0 only");
+    assert!(screen_grads.len() == splats.len() * SplatGrad::LEN && twists.len() == splats.len());
+    let job = BackwardJob { cloud, first, cam, view, splats, screen_grads };
+    match isa {
+        Isa::Portable => backward_run::<Portable>(Portable, &job, twists, grads),
+        // SAFETY: an `Isa` holds a token only where the CPU has its instruction set.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2(s) => unsafe { x86_backward::backward_avx2(s, &job, twists, grads) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512(s) => unsafe { x86_backward::backward_avx512(s, &job, twists, grads) },
+    }
+}
+
+/// The read-only inputs of [`backward_splats`].
+struct BackwardJob<'a> {
+    cloud: &'a GaussianCloud,
+    first: usize,
+    cam: &'a Camera32,
+    view: &'a View,
+    splats: &'a [Splat],
+    screen_grads: &'a [f32],
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86_backward {
+    use super::*;
+    use crate::simd::{Avx2, Avx512};
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn backward_avx2(s: Avx2, job: &BackwardJob<'_>, twists: &mut [[f64; 6]], grads: Option<GradChunk<'_>>) {
+        backward_run::<Avx2>(s, job, twists, grads);
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn backward_avx512(s: Avx512, job: &BackwardJob<'_>, twists: &mut [[f64; 6]], grads: Option<GradChunk<'_>>) {
+        backward_run::<Avx512>(s, job, twists, grads);
+    }
+}
+
+#[inline(always)]
+fn backward_run<S: Simd>(s: S, job: &BackwardJob<'_>, twists: &mut [[f64; 6]], mut grads: Option<GradChunk<'_>>) {
+    let mut inputs = [[0.0f32; MAX_LANES]; FIELDS];
+    let mut screen = [[0.0f32; MAX_LANES]; SplatGrad::LEN];
+    let mut active = [false; MAX_LANES];
+    let n = job.splats.len();
+    let mut base = 0;
+    while base < n {
+        let k = S::LANES.min(n - base);
+        let mut any = false;
+        for l in 0..k {
+            let i = base + l;
+            let g = &job.screen_grads[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN];
+            active[l] = job.splats[i].opacity > 0.0 && !g.iter().all(|x| *x == 0.0);
+            any |= active[l];
+            for (f, x) in g.iter().enumerate() {
+                screen[f][l] = *x;
+            }
+        }
+        if any {
+            gather(job.cloud, job.first + base, k, &mut inputs);
+            backward_block(s, job, base, k, &inputs, &screen, &active, twists, grads.as_mut());
+        }
+        base += k;
+    }
+}
+
+/// Screen-gradient lanes: `SplatGrad`'s layout.
+const G_MEAN: usize = 0; // 2
+const G_CONIC: usize = 2; // 3
+const G_OPACITY: usize = 5;
+const G_COLOR: usize = 6; // 3
+const G_DEPTH: usize = 9;
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn backward_block<S: Simd>(
+    s: S,
+    job: &BackwardJob<'_>,
+    base: usize,
+    k: usize,
+    inputs: &[[f32; MAX_LANES]; FIELDS],
+    screen: &[[f32; MAX_LANES]; SplatGrad::LEN],
+    active: &[bool; MAX_LANES],
+    twists: &mut [[f64; 6]],
+    grads: Option<&mut GradChunk<'_>>,
+) {
+    let cam = job.cam;
+    let pr = compute(s, inputs, k, job.cloud, cam, job.view);
+    let mul_add = |a: S::V, b: S::V, c: S::V| a * b + c;
+    let c = |x: f32| s.splat(x);
+    let (zero, one, two) = (c(0.0), c(1.0), c(2.0));
+    let ld = |f: usize| s.load(&screen[f]);
+    let dot3 = |a: &[S::V; 3], b: &[S::V; 3]| mul_add(a[2], b[2], mul_add(a[1], b[1], a[0] * b[0]));
+
+    // Colour -> SH band 0 (no gradient where the colour was clamped at 0).
+    let dcol: [S::V; 3] = std::array::from_fn(|ch| s.select(s.lt(pr.color[ch], zero), zero, ld(G_COLOR + ch)));
+    let d_sh0: [S::V; 3] = std::array::from_fn(|ch| c(SH_C0) * dcol[ch]);
+
+    // Conic -> screen covariance: dCov = -Q dQ Q with dQ = [[gA, gB/2], [gB/2, gC]].
+    let (qa, qb, qc) = (pr.cc * pr.inv_det, -(pr.cb * pr.inv_det), pr.ca * pr.inv_det);
+    let (ga, gb, gc) = (ld(G_CONIC), c(0.5) * ld(G_CONIC + 1), ld(G_CONIC + 2));
+    let p00 = qa * ga + qb * gb;
+    let p01 = qa * gb + qb * gc;
+    let p10 = qb * ga + qc * gb;
+    let p11 = qb * gb + qc * gc;
+    let dcov00 = -(p00 * qa + p01 * qb);
+    let dcov01 = -(p00 * qb + p01 * qc);
+    let dcov11 = -(p10 * qb + p11 * qc);
+    // cov = T Sigma T^T: dT = 2 dCov T Sigma, dSigma = T^T dCov T.
+    let (t0, t1) = (pr.t0, pr.t1);
+    let dt0: [S::V; 3] = std::array::from_fn(|a| (pr.st0[a] * dcov00 + pr.st1[a] * dcov01) * two);
+    let dt1: [S::V; 3] = std::array::from_fn(|a| (pr.st0[a] * dcov01 + pr.st1[a] * dcov11) * two);
+    let d_sigma: [[S::V; 3]; 3] =
+        std::array::from_fn(|i| std::array::from_fn(|kk| t0[i] * t0[kk] * dcov00 + (t0[i] * t1[kk] + t1[i] * t0[kk]) * dcov01 + t1[i] * t1[kk] * dcov11));
+    // T = J W: rows t0 = J00 W0 + J02 W2, t1 = J11 W1 + J12 W2.
+    let rot = cam.rot;
+    let w_rows: [[S::V; 3]; 3] = std::array::from_fn(|r| [c(rot.col(0)[r]), c(rot.col(1)[r]), c(rot.col(2)[r])]);
+    let dj00 = dot3(&dt0, &w_rows[0]);
+    let dj02 = dot3(&dt0, &w_rows[2]);
+    let dj11 = dot3(&dt1, &w_rows[1]);
+    let dj12 = dot3(&dt1, &w_rows[2]);
+    let [j00, j02, j11, j12] = pr.j;
+    let dw_rows: [[S::V; 3]; 3] = [
+        std::array::from_fn(|a| dt0[a] * j00),
+        std::array::from_fn(|a| dt1[a] * j11),
+        std::array::from_fn(|a| dt0[a] * j02 + dt1[a] * j12),
+    ];
+    // Pose rotation through W: M = dW W^T; dtheta = (M21 - M12, M02 - M20, M10 - M01).
+    let mrow = |r: usize, cc: usize| dot3(&dw_rows[r], &w_rows[cc]);
+    let mut d_theta = [mrow(2, 1) - mrow(1, 2), mrow(0, 2) - mrow(2, 0), mrow(1, 0) - mrow(0, 1)];
+
+    // J -> camera point, with the clamps of x / z and y / z.
+    let (fx, fy) = (c(cam.fx), c(cam.fy));
+    let (p, inv_z) = (pr.p, pr.inv_z);
+    let inv_z2 = inv_z * inv_z;
+    let mut dp = [zero, zero, dj00 * (-fx * inv_z2) + dj11 * (-fy * inv_z2)];
+    dp[2] += s.select(pr.clamped_x, dj02 * (fx * pr.xr * inv_z2), dj02 * (two * fx * p[0] * inv_z2 * inv_z));
+    dp[0] += s.select(pr.clamped_x, zero, dj02 * (-fx * inv_z2));
+    dp[2] += s.select(pr.clamped_y, dj12 * (fy * pr.yr * inv_z2), dj12 * (two * fy * p[1] * inv_z2 * inv_z));
+    dp[1] += s.select(pr.clamped_y, zero, dj12 * (-fy * inv_z2));
+    // Mean pixel -> camera point (the unclamped ratio), and the depth output.
+    let (du, dv) = (ld(G_MEAN), ld(G_MEAN + 1));
+    dp[0] += du * fx * inv_z;
+    dp[1] += dv * fy * inv_z;
+    dp[2] += -(du * fx * p[0] + dv * fy * p[1]) * inv_z2;
+    dp[2] += ld(G_DEPTH);
+
+    // Camera point -> world mean and twist: p = W mu + t; dp/dtau = [I | -[p]x] (band 0: no
+    // view direction, so the camera centre has no gradient).
+    let d_mean_world: [S::V; 3] = std::array::from_fn(|a| mul_add(w_rows[2][a], dp[2], mul_add(w_rows[1][a], dp[1], w_rows[0][a] * dp[0])));
+    d_theta[0] += p[1] * dp[2] - p[2] * dp[1];
+    d_theta[1] += p[2] * dp[0] - p[0] * dp[2];
+    d_theta[2] += p[0] * dp[1] - p[1] * dp[0];
+
+    // Sigma = M M^T, M = R S: dM = 2 dSigma M; scales and rotation.
+    let dm: [[S::V; 3]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|jj| two * mul_add(d_sigma[i][2], pr.m[2][jj], mul_add(d_sigma[i][1], pr.m[1][jj], d_sigma[i][0] * pr.m[0][jj])))
+    });
+    let d_scale_masked: [S::V; 3] = std::array::from_fn(|jj| mul_add(dm[2][jj], pr.r[2][jj], mul_add(dm[1][jj], pr.r[1][jj], dm[0][jj] * pr.r[0][jj])));
+    let e = |i: usize, jj: usize| dm[i][jj] * pr.scale[jj]; // dL/dR_ij
+    let [w, x, y, z] = pr.q_unit;
+    let dq = [
+        two * (-z * e(0, 1) + y * e(0, 2) + z * e(1, 0) - x * e(1, 2) - y * e(2, 0) + x * e(2, 1)),
+        two * (y * e(0, 1) + z * e(0, 2) + y * e(1, 0) - two * x * e(1, 1) - w * e(1, 2) + z * e(2, 0) + w * e(2, 1) - two * x * e(2, 2)),
+        two * (-two * y * e(0, 0) + x * e(0, 1) + w * e(0, 2) + x * e(1, 0) + z * e(1, 2) - w * e(2, 0) + z * e(2, 1) - two * y * e(2, 2)),
+        two * (-two * z * e(0, 0) - w * e(0, 1) + x * e(0, 2) + w * e(1, 0) - two * z * e(1, 1) + y * e(1, 2) + x * e(2, 0) + y * e(2, 1)),
+    ];
+    // Through q = q_raw / |q_raw|: (I - q q^T) / |q_raw|.
+    let qdot = w * dq[0] + x * dq[1] + y * dq[2] + z * dq[3];
+    let rotation: [S::V; 4] = std::array::from_fn(|a| (dq[a] - pr.q_unit[a] * qdot) / pr.q_norm);
+    let log_scale: [S::V; 3] = std::array::from_fn(|a| d_scale_masked[a] * pr.scale[a]);
+
+    // Opacity and mask (straight-through: dB/db = sigmoid'(b)).
+    let g_opacity = ld(G_OPACITY);
+    let opacity_logit = g_opacity * pr.mask_value * pr.opacity_raw * (one - pr.opacity_raw);
+    let d_mask = g_opacity * pr.opacity_raw + dot3(&d_scale_masked, &pr.scale) / pr.mask_value;
+    let mask_logit = d_mask * pr.mask_sigmoid * (one - pr.mask_sigmoid);
+
+    // Scatter the lanes that count.
+    let mut valid = [0.0f32; MAX_LANES];
+    s.store(s.select(pr.valid, one, zero), &mut valid);
+    let mut lanes = [[0.0f32; MAX_LANES]; 21];
+    let rows: [S::V; 21] = [
+        d_mean_world[0],
+        d_mean_world[1],
+        d_mean_world[2],
+        log_scale[0],
+        log_scale[1],
+        log_scale[2],
+        rotation[0],
+        rotation[1],
+        rotation[2],
+        rotation[3],
+        opacity_logit,
+        mask_logit,
+        d_sh0[0],
+        d_sh0[1],
+        d_sh0[2],
+        dp[0],
+        dp[1],
+        dp[2],
+        d_theta[0],
+        d_theta[1],
+        d_theta[2],
+    ];
+    for (dst, v) in lanes.iter_mut().zip(rows) {
+        s.store(v, dst);
+    }
+    let has_masks = job.cloud.mask_logits().is_some();
+    let mut grads = grads;
+    for l in 0..k {
+        if !(active[l] && valid[l] > 0.0) {
+            continue;
+        }
+        let i = base + l;
+        twists[i] = std::array::from_fn(|a| lanes[15 + a][l] as f64);
+        if let Some(g) = grads.as_deref_mut() {
+            g.means[i] = [lanes[0][l], lanes[1][l], lanes[2][l]];
+            g.log_scales[i] = [lanes[3][l], lanes[4][l], lanes[5][l]];
+            g.rotations[i] = [lanes[6][l], lanes[7][l], lanes[8][l], lanes[9][l]];
+            g.opacity_logits[i] = lanes[10][l];
+            g.mask_logits[i] = if has_masks { lanes[11][l] } else { 0.0 };
+            g.sh[i] = [lanes[12][l], lanes[13][l], lanes[14][l]];
         }
     }
 }
@@ -439,6 +795,113 @@ mod tests {
             }
         }
         assert!(shown > 300, "the scenes project enough Gaussians ({shown})");
+        assert!(failures.is_empty(), "{} failures:\n{}", failures.len(), failures[..failures.len().min(30)].join("\n"));
+    }
+
+    /// The vector per-Gaussian backward against the scalar `project_backward` (which the
+    /// finite-difference tests check for every SH degree), on random screen gradients: the
+    /// same Gaussians skipped, every gradient within 1e-4 of the scalar one (relative to the
+    /// larger of the two and 1e-3 of the largest of its group), and the same bits on every path.
+    #[test]
+    fn the_vector_backward_matches_the_scalar_one_on_every_path() {
+        use crate::project::project_backward;
+        let mut failures = Vec::new();
+        let mut compared = 0;
+        for (seed, mask, cutoff) in
+            [(11, MaskMode::Unmasked, Cutoff::Hard), (12, MaskMode::Masked, Cutoff::Hard), (13, MaskMode::Masked, Cutoff::Smooth), (14, MaskMode::Unmasked, Cutoff::Smooth)]
+        {
+            let (cloud, view) = scene(seed, 0, mask, cutoff);
+            let cam = Camera32::new(&view);
+            let n = cloud.len();
+            let splats = run(SimdPath::Portable, &cloud, &view);
+            let mut rng = Lcg(seed + 7);
+            let mut screen: Vec<f32> = (0..n * SplatGrad::LEN).map(|_| rng.f(-1.0, 1.0)).collect();
+            // Some drawn Gaussians with an exactly zero screen gradient: skipped.
+            for i in (0..n).step_by(17) {
+                screen[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN].fill(0.0);
+            }
+            let vector = |path: SimdPath| {
+                let isa = Isa::new(path).expect("available");
+                let mut twists = vec![[0.0f64; 6]; n];
+                let (mut means, mut log_scales, mut rotations) = (vec![[0.0; 3]; n], vec![[0.0; 3]; n], vec![[0.0; 4]; n]);
+                let (mut opacity_logits, mut mask_logits, mut sh) = (vec![0.0; n], vec![0.0; n], vec![[0.0; 3]; n]);
+                let mut first = 0;
+                for len in [9, 100, 3, 91] {
+                    let r = first..first + len;
+                    let out = GradChunk {
+                        means: &mut means[r.clone()],
+                        log_scales: &mut log_scales[r.clone()],
+                        rotations: &mut rotations[r.clone()],
+                        opacity_logits: &mut opacity_logits[r.clone()],
+                        mask_logits: &mut mask_logits[r.clone()],
+                        sh: &mut sh[r.clone()],
+                    };
+                    let sg = &screen[first * SplatGrad::LEN..(first + len) * SplatGrad::LEN];
+                    backward_splats(isa, &cloud, first, &cam, &view, &splats[r.clone()], sg, &mut twists[r], Some(out));
+                    first += len;
+                }
+                assert_eq!(first, n);
+                let rows: Vec<Vec<f32>> = (0..n)
+                    .map(|i| {
+                        let mut v = [means[i].as_slice(), &log_scales[i], &rotations[i], &[opacity_logits[i], mask_logits[i]], &sh[i]].concat();
+                        v.extend(twists[i].map(|t| t as f32));
+                        v
+                    })
+                    .collect();
+                rows
+            };
+            let got = vector(SimdPath::Portable);
+            let want: Vec<Vec<f32>> = (0..n)
+                .map(|i| {
+                    let g = &screen[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN];
+                    let skip = !(splats[i].opacity > 0.0) || g.iter().all(|x| *x == 0.0);
+                    match project(&cloud, i, &cam, &view) {
+                        Some(pr) if !skip => {
+                            let mut d_sh = [[0.0f32; 3]; 1];
+                            let pg = project_backward(&cloud, i, &cam, &pr, &SplatGrad::from_slice(g), &mut d_sh);
+                            let mut v = [pg.mean.as_slice(), &pg.log_scale, &pg.rotation, &[pg.opacity_logit, pg.mask_logit], &d_sh[0]].concat();
+                            v.extend(pg.twist.map(|t| t as f32));
+                            v
+                        }
+                        _ => vec![0.0; 21],
+                    }
+                })
+                .collect();
+            let names = ["mean", "log_scale", "rotation", "opacity/mask logit", "sh", "twist"];
+            let groups = [0..3, 3..6, 6..10, 10..12, 12..15, 15..21];
+            for (name, range) in names.iter().zip(&groups) {
+                for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                    // Both are f32 evaluations of the gradient; through the conic's inversion
+                    // their rounding differences grow with the screen covariance's condition
+                    // number (thin Gaussians), relative to the largest entry of the group.
+                    let [ca, cb, cc] = splats[i].conic;
+                    let (tr, det) = (ca + cc, ca * cc - cb * cb);
+                    let root = (tr * tr - 4.0 * det).max(0.0).sqrt();
+                    let kappa_screen = (tr + root) / (tr - root).max(1e-30);
+                    // ... and with the 3D covariance's (a needle seen end-on is round on screen).
+                    let ls = cloud.log_scales()[i];
+                    let kappa_3d = (2.0 * (ls[0].max(ls[1]).max(ls[2]) - ls[0].min(ls[1]).min(ls[2]))).exp();
+                    let kappa = kappa_screen.max(kappa_3d);
+                    let group = b[range.clone()].iter().fold(0.0f32, |m, x| m.max(x.abs()));
+                    for e in range.clone() {
+                        let (x, y) = (a[e], b[e]);
+                        if x != y && !((x - y).abs() <= 1e-4 * x.abs().max(y.abs()) + 1e-6 * kappa * group) {
+                            failures.push(format!("seed {seed} Gaussian {i} {name}[{}]: {x} vs scalar {y} (condition {kappa:.0})", e - range.start));
+                        }
+                    }
+                }
+            }
+            compared += want.iter().filter(|v| v.iter().any(|x| *x != 0.0)).count();
+            for path in SimdPath::available().into_iter().filter(|p| *p != SimdPath::Portable) {
+                let other = vector(path);
+                for (i, (a, b)) in other.iter().zip(&got).enumerate() {
+                    if a.iter().zip(b).any(|(x, y)| x.to_bits() != y.to_bits()) {
+                        failures.push(format!("{path} seed {seed} Gaussian {i}: not the portable bits"));
+                    }
+                }
+            }
+        }
+        assert!(compared > 200, "the scenes give enough gradients ({compared})");
         assert!(failures.is_empty(), "{} failures:\n{}", failures.len(), failures[..failures.len().min(30)].join("\n"));
     }
 }
