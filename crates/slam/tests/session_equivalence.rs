@@ -11,8 +11,9 @@
 //! before that change the Session still matched the pre-Session fixture bit for bit, on the
 //! portable path, and the dispatch work before it had kept the portable kernels' float
 //! operations. Re-blessed again the same day when the forward's projection moved to SIMD lanes
-//! (`project_batch`: polynomial `exp` / `ln` / sigmoid instead of libm's, within 2e-7 relative).
-//! Since then the fixture guards the Session against unintended changes.
+//! (`project_batch`: polynomial `exp` / `ln` / sigmoid instead of libm's, within 2e-7 relative),
+//! the tile kernels' exponent was regrouped into column and row terms, and the per-Gaussian
+//! backward moved to SIMD lanes (rounding only; each checked by its own tests). Since then the fixture guards the Session against unintended changes.
 
 use motiongs_core::{SyntheticConfig, ply};
 use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
