@@ -439,16 +439,20 @@ impl CpuRasterizer {
                 .zip(jac.opacity.par_chunks_mut(w))
                 .enumerate()
                 .for_each(|(y, ((crow, drow), orow))| {
-                    for x in 0..w {
-                        let p = grid.tile_major(x, y);
-                        let rows = &tj[JACOBIAN_ROWS * p..JACOBIAN_ROWS * (p + 1)];
-                        let d_t = rows[4];
-                        // colour = C + T_final bg, opacity = 1 - T_final.
-                        for c in 0..3 {
-                            crow[3 * x + c] = std::array::from_fn(|j| rows[c][j] + d_t[j] * bg[c]);
+                    // As the outputs: each tile's part of the row is contiguous.
+                    for x0 in (0..w).step_by(TILE) {
+                        let (p0, len) = (grid.tile_major(x0, y), TILE.min(w - x0));
+                        let src = tj[JACOBIAN_ROWS * p0..JACOBIAN_ROWS * (p0 + len)].chunks_exact(JACOBIAN_ROWS);
+                        let dst = crow[3 * x0..3 * (x0 + len)].chunks_exact_mut(3).zip(&mut drow[x0..x0 + len]).zip(&mut orow[x0..x0 + len]);
+                        for (((color, depth), opacity), rows) in dst.zip(src) {
+                            let d_t = rows[4];
+                            // colour = C + T_final bg, opacity = 1 - T_final.
+                            for c in 0..3 {
+                                color[c] = std::array::from_fn(|j| rows[c][j] + d_t[j] * bg[c]);
+                            }
+                            *depth = rows[3];
+                            *opacity = d_t.map(|v| -v);
                         }
-                        drow[x] = rows[3];
-                        orow[x] = d_t.map(|v| -v);
                     }
                 });
         }
