@@ -19,6 +19,51 @@ use crate::simd::{Isa, MAX_LANES, Portable, Simd};
 use glam::Vec3;
 use motiongs_core::{Cutoff, GaussianCloud, SH_C0, View};
 
+/// `[e(0), e(1), e(2)]` written out: `std::array::from_fn`'s closures are not inlined into
+/// the `#[target_feature]` entry points, and the vector operations in them then become calls.
+macro_rules! each3 {
+    (|$i:ident| $e:expr) => {
+        [
+            {
+                let $i = 0usize;
+                $e
+            },
+            {
+                let $i = 1usize;
+                $e
+            },
+            {
+                let $i = 2usize;
+                $e
+            },
+        ]
+    };
+}
+
+/// [`each3`] for four entries.
+macro_rules! each4 {
+    (|$i:ident| $e:expr) => {
+        [
+            {
+                let $i = 0usize;
+                $e
+            },
+            {
+                let $i = 1usize;
+                $e
+            },
+            {
+                let $i = 2usize;
+                $e
+            },
+            {
+                let $i = 3usize;
+                $e
+            },
+        ]
+    };
+}
+
 /// Projects Gaussians `first .. first + out.len()` of `cloud` into `out` on `isa`; culled
 /// Gaussians get [`Splat::default`] (opacity 0).
 #[allow(unsafe_code)] // calls the `#[target_feature]` entry points (see `simd`)
@@ -196,7 +241,7 @@ fn compute<S: Simd>(s: S, g: &[[f32; MAX_LANES]; FIELDS], k: usize, cloud: &Gaus
     let trans = [c(cam.trans.x), c(cam.trans.y), c(cam.trans.z)];
     // The scalar projection's order of operations (glam's `W * mean + t`): a point near the
     // camera is a difference of large terms, and another order would round it differently.
-    let p: [S::V; 3] = std::array::from_fn(|r| mul_add(w_rows[r][2], mean[2], mul_add(w_rows[r][1], mean[1], w_rows[r][0] * mean[0])) + trans[r]);
+    let p: [S::V; 3] = each3!(|r| mul_add(w_rows[r][2], mean[2], mul_add(w_rows[r][1], mean[1], w_rows[r][0] * mean[0])) + trans[r]);
     valid &= s.gt(p[2], c(view.options.near_plane));
 
     // Rotation from the normalised quaternion.
@@ -228,7 +273,7 @@ fn compute<S: Simd>(s: S, g: &[[f32; MAX_LANES]; FIELDS], k: usize, cloud: &Gaus
     ];
     let scale = [exp_v(s, log_scale[0]) * mask_value, exp_v(s, log_scale[1]) * mask_value, exp_v(s, log_scale[2]) * mask_value];
     // M = R diag(scale); Sigma = M M^T (symmetric: six entries).
-    let m: [[S::V; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| r[i][j] * scale[j]));
+    let m: [[S::V; 3]; 3] = each3!(|i| each3!(|j| r[i][j] * scale[j]));
     let dot3 = |a: &[S::V; 3], b: &[S::V; 3]| mul_add(a[2], b[2], mul_add(a[1], b[1], a[0] * b[0]));
     let s00 = dot3(&m[0], &m[0]);
     let s01 = dot3(&m[0], &m[1]);
@@ -245,10 +290,10 @@ fn compute<S: Simd>(s: S, g: &[[f32; MAX_LANES]; FIELDS], k: usize, cloud: &Gaus
     let yr = s.min(s.max(yr_raw, c(cam.lim_y.0)), c(cam.lim_y.1));
     let (fx, fy) = (c(cam.fx), c(cam.fy));
     let j = [fx * inv_z, -(fx * xr * inv_z), fy * inv_z, -(fy * yr * inv_z)];
-    let t0: [S::V; 3] = std::array::from_fn(|a| mul_add(w_rows[2][a], j[1], w_rows[0][a] * j[0]));
-    let t1: [S::V; 3] = std::array::from_fn(|a| mul_add(w_rows[2][a], j[3], w_rows[1][a] * j[2]));
-    let st0: [S::V; 3] = std::array::from_fn(|a| dot3(&sigma[a], &t0));
-    let st1: [S::V; 3] = std::array::from_fn(|a| dot3(&sigma[a], &t1));
+    let t0: [S::V; 3] = each3!(|a| mul_add(w_rows[2][a], j[1], w_rows[0][a] * j[0]));
+    let t1: [S::V; 3] = each3!(|a| mul_add(w_rows[2][a], j[3], w_rows[1][a] * j[2]));
+    let st0: [S::V; 3] = each3!(|a| dot3(&sigma[a], &t0));
+    let st1: [S::V; 3] = each3!(|a| dot3(&sigma[a], &t1));
     let ca = dot3(&t0, &st0) + c(LOW_PASS);
     let cb = dot3(&t0, &st1);
     let cc = dot3(&t1, &st1) + c(LOW_PASS);
@@ -259,7 +304,7 @@ fn compute<S: Simd>(s: S, g: &[[f32; MAX_LANES]; FIELDS], k: usize, cloud: &Gaus
     let lambda = mid + s.sqrt(s.max(mid * mid - det, c(0.1)));
 
     // Band-0 colour (higher bands per lane below), opacity and its alpha >= 1/255 level.
-    let color: [S::V; 3] = std::array::from_fn(|ch| mul_add(c(SH_C0), ld(SH0 + ch), c(0.5)));
+    let color: [S::V; 3] = each3!(|ch| mul_add(c(SH_C0), ld(SH0 + ch), c(0.5)));
     if coeffs == 1 {
         for v in &color {
             valid &= finite(s, *v);
@@ -518,8 +563,8 @@ fn backward_block<S: Simd>(
     let dot3 = |a: &[S::V; 3], b: &[S::V; 3]| mul_add(a[2], b[2], mul_add(a[1], b[1], a[0] * b[0]));
 
     // Colour -> SH band 0 (no gradient where the colour was clamped at 0).
-    let dcol: [S::V; 3] = std::array::from_fn(|ch| s.select(s.lt(pr.color[ch], zero), zero, ld(G_COLOR + ch)));
-    let d_sh0: [S::V; 3] = std::array::from_fn(|ch| c(SH_C0) * dcol[ch]);
+    let dcol: [S::V; 3] = each3!(|ch| s.select(s.lt(pr.color[ch], zero), zero, ld(G_COLOR + ch)));
+    let d_sh0: [S::V; 3] = each3!(|ch| c(SH_C0) * dcol[ch]);
 
     // Conic -> screen covariance: dCov = -Q dQ Q with dQ = [[gA, gB/2], [gB/2, gC]].
     let (qa, qb, qc) = (pr.cc * pr.inv_det, -(pr.cb * pr.inv_det), pr.ca * pr.inv_det);
@@ -533,22 +578,22 @@ fn backward_block<S: Simd>(
     let dcov11 = -(p10 * qb + p11 * qc);
     // cov = T Sigma T^T: dT = 2 dCov T Sigma, dSigma = T^T dCov T.
     let (t0, t1) = (pr.t0, pr.t1);
-    let dt0: [S::V; 3] = std::array::from_fn(|a| (pr.st0[a] * dcov00 + pr.st1[a] * dcov01) * two);
-    let dt1: [S::V; 3] = std::array::from_fn(|a| (pr.st0[a] * dcov01 + pr.st1[a] * dcov11) * two);
+    let dt0: [S::V; 3] = each3!(|a| (pr.st0[a] * dcov00 + pr.st1[a] * dcov01) * two);
+    let dt1: [S::V; 3] = each3!(|a| (pr.st0[a] * dcov01 + pr.st1[a] * dcov11) * two);
     let d_sigma: [[S::V; 3]; 3] =
-        std::array::from_fn(|i| std::array::from_fn(|kk| t0[i] * t0[kk] * dcov00 + (t0[i] * t1[kk] + t1[i] * t0[kk]) * dcov01 + t1[i] * t1[kk] * dcov11));
+        each3!(|i| each3!(|kk| t0[i] * t0[kk] * dcov00 + (t0[i] * t1[kk] + t1[i] * t0[kk]) * dcov01 + t1[i] * t1[kk] * dcov11));
     // T = J W: rows t0 = J00 W0 + J02 W2, t1 = J11 W1 + J12 W2.
     let rot = cam.rot;
-    let w_rows: [[S::V; 3]; 3] = std::array::from_fn(|r| [c(rot.col(0)[r]), c(rot.col(1)[r]), c(rot.col(2)[r])]);
+    let w_rows: [[S::V; 3]; 3] = each3!(|r| [c(rot.col(0)[r]), c(rot.col(1)[r]), c(rot.col(2)[r])]);
     let dj00 = dot3(&dt0, &w_rows[0]);
     let dj02 = dot3(&dt0, &w_rows[2]);
     let dj11 = dot3(&dt1, &w_rows[1]);
     let dj12 = dot3(&dt1, &w_rows[2]);
     let [j00, j02, j11, j12] = pr.j;
     let dw_rows: [[S::V; 3]; 3] = [
-        std::array::from_fn(|a| dt0[a] * j00),
-        std::array::from_fn(|a| dt1[a] * j11),
-        std::array::from_fn(|a| dt0[a] * j02 + dt1[a] * j12),
+        each3!(|a| dt0[a] * j00),
+        each3!(|a| dt1[a] * j11),
+        each3!(|a| dt0[a] * j02 + dt1[a] * j12),
     ];
     // Pose rotation through W: M = dW W^T; dtheta = (M21 - M12, M02 - M20, M10 - M01).
     let mrow = |r: usize, cc: usize| dot3(&dw_rows[r], &w_rows[cc]);
@@ -572,16 +617,16 @@ fn backward_block<S: Simd>(
 
     // Camera point -> world mean and twist: p = W mu + t; dp/dtau = [I | -[p]x] (band 0: no
     // view direction, so the camera centre has no gradient).
-    let d_mean_world: [S::V; 3] = std::array::from_fn(|a| mul_add(w_rows[2][a], dp[2], mul_add(w_rows[1][a], dp[1], w_rows[0][a] * dp[0])));
+    let d_mean_world: [S::V; 3] = each3!(|a| mul_add(w_rows[2][a], dp[2], mul_add(w_rows[1][a], dp[1], w_rows[0][a] * dp[0])));
     d_theta[0] += p[1] * dp[2] - p[2] * dp[1];
     d_theta[1] += p[2] * dp[0] - p[0] * dp[2];
     d_theta[2] += p[0] * dp[1] - p[1] * dp[0];
 
     // Sigma = M M^T, M = R S: dM = 2 dSigma M; scales and rotation.
-    let dm: [[S::V; 3]; 3] = std::array::from_fn(|i| {
-        std::array::from_fn(|jj| two * mul_add(d_sigma[i][2], pr.m[2][jj], mul_add(d_sigma[i][1], pr.m[1][jj], d_sigma[i][0] * pr.m[0][jj])))
+    let dm: [[S::V; 3]; 3] = each3!(|i| {
+        each3!(|jj| two * mul_add(d_sigma[i][2], pr.m[2][jj], mul_add(d_sigma[i][1], pr.m[1][jj], d_sigma[i][0] * pr.m[0][jj])))
     });
-    let d_scale_masked: [S::V; 3] = std::array::from_fn(|jj| mul_add(dm[2][jj], pr.r[2][jj], mul_add(dm[1][jj], pr.r[1][jj], dm[0][jj] * pr.r[0][jj])));
+    let d_scale_masked: [S::V; 3] = each3!(|jj| mul_add(dm[2][jj], pr.r[2][jj], mul_add(dm[1][jj], pr.r[1][jj], dm[0][jj] * pr.r[0][jj])));
     let e = |i: usize, jj: usize| dm[i][jj] * pr.scale[jj]; // dL/dR_ij
     let [w, x, y, z] = pr.q_unit;
     let dq = [
@@ -592,8 +637,8 @@ fn backward_block<S: Simd>(
     ];
     // Through q = q_raw / |q_raw|: (I - q q^T) / |q_raw|.
     let qdot = w * dq[0] + x * dq[1] + y * dq[2] + z * dq[3];
-    let rotation: [S::V; 4] = std::array::from_fn(|a| (dq[a] - pr.q_unit[a] * qdot) / pr.q_norm);
-    let log_scale: [S::V; 3] = std::array::from_fn(|a| d_scale_masked[a] * pr.scale[a]);
+    let rotation: [S::V; 4] = each4!(|a| (dq[a] - pr.q_unit[a] * qdot) / pr.q_norm);
+    let log_scale: [S::V; 3] = each3!(|a| d_scale_masked[a] * pr.scale[a]);
 
     // Opacity and mask (straight-through: dB/db = sigmoid'(b)).
     let g_opacity = ld(G_OPACITY);
