@@ -2,6 +2,7 @@
 //! derivatives, and the quaternion-to-rotation map with its backward.
 
 use glam::{Mat3, Vec3};
+use std::ops::{Add, Div, Mul, Neg, Sub};
 use crate::simd::Simd;
 
 /// `exp(x)` for `x <= 0`, written with adds, multiplies and bit operations only so that LLVM
@@ -181,26 +182,46 @@ pub fn quat_to_mat(q: [f32; 4]) -> Mat3 {
     )
 }
 
-/// Backward of [`quat_to_mat`] composed with normalisation: from `dL/dR` (as a matrix,
-/// `g.col(j)[i] = dL/dR_ij`) to `dL/dq_raw` for the raw quaternion of norm `norm`.
-pub fn quat_to_mat_backward(q: [f32; 4], norm: f32, g: Mat3) -> [f32; 4] {
+/// The arithmetic the backward formulas below need: `f32` for the scalar backward, a SIMD
+/// vector for the vector one (the same formula either way).
+pub trait Arith: Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self> + Neg<Output = Self> {}
+impl<T: Copy + Add<Output = T> + Sub<Output = T> + Mul<Output = T> + Div<Output = T> + Neg<Output = T>> Arith for T {}
+
+/// Backward of [`quat_to_mat`] composed with normalisation: from `dL/dR` (`e[i][j] =
+/// dL/dR_ij`) to `dL/dq_raw` for the unit quaternion `q` of a raw one of norm `norm`.
+#[inline(always)]
+pub fn quat_backward<T: Arith>(q: [T; 4], norm: T, e: [[T; 3]; 3]) -> [T; 4] {
     let [w, x, y, z] = q;
-    let e = |i: usize, j: usize| g.col(j)[i];
-    let dw = 2.0 * (-z * e(0, 1) + y * e(0, 2) + z * e(1, 0) - x * e(1, 2) - y * e(2, 0) + x * e(2, 1));
-    let dx = 2.0
-        * (y * e(0, 1) + z * e(0, 2) + y * e(1, 0) - 2.0 * x * e(1, 1) - w * e(1, 2) + z * e(2, 0) + w * e(2, 1)
-            - 2.0 * x * e(2, 2));
-    let dy = 2.0
-        * (-2.0 * y * e(0, 0) + x * e(0, 1) + w * e(0, 2) + x * e(1, 0) + z * e(1, 2) - w * e(2, 0) + z * e(2, 1)
-            - 2.0 * y * e(2, 2));
-    let dz = 2.0
-        * (-2.0 * z * e(0, 0) - w * e(0, 1) + x * e(0, 2) + w * e(1, 0) - 2.0 * z * e(1, 1) + y * e(1, 2)
-            + x * e(2, 0)
-            + y * e(2, 1));
+    let two = |v: T| v + v;
+    let dw = two(-z * e[0][1] + y * e[0][2] + z * e[1][0] - x * e[1][2] - y * e[2][0] + x * e[2][1]);
+    let dx = two(y * e[0][1] + z * e[0][2] + y * e[1][0] - two(x) * e[1][1] - w * e[1][2] + z * e[2][0] + w * e[2][1] - two(x) * e[2][2]);
+    let dy = two(-two(y) * e[0][0] + x * e[0][1] + w * e[0][2] + x * e[1][0] + z * e[1][2] - w * e[2][0] + z * e[2][1] - two(y) * e[2][2]);
+    let dz = two(-two(z) * e[0][0] - w * e[0][1] + x * e[0][2] + w * e[1][0] - two(z) * e[1][1] + y * e[1][2] + x * e[2][0] + y * e[2][1]);
     // Through q = q_raw / |q_raw|: (I - q q^T) / |q_raw|.
-    let dq = [dw, dx, dy, dz];
     let dot = w * dw + x * dx + y * dy + z * dz;
-    std::array::from_fn(|k| (dq[k] - q[k] * dot) / norm)
+    [(dw - w * dot) / norm, (dx - x * dot) / norm, (dy - y * dot) / norm, (dz - z * dot) / norm]
+}
+
+/// [`quat_backward`] with `dL/dR` as a matrix (`g.col(j)[i] = dL/dR_ij`).
+pub fn quat_to_mat_backward(q: [f32; 4], norm: f32, g: Mat3) -> [f32; 4] {
+    let e = |i: usize| [g.x_axis[i], g.y_axis[i], g.z_axis[i]];
+    quat_backward(q, norm, [e(0), e(1), e(2)])
+}
+
+/// Backward of the inverse of a symmetric 2x2 matrix: from the gradient `(gA, gB, gC)` of its
+/// inverse `Q = [[qa, qb], [qb, qc]]` (the conic; `gB` of the off-diagonal entry stored once)
+/// to the gradient `(d00, d01, d11)` of the matrix: `dCov = -Q dQ Q`, `dQ = [[gA, gB/2],
+/// [gB/2, gC]]`. `half` is 0.5 in `T`.
+#[inline(always)]
+pub fn sym2_inverse_backward<T: Arith>(q: [T; 3], g: [T; 3], half: T) -> [T; 3] {
+    let [qa, qb, qc] = q;
+    let (ga, gb, gc) = (g[0], half * g[1], g[2]);
+    // P = Q G (2x2), then -P Q.
+    let p00 = qa * ga + qb * gb;
+    let p01 = qa * gb + qb * gc;
+    let p10 = qb * ga + qc * gb;
+    let p11 = qb * gb + qc * gc;
+    [-(p00 * qa + p01 * qb), -(p00 * qb + p01 * qc), -(p10 * qb + p11 * qc)]
 }
 
 #[cfg(test)]

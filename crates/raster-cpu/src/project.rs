@@ -1,6 +1,6 @@
 //! Per-Gaussian projection (EWA splatting) and its analytic backward, pose twist included.
 
-use crate::math::{quat_to_mat, quat_to_mat_backward, sh_basis};
+use crate::math::{quat_to_mat, quat_to_mat_backward, sh_basis, sym2_inverse_backward};
 use glam::{Mat3, Vec3};
 use motiongs_core::{Cutoff, GaussianCloud, View, sigmoid};
 
@@ -497,17 +497,8 @@ pub fn project_backward(
         d_centre -= d_unnorm;
     }
 
-    // Conic -> screen covariance: dCov = -Q dQ Q with dQ = [[gA, gB/2], [gB/2, gC]].
-    let [qa, qb, qc] = pr.conic_m;
-    let (ga, gb, gc) = (g.conic[0], 0.5 * g.conic[1], g.conic[2]);
-    // P = Q G (2x2), then -P Q.
-    let p00 = qa * ga + qb * gb;
-    let p01 = qa * gb + qb * gc;
-    let p10 = qb * ga + qc * gb;
-    let p11 = qb * gb + qc * gc;
-    let dcov00 = -(p00 * qa + p01 * qb);
-    let dcov01 = -(p00 * qb + p01 * qc);
-    let dcov11 = -(p10 * qb + p11 * qc);
+    // Conic -> screen covariance.
+    let [dcov00, dcov01, dcov11] = sym2_inverse_backward(pr.conic_m, g.conic, 0.5);
     // cov = T Sigma T^T: dT = 2 dCov T Sigma, dSigma = T^T dCov T.
     let [t0, t1] = pr.t_rows;
     let st0 = pr.sigma * t0;

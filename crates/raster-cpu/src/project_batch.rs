@@ -13,7 +13,7 @@
 //! FMA's rounding differences would be amplified by the conic's inversion and the
 //! compositing's `exp` beyond the 1e-6 by which the paths' images must agree.
 
-use crate::math::{exp_v, ln_v, sigmoid_v};
+use crate::math::{exp_v, ln_v, quat_backward, sigmoid_v, sym2_inverse_backward};
 use crate::project::{Camera32, LOW_PASS, PIXEL_BOX_LIMIT, Screen, Splat, SplatGrad, finish_splat, sh_color};
 use crate::simd::{Isa, MAX_LANES, Portable, Simd};
 use glam::Vec3;
@@ -566,16 +566,9 @@ fn backward_block<S: Simd>(
     let dcol: [S::V; 3] = each3!(|ch| s.select(s.lt(pr.color[ch], zero), zero, ld(G_COLOR + ch)));
     let d_sh0: [S::V; 3] = each3!(|ch| c(SH_C0) * dcol[ch]);
 
-    // Conic -> screen covariance: dCov = -Q dQ Q with dQ = [[gA, gB/2], [gB/2, gC]].
-    let (qa, qb, qc) = (pr.cc * pr.inv_det, -(pr.cb * pr.inv_det), pr.ca * pr.inv_det);
-    let (ga, gb, gc) = (ld(G_CONIC), c(0.5) * ld(G_CONIC + 1), ld(G_CONIC + 2));
-    let p00 = qa * ga + qb * gb;
-    let p01 = qa * gb + qb * gc;
-    let p10 = qb * ga + qc * gb;
-    let p11 = qb * gb + qc * gc;
-    let dcov00 = -(p00 * qa + p01 * qb);
-    let dcov01 = -(p00 * qb + p01 * qc);
-    let dcov11 = -(p10 * qb + p11 * qc);
+    // Conic -> screen covariance.
+    let conic = [pr.cc * pr.inv_det, -(pr.cb * pr.inv_det), pr.ca * pr.inv_det];
+    let [dcov00, dcov01, dcov11] = sym2_inverse_backward(conic, [ld(G_CONIC), ld(G_CONIC + 1), ld(G_CONIC + 2)], c(0.5));
     // cov = T Sigma T^T: dT = 2 dCov T Sigma, dSigma = T^T dCov T.
     let (t0, t1) = (pr.t0, pr.t1);
     let dt0: [S::V; 3] = each3!(|a| (pr.st0[a] * dcov00 + pr.st1[a] * dcov01) * two);
@@ -627,17 +620,8 @@ fn backward_block<S: Simd>(
         each3!(|jj| two * mul_add(d_sigma[i][2], pr.m[2][jj], mul_add(d_sigma[i][1], pr.m[1][jj], d_sigma[i][0] * pr.m[0][jj])))
     });
     let d_scale_masked: [S::V; 3] = each3!(|jj| mul_add(dm[2][jj], pr.r[2][jj], mul_add(dm[1][jj], pr.r[1][jj], dm[0][jj] * pr.r[0][jj])));
-    let e = |i: usize, jj: usize| dm[i][jj] * pr.scale[jj]; // dL/dR_ij
-    let [w, x, y, z] = pr.q_unit;
-    let dq = [
-        two * (-z * e(0, 1) + y * e(0, 2) + z * e(1, 0) - x * e(1, 2) - y * e(2, 0) + x * e(2, 1)),
-        two * (y * e(0, 1) + z * e(0, 2) + y * e(1, 0) - two * x * e(1, 1) - w * e(1, 2) + z * e(2, 0) + w * e(2, 1) - two * x * e(2, 2)),
-        two * (-two * y * e(0, 0) + x * e(0, 1) + w * e(0, 2) + x * e(1, 0) + z * e(1, 2) - w * e(2, 0) + z * e(2, 1) - two * y * e(2, 2)),
-        two * (-two * z * e(0, 0) - w * e(0, 1) + x * e(0, 2) + w * e(1, 0) - two * z * e(1, 1) + y * e(1, 2) + x * e(2, 0) + y * e(2, 1)),
-    ];
-    // Through q = q_raw / |q_raw|: (I - q q^T) / |q_raw|.
-    let qdot = w * dq[0] + x * dq[1] + y * dq[2] + z * dq[3];
-    let rotation: [S::V; 4] = each4!(|a| (dq[a] - pr.q_unit[a] * qdot) / pr.q_norm);
+    let d_rotation_matrix: [[S::V; 3]; 3] = each3!(|i| each3!(|jj| dm[i][jj] * pr.scale[jj]));
+    let rotation = quat_backward(pr.q_unit, pr.q_norm, d_rotation_matrix);
     let log_scale: [S::V; 3] = each3!(|a| d_scale_masked[a] * pr.scale[a]);
 
     // Opacity and mask (straight-through: dB/db = sigmoid'(b)).
