@@ -40,30 +40,6 @@ macro_rules! each3 {
     };
 }
 
-/// [`each3`] for four entries.
-macro_rules! each4 {
-    (|$i:ident| $e:expr) => {
-        [
-            {
-                let $i = 0usize;
-                $e
-            },
-            {
-                let $i = 1usize;
-                $e
-            },
-            {
-                let $i = 2usize;
-                $e
-            },
-            {
-                let $i = 3usize;
-                $e
-            },
-        ]
-    };
-}
-
 /// Projects Gaussians `first .. first + out.len()` of `cloud` into `out` on `isa`; culled
 /// Gaussians get [`Splat::default`] (opacity 0).
 #[allow(unsafe_code)] // calls the `#[target_feature]` entry points (see `simd`)
