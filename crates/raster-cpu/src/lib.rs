@@ -156,13 +156,6 @@ fn validate_view(view: &View) -> Result<(), RasterError> {
     view.check().map_err(RasterError::InvalidView)
 }
 
-/// Whether a Gaussian's screen-space gradient is exactly zero (no pixel composited it, e.g.
-/// hidden behind others): its parameter and pose gradients are zero too, which the caller's
-/// zeroed buffers already hold, so the per-Gaussian backward is skipped. NaN is not zero.
-fn untouched(screen_grad: &[f32]) -> bool {
-    screen_grad.iter().all(|g| *g == 0.0)
-}
-
 /// Gaussians per parallel task of the projection (a multiple of every path's lanes).
 const PROJECT_CHUNK: usize = 1024;
 
@@ -640,7 +633,7 @@ impl CpuRasterizer {
                     return;
                 }
                 let g = &accum[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN];
-                if untouched(g) {
+                if project::untouched(g) {
                     return;
                 }
                 let sum = SplatGrad::from_slice(g);
@@ -666,7 +659,7 @@ impl CpuRasterizer {
                     return;
                 }
                 let g = &accum[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN];
-                if untouched(g) {
+                if project::untouched(g) {
                     return;
                 }
                 let sum = SplatGrad::from_slice(g);

@@ -428,6 +428,14 @@ pub fn pose_tangent(cloud: &GaussianCloud, i: usize, cam: &Camera32, pr: &Projec
     out
 }
 
+/// Whether a Gaussian's screen-space gradient ([`SplatGrad::LEN`] floats) is exactly zero (no
+/// pixel composited it, e.g. hidden behind others): its parameter and pose gradients are zero
+/// too, which the caller's zeroed buffers already hold, so the per-Gaussian backward is
+/// skipped. NaN is not zero.
+pub(crate) fn untouched(screen_grad: &[f32]) -> bool {
+    screen_grad.iter().all(|g| *g == 0.0)
+}
+
 /// Screen-space gradients of one Gaussian, summed over pixels by the tile backward.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SplatGrad {

@@ -1,20 +1,26 @@
-//! The forward's projection across Gaussians: one SIMD lane per Gaussian.
+//! The per-Gaussian stages in SIMD lanes, one Gaussian per lane: the forward's projection
+//! ([`project_splats`]) and, for SH band 0, the backward's chain rule from screen-space
+//! gradients to the parameters and the pose twist ([`backward_splats`]).
 //!
-//! The same EWA projection as the scalar [`crate::project::project`] (which the backward and
-//! the pose tangents keep: they need its intermediates), for the forward's splats only. The
+//! The same EWA projection as the scalar [`crate::project::project`], which the pose tangents
+//! and the backward of higher SH bands keep (they need its intermediates per Gaussian). The
 //! inputs of `LANES` Gaussians are gathered into vectors, the geometry, the opacity and the
 //! band-0 colour are computed in vectors (`exp`, `ln` and the sigmoid by the polynomials of
 //! [`crate::math`], not libm), the pixel box and the radius too, and each lane's [`Splat`] is
 //! finished by the scalar [`finish_splat`], as the scalar projection finishes its own. Higher
-//! SH bands are evaluated per lane by the scalar [`sh_color`].
+//! SH bands are evaluated per lane by the scalar [`sh_color`]. The vector backward recomputes
+//! the same projection (`compute`), so its gradient is that of what the forward drew; its
+//! formulas are the scalar `project_backward`'s, the quaternion and conic steps shared with it
+//! ([`crate::math::quat_backward`], [`crate::math::sym2_inverse_backward`]).
 //!
-//! It agrees with the scalar projection to the rounding of those functions (about 2e-7
-//! relative). It uses no fused multiply-add, so it gives the same bits on every SIMD path:
-//! FMA's rounding differences would be amplified by the conic's inversion and the
-//! compositing's `exp` beyond the 1e-6 by which the paths' images must agree.
+//! Both agree with the scalar code to the rounding of those functions (about 2e-7 relative,
+//! more for thin Gaussians, whose conic inversion amplifies rounding). They use no fused
+//! multiply-add, so they give the same bits on every SIMD path: FMA's rounding differences
+//! would be amplified by the conic's inversion and the compositing's `exp` beyond the 1e-6 by
+//! which the paths' images must agree.
 
 use crate::math::{exp_v, ln_v, quat_backward, sigmoid_v, sym2_inverse_backward};
-use crate::project::{Camera32, LOW_PASS, PIXEL_BOX_LIMIT, Screen, Splat, SplatGrad, finish_splat, sh_color};
+use crate::project::{Camera32, LOW_PASS, PIXEL_BOX_LIMIT, Screen, Splat, SplatGrad, finish_splat, sh_color, untouched};
 use crate::simd::{Isa, MAX_LANES, Portable, Simd};
 use glam::Vec3;
 use motiongs_core::{Cutoff, GaussianCloud, SH_C0, View};
@@ -496,7 +502,7 @@ fn backward_run<S: Simd>(s: S, job: &BackwardJob<'_>, twists: &mut [[f64; 6]], m
         for l in 0..k {
             let i = base + l;
             let g = &job.screen_grads[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN];
-            active[l] = job.splats[i].opacity > 0.0 && !g.iter().all(|x| *x == 0.0);
+            active[l] = job.splats[i].opacity > 0.0 && !untouched(g);
             any |= active[l];
             for (f, x) in g.iter().enumerate() {
                 screen[f][l] = *x;
@@ -859,7 +865,7 @@ mod tests {
             let want: Vec<Vec<f32>> = (0..n)
                 .map(|i| {
                     let g = &screen[i * SplatGrad::LEN..(i + 1) * SplatGrad::LEN];
-                    let skip = !(splats[i].opacity > 0.0) || g.iter().all(|x| *x == 0.0);
+                    let skip = !(splats[i].opacity > 0.0) || untouched(g);
                     match project(&cloud, i, &cam, &view) {
                         Some(pr) if !skip => {
                             let mut d_sh = [[0.0f32; 3]; 1];
