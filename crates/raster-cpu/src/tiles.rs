@@ -160,6 +160,17 @@ pub struct TileOut<'a> {
 /// transmittance (the host turns the last into opacity and the background's share of colour).
 pub const JACOBIAN_ROWS: usize = 5;
 
+/// Compositing state of a vector of pixels: transmittance, whether it is still compositing,
+/// the count of entries walked when it last changed, composited colour and depth.
+#[derive(Clone, Copy)]
+struct PixelState<S: Simd> {
+    t: S::V,
+    alive: S::M,
+    last: S::V,
+    color: [S::V; 3],
+    depth: S::V,
+}
+
 /// Forward-mode state of a vector of pixels: derivatives of transmittance, composited colour
 /// and expected depth with respect to the six twist components.
 #[derive(Clone, Copy)]
@@ -257,15 +268,13 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
     let vecs = S::TILE_VECS;
     let zero = s.splat(0.0);
     let one = s.splat(1.0);
-    let mut t = [one; MAX_TILE_VECS];
-    let mut alive = [s.mask_all(false); MAX_TILE_VECS];
-    for (v, m) in alive[..vecs].iter_mut().enumerate() {
-        *m = valid_mask(s, tile, v);
+    // One struct a vector of pixels: the inner loop walks one array (one pointer).
+    let mut px = [PixelState::<S> { t: one, alive: s.mask_all(false), last: zero, color: [zero; 3], depth: zero }; MAX_TILE_VECS];
+    for (v, p) in px[..vecs].iter_mut().enumerate() {
+        p.alive = valid_mask(s, tile, v);
     }
-    let mut last = [zero; MAX_TILE_VECS];
-    let (mut cr, mut cg, mut cb, mut dd) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
     let mut tan = [PixelTangents { t: [zero; 6], color: [[zero; 6]; 3], depth: [zero; 6] }; MAX_TILE_VECS];
-    let mut n_alive: u32 = alive[..vecs].iter().map(|&m| s.count(m)).sum();
+    let mut n_alive: u32 = px[..vecs].iter().map(|p| s.count(p.alive)).sum();
     let (amax, amin, tmin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min), s.splat(rules.t_min));
     let half = s.splat(0.5);
     let neg_half = s.splat(-0.5);
@@ -298,13 +307,14 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
         let mut vis = s.mask_all(false);
         for r in r0..r1 {
             let (dy, row_term) = fp.row(s, r);
-            for col in c0..c1 {
-                let vi = r * S::ROW_VECS + col;
-                if !s.any(alive[vi]) {
+            let row = r * S::ROW_VECS;
+            for (col, p) in (c0..c1).zip(&mut px[row + c0..row + c1]) {
+                let vi = row + col;
+                if !s.any(p.alive) {
                     continue;
                 }
                 let power = fp.power(s, col, dy, row_term);
-                let candidates = s.le(power, zero) & alive[vi];
+                let candidates = s.le(power, zero) & p.alive;
                 if !s.any(s.ge(power, floor) & candidates) {
                     continue; // alpha < 1/255 (or outside) in every lane: skip the exp
                 }
@@ -314,20 +324,20 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
                 if !s.any(passes) {
                     continue; // alpha < 1/255 in every lane: nothing changes
                 }
-                let t_old = t[vi];
+                let t_old = p.t;
                 let t_new = t_old * (one - alpha);
                 let stops = passes & s.lt(t_new, tmin);
                 let contributes = passes & !stops;
                 let w = s.keep(contributes, alpha * t_old);
-                cr[vi] = s.mul_add(w, sr, cr[vi]);
-                cg[vi] = s.mul_add(w, sg, cg[vi]);
-                cb[vi] = s.mul_add(w, sb, cb[vi]);
-                dd[vi] = s.mul_add(w, depth, dd[vi]);
-                t[vi] = s.select(contributes, t_new, t_old);
-                last[vi] = s.select(contributes, kk, last[vi]);
+                p.color[0] = s.mul_add(w, sr, p.color[0]);
+                p.color[1] = s.mul_add(w, sg, p.color[1]);
+                p.color[2] = s.mul_add(w, sb, p.color[2]);
+                p.depth = s.mul_add(w, depth, p.depth);
+                p.t = s.select(contributes, t_new, t_old);
+                p.last = s.select(contributes, kk, p.last);
                 if s.any(stops) {
                     // Rare (a pixel saturates once): the count stays off the common path.
-                    alive[vi] &= !stops;
+                    p.alive &= !stops;
                     n_alive -= s.count(stops);
                 }
                 vis |= contributes & s.gt(t_old, half);
@@ -379,7 +389,8 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
     let mut buf = [[0.0f32; MAX_LANES]; 6];
     for vi in 0..vecs {
         let base = vi * S::LANES;
-        for (arr, x) in buf.iter_mut().zip([cr[vi], cg[vi], cb[vi], dd[vi], t[vi], last[vi]]) {
+        let p = &px[vi];
+        for (arr, x) in buf.iter_mut().zip([p.color[0], p.color[1], p.color[2], p.depth, p.t, p.last]) {
             s.store(x, arr);
         }
         let [r, g, bl, d, tt, l] = &buf;
