@@ -160,7 +160,7 @@ fn validate_view(view: &View) -> Result<(), RasterError> {
 const PROJECT_CHUNK: usize = 1024;
 
 /// Tiles `[x0, x1) x [y0, y1)` as `(x0, x1, y0, y1)`.
-type TileRect = (usize, usize, usize, usize);
+type TileRect = (u32, u32, u32, u32);
 
 struct Grid {
     tiles_x: usize,
@@ -192,7 +192,7 @@ impl Grid {
     /// Tile rectangle `[x0, x1) x [y0, y1)` of a splat, or `None` when off screen.
     fn rect(&self, s: &Splat, view: &View, all: bool) -> Option<TileRect> {
         if all {
-            return Some((0, self.tiles_x, 0, self.tiles_y));
+            return Some((0, self.tiles_x as u32, 0, self.tiles_y as u32)); // from u32 image sizes: fits
         }
         let (w, h) = (view.intrinsics.width as i32, view.intrinsics.height as i32);
         let [x_min, x_max, y_min, y_max] = s.bbox;
@@ -202,7 +202,7 @@ impl Grid {
             return None;
         }
         let t = TILE as i32;
-        Some(((xa / t) as usize, (xb / t) as usize + 1, (ya / t) as usize, (yb / t) as usize + 1))
+        Some(((xa / t) as u32, (xb / t) as u32 + 1, (ya / t) as u32, (yb / t) as u32 + 1))
     }
 }
 
@@ -302,9 +302,9 @@ impl CpuRasterizer {
         // 2. Depth order, then bin into tiles in that order (lists come out sorted).
         // Keys: depth bits (positive floats order like their bits) above the index.
         self.sort_keys.clear();
-        self.sort_keys.extend(
+        self.sort_keys.par_extend(
             self.splats
-                .iter()
+                .par_iter()
                 .enumerate()
                 .filter(|(_, s)| s.opacity > 0.0)
                 .map(|(i, s)| ((s.depth.to_bits() as u64) << 32) | i as u64),
@@ -314,15 +314,16 @@ impl CpuRasterizer {
         // a comparison sort (rayon's took 13% of a forward's instructions).
         radsort::sort_by_key(&mut self.sort_keys, |k| (*k >> 32) as u32);
         self.order.clear();
-        self.order.extend(self.sort_keys.iter().map(|k| *k as u32));
+        self.order.par_extend(self.sort_keys.par_iter().map(|k| *k as u32));
         let splats = &self.splats;
         self.tile_counts.clear();
         self.tile_counts.resize(n_tiles, 0);
         self.rects.clear();
-        self.rects.extend(self.order.iter().map(|&g| self.splat_rects[g as usize]));
-        for (x0, x1, y0, y1) in self.rects.iter().flatten() {
-            for ty in *y0..*y1 {
-                for tx in *x0..*x1 {
+        let splat_rects = &self.splat_rects;
+        self.rects.par_extend(self.order.par_iter().map(|&g| splat_rects[g as usize]));
+        for &(x0, x1, y0, y1) in self.rects.iter().flatten() {
+            for ty in y0 as usize..y1 as usize {
+                for tx in x0 as usize..x1 as usize {
                     self.tile_counts[ty * grid.tiles_x + tx] += 1;
                 }
             }
@@ -340,8 +341,8 @@ impl CpuRasterizer {
         self.tile_counts.copy_from_slice(&self.tile_offsets[..n_tiles]);
         for (&g, rect) in self.order.iter().zip(&self.rects) {
             if let Some((x0, x1, y0, y1)) = *rect {
-                for ty in y0..y1 {
-                    for tx in x0..x1 {
+                for ty in y0 as usize..y1 as usize {
+                    for tx in x0 as usize..x1 as usize {
                         let t = ty * grid.tiles_x + tx;
                         self.tile_lists[self.tile_counts[t] as usize] = g;
                         self.tile_counts[t] += 1;
