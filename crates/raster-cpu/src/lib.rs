@@ -125,7 +125,7 @@ pub struct CpuRasterizer {
     splat_rects: Vec<Option<TileRect>>,
     rects: Vec<Option<TileRect>>,
     order: Vec<u32>,
-    tile_counts: Vec<u32>,
+    bins: Vec<Bin>,
     tile_offsets: Vec<u32>,
     tile_lists: Vec<u32>,
     tile_vis: Vec<bool>,
@@ -154,6 +154,18 @@ impl Default for CpuRasterizer {
 
 fn validate_view(view: &View) -> Result<(), RasterError> {
     view.check().map_err(RasterError::InvalidView)
+}
+
+/// Chunks of the depth order binned in parallel (any count gives the same tile lists).
+const BIN_CHUNKS: usize = 8;
+
+/// One chunk's tile lists in the parallel binning: `list[offsets[t]..offsets[t + 1]]` holds the
+/// chunk's entries of tile `t`, in depth order; `cursor` is the fill position.
+#[derive(Debug, Default)]
+struct Bin {
+    offsets: Vec<u32>,
+    cursor: Vec<u32>,
+    list: Vec<u32>,
 }
 
 /// Gaussians per parallel task of the projection (a multiple of every path's lanes).
@@ -231,7 +243,7 @@ impl CpuRasterizer {
             splat_rects: Vec::new(),
             rects: Vec::new(),
             order: Vec::new(),
-            tile_counts: Vec::new(),
+            bins: Vec::new(),
             tile_offsets: Vec::new(),
             tile_lists: Vec::new(),
             tile_vis: Vec::new(),
@@ -316,40 +328,77 @@ impl CpuRasterizer {
         self.order.clear();
         self.order.par_extend(self.sort_keys.par_iter().map(|k| *k as u32));
         let splats = &self.splats;
-        self.tile_counts.clear();
-        self.tile_counts.resize(n_tiles, 0);
         self.rects.clear();
         let splat_rects = &self.splat_rects;
         self.rects.par_extend(self.order.par_iter().map(|&g| splat_rects[g as usize]));
-        for &(x0, x1, y0, y1) in self.rects.iter().flatten() {
-            for ty in y0 as usize..y1 as usize {
-                for tx in x0 as usize..x1 as usize {
-                    self.tile_counts[ty * grid.tiles_x + tx] += 1;
+        // A parallel counting sort: each chunk of the depth order bins its entries into its own
+        // tile lists, then each tile row concatenates the chunks' lists in chunk order. The lists
+        // are those of a serial pass over the whole order (depth-sorted within each tile), for
+        // any number of chunks or threads.
+        let tiles_x = grid.tiles_x;
+        let chunk_len = self.rects.len().div_ceil(BIN_CHUNKS).max(1);
+        self.bins.resize_with(BIN_CHUNKS, Bin::default);
+        let (order, rects) = (&self.order, &self.rects);
+        self.bins.par_iter_mut().enumerate().for_each(|(c, bin)| {
+            let (lo, hi) = ((c * chunk_len).min(rects.len()), ((c + 1) * chunk_len).min(rects.len()));
+            bin.offsets.clear();
+            bin.offsets.resize(n_tiles + 1, 0);
+            for &(x0, x1, y0, y1) in rects[lo..hi].iter().flatten() {
+                for ty in y0 as usize..y1 as usize {
+                    for tx in x0 as usize..x1 as usize {
+                        bin.offsets[ty * tiles_x + tx + 1] += 1;
+                    }
                 }
             }
-        }
+            for t in 0..n_tiles {
+                bin.offsets[t + 1] += bin.offsets[t];
+            }
+            bin.list.clear();
+            bin.list.resize(bin.offsets[n_tiles] as usize, 0);
+            bin.cursor.clear();
+            bin.cursor.extend_from_slice(&bin.offsets[..n_tiles]);
+            for (&g, rect) in order[lo..hi].iter().zip(&rects[lo..hi]) {
+                if let Some((x0, x1, y0, y1)) = *rect {
+                    for ty in y0 as usize..y1 as usize {
+                        for tx in x0 as usize..x1 as usize {
+                            let t = ty * tiles_x + tx;
+                            bin.list[bin.cursor[t] as usize] = g;
+                            bin.cursor[t] += 1;
+                        }
+                    }
+                }
+            }
+        });
         self.tile_offsets.clear();
         self.tile_offsets.push(0);
         let mut acc = 0u32;
-        for &c in &self.tile_counts {
-            acc += c;
+        for t in 0..n_tiles {
+            for bin in &self.bins {
+                acc += bin.offsets[t + 1] - bin.offsets[t];
+            }
             self.tile_offsets.push(acc);
         }
         self.tile_lists.clear();
         self.tile_lists.resize(acc as usize, 0);
-        // Reuse the counts as write cursors.
-        self.tile_counts.copy_from_slice(&self.tile_offsets[..n_tiles]);
-        for (&g, rect) in self.order.iter().zip(&self.rects) {
-            if let Some((x0, x1, y0, y1)) = *rect {
-                for ty in y0 as usize..y1 as usize {
-                    for tx in x0 as usize..x1 as usize {
-                        let t = ty * grid.tiles_x + tx;
-                        self.tile_lists[self.tile_counts[t] as usize] = g;
-                        self.tile_counts[t] += 1;
-                    }
+        let mut row_lists: Vec<&mut [u32]> = Vec::with_capacity(grid.tiles_y);
+        let mut rest = self.tile_lists.as_mut_slice();
+        for ty in 0..grid.tiles_y {
+            let len = (self.tile_offsets[(ty + 1) * tiles_x] - self.tile_offsets[ty * tiles_x]) as usize;
+            let (head, tail) = rest.split_at_mut(len);
+            row_lists.push(head);
+            rest = tail;
+        }
+        let bins = &self.bins;
+        row_lists.into_par_iter().enumerate().for_each(|(ty, dst)| {
+            let mut pos = 0;
+            for t in ty * tiles_x..(ty + 1) * tiles_x {
+                for bin in bins {
+                    let src = &bin.list[bin.offsets[t] as usize..bin.offsets[t + 1] as usize];
+                    dst[pos..pos + src.len()].copy_from_slice(src);
+                    pos += src.len();
                 }
             }
-        }
+        });
 
         // 3. Composite every tile.
         self.tile_vis.clear();
