@@ -89,11 +89,14 @@ fn pixel_box(u: f32, v: f32, ex: f32, ey: f32) -> [i32; 4] {
     [ceil_i(u - ex) as i32, floor_i(u + ex) as i32, ceil_i(v - ey) as i32, floor_i(v + ey) as i32]
 }
 
+/// `2^23`: every f32 of at least this magnitude is an integer.
+pub(crate) const EXACT_INTEGERS: f32 = 8_388_608.0;
+
 /// `x.ceil()` through an integer conversion where `|x| < 2^23` (exact there), which baseline
 /// x86-64 has no instruction for (`ceil` is a libm call); `x.ceil()` elsewhere.
 #[inline(always)]
 fn ceil_i(x: f32) -> f32 {
-    if x.abs() < 8_388_608.0 {
+    if x.abs() < EXACT_INTEGERS {
         let t = x as i32 as f32; // truncation toward zero
         if t < x { t + 1.0 } else { t }
     } else {

@@ -20,7 +20,7 @@
 //! which the paths' images must agree.
 
 use crate::math::{exp_v, ln_v, quat_backward, sigmoid_v, sym2_inverse_backward};
-use crate::project::{Camera32, LOW_PASS, PIXEL_BOX_LIMIT, Screen, Splat, SplatGrad, finish_splat, sh_color, untouched};
+use crate::project::{Camera32, EXACT_INTEGERS, LOW_PASS, PIXEL_BOX_LIMIT, Screen, Splat, SplatGrad, finish_splat, sh_color, untouched};
 use crate::simd::{Isa, MAX_LANES, Portable, Simd};
 use glam::Vec3;
 use motiongs_core::{Cutoff, GaussianCloud, SH_C0, View};
@@ -117,6 +117,18 @@ fn project_block_run<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &C
     }
 }
 
+/// `a * b + c` unfused (two roundings): the same bits on every path.
+#[inline(always)]
+fn mul_add<S: Simd>(a: S::V, b: S::V, c: S::V) -> S::V {
+    a * b + c
+}
+
+/// `a . b` of 3-vectors of lanes, unfused, in glam's order (`(a0 b0 + a1 b1) + a2 b2`).
+#[inline(always)]
+fn dot3<S: Simd>(a: &[S::V; 3], b: &[S::V; 3]) -> S::V {
+    mul_add::<S>(a[2], b[2], mul_add::<S>(a[1], b[1], a[0] * b[0]))
+}
+
 /// `x` is finite (neither infinite nor NaN): `x - x` is 0 exactly then, NaN otherwise.
 #[inline(always)]
 #[allow(clippy::eq_op)] // `x - x` is the test, not a mistake
@@ -203,7 +215,7 @@ fn compute<S: Simd>(s: S, g: &[[f32; MAX_LANES]; FIELDS], k: usize, cloud: &Gaus
     let masks = cloud.mask_logits();
     let ld = |f: usize| s.load(&g[f]);
     // Unfused: the projection gives the same bits on every path.
-    let mul_add = |a: S::V, b: S::V, c: S::V| a * b + c;
+    let (mul_add, dot3) = (mul_add::<S>, dot3::<S>);
     let c = |x: f32| s.splat(x);
     let (zero, one) = (c(0.0), c(1.0));
 
@@ -256,7 +268,6 @@ fn compute<S: Simd>(s: S, g: &[[f32; MAX_LANES]; FIELDS], k: usize, cloud: &Gaus
     let scale = [exp_v(s, log_scale[0]) * mask_value, exp_v(s, log_scale[1]) * mask_value, exp_v(s, log_scale[2]) * mask_value];
     // M = R diag(scale); Sigma = M M^T (symmetric: six entries).
     let m: [[S::V; 3]; 3] = each3!(|i| each3!(|j| r[i][j] * scale[j]));
-    let dot3 = |a: &[S::V; 3], b: &[S::V; 3]| mul_add(a[2], b[2], mul_add(a[1], b[1], a[0] * b[0]));
     let s00 = dot3(&m[0], &m[0]);
     let s01 = dot3(&m[0], &m[1]);
     let s02 = dot3(&m[0], &m[2]);
@@ -341,7 +352,7 @@ fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camer
     let Lanes { valid, p, ca, cb, cc, inv_det, lambda, color, opacity, level, xr_raw, yr_raw, .. } = compute(s, &scratch.inputs, k, cloud, cam, view);
     let c = |x: f32| s.splat(x);
     let (zero, one) = (c(0.0), c(1.0));
-    let mul_add = |a: S::V, b: S::V, c: S::V| a * b + c;
+    let mul_add = mul_add::<S>;
     let (fx, fy) = (c(cam.fx), c(cam.fy));
 
     // The alpha >= 1/255 box (`project::alpha_box`) and the radius, rounded as `ceil_i` /
@@ -366,7 +377,7 @@ fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camer
         s.select(in_range, -ceil(-ends[3]), zero),
     ];
     let three_sigma = c(3.0) * s.sqrt(lambda);
-    let radius = s.select(s.lt(s.max(three_sigma, -three_sigma), c(8_388_608.0)), ceil(three_sigma), three_sigma);
+    let radius = s.select(s.lt(s.max(three_sigma, -three_sigma), c(EXACT_INTEGERS)), ceil(three_sigma), three_sigma);
 
     let o = &mut scratch.outputs;
     let mut st = |f: usize, v: S::V| s.store(v, &mut o[f]);
@@ -538,11 +549,10 @@ fn backward_block<S: Simd>(
 ) {
     let cam = job.cam;
     let pr = compute(s, inputs, k, job.cloud, cam, job.view);
-    let mul_add = |a: S::V, b: S::V, c: S::V| a * b + c;
+    let (mul_add, dot3) = (mul_add::<S>, dot3::<S>);
     let c = |x: f32| s.splat(x);
     let (zero, one, two) = (c(0.0), c(1.0), c(2.0));
     let ld = |f: usize| s.load(&screen[f]);
-    let dot3 = |a: &[S::V; 3], b: &[S::V; 3]| mul_add(a[2], b[2], mul_add(a[1], b[1], a[0] * b[0]));
 
     // Colour -> SH band 0 (no gradient where the colour was clamped at 0).
     let dcol: [S::V; 3] = each3!(|ch| s.select(s.lt(pr.color[ch], zero), zero, ld(G_COLOR + ch)));
