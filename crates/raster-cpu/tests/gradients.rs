@@ -2,9 +2,18 @@
 //! parameter group and the six pose-twist components.
 //!
 //! Tolerance: an entry passes when `|analytic - fd| <= 2e-2 * max(|analytic|, |fd|) + atol`,
-//! with `atol = 3e-3 * (largest |fd| of the group in that scene) + 1e-3`. Steps: 1e-3 for
-//! Gaussian parameters (metres, logs, logits, SH units), 1e-4 for the twist; quaternions are
-//! perturbed in their tangent space (`q * exp(h e_k / 2)`) and along their own direction.
+//! with `atol = 3e-3 * (largest |fd| of the group in that scene) + 1e-3`. Steps:
+//! [`GAUSSIAN_STEP`] for Gaussian parameters (metres, logs, logits, SH units), [`TWIST_STEP`]
+//! for the twist; quaternions are perturbed in their tangent space (`q * exp(h e_k / 2)`) and
+//! along their own direction.
+//!
+//! The steps balance the two errors of a central difference: truncation (`h^2`, small with the
+//! smooth cutoff) and the f32 rounding of the rendered images, which divides by `h`. A twist
+//! step of 1e-4 let rounding reach 0.02 on a loss of magnitude 13 (CI seed
+//! 11597314513363910465, n 4, degree 3: fd 0.1153 against analytic 0.0959, while the 1e-3
+//! difference gives 0.0922), and a Gaussian step of 1e-3 missed by 0.0012 on a one-Gaussian
+//! scene (seed 1499974653414933131, n 1, degree 1). With the steps below, 600 random scenes on
+//! all three SIMD paths passed (2026-12-16, dev-2c).
 
 mod common;
 
@@ -12,6 +21,11 @@ use common::*;
 use motiongs_core::{Cutoff, GaussianCloud, MaskMode, Se3};
 use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
 use proptest::prelude::*;
+
+/// Central-difference step for the Gaussian parameters.
+const GAUSSIAN_STEP: f32 = 3e-3;
+/// Central-difference step for each twist component (radians, metres).
+const TWIST_STEP: f64 = 1e-3;
 
 struct Check {
     failures: Vec<String>,
@@ -49,7 +63,7 @@ fn check_scene_on(path: SimdPath, seed: u64, n: usize, degree: u32) -> Vec<Strin
     let mut r = CpuRasterizer::with_simd(path).unwrap();
     let (g, twist) = analytic(&mut r, &scene, &f);
     let mut check = Check { failures: Vec::new() };
-    let h = 1e-3f32;
+    let h = GAUSSIAN_STEP;
     let coeffs = scene.cloud.coeffs();
 
     let mut means = Vec::new();
@@ -137,7 +151,7 @@ fn check_scene_on(path: SimdPath, seed: u64, n: usize, degree: u32) -> Vec<Strin
     check.group("sh", &shs);
     check.group("mask_logit", &masks);
 
-    let ht = 1e-4;
+    let ht = TWIST_STEP;
     let mut tw = Vec::new();
     for k in 0..6 {
         let mut tau = [0.0; 6];
@@ -163,9 +177,18 @@ proptest! {
     }
 }
 
-/// A fixed scene exercising everything at once (degree 3, 12 Gaussians), for quick reruns.
+/// Two fixed scenes of 12 Gaussians, for quick reruns: degree 3 (the scalar per-Gaussian
+/// backward) and degree 0 (the vector one, `backward_splats`).
 #[test]
 fn fixed_scene_gradients() {
-    let failures = check_scene(42, 12, 3);
+    let failures: Vec<String> = [(42, 12, 3), (43, 12, 0)].into_iter().flat_map(|(s, n, d)| check_scene(s, n, d)).collect();
+    assert!(failures.is_empty(), "{} failures:\n{}", failures.len(), failures.join("\n"));
+}
+
+/// Scenes whose finite differences were once dominated by rounding (see the crate docs above).
+#[test]
+fn scenes_sensitive_to_the_step() {
+    let failures: Vec<String> =
+        [(11597314513363910465u64, 4, 3), (1499974653414933131, 1, 1)].into_iter().flat_map(|(s, n, d)| check_scene(s, n, d)).collect();
     assert!(failures.is_empty(), "{} failures:\n{}", failures.len(), failures.join("\n"));
 }
