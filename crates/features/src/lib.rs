@@ -35,11 +35,13 @@
 
 mod corr;
 pub mod droid;
+mod lpips;
 mod motion;
 mod weightfree;
 
 pub use corr::{CORR_LEVELS, CORR_RADIUS, CellFlow, CorrLookup, CorrPyramid, LevelCoords, LocalCorr, estimate_flow, mean_motion};
 pub use droid::{DroidNet, DroidWeights};
+pub use lpips::{LPIPS_MIN_SIDE, LPIPS_SCALE, LPIPS_SHIFT, Lpips};
 pub use motion::{KeyframeReason, MotionDecision, MotionFilter, MotionFilterConfig};
 pub use weightfree::GradientFeatures;
 
@@ -61,6 +63,16 @@ pub enum FeatureError {
         a: (usize, usize, usize),
         /// Second shape.
         b: (usize, usize, usize),
+    },
+    /// LPIPS on two images of different sizes, or on images too small for AlexNet.
+    #[error("LPIPS needs two images of the same size, each side at least {min} pixels: got {}x{} and {}x{}", a.0, a.1, b.0, b.1)]
+    LpipsImageSize {
+        /// Width and height of the first image.
+        a: (u32, u32),
+        /// Width and height of the second.
+        b: (u32, u32),
+        /// The smallest side accepted.
+        min: u32,
     },
     /// A weights file that cannot be used: unreadable, empty, not safetensors, or a tensor
     /// missing, mis-shaped, of an unsupported dtype or not finite.

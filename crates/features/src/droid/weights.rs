@@ -69,31 +69,13 @@ fn bad(source: &str, message: impl Into<String>) -> FeatureError {
 impl DroidWeights {
     /// Reads a safetensors file (see [`DroidWeights::from_safetensors`]).
     pub fn load(path: &Path) -> Result<Self, FeatureError> {
-        let bytes = std::fs::read(path).map_err(|e| bad(&path.display().to_string(), format!("cannot read: {e}")))?;
-        Self::from_safetensors(&bytes, &path.display().to_string())
+        Self::from_safetensors(&read_file(path)?, &path.display().to_string())
     }
 
     /// Parses safetensors bytes; `source` names them in errors. Tensors may be F32, F64, F16 or
     /// BF16 (converted to f32); a `module.` prefix (PyTorch `DataParallel`) is removed.
     pub fn from_safetensors(bytes: &[u8], source: &str) -> Result<Self, FeatureError> {
-        if bytes.is_empty() {
-            return Err(bad(source, "the file is empty"));
-        }
-        let st = SafeTensors::deserialize(bytes).map_err(|e| bad(source, format!("not a safetensors file: {e}")))?;
-        let mut tensors = BTreeMap::new();
-        for (name, view) in st.tensors() {
-            let raw = view.data();
-            let data: Vec<f32> = match view.dtype() {
-                Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
-                Dtype::F64 => raw.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")) as f32).collect(),
-                Dtype::F16 => raw.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
-                Dtype::BF16 => raw.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
-                other => return Err(bad(source, format!("tensor '{name}' has dtype {other:?}; expected F32, F64, F16 or BF16"))),
-            };
-            let name = name.strip_prefix("module.").unwrap_or(&name).to_string();
-            tensors.insert(name, (view.shape().to_vec(), data));
-        }
-        Ok(Self { source: source.to_string(), tensors })
+        Ok(Self { source: source.to_string(), tensors: read_tensors(bytes, source)? })
     }
 
     /// Untrained weights for every tensor of [`droid_tensor_specs`]: uniform in
@@ -154,16 +136,49 @@ impl DroidWeights {
 
     /// The tensor `name`, checked against `shape`.
     pub(crate) fn get(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, FeatureError> {
-        let (s, d) = self
-            .tensors
-            .get(name)
-            .ok_or_else(|| bad(&self.source, format!("tensor '{name}' (shape {shape:?}) is missing")))?;
-        if s != shape {
-            return Err(bad(&self.source, format!("tensor '{name}' has shape {s:?}; expected {shape:?}")));
-        }
-        if let Some(i) = d.iter().position(|v| !v.is_finite()) {
-            return Err(bad(&self.source, format!("tensor '{name}' has a non-finite value at index {i}")));
-        }
-        Ok(d.clone())
+        checked_tensor(&self.tensors, &self.source, name, shape)
     }
+}
+
+/// Named f32 tensors with their shapes, as read from a safetensors file.
+pub(crate) type TensorMap = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+
+/// Parses safetensors bytes into f32 tensors (F32, F64, F16 or BF16 converted), removing a
+/// `module.` prefix; `source` names the bytes in errors.
+pub(crate) fn read_tensors(bytes: &[u8], source: &str) -> Result<TensorMap, FeatureError> {
+    if bytes.is_empty() {
+        return Err(bad(source, "the file is empty"));
+    }
+    let st = SafeTensors::deserialize(bytes).map_err(|e| bad(source, format!("not a safetensors file: {e}")))?;
+    let mut tensors = BTreeMap::new();
+    for (name, view) in st.tensors() {
+        let raw = view.data();
+        let data: Vec<f32> = match view.dtype() {
+            Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+            Dtype::F64 => raw.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")) as f32).collect(),
+            Dtype::F16 => raw.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+            Dtype::BF16 => raw.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+            other => return Err(bad(source, format!("tensor '{name}' has dtype {other:?}; expected F32, F64, F16 or BF16"))),
+        };
+        let name = name.strip_prefix("module.").unwrap_or(&name).to_string();
+        tensors.insert(name, (view.shape().to_vec(), data));
+    }
+    Ok(tensors)
+}
+
+/// Reads a weights file into bytes, naming it in the error.
+pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>, FeatureError> {
+    std::fs::read(path).map_err(|e| bad(&path.display().to_string(), format!("cannot read: {e}")))
+}
+
+/// The tensor `name` of `tensors`, checked against `shape` and for finite values.
+pub(crate) fn checked_tensor(tensors: &TensorMap, source: &str, name: &str, shape: &[usize]) -> Result<Vec<f32>, FeatureError> {
+    let (s, d) = tensors.get(name).ok_or_else(|| bad(source, format!("tensor '{name}' (shape {shape:?}) is missing")))?;
+    if s != shape {
+        return Err(bad(source, format!("tensor '{name}' has shape {s:?}; expected {shape:?}")));
+    }
+    if let Some(i) = d.iter().position(|v| !v.is_finite()) {
+        return Err(bad(source, format!("tensor '{name}' has a non-finite value at index {i}")));
+    }
+    Ok(d.clone())
 }
