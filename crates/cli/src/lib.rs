@@ -82,20 +82,33 @@ enum Command {
         #[arg(long, default_value_t = 0.0)]
         depth_holes: f64,
     },
-    /// Absolute trajectory error (RMSE, metres) of an estimate against ground truth (TUM files).
+    /// Absolute trajectory error (RMSE, metres) of an estimate against ground truth (TUM files,
+    /// `--gt` and `--est`), or PSNR, SSIM and LPIPS of one image against a reference
+    /// (`--image` and `--reference`).
+    #[command(group(clap::ArgGroup::new("what").required(true).args(["gt", "image"])))]
     Eval {
         /// Ground-truth trajectory (TUM format).
-        #[arg(long)]
-        gt: PathBuf,
+        #[arg(long, requires = "est", conflicts_with_all = ["image", "reference"])]
+        gt: Option<PathBuf>,
         /// Estimated trajectory (TUM format).
-        #[arg(long)]
-        est: PathBuf,
+        #[arg(long, requires = "gt")]
+        est: Option<PathBuf>,
         /// Alignment before the error.
         #[arg(long, value_enum, default_value_t = AlignArg::Se3)]
         align: AlignArg,
         /// Largest timestamp difference of a match, seconds.
         #[arg(long, default_value_t = metrics::DEFAULT_MAX_TIME_DIFF)]
         max_time_diff: f64,
+        /// An image (PNG or JPEG) to measure against `--reference`.
+        #[arg(long, requires = "reference")]
+        image: Option<PathBuf>,
+        /// The reference image, of the same size.
+        #[arg(long, requires = "image")]
+        reference: Option<PathBuf>,
+        /// LPIPS-AlexNet weights (safetensors, from `tools/lpips_weights.py`); without them
+        /// there is no LPIPS figure.
+        #[arg(long, requires = "image")]
+        lpips_weights: Option<PathBuf>,
         /// Print JSON for scripts.
         #[arg(long)]
         json: bool,
@@ -168,30 +181,11 @@ pub fn execute(cli: Cli, policies: &motiongs_slam::PolicyRegistry) -> Result<()>
                 );
             }
         }
-        Command::Eval { gt, est, align, max_time_diff, json } => {
-            let reference = Trajectory::read_tum(&gt)?;
-            let estimate = Trajectory::read_tum(&est)?;
-            if reference.is_empty() {
-                bail!("{}: no pose", gt.display());
-            }
-            if estimate.is_empty() {
-                bail!("{}: no pose", est.display());
-            }
-            let alignment = match align {
-                AlignArg::Se3 => Alignment::Se3,
-                AlignArg::Sim3 => Alignment::Sim3,
-                AlignArg::None => Alignment::None,
-            };
-            let r = metrics::ate(&reference, &estimate, alignment, max_time_diff)?;
-            if json {
-                println!("{}", serde_json::json!({
-                    "ate_rmse_m": r.rmse, "ate_mean_m": r.mean, "ate_max_m": r.max,
-                    "matched": r.matched, "alignment": alignment, "scale": r.alignment.scale,
-                }));
-            } else if !cli.quiet {
-                println!("ATE RMSE {:.6} m over {} matched poses (mean {:.6} m, max {:.6} m, scale {:.6})", r.rmse, r.matched, r.mean, r.max, r.alignment.scale);
-            }
-        }
+        Command::Eval { gt, est, align, max_time_diff, image, reference, lpips_weights, json } => match (gt, est, image, reference) {
+            (Some(gt), Some(est), None, None) => eval_trajectories(&gt, &est, align, max_time_diff, json, cli.quiet)?,
+            (None, None, Some(image), Some(reference)) => eval_images(&image, &reference, lpips_weights.as_deref(), json, cli.quiet)?,
+            _ => bail!("eval needs --gt and --est (trajectories) or --image and --reference (images)"),
+        },
         Command::Render(args) => render::run(&args, cli.quiet)?,
         Command::Run(args) => run::run(&args, policies, cli.quiet)?,
         Command::Demo(args) => run::demo(&args, policies, cli.quiet)?,
@@ -235,4 +229,61 @@ fn write_synthetic(cfg: &SyntheticConfig, out: &Path, force: bool) -> Result<()>
             Ok(())
         }
     }
+}
+
+/// `motiongs eval --gt --est`: the ATE of an estimate.
+fn eval_trajectories(gt: &Path, est: &Path, align: AlignArg, max_time_diff: f64, json: bool, quiet: bool) -> Result<()> {
+    let reference = Trajectory::read_tum(gt)?;
+    let estimate = Trajectory::read_tum(est)?;
+    if reference.is_empty() {
+        bail!("{}: no pose", gt.display());
+    }
+    if estimate.is_empty() {
+        bail!("{}: no pose", est.display());
+    }
+    let alignment = match align {
+        AlignArg::Se3 => Alignment::Se3,
+        AlignArg::Sim3 => Alignment::Sim3,
+        AlignArg::None => Alignment::None,
+    };
+    let r = metrics::ate(&reference, &estimate, alignment, max_time_diff)?;
+    if json {
+        println!("{}", serde_json::json!({
+            "ate_rmse_m": r.rmse, "ate_mean_m": r.mean, "ate_max_m": r.max,
+            "matched": r.matched, "alignment": alignment, "scale": r.alignment.scale,
+        }));
+    } else if !quiet {
+        println!("ATE RMSE {:.6} m over {} matched poses (mean {:.6} m, max {:.6} m, scale {:.6})", r.rmse, r.matched, r.mean, r.max, r.alignment.scale);
+    }
+    Ok(())
+}
+
+/// `motiongs eval --image --reference`: PSNR (all pixels), SSIM and, with weights, LPIPS of
+/// one image against a reference.
+fn eval_images(image: &Path, reference: &Path, lpips_weights: Option<&Path>, json: bool, quiet: bool) -> Result<()> {
+    let a = motiongs_core::RgbImage::read(image).with_context(|| format!("{}", image.display()))?;
+    let b = motiongs_core::RgbImage::read(reference).with_context(|| format!("{}", reference.display()))?;
+    if (a.width(), a.height()) != (b.width(), b.height()) {
+        bail!("{} is {}x{} but {} is {}x{}: the images must have the same size", image.display(), a.width(), a.height(), reference.display(), b.width(), b.height());
+    }
+    let psnr = metrics::psnr(&a, &b, None)?;
+    let ssim = metrics::ssim(&a, &b)?.mean;
+    let lpips = match lpips_weights {
+        Some(w) => Some(motiongs_features::Lpips::load(w)?.distance(&a, &b)?),
+        None => None,
+    };
+    if json {
+        // Infinite PSNR (identical images) is not a JSON number: written as null with a note.
+        println!("{}", serde_json::json!({
+            "psnr_db": psnr.is_finite().then_some(psnr),
+            "identical": psnr.is_infinite(),
+            "ssim": ssim,
+            "lpips": lpips,
+            "lpips_source": lpips_weights.map_or("absent: no --lpips-weights given".to_string(), |w| w.display().to_string()),
+        }));
+    } else if !quiet {
+        let lpips = lpips.map_or("n/a (no --lpips-weights)".into(), |v| format!("{v:.6}"));
+        println!("PSNR {psnr:.4} dB | SSIM {ssim:.6} | LPIPS {lpips}");
+    }
+    Ok(())
 }

@@ -124,6 +124,14 @@ pub struct CommonArgs {
     /// weight-free features (overrides `keyframes.droid_weights`).
     #[arg(long)]
     pub droid_weights: Option<PathBuf>,
+    /// LPIPS-AlexNet weights (safetensors; `tools/lpips_weights.py` makes them) for the
+    /// evaluation's LPIPS figure (overrides `eval.lpips_weights`; without: no LPIPS).
+    #[arg(long)]
+    pub lpips_weights: Option<PathBuf>,
+    /// Evaluation protocol of the figures: motiongs (default), monogs or splatam (overrides
+    /// `eval.protocol`; `metrics.json`'s `evaluation` says what each measures).
+    #[arg(long)]
+    pub eval_protocol: Option<motiongs_slam::EvalProtocol>,
     /// Record the run for the Rerun viewer into this `.rrd` file (camera poses, input and
     /// rendered images, trajectory, map).
     #[arg(long)]
@@ -222,6 +230,12 @@ fn load_config(common: &CommonArgs, dataset_preset: Preset) -> Result<LoadedConf
     }
     if let Some(p) = &common.policy {
         cfg.keyframes.policy = p.clone();
+    }
+    if let Some(w) = &common.lpips_weights {
+        cfg.eval.lpips_weights = Some(w.clone());
+    }
+    if let Some(p) = common.eval_protocol {
+        cfg.eval.protocol = p;
     }
     Ok(LoadedConfig { config: cfg, preset, file: common.config.clone() })
 }
@@ -444,10 +458,12 @@ where
             println!("ATE: no ground truth for this data");
         }
         println!(
-            "PSNR {} | SSIM {} over {} held-out frames",
+            "PSNR {} | SSIM {} | LPIPS {} over {} frames ({} protocol)",
             m.psnr_db.map_or("n/a".into(), |v| format!("{v:.2} dB")),
             m.ssim.map_or("n/a".into(), |v| format!("{v:.3}")),
-            m.eval_frames
+            m.lpips.map_or("n/a (no weights given)".into(), |v| format!("{v:.3}")),
+            m.eval_frames,
+            m.evaluation.protocol.name()
         );
         println!("map {} Gaussians, {:.2} MB | {:.2} fps ({:.1} s)", m.gaussians, m.map_bytes as f64 / 1e6, m.fps, m.seconds.total);
         let pf = &m.per_frame;

@@ -169,6 +169,9 @@ fn run_writes_the_results_folder() {
     let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     assert!(m["ate_keyframes_m"].as_f64().unwrap() < 0.05, "{m}");
     assert!(motiongs_core::ply::read_ply(&out.join("map.ply")).unwrap().len() > 10);
+    // The protocol is named, and LPIPS is absent (no weights given), saying so.
+    assert_eq!(m["evaluation"]["protocol"], "motiongs", "{m}");
+    assert!(m["lpips"].is_null() && m["lpips_source"].as_str().unwrap().contains("absent"), "{m}");
     // eval on what run wrote agrees with metrics.json.
     let o = motiongs(&["eval", "--gt", seq.join("groundtruth.txt").to_str().unwrap(), "--est", out.join("trajectory.txt").to_str().unwrap(), "--json"]);
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
@@ -675,4 +678,38 @@ fn rerun_recording_holds_poses_images_and_map_updates() {
         assert_eq!(n(path), keyframes, "{path} at each information keyframe: {rows:?}");
     }
     assert!(blueprint, "the recording carries a blueprint");
+}
+
+fn lpips_fixture(name: &str) -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../features/tests/fixtures/lpips").join(name).to_string_lossy().into_owned()
+}
+
+#[test]
+fn eval_measures_an_image_pair() {
+    let (mild, reference) = (lpips_fixture("mild.png"), lpips_fixture("reference.png"));
+    let o = motiongs(&["eval", "--image", &mild, "--reference", &reference, "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let (a, b) = (motiongs_core::RgbImage::read(mild.as_ref()).unwrap(), motiongs_core::RgbImage::read(reference.as_ref()).unwrap());
+    assert!((v["psnr_db"].as_f64().unwrap() - motiongs_core::metrics::psnr(&a, &b, None).unwrap()).abs() < 1e-9, "{v}");
+    assert!((v["ssim"].as_f64().unwrap() - motiongs_core::metrics::ssim(&a, &b).unwrap().mean).abs() < 1e-9, "{v}");
+    assert!(v["lpips"].is_null() && v["lpips_source"].as_str().unwrap().contains("absent"), "{v}");
+    // With the weights (CI makes them; see crates/features/tests/lpips.rs): the package's value.
+    if let Some(w) = std::env::var_os("MOTIONGS_LPIPS_WEIGHTS") {
+        let o = motiongs(&["eval", "--image", &mild, "--reference", &reference, "--json", "--lpips-weights", w.to_str().unwrap()]);
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+        let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(lpips_fixture("lpips_reference.json")).unwrap()).unwrap();
+        assert!((v["lpips"].as_f64().unwrap() - record["distances"]["mild"].as_f64().unwrap()).abs() < 1e-4, "{v}");
+    }
+    // Images of different sizes, a missing image, or only one of the pair: clear errors.
+    let dir = tempfile::tempdir().unwrap();
+    let small = dir.path().join("small.png");
+    motiongs_core::RgbImage::new(40, 40).write(&small).unwrap();
+    let o = motiongs(&["eval", "--image", small.to_str().unwrap(), "--reference", &reference]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("same size"), "{}", stderr(&o));
+    let o = motiongs(&["eval", "--image", "/nonexistent/a.png", "--reference", &reference]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("/nonexistent/a.png"), "{}", stderr(&o));
+    assert_eq!(motiongs(&["eval", "--image", &mild]).status.code(), Some(2));
 }

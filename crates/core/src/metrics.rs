@@ -3,6 +3,8 @@
 //! - [`ate`]: absolute trajectory error, RMSE of positions after Umeyama alignment (SE(3) for
 //!   RGB-D, Sim(3) for monocular), poses matched by nearest timestamp like `evo` does.
 //! - [`psnr`]: `10 log10(1 / MSE)` for images in `[0, 1]`, optionally over a pixel mask.
+//! - [`psnr_over_positive_reference`]: the same over the values where the reference is `> 0`
+//!   (MonoGS's evaluation).
 //! - [`ssim`]: the 3DGS computation (11x11 Gaussian window, sigma 1.5, zero padding,
 //!   `C1 = 0.01^2`, `C2 = 0.03^2`, mean over all pixels and channels), with its per-pixel map.
 
@@ -219,6 +221,24 @@ pub fn psnr(a: &RgbImage, b: &RgbImage, mask: Option<&[bool]>) -> Result<f64, Co
     Ok(10.0 * (1.0 / (se / n as f64)).log10())
 }
 
+/// PSNR over the values (pixel and channel) where `reference` is positive, as MonoGS's
+/// evaluation (`mask = gt_image > 0`): black reference values are left out.
+pub fn psnr_over_positive_reference(a: &RgbImage, reference: &RgbImage) -> Result<f64, CoreError> {
+    check_same_size(a, reference)?;
+    let (mut se, mut n) = (0.0f64, 0usize);
+    for (&x, &r) in a.data().iter().zip(reference.data()) {
+        if r > 0.0 {
+            let d = x as f64 - r as f64;
+            se += d * d;
+            n += 1;
+        }
+    }
+    if n == 0 {
+        return Err(CoreError::Metric("PSNR over a reference without a positive value".into()));
+    }
+    Ok(10.0 * (1.0 / (se / n as f64)).log10())
+}
+
 /// SSIM window radius (11x11 window).
 pub const SSIM_RADIUS: usize = 5;
 /// SSIM Gaussian window sigma.
@@ -405,5 +425,17 @@ mod tests {
         let p = psnr(&a, &b, None).unwrap();
         assert!(p > 15.0 && p < 25.0, "{p}");
         assert!(ssim(&a, &b).unwrap().mean < 0.999);
+    }
+
+    #[test]
+    fn psnr_over_positive_reference_leaves_black_values_out() {
+        // Reference: one black pixel (all channels) and one grey; the estimate is off by 0.1
+        // on the grey pixel and by 0.5 on the black one, which must not count.
+        let reference = RgbImage::from_vec(2, 1, vec![0.0, 0.0, 0.0, 0.5, 0.5, 0.5]).unwrap();
+        let a = RgbImage::from_vec(2, 1, vec![0.5, 0.5, 0.5, 0.6, 0.6, 0.6]).unwrap();
+        let p = psnr_over_positive_reference(&a, &reference).unwrap();
+        assert!((p - 20.0).abs() < 1e-5, "{p}");
+        assert!(psnr(&a, &reference, None).unwrap() < p);
+        assert!(psnr_over_positive_reference(&a, &RgbImage::new(2, 1)).is_err());
     }
 }

@@ -176,12 +176,16 @@ impl Lpips {
 fn stage_distance(x: &Tensor, y: &Tensor, head: &[f32]) -> f64 {
     assert!(x.channels == y.channels && x.height == y.height && x.width == y.width && head.len() == x.channels);
     let plane = x.plane();
-    // Per pixel, in rows of the image (parallel over rows; each row's sum is in f64).
+    // Per pixel, in rows of the image (parallel over rows, a buffer per rayon job; each row's
+    // sum is in f64).
     let row_sums: f64 = (0..x.height)
         .into_par_iter()
-        .map(|row| {
+        .map_init(Vec::new, |row_buffers: &mut Vec<f32>, row| {
             let cols = row * x.width..(row + 1) * x.width;
-            let (mut nx, mut ny) = (vec![0.0f32; x.width], vec![0.0f32; x.width]);
+            row_buffers.clear();
+            row_buffers.resize(3 * x.width, 0.0);
+            let (nx, rest) = row_buffers.split_at_mut(x.width);
+            let (ny, acc) = rest.split_at_mut(x.width);
             for c in 0..x.channels {
                 let (xs, ys) = (&x.data[c * plane..][cols.clone()], &y.data[c * plane..][cols.clone()]);
                 for i in 0..x.width {
@@ -192,7 +196,6 @@ fn stage_distance(x: &Tensor, y: &Tensor, head: &[f32]) -> f64 {
             for v in nx.iter_mut().chain(ny.iter_mut()) {
                 *v = 1.0 / (v.sqrt() + NORM_EPS);
             }
-            let mut acc = vec![0.0f32; x.width];
             for (c, &wc) in head.iter().enumerate() {
                 let (xs, ys) = (&x.data[c * plane..][cols.clone()], &y.data[c * plane..][cols.clone()]);
                 for i in 0..x.width {

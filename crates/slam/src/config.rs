@@ -40,6 +40,8 @@ pub struct SlamConfig {
     pub keyframes: KeyframeConfig,
     /// Mapping.
     pub mapping: MappingConfig,
+    /// Evaluation: protocol and LPIPS weights.
+    pub eval: crate::EvalConfig,
 }
 
 /// The pose optimiser of tracking.
@@ -379,6 +381,7 @@ impl SlamConfig {
             tracking: TrackingConfig::default(),
             keyframes: KeyframeConfig::default(),
             mapping: MappingConfig::default(),
+            eval: crate::EvalConfig::default(),
         }
     }
 

@@ -39,6 +39,7 @@
 //! ```
 
 mod config;
+mod eval;
 pub mod losses;
 pub mod mapping;
 pub mod policy;
@@ -46,6 +47,7 @@ mod session;
 mod system;
 pub mod tracking;
 
+pub use eval::{EVAL_INTERVAL, EvalConfig, EvalDescription, EvalProtocol};
 pub use config::{KeyframeConfig, MappingConfig, Mode, Preset, SlamConfig, Solver, Threads, TrackingConfig};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{

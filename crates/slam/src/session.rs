@@ -26,7 +26,9 @@
 use crate::mapping::{Keyframe, Mapper, MappingStats};
 use crate::policy::{KeyframeInfo, KeyframePolicy, WindowDecision};
 use crate::tracking::{FramePyramid, TrackScratch, track};
-use crate::{Mode, SlamConfig, SlamError, Threads};
+use crate::eval::PsnrPixels;
+use crate::{EVAL_INTERVAL, EvalDescription, EvalProtocol, Mode, SlamConfig, SlamError, Threads};
+use motiongs_features::Lpips;
 use motiongs_core::metrics::{self, Alignment};
 use motiongs_core::{
     Dataset, DepthImage, Frame, GaussianCloud, Intrinsics, MaskMode, Rasterizer, RenderOptions, RenderOutput, RgbImage,
@@ -121,12 +123,18 @@ pub struct SlamMetrics {
     pub ate_all_frames_m: Option<f64>,
     /// Alignment used for the ATE.
     pub ate_alignment: Alignment,
-    /// PSNR (dB) on every 5th non-keyframe frame, over pixels with valid depth when depth exists.
+    /// PSNR (dB) on the evaluation frames, over the pixels of the protocol (`evaluation`).
     pub psnr_db: Option<f64>,
     /// SSIM on the same frames.
     pub ssim: Option<f64>,
-    /// Frames rendered for PSNR/SSIM.
+    /// LPIPS (AlexNet) on the same frames, when LPIPS weights were given.
+    pub lpips: Option<f64>,
+    /// Where the LPIPS weights came from, or why there is no LPIPS figure.
+    pub lpips_source: String,
+    /// Frames rendered for PSNR/SSIM (and LPIPS).
     pub eval_frames: usize,
+    /// The evaluation protocol of the ATE and rendering figures.
+    pub evaluation: EvalDescription,
     /// Gaussians in the final map.
     pub gaussians: usize,
     /// Bytes of the final map's parameters.
@@ -302,6 +310,9 @@ fn mapping_stopped() -> SlamError {
 /// A running SLAM session over frames pushed one at a time (see the module docs).
 pub struct Session<R: Rasterizer + Send + 'static> {
     cfg: SlamConfig,
+    /// LPIPS for the evaluation, loaded from `eval.lpips_weights` when the session starts (a
+    /// bad file fails then, not after the run).
+    lpips: Option<Lpips>,
     intrinsics: Intrinsics,
     base_view: View,
     policy: Box<dyn KeyframePolicy>,
@@ -347,6 +358,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     {
         cfg.validate()?;
         intrinsics.validate()?;
+        let lpips = cfg.eval.lpips_weights.as_deref().map(Lpips::load).transpose()?;
         let make = || make_raster().map_err(|e| SlamError::Raster(Box::new(e)));
         let options = RenderOptions { mask_threshold: cfg.mapping.mask_threshold, ..RenderOptions::default() };
         let base_view = View { camera_from_world: Se3::IDENTITY, intrinsics, background: [0.0; 3], options };
@@ -368,6 +380,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         };
         Ok(Self {
             cfg,
+            lpips,
             intrinsics,
             base_view,
             policy,
@@ -707,7 +720,10 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             ate_alignment: if self.cfg.mode == Mode::Rgbd { Alignment::Se3 } else { Alignment::Sim3 },
             psnr_db: None,
             ssim: None,
+            lpips: None,
+            lpips_source: NO_EVALUATION.into(),
             eval_frames: 0,
+            evaluation: EvalProtocol::default().describe(),
             gaussians: mapper.cloud.len(),
             map_bytes: mapper.cloud.storage_bytes(),
             fps: n as f64 / self.times.total.max(1e-9),
@@ -731,7 +747,28 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             stamps: self.stamps,
             tracked_frames,
             start: self.start,
+            protocol: self.cfg.eval.protocol,
+            lpips: self.lpips,
         })
+    }
+}
+
+/// `metrics.json`'s `lpips_source` before any evaluation.
+const NO_EVALUATION: &str = "not evaluated";
+/// `metrics.json`'s `lpips_source` when no weights were given.
+const NO_LPIPS_WEIGHTS: &str = "absent: no LPIPS weights were given (--lpips-weights or eval.lpips_weights); no LPIPS figure";
+
+/// Clamps every value to `[0, 1]`.
+fn clamp_unit(image: &mut RgbImage) {
+    image.data_mut().iter_mut().for_each(|v| *v = v.clamp(0.0, 1.0));
+}
+
+/// Zeroes the pixels outside `mask`.
+fn mask_pixels(image: &mut RgbImage, mask: &[bool]) {
+    for (px, &keep) in image.data_mut().chunks_exact_mut(3).zip(mask) {
+        if !keep {
+            px.fill(0.0);
+        }
     }
 }
 
@@ -744,37 +781,54 @@ pub struct Finished<R: Rasterizer> {
     stamps: Vec<(usize, f64)>,
     tracked_frames: std::collections::HashSet<usize>,
     start: Instant,
+    /// The configured protocol and LPIPS network (`eval.*`), for [`Finished::evaluate`].
+    protocol: EvalProtocol,
+    lpips: Option<Lpips>,
 }
 
 impl<R: Rasterizer> Finished<R> {
-    /// Measures the output against `dataset` (the frames the session was given): ATE of the
-    /// keyframes and of all frames against its ground truth (with the alignment kept in
-    /// [`SlamOutput::alignment`]), PSNR/SSIM on every 5th frame that was not tracked (over
-    /// valid depth where there is depth; a frame without valid depth, or that cannot be
-    /// loaded, is left out and reported), and a few views.
+    /// Measures the output against `dataset` (the frames the session was given) under the
+    /// configured protocol (`eval.protocol`), with LPIPS when `eval.lpips_weights` named
+    /// weights: see [`Finished::evaluate_with`].
     pub fn evaluate(&mut self, dataset: &dyn Dataset) -> Result<(), SlamError> {
+        let mut lpips = self.lpips.take();
+        let result = self.evaluate_with(dataset, self.protocol, lpips.as_mut());
+        self.lpips = lpips;
+        result
+    }
+
+    /// Measures the output against `dataset` under `protocol` (the frames, pixels and
+    /// headline ATE of [`EvalProtocol`]): ATE of the keyframes and of all frames against its
+    /// ground truth (with the alignment kept in [`SlamOutput::alignment`]), PSNR, SSIM and,
+    /// when `lpips` is given, LPIPS on the protocol's frames (a frame that cannot be loaded,
+    /// or that has no valid depth where the protocol masks by depth, is left out and
+    /// reported), and a few views.
+    pub fn evaluate_with(&mut self, dataset: &dyn Dataset, protocol: EvalProtocol, mut lpips: Option<&mut Lpips>) -> Result<(), SlamError> {
         let t4 = Instant::now();
         let out = &mut self.output;
         let m = &mut out.metrics;
         let gt = dataset.ground_truth()?;
         m.has_ground_truth = !gt.is_empty();
+        m.evaluation = protocol.describe();
         let ate = |est: &Trajectory| (gt.len() >= 3).then(|| metrics::ate(&gt, est, m.ate_alignment, metrics::DEFAULT_MAX_TIME_DIFF).ok()).flatten();
         m.ate_keyframes_m = ate(&out.keyframes).map(|r| r.rmse);
         let all = ate(&out.trajectory);
         m.ate_all_frames_m = all.as_ref().map(|r| r.rmse);
         out.alignment = all.map(|r| r.alignment);
         let k = dataset.camera();
-        // Every 5th loaded frame that was not tracked: `(frame, position in the trajectory)`.
-        let eval_ids: Vec<(usize, usize)> = self
+        // The protocol's frames: `(frame, position in the trajectory)`.
+        let mapped: std::collections::HashSet<usize> = out.information_keyframes.iter().copied().collect();
+        let end = self.stamps.last().map_or(0, |s| s.0 + 1);
+        let accepted = self
             .stamps
             .iter()
             .enumerate()
-            .filter(|(_, (i, _))| !self.tracked_frames.contains(i))
-            .map(|(pos, &(i, _))| (i, pos))
-            .step_by(5)
-            .collect();
-        let (mut psnr_sum, mut ssim_sum, mut ne) = (0.0, 0.0, 0usize);
+            .filter(|(_, (i, _))| protocol.considers(*i, end, self.tracked_frames.contains(i), mapped.contains(i)))
+            .map(|(pos, &(i, _))| (i, pos));
+        let eval_ids: Vec<(usize, usize)> = if protocol.thins() { accepted.step_by(EVAL_INTERVAL).collect() } else { accepted.collect() };
+        let (mut psnr_sum, mut ssim_sum, mut lpips_sum, mut ne) = (0.0, 0.0, 0.0, 0usize);
         let mut render = RenderOutput::default();
+        let pixels = protocol.psnr_pixels();
         for (e, &(i, pos)) in eval_ids.iter().enumerate() {
             let frame = match dataset.frame(i) {
                 Ok(f) => f,
@@ -783,25 +837,49 @@ impl<R: Rasterizer> Finished<R> {
                     continue;
                 }
             };
-            // PSNR over valid depth when the frame has depth: a frame without valid depth has
-            // no pixel to compare and is left out, not fatal.
+            // A frame without valid depth has no pixel to compare where the protocol masks by
+            // depth: left out, not fatal.
             let mask: Option<Vec<bool>> = frame.depth.as_ref().map(|d| d.data().iter().map(|z| DepthImage::is_valid(*z)).collect());
-            if mask.as_ref().is_some_and(|v| !v.iter().any(|x| *x)) {
+            if pixels != PsnrPixels::PositiveReference && mask.as_ref().is_some_and(|v| !v.iter().any(|x| *x)) {
                 m.degraded_frames.push(FrameIssue { frame: i, problem: "no valid depth; left out of PSNR/SSIM".into() });
                 continue;
             }
             self.mapper.render(out.trajectory.poses[pos].inverse(), &mut render)?;
-            let rendered = RgbImage::from_vec(k.width, k.height, render.color.clone())?;
-            psnr_sum += metrics::psnr(&rendered, &frame.rgb, mask.as_deref())?;
-            ssim_sum += metrics::ssim(&rendered, &frame.rgb)?.mean;
+            let mut rendered = RgbImage::from_vec(k.width, k.height, render.color.clone())?;
+            if protocol.clamps() {
+                clamp_unit(&mut rendered);
+            }
+            let mut reference = frame.rgb;
+            let psnr = match pixels {
+                PsnrPixels::ValidDepth => metrics::psnr(&rendered, &reference, mask.as_deref())?,
+                PsnrPixels::PositiveReference => metrics::psnr_over_positive_reference(&rendered, &reference)?,
+                PsnrPixels::MaskedImages => {
+                    if let Some(mask) = &mask {
+                        mask_pixels(&mut rendered, mask);
+                        mask_pixels(&mut reference, mask);
+                    }
+                    metrics::psnr(&rendered, &reference, None)?
+                }
+            };
+            psnr_sum += psnr;
+            ssim_sum += metrics::ssim(&rendered, &reference)?.mean;
+            if let Some(lpips) = lpips.as_deref_mut() {
+                let mut clamped = rendered.clone();
+                clamp_unit(&mut clamped);
+                lpips_sum += lpips.distance(&clamped, &reference)?;
+            }
             ne += 1;
             if e % (eval_ids.len() / 3).max(1) == 0 && out.views.len() < 3 {
-                out.views.push((i, rendered, frame.rgb));
+                out.views.push((i, rendered, reference));
             }
         }
         m.degraded_frames.sort_by_key(|f| f.frame);
         m.psnr_db = (ne > 0).then(|| psnr_sum / ne as f64);
         m.ssim = (ne > 0).then(|| ssim_sum / ne as f64);
+        (m.lpips, m.lpips_source) = match &lpips {
+            Some(l) => ((ne > 0).then(|| lpips_sum / ne as f64), l.source().to_string()),
+            None => (None, NO_LPIPS_WEIGHTS.into()),
+        };
         m.eval_frames = ne;
         m.dataset = dataset.name();
         m.seconds.evaluation = t4.elapsed().as_secs_f64();
