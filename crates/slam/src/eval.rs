@@ -78,8 +78,8 @@ impl EvalProtocol {
     pub(crate) fn considers(self, index: usize, frames: usize, tracked: bool, mapped: bool) -> bool {
         match self {
             EvalProtocol::MotionGs => !tracked,
-            EvalProtocol::MonoGs => index % EVAL_INTERVAL == 0 && index + 1 < frames && !mapped,
-            EvalProtocol::SplaTam => index == 0 || (index + 1) % EVAL_INTERVAL == 0,
+            EvalProtocol::MonoGs => index.is_multiple_of(EVAL_INTERVAL) && index + 1 < frames && !mapped,
+            EvalProtocol::SplaTam => index == 0 || (index + 1).is_multiple_of(EVAL_INTERVAL),
         }
     }
 
