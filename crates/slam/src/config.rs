@@ -149,8 +149,11 @@ pub struct MappingConfig {
     pub grow_depth_ratio: f32,
     /// Monocular: initial depth of new Gaussians when the map has none (m).
     pub mono_initial_depth: f32,
-    /// Isotropic scale regulariser weight `beta`.
+    /// Scale regulariser weight `beta`.
     pub isotropic_weight: f32,
+    /// Form of the scale regulariser: `isotropic` (MonoGS, the default) or `global-mean`
+    /// (the paper's `L_map` read literally; see `docs/paper.md`).
+    pub scale_regulariser: crate::losses::ScaleRegulariser,
     /// Colour term weight in mapping (depth gets the rest).
     pub color_weight: f32,
     /// Learning rate of the means, times the scene extent.
@@ -249,6 +252,7 @@ impl Default for MappingConfig {
             grow_depth_ratio: 10.0,
             mono_initial_depth: 2.0,
             isotropic_weight: 10.0,
+            scale_regulariser: crate::losses::ScaleRegulariser::Isotropic,
             color_weight: 0.9,
             lr_means: 1.6e-4,
             lr_color: 0.0025,

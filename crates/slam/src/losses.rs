@@ -83,6 +83,59 @@ pub fn photometric_depth_loss(
     loss
 }
 
+/// The form of mapping's scale regulariser.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ScaleRegulariser {
+    /// MonoGS's isotropic form: each Gaussian's scales pulled to their own mean,
+    /// `beta / n sum_j 1/3 sum_k |s_jk - mean_k s_jk|`.
+    #[default]
+    Isotropic,
+    /// The paper's `L_map` term read literally: every scale pulled to the mean scale of all
+    /// Gaussians, `beta / n sum_j 1/3 sum_k |s_jk - S_bar|`, `S_bar` the mean of all `3 n`
+    /// scales.
+    GlobalMean,
+}
+
+/// Adds the gradient of the scale regulariser with respect to the log-scales to `grads`
+/// (`s = exp(log_scale)`; `beta` already divided by the Gaussian count as the caller wants);
+/// returns the loss.
+pub fn scale_regulariser(form: ScaleRegulariser, log_scales: &[[f32; 3]], beta: f32, grads: &mut [[f32; 3]]) -> f64 {
+    assert_eq!(log_scales.len(), grads.len(), "one gradient per Gaussian");
+    let global = match form {
+        ScaleRegulariser::Isotropic => None,
+        ScaleRegulariser::GlobalMean => {
+            let count = (3 * log_scales.len()).max(1) as f64;
+            let mean = log_scales.iter().flatten().map(|l| l.exp() as f64).sum::<f64>() / count;
+            let mean_sign = log_scales.iter().flatten().map(|l| sign(l.exp() as f64 - mean) as f64).sum::<f64>() / count;
+            Some((mean as f32, mean_sign as f32))
+        }
+    };
+    let mut loss = 0.0f64;
+    for (g, ls) in grads.iter_mut().zip(log_scales) {
+        let s = ls.map(f32::exp);
+        let (centre, mean_sign) = match global {
+            Some(gm) => gm,
+            None => {
+                let m = (s[0] + s[1] + s[2]) / 3.0;
+                let sg = s.map(|x| sign((x - m) as f64));
+                (m, (sg[0] + sg[1] + sg[2]) / 3.0)
+            }
+        };
+        for k in 0..3 {
+            loss += (beta / 3.0 * (s[k] - centre).abs()) as f64;
+            g[k] += beta / 3.0 * (sign((s[k] - centre) as f64) - mean_sign) * s[k];
+        }
+    }
+    loss
+}
+
+/// The sign as `f32::signum` takes it (`+1` at `+0`: a subgradient there, and what the runs
+/// recorded in BENCHMARKS.md used).
+fn sign(x: f64) -> f32 {
+    (x as f32).signum()
+}
+
 /// Pixels whose colour-image gradient magnitude is above the median (the tracking mask).
 pub fn gradient_mask(rgb: &[f32], width: usize, height: usize) -> Vec<bool> {
     let gray: Vec<f32> = rgb.chunks_exact(3).map(|p| (p[0] + p[1] + p[2]) / 3.0).collect();
@@ -159,6 +212,42 @@ pub fn ssim_loss_grad(x: &[f32], y: &[f32], width: usize, height: usize, weight:
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Both forms against central differences of the loss they return, on log-scales spread
+    /// so that no scale sits at a kink (relative 1e-3; the loss is piecewise linear in s).
+    #[test]
+    fn scale_regulariser_gradients_match_finite_differences() {
+        let log_scales: Vec<[f32; 3]> = (0..7).map(|j| [0.13 * j as f32 - 2.0, -1.1 + 0.07 * j as f32, -3.0 + 0.29 * j as f32]).collect();
+        let mut failures = Vec::new();
+        for form in [ScaleRegulariser::Isotropic, ScaleRegulariser::GlobalMean] {
+            let mut g = vec![[0.0f32; 3]; log_scales.len()];
+            scale_regulariser(form, &log_scales, 0.7, &mut g);
+            for j in 0..log_scales.len() {
+                for k in 0..3 {
+                    let h = 1e-3f32;
+                    let at = |d: f32| {
+                        let mut l = log_scales.clone();
+                        l[j][k] += d;
+                        scale_regulariser(form, &l, 0.7, &mut vec![[0.0; 3]; l.len()])
+                    };
+                    let fd = (at(h) - at(-h)) / (2.0 * h as f64);
+                    let a = g[j][k] as f64;
+                    if !((a - fd).abs() <= 1e-3 * a.abs().max(fd.abs()) + 1e-5) {
+                        failures.push(format!("{form:?} g{j}[{k}]: analytic {a} vs fd {fd}"));
+                    }
+                }
+            }
+        }
+        assert!(failures.is_empty(), "{failures:?}");
+        // The two forms differ: a Gaussian that is isotropic but far from the mean scale is
+        // pulled only by the global form.
+        let ls = [[-1.0f32; 3], [-3.0; 3]];
+        let (mut gi, mut gg) = (vec![[0.0f32; 3]; 2], vec![[0.0f32; 3]; 2]);
+        // (Isotropic: zero up to the rounding of the mean of three equal scales.)
+        assert!(scale_regulariser(ScaleRegulariser::Isotropic, &ls, 1.0, &mut gi) < 1e-6);
+        assert!(scale_regulariser(ScaleRegulariser::GlobalMean, &ls, 1.0, &mut gg) > 0.1);
+        assert!(gi.iter().flatten().all(|g| g.abs() < 1e-6) && gg[0][0] > 0.1 && gg[1][0] < -0.01, "{gi:?} {gg:?}");
+    }
 
     #[test]
     fn ssim_gradient_matches_finite_differences() {

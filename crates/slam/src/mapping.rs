@@ -2,7 +2,7 @@
 //! the Gaussians with Adam, the compact mask, densification and pruning, colour refinement and
 //! the final refinement.
 
-use crate::losses::{LossWeights, photometric_depth_loss, ssim_loss_grad};
+use crate::losses::{LossWeights, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
 use crate::tracking::Adam;
 use crate::{MappingConfig, Mode, SlamError};
 use glam::{DVec3, Vec3};
@@ -362,20 +362,12 @@ impl<R: Rasterizer> Mapper<R> {
         }
     }
 
-    /// Isotropic scale regulariser and compact-mask loss (scaled like one keyframe's loss per
+    /// Scale regulariser (`mapping.scale_regulariser`) and compact-mask loss (scaled like one keyframe's loss per
     /// keyframe in the batch).
     fn add_regularisers(&mut self, batch: f32) {
         let n = self.cloud.len() as f32;
         let beta = self.cfg.isotropic_weight * batch / n;
-        for (g, ls) in self.total.log_scales.iter_mut().zip(self.cloud.log_scales()) {
-            let s = ls.map(f32::exp);
-            let m = (s[0] + s[1] + s[2]) / 3.0;
-            let sg = s.map(|x| (x - m).signum());
-            let mean_sg = (sg[0] + sg[1] + sg[2]) / 3.0;
-            for k in 0..3 {
-                g[k] += beta / 3.0 * (sg[k] - mean_sg) * s[k];
-            }
-        }
+        scale_regulariser(self.cfg.scale_regulariser, self.cloud.log_scales(), beta, &mut self.total.log_scales);
         if let Some(masks) = self.cloud.mask_logits() {
             let lambda = self.cfg.mask_weight * batch / n;
             for (g, b) in self.total.mask_logits.iter_mut().zip(masks) {
