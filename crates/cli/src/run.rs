@@ -453,7 +453,13 @@ where
         let cm = |x: Option<f64>| x.map_or("n/a".into(), |v| format!("{:.2} cm", v * 100.0));
         println!("{}: {} frames, {} tracked, {} keyframes, backend {}", m.dataset, m.frames, m.tracked_frames, m.information_keyframes, m.backend);
         if m.has_ground_truth {
-            println!("ATE keyframes {} | all frames {} ({:?} aligned)", cm(m.ate_keyframes_m), cm(m.ate_all_frames_m), m.ate_alignment);
+            println!(
+                "ATE keyframes {} (information keyframes {}) | all frames {} ({:?} aligned)",
+                cm(m.ate_keyframes_m),
+                cm(m.ate_information_keyframes_m),
+                cm(m.ate_all_frames_m),
+                m.ate_alignment
+            );
         } else {
             println!("ATE: no ground truth for this data");
         }

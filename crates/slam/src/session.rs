@@ -117,8 +117,12 @@ pub struct SlamMetrics {
     /// Whether the run was measured against a ground truth (`false`: the ATE fields are
     /// absent because the data has none, not because they failed).
     pub has_ground_truth: bool,
-    /// ATE RMSE over tracked frames (m), when ground truth exists.
+    /// ATE RMSE over the tracked frames (the motion keyframes; the paper's "keyframes") (m),
+    /// when ground truth exists.
     pub ate_keyframes_m: Option<f64>,
+    /// ATE RMSE over the information keyframes only (the mapped subset of the tracked frames,
+    /// at least 3 needed) (m).
+    pub ate_information_keyframes_m: Option<f64>,
     /// ATE RMSE over all frames (non-keyframe poses interpolated) (m).
     pub ate_all_frames_m: Option<f64>,
     /// Alignment used for the ATE.
@@ -716,6 +720,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             tracking_failures: self.failures,
             has_ground_truth: false,
             ate_keyframes_m: None,
+            ate_information_keyframes_m: None,
             ate_all_frames_m: None,
             ate_alignment: if self.cfg.mode == Mode::Rgbd { Alignment::Se3 } else { Alignment::Sim3 },
             psnr_db: None,
@@ -812,6 +817,15 @@ impl<R: Rasterizer> Finished<R> {
         m.evaluation = protocol.describe();
         let ate = |est: &Trajectory| (gt.len() >= 3).then(|| metrics::ate(&gt, est, m.ate_alignment, metrics::DEFAULT_MAX_TIME_DIFF).ok()).flatten();
         m.ate_keyframes_m = ate(&out.keyframes).map(|r| r.rmse);
+        // The information keyframes (the mapped subset of the tracked frames), by timestamp.
+        let info_stamps: Vec<f64> = self.stamps.iter().filter(|(i, _)| out.information_keyframes.contains(i)).map(|s| s.1).collect();
+        let mut info = Trajectory::default();
+        for (&t, &pose) in out.keyframes.stamps.iter().zip(&out.keyframes.poses) {
+            if info_stamps.contains(&t) {
+                info.push(t, pose);
+            }
+        }
+        m.ate_information_keyframes_m = ate(&info).map(|r| r.rmse);
         let all = ate(&out.trajectory);
         m.ate_all_frames_m = all.as_ref().map(|r| r.rmse);
         out.alignment = all.map(|r| r.alignment);

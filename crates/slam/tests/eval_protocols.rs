@@ -41,6 +41,8 @@ fn each_protocol_renders_its_frames() {
         assert_eq!(m.eval_frames, frames, "{protocol:?}");
         assert_eq!(m.evaluation.protocol, protocol);
         assert!(m.psnr_db.is_some_and(f64::is_finite) && m.lpips.is_none() && m.lpips_source.contains("absent"), "{protocol:?}");
+        // The information keyframes' ATE exists where there are enough of them to align.
+        assert_eq!(m.ate_information_keyframes_m.is_some(), mapped.len() >= 3, "{mapped:?}");
         seen.push(m.evaluation.clone());
     }
     assert!(seen[0] != seen[1] && seen[1] != seen[2] && seen[0].headline_ate == "keyframes" && seen[2].headline_ate == "all frames");
