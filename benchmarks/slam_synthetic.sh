@@ -2,7 +2,10 @@
 # The SLAM figures of BENCHMARKS.md: synthetic room, 300 frames at 320x240, CPU backend, with the
 # defaults `motiongs run` takes for it (the synthetic preset; no --config), two threads.
 # Runs: rgbd (the method), adam (tracking.solver = "adam": the solver ablation), mono, no-mask,
-# every-k. Usage: bash benchmarks/slam_synthetic.sh [OUT_DIR [RUN...]]   (default: all five;
+# every-k; the paper-fidelity ablations of docs/paper.md: paper-pixels (tracking on all pixels),
+# paper-map-loss (mapping colour only), paper-scale (the global-mean scale regulariser), and
+# mono-paper-pixels, mono-paper-scale (the same in monocular mode).
+# Usage: bash benchmarks/slam_synthetic.sh [OUT_DIR [RUN...]]   (default: the first five;
 # each takes several minutes to tens of minutes on 2 cores)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,11 +22,15 @@ seq="$out/room-320x240-300"
 printf '[tracking]\nsolver = "adam"\n' > "$out/adam.toml"
 printf '[mapping]\nmask = false\n' > "$out/no-mask.toml"
 printf '[keyframes]\npolicy = "every-k"\n' > "$out/every-k.toml"
+printf '[tracking]\ngradient_mask = false\n' > "$out/paper-pixels.toml"
+printf '[mapping]\ncolor_weight = 1.0\n' > "$out/paper-map-loss.toml"
+printf '[mapping]\nscale_regulariser = "global-mean"\n' > "$out/paper-scale.toml"
 for r in "${runs[@]}"; do
     case $r in
         rgbd) $bin --quiet run "$seq" --out "$out/rgbd" --force ;;
         mono) $bin --quiet run "$seq" --mode mono --out "$out/mono" --force ;;
-        adam|no-mask|every-k) $bin --quiet run "$seq" --config "$out/$r.toml" --out "$out/$r" --force ;;
+        adam|no-mask|every-k|paper-pixels|paper-map-loss|paper-scale) $bin --quiet run "$seq" --config "$out/$r.toml" --out "$out/$r" --force ;;
+        mono-paper-pixels|mono-paper-scale) $bin --quiet run "$seq" --mode mono --config "$out/${r#mono-}.toml" --out "$out/$r" --force ;;
         *) echo "unknown run $r" >&2; exit 2 ;;
     esac
     echo "== $r"
@@ -31,7 +38,7 @@ for r in "${runs[@]}"; do
 import json, sys
 m = json.load(open(sys.argv[1]))
 keys = ["frames", "tracked_frames", "information_keyframes", "tracking_failures", "ate_keyframes_m",
-        "ate_all_frames_m", "psnr_db", "ssim", "gaussians", "map_bytes", "fps"]
+        "ate_information_keyframes_m", "ate_all_frames_m", "psnr_db", "ssim", "gaussians", "map_bytes", "fps"]
 print({k: m[k] for k in keys})
 print("per_frame", m["per_frame"])
 print("seconds", m["seconds"])
