@@ -9,6 +9,10 @@
 //! from safetensors (motion from one update step, as DROID-SLAM's own motion filter; its
 //! conventions are in [`droid`]).
 //!
+//! Also [`Lpips`], the LPIPS-AlexNet metric, on the same convolution engine. How the networks
+//! relate to the paper's (its `D = 256` feature channels against DROID-SLAM's 128) is in
+//! `docs/paper.md` of the repository.
+//!
 //! ## Conventions
 //! - **Cells**: feature cell `(i, j)` covers pixels `[8 i, 8 i + 8) x [8 j, 8 j + 8)`; its centre
 //!   is pixel `(8 i + 3.5, 8 j + 3.5)`. Images whose size is not a multiple of 8 are **cropped**

@@ -8,6 +8,11 @@
 //! final refinement. Tracking and mapping run on two threads, or interleaved on one for
 //! deterministic runs. This crate never names a rasterizer: the caller hands one in.
 //!
+//! Where the defaults differ from the paper (tracking pixels and solver, the depth terms, the
+//! form of the scale regulariser, the motion model), and the config field that gives the
+//! paper's choice, is listed choice by choice in `docs/paper.md` of the repository; the
+//! evaluation protocol is in [`EvalProtocol`].
+//!
 //! ## Entry points
 //! - [`Session`]: frames pushed one at a time (live cameras, embedding); see its module docs.
 //! - [`run`] / [`try_run`]: a whole [`motiongs_core::Dataset`], evaluated against its ground
