@@ -56,6 +56,18 @@ pub enum Solver {
     Adam,
 }
 
+/// The initial pose of a new motion keyframe.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MotionModel {
+    /// The motion between the last two motion keyframes, scaled to the frame gap (motion
+    /// keyframes are irregularly spaced).
+    #[default]
+    ScaledToGap,
+    /// That motion applied once, as the paper states it (see `docs/paper.md`).
+    LastMotion,
+}
+
 /// Direct pose optimisation (MonoGS-style).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -86,6 +98,12 @@ pub struct TrackingConfig {
     pub color_weight: f32,
     /// Depth residuals only where the rendered opacity exceeds this.
     pub depth_opacity_min: f32,
+    /// Weighting of the depth residual: `opacity-mask` (MonoGS, the default: unweighted where
+    /// the rendered opacity exceeds `depth_opacity_min`) or `opacity-weighted` (the paper's
+    /// Eq. 13; see `docs/paper.md`).
+    pub depth_residual: crate::losses::DepthResidual,
+    /// Initial pose of a new motion keyframe: `scaled-to-gap` (the default) or `last-motion`.
+    pub motion_model: MotionModel,
     /// Colour residuals only where the image gradient is above its median.
     pub gradient_mask: bool,
     /// Optimise an affine exposure `exp(a) I + b` per frame.
@@ -215,6 +233,8 @@ impl Default for TrackingConfig {
             convergence: 1e-4,
             color_weight: 0.9,
             depth_opacity_min: 0.95,
+            depth_residual: crate::losses::DepthResidual::OpacityMask,
+            motion_model: MotionModel::ScaledToGap,
             gradient_mask: true,
             exposure: true,
             pyramid_levels: 2,

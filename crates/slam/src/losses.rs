@@ -9,8 +9,40 @@ pub struct LossWeights {
     pub color_weight: f32,
     /// Weight the colour residual by the rendered opacity (tracking).
     pub opacity_weighted: bool,
-    /// Depth residuals only where the rendered opacity exceeds this.
+    /// Depth residuals only where the rendered opacity exceeds this ([`DepthResidual::OpacityMask`]).
     pub depth_opacity_min: f32,
+    /// How the depth residual is weighted.
+    pub depth: DepthResidual,
+}
+
+/// The weighting of tracking's depth residual.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DepthResidual {
+    /// MonoGS: unweighted, only where the rendered opacity exceeds `tracking.depth_opacity_min`.
+    #[default]
+    OpacityMask,
+    /// The paper's Eq. 13, `E_d = opacity * |D_render - D_gt|_1`: weighted by the rendered
+    /// opacity wherever the target depth is valid and the render not empty.
+    OpacityWeighted,
+}
+
+impl DepthResidual {
+    /// The opacity a pixel's render must exceed for a depth residual, given the configured one.
+    pub fn opacity_min(self, configured: f32) -> f32 {
+        match self {
+            DepthResidual::OpacityMask => configured,
+            DepthResidual::OpacityWeighted => 0.0,
+        }
+    }
+
+    /// The weight of a depth residual at rendered opacity `o`.
+    pub fn weight(self, o: f32) -> f32 {
+        match self {
+            DepthResidual::OpacityMask => 1.0,
+            DepthResidual::OpacityWeighted => o,
+        }
+    }
 }
 
 /// Whether a pixel has a depth residual: valid target depth under a render opaque enough.
@@ -51,7 +83,8 @@ pub fn photometric_depth_loss(
     d_opacity.clear();
     d_opacity.resize(n, 0.0);
     let n_color = color_mask.map_or(n, |m| m.iter().filter(|x| **x).count());
-    let valid = |i: usize, td: &[f32]| has_depth_residual(td[i], opacity[i], w.depth_opacity_min);
+    let opacity_min = w.depth.opacity_min(w.depth_opacity_min);
+    let valid = |i: usize, td: &[f32]| has_depth_residual(td[i], opacity[i], opacity_min);
     let n_depth = target_depth.map_or(0, |td| (0..n).filter(|&i| valid(i, td)).count());
     let (sc, sd) = residual_scales(w.color_weight, target_depth.is_some(), n_color, n_depth);
     let mut loss = 0.0f64;
@@ -75,8 +108,12 @@ pub fn photometric_depth_loss(
         for i in 0..n {
             if valid(i, td) {
                 let r = depth[i] - td[i];
-                loss += (sd * r.abs()) as f64;
-                d_depth[i] = sd * r.signum();
+                let o = w.depth.weight(opacity[i]);
+                loss += (sd * o * r.abs()) as f64;
+                d_depth[i] = sd * o * r.signum();
+                if w.depth == DepthResidual::OpacityWeighted {
+                    d_opacity[i] += sd * r.abs();
+                }
             }
         }
     }
@@ -281,9 +318,57 @@ mod tests {
     #[test]
     fn l1_gradient_signs() {
         let (mut dc, mut dd, mut dop) = (Vec::new(), Vec::new(), Vec::new());
-        let w = LossWeights { color_weight: 0.9, opacity_weighted: true, depth_opacity_min: 0.95 };
+        let w = LossWeights { color_weight: 0.9, opacity_weighted: true, depth_opacity_min: 0.95, depth: DepthResidual::OpacityMask };
         let loss = photometric_depth_loss(&[0.5, 0.5, 0.5], &[2.0], &[1.0], &[0.2, 0.7, 0.5], Some(&[1.5]), None, &w, &mut dc, &mut dd, &mut dop);
         assert!(dc[0] > 0.0 && dc[1] < 0.0 && dd[0] > 0.0 && dop[0] > 0.0);
         assert!((loss - (0.9 / 3.0 * 0.5 + 0.1 * 0.5)).abs() < 1e-6);
+    }
+
+    /// Both depth weightings: the gradients with respect to depth and opacity against central
+    /// differences of the returned loss (pixels away from the L1 kink and the opacity
+    /// threshold), and which pixels each counts.
+    #[test]
+    fn depth_residual_weightings_match_finite_differences() {
+        let n = 6;
+        let color: Vec<f32> = (0..3 * n).map(|i| 0.1 + 0.13 * (i % 5) as f32).collect();
+        let target: Vec<f32> = (0..3 * n).map(|i| 0.2 + 0.11 * (i % 4) as f32).collect();
+        let depth: Vec<f32> = (0..n).map(|i| 1.0 + 0.3 * i as f32).collect();
+        let target_depth: Vec<f32> = (0..n).map(|i| 1.4 + 0.05 * i as f32).collect();
+        // Pixels 0-2 below the 0.95 threshold, 3-5 above.
+        let opacity = [0.3f32, 0.6, 0.9, 0.96, 0.98, 0.99];
+        let mut failures = Vec::new();
+        for mode in [DepthResidual::OpacityMask, DepthResidual::OpacityWeighted] {
+            let w = LossWeights { color_weight: 0.9, opacity_weighted: true, depth_opacity_min: 0.95, depth: mode };
+            let loss = |d: &[f32], o: &[f32]| {
+                let (mut a, mut b, mut c) = (Vec::new(), Vec::new(), Vec::new());
+                photometric_depth_loss(&color, d, o, &target, Some(&target_depth), None, &w, &mut a, &mut b, &mut c)
+            };
+            let (mut dc, mut dd, mut dop) = (Vec::new(), Vec::new(), Vec::new());
+            photometric_depth_loss(&color, &depth, &opacity, &target, Some(&target_depth), None, &w, &mut dc, &mut dd, &mut dop);
+            let counted = dd.iter().filter(|g| **g != 0.0).count();
+            let expected = if mode == DepthResidual::OpacityMask { 3 } else { 6 };
+            if counted != expected {
+                failures.push(format!("{mode:?}: {counted} depth residuals, expected {expected}"));
+            }
+            let h = 1e-3f32;
+            for i in 0..n {
+                let (mut dp, mut dm) = (depth.clone(), depth.clone());
+                dp[i] += h;
+                dm[i] -= h;
+                let fd = ((loss(&dp, &opacity) - loss(&dm, &opacity)) / (2.0 * h as f64)) as f32;
+                if (fd - dd[i]).abs() > 1e-3 * fd.abs().max(dd[i].abs()) + 1e-5 {
+                    failures.push(format!("{mode:?} depth {i}: {} vs fd {fd}", dd[i]));
+                }
+                // Opacity: the threshold is a step, so only pixels away from it (0.95 +- h).
+                let (mut op, mut om) = (opacity, opacity);
+                op[i] += h;
+                om[i] -= h;
+                let fd = ((loss(&depth, &op) - loss(&depth, &om)) / (2.0 * h as f64)) as f32;
+                if (fd - dop[i]).abs() > 1e-3 * fd.abs().max(dop[i].abs()) + 1e-5 {
+                    failures.push(format!("{mode:?} opacity {i}: {} vs fd {fd}", dop[i]));
+                }
+            }
+        }
+        assert!(failures.is_empty(), "{failures:?}");
     }
 }

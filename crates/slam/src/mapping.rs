@@ -2,7 +2,7 @@
 //! the Gaussians with Adam, the compact mask, densification and pruning, colour refinement and
 //! the final refinement.
 
-use crate::losses::{LossWeights, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
+use crate::losses::{DepthResidual, LossWeights, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
 use crate::tracking::Adam;
 use crate::{MappingConfig, Mode, SlamError};
 use glam::{DVec3, Vec3};
@@ -278,12 +278,12 @@ impl<R: Rasterizer> Mapper<R> {
         let (w, h) = (self.intrinsics.width as usize, self.intrinsics.height as usize);
         match objective {
             Objective::Joint => {
-                let lw = LossWeights { color_weight: self.cfg.color_weight, opacity_weighted: false, depth_opacity_min: -1.0 };
+                let lw = LossWeights { color_weight: self.cfg.color_weight, opacity_weighted: false, depth_opacity_min: -1.0, depth: DepthResidual::OpacityMask };
                 photometric_depth_loss(exposed, &self.out.depth, &self.out.opacity, kf.rgb.data(), depth, None, &lw, &mut self.d_color, &mut self.d_depth, &mut self.d_opacity);
             }
             Objective::ColorRefine => {
                 let l1 = self.cfg.ssim_weight;
-                let lw = LossWeights { color_weight: 1.0, opacity_weighted: false, depth_opacity_min: -1.0 };
+                let lw = LossWeights { color_weight: 1.0, opacity_weighted: false, depth_opacity_min: -1.0, depth: DepthResidual::OpacityMask };
                 photometric_depth_loss(exposed, &self.out.depth, &self.out.opacity, kf.rgb.data(), None, None, &lw, &mut self.d_color, &mut self.d_depth, &mut self.d_opacity);
                 self.d_color.iter_mut().for_each(|g| *g *= 1.0 - l1);
                 ssim_loss_grad(exposed, kf.rgb.data(), w, h, l1, &mut self.d_color);

@@ -27,6 +27,7 @@ use crate::mapping::{Keyframe, Mapper, MappingStats};
 use crate::policy::{KeyframeInfo, KeyframePolicy, WindowDecision};
 use crate::tracking::{FramePyramid, TrackScratch, track};
 use crate::eval::PsnrPixels;
+use crate::MotionModel;
 use crate::{EVAL_INTERVAL, EvalDescription, EvalProtocol, Mode, SlamConfig, SlamError, Threads};
 use motiongs_features::Lpips;
 use motiongs_core::metrics::{self, Alignment};
@@ -279,14 +280,18 @@ struct Tracked {
     camera_from_world: Se3,
 }
 
-fn predict(tracked: &[Tracked], frame: usize) -> Se3 {
+fn predict(tracked: &[Tracked], frame: usize, model: MotionModel) -> Se3 {
     match tracked {
         [] => Se3::IDENTITY,
         [only] => only.camera_from_world,
         [.., a, b] => {
-            // Constant velocity over the last two motion keyframes, scaled to the frame gap.
+            // The motion between the last two motion keyframes, scaled to the frame gap (or
+            // applied once, as the paper states it).
             let rel = b.camera_from_world * a.camera_from_world.inverse();
-            let s = (frame - b.frame) as f64 / (b.frame - a.frame).max(1) as f64;
+            let s = match model {
+                MotionModel::ScaledToGap => (frame - b.frame) as f64 / (b.frame - a.frame).max(1) as f64,
+                MotionModel::LastMotion => 1.0,
+            };
             let tau = rel.log().map(|x| x * s);
             Se3::exp(tau) * b.camera_from_world
         }
@@ -561,7 +566,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         let (pose, visible, exposure) = if self.tracked.is_empty() {
             (Se3::IDENTITY, Vec::new(), [0.0f32; 2])
         } else {
-            let init = predict(&self.tracked, i);
+            let init = predict(&self.tracked, i, self.cfg.tracking.motion_model);
             let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.pyramid_levels);
             let last_exposure = [0.0f32; 2];
             let cfg = &self.cfg.tracking;
@@ -905,5 +910,22 @@ impl<R: Rasterizer> Finished<R> {
     /// The output.
     pub fn into_output(self) -> SlamOutput {
         self.output
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two motion keyframes 2 frames apart, 2 cm along x: the next keyframe 6 frames after the
+    /// last is predicted 6 cm further when scaled to the gap, 2 cm when the motion is applied
+    /// once.
+    #[test]
+    fn the_motion_model_scales_to_the_gap_or_applies_the_last_motion_once() {
+        let at = |x: f64| Se3::exp([x, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let tracked = [Tracked { frame: 10, timestamp: 0.0, camera_from_world: at(0.0) }, Tracked { frame: 12, timestamp: 0.1, camera_from_world: at(0.02) }];
+        let x = |m| predict(&tracked, 18, m).translation.x;
+        assert!((x(MotionModel::ScaledToGap) - 0.08).abs() < 1e-9, "{}", x(MotionModel::ScaledToGap));
+        assert!((x(MotionModel::LastMotion) - 0.04).abs() < 1e-9, "{}", x(MotionModel::LastMotion));
     }
 }

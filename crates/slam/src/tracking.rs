@@ -153,7 +153,7 @@ fn evaluate<R: Rasterizer>(
     let gain = exposure[0].exp();
     s.exposed.clear();
     s.exposed.extend(s.out.color.iter().map(|c| gain * c + exposure[1]));
-    let w = LossWeights { color_weight: cfg.color_weight, opacity_weighted: true, depth_opacity_min: cfg.depth_opacity_min };
+    let w = LossWeights { color_weight: cfg.color_weight, opacity_weighted: true, depth_opacity_min: cfg.depth_opacity_min, depth: cfg.depth_residual };
     let loss = photometric_depth_loss(
         &s.exposed,
         &s.out.depth,
@@ -335,7 +335,8 @@ fn normal_equations<R: Rasterizer>(
     lin.opacity.clear();
     lin.opacity.extend_from_slice(&out.opacity);
     lin.depth_valid.clear();
-    lin.depth_valid.extend((0..n).map(|i| target_depth.is_some_and(|td| has_depth_residual(td[i], out.opacity[i], cfg.depth_opacity_min))));
+    let depth_opacity_min = cfg.depth_residual.opacity_min(cfg.depth_opacity_min);
+    lin.depth_valid.extend((0..n).map(|i| target_depth.is_some_and(|td| has_depth_residual(td[i], out.opacity[i], depth_opacity_min))));
     let n_color = mask.map_or(n, |m| m.iter().filter(|x| **x).count());
     let n_depth = lin.depth_valid.iter().filter(|v| **v).count();
     let (sc, sd) = residual_scales(cfg.color_weight, target_depth.is_some(), n_color, n_depth);
@@ -347,6 +348,7 @@ fn normal_equations<R: Rasterizer>(
     s.partial.resize(tasks, NormalEquations::ZERO);
     let previous = s.previous.as_ref();
     let (hc, hd) = (cfg.huber_color, cfg.huber_depth);
+    let depth_weighting = cfg.depth_residual;
     s.partial.par_iter_mut().enumerate().for_each(|(task, ne)| {
         let rows = task * ROWS_PER_TASK..((task + 1) * ROWS_PER_TASK).min(h);
         let mut at_previous = 0.0f32;
@@ -368,14 +370,14 @@ fn normal_equations<R: Rasterizer>(
                 if depth_valid[i] {
                     let d = &jac.depth[i];
                     let row = [d[0], d[1], d[2], d[3], d[4], d[5], 0.0, 0.0];
-                    ne.add(&row, r, sd, hd);
+                    ne.add(&row, r, sd * depth_weighting.weight(out.opacity[i]), hd);
                 }
                 if let Some(p) = previous
                     && p.depth_valid[i]
                 {
                     // A pixel valid before but not rendered now counts at least the threshold.
                     let r = if r.is_finite() { r } else { hd };
-                    at_previous += p.depth_scale * huber(r, hd).0;
+                    at_previous += p.depth_scale * depth_weighting.weight(p.opacity[i]) * huber(r, hd).0;
                 }
             }
         }
