@@ -62,9 +62,10 @@ pub enum Solver {
 pub enum MotionModel {
     /// The motion between the last two motion keyframes, scaled to the frame gap (motion
     /// keyframes are irregularly spaced).
-    #[default]
     ScaledToGap,
-    /// That motion applied once, as the paper states it (see `docs/paper.md`).
+    /// That motion applied once, as the paper states it (the default: not measurably worse
+    /// in the ablation of `docs/paper.md`).
+    #[default]
     LastMotion,
 }
 
@@ -102,7 +103,8 @@ pub struct TrackingConfig {
     /// the rendered opacity exceeds `depth_opacity_min`) or `opacity-weighted` (the paper's
     /// Eq. 13; see `docs/paper.md`).
     pub depth_residual: crate::losses::DepthResidual,
-    /// Initial pose of a new motion keyframe: `scaled-to-gap` (the default) or `last-motion`.
+    /// Initial pose of a new motion keyframe: `last-motion` (the paper's, the default) or
+    /// `scaled-to-gap`.
     pub motion_model: MotionModel,
     /// Colour residuals only where the image gradient is above its median.
     pub gradient_mask: bool,
@@ -234,7 +236,7 @@ impl Default for TrackingConfig {
             color_weight: 0.9,
             depth_opacity_min: 0.95,
             depth_residual: crate::losses::DepthResidual::OpacityMask,
-            motion_model: MotionModel::ScaledToGap,
+            motion_model: MotionModel::LastMotion,
             gradient_mask: true,
             exposure: true,
             pyramid_levels: 2,

@@ -1,7 +1,7 @@
 //! # motiongs-slam
 //!
 //! The MotionGS system over the backend traits of `motiongs-core`: tracking (motion filter,
-//! constant-velocity initialisation, direct photometric pose optimisation with analytic SE(3)
+//! motion-model initialisation, direct photometric pose optimisation with analytic SE(3)
 //! gradients), the keyframe policies (the paper's dual strategy: motion filter + information
 //! filter; and `every-k`), mapping (growth from depth, joint optimisation of window poses and
 //! Gaussians, isotropic regulariser, compact mask, densify/prune, colour refinement) and the
@@ -9,7 +9,7 @@
 //! deterministic runs. This crate never names a rasterizer: the caller hands one in.
 //!
 //! Where the defaults differ from the paper (tracking pixels and solver, the depth terms, the
-//! form of the scale regulariser, the motion model), and the config field that gives the
+//! form of the scale regulariser), and the config field that gives the
 //! paper's choice, is listed choice by choice in `docs/paper.md` of the repository; the
 //! evaluation protocol is in [`EvalProtocol`].
 //!

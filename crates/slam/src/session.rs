@@ -285,8 +285,8 @@ fn predict(tracked: &[Tracked], frame: usize, model: MotionModel) -> Se3 {
         [] => Se3::IDENTITY,
         [only] => only.camera_from_world,
         [.., a, b] => {
-            // The motion between the last two motion keyframes, scaled to the frame gap (or
-            // applied once, as the paper states it).
+            // The motion between the last two motion keyframes, applied once (the paper) or
+            // scaled to the frame gap.
             let rel = b.camera_from_world * a.camera_from_world.inverse();
             let s = match model {
                 MotionModel::ScaledToGap => (frame - b.frame) as f64 / (b.frame - a.frame).max(1) as f64,
