@@ -4,8 +4,10 @@
 # Runs: rgbd (the method), adam (tracking.solver = "adam": the solver ablation), mono, no-mask,
 # every-k; the paper-fidelity ablations of docs/paper.md: paper-pixels (tracking on all pixels),
 # paper-map-loss (mapping colour only), paper-scale (the global-mean scale regulariser),
-# paper-depth (opacity-weighted depth residual), paper-motion (the last motion applied once),
-# and mono-paper-pixels, mono-paper-scale, mono-paper-motion (the same in monocular mode).
+# paper-depth (opacity-weighted depth residual), paper-motion (the last motion applied once, the
+# default since 2026-12-16) and gap-motion (the motion scaled to the frame gap, the old default),
+# and mono-adam, mono-paper-pixels, mono-paper-scale, mono-paper-motion (the same in monocular
+# mode).
 # Usage: bash benchmarks/slam_synthetic.sh [OUT_DIR [RUN...]]   (default: the first five;
 # each takes several minutes to tens of minutes on 2 cores)
 set -euo pipefail
@@ -28,12 +30,13 @@ printf '[mapping]\ncolor_weight = 1.0\n' > "$out/paper-map-loss.toml"
 printf '[mapping]\nscale_regulariser = "global-mean"\n' > "$out/paper-scale.toml"
 printf '[tracking]\ndepth_residual = "opacity-weighted"\n' > "$out/paper-depth.toml"
 printf '[tracking]\nmotion_model = "last-motion"\n' > "$out/paper-motion.toml"
+printf '[tracking]\nmotion_model = "scaled-to-gap"\n' > "$out/gap-motion.toml"
 for r in "${runs[@]}"; do
     case $r in
         rgbd) $bin --quiet run "$seq" --out "$out/rgbd" --force ;;
         mono) $bin --quiet run "$seq" --mode mono --out "$out/mono" --force ;;
-        adam|no-mask|every-k|paper-pixels|paper-map-loss|paper-scale|paper-depth|paper-motion) $bin --quiet run "$seq" --config "$out/$r.toml" --out "$out/$r" --force ;;
-        mono-paper-pixels|mono-paper-scale|mono-paper-motion) $bin --quiet run "$seq" --mode mono --config "$out/${r#mono-}.toml" --out "$out/$r" --force ;;
+        adam|no-mask|every-k|paper-pixels|paper-map-loss|paper-scale|paper-depth|paper-motion|gap-motion) $bin --quiet run "$seq" --config "$out/$r.toml" --out "$out/$r" --force ;;
+        mono-adam|mono-paper-pixels|mono-paper-scale|mono-paper-motion) $bin --quiet run "$seq" --mode mono --config "$out/${r#mono-}.toml" --out "$out/$r" --force ;;
         *) echo "unknown run $r" >&2; exit 2 ;;
     esac
     echo "== $r"
