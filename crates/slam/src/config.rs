@@ -48,6 +48,10 @@ pub struct SlamConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Solver {
+    /// Gauss-Newton where the frame has depth, Adam where it has none (monocular): the
+    /// default, after the ablations of `docs/paper.md` (Gauss-Newton is faster with depth;
+    /// Adam is far more accurate monocular).
+    Auto,
     /// Levenberg-Marquardt on the per-pixel pose Jacobians (robust Huber weights, exposure in
     /// the same system); needs a backend with [`motiongs_core::Capabilities::pose_jacobians`],
     /// and falls back to Adam on one without.
@@ -222,7 +226,7 @@ pub struct MappingConfig {
 impl Default for TrackingConfig {
     fn default() -> Self {
         Self {
-            solver: Solver::GaussNewton,
+            solver: Solver::Auto,
             gauss_newton_iterations: 10,
             huber_color: 0.02,
             huber_depth: 0.01,

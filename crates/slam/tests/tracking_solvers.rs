@@ -107,3 +107,18 @@ fn a_backend_without_pose_jacobians_falls_back_to_adam() {
     let (t0, _) = error(s.init, s.truth);
     assert!(fallback.0 < 0.5 * t0, "Adam still tracks: {} m from {t0} m", fallback.0);
 }
+
+/// `auto` is Gauss-Newton on a frame with depth and Adam on one without (monocular), step for
+/// step.
+#[test]
+fn auto_picks_gauss_newton_with_depth_and_adam_without() {
+    let mut s = setup();
+    let with_depth = run(&mut CpuRasterizer::new(), &s, Solver::Auto);
+    assert_eq!(with_depth, run(&mut CpuRasterizer::new(), &s, Solver::GaussNewton));
+    let seq = SyntheticConfig { width: 160, height: 120, frames: 1, ..Default::default() }.generate().unwrap();
+    let frame = seq.frame(0).unwrap();
+    s.pyramid = FramePyramid::new(&frame.rgb, None, seq.camera(), 2);
+    let without = run(&mut CpuRasterizer::new(), &s, Solver::Auto);
+    assert_eq!(without, run(&mut CpuRasterizer::new(), &s, Solver::Adam));
+    assert_ne!(without, with_depth);
+}
