@@ -48,9 +48,9 @@ pub struct SlamConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Solver {
-    /// Gauss-Newton where the frame has depth, Adam where it has none (monocular): the
-    /// default, after the ablations of `docs/paper.md` (Gauss-Newton is faster with depth;
-    /// Adam is far more accurate monocular).
+    /// Gauss-Newton where the frame has depth, Adam where it has none (monocular, or an RGB-D
+    /// frame whose depth is unusable): the default, after the ablations of `docs/paper.md`
+    /// (Gauss-Newton is faster with depth; Adam is far more accurate monocular).
     Auto,
     /// Levenberg-Marquardt on the per-pixel pose Jacobians (robust Huber weights, exposure in
     /// the same system); needs a backend with [`motiongs_core::Capabilities::pose_jacobians`],
