@@ -203,38 +203,29 @@ fn check_same_size(a: &RgbImage, b: &RgbImage) -> Result<(), CoreError> {
 /// PSNR in dB for images in `[0, 1]`; with `mask`, only over pixels where it is true (all
 /// three channels of each). Infinite for identical images.
 pub fn psnr(a: &RgbImage, b: &RgbImage, mask: Option<&[bool]>) -> Result<f64, CoreError> {
-    check_same_size(a, b)?;
-    let mut se = 0.0f64;
-    let mut n = 0usize;
-    for (i, (pa, pb)) in a.data().chunks_exact(3).zip(b.data().chunks_exact(3)).enumerate() {
-        if mask.is_none_or(|m| m[i]) {
-            for k in 0..3 {
-                let d = pa[k] as f64 - pb[k] as f64;
-                se += d * d;
-            }
-            n += 3;
-        }
-    }
-    if n == 0 {
-        return Err(CoreError::Metric("PSNR over an empty mask".into()));
-    }
-    Ok(10.0 * (1.0 / (se / n as f64)).log10())
+    psnr_where(a, b, |pixel, _| mask.is_none_or(|m| m[pixel]), "PSNR over an empty mask")
 }
 
 /// PSNR over the values (pixel and channel) where `reference` is positive, as MonoGS's
 /// evaluation (`mask = gt_image > 0`): black reference values are left out.
 pub fn psnr_over_positive_reference(a: &RgbImage, reference: &RgbImage) -> Result<f64, CoreError> {
+    psnr_where(a, reference, |_, r| r > 0.0, "PSNR over a reference without a positive value")
+}
+
+/// PSNR over the values that `keep(pixel index, reference value)` accepts; `empty` is the
+/// error when it accepts none.
+fn psnr_where(a: &RgbImage, reference: &RgbImage, keep: impl Fn(usize, f32) -> bool, empty: &str) -> Result<f64, CoreError> {
     check_same_size(a, reference)?;
     let (mut se, mut n) = (0.0f64, 0usize);
-    for (&x, &r) in a.data().iter().zip(reference.data()) {
-        if r > 0.0 {
+    for (i, (&x, &r)) in a.data().iter().zip(reference.data()).enumerate() {
+        if keep(i / 3, r) {
             let d = x as f64 - r as f64;
             se += d * d;
             n += 1;
         }
     }
     if n == 0 {
-        return Err(CoreError::Metric("PSNR over a reference without a positive value".into()));
+        return Err(CoreError::Metric(empty.into()));
     }
     Ok(10.0 * (1.0 / (se / n as f64)).log10())
 }

@@ -36,8 +36,8 @@
 //! ```
 
 use crate::FeatureError;
-use crate::droid::{Conv2d, Scratch, Tensor, TensorMap, checked_tensor, fnv1a64, read_file, read_tensors, relu};
-use motiongs_core::{RgbImage, SplitMix64};
+use crate::droid::{Conv2d, Scratch, Tensor, TensorMap, checked_tensor, read_file, read_tensors, relu, seeded_values};
+use motiongs_core::RgbImage;
 use rayon::prelude::*;
 use std::path::Path;
 
@@ -88,14 +88,13 @@ impl Lpips {
         Self::from_tensors(&read_tensors(bytes, source)?, source)
     }
 
-    /// Untrained weights: uniform in `[-1/sqrt(fan_in), 1/sqrt(fan_in))` from [`SplitMix64`]
-    /// seeded with `seed ^ fnv1a64(name)` (heads: in `[0, 1 / channels)`, non-negative as
+    /// Untrained weights: uniform in `[-1/sqrt(fan_in), 1/sqrt(fan_in))`, drawn as
+    /// [`crate::DroidWeights::seeded`] draws its own (heads: in `[0, 1 / channels)`, non-negative as
     /// trained heads are). For tests and timing: the distance means nothing perceptual.
     pub fn seeded(seed: u64) -> Self {
         let mut tensors = TensorMap::new();
         let mut fill = |name: String, shape: Vec<usize>, lo: f64, hi: f64| {
-            let mut rng = SplitMix64::new(seed ^ fnv1a64(&name));
-            let data = (0..shape.iter().product()).map(|_| rng.range(lo, hi) as f32).collect();
+            let data = seeded_values(seed, &name, shape.iter().product(), lo, hi);
             tensors.insert(name, (shape, data));
         };
         for (index, out, inp, k, _, _) in CONVS {
@@ -176,9 +175,9 @@ impl Lpips {
 fn stage_distance(x: &Tensor, y: &Tensor, head: &[f32]) -> f64 {
     assert!(x.channels == y.channels && x.height == y.height && x.width == y.width && head.len() == x.channels);
     let plane = x.plane();
-    // Per pixel, in rows of the image (parallel over rows, a buffer per rayon job; each row's
-    // sum is in f64).
-    let row_sums: f64 = (0..x.height)
+    // Per pixel, in rows of the image (parallel over rows, a buffer per rayon job); the rows'
+    // sums are added in row order, so the distance does not depend on the thread count.
+    let row_sums: Vec<f64> = (0..x.height)
         .into_par_iter()
         .map_init(Vec::new, |row_buffers: &mut Vec<f32>, row| {
             let cols = row * x.width..(row + 1) * x.width;
@@ -205,8 +204,8 @@ fn stage_distance(x: &Tensor, y: &Tensor, head: &[f32]) -> f64 {
             }
             acc.iter().map(|&v| v as f64).sum::<f64>()
         })
-        .sum();
-    row_sums / plane as f64
+        .collect();
+    row_sums.iter().sum::<f64>() / plane as f64
 }
 
 /// `torch.nn.MaxPool2d(3, stride=2)`: no padding, floor output size.

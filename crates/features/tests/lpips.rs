@@ -95,3 +95,12 @@ fn bad_weight_files_name_the_file_and_the_tensor() {
     let err = Lpips::from_safetensors(&droid, "droid.safetensors").unwrap_err().to_string();
     assert!(err.contains("droid.safetensors") && err.contains("features.0.weight"), "{err}");
 }
+
+#[test]
+fn the_distance_does_not_depend_on_the_thread_count() {
+    let (a, b) = (image("reference.png"), image("strong.png"));
+    let many = Lpips::seeded(4).distance(&a, &b).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let one = pool.install(|| Lpips::seeded(4).distance(&a, &b).unwrap());
+    assert_eq!(one.to_bits(), many.to_bits(), "{one} vs {many}");
+}

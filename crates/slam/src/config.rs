@@ -60,6 +60,18 @@ pub enum Solver {
     Adam,
 }
 
+impl Solver {
+    /// The solver a frame is tracked with: [`Solver::Auto`] resolved by whether the frame has
+    /// depth; the others as they are.
+    pub fn resolve(self, has_depth: bool) -> Solver {
+        match self {
+            Solver::Auto if has_depth => Solver::GaussNewton,
+            Solver::Auto => Solver::Adam,
+            other => other,
+        }
+    }
+}
+
 /// The initial pose of a new motion keyframe.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

@@ -63,6 +63,9 @@ pub(crate) enum PsnrPixels {
 }
 
 impl EvalProtocol {
+    /// Every protocol.
+    pub const ALL: [EvalProtocol; 3] = [EvalProtocol::MotionGs, EvalProtocol::MonoGs, EvalProtocol::SplaTam];
+
     /// Lower-case name, as in TOML, on the command line and in `metrics.json`.
     pub fn name(self) -> &'static str {
         match self {
@@ -103,21 +106,22 @@ impl EvalProtocol {
 
     /// The protocol in words, for `metrics.json`.
     pub fn describe(self) -> EvalDescription {
+        let every = EVAL_INTERVAL;
         let (frames, psnr_pixels, ssim_lpips_images, headline_ate) = match self {
             EvalProtocol::MotionGs => (
-                "every 5th frame that was not tracked (held out from tracking and mapping)",
+                format!("every {every}th frame that was not tracked (held out from tracking and mapping)"),
                 "pixels with valid depth; every pixel where the frame has no depth",
                 "full images",
                 "keyframes",
             ),
             EvalProtocol::MonoGs => (
-                "frames 0, 5, 10, ... before the last frame, except information keyframes",
+                format!("frames 0, {every}, {}, ... before the last frame, except information keyframes", 2 * every),
                 "pixel values where the reference is > 0",
                 "full images",
                 "keyframes",
             ),
             EvalProtocol::SplaTam => (
-                "frame 0 and every frame t with (t + 1) % 5 == 0, keyframes included",
+                format!("frame 0 and every frame t with (t + 1) % {every} == 0, keyframes included"),
                 "all pixels of render and reference both multiplied by the valid-depth mask",
                 "render and reference multiplied by the valid-depth mask (SSIM, not SplaTAM's MS-SSIM)",
                 "all frames",
@@ -125,7 +129,7 @@ impl EvalProtocol {
         };
         EvalDescription {
             protocol: self,
-            frames: frames.into(),
+            frames,
             psnr_pixels: psnr_pixels.into(),
             ssim_lpips_images: ssim_lpips_images.into(),
             rendering: if self.clamps() {
@@ -142,12 +146,10 @@ impl EvalProtocol {
 impl std::str::FromStr for EvalProtocol {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "motiongs" => Ok(EvalProtocol::MotionGs),
-            "monogs" => Ok(EvalProtocol::MonoGs),
-            "splatam" => Ok(EvalProtocol::SplaTam),
-            other => Err(format!("unknown evaluation protocol '{other}' (motiongs, monogs, splatam)")),
-        }
+        EvalProtocol::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| format!("unknown evaluation protocol '{s}' (motiongs, monogs, splatam)"))
     }
 }
 
@@ -168,4 +170,19 @@ pub struct EvalDescription {
     pub headline_ate: String,
     /// The ATE's alignment.
     pub ate_alignment: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One name per protocol, the same for the command line, TOML and `metrics.json`.
+    #[test]
+    fn names_parse_back_and_match_serde() {
+        for p in EvalProtocol::ALL {
+            assert_eq!(p.name().parse::<EvalProtocol>(), Ok(p));
+            assert_eq!(serde_json::to_value(p).unwrap(), p.name());
+        }
+        assert!("MonoGS".parse::<EvalProtocol>().is_err());
+    }
 }

@@ -143,34 +143,27 @@ pub fn scale_regulariser(form: ScaleRegulariser, log_scales: &[[f32; 3]], beta: 
         ScaleRegulariser::Isotropic => None,
         ScaleRegulariser::GlobalMean => {
             let count = (3 * log_scales.len()).max(1) as f64;
-            let mean = log_scales.iter().flatten().map(|l| l.exp() as f64).sum::<f64>() / count;
-            let mean_sign = log_scales.iter().flatten().map(|l| sign(l.exp() as f64 - mean) as f64).sum::<f64>() / count;
-            Some((mean as f32, mean_sign as f32))
+            let mean = (log_scales.iter().flatten().map(|l| l.exp() as f64).sum::<f64>() / count) as f32;
+            // The signs exactly as the loop below takes them (f32, `+1` at `+0`).
+            let mean_sign = log_scales.iter().flatten().map(|l| (l.exp() - mean).signum() as f64).sum::<f64>() / count;
+            Some((mean, mean_sign as f32))
         }
     };
     let mut loss = 0.0f64;
     for (g, ls) in grads.iter_mut().zip(log_scales) {
         let s = ls.map(f32::exp);
-        let (centre, mean_sign) = match global {
-            Some(gm) => gm,
-            None => {
-                let m = (s[0] + s[1] + s[2]) / 3.0;
-                let sg = s.map(|x| sign((x - m) as f64));
-                (m, (sg[0] + sg[1] + sg[2]) / 3.0)
-            }
-        };
+        let (centre, mean_sign) = global.unwrap_or_else(|| {
+            let m = (s[0] + s[1] + s[2]) / 3.0;
+            let sg = s.map(|x| (x - m).signum());
+            (m, (sg[0] + sg[1] + sg[2]) / 3.0)
+        });
         for k in 0..3 {
             loss += (beta / 3.0 * (s[k] - centre).abs()) as f64;
-            g[k] += beta / 3.0 * (sign((s[k] - centre) as f64) - mean_sign) * s[k];
+            // `signum` is +1 at +0: a subgradient there.
+            g[k] += beta / 3.0 * ((s[k] - centre).signum() - mean_sign) * s[k];
         }
     }
     loss
-}
-
-/// The sign as `f32::signum` takes it (`+1` at `+0`: a subgradient there, and what the runs
-/// recorded in BENCHMARKS.md used).
-fn sign(x: f64) -> f32 {
-    (x as f32).signum()
 }
 
 /// Pixels whose colour-image gradient magnitude is above the median (the tracking mask).

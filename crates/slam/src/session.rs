@@ -823,7 +823,8 @@ impl<R: Rasterizer> Finished<R> {
         let ate = |est: &Trajectory| (gt.len() >= 3).then(|| metrics::ate(&gt, est, m.ate_alignment, metrics::DEFAULT_MAX_TIME_DIFF).ok()).flatten();
         m.ate_keyframes_m = ate(&out.keyframes).map(|r| r.rmse);
         // The information keyframes (the mapped subset of the tracked frames), by timestamp.
-        let info_stamps: Vec<f64> = self.stamps.iter().filter(|(i, _)| out.information_keyframes.contains(i)).map(|s| s.1).collect();
+        let mapped: std::collections::HashSet<usize> = out.information_keyframes.iter().copied().collect();
+        let info_stamps: Vec<f64> = self.stamps.iter().filter(|(i, _)| mapped.contains(i)).map(|s| s.1).collect();
         let mut info = Trajectory::default();
         for (&t, &pose) in out.keyframes.stamps.iter().zip(&out.keyframes.poses) {
             if info_stamps.contains(&t) {
@@ -836,7 +837,6 @@ impl<R: Rasterizer> Finished<R> {
         out.alignment = all.map(|r| r.alignment);
         let k = dataset.camera();
         // The protocol's frames: `(frame, position in the trajectory)`.
-        let mapped: std::collections::HashSet<usize> = out.information_keyframes.iter().copied().collect();
         let end = self.stamps.last().map_or(0, |s| s.0 + 1);
         let accepted = self
             .stamps
@@ -883,9 +883,14 @@ impl<R: Rasterizer> Finished<R> {
             psnr_sum += psnr;
             ssim_sum += metrics::ssim(&rendered, &reference)?.mean;
             if let Some(lpips) = lpips.as_deref_mut() {
-                let mut clamped = rendered.clone();
-                clamp_unit(&mut clamped);
-                lpips_sum += lpips.distance(&clamped, &reference)?;
+                // LPIPS sees the render clamped to [0, 1], whatever PSNR and SSIM saw.
+                lpips_sum += if protocol.clamps() {
+                    lpips.distance(&rendered, &reference)?
+                } else {
+                    let mut clamped = rendered.clone();
+                    clamp_unit(&mut clamped);
+                    lpips.distance(&clamped, &reference)?
+                };
             }
             ne += 1;
             if e % (eval_ids.len() / 3).max(1) == 0 && out.views.len() < 3 {

@@ -474,11 +474,9 @@ pub fn track<R: Rasterizer>(
     base_view: &View,
     s: &mut TrackScratch,
 ) -> Result<TrackResult, SlamError> {
-    let has_depth = frame.levels[0].depth.is_some();
-    let gauss_newton = match cfg.solver {
-        Solver::GaussNewton => track_gauss_newton(raster, cloud, frame, init, exposure, cfg, base_view, s)?,
-        Solver::Auto if has_depth => track_gauss_newton(raster, cloud, frame, init, exposure, cfg, base_view, s)?,
-        Solver::Auto | Solver::Adam => None,
+    let gauss_newton = match cfg.solver.resolve(frame.levels[0].depth.is_some()) {
+        Solver::Adam => None,
+        _ => track_gauss_newton(raster, cloud, frame, init, exposure, cfg, base_view, s)?,
     };
     let (pose, expo, iterations) = match gauss_newton {
         Some(r) => r,

@@ -26,7 +26,7 @@ mod weights;
 
 pub use layers::{Conv2d, Scratch, Tensor, instance_norm, relu, sigmoid};
 pub use weights::{DroidWeights, droid_tensor_specs, fnv1a64};
-pub(crate) use weights::{TensorMap, checked_tensor, read_file, read_tensors};
+pub(crate) use weights::{TensorMap, checked_tensor, read_file, read_tensors, seeded_values};
 
 use crate::corr::{CORR_LEVELS, CORR_RADIUS, CorrLookup, CorrPyramid, LevelCoords};
 use crate::{ContextMap, FeatureError, FeatureMap, FeatureNet, cells_of};

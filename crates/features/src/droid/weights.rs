@@ -93,9 +93,7 @@ impl DroidWeights {
                 shape[1..].iter().product()
             };
             let bound = 1.0 / (fan_in as f64).sqrt();
-            let mut rng = SplitMix64::new(seed ^ fnv1a64(&name));
-            let n = shape.iter().product();
-            let data = (0..n).map(|_| rng.range(-bound, bound) as f32).collect();
+            let data = seeded_values(seed, &name, shape.iter().product(), -bound, bound);
             tensors.insert(name, (shape, data));
         }
         Self { source: format!("seeded({seed})"), tensors }
@@ -138,6 +136,14 @@ impl DroidWeights {
     pub(crate) fn get(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, FeatureError> {
         checked_tensor(&self.tensors, &self.source, name, shape)
     }
+}
+
+/// `n` values uniform in `[lo, hi)` for the tensor `name`: [`SplitMix64`] seeded with
+/// `seed ^ fnv1a64(name)` through `SplitMix64::range`, rounded to f32 (the untrained weights of
+/// the networks of this crate).
+pub(crate) fn seeded_values(seed: u64, name: &str, n: usize, lo: f64, hi: f64) -> Vec<f32> {
+    let mut rng = SplitMix64::new(seed ^ fnv1a64(name));
+    (0..n).map(|_| rng.range(lo, hi) as f32).collect()
 }
 
 /// Named f32 tensors with their shapes, as read from a safetensors file.
