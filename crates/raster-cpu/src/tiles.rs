@@ -501,14 +501,16 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
                     continue; // no pixel of the vector composited it: every update below is masked out
                 }
                 touched = true;
-                let one_minus = one - alpha;
-                let t_before = s.select(included, t[vi] / one_minus, t[vi]);
+                // One division a vector step (a reciprocal, used twice): the divider's
+                // throughput, not its latency, bounds this loop.
+                let inv_one_minus = one / (one - alpha);
+                let t_before = s.select(included, t[vi] * inv_one_minus, t[vi]);
                 let w = s.keep(included, alpha * t_before);
                 // dC/d alpha_k = c_k T_k - S_k / (1 - alpha_k), with S_k = sum_{j > k} w_j c_j the
                 // colour (and depth) composited behind; only its product with the pixel's output
                 // gradient is needed, P_k = g . S_k, which `behind` carries (less the constant).
                 let g_dot_c = s.mul_add(depth, gdep[vi], s.mul_add(sb, gcb[vi], s.mul_add(sg, gcg[vi], sr * gcr[vi])));
-                let d_alpha = s.mul_add(t_before, g_dot_c, -(behind[vi] / one_minus));
+                let d_alpha = s.mul_add(t_before, g_dot_c, -(behind[vi] * inv_one_minus));
                 let d_alpha = s.keep(included & not_clamped, d_alpha);
                 g[6] = s.mul_add(w, gcr[vi], g[6]);
                 g[7] = s.mul_add(w, gcg[vi], g[7]);
