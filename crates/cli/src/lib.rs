@@ -18,7 +18,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use motiongs_core::metrics::{self, Alignment};
-use motiongs_core::{Dataset, DatasetOptions, SyntheticConfig, Trajectory, TumDataset};
+use motiongs_core::{Dataset, DatasetOptions, SyntheticConfig, Texture, Trajectory, TumDataset};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -81,6 +81,19 @@ enum Command {
         /// Fraction of depth cells with holes.
         #[arg(long, default_value_t = 0.0)]
         depth_holes: f64,
+        /// Surface materials: smooth (low-frequency patterns) or detailed (bricks, gravel,
+        /// fine noise).
+        #[arg(long, default_value_t = Texture::Smooth)]
+        texture: Texture,
+        /// Sub-pixel rays per side for colour [default: 1 for smooth, 3 for detailed].
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..=motiongs_core::MAX_SUPERSAMPLE as i64))]
+        supersample: Option<u32>,
+        /// An image (PNG or JPEG) tiled over the walls in place of their material.
+        #[arg(long)]
+        wall_image: Option<PathBuf>,
+        /// Width in metres of one tile of --wall-image.
+        #[arg(long, default_value_t = 1.5, requires = "wall_image")]
+        wall_image_width: f64,
     },
     /// Absolute trajectory error (RMSE, metres) of an estimate against ground truth (TUM files,
     /// `--gt` and `--est`), or PSNR, SSIM and LPIPS of one image against a reference
@@ -161,8 +174,21 @@ pub fn main_with(policies: motiongs_slam::PolicyRegistry) -> std::process::ExitC
 /// process.
 pub fn execute(cli: Cli, policies: &motiongs_slam::PolicyRegistry) -> Result<()> {
     match cli.command {
-        Command::Synth { out, force, frames, width, height, seed, speed, depth_noise, depth_holes } => {
-            let cfg = SyntheticConfig { width, height, frames: frames as usize, seed, speed, depth_noise, depth_holes, ..Default::default() };
+        Command::Synth { out, force, frames, width, height, seed, speed, depth_noise, depth_holes, texture, supersample, wall_image, wall_image_width } => {
+            let cfg = SyntheticConfig {
+                width,
+                height,
+                frames: frames as usize,
+                seed,
+                speed,
+                depth_noise,
+                depth_holes,
+                texture,
+                supersample: supersample.unwrap_or(texture.default_supersample()),
+                wall_image,
+                wall_image_width_m: wall_image_width,
+                ..Default::default()
+            };
             let start = Instant::now();
             write_synthetic(&cfg, &out, force)?;
             let secs = start.elapsed().as_secs_f64();

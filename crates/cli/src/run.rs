@@ -186,6 +186,10 @@ pub struct DemoArgs {
     /// Width (height is 3/4 of it).
     #[arg(long, default_value_t = 160, value_parser = clap::value_parser!(u32).range(32..=4096))]
     pub width: u32,
+    /// Surface materials of the room (smooth or detailed), rendered with the texture's
+    /// default supersampling.
+    #[arg(long, default_value_t = motiongs_core::Texture::Smooth)]
+    pub texture: motiongs_core::Texture,
     #[command(flatten)]
     pub common: CommonArgs,
 }
@@ -368,7 +372,14 @@ pub fn demo(args: &DemoArgs, policies: &PolicyRegistry, quiet: bool) -> Result<(
     let dir = tempfile::Builder::new().prefix("motiongs-demo-").tempdir().context("cannot create a temporary folder")?;
     let _cleanup = crate::interrupt::RemoveOnInterrupt::new(dir.path());
     let w = args.width / 8 * 8;
-    let synth = SyntheticConfig { width: w, height: w * 3 / 4, frames: args.frames as usize, ..Default::default() };
+    let synth = SyntheticConfig {
+        width: w,
+        height: w * 3 / 4,
+        frames: args.frames as usize,
+        texture: args.texture,
+        supersample: args.texture.default_supersample(),
+        ..Default::default()
+    };
     if !quiet {
         eprintln!("writing the synthetic room ({} frames, {}x{}) to {}", synth.frames, synth.width, synth.height, dir.path().display());
     }

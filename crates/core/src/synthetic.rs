@@ -6,6 +6,14 @@
 //! with small incommensurate wobbles. Shading is view-independent (fixed directional lights), so
 //! a Gaussian map can explain every view. Everything is seeded and deterministic.
 //!
+//! Two material sets ([`Texture`]): `smooth` (low-frequency patterns; the room of the figures
+//! recorded since 2026-12-13) and `detailed` (bricks with mortar, gravel-grain floor, acoustic
+//! ceiling tiles and several octaves of noise up to about 100 cycles per metre: what real rooms
+//! look like to a 640x480 camera). An image can be mapped onto the walls instead
+//! ([`SyntheticConfig::wall_image`]). Colour is the mean of `supersample x supersample`
+//! sub-pixel rays (a camera integrates over its pixel; without it fine texture aliases), depth
+//! is the centre ray's (as a depth sensor's).
+//!
 //! [`SyntheticConfig::generate`] serves the frames in memory; [`write_tum_layout`] writes the
 //! TUM layout with its `calibration.json`, so that [`crate::TumDataset`] reads it unchanged.
 
@@ -15,7 +23,8 @@ use crate::{
 use glam::{DMat3, DVec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// Options of the generator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -37,13 +46,87 @@ pub struct SyntheticConfig {
     pub depth_noise: f64,
     /// Fraction of 10x10-pixel cells holding a disc-shaped depth hole (0 for none).
     pub depth_holes: f64,
+    /// Surface materials.
+    pub texture: Texture,
+    /// Sub-pixel rays per side for colour (1 to [`MAX_SUPERSAMPLE`]; 1 is the pixel centre).
+    pub supersample: u32,
+    /// An image (PNG or JPEG) tiled over the walls in place of their material, or none.
+    pub wall_image: Option<PathBuf>,
+    /// Width in metres of one tile of [`Self::wall_image`] (its height keeps the aspect).
+    pub wall_image_width_m: f64,
 }
 
 impl Default for SyntheticConfig {
     fn default() -> Self {
-        Self { width: 320, height: 240, frames: 100, fps: 30.0, speed: 1.0, seed: 7, depth_noise: 0.0, depth_holes: 0.0 }
+        Self {
+            width: 320,
+            height: 240,
+            frames: 100,
+            fps: 30.0,
+            speed: 1.0,
+            seed: 7,
+            depth_noise: 0.0,
+            depth_holes: 0.0,
+            texture: Texture::Smooth,
+            supersample: 1,
+            wall_image: None,
+            wall_image_width_m: 1.5,
+        }
     }
 }
+
+/// The material set of the synthetic room.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Texture {
+    /// Low-frequency patterns (wallpaper blobs and stripes, plank grain): the room of the
+    /// figures recorded since 2026-12-13.
+    #[default]
+    Smooth,
+    /// High-frequency materials: bricks and mortar, gravel grain, ceiling tiles, fine noise.
+    Detailed,
+}
+
+impl Texture {
+    /// Every texture, in the order of the names.
+    pub const ALL: [Texture; 2] = [Texture::Smooth, Texture::Detailed];
+
+    /// The name used in configuration files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Texture::Smooth => "smooth",
+            Texture::Detailed => "detailed",
+        }
+    }
+
+    /// Sub-pixel rays per side that keep this texture from aliasing (what `motiongs synth`
+    /// uses unless told): 1 for `smooth` (its patterns are many pixels wide), 3 for `detailed`.
+    pub fn default_supersample(self) -> u32 {
+        match self {
+            Texture::Smooth => 1,
+            Texture::Detailed => 3,
+        }
+    }
+}
+
+impl std::fmt::Display for Texture {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Texture {
+    type Err = CoreError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Texture::ALL.into_iter().find(|t| t.name() == s).ok_or_else(|| {
+            let names: Vec<&str> = Texture::ALL.iter().map(|t| t.name()).collect();
+            CoreError::InvalidInput(format!("unknown texture '{s}' (expected one of: {})", names.join(", ")))
+        })
+    }
+}
+
+/// Most sub-pixel rays per side ([`SyntheticConfig::supersample`]).
+pub const MAX_SUPERSAMPLE: u32 = 8;
 
 /// Raw depth units per metre in the written PNGs (as TUM).
 pub const SYNTHETIC_DEPTH_FACTOR: f64 = 5000.0;
@@ -83,17 +166,37 @@ impl SyntheticConfig {
 
     /// Renders every frame in memory.
     pub fn generate(&self) -> Result<InMemoryDataset, CoreError> {
-        self.check()?;
-        let scene = Scene::new(self.seed);
+        let scene = self.scene()?;
         let k = self.intrinsics();
         let frames = (0..self.frames)
             .map(|i| {
                 let pose = self.pose(i);
-                let (rgb, depth) = scene.render(&pose, &k, self.noise_seed(i), self.depth_noise, self.depth_holes);
+                let (rgb, depth) = scene.render(&pose, &k, self.supersample, self.noise_seed(i), self.depth_noise, self.depth_holes);
                 Frame { index: i, timestamp: self.timestamp(i), rgb, depth: Some(depth), gt_world_from_camera: Some(pose) }
             })
             .collect();
         Ok(InMemoryDataset { name: format!("synthetic-room-seed{}", self.seed), intrinsics: k, frames })
+    }
+
+    /// Checks the options and builds the scene (reading the wall image, if any).
+    fn scene(&self) -> Result<Scene, CoreError> {
+        self.check()?;
+        let wall_image = match &self.wall_image {
+            None => None,
+            Some(path) => {
+                let image = RgbImage::read(path)?;
+                if image.width() < 2 || image.height() < 2 {
+                    return Err(CoreError::InvalidInput(format!(
+                        "wall image {} is {}x{}: at least 2x2 pixels are needed",
+                        path.display(),
+                        image.width(),
+                        image.height()
+                    )));
+                }
+                Some(WallImage { height_m: self.wall_image_width_m * image.height() as f64 / image.width() as f64, width_m: self.wall_image_width_m, image: Arc::new(image) })
+            }
+        };
+        Ok(Scene::new(self.seed, self.texture, wall_image))
     }
 
     fn noise_seed(&self, i: usize) -> u64 {
@@ -112,7 +215,10 @@ impl SyntheticConfig {
             && self.speed.is_finite()
             && self.depth_noise >= 0.0
             && self.depth_noise.is_finite()
-            && (0.0..1.0).contains(&self.depth_holes);
+            && (0.0..1.0).contains(&self.depth_holes)
+            && (1..=MAX_SUPERSAMPLE).contains(&self.supersample)
+            && self.wall_image_width_m > 0.0
+            && self.wall_image_width_m.is_finite();
         if ok { Ok(()) } else { Err(CoreError::InvalidInput(format!("synthetic config out of range: {self:?}"))) }
     }
 }
@@ -120,17 +226,22 @@ impl SyntheticConfig {
 /// Writes a synthetic sequence in the TUM layout (`rgb/`, `depth/`, `rgb.txt`, `depth.txt`,
 /// `groundtruth.txt`, `calibration.json`), rendering frames in parallel.
 pub fn write_tum_layout(config: &SyntheticConfig, dir: &Path) -> Result<(), CoreError> {
-    config.check()?;
+    let scene = config.scene()?;
     let io = |p: &Path, e| CoreError::io(p, e);
     for sub in ["rgb", "depth"] {
         let p = dir.join(sub);
         std::fs::create_dir_all(&p).map_err(|e| io(&p, e))?;
     }
-    let scene = Scene::new(config.seed);
     let k = config.intrinsics();
     (0..config.frames).into_par_iter().try_for_each(|i| {
-        let (rgb, depth) =
-            scene.render(&config.pose(i), &k, config.noise_seed(i), config.depth_noise, config.depth_holes);
+        let (rgb, depth) = scene.render(
+            &config.pose(i),
+            &k,
+            config.supersample,
+            config.noise_seed(i),
+            config.depth_noise,
+            config.depth_holes,
+        );
         let t = config.timestamp(i);
         rgb.write(&dir.join(format!("rgb/{t:.6}.png")))?;
         depth.write_png16(&dir.join(format!("depth/{t:.6}.png")), SYNTHETIC_DEPTH_FACTOR)
@@ -221,6 +332,68 @@ fn fbm(seed: u64, p: DVec3, octaves: u32) -> f64 {
     sum / norm
 }
 
+/// Cellular (Worley) noise on a plane: the distances to the nearest and the second nearest of
+/// one hashed feature point per unit cell, and the nearest point's cell (for a per-cell tone).
+fn worley(seed: u64, x: f64, y: f64) -> (f64, f64, (i64, i64)) {
+    let (cx, cy) = (x.floor() as i64, y.floor() as i64);
+    let (mut f1, mut f2, mut cell) = (f64::INFINITY, f64::INFINITY, (cx, cy));
+    for dy in -1..=1 {
+        for dx in -1..=1 {
+            let (gx, gy) = (cx + dx, cy + dy);
+            let px = gx as f64 + hash3(seed, gx, gy, 1);
+            let py = gy as f64 + hash3(seed, gx, gy, 2);
+            let d = ((px - x).powi(2) + (py - y).powi(2)).sqrt();
+            if d < f1 {
+                (f2, f1, cell) = (f1, d, (gx, gy));
+            } else if d < f2 {
+                f2 = d;
+            }
+        }
+    }
+    (f1, f2, cell)
+}
+
+/// `0` below `e0`, `1` above `e1`, a smooth step between.
+fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
+    let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// Bricks in running bond, metres: 24 x 7.5 cm with 1.2 cm mortar joints.
+const BRICK: (f64, f64, f64) = (0.24, 0.075, 0.012);
+/// Gravel stones of the detailed floor: about 2.5 cm.
+const GRAVEL_CELL_M: f64 = 0.025;
+/// Ceiling tiles of the detailed ceiling: 60 cm.
+const CEILING_TILE_M: f64 = 0.6;
+
+/// An image tiled over the walls.
+#[derive(Debug, Clone)]
+struct WallImage {
+    image: Arc<RgbImage>,
+    width_m: f64,
+    height_m: f64,
+}
+
+impl WallImage {
+    /// Bilinear, wrapping at the tile edges; `(s, z)` in metres along the wall and up.
+    fn sample(&self, s: f64, z: f64) -> DVec3 {
+        let (w, h) = (self.image.width() as f64, self.image.height() as f64);
+        let x = (s / self.width_m).rem_euclid(1.0) * w - 0.5;
+        // Image rows go down, the wall's z up.
+        let y = (1.0 - (z / self.height_m).rem_euclid(1.0)) * h - 0.5;
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        let px = |xi: f64, yi: f64| {
+            let (u, v) = (xi.rem_euclid(w) as u32, yi.rem_euclid(h) as u32);
+            let [r, g, b] = self.image.get(u, v);
+            DVec3::new(r as f64, g as f64, b as f64)
+        };
+        let top = px(x0, y0) * (1.0 - fx) + px(x0 + 1.0, y0) * fx;
+        let bottom = px(x0, y0 + 1.0) * (1.0 - fx) + px(x0 + 1.0, y0 + 1.0) * fx;
+        top * (1.0 - fy) + bottom * fy
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 enum Material {
     Floor,
@@ -262,6 +435,8 @@ struct Hit {
 /// The room and its objects.
 struct Scene {
     seed: u64,
+    texture: Texture,
+    wall_image: Option<WallImage>,
     boxes: Vec<BoxObj>,
     spheres: Vec<Sphere>,
     cylinders: Vec<Cylinder>,
@@ -271,7 +446,7 @@ const ROOM_MIN: DVec3 = DVec3::new(-3.0, -2.5, 0.0);
 const ROOM_MAX: DVec3 = DVec3::new(3.0, 2.5, 2.6);
 
 impl Scene {
-    fn new(seed: u64) -> Self {
+    fn new(seed: u64, texture: Texture, wall_image: Option<WallImage>) -> Self {
         let jitter = |k: u64| hash3(seed, k as i64, 17, 3) - 0.5;
         let colour = |k: u64| {
             DVec3::new(0.25 + 0.6 * hash3(seed, k as i64, 1, 9), 0.25 + 0.6 * hash3(seed, k as i64, 2, 9), 0.25 + 0.6 * hash3(seed, k as i64, 3, 9))
@@ -295,7 +470,7 @@ impl Scene {
             Cylinder { centre: DVec3::new(-2.3, -1.0, 0.0), radius: 0.2, height: 1.1, material: Material::Box { base: colour(11), pattern: 0 } },
             Cylinder { centre: DVec3::new(0.9, -0.9, 0.0), radius: 0.12, height: 0.55, material: Material::Box { base: colour(12), pattern: 1 } },
         ];
-        Self { seed, boxes, spheres, cylinders }
+        Self { seed, texture, wall_image, boxes, spheres, cylinders }
     }
 
     fn intersect(&self, o: DVec3, d: DVec3) -> Option<Hit> {
@@ -400,6 +575,77 @@ impl Scene {
     }
 
     fn albedo(&self, p: DVec3, n: DVec3, m: Material) -> DVec3 {
+        if let (Material::Wall, Some(img)) = (m, &self.wall_image) {
+            // Along the wall: x on the walls facing +-y, y on those facing +-x.
+            let along = if n.x.abs() > 0.5 { p.y * n.x.signum() } else { -p.x * n.y.signum() };
+            return img.sample(along, p.z);
+        }
+        match self.texture {
+            Texture::Smooth => self.albedo_smooth(p, n, m),
+            Texture::Detailed => self.albedo_detailed(p, n, m),
+        }
+    }
+
+    /// The `detailed` materials: features of a few millimetres to a few centimetres.
+    fn albedo_detailed(&self, p: DVec3, n: DVec3, m: Material) -> DVec3 {
+        let seed = self.seed;
+        match m {
+            Material::Floor => {
+                // Gravel: stones of one tone each, dark gaps between them, fine grain on top.
+                let (f1, f2, (cx, cy)) = worley(seed + 61, p.x / GRAVEL_CELL_M, p.y / GRAVEL_CELL_M);
+                let tone = 0.45 + 0.55 * hash3(seed + 62, cx, cy, 0);
+                let tint = DVec3::new(0.55 + 0.2 * hash3(seed + 63, cx, cy, 1), 0.5, 0.42 + 0.15 * hash3(seed + 64, cx, cy, 2));
+                let gap = smoothstep(0.02, 0.12, f2 - f1);
+                let grain = fbm(seed + 65, p * 90.0, 3);
+                let patches = fbm(seed + 66, p * 1.5, 3);
+                tint * tone * (0.25 + 0.75 * gap) * (0.75 + 0.5 * grain) * (0.7 + 0.6 * patches)
+                    + DVec3::splat(0.05 * f1)
+            }
+            Material::Ceiling => {
+                let (u, v) = ((p.x / CEILING_TILE_M).rem_euclid(1.0), (p.y / CEILING_TILE_M).rem_euclid(1.0));
+                let edge = 0.02;
+                let joint = smoothstep(0.0, edge, u.min(1.0 - u)) * smoothstep(0.0, edge, v.min(1.0 - v));
+                let speckle = fbm(seed + 71, p * 60.0, 3);
+                DVec3::splat(0.62 + 0.2 * speckle) * (0.55 + 0.45 * joint)
+            }
+            Material::Wall => {
+                let along = if n.x.abs() > 0.5 { p.y } else { p.x };
+                let (bw, bh, mortar) = BRICK;
+                let row = (p.z / bh).floor();
+                let shifted = along + if (row as i64).rem_euclid(2) == 1 { 0.5 * bw } else { 0.0 };
+                let col = (shifted / bw).floor();
+                let (lu, lv) = (shifted - col * bw, p.z - row * bh);
+                let half = 0.5 * mortar;
+                let inside = smoothstep(half, half + 0.002, lu.min(bw - lu)) * smoothstep(half, half + 0.002, lv.min(bh - lv));
+                let face = (n.x * 3.0 + n.y * 7.0) as i64;
+                let tone = 0.65 + 0.5 * hash3(seed + 81, col as i64, row as i64, face);
+                let grain = fbm(seed + 82, p * 45.0, 4);
+                let brick = DVec3::new(0.62, 0.3 + 0.05 * n.y, 0.2 + 0.05 * n.x) * tone * (0.7 + 0.6 * grain);
+                let mortar_colour = DVec3::splat(0.68 + 0.25 * fbm(seed + 83, p * 70.0, 2));
+                let base = mortar_colour * (1.0 - inside) + brick * inside;
+                if p.z < 0.12 { DVec3::new(0.25, 0.2, 0.18) * (0.7 + 0.6 * fbm(seed + 84, p * 40.0, 3)) } else { base }
+            }
+            Material::Box { base, pattern } => {
+                let fine = fbm(seed + 91 + pattern as u64, p * 25.0, 5);
+                let pat = match pattern {
+                    // Wood: rings along one axis, pores.
+                    0 => (0.5 + 0.5 * ((p.x * 40.0 + 6.0 * fbm(seed + 92, p * 3.0, 3)) * std::f64::consts::TAU).sin()).powi(3),
+                    // Checker of 4 cm cells.
+                    1 => (((p.x / 0.04).floor() + (p.y / 0.04).floor() + (p.z / 0.04).floor()) as i64).rem_euclid(2) as f64,
+                    _ => fbm(seed + 93, p * 12.0, 4),
+                };
+                base * (0.45 + 0.4 * pat + 0.35 * fine)
+            }
+            Material::Ball { base } => {
+                let spots = fbm(seed + 95, n * 18.0, 4);
+                let (f1, _, _) = worley(seed + 96, n.x * 12.0 + n.z * 5.0, n.y * 12.0 - n.z * 3.0);
+                base * (0.45 + 0.55 * spots) + DVec3::splat(0.25 * (1.0 - smoothstep(0.0, 0.35, f1)))
+            }
+        }
+    }
+
+    /// The `smooth` materials (unchanged since 2026-12-13).
+    fn albedo_smooth(&self, p: DVec3, n: DVec3, m: Material) -> DVec3 {
         let seed = self.seed;
         let soft_square = |x: f64| {
             // smooth square wave in [0, 1], period 1
@@ -453,8 +699,9 @@ impl Scene {
         (self.albedo(p, n, m) * light).clamp(DVec3::ZERO, DVec3::ONE)
     }
 
-    /// Renders colour and z-depth from `world_from_camera`.
-    fn render(&self, world_from_camera: &Se3, k: &Intrinsics, noise_seed: u64, depth_noise: f64, holes: f64) -> (RgbImage, DepthImage) {
+    /// Renders colour (the mean of `supersample x supersample` sub-pixel rays) and z-depth
+    /// (the centre ray's) from `world_from_camera`.
+    fn render(&self, world_from_camera: &Se3, k: &Intrinsics, supersample: u32, noise_seed: u64, depth_noise: f64, holes: f64) -> (RgbImage, DepthImage) {
         let (w, h) = (k.width as usize, k.height as usize);
         let r = world_from_camera.rotation.matrix();
         let o = world_from_camera.translation;
@@ -467,7 +714,23 @@ impl Scene {
                 let d = r * dc;
                 if let Some(hit) = self.intersect(o, d) {
                     let p = o + d * hit.t;
-                    let c = self.shade(p, hit.normal, hit.material);
+                    let c = if supersample <= 1 {
+                        self.shade(p, hit.normal, hit.material)
+                    } else {
+                        let n = supersample as f64;
+                        let mut sum = DVec3::ZERO;
+                        for j in 0..supersample {
+                            for i in 0..supersample {
+                                let (du, dv) = ((i as f64 + 0.5) / n - 0.5, (j as f64 + 0.5) / n - 0.5);
+                                let ds = r * DVec3::new((u as f64 + du - k.cx) / k.fx, (v as f64 + dv - k.cy) / k.fy, 1.0);
+                                // Every ray meets the closed room.
+                                if let Some(sub) = self.intersect(o, ds) {
+                                    sum += self.shade(o + ds * sub.t, sub.normal, sub.material);
+                                }
+                            }
+                        }
+                        sum / (n * n)
+                    };
                     row_rgb[3 * u..3 * u + 3].copy_from_slice(&[c.x as f32, c.y as f32, c.z as f32]);
                     let mut z = hit.t;
                     let px = noise_seed ^ ((v * w + u) as u64).wrapping_mul(0x2545_F491_4F6C_DD1D);
@@ -614,6 +877,85 @@ mod tests {
         let dd = f.depth.unwrap();
         let holes = dd.data().iter().filter(|&&z| z == 0.0).count();
         assert!(holes > 0, "holes were requested");
+    }
+
+    /// Mean absolute difference of horizontally and vertically adjacent grey pixels.
+    fn gradient_energy(img: &RgbImage) -> f64 {
+        let g = img.to_gray();
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        let mut sum = 0.0;
+        for v in 0..h - 1 {
+            for u in 0..w - 1 {
+                let i = v * w + u;
+                sum += ((g[i + 1] - g[i]).abs() + (g[i + w] - g[i]).abs()) as f64;
+            }
+        }
+        sum / ((w - 1) * (h - 1)) as f64
+    }
+
+    #[test]
+    fn detailed_texture_has_fine_structure_on_the_same_geometry() {
+        let cfg = SyntheticConfig { width: 160, height: 120, frames: 2, ..Default::default() };
+        let smooth = cfg.generate().unwrap();
+        let detailed = SyntheticConfig { texture: Texture::Detailed, supersample: 2, ..cfg.clone() }.generate().unwrap();
+        let (es, ed) = (gradient_energy(&smooth.frames[1].rgb), gradient_energy(&detailed.frames[1].rgb));
+        assert!(ed > 2.5 * es, "detailed {ed} against smooth {es}");
+        // The materials change, the geometry does not.
+        assert_eq!(smooth.frames[1].depth, detailed.frames[1].depth);
+        assert_ne!(smooth.frames[1].rgb, detailed.frames[1].rgb);
+        let again = SyntheticConfig { texture: Texture::Detailed, supersample: 2, ..cfg }.generate().unwrap();
+        assert_eq!(again.frames[1].rgb, detailed.frames[1].rgb, "deterministic");
+    }
+
+    #[test]
+    fn supersampling_averages_sub_pixel_rays() {
+        let cfg = SyntheticConfig { width: 80, height: 60, frames: 1, texture: Texture::Detailed, ..Default::default() };
+        let one = cfg.generate().unwrap();
+        let four = SyntheticConfig { supersample: 4, ..cfg.clone() }.generate().unwrap();
+        // The same scene: close on average, but smoother (averaging removes aliasing energy).
+        let (a, b) = (one.frames[0].rgb.data(), four.frames[0].rgb.data());
+        let mean_diff = a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).sum::<f64>() / a.len() as f64;
+        assert!(mean_diff > 1e-3 && mean_diff < 0.12, "mean difference {mean_diff}");
+        assert!(gradient_energy(&four.frames[0].rgb) < gradient_energy(&one.frames[0].rgb));
+        assert_eq!(one.frames[0].depth, four.frames[0].depth, "depth is the centre ray's");
+        for bad in [0, MAX_SUPERSAMPLE + 1] {
+            assert!(SyntheticConfig { supersample: bad, ..cfg.clone() }.generate().is_err(), "supersample {bad}");
+        }
+    }
+
+    #[test]
+    fn wall_image_is_tiled_over_the_walls() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("wall.png");
+        // Vertical stripes, red and blue, 8 pixels each.
+        let mut img = RgbImage::new(32, 16);
+        for v in 0..16 {
+            for u in 0..32 {
+                img.set(u, v, if (u / 8) % 2 == 0 { [1.0, 0.0, 0.0] } else { [0.0, 0.0, 1.0] });
+            }
+        }
+        img.write(&path).unwrap();
+        let cfg = SyntheticConfig { width: 96, height: 72, frames: 1, wall_image: Some(path), wall_image_width_m: 0.5, ..Default::default() };
+        let ds = cfg.generate().unwrap();
+        let plain = SyntheticConfig { wall_image: None, ..cfg.clone() }.generate().unwrap();
+        // Pixels where red or blue dominate strongly: the image's colours, shaded.
+        let pure = |rgb: &RgbImage| rgb.data().chunks_exact(3).filter(|p| p[1] < 0.05 && (p[0] > 0.3 || p[2] > 0.3)).count();
+        let n = ds.frames[0].rgb.width() as usize * ds.frames[0].rgb.height() as usize;
+        assert!(pure(&ds.frames[0].rgb) > n / 10, "{} of {n} pixels show the image", pure(&ds.frames[0].rgb));
+        assert!(pure(&plain.frames[0].rgb) < n / 100);
+        assert_eq!(ds.frames[0].depth, plain.frames[0].depth);
+        // A missing image is an error naming the file.
+        let missing = SyntheticConfig { wall_image: Some(dir.path().join("nope.png")), ..cfg };
+        let err = missing.generate().unwrap_err().to_string();
+        assert!(err.contains("nope.png"), "{err}");
+    }
+
+    #[test]
+    fn texture_names_round_trip() {
+        for t in Texture::ALL {
+            assert_eq!(t.name().parse::<Texture>().unwrap(), t);
+        }
+        assert!("glossy".parse::<Texture>().unwrap_err().to_string().contains("smooth, detailed"));
     }
 
     #[test]
