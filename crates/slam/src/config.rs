@@ -109,8 +109,13 @@ pub struct TrackingConfig {
     pub lr_translation: f64,
     /// Adam: iterations at most (per pyramid level).
     pub iterations: usize,
-    /// Stop a level when the norm of the twist update falls below this (both solvers).
+    /// Stop a level when the norm of the twist update falls below this (both solvers;
+    /// Gauss-Newton scales it by `2^l` at pyramid level `l`).
     pub convergence: f64,
+    /// Gauss-Newton: a coarse pyramid level also stops when an accepted step lowers its
+    /// robust cost by less than this fraction (0 turns it off); the finest level stops on the
+    /// step size alone.
+    pub coarse_min_decrease: f64,
     /// Weight of the colour term (`a`); depth gets `1 - a`.
     pub color_weight: f32,
     /// Depth residuals only where the rendered opacity exceeds this.
@@ -126,8 +131,14 @@ pub struct TrackingConfig {
     pub gradient_mask: bool,
     /// Optimise an affine exposure `exp(a) I + b` per frame.
     pub exposure: bool,
-    /// Coarse-to-fine levels (1 = full resolution only; 2 adds half resolution first).
+    /// Most coarse-to-fine levels (1 = full resolution only; 2 adds half resolution first).
     pub pyramid_levels: u32,
+    /// Levels are halved until one is at most this many pixels wide (or `pyramid_levels` is
+    /// reached): the convergence basin of a photometric solve is a few pixels of the coarsest
+    /// level, and a camera's motion between tracked frames grows in pixels with the
+    /// resolution. 80 gives 640 -> 320 -> 160 -> 80, 320 -> 160 -> 80 and 160 -> 80; see
+    /// [`TrackingConfig::levels_for`].
+    pub pyramid_coarsest_width: u32,
     /// A frame whose final loss exceeds this many times the running median is a failure.
     pub failure_ratio: f64,
 }
@@ -249,15 +260,30 @@ impl Default for TrackingConfig {
             lr_translation: 0.001,
             iterations: 100,
             convergence: 1e-4,
+            coarse_min_decrease: 0.01,
             color_weight: 0.9,
             depth_opacity_min: 0.95,
             depth_residual: crate::losses::DepthResidual::OpacityMask,
             motion_model: MotionModel::LastMotion,
             gradient_mask: true,
             exposure: true,
-            pyramid_levels: 2,
+            pyramid_levels: 4,
+            pyramid_coarsest_width: 80,
             failure_ratio: 10.0,
         }
+    }
+}
+
+impl TrackingConfig {
+    /// Coarse-to-fine levels for images `width` pixels wide: halving while the level is wider
+    /// than `pyramid_coarsest_width`, at most `pyramid_levels`.
+    pub fn levels_for(&self, width: u32) -> u32 {
+        let (mut levels, mut w) = (1, width);
+        while levels < self.pyramid_levels && w > self.pyramid_coarsest_width {
+            w /= 2;
+            levels += 1;
+        }
+        levels
     }
 }
 
@@ -485,9 +511,11 @@ impl SlamConfig {
         c.check("tracking.max_step_translation", t.max_step_translation, Range::Positive);
         c.check("tracking.max_step_rotation", t.max_step_rotation, Range::Positive);
         c.check("tracking.convergence", t.convergence, Range::NonNegative);
+        c.check("tracking.coarse_min_decrease", t.coarse_min_decrease, Range::Unit);
         c.check("tracking.color_weight", t.color_weight, Range::Unit);
         c.check("tracking.depth_opacity_min", t.depth_opacity_min, Range::Unit);
         c.check("tracking.pyramid_levels", t.pyramid_levels, Range::Within(1.0, 8.0));
+        c.check("tracking.pyramid_coarsest_width", t.pyramid_coarsest_width, Range::Within(8.0, 65536.0));
         c.check("tracking.failure_ratio", t.failure_ratio, Range::AtLeast(1.0));
         let k = &self.keyframes;
         if k.policy.trim().is_empty() {
@@ -572,6 +600,18 @@ mod tests {
     }
 
     #[test]
+    fn pyramid_levels_halve_down_to_the_coarsest_width() {
+        let t = TrackingConfig::default();
+        let cases = [(1200, 4), (640, 4), (320, 3), (160, 2), (96, 2), (80, 1), (64, 1)];
+        let got: Vec<(u32, u32)> = cases.iter().map(|&(w, _)| (w, t.levels_for(w))).collect();
+        assert_eq!(got, cases.to_vec());
+        let capped = TrackingConfig { pyramid_levels: 2, ..TrackingConfig::default() };
+        assert_eq!(capped.levels_for(640), 2);
+        let fine = TrackingConfig { pyramid_coarsest_width: 40, ..TrackingConfig::default() };
+        assert_eq!(fine.levels_for(320), 4);
+    }
+
+    #[test]
     fn missing_fields_come_from_the_given_preset() {
         let text = "[tracking]\niterations = 7\n";
         let c = SlamConfig::from_toml_over(text, &Preset::Synthetic.config()).unwrap();
@@ -593,6 +633,7 @@ mod tests {
             ("[tracking]\nlr_rotation = inf\n", "tracking.lr_rotation = inf"),
             ("[keyframes]\nwindow_size = 0\n", "keyframes.window_size = 0"),
             ("[tracking]\npyramid_levels = 0\n", "tracking.pyramid_levels = 0"),
+            ("[tracking]\npyramid_coarsest_width = 2\n", "tracking.pyramid_coarsest_width = 2"),
             ("[keyframes]\nmotion_threshold = -0.5\n", "keyframes.motion_threshold = -0.5"),
             ("[tracking]\ncolor_weight = 1.5\n", "tracking.color_weight = 1.5"),
             ("[mapping]\nsubsample = 0\n", "mapping.subsample = 0"),

@@ -567,7 +567,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             (Se3::IDENTITY, Vec::new(), [0.0f32; 2])
         } else {
             let init = predict(&self.tracked, i, self.cfg.tracking.motion_model);
-            let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.pyramid_levels);
+            let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.levels_for(k.width));
             let last_exposure = [0.0f32; 2];
             let cfg = &self.cfg.tracking;
             self.pose_solves += 1;

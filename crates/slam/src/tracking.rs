@@ -11,8 +11,11 @@
 //!   (`1 / delta` inside the threshold, `1 / |r|` outside), so that the robust cost has the L1
 //!   loss's slope for large residuals. A step `(H + lambda diag H) delta = -g` is accepted when
 //!   it lowers the robust cost (then `lambda /= 3`), otherwise `lambda *= 10`; a level stops
-//!   when the twist step is below `convergence` or after `gauss_newton_iterations`
-//!   evaluations. The opacity weight is held fixed within a linearisation (IRLS), and a step is
+//!   when the twist step is below `convergence` (times `2^l` at pyramid level `l`, whose
+//!   pixels are `2^l` full-resolution pixels), on a coarse level also when an accepted step
+//!   lowered the cost by less than `coarse_min_decrease` (relative: a coarse level's optimum
+//!   is not the image's, and robust weights converge linearly towards it), or after
+//!   `gauss_newton_iterations` evaluations. The opacity weight is held fixed within a linearisation (IRLS), and a step is
 //!   judged by its cost under the weights it was computed with (a step cannot win by turning
 //!   the camera away from the map). Steps longer than `max_step_translation` /
 //!   `max_step_rotation` are shortened (a trust region: on a poorly converged map the cost's
@@ -412,8 +415,11 @@ fn track_gauss_newton<R: Rasterizer>(
     }
     let unknowns = if cfg.exposure { UNKNOWNS } else { 6 };
     let mut iterations = 0;
-    for level in frame.levels.iter().rev() {
+    for (l, level) in frame.levels.iter().enumerate().rev() {
         let view_at = |pose: Se3| View { camera_from_world: pose, intrinsics: level.intrinsics, ..*base_view };
+        // A pixel of level `l` is `2^l` full-resolution pixels: a coarse level only has to
+        // bring the pose into the next level's basin, so its step tolerance doubles per level.
+        let tolerance = cfg.convergence * (1u64 << l) as f64;
         s.previous = None;
         let Some(mut current) = normal_equations(raster, cloud, level, &view_at(pose), expo, cfg, s)? else {
             return Ok(None);
@@ -441,16 +447,18 @@ fn track_gauss_newton<R: Rasterizer>(
             iterations += 1;
             level_evaluations += 1;
             let step_norm = norm(&tau);
+            tracing::trace!(level = l, evaluation = level_evaluations, step_norm, lambda, cost = current.cost, candidate_cost = next.cost_at_previous_weights, "gauss-newton step");
             if next.cost_at_previous_weights < current.cost {
+                let decrease = (current.cost - next.cost_at_previous_weights) / current.cost;
                 (pose, expo, current) = (candidate, candidate_expo, next);
                 s.accept_linearisation();
                 lambda = (lambda / 3.0).max(MIN_DAMPING);
-                if step_norm < cfg.convergence {
+                if step_norm < tolerance || (l > 0 && decrease < cfg.coarse_min_decrease) {
                     break;
                 }
             } else {
                 lambda *= 10.0;
-                if !(lambda < MAX_DAMPING) || step_norm < cfg.convergence {
+                if !(lambda < MAX_DAMPING) || step_norm < tolerance {
                     break; // no descent left at this level
                 }
             }
