@@ -244,6 +244,9 @@ pub struct MappingConfig {
     pub ssim_weight: f32,
     /// Final refinement iterations over all keyframes.
     pub final_iterations: usize,
+    /// Densification runs in this leading fraction of the final refinement only (3DGS
+    /// densifies in the first half of its schedule and then only optimises).
+    pub final_densify_fraction: f32,
 }
 
 impl Default for TrackingConfig {
@@ -338,6 +341,7 @@ impl Default for MappingConfig {
             color_refine_iterations: 20,
             ssim_weight: 0.2,
             final_iterations: 200,
+            final_densify_fraction: 0.5,
         }
     }
 }
@@ -563,6 +567,7 @@ impl SlamConfig {
         c.count("mapping.color_refine_iterations", m.color_refine_iterations, 0, MAX_COUNT);
         c.check("mapping.ssim_weight", m.ssim_weight, Range::Unit);
         c.count("mapping.final_iterations", m.final_iterations, 0, MAX_COUNT);
+        c.check("mapping.final_densify_fraction", m.final_densify_fraction, Range::Unit);
         if c.0.is_empty() { Ok(()) } else { Err(crate::SlamError::Config(c.0.join("; "))) }
     }
 

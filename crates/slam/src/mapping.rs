@@ -166,11 +166,11 @@ impl<R: Rasterizer> Mapper<R> {
             self.adam.lr = Self::rates(&self.cfg, self.extent);
         }
         let iters = if first { self.cfg.iterations * 2 } else { self.cfg.iterations };
-        self.optimise(iters, Objective::Joint, true)?;
+        self.optimise(iters, Objective::Joint, true, iters)?;
         self.since_refine += 1;
         if self.cfg.color_refine_every > 0 && self.since_refine >= self.cfg.color_refine_every {
             self.since_refine = 0;
-            self.optimise(self.cfg.color_refine_iterations, Objective::ColorRefine, false)?;
+            self.optimise(self.cfg.color_refine_iterations, Objective::ColorRefine, false, self.cfg.color_refine_iterations)?;
         }
         Ok(())
     }
@@ -314,7 +314,9 @@ impl<R: Rasterizer> Mapper<R> {
         Ok(twist)
     }
 
-    fn optimise(&mut self, iterations: usize, objective: Objective, poses: bool) -> Result<(), SlamError> {
+    /// `iterations` steps of `objective`; densification and pruning every `densify_every`
+    /// iterations among the first `densify_until`.
+    fn optimise(&mut self, iterations: usize, objective: Objective, poses: bool, densify_until: usize) -> Result<(), SlamError> {
         if self.cloud.is_empty() {
             return Ok(());
         }
@@ -347,7 +349,7 @@ impl<R: Rasterizer> Mapper<R> {
             self.add_regularisers(ids.len() as f32);
             self.adam.step(&mut self.cloud, &self.total);
             self.stats.iterations += 1;
-            if self.cfg.densify_every > 0 && (it + 1) % self.cfg.densify_every == 0 {
+            if self.cfg.densify_every > 0 && it < densify_until && (it + 1) % self.cfg.densify_every == 0 {
                 self.densify_and_prune()?;
             }
         }
@@ -448,7 +450,8 @@ impl<R: Rasterizer> Mapper<R> {
     /// Gaussians are dropped and the masks discarded.
     pub fn final_refine(&mut self) -> Result<(), SlamError> {
         self.window = (0..self.keyframes.len()).collect();
-        self.optimise(self.cfg.final_iterations, Objective::ColorRefine, false)?;
+        let densify_until = (self.cfg.final_iterations as f64 * self.cfg.final_densify_fraction as f64).round() as usize;
+        self.optimise(self.cfg.final_iterations, Objective::ColorRefine, false, densify_until)?;
         if let Some(m) = self.cloud.mask_logits() {
             let eps = self.cfg.mask_threshold;
             let keep: Vec<bool> = m.iter().map(|b| sigmoid(*b) > eps).collect();
