@@ -112,10 +112,6 @@ pub struct TrackingConfig {
     /// Stop a level when the norm of the twist update falls below this (both solvers;
     /// Gauss-Newton scales it by `2^l` at pyramid level `l`).
     pub convergence: f64,
-    /// Gauss-Newton: a coarse pyramid level also stops when an accepted step lowers its
-    /// robust cost by less than this fraction (0 turns it off); the finest level stops on the
-    /// step size alone.
-    pub coarse_min_decrease: f64,
     /// Weight of the colour term (`a`); depth gets `1 - a`.
     pub color_weight: f32,
     /// Depth residuals only where the rendered opacity exceeds this.
@@ -263,7 +259,6 @@ impl Default for TrackingConfig {
             lr_translation: 0.001,
             iterations: 100,
             convergence: 1e-4,
-            coarse_min_decrease: 0.01,
             color_weight: 0.9,
             depth_opacity_min: 0.95,
             depth_residual: crate::losses::DepthResidual::OpacityMask,
@@ -515,7 +510,6 @@ impl SlamConfig {
         c.check("tracking.max_step_translation", t.max_step_translation, Range::Positive);
         c.check("tracking.max_step_rotation", t.max_step_rotation, Range::Positive);
         c.check("tracking.convergence", t.convergence, Range::NonNegative);
-        c.check("tracking.coarse_min_decrease", t.coarse_min_decrease, Range::Unit);
         c.check("tracking.color_weight", t.color_weight, Range::Unit);
         c.check("tracking.depth_opacity_min", t.depth_opacity_min, Range::Unit);
         c.check("tracking.pyramid_levels", t.pyramid_levels, Range::Within(1.0, 8.0));

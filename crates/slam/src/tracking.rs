@@ -12,10 +12,11 @@
 //!   loss's slope for large residuals. A step `(H + lambda diag H) delta = -g` is accepted when
 //!   it lowers the robust cost (then `lambda /= 3`), otherwise `lambda *= 10`; a level stops
 //!   when the twist step is below `convergence` (times `2^l` at pyramid level `l`, whose
-//!   pixels are `2^l` full-resolution pixels), on a coarse level also when an accepted step
-//!   lowered the cost by less than `coarse_min_decrease` (relative: a coarse level's optimum
-//!   is not the image's, and robust weights converge linearly towards it), or after
-//!   `gauss_newton_iterations` evaluations. The opacity weight is held fixed within a linearisation (IRLS), and a step is
+//!   pixels are `2^l` full-resolution pixels) or after `gauss_newton_iterations`
+//!   evaluations. (A stop on a small relative decrease of the cost was tried on coarse levels
+//!   and dropped: on fine texture the coarse levels' cost has a large floor, so a 1% decrease
+//!   came while the pose was still off; keyframe ATE 0.74 -> 1.66 cm on the detailed room at
+//!   640x480.) The opacity weight is held fixed within a linearisation (IRLS), and a step is
 //!   judged by its cost under the weights it was computed with (a step cannot win by turning
 //!   the camera away from the map). Steps longer than `max_step_translation` /
 //!   `max_step_rotation` are shortened (a trust region: on a poorly converged map the cost's
@@ -449,11 +450,10 @@ fn track_gauss_newton<R: Rasterizer>(
             let step_norm = norm(&tau);
             tracing::trace!(level = l, evaluation = level_evaluations, step_norm, lambda, cost = current.cost, candidate_cost = next.cost_at_previous_weights, "gauss-newton step");
             if next.cost_at_previous_weights < current.cost {
-                let decrease = (current.cost - next.cost_at_previous_weights) / current.cost;
                 (pose, expo, current) = (candidate, candidate_expo, next);
                 s.accept_linearisation();
                 lambda = (lambda / 3.0).max(MIN_DAMPING);
-                if step_norm < tolerance || (l > 0 && decrease < cfg.coarse_min_decrease) {
+                if step_norm < tolerance {
                     break;
                 }
             } else {

@@ -123,24 +123,3 @@ fn auto_picks_gauss_newton_with_depth_and_adam_without() {
     assert_ne!(without, with_depth);
 }
 
-/// Coarse pyramid levels stop once an accepted step gains less than `coarse_min_decrease`:
-/// fewer evaluations, the same fine-level solution (the finest level stops on the step size).
-#[test]
-fn coarse_levels_stop_on_small_decreases_without_losing_the_fine_solution() {
-    let s = setup();
-    let track_with = |coarse_min_decrease: f64| {
-        let mut cfg = SlamConfig::synthetic().tracking;
-        cfg.solver = Solver::GaussNewton;
-        cfg.coarse_min_decrease = coarse_min_decrease;
-        let mut scratch = TrackScratch::default();
-        let r = track(&mut CpuRasterizer::new(), &s.cloud, &s.pyramid, s.init, [0.0; 2], &cfg, &s.view, &mut scratch).unwrap();
-        (error(r.camera_from_world, s.truth), r.iterations, r.loss)
-    };
-    let (full_err, full_it, full_loss) = track_with(0.0);
-    let (early_err, early_it, early_loss) = track_with(SlamConfig::synthetic().tracking.coarse_min_decrease);
-    let report = format!("without the stop {full_it} evaluations, {full_err:?}, loss {full_loss:.6}; with it {early_it}, {early_err:?}, loss {early_loss:.6}");
-    eprintln!("{report}");
-    assert!(early_it < full_it, "{report}");
-    assert!(early_loss <= full_loss * 1.002, "{report}");
-    assert!((early_err.0 - full_err.0).abs() < 2e-4 && (early_err.1 - full_err.1).abs() < 0.02, "{report}");
-}
