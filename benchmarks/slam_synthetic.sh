@@ -40,13 +40,5 @@ for r in "${runs[@]}"; do
         *) echo "unknown run $r" >&2; exit 2 ;;
     esac
     echo "== $r"
-    python3 - "$out/$r/metrics.json" <<'PY'
-import json, sys
-m = json.load(open(sys.argv[1]))
-keys = ["frames", "tracked_frames", "information_keyframes", "tracking_failures", "ate_keyframes_m",
-        "ate_information_keyframes_m", "ate_all_frames_m", "psnr_db", "ssim", "gaussians", "map_bytes", "fps"]
-print({k: m[k] for k in keys})
-print("per_frame", m["per_frame"])
-print("seconds", m["seconds"])
-PY
+    python3 benchmarks/summarise.py "$out/$r/metrics.json"
 done
