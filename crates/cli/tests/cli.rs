@@ -49,6 +49,31 @@ fn synth_writes_a_tum_sequence() {
 }
 
 #[test]
+fn synth_detailed_texture_and_wall_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let (smooth, detailed) = (dir.path().join("smooth"), dir.path().join("detailed"));
+    let size = ["--frames", "1", "--width", "32", "--height", "24"];
+    let run = |out: &std::path::Path, extra: &[&str]| {
+        let mut args = vec!["synth", "--out", out.to_str().unwrap()];
+        args.extend_from_slice(&size);
+        args.extend_from_slice(extra);
+        motiongs(&args)
+    };
+    for (out, extra) in [(&smooth, &[][..]), (&detailed, &["--texture", "detailed", "--supersample", "2"][..])] {
+        let o = run(out, extra);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let frame = |d: &std::path::Path| std::fs::read(d.join("rgb/1.000000.png")).unwrap();
+    assert_ne!(frame(&smooth), frame(&detailed), "the texture changes the colour");
+    let o = run(&dir.path().join("bad"), &["--texture", "glossy"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("smooth, detailed"), "{}", stderr(&o));
+    let o = run(&dir.path().join("missing"), &["--wall-image", "/nonexistent/wall.png"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("wall.png"), "{}", stderr(&o));
+}
+
+#[test]
 fn synth_rejects_bad_options() {
     let dir = tempfile::tempdir().unwrap();
     let o = motiongs(&["synth", "--out", dir.path().to_str().unwrap(), "--width", "2"]);
