@@ -375,22 +375,15 @@ struct WallImage {
 }
 
 impl WallImage {
-    /// Bilinear, wrapping at the tile edges; `(s, z)` in metres along the wall and up.
+    /// Bilinear ([`RgbImage::sample_bilinear`], clamped within a tile, so a tile's border
+    /// pixels meet the next tile's without blending); `(s, z)` in metres along the wall and up.
     fn sample(&self, s: f64, z: f64) -> DVec3 {
         let (w, h) = (self.image.width() as f64, self.image.height() as f64);
         let x = (s / self.width_m).rem_euclid(1.0) * w - 0.5;
         // Image rows go down, the wall's z up.
         let y = (1.0 - (z / self.height_m).rem_euclid(1.0)) * h - 0.5;
-        let (x0, y0) = (x.floor(), y.floor());
-        let (fx, fy) = (x - x0, y - y0);
-        let px = |xi: f64, yi: f64| {
-            let (u, v) = (xi.rem_euclid(w) as u32, yi.rem_euclid(h) as u32);
-            let [r, g, b] = self.image.get(u, v);
-            DVec3::new(r as f64, g as f64, b as f64)
-        };
-        let top = px(x0, y0) * (1.0 - fx) + px(x0 + 1.0, y0) * fx;
-        let bottom = px(x0, y0 + 1.0) * (1.0 - fx) + px(x0 + 1.0, y0 + 1.0) * fx;
-        top * (1.0 - fy) + bottom * fy
+        let [r, g, b] = self.image.sample_bilinear(x as f32, y as f32);
+        DVec3::new(r as f64, g as f64, b as f64)
     }
 }
 
@@ -708,10 +701,11 @@ impl Scene {
         let mut rgb = vec![0.0f32; 3 * w * h];
         let mut depth = vec![0.0f32; w * h];
         rgb.par_chunks_mut(3 * w).zip(depth.par_chunks_mut(w)).enumerate().for_each(|(v, (row_rgb, row_d))| {
+            // World direction through pixel coordinates `(x, y)`, unnormalised with camera z = 1:
+            // the hit distance t is the z-depth.
+            let ray = |x: f64, y: f64| r * DVec3::new((x - k.cx) / k.fx, (y - k.cy) / k.fy, 1.0);
             for u in 0..w {
-                // Unnormalised direction with camera z = 1: the hit distance t is the z-depth.
-                let dc = DVec3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
-                let d = r * dc;
+                let d = ray(u as f64, v as f64);
                 if let Some(hit) = self.intersect(o, d) {
                     let p = o + d * hit.t;
                     let c = if supersample <= 1 {
@@ -722,7 +716,7 @@ impl Scene {
                         for j in 0..supersample {
                             for i in 0..supersample {
                                 let (du, dv) = ((i as f64 + 0.5) / n - 0.5, (j as f64 + 0.5) / n - 0.5);
-                                let ds = r * DVec3::new((u as f64 + du - k.cx) / k.fx, (v as f64 + dv - k.cy) / k.fy, 1.0);
+                                let ds = ray(u as f64 + du, v as f64 + dv);
                                 // Every ray meets the closed room.
                                 if let Some(sub) = self.intersect(o, ds) {
                                     sum += self.shade(o + ds * sub.t, sub.normal, sub.material);
