@@ -132,6 +132,13 @@ fn gpu_matches_cpu_forward_and_gradients() {
             compare_group(&tag("mask_logits"), &gg.mask_logits, &gc.mask_logits, &mut failures);
         }
         compare_group(&tag("twist"), &tg.map(|v| v as f32), &tc.map(|v| v as f32), &mut failures);
+        // The pose-only backward: the same twist, only the twist read back.
+        let tp = g.backward_pose(&view, &cloud, &d_out, &mut gg).unwrap();
+        compare_group(&tag("pose-only twist"), &tp.map(|v| v as f32), &tc.map(|v| v as f32), &mut failures);
+        let down = g.transfers().backward_down;
+        if !(down <= 1024) {
+            failures.push(tag(&format!("the pose-only backward read back {down} bytes")));
+        }
         cases += 1;
     }
     println!(

@@ -23,6 +23,46 @@
 
 use crate::{GaussianCloud, GaussianGrads, Intrinsics, Se3};
 
+/// The numbers of the 3DGS rasterization rules, defined once for every backend (the CPU
+/// kernels use them directly, the wgpu backend writes them into its generated WGSL prelude).
+pub mod rules {
+    use crate::Intrinsics;
+
+    /// Side of a square screen tile, pixels.
+    pub const TILE: u32 = 16;
+    /// Alpha clamp of the hard cutoff.
+    pub const ALPHA_MAX: f32 = 0.99;
+    /// Alpha below which a Gaussian is skipped (hard cutoff); also the level of the
+    /// opacity-aware pixel box (`alpha >= ALPHA_MIN` inside it).
+    pub const ALPHA_MIN: f32 = 1.0 / 255.0;
+    /// Transmittance below which a pixel stops compositing (hard cutoff).
+    pub const T_MIN: f32 = 1e-4;
+    /// Alpha clamp of the smooth cutoff: no clamp. `f32::MAX` rather than infinity so that
+    /// every backend can state it (WGSL has no infinite literal); `min(alpha, f32::MAX)` is
+    /// `alpha` for every finite alpha.
+    pub const SMOOTH_ALPHA_MAX: f32 = f32::MAX;
+    /// Variance added to the screen covariance (the 3DGS low-pass filter), pixels^2.
+    pub const LOW_PASS: f32 = 0.3;
+    /// The projection's Jacobian clamps `x/z` and `y/z` to the field of view widened by this
+    /// fraction of the image on each side (3DGS's guard band against the perspective blow-up
+    /// of the linearisation far outside the image).
+    pub const GUARD_BAND: f64 = 0.15;
+    /// Radius of a splat in standard deviations of its major axis (the `radii` output).
+    pub const RADIUS_SIGMAS: f32 = 3.0;
+
+    /// The clamp limits `[x_lo, x_hi, y_lo, y_hi]` of `x/z` and `y/z` in the projection's
+    /// Jacobian for intrinsics `k` (the image widened by [`GUARD_BAND`]).
+    pub fn jacobian_limits(k: &Intrinsics) -> [f64; 4] {
+        let (w, h) = (f64::from(k.width), f64::from(k.height));
+        [
+            -(k.cx + GUARD_BAND * w) / k.fx,
+            (w - 1.0 - k.cx + GUARD_BAND * w) / k.fx,
+            -(k.cy + GUARD_BAND * h) / k.fy,
+            (h - 1.0 - k.cy + GUARD_BAND * h) / k.fy,
+        ]
+    }
+}
+
 /// The compositing rules of the forward pass.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Cutoff {

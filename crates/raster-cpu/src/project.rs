@@ -4,8 +4,8 @@ use crate::math::{quat_to_mat, quat_to_mat_backward, sh_basis, sym2_inverse_back
 use glam::{Mat3, Vec3};
 use motiongs_core::{Cutoff, GaussianCloud, View, sigmoid};
 
-/// Variance added to the screen covariance (the 3DGS low-pass filter), pixels^2.
-pub const LOW_PASS: f32 = 0.3;
+pub use motiongs_core::raster::rules::LOW_PASS;
+use motiongs_core::raster::rules;
 
 /// The camera in f32 for the kernels.
 #[derive(Debug, Clone, Copy)]
@@ -20,7 +20,7 @@ pub struct Camera32 {
     pub fy: f32,
     pub cx: f32,
     pub cy: f32,
-    /// Limits of `x / z` and `y / z` used in the Jacobian (3DGS clamps at 1.3 x the field of view).
+    /// Limits of `x / z` and `y / z` used in the Jacobian ([`rules::jacobian_limits`]).
     pub lim_x: (f32, f32),
     pub lim_y: (f32, f32),
 }
@@ -31,7 +31,7 @@ impl Camera32 {
         let rot = view.camera_from_world.rotation.matrix().as_mat3();
         let trans = view.camera_from_world.translation.as_vec3();
         let centre = view.camera_from_world.inverse().translation.as_vec3();
-        let (w, h) = (k.width as f64, k.height as f64);
+        let [x_lo, x_hi, y_lo, y_hi] = rules::jacobian_limits(k);
         Self {
             rot,
             trans,
@@ -40,8 +40,8 @@ impl Camera32 {
             fy: k.fy as f32,
             cx: k.cx as f32,
             cy: k.cy as f32,
-            lim_x: ((-(k.cx + 0.15 * w) / k.fx) as f32, ((w - 1.0 - k.cx + 0.15 * w) / k.fx) as f32),
-            lim_y: ((-(k.cy + 0.15 * h) / k.fy) as f32, ((h - 1.0 - k.cy + 0.15 * h) / k.fy) as f32),
+            lim_x: (x_lo as f32, x_hi as f32),
+            lim_y: (y_lo as f32, y_hi as f32),
         }
     }
 }
@@ -299,7 +299,7 @@ pub fn project(cloud: &GaussianCloud, i: usize, cam: &Camera32, view: &View) -> 
         &Screen {
             mean: [u, v],
             conic,
-            radius: ceil_i(3.0 * lambda.sqrt()),
+            radius: ceil_i(rules::RADIUS_SIGMAS * lambda.sqrt()),
             opacity,
             level,
             bbox: alpha_box(u, v, level, a, c),

@@ -376,7 +376,7 @@ fn project_block<S: Simd>(s: S, cloud: &GaussianCloud, first: usize, cam: &Camer
         s.select(in_range, ceil(ends[2]), one),
         s.select(in_range, -ceil(-ends[3]), zero),
     ];
-    let three_sigma = c(3.0) * s.sqrt(lambda);
+    let three_sigma = c(motiongs_core::raster::rules::RADIUS_SIGMAS) * s.sqrt(lambda);
     let radius = s.select(s.lt(s.max(three_sigma, -three_sigma), c(EXACT_INTEGERS)), ceil(three_sigma), three_sigma);
 
     let o = &mut scratch.outputs;

@@ -11,17 +11,13 @@ use crate::math::exp_neg_v;
 use crate::project::{Splat, SplatGrad, SplatTangent};
 use crate::simd::{Isa, MAX_LANES, MAX_TILE_VECS, Portable, Simd};
 use motiongs_core::Cutoff;
+use motiongs_core::raster::rules;
 
 /// Tile side, pixels.
-pub const TILE: usize = 16;
+pub const TILE: usize = rules::TILE as usize;
 /// Pixels per tile.
 pub const TILE_PIXELS: usize = TILE * TILE;
-/// Alpha clamp of the hard cutoff.
-pub const ALPHA_MAX: f32 = 0.99;
-/// Alpha below which a Gaussian is skipped (hard cutoff).
-pub const ALPHA_MIN: f32 = 1.0 / 255.0;
-/// Transmittance below which a pixel stops (hard cutoff).
-pub const T_MIN: f32 = 1e-4;
+pub use motiongs_core::raster::rules::{ALPHA_MAX, ALPHA_MIN, T_MIN};
 
 /// Rules of the compositing derived from [`Cutoff`].
 #[derive(Debug, Clone, Copy)]
@@ -36,7 +32,7 @@ impl Rules {
     pub fn new(cutoff: Cutoff) -> Self {
         match cutoff {
             Cutoff::Hard => Self { alpha_max: ALPHA_MAX, alpha_min: ALPHA_MIN, t_min: T_MIN, use_box: true },
-            Cutoff::Smooth => Self { alpha_max: f32::INFINITY, alpha_min: 0.0, t_min: 0.0, use_box: false },
+            Cutoff::Smooth => Self { alpha_max: rules::SMOOTH_ALPHA_MAX, alpha_min: 0.0, t_min: 0.0, use_box: false },
         }
     }
 }

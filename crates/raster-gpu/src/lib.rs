@@ -2,7 +2,7 @@
 //!
 //! The [`motiongs_core::Rasterizer`] contract on WGSL compute shaders through wgpu (Vulkan,
 //! Metal, DX12; headless, no window or surface). It follows `motiongs-raster-cpu` rule for rule
-//! (EWA projection with the 0.3 low-pass, opacity-aware support, 16x16 tiles, depth order, alpha
+//! (EWA projection with the low-pass, opacity-aware support, 16x16 tiles, depth order, alpha
 //! clamp 0.99, skip below 1/255, stop below transmittance 1e-4, `Cutoff::Smooth` for gradient
 //! tests, integer pixel centres, the left-perturbation twist `(rho, theta)`), and the parity
 //! tests of the workspace (`tests/gpu_parity.rs`) hold it to the CPU results.
@@ -21,12 +21,24 @@
 //! on visibility flags), so any adapter works without the float-atomic feature. The order of
 //! the CAS adds within a row varies, so gradients may differ from run to run in the last bits.
 //!
+//! ## The host-kernel contract ([`contract`])
+//! Uniform blocks are `#[repr(C)]` Pod structs whose WGSL declarations are generated into a
+//! prelude together with the shared constants (the rules of `motiongs_core::raster::rules`,
+//! buffer strides); per-dispatch blocks are typed ([`contract::RadixParams`], ...) and bound at
+//! a dynamic offset; buffers are named by [`BufferId`]; each [`Kernel`]'s bind group is one
+//! declarative table from which the host builds the layouts. `tests/naga.rs` holds the
+//! generated structs to naga's layout and the table to naga's reflection of every kernel, with
+//! no adapter. The prefix sum and radix sort are their own module ([`sort`], [`GpuSorter`]).
+//!
 //! ## Residency and traffic
-//! One device, pipelines created once; the cloud stays on the device and is uploaded only when
+//! One device, pipelines and bind-group layouts created once, bind groups cached until a
+//! buffer they name is reallocated; the cloud stays on the device and is uploaded only when
 //! its [`GaussianCloud::revision`] changes. The host reads back, per forward, 4 bytes (the entry
 //! count) and the outputs the trait returns (5 floats a pixel, 8 bytes a Gaussian); per
-//! backward it uploads 5 floats a pixel and reads back the parameter gradients and the twist.
-//! [`GpuRasterizer::transfers`] reports the bytes of the last forward and backward.
+//! backward it uploads 5 floats a pixel and reads back the parameter gradients and the twist,
+//! or the twist alone (24 bytes) for [`Rasterizer::backward_pose`], where the device also skips
+//! the parameter gradients. [`GpuRasterizer::transfers`] reports the bytes of the last forward
+//! and backward; [`Profiling::Timestamps`] times every dispatch where the adapter can.
 //!
 //! ## Example
 //! ```no_run
@@ -43,12 +55,18 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-mod shaders;
+pub mod contract;
+mod gpu;
+pub mod sort;
 
-pub use shaders::{KERNELS, kernel_source};
+pub use contract::{BufferId, Kernel};
+pub use gpu::{AdapterChoice, Profiling};
+pub use sort::GpuSorter;
 
+use contract::{EntryParams, Flag, GaussianParams, Globals, PARAM_HEAD, PIXEL, SGRAD, SPLAT, TWIST, WORKGROUP};
+use gpu::{Gpu, Recorder};
+use motiongs_core::raster::rules;
 use motiongs_core::{Cutoff, GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, View};
-use std::collections::HashMap;
 
 /// Errors of the wgpu rasterizer.
 #[derive(Debug, thiserror::Error)]
@@ -109,90 +127,43 @@ pub struct Transfers {
     pub forward_down: u64,
     /// Uploaded by the last backward (output gradients, uniforms).
     pub backward_up: u64,
-    /// Read back by the last backward.
+    /// Read back by the last backward (parameter gradients and the twist; the twist alone
+    /// for [`Rasterizer::backward_pose`]).
     pub backward_down: u64,
 }
 
-/// Which adapters to consider.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum AdapterChoice {
-    /// Vulkan, Metal or DX12 (honours `WGPU_BACKEND`).
-    Primary,
-    /// Vulkan only.
-    Vulkan,
-    /// Metal only.
-    Metal,
-    /// DX12 only.
-    Dx12,
-}
-
-/// 3DGS compositing rules of the hard cutoff (the values of `motiongs-raster-cpu`).
-const ALPHA_MAX: f32 = 0.99;
-const ALPHA_MIN: f32 = 1.0 / 255.0;
-const T_MIN: f32 = 1e-4;
-const WG: u32 = 256;
-const SLOT: u64 = 256;
-const SLOTS: u64 = 512;
-const SPLAT: u64 = 16;
-const SGRAD: u64 = 10;
-
-struct Buf {
-    buf: wgpu::Buffer,
-    cap: u64,
-}
-
-/// Device buffers by name, grown on demand.
-struct Buffers {
-    map: HashMap<&'static str, Buf>,
-}
-
-/// Dispatches queued for one compute pass.
-#[derive(Default)]
-struct Recorder {
-    list: Vec<(&'static str, wgpu::BindGroup, u32)>,
-}
-
-struct Pipes {
-    map: HashMap<&'static str, wgpu::ComputePipeline>,
-}
-
+/// What the last forward left on the device for the backward.
 struct FrameState {
     revision: u64,
     view: View,
     n: usize,
     entries: u64,
     tiles: u32,
-    tile_vals: &'static str,
+    tile_vals: BufferId,
+}
+
+/// What a backward computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Wanted {
+    /// Parameter gradients and the twist.
+    All,
+    /// The twist only.
+    Pose,
 }
 
 /// The wgpu rasterizer. See the crate docs.
 pub struct GpuRasterizer {
-    device: wgpu::Device,
-    queue: wgpu::Queue,
-    adapter: String,
-    max_binding: u64,
-    max_groups: u32,
-    pipes: Pipes,
-    globals: wgpu::Buffer,
-    slots: wgpu::Buffer,
-    slot_data: Vec<u8>,
-    bufs: Buffers,
+    gpu: Gpu,
     uploaded: Option<u64>,
     state: Option<FrameState>,
     transfers: Transfers,
-    read: Option<Buf>,
-    staging: Vec<u8>,
     host: Vec<f32>,
 }
 
 impl std::fmt::Debug for GpuRasterizer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("GpuRasterizer").field("adapter", &self.adapter).finish()
+        f.debug_struct("GpuRasterizer").field("adapter", &self.gpu.adapter).finish()
     }
-}
-
-fn usage_storage() -> wgpu::BufferUsages {
-    wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC
 }
 
 impl GpuRasterizer {
@@ -203,92 +174,18 @@ impl GpuRasterizer {
 
     /// On the first adapter of `choice`.
     pub fn with_adapter(choice: AdapterChoice) -> Result<Self, GpuError> {
-        let backends = match choice {
-            AdapterChoice::Primary => wgpu::Backends::PRIMARY.with_env(),
-            AdapterChoice::Vulkan => wgpu::Backends::VULKAN,
-            AdapterChoice::Metal => wgpu::Backends::METAL,
-            AdapterChoice::Dx12 => wgpu::Backends::DX12,
-        };
-        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
-        desc.backends = backends;
-        let instance = wgpu::Instance::new(desc);
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            power_preference: wgpu::PowerPreference::HighPerformance,
-            force_fallback_adapter: false,
-            compatible_surface: None,
-            apply_limit_buckets: false,
-        }))
-        .map_err(|_| GpuError::NoAdapter { backends: format!("{backends:?}") })?;
-        let info = adapter.get_info();
-        let name = format!("{} ({:?})", info.name, info.backend);
-        let alimits = adapter.limits();
-        let limits = wgpu::Limits {
-            max_storage_buffer_binding_size: alimits.max_storage_buffer_binding_size,
-            max_buffer_size: alimits.max_buffer_size,
-            max_storage_buffers_per_shader_stage: alimits.max_storage_buffers_per_shader_stage.min(16),
-            ..Default::default()
-        };
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("motiongs"),
-            required_features: wgpu::Features::empty(),
-            required_limits: limits.clone(),
-            experimental_features: wgpu::ExperimentalFeatures::disabled(),
-            memory_hints: wgpu::MemoryHints::Performance,
-            trace: wgpu::Trace::Off,
-        }))
-        .map_err(|e| GpuError::Device { adapter: name.clone(), message: e.to_string() })?;
-        let mut pipes = Pipes { map: HashMap::new() };
-        for (kernel, _, _) in KERNELS {
-            let src = kernel_source(kernel).expect("listed kernel");
-            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(kernel),
-                source: wgpu::ShaderSource::Wgsl(src.into()),
-            });
-            let pipe = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(kernel),
-                layout: None,
-                module: &module,
-                entry_point: Some("main"),
-                compilation_options: Default::default(),
-                cache: None,
-            });
-            pipes.map.insert(kernel, pipe);
-        }
-        let globals = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("globals"),
-            size: 160,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let slots = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("params"),
-            size: SLOT * SLOTS,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        Ok(Self {
-            device,
-            queue,
-            adapter: name,
-            max_binding: limits.max_storage_buffer_binding_size.min(limits.max_buffer_size),
-            max_groups: limits.max_compute_workgroups_per_dimension,
-            pipes,
-            globals,
-            slots,
-            slot_data: Vec::new(),
-            bufs: Buffers { map: HashMap::new() },
-            uploaded: None,
-            state: None,
-            transfers: Transfers::default(),
-            read: None,
-            staging: Vec::new(),
-            host: Vec::new(),
-        })
+        Self::with_options(choice, Profiling::Off)
+    }
+
+    /// On the first adapter of `choice`, with per-dispatch timing when `profiling` asks for it
+    /// and the adapter has timestamp queries (see [`GpuRasterizer::take_timings`]).
+    pub fn with_options(choice: AdapterChoice, profiling: Profiling) -> Result<Self, GpuError> {
+        Ok(Self { gpu: Gpu::new(choice, profiling)?, uploaded: None, state: None, transfers: Transfers::default(), host: Vec::new() })
     }
 
     /// The adapter's name and backend.
     pub fn adapter(&self) -> &str {
-        &self.adapter
+        &self.gpu.adapter
     }
 
     /// Bytes moved by the last forward and backward.
@@ -296,207 +193,72 @@ impl GpuRasterizer {
         self.transfers
     }
 
+    /// Per-kernel `(name, dispatches, milliseconds of device time)` since the last call, from
+    /// timestamp queries; empty unless built with [`Profiling::Timestamps`] on an adapter that
+    /// has them.
+    pub fn take_timings(&mut self) -> Vec<(&'static str, u32, f64)> {
+        self.gpu.take_timings()
+    }
+
     /// Lowers the per-buffer limit (to test the too-large path without a huge map).
     pub fn limit_buffer_bytes(&mut self, bytes: u64) {
-        self.max_binding = self.max_binding.min(bytes);
+        self.gpu.limit_buffer_bytes(bytes);
     }
 
-    fn ensure(&mut self, name: &'static str, bytes: u64) -> Result<(), GpuError> {
-        let bytes = bytes.max(16).next_multiple_of(16);
-        if bytes > self.max_binding {
-            return Err(GpuError::TooLarge { what: name, needed: bytes, limit: self.max_binding, adapter: self.adapter.clone() });
-        }
-        let grow = self.bufs.map.get(name).is_none_or(|b| b.cap < bytes);
-        if grow {
-            let cap = (bytes + bytes / 4).next_multiple_of(16).min(self.max_binding);
-            let buf = self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(name), size: cap, usage: usage_storage(), mapped_at_creation: false });
-            self.bufs.map.insert(name, Buf { buf, cap });
-            if name == "params" {
-                self.uploaded = None;
-            }
+    fn ensure(&mut self, id: BufferId, bytes: u64) -> Result<(), GpuError> {
+        if self.gpu.ensure(id, bytes)? && id == BufferId::Params {
+            self.uploaded = None;
         }
         Ok(())
     }
 
-    fn buf(&self, name: &str) -> &wgpu::Buffer {
-        &self.bufs.map.get(name).unwrap_or_else(|| panic!("buffer {name} allocated")).buf
-    }
-
-    fn groups(&self, what: &'static str, n: u64, per: u64) -> Result<u32, GpuError> {
-        let g = n.div_ceil(per).max(1);
-        if g > self.max_groups as u64 {
-            return Err(GpuError::TooLarge { what, needed: g, limit: self.max_groups as u64, adapter: self.adapter.clone() });
-        }
-        Ok(g as u32)
-    }
-
-    /// A new dispatch-parameter slot; its byte offset.
-    fn slot(&mut self, p: [u32; 4]) -> u64 {
-        let off = self.slot_data.len() as u64;
-        assert!(off / SLOT < SLOTS, "parameter slots of one submission");
-        self.slot_data.extend(bytemuck::cast_slice(&p));
-        self.slot_data.resize((off + SLOT) as usize, 0);
-        off
-    }
-
-    /// Queues `kernel` with binding 0 = the globals (`slot` None) or a parameter slot, then
-    /// `buffers` at bindings 1...; [`Self::flush`] records the queue as one compute pass.
-    fn dispatch(&self, enc: &mut Recorder, kernel: &'static str, slot: Option<u64>, buffers: &[&str], groups: u32) {
-        let pipe = &self.pipes.map[kernel];
-        let first = match slot {
-            None => self.globals.as_entire_binding(),
-            Some(off) => wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: &self.slots, offset: off, size: wgpu::BufferSize::new(16) }),
-        };
-        let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: first }];
-        for (k, b) in buffers.iter().enumerate() {
-            entries.push(wgpu::BindGroupEntry { binding: k as u32 + 1, resource: self.buf(b).as_entire_binding() });
-        }
-        let bg = self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(kernel), layout: &pipe.get_bind_group_layout(0), entries: &entries });
-        enc.list.push((kernel, bg, groups));
-    }
-
-    /// Records the queued dispatches into `enc` as one compute pass (wgpu orders them).
-    fn flush(&self, enc: &mut wgpu::CommandEncoder, rec: Recorder) {
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("motiongs"), timestamp_writes: None });
-        for (kernel, bg, groups) in &rec.list {
-            pass.set_pipeline(&self.pipes.map[kernel]);
-            pass.set_bind_group(0, bg, &[]);
-            pass.dispatch_workgroups(*groups, 1, 1);
-        }
-    }
-
-    /// Exclusive prefix sum of `len` u32 of `data` in place; the total lands in `total[idx]`.
-    fn scan(&mut self, enc: &mut Recorder, data: &'static str, len: u64, idx: u32) -> Result<(), GpuError> {
-        let blocks = self.groups("prefix sum", len, WG as u64)?;
-        self.ensure("sums", blocks as u64 * 4)?;
-        let s1 = self.slot([len as u32, 0, 0, 0]);
-        let s2 = self.slot([blocks, idx, 0, 0]);
-        self.dispatch(enc, "scan_block", Some(s1), &[data, "sums"], blocks);
-        self.dispatch(enc, "scan_sums", Some(s2), &["sums", "total"], 1);
-        self.dispatch(enc, "scan_add", Some(s1), &[data, "sums"], blocks);
-        Ok(())
-    }
-
-    /// Stable radix sort of `n` keys (and values) on their low `bits` bits, between the buffer
-    /// pairs `keys[0]/keys[1]`, `vals[0]/vals[1]`; returns the index of the pair with the result.
-    fn radix_sort(&mut self, enc: &mut Recorder, keys: [&'static str; 2], vals: [&'static str; 2], n: u64, bits: u32) -> Result<usize, GpuError> {
-        let blocks = n.div_ceil(256).max(1);
-        self.ensure("hist", 256 * blocks * 4)?;
-        let groups = self.groups("radix sort", blocks, 64)?;
-        let mut cur = 0;
-        for pass in 0..bits.div_ceil(8) {
-            let s = self.slot([n as u32, 8 * pass, blocks as u32, 0]);
-            self.dispatch(enc, "radix_count", Some(s), &[keys[cur], "hist"], groups);
-            self.scan(enc, "hist", 256 * blocks, 1)?;
-            self.dispatch(enc, "radix_scatter", Some(s), &[keys[cur], vals[cur], "hist", keys[1 - cur], vals[1 - cur]], groups);
-            cur = 1 - cur;
-        }
-        Ok(cur)
-    }
-
-    fn submit(&mut self, enc: wgpu::CommandEncoder) -> u64 {
-        let up = self.slot_data.len() as u64;
-        if !self.slot_data.is_empty() {
-            self.queue.write_buffer(&self.slots, 0, &self.slot_data);
-            self.slot_data.clear();
-        }
-        self.queue.submit([enc.finish()]);
-        up
-    }
-
-    /// Copies `(buffer, bytes)` to a mappable buffer and reads them into `self.staging`
-    /// (concatenated).
-    fn read_back(&mut self, parts: &[(&str, u64)]) -> Result<u64, GpuError> {
-        let total: u64 = parts.iter().map(|(_, b)| b.next_multiple_of(4)).sum::<u64>().max(4);
-        if self.read.as_ref().is_none_or(|b| b.cap < total) {
-            let cap = total + total / 4;
-            let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("read back"),
-                size: cap.next_multiple_of(4),
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
-            self.read = Some(Buf { buf, cap });
-        }
-        let read = &self.read.as_ref().expect("allocated").buf;
-        let mut enc = self.device.create_command_encoder(&Default::default());
-        let mut off = 0;
-        for (name, bytes) in parts {
-            if *bytes > 0 {
-                enc.copy_buffer_to_buffer(&self.bufs.map[name].buf, 0, read, off, *bytes);
-            }
-            off += bytes.next_multiple_of(4);
-        }
-        self.queue.submit([enc.finish()]);
-        let (tx, rx) = std::sync::mpsc::channel();
-        read.slice(..total).map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Runtime(e.to_string()))?;
-        rx.recv().map_err(|e| GpuError::Runtime(e.to_string()))?.map_err(|e| GpuError::Runtime(e.to_string()))?;
-        {
-            let view = read.slice(..total).get_mapped_range().map_err(|e| GpuError::Runtime(e.to_string()))?;
-            self.staging.clear();
-            self.staging.extend_from_slice(&view);
-        }
-        read.unmap();
-        Ok(total)
-    }
-
-    fn f32_at(&self, byte: usize) -> f32 {
-        f32::from_le_bytes(self.staging[byte..byte + 4].try_into().expect("4 bytes"))
-    }
-
-    fn u32_at(&self, byte: usize) -> u32 {
-        u32::from_le_bytes(self.staging[byte..byte + 4].try_into().expect("4 bytes"))
-    }
-
-    fn write_globals(&self, view: &View, cloud: &GaussianCloud) -> u64 {
+    fn write_globals(&self, view: &View, cloud: &GaussianCloud, wanted: Wanted) -> u64 {
         let k = &view.intrinsics;
         let w = view.camera_from_world.rotation.matrix();
         let t = view.camera_from_world.translation;
         let c = view.camera_from_world.inverse().translation;
-        let (wd, ht) = (k.width as f64, k.height as f64);
-        let lims = [
-            -(k.cx + 0.15 * wd) / k.fx,
-            (wd - 1.0 - k.cx + 0.15 * wd) / k.fx,
-            -(k.cy + 0.15 * ht) / k.fy,
-            (ht - 1.0 - k.cy + 0.15 * ht) / k.fy,
-        ];
         let smooth = view.options.cutoff == Cutoff::Smooth;
-        let rules = if smooth { [3.0e38, 0.0, 0.0] } else { [ALPHA_MAX, ALPHA_MIN, T_MIN] };
-        let mut f = [0.0f32; 32];
-        for r in 0..3 {
-            let row = w.row(r);
-            f[4 * r..4 * r + 4].copy_from_slice(&[row.x as f32, row.y as f32, row.z as f32, t[r] as f32]);
-        }
-        f[12..16].copy_from_slice(&[c.x as f32, c.y as f32, c.z as f32, view.options.near_plane]);
-        f[16..20].copy_from_slice(&[k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32]);
-        f[20..24].copy_from_slice(&lims.map(|v| v as f32));
-        f[24..28].copy_from_slice(&[rules[0], rules[1], rules[2], view.options.visibility_transmittance]);
-        f[28..32].copy_from_slice(&[view.background[0], view.background[1], view.background[2], view.options.mask_threshold]);
-        let tiles_x = k.width.div_ceil(16);
-        let tiles_y = k.height.div_ceil(16);
-        let u = [
-            k.width,
-            k.height,
-            tiles_x,
-            tiles_y,
-            cloud.len() as u32,
-            cloud.coeffs() as u32,
-            cloud.mask_logits().is_some() as u32,
-            smooth as u32,
-        ];
-        let mut bytes: Vec<u8> = bytemuck::cast_slice(&f).to_vec();
-        bytes.extend_from_slice(bytemuck::cast_slice(&u));
-        self.queue.write_buffer(&self.globals, 0, &bytes);
-        bytes.len() as u64
+        let row = |r: usize| {
+            let v = w.row(r);
+            [v.x as f32, v.y as f32, v.z as f32, t[r] as f32]
+        };
+        let (alpha_max, alpha_min, t_min) =
+            if smooth { (rules::SMOOTH_ALPHA_MAX, 0.0, 0.0) } else { (rules::ALPHA_MAX, rules::ALPHA_MIN, rules::T_MIN) };
+        let globals = Globals {
+            camera_from_world_row0: row(0),
+            camera_from_world_row1: row(1),
+            camera_from_world_row2: row(2),
+            camera_centre: [c.x as f32, c.y as f32, c.z as f32],
+            near_plane: view.options.near_plane,
+            fx: k.fx as f32,
+            fy: k.fy as f32,
+            cx: k.cx as f32,
+            cy: k.cy as f32,
+            jacobian_limits: rules::jacobian_limits(k).map(|v| v as f32),
+            alpha_max,
+            alpha_min,
+            t_min,
+            visibility_transmittance: view.options.visibility_transmittance,
+            background: view.background,
+            mask_threshold: view.options.mask_threshold,
+            width: k.width,
+            height: k.height,
+            tiles_x: k.width.div_ceil(rules::TILE),
+            tiles_y: k.height.div_ceil(rules::TILE),
+            gaussians: cloud.len() as u32,
+            sh_coeffs: cloud.coeffs() as u32,
+            has_mask: Flag::from_bool(cloud.mask_logits().is_some()),
+            smooth_cutoff: Flag::from_bool(smooth),
+            pose_only: Flag::from_bool(wanted == Wanted::Pose),
+            ..Default::default()
+        };
+        self.gpu.write_globals(&globals)
     }
 
     fn upload_cloud(&mut self, cloud: &GaussianCloud) -> Result<u64, GpuError> {
         let n = cloud.len();
-        let stride = 12 + 3 * cloud.coeffs();
-        self.ensure("params", (n * stride * 4) as u64)?;
+        let stride = PARAM_HEAD as usize + 3 * cloud.coeffs();
+        self.ensure(BufferId::Params, (n * stride * 4) as u64)?;
         if self.uploaded == Some(cloud.revision()) {
             return Ok(0);
         }
@@ -514,10 +276,65 @@ impl GpuRasterizer {
             }
         }
         let bytes = (data.len() * 4) as u64;
-        self.queue.write_buffer(self.buf("params"), 0, bytemuck::cast_slice(&data));
+        self.gpu.queue.write_buffer(self.gpu.buf(BufferId::Params), 0, bytemuck::cast_slice(&data));
         self.host = data;
         self.uploaded = Some(cloud.revision());
         Ok(bytes)
+    }
+
+    /// The backward shared by [`Rasterizer::backward`] and [`Rasterizer::backward_pose`]:
+    /// uploads `d_out`, runs the kernels, reads back what `wanted` needs into the staging
+    /// buffer (parameter gradients, then the twist); returns the twist.
+    fn backward_on_device(&mut self, view: &View, cloud: &GaussianCloud, d_out: &OutputGrads<'_>, wanted: Wanted) -> Result<Option<[f64; 6]>, GpuError> {
+        let (n, entries, tiles, tile_vals) = match &self.state {
+            Some(s) if s.revision == cloud.revision() && s.view == *view && s.n == cloud.len() => (s.n, s.entries, s.tiles, s.tile_vals),
+            _ => return Err(GpuError::StaleForward),
+        };
+        let npix = view.intrinsics.width as usize * view.intrinsics.height as usize;
+        d_out.check(npix).map_err(|(name, got, expected)| GpuError::GradientShape { name, got, expected })?;
+        if n == 0 {
+            return Ok(None);
+        }
+        let gs = u64::from(PARAM_HEAD) + 3 * cloud.coeffs() as u64;
+        self.ensure(BufferId::DPix, npix as u64 * u64::from(PIXEL) * 4)?;
+        self.ensure(BufferId::Grads, n as u64 * gs * 4)?;
+        self.ensure(BufferId::Twists, n as u64 * u64::from(TWIST) * 4)?;
+        self.ensure(BufferId::TwistOut, u64::from(TWIST) * 4)?;
+        let mut d = std::mem::take(&mut self.host);
+        d.clear();
+        for p in 0..npix {
+            d.extend_from_slice(&d_out.color[3 * p..3 * p + 3]);
+            d.push(d_out.depth.map_or(0.0, |v| v[p]));
+            d.push(d_out.opacity.map_or(0.0, |v| v[p]));
+        }
+        let mut up = self.write_globals(view, cloud, wanted);
+        self.gpu.queue.write_buffer(self.gpu.buf(BufferId::DPix), 0, bytemuck::cast_slice(&d));
+        up += d.len() as u64 * 4;
+        self.host = d;
+        let mut enc = self.gpu.device.create_command_encoder(&Default::default());
+        if entries > 0 {
+            enc.clear_buffer(self.gpu.buf(BufferId::EntryGrads), 0, Some(entries * u64::from(SGRAD) * 4));
+        }
+        let tile_groups = self.gpu.groups("tiles of the image", u64::from(tiles), 1)?;
+        let gauss_groups = self.gpu.groups("gaussians", n as u64, u64::from(WORKGROUP))?;
+        let mut rec = Recorder::default();
+        use BufferId as B;
+        self.gpu.dispatch(&mut rec, Kernel::RasterBackward, &[B::Splats, B::Ranges, tile_vals, B::EntryGauss, B::FinalT, B::Last, B::DPix, B::EntryGrads], tile_groups);
+        self.gpu.dispatch(&mut rec, Kernel::ProjectBackward, &[B::Params, B::Splats, B::Counts, B::Offsets, B::Rank, B::EntryGrads, B::Grads, B::Twists], gauss_groups);
+        let p = GaussianParams { gaussians: n as u32, ..Default::default() };
+        self.gpu.dispatch_with(&mut rec, Kernel::TwistReduce, &p, &[B::Twists, B::TwistOut], 1);
+        self.gpu.flush(&mut enc, rec);
+        up += self.gpu.submit(enc)?;
+        let grads_bytes = match wanted {
+            Wanted::All => n as u64 * gs * 4,
+            Wanted::Pose => 0,
+        };
+        let down = self.gpu.read_back(&[(B::Grads, grads_bytes), (B::TwistOut, u64::from(TWIST) * 4)])?;
+        let t0 = grads_bytes as usize;
+        let twist = std::array::from_fn(|k| f64::from(self.gpu.f32_at(t0 + 4 * k)));
+        self.transfers.backward_up = up;
+        self.transfers.backward_down = down;
+        Ok(Some(twist))
     }
 }
 
@@ -529,84 +346,88 @@ impl Rasterizer for GpuRasterizer {
     type Error = GpuError;
 
     fn name(&self) -> String {
-        format!("wgpu:{}", self.adapter)
+        format!("wgpu:{}", self.gpu.adapter)
     }
 
     fn forward(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput) -> Result<(), GpuError> {
+        use BufferId as B;
         validate_view(view)?;
         self.state = None;
         let n = cloud.len();
-        let (w, h) = (view.intrinsics.width as u64, view.intrinsics.height as u64);
+        let (w, h) = (u64::from(view.intrinsics.width), u64::from(view.intrinsics.height));
         let npix = w * h;
-        let tiles = (w.div_ceil(16) * h.div_ceil(16)) as u32;
-        let tile_groups = self.groups("tiles of the image", tiles as u64, 1)?;
-        let mut up = self.write_globals(view, cloud);
-        for (name, bytes) in [
-            ("splats", n as u64 * SPLAT * 4),
-            ("counts", n as u64 * 4),
-            ("rects", n as u64 * 16),
-            ("depth_keys0", n as u64 * 4),
-            ("depth_keys1", n as u64 * 4),
-            ("depth_vals0", n as u64 * 4),
-            ("depth_vals1", n as u64 * 4),
-            ("offsets", n as u64 * 4),
-            ("rank", n as u64 * 4),
-            ("radii", n as u64 * 4),
-            ("visible", n as u64 * 4),
-            ("total", 16),
-            ("ranges", tiles as u64 * 8),
-            ("out_pix", npix * 20),
-            ("final_t", npix * 4),
-            ("last", npix * 4),
-        ] {
-            self.ensure(name, bytes)?;
+        let tile = u64::from(rules::TILE);
+        let tiles_x = w.div_ceil(tile);
+        let tiles = (tiles_x * h.div_ceil(tile)) as u32;
+        let tile_groups = self.gpu.groups("tiles of the image", u64::from(tiles), 1)?;
+        let mut up = self.write_globals(view, cloud, Wanted::All);
+        let per_gaussian = [
+            (B::Splats, u64::from(SPLAT) * 4),
+            (B::Counts, 4),
+            (B::Rects, 16),
+            (B::DepthKeys0, 4),
+            (B::DepthKeys1, 4),
+            (B::DepthVals0, 4),
+            (B::DepthVals1, 4),
+            (B::Offsets, 4),
+            (B::Rank, 4),
+            (B::Radii, 4),
+            (B::Visible, 4),
+        ];
+        for (id, bytes) in per_gaussian {
+            self.ensure(id, n as u64 * bytes)?;
         }
+        self.ensure(B::Total, 16)?;
+        self.ensure(B::Ranges, u64::from(tiles) * 8)?;
+        self.ensure(B::OutPix, npix * u64::from(PIXEL) * 4)?;
+        self.ensure(B::FinalT, npix * 4)?;
+        self.ensure(B::Last, npix * 4)?;
         up += self.upload_cloud(cloud)?;
-        let gauss_groups = self.groups("gaussians", n as u64, WG as u64)?;
+        let gauss_groups = self.gpu.groups("gaussians", n as u64, u64::from(WORKGROUP))?;
 
         // Phase 1: projection, depth order, each Gaussian's first entry.
-        let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.clear_buffer(self.buf("total"), 0, None);
+        let mut enc = self.gpu.device.create_command_encoder(&Default::default());
+        enc.clear_buffer(self.gpu.buf(B::Total), 0, None);
         let mut rec = Recorder::default();
-        let mut order = "depth_vals0";
+        let mut order = B::DepthVals0;
         if n > 0 {
-            self.dispatch(&mut rec, "project", None, &["params", "splats", "counts", "rects", "depth_keys0", "depth_vals0", "radii"], gauss_groups);
-            let r = self.radix_sort(&mut rec, ["depth_keys0", "depth_keys1"], ["depth_vals0", "depth_vals1"], n as u64, 32)?;
-            order = ["depth_vals0", "depth_vals1"][r];
-            let s = self.slot([n as u32, 0, 0, 0]);
-            self.dispatch(&mut rec, "gather_counts", Some(s), &[order, "counts", "offsets", "rank"], gauss_groups);
-            self.scan(&mut rec, "offsets", n as u64, 0)?;
+            self.gpu.dispatch(&mut rec, Kernel::Project, &[B::Params, B::Splats, B::Counts, B::Rects, B::DepthKeys0, B::DepthVals0, B::Radii], gauss_groups);
+            let r = sort::radix_sort(&mut self.gpu, &mut rec, [B::DepthKeys0, B::DepthKeys1], [B::DepthVals0, B::DepthVals1], n as u64, 32)?;
+            order = [B::DepthVals0, B::DepthVals1][r];
+            let p = GaussianParams { gaussians: n as u32, ..Default::default() };
+            self.gpu.dispatch_with(&mut rec, Kernel::GatherCounts, &p, &[order, B::Counts, B::Offsets, B::Rank], gauss_groups);
+            sort::scan(&mut self.gpu, &mut rec, B::Offsets, n as u64, 0)?;
         }
-        self.flush(&mut enc, rec);
-        up += self.submit(enc);
-        let mut down = self.read_back(&[("total", 4)])?;
-        let entries = self.u32_at(0) as u64;
+        self.gpu.flush(&mut enc, rec);
+        up += self.gpu.submit(enc)?;
+        let mut down = self.gpu.read_back(&[(B::Total, 4)])?;
+        let entries = u64::from(self.gpu.u32_at(0));
 
         // Phase 2: tile lists, compositing.
-        for name in ["tile_keys0", "tile_keys1", "tile_vals0", "tile_vals1", "entry_gauss"] {
-            self.ensure(name, entries * 4)?;
+        for id in [B::TileKeys0, B::TileKeys1, B::TileVals0, B::TileVals1, B::EntryGauss] {
+            self.ensure(id, entries * 4)?;
         }
-        self.ensure("entry_grads", entries * SGRAD * 4)?;
-        let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.clear_buffer(self.buf("ranges"), 0, None);
-        enc.clear_buffer(self.buf("visible"), 0, None);
+        self.ensure(B::EntryGrads, entries * u64::from(SGRAD) * 4)?;
+        let mut enc = self.gpu.device.create_command_encoder(&Default::default());
+        enc.clear_buffer(self.gpu.buf(B::Ranges), 0, None);
+        enc.clear_buffer(self.gpu.buf(B::Visible), 0, None);
         let mut rec = Recorder::default();
-        let mut tile_vals = "tile_vals0";
+        let mut tile_vals = B::TileVals0;
         if entries > 0 {
-            let s = self.slot([n as u32, w.div_ceil(16) as u32, 0, 0]);
-            self.dispatch(&mut rec, "emit_entries", Some(s), &[order, "offsets", "rects", "tile_keys0", "tile_vals0", "entry_gauss"], gauss_groups);
+            let p = GaussianParams { gaussians: n as u32, tiles_x: tiles_x as u32, ..Default::default() };
+            self.gpu.dispatch_with(&mut rec, Kernel::EmitEntries, &p, &[order, B::Offsets, B::Rects, B::TileKeys0, B::TileVals0, B::EntryGauss], gauss_groups);
             let bits = 32 - (tiles.max(2) - 1).leading_zeros();
-            let r = self.radix_sort(&mut rec, ["tile_keys0", "tile_keys1"], ["tile_vals0", "tile_vals1"], entries, bits)?;
-            tile_vals = ["tile_vals0", "tile_vals1"][r];
-            let keys = ["tile_keys0", "tile_keys1"][r];
-            let s = self.slot([entries as u32, 0, 0, 0]);
-            let eg = self.groups("tile entries", entries, WG as u64)?;
-            self.dispatch(&mut rec, "tile_ranges", Some(s), &[keys, "ranges"], eg);
+            let r = sort::radix_sort(&mut self.gpu, &mut rec, [B::TileKeys0, B::TileKeys1], [B::TileVals0, B::TileVals1], entries, bits)?;
+            tile_vals = [B::TileVals0, B::TileVals1][r];
+            let keys = [B::TileKeys0, B::TileKeys1][r];
+            let eg = self.gpu.groups("tile entries", entries, u64::from(WORKGROUP))?;
+            let p = EntryParams { entries: entries as u32, ..Default::default() };
+            self.gpu.dispatch_with(&mut rec, Kernel::TileRanges, &p, &[keys, B::Ranges], eg);
         }
-        self.dispatch(&mut rec, "raster_forward", None, &["splats", "ranges", tile_vals, "entry_gauss", "out_pix", "final_t", "last", "visible"], tile_groups);
-        self.flush(&mut enc, rec);
-        up += self.submit(enc);
-        down += self.read_back(&[("out_pix", npix * 20), ("visible", n as u64 * 4), ("radii", n as u64 * 4)])?;
+        self.gpu.dispatch(&mut rec, Kernel::RasterForward, &[B::Splats, B::Ranges, tile_vals, B::EntryGauss, B::OutPix, B::FinalT, B::Last, B::Visible], tile_groups);
+        self.gpu.flush(&mut enc, rec);
+        up += self.gpu.submit(enc)?;
+        down += self.gpu.read_back(&[(B::OutPix, npix * u64::from(PIXEL) * 4), (B::Visible, n as u64 * 4), (B::Radii, n as u64 * 4)])?;
 
         out.width = w as u32;
         out.height = h as u32;
@@ -614,18 +435,19 @@ impl Rasterizer for GpuRasterizer {
         out.color.resize(3 * npix, 0.0);
         out.depth.resize(npix, 0.0);
         out.opacity.resize(npix, 0.0);
+        let px = PIXEL as usize;
         for p in 0..npix {
             for c in 0..3 {
-                out.color[3 * p + c] = self.f32_at(4 * (5 * p + c));
+                out.color[3 * p + c] = self.gpu.f32_at(4 * (px * p + c));
             }
-            out.depth[p] = self.f32_at(4 * (5 * p + 3));
-            out.opacity[p] = self.f32_at(4 * (5 * p + 4));
+            out.depth[p] = self.gpu.f32_at(4 * (px * p + 3));
+            out.opacity[p] = self.gpu.f32_at(4 * (px * p + 4));
         }
-        let base = 20 * npix;
+        let base = 4 * px * npix;
         out.visible.clear();
-        out.visible.extend((0..n).map(|i| self.u32_at(base + 4 * i) != 0));
+        out.visible.extend((0..n).map(|i| self.gpu.u32_at(base + 4 * i) != 0));
         out.radii.clear();
-        out.radii.extend((0..n).map(|i| self.f32_at(base + 4 * n + 4 * i)));
+        out.radii.extend((0..n).map(|i| self.gpu.f32_at(base + 4 * n + 4 * i)));
         self.transfers.forward_up = up;
         self.transfers.forward_down = down;
         self.state = Some(FrameState { revision: cloud.revision(), view: *view, n, entries, tiles, tile_vals });
@@ -633,64 +455,30 @@ impl Rasterizer for GpuRasterizer {
     }
 
     fn backward(&mut self, view: &View, cloud: &GaussianCloud, d_out: &OutputGrads<'_>, grads: &mut GaussianGrads) -> Result<[f64; 6], GpuError> {
-        let (n, entries, tiles, tile_vals) = match &self.state {
-            Some(s) if s.revision == cloud.revision() && s.view == *view && s.n == cloud.len() => (s.n, s.entries, s.tiles, s.tile_vals),
-            _ => return Err(GpuError::StaleForward),
-        };
-        let npix = view.intrinsics.width as usize * view.intrinsics.height as usize;
-        d_out.check(npix).map_err(|(name, got, expected)| GpuError::GradientShape { name, got, expected })?;
+        let twist = self.backward_on_device(view, cloud, d_out, Wanted::All)?;
         grads.reset_for(cloud);
-        if n == 0 {
-            return Ok([0.0; 6]);
-        }
-        let gs = 12 + 3 * cloud.coeffs() as u64;
-        self.ensure("d_pix", npix as u64 * 20)?;
-        self.ensure("grads", n as u64 * gs * 4)?;
-        self.ensure("twists", n as u64 * 24)?;
-        self.ensure("twist_out", 32)?;
-        let mut d = std::mem::take(&mut self.host);
-        d.clear();
-        for p in 0..npix {
-            d.extend_from_slice(&d_out.color[3 * p..3 * p + 3]);
-            d.push(d_out.depth.map_or(0.0, |v| v[p]));
-            d.push(d_out.opacity.map_or(0.0, |v| v[p]));
-        }
-        let mut up = self.write_globals(view, cloud);
-        self.queue.write_buffer(self.buf("d_pix"), 0, bytemuck::cast_slice(&d));
-        up += d.len() as u64 * 4;
-        self.host = d;
-        let mut enc = self.device.create_command_encoder(&Default::default());
-        if entries > 0 {
-            enc.clear_buffer(self.buf("entry_grads"), 0, Some(entries * SGRAD * 4));
-        }
-        let tile_groups = self.groups("tiles of the image", tiles as u64, 1)?;
-        let mut rec = Recorder::default();
-        self.dispatch(&mut rec, "raster_backward", None, &["splats", "ranges", tile_vals, "entry_gauss", "final_t", "last", "d_pix", "entry_grads"], tile_groups);
-        let gauss_groups = self.groups("gaussians", n as u64, WG as u64)?;
-        self.dispatch(&mut rec, "project_backward", None, &["params", "splats", "counts", "offsets", "rank", "entry_grads", "grads", "twists"], gauss_groups);
-        let s = self.slot([n as u32, 0, 0, 0]);
-        self.dispatch(&mut rec, "twist_reduce", Some(s), &["twists", "twist_out"], 1);
-        self.flush(&mut enc, rec);
-        up += self.submit(enc);
-        let down = self.read_back(&[("grads", n as u64 * gs * 4), ("twist_out", 24)])?;
+        let Some(twist) = twist else { return Ok([0.0; 6]) };
         let coeffs = cloud.coeffs();
-        let gs = gs as usize;
-        for i in 0..n {
+        let gs = PARAM_HEAD as usize + 3 * coeffs;
+        for i in 0..cloud.len() {
             let o = 4 * i * gs;
-            let f = |k: usize| self.f32_at(o + 4 * k);
+            let f = |k: usize| self.gpu.f32_at(o + 4 * k);
             grads.means[i] = [f(0), f(1), f(2)];
             grads.log_scales[i] = [f(3), f(4), f(5)];
             grads.rotations[i] = [f(6), f(7), f(8), f(9)];
             grads.opacity_logits[i] = f(10);
             grads.mask_logits[i] = f(11);
             for k in 0..coeffs {
-                grads.sh[i * coeffs + k] = [f(12 + 3 * k), f(13 + 3 * k), f(14 + 3 * k)];
+                let b = PARAM_HEAD as usize + 3 * k;
+                grads.sh[i * coeffs + k] = [f(b), f(b + 1), f(b + 2)];
             }
         }
-        let t0 = 4 * n * gs;
-        let twist = std::array::from_fn(|k| self.f32_at(t0 + 4 * k) as f64);
-        self.transfers.backward_up = up;
-        self.transfers.backward_down = down;
         Ok(twist)
+    }
+
+    /// The twist alone: the device skips the parameter gradients and the host reads back
+    /// 24 bytes ([`Transfers::backward_down`]). `scratch` is left untouched.
+    fn backward_pose(&mut self, view: &View, cloud: &GaussianCloud, d_out: &OutputGrads<'_>, _scratch: &mut GaussianGrads) -> Result<[f64; 6], GpuError> {
+        Ok(self.backward_on_device(view, cloud, d_out, Wanted::Pose)?.unwrap_or([0.0; 6]))
     }
 }

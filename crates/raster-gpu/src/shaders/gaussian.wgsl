@@ -1,7 +1,6 @@
 // Projection of one Gaussian (EWA splatting, 3DGS rules) shared by the forward projection
 // and its backward. Needs `g: Globals` and `params: array<f32>` declared by the including file.
 
-const LOW_PASS: f32 = 0.3;
 const SH_C1: f32 = 0.4886025;
 const SH_C2_0: f32 = 1.0925484;
 const SH_C2_1: f32 = -1.0925484;
@@ -54,7 +53,7 @@ fn quat_to_mat(q: vec4<f32>) -> mat3x3<f32> {
 
 fn is_finite(x: f32) -> bool {
     // NaN fails both comparisons; infinities fail the bound.
-    return abs(x) <= 3.4028235e38;
+    return abs(x) <= F32_MAX;
 }
 
 // The real SH basis value k at unit direction d.
@@ -106,14 +105,14 @@ fn sh_grad(k: u32, d: vec3<f32>) -> vec3<f32> {
 }
 
 fn sh_coeff(i: u32, k: u32) -> vec3<f32> {
-    let base = i * param_stride(g.info.y) + 12u + 3u * k;
+    let base = i * param_stride(g.sh_coeffs) + 12u + 3u * k;
     return vec3<f32>(params[base], params[base + 1u], params[base + 2u]);
 }
 
 fn project_gaussian(i: u32) -> Proj {
     var pr: Proj;
     pr.valid = false;
-    let base = i * param_stride(g.info.y);
+    let base = i * param_stride(g.sh_coeffs);
     let mean = vec3<f32>(params[base], params[base + 1u], params[base + 2u]);
     let log_scale = vec3<f32>(params[base + 3u], params[base + 4u], params[base + 5u]);
     let q_raw = vec4<f32>(params[base + 6u], params[base + 7u], params[base + 8u], params[base + 9u]);
@@ -128,19 +127,19 @@ fn project_gaussian(i: u32) -> Proj {
     }
     var mask_value = 1.0;
     var mask_sigmoid = 1.0;
-    if g.info.z == 1u {
+    if g.has_mask == FLAG_ON {
         mask_sigmoid = sigmoid(params[base + 11u]);
-        if g.info.w == 1u {
+        if g.smooth_cutoff == FLAG_ON {
             mask_value = mask_sigmoid;
         } else {
-            mask_value = select(0.0, 1.0, mask_sigmoid > g.bg.w);
+            mask_value = select(0.0, 1.0, mask_sigmoid > g.mask_threshold);
         }
     }
     if !(mask_value > 0.0) {
         return pr;
     }
-    let p = vec3<f32>(dot(g.w0.xyz, mean), dot(g.w1.xyz, mean), dot(g.w2.xyz, mean)) + vec3<f32>(g.w0.w, g.w1.w, g.w2.w);
-    if !(p.z > g.centre.w) {
+    let p = vec3<f32>(dot(g.camera_from_world_row0.xyz, mean), dot(g.camera_from_world_row1.xyz, mean), dot(g.camera_from_world_row2.xyz, mean)) + vec3<f32>(g.camera_from_world_row0.w, g.camera_from_world_row1.w, g.camera_from_world_row2.w);
+    if !(p.z > g.near_plane) {
         return pr;
     }
     let q_unit = q_raw / q_norm;
@@ -151,12 +150,12 @@ fn project_gaussian(i: u32) -> Proj {
     let inv_z = 1.0 / p.z;
     let xr_raw = p.x * inv_z;
     let yr_raw = p.y * inv_z;
-    let xr = clamp(xr_raw, g.lims.x, g.lims.y);
-    let yr = clamp(yr_raw, g.lims.z, g.lims.w);
-    let fx = g.intr.x; let fy = g.intr.y;
+    let xr = clamp(xr_raw, g.jacobian_limits.x, g.jacobian_limits.y);
+    let yr = clamp(yr_raw, g.jacobian_limits.z, g.jacobian_limits.w);
+    let fx = g.fx; let fy = g.fy;
     let j = vec4<f32>(fx * inv_z, -fx * xr * inv_z, fy * inv_z, -fy * yr * inv_z);
-    let t0 = g.w0.xyz * j.x + g.w2.xyz * j.y;
-    let t1 = g.w1.xyz * j.z + g.w2.xyz * j.w;
+    let t0 = g.camera_from_world_row0.xyz * j.x + g.camera_from_world_row2.xyz * j.y;
+    let t1 = g.camera_from_world_row1.xyz * j.z + g.camera_from_world_row2.xyz * j.w;
     let st0 = sigma * t0;
     let st1 = sigma * t1;
     let a = dot(t0, st0) + LOW_PASS;
@@ -169,11 +168,11 @@ fn project_gaussian(i: u32) -> Proj {
     let inv_det = 1.0 / det;
     let mid = 0.5 * (a + c);
     let lambda = mid + sqrt(max(mid * mid - det, 0.1));
-    let u = fx * xr_raw + g.intr.z;
-    let v = fy * yr_raw + g.intr.w;
+    let u = fx * xr_raw + g.cx;
+    let v = fy * yr_raw + g.cy;
     // Colour from SH, view direction from the camera centre.
-    let coeffs = g.info.y;
-    let dir_unnorm = mean - g.centre.xyz;
+    let coeffs = g.sh_coeffs;
+    let dir_unnorm = mean - g.camera_centre;
     var color_raw = vec3<f32>(0.5);
     if coeffs == 1u {
         color_raw += SH_C0 * sh_coeff(i, 0u);
@@ -192,7 +191,7 @@ fn project_gaussian(i: u32) -> Proj {
     }
     let opacity_raw = sigmoid(opacity_logit);
     let opacity = opacity_raw * mask_value;
-    let level = 2.0 * log(255.0 * opacity);
+    let level = 2.0 * log(SUPPORT_INV_ALPHA * opacity);
     var bbox = vec4<i32>(1, 0, 1, 0);
     if level > 0.0 {
         let ex = sqrt(level * a);
@@ -202,7 +201,7 @@ fn project_gaussian(i: u32) -> Proj {
             bbox = vec4<i32>(i32(ceil(u - ex)), i32(floor(u + ex)), i32(ceil(v - ey)), i32(floor(v + ey)));
         }
     }
-    if g.info.w == 0u && bbox.x > bbox.y {
+    if g.smooth_cutoff != FLAG_ON && bbox.x > bbox.y {
         return pr;
     }
     pr.valid = true;
@@ -210,7 +209,7 @@ fn project_gaussian(i: u32) -> Proj {
     pr.conic = vec3<f32>(c * inv_det, -b * inv_det, a * inv_det);
     pr.opacity = opacity;
     pr.color_raw = color_raw;
-    pr.radius = ceil(3.0 * sqrt(lambda));
+    pr.radius = ceil(RADIUS_SIGMAS * sqrt(lambda));
     pr.bbox = bbox;
     pr.p = p;
     pr.clamped = vec2<bool>(xr != xr_raw, yr != yr_raw);
@@ -234,11 +233,11 @@ fn project_gaussian(i: u32) -> Proj {
 
 // Tile rectangle [x0, x1) x [y0, y1) of a projection; x0 == x1 when off screen.
 fn tile_rect(pr: Proj) -> vec4<u32> {
-    if g.info.w == 1u {
-        return vec4<u32>(0u, g.dims.z, 0u, g.dims.w);
+    if g.smooth_cutoff == FLAG_ON {
+        return vec4<u32>(0u, g.tiles_x, 0u, g.tiles_y);
     }
-    let w = i32(g.dims.x);
-    let h = i32(g.dims.y);
+    let w = i32(g.width);
+    let h = i32(g.height);
     let xa = max(pr.bbox.x, 0);
     let xb = min(pr.bbox.y, w - 1);
     let ya = max(pr.bbox.z, 0);

@@ -9,10 +9,10 @@
 @group(0) @binding(6) var<storage, read_write> depth_vals: array<u32>;
 @group(0) @binding(7) var<storage, read_write> radii: array<f32>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
-    if i >= g.info.x {
+    if i >= g.gaussians {
         return;
     }
     let pr = project_gaussian(i);
@@ -41,12 +41,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     splats[s + 7u] = color.y;
     splats[s + 8u] = color.z;
     splats[s + 9u] = pr.p.z;
-    splats[s + 10u] = pr.radius;
-    splats[s + 11u] = 1.0;
-    splats[s + 12u] = bitcast<f32>(pr.bbox.x);
-    splats[s + 13u] = bitcast<f32>(pr.bbox.y);
-    splats[s + 14u] = bitcast<f32>(pr.bbox.z);
-    splats[s + 15u] = bitcast<f32>(pr.bbox.w);
+    splats[s + SPLAT_RADIUS] = pr.radius;
+    splats[s + SPLAT_VALID] = 1.0;
+    splats[s + SPLAT_BOX] = bitcast<f32>(pr.bbox.x);
+    splats[s + SPLAT_BOX + 1u] = bitcast<f32>(pr.bbox.y);
+    splats[s + SPLAT_BOX + 2u] = bitcast<f32>(pr.bbox.z);
+    splats[s + SPLAT_BOX + 3u] = bitcast<f32>(pr.bbox.w);
     counts[i] = (rect.y - rect.x) * (rect.w - rect.z);
     rects[i] = rect;
     depth_keys[i] = bitcast<u32>(pr.p.z);

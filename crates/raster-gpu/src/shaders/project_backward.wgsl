@@ -29,21 +29,25 @@ fn quat_backward(q: vec4<f32>, norm: f32, gm: mat3x3<f32>) -> vec4<f32> {
     return (dq - q * dot(q, dq)) / norm;
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
-    if i >= g.info.x {
+    if i >= g.gaussians {
         return;
     }
-    let coeffs = g.info.y;
+    let coeffs = g.sh_coeffs;
     let gs = param_stride(coeffs);
-    for (var k = 0u; k < gs; k++) {
-        grads[i * gs + k] = 0.0;
+    // Pose only: the twist, no parameter gradient is written (the host reads none back).
+    let want_params = g.pose_only != FLAG_ON;
+    if want_params {
+        for (var k = 0u; k < gs; k++) {
+            grads[i * gs + k] = 0.0;
+        }
     }
-    for (var k = 0u; k < 6u; k++) {
-        twists[i * 6u + k] = 0.0;
+    for (var k = 0u; k < TWIST; k++) {
+        twists[i * TWIST + k] = 0.0;
     }
-    if splats[i * SPLAT + 11u] != 1.0 {
+    if splats[i * SPLAT + SPLAT_VALID] != 1.0 {
         return;
     }
     let pr = project_gaussian(i);
@@ -51,13 +55,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     // Screen-space gradient summed over the Gaussian's entries.
-    var sg: array<f32, 10>;
-    for (var j = 0u; j < 10u; j++) {
+    var sg: array<f32, SGRAD>;
+    for (var j = 0u; j < SGRAD; j++) {
         sg[j] = 0.0;
     }
     let first = offsets[rank[i]];
     for (var e = first; e < first + counts[i]; e++) {
-        for (var j = 0u; j < 10u; j++) {
+        for (var j = 0u; j < SGRAD; j++) {
             sg[j] += entry_grads[e * SGRAD + j];
         }
     }
@@ -72,11 +76,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let dcol = select(vec3<f32>(sg[6], sg[7], sg[8]), vec3<f32>(0.0), pr.color_raw < vec3<f32>(0.0));
     var d_dir = vec3<f32>(0.0);
     for (var k = 0u; k < coeffs; k++) {
-        let y = sh_value(k, dir);
-        let o = i * gs + 12u + 3u * k;
-        grads[o] = y * dcol.x;
-        grads[o + 1u] = y * dcol.y;
-        grads[o + 2u] = y * dcol.z;
+        if want_params {
+            let y = sh_value(k, dir);
+            let o = i * gs + PARAM_HEAD + 3u * k;
+            grads[o] = y * dcol.x;
+            grads[o + 1u] = y * dcol.y;
+            grads[o + 2u] = y * dcol.z;
+        }
         d_dir += sh_grad(k, dir) * dot(sh_coeff(i, k), dcol);
     }
     var d_mean_world = vec3<f32>(0.0);
@@ -102,7 +108,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let dt0 = (st0 * dcov00 + st1 * dcov01) * 2.0;
     let dt1 = (st0 * dcov01 + st1 * dcov11) * 2.0;
     let d_sigma = outer(t0, t0) * dcov00 + (outer(t0, t1) + outer(t1, t0)) * dcov01 + outer(t1, t1) * dcov11;
-    let w0 = g.w0.xyz; let w1 = g.w1.xyz; let w2 = g.w2.xyz;
+    let w0 = g.camera_from_world_row0.xyz; let w1 = g.camera_from_world_row1.xyz; let w2 = g.camera_from_world_row2.xyz;
     let dj00 = dot(dt0, w0);
     let dj02 = dot(dt0, w2);
     let dj11 = dot(dt1, w1);
@@ -113,7 +119,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let dw2 = dt0 * j02 + dt1 * j12;
     // M = dW W^T, M_rc = dw_r . w_c; dtheta = (M21 - M12, M02 - M20, M10 - M01).
     var d_theta = vec3<f32>(dot(dw2, w1) - dot(dw1, w2), dot(dw0, w2) - dot(dw2, w0), dot(dw1, w0) - dot(dw0, w1));
-    let fx = g.intr.x; let fy = g.intr.y;
+    let fx = g.fx; let fy = g.fy;
     var dp = vec3<f32>(0.0);
     dp.z += dj00 * (-fx * inv_z * inv_z) + dj11 * (-fy * inv_z * inv_z);
     if pr.clamped.x {
@@ -137,6 +143,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let d_rho = dp - vec3<f32>(dot(w0, d_centre), dot(w1, d_centre), dot(w2, d_centre));
     d_theta += cross(p, dp);
     // Sigma = M M^T, M = R S.
+    twists[i * TWIST] = d_rho.x;
+    twists[i * TWIST + 1u] = d_rho.y;
+    twists[i * TWIST + 2u] = d_rho.z;
+    twists[i * TWIST + 3u] = d_theta.x;
+    twists[i * TWIST + 4u] = d_theta.y;
+    twists[i * TWIST + 5u] = d_theta.z;
+    if !want_params {
+        return;
+    }
     let dm = d_sigma * pr.m * 2.0;
     let sc = pr.scale;
     let d_scale_masked = vec3<f32>(dot(dm[0], pr.r[0]), dot(dm[1], pr.r[1]), dot(dm[2], pr.r[2]));
@@ -146,7 +161,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let d_opacity_raw = sg[5] * pr.mask_value;
     let d_logit = d_opacity_raw * pr.opacity_raw * (1.0 - pr.opacity_raw);
     var d_mask = 0.0;
-    if g.info.z == 1u {
+    if g.has_mask == FLAG_ON {
         let dmv = sg[5] * pr.opacity_raw + dot(d_scale_masked, sc) / pr.mask_value;
         d_mask = dmv * pr.mask_sigmoid * (1.0 - pr.mask_sigmoid);
     }
@@ -163,10 +178,4 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     grads[o + 9u] = drot.w;
     grads[o + 10u] = d_logit;
     grads[o + 11u] = d_mask;
-    twists[i * 6u] = d_rho.x;
-    twists[i * 6u + 1u] = d_rho.y;
-    twists[i * 6u + 2u] = d_rho.z;
-    twists[i * 6u + 3u] = d_theta.x;
-    twists[i * 6u + 4u] = d_theta.y;
-    twists[i * 6u + 5u] = d_theta.z;
 }

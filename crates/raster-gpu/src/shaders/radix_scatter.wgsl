@@ -1,27 +1,27 @@
-// Stable LSD radix sort, pass step 3 of 3: invocation `blk` moves its 256 keys (and values),
-// in order, to the offsets of the scanned histogram. params as radix_count.
-@group(0) @binding(0) var<uniform> prm: Params;
+// Stable LSD radix sort, pass step 3 of 3: invocation `blk` moves its RADIX_BLOCK keys (and values),
+// in order, to the offsets of the scanned histogram. prm: RadixParams.
+@group(0) @binding(0) var<uniform> prm: RadixParams;
 @group(0) @binding(1) var<storage, read> keys_in: array<u32>;
 @group(0) @binding(2) var<storage, read> vals_in: array<u32>;
 @group(0) @binding(3) var<storage, read> hist: array<u32>;
 @group(0) @binding(4) var<storage, read_write> keys_out: array<u32>;
 @group(0) @binding(5) var<storage, read_write> vals_out: array<u32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(RADIX_WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let blk = gid.x;
-    if blk >= prm.c {
+    if blk >= prm.blocks {
         return;
     }
-    var cursor: array<u32, 256>;
-    for (var d = 0u; d < 256u; d++) {
-        cursor[d] = hist[d * prm.c + blk];
+    var cursor: array<u32, RADIX_DIGITS>;
+    for (var d = 0u; d < RADIX_DIGITS; d++) {
+        cursor[d] = hist[d * prm.blocks + blk];
     }
-    let lo = blk * 256u;
-    let hi = min(lo + 256u, prm.a);
+    let lo = blk * RADIX_BLOCK;
+    let hi = min(lo + RADIX_BLOCK, prm.keys);
     for (var i = lo; i < hi; i++) {
         let k = keys_in[i];
-        let d = (k >> prm.b) & 255u;
+        let d = (k >> prm.shift) & (RADIX_DIGITS - 1u);
         let dst = cursor[d];
         cursor[d] = dst + 1u;
         keys_out[dst] = k;

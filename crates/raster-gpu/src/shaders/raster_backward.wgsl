@@ -16,10 +16,10 @@
 @group(0) @binding(8) var<storage, read_write> entry_grads: array<f32>;
 
 const BATCH: u32 = 16u;
-var<workgroup> sh_splat: array<f32, 640>;
-var<workgroup> sh_box: array<vec4<i32>, 64>;
-var<workgroup> sh_pos: array<u32, 64>;
-var<workgroup> acc_grad: array<atomic<u32>, 2560>; // BATCH x 16 rows x SGRAD, f32 bit patterns
+var<workgroup> sh_splat: array<f32, BATCH * SPLAT_SHADED>;
+var<workgroup> sh_box: array<vec4<i32>, BATCH>;
+var<workgroup> sh_pos: array<u32, BATCH>;
+var<workgroup> acc_grad: array<atomic<u32>, BATCH * TILE * SGRAD>; // f32 bit patterns
 var<workgroup> range_s: vec2<u32>;
 var<workgroup> max_last: atomic<u32>;
 var<workgroup> max_last_s: u32;
@@ -35,19 +35,19 @@ fn add_to(idx: u32, v: f32) {
     }
 }
 
-@compute @workgroup_size(16, 16)
+@compute @workgroup_size(TILE, TILE)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>) {
     let tile = wid.x;
-    let px = (tile % g.dims.z) * TILE + lid.x;
-    let py = (tile / g.dims.z) * TILE + lid.y;
-    let inside = px < g.dims.x && py < g.dims.y;
+    let px = (tile % g.tiles_x) * TILE + lid.x;
+    let py = (tile / g.tiles_x) * TILE + lid.y;
+    let inside = px < g.width && py < g.height;
     var t = 1.0;
     var last = 0u;
     var gc = vec3<f32>(0.0);
     var gd = 0.0;
     var go = 0.0;
     if inside {
-        let p = py * g.dims.x + px;
+        let p = py * g.width + px;
         t = final_t[p];
         last = last_entry[p];
         gc = vec3<f32>(d_pix[5u * p], d_pix[5u * p + 1u], d_pix[5u * p + 2u]);
@@ -67,7 +67,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
     let ml = workgroupUniformLoad(&max_last_s);
     let range = workgroupUniformLoad(&range_s);
     // Terms of dL/dalpha that do not depend on the Gaussian.
-    let extra = t * (go - dot(g.bg.xyz, gc));
+    let extra = t * (go - dot(g.background, gc));
     var acc = vec4<f32>(0.0); // colour and depth behind, normalised
     var la = 0.0;             // alpha of the last included splat
     var lc = vec4<f32>(0.0);  // its colour and depth
@@ -80,25 +80,25 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         }
         let lo = max(hi, BATCH) - BATCH;
         workgroupBarrier();
-        for (var q = li; q < (hi - lo) * 16u * SGRAD; q += 256u) {
+        for (var q = li; q < (hi - lo) * TILE * SGRAD; q += TILE_PIXELS) {
             atomicStore(&acc_grad[q], 0u);
         }
         if li < hi - lo {
             let pos = tile_vals[range.x + lo + li];
             sh_pos[li] = pos;
             let gi = entry_gauss[pos];
-            for (var k = 0u; k < 10u; k++) {
-                sh_splat[li * 10u + k] = splats[gi * SPLAT + k];
+            for (var k = 0u; k < SPLAT_SHADED; k++) {
+                sh_splat[li * SPLAT_SHADED + k] = splats[gi * SPLAT + k];
             }
-            let bb = gi * SPLAT + 12u;
+            let bb = gi * SPLAT + SPLAT_BOX;
             sh_box[li] = vec4<i32>(bitcast<i32>(splats[bb]), bitcast<i32>(splats[bb + 1u]), bitcast<i32>(splats[bb + 2u]), bitcast<i32>(splats[bb + 3u]));
         }
         workgroupBarrier();
         for (var kk = hi - lo; kk > 0u; kk--) {
             let k = lo + kk - 1u;
-            let s = (kk - 1u) * 10u;
+            let s = (kk - 1u) * SPLAT_SHADED;
             let bx = sh_box[kk - 1u];
-            let in_box = g.info.w == 1u || (i32(px) >= bx.x && i32(px) <= bx.y && i32(py) >= bx.z && i32(py) <= bx.w);
+            let in_box = g.smooth_cutoff == FLAG_ON || (i32(px) >= bx.x && i32(px) <= bx.y && i32(py) >= bx.z && i32(py) <= bx.w);
             if k < last && in_box {
                 let a = sh_splat[s + 2u];
                 let b = sh_splat[s + 3u];
@@ -110,18 +110,18 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
                 let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
                 let gauss = exp(power);
                 let raw_alpha = opacity * gauss;
-                let alpha = min(raw_alpha, g.rules.x);
-                if power <= 0.0 && alpha >= g.rules.y {
+                let alpha = min(raw_alpha, g.alpha_max);
+                if power <= 0.0 && alpha >= g.alpha_min {
                     let one_minus = 1.0 - alpha;
                     let t_before = t / one_minus;
                     let w = alpha * t_before;
                     let ar = la * lc + (1.0 - la) * acc;
                     var d_alpha = t_before * dot(sc - ar, vec4<f32>(gc, gd)) + extra / one_minus;
-                    if !(raw_alpha <= g.rules.x) {
+                    if !(raw_alpha <= g.alpha_max) {
                         d_alpha = 0.0;
                     }
                     let d_power = gauss * opacity * d_alpha;
-                    let o = ((kk - 1u) * 16u + lid.y) * SGRAD;
+                    let o = ((kk - 1u) * TILE + lid.y) * SGRAD;
                     add_to(o, -d_power * (a * dx + b * dy));
                     add_to(o + 1u, -d_power * (c * dy + b * dx));
                     add_to(o + 2u, -0.5 * dx * dx * d_power);
@@ -140,12 +140,12 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             }
         }
         workgroupBarrier();
-        for (var q = li; q < (hi - lo) * SGRAD; q += 256u) {
+        for (var q = li; q < (hi - lo) * SGRAD; q += TILE_PIXELS) {
             let e = q / SGRAD;
             let j = q % SGRAD;
             var sum = 0.0;
-            for (var r = 0u; r < 16u; r++) {
-                sum += bitcast<f32>(atomicLoad(&acc_grad[(e * 16u + r) * SGRAD + j]));
+            for (var r = 0u; r < TILE; r++) {
+                sum += bitcast<f32>(atomicLoad(&acc_grad[(e * TILE + r) * SGRAD + j]));
             }
             entry_grads[sh_pos[e] * SGRAD + j] = sum;
         }

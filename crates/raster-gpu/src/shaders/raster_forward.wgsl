@@ -12,18 +12,18 @@
 @group(0) @binding(8) var<storage, read_write> visible: array<atomic<u32>>;
 
 const BATCH: u32 = 64u;
-var<workgroup> sh_splat: array<f32, 64 * 10>; // BATCH x (u v A B C opacity r g b depth)
-var<workgroup> sh_box: array<vec4<i32>, 64>; // opacity-aware pixel boxes
-var<workgroup> sh_gauss: array<u32, 64>;
-var<workgroup> sh_vis: array<atomic<u32>, 64>; // some pixel of the tile saw the entry with T > vis
+var<workgroup> sh_splat: array<f32, BATCH * SPLAT_SHADED>; // BATCH x (u v A B C opacity r g b depth)
+var<workgroup> sh_box: array<vec4<i32>, BATCH>; // opacity-aware pixel boxes
+var<workgroup> sh_gauss: array<u32, BATCH>;
+var<workgroup> sh_vis: array<atomic<u32>, BATCH>; // some pixel of the tile saw the entry with T > vis
 var<workgroup> range_s: vec2<u32>;
 
-@compute @workgroup_size(16, 16)
+@compute @workgroup_size(TILE, TILE)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>) {
     let tile = wid.x;
-    let px = (tile % g.dims.z) * TILE + lid.x;
-    let py = (tile / g.dims.z) * TILE + lid.y;
-    let inside = px < g.dims.x && py < g.dims.y;
+    let px = (tile % g.tiles_x) * TILE + lid.x;
+    let py = (tile / g.tiles_x) * TILE + lid.y;
+    let inside = px < g.width && py < g.height;
     if li == 0u {
         range_s = vec2<u32>(ranges[2u * tile], ranges[2u * tile + 1u]);
     }
@@ -44,10 +44,10 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         if li < BATCH && e < range.y {
             let gi = entry_gauss[tile_vals[e]];
             sh_gauss[li] = gi;
-            for (var k = 0u; k < 10u; k++) {
-                sh_splat[li * 10u + k] = splats[gi * SPLAT + k];
+            for (var k = 0u; k < SPLAT_SHADED; k++) {
+                sh_splat[li * SPLAT_SHADED + k] = splats[gi * SPLAT + k];
             }
-            let bb = gi * SPLAT + 12u;
+            let bb = gi * SPLAT + SPLAT_BOX;
             sh_box[li] = vec4<i32>(bitcast<i32>(splats[bb]), bitcast<i32>(splats[bb + 1u]), bitcast<i32>(splats[bb + 2u]), bitcast<i32>(splats[bb + 3u]));
         }
         workgroupBarrier();
@@ -59,26 +59,26 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             // Outside the opacity-aware box alpha < 1/255: skipped without the exponential
             // (the hard cutoff only; the smooth one has no box).
             let bx = sh_box[k];
-            if g.info.w == 0u && (i32(px) < bx.x || i32(px) > bx.y || i32(py) < bx.z || i32(py) > bx.w) {
+            if g.smooth_cutoff != FLAG_ON && (i32(px) < bx.x || i32(px) > bx.y || i32(py) < bx.z || i32(py) > bx.w) {
                 continue;
             }
-            let s = k * 10u;
+            let s = k * SPLAT_SHADED;
             let dx = sh_splat[s] - fx;
             let dy = sh_splat[s + 1u] - fy;
             let power = -0.5 * (sh_splat[s + 2u] * dx * dx + sh_splat[s + 4u] * dy * dy) - sh_splat[s + 3u] * dx * dy;
-            let alpha = min(sh_splat[s + 5u] * exp(power), g.rules.x);
-            if !(power <= 0.0 && alpha >= g.rules.y) {
+            let alpha = min(sh_splat[s + 5u] * exp(power), g.alpha_max);
+            if !(power <= 0.0 && alpha >= g.alpha_min) {
                 continue;
             }
             let t_new = t * (1.0 - alpha);
-            if t_new < g.rules.z {
+            if t_new < g.t_min {
                 done = true;
                 break;
             }
             let w = alpha * t;
             color += w * vec3<f32>(sh_splat[s + 6u], sh_splat[s + 7u], sh_splat[s + 8u]);
             depth += w * sh_splat[s + 9u];
-            if t > g.rules.w {
+            if t > g.visibility_transmittance {
                 atomicStore(&sh_vis[k], 1u);
             }
             t = t_new;
@@ -91,10 +91,10 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         }
     }
     if inside {
-        let p = py * g.dims.x + px;
-        out_pix[5u * p] = color.x + t * g.bg.x;
-        out_pix[5u * p + 1u] = color.y + t * g.bg.y;
-        out_pix[5u * p + 2u] = color.z + t * g.bg.z;
+        let p = py * g.width + px;
+        out_pix[5u * p] = color.x + t * g.background.x;
+        out_pix[5u * p + 1u] = color.y + t * g.background.y;
+        out_pix[5u * p + 2u] = color.z + t * g.background.z;
         out_pix[5u * p + 3u] = depth;
         out_pix[5u * p + 4u] = 1.0 - t;
         final_t[p] = t;

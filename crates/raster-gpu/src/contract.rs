@@ -1,0 +1,689 @@
+//! The host-kernel contract, stated once on the Rust side.
+//!
+//! - **Blocks**: every uniform block is a `#[repr(C)]` [`Pod`] struct declared with
+//!   `wgsl_struct!`, which also records each member's WGSL type and Rust offset; the WGSL
+//!   declaration is generated from that list ([`prelude`]) and a test (`tests/contract.rs`)
+//!   holds naga's layout of the generated struct (member offsets, size) to the Rust one.
+//! - **Constants**: the rasterization rules of `motiongs_core::raster::rules` and the buffer
+//!   layouts below (floats per splat, per screen-space gradient, per Gaussian before its SH)
+//!   are written into the generated prelude: no number is restated in WGSL.
+//! - **Kernels and bindings**: [`Kernel`] lists the entry points; [`Kernel::bindings`] is the
+//!   one declarative table of each kernel's bind group (binding 0 a uniform block, then storage
+//!   buffers with their access). The host builds the bind-group layouts from it, dispatches
+//!   check the buffer count against it, and the contract test compares it with naga's
+//!   reflection of the kernel.
+//! - **Buffers**: device buffers are named by [`BufferId`], not strings.
+
+use bytemuck::{Pod, Zeroable};
+use motiongs_core::raster::rules;
+use std::fmt::Write as _;
+
+/// One member of a WGSL-facing struct: its name, WGSL type and byte offset on the Rust side.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Member {
+    /// Field name (the same on both sides).
+    pub name: &'static str,
+    /// WGSL type, for example `vec4<f32>`.
+    pub wgsl: &'static str,
+    /// `offset_of!` in the Rust struct.
+    pub offset: usize,
+}
+
+/// A `#[repr(C)]` block that kernels read as a WGSL struct of the same name.
+pub trait WgslStruct: Pod {
+    /// Struct name on both sides.
+    const NAME: &'static str;
+    /// Members in declaration order.
+    const MEMBERS: &'static [Member];
+}
+
+macro_rules! wgsl_struct {
+    ($(#[$meta:meta])* $name:ident { $($(#[$fmeta:meta])* $field:ident : $rty:ty => $wty:literal),* $(,)? }) => {
+        $(#[$meta])*
+        #[repr(C)]
+        #[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+        pub struct $name {
+            $($(#[$fmeta])* pub $field: $rty,)*
+        }
+        impl WgslStruct for $name {
+            const NAME: &'static str = stringify!($name);
+            const MEMBERS: &'static [Member] =
+                &[$(Member { name: stringify!($field), wgsl: $wty, offset: std::mem::offset_of!($name, $field) }),*];
+        }
+    };
+}
+
+wgsl_struct! {
+    /// View, camera and compositing rules of the current render (one uniform for every kernel,
+    /// `var<uniform> g: Globals`).
+    Globals {
+        /// Row 0 of the rotation of `camera_from_world`; `w`: its translation x.
+        camera_from_world_row0: [f32; 4] => "vec4<f32>",
+        /// Row 1; `w`: translation y.
+        camera_from_world_row1: [f32; 4] => "vec4<f32>",
+        /// Row 2; `w`: translation z.
+        camera_from_world_row2: [f32; 4] => "vec4<f32>",
+        /// The camera centre in the world, metres.
+        camera_centre: [f32; 3] => "vec3<f32>",
+        /// Gaussians nearer than this (camera z, metres) are culled.
+        near_plane: f32 => "f32",
+        /// Focal length x, pixels.
+        fx: f32 => "f32",
+        /// Focal length y, pixels.
+        fy: f32 => "f32",
+        /// Principal point x, pixels.
+        cx: f32 => "f32",
+        /// Principal point y, pixels.
+        cy: f32 => "f32",
+        /// `rules::jacobian_limits`: `x_lo, x_hi, y_lo, y_hi` of `x/z`, `y/z`.
+        jacobian_limits: [f32; 4] => "vec4<f32>",
+        /// Alpha clamp (`rules::ALPHA_MAX`, or `rules::SMOOTH_ALPHA_MAX` for the smooth cutoff).
+        alpha_max: f32 => "f32",
+        /// Alpha skip threshold (0 for the smooth cutoff).
+        alpha_min: f32 => "f32",
+        /// Transmittance stop (0 for the smooth cutoff).
+        t_min: f32 => "f32",
+        /// Transmittance above which a contribution makes a Gaussian visible.
+        visibility_transmittance: f32 => "f32",
+        /// Background colour composited behind the splats.
+        background: [f32; 3] => "vec3<f32>",
+        /// The compact mask's threshold on `sigmoid(mask_logit)`.
+        mask_threshold: f32 => "f32",
+        /// Image width, pixels.
+        width: u32 => "u32",
+        /// Image height, pixels.
+        height: u32 => "u32",
+        /// Tiles across.
+        tiles_x: u32 => "u32",
+        /// Tiles down.
+        tiles_y: u32 => "u32",
+        /// Gaussians of the cloud.
+        gaussians: u32 => "u32",
+        /// SH coefficients per colour channel.
+        sh_coeffs: u32 => "u32",
+        /// [`Flag`]: the cloud has mask logits.
+        has_mask: u32 => "u32",
+        /// [`Flag`]: the smooth cutoff (no box, clamp, skip or stop).
+        smooth_cutoff: u32 => "u32",
+        /// [`Flag`]: the backward computes the pose twist only (no parameter gradients).
+        pose_only: u32 => "u32",
+        /// Padding to the uniform alignment.
+        pad0: u32 => "u32",
+        /// Padding.
+        pad1: u32 => "u32",
+        /// Padding.
+        pad2: u32 => "u32",
+    }
+}
+
+/// A yes/no of a uniform block (`u32` on the device).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Flag {
+    /// 0.
+    Off = 0,
+    /// 1.
+    On = 1,
+}
+
+impl Flag {
+    /// `On` when `on`.
+    pub fn from_bool(on: bool) -> u32 {
+        if on { Flag::On as u32 } else { Flag::Off as u32 }
+    }
+}
+
+wgsl_struct! {
+    /// One pass of the radix sort (`radix_count`, `radix_scatter`).
+    RadixParams {
+        /// Keys to sort.
+        keys: u32 => "u32",
+        /// Bit shift of this pass's digit.
+        shift: u32 => "u32",
+        /// Blocks of [`RADIX_BLOCK`] keys.
+        blocks: u32 => "u32",
+        /// Padding.
+        pad0: u32 => "u32",
+    }
+}
+
+wgsl_struct! {
+    /// The exclusive prefix sum (`scan_block`, `scan_sums`, `scan_add`).
+    ScanParams {
+        /// Values to scan (`scan_block`, `scan_add`) or block totals (`scan_sums`).
+        len: u32 => "u32",
+        /// Where `scan_sums` writes the grand total in its `total` buffer.
+        total_index: u32 => "u32",
+        /// Padding.
+        pad0: u32 => "u32",
+        /// Padding.
+        pad1: u32 => "u32",
+    }
+}
+
+wgsl_struct! {
+    /// Kernels over the Gaussians in depth order (`gather_counts`, `emit_entries`) and the
+    /// twist reduction.
+    GaussianParams {
+        /// Gaussians.
+        gaussians: u32 => "u32",
+        /// Tiles across (`emit_entries`).
+        tiles_x: u32 => "u32",
+        /// Padding.
+        pad0: u32 => "u32",
+        /// Padding.
+        pad1: u32 => "u32",
+    }
+}
+
+wgsl_struct! {
+    /// Kernels over the tile-list entries (`tile_ranges`).
+    EntryParams {
+        /// Tile-list entries.
+        entries: u32 => "u32",
+        /// Padding.
+        pad0: u32 => "u32",
+        /// Padding.
+        pad1: u32 => "u32",
+        /// Padding.
+        pad2: u32 => "u32",
+    }
+}
+
+/// Invocations of the 1-D kernels (one per Gaussian, entry or value).
+pub const WORKGROUP: u32 = 256;
+/// Keys per block of the radix sort (one invocation counts and scatters one block).
+pub const RADIX_BLOCK: u32 = 256;
+/// Invocations of the radix kernels' workgroups.
+pub const RADIX_WORKGROUP: u32 = 64;
+/// Bits of a radix digit.
+pub const RADIX_BITS: u32 = 8;
+/// Floats per projected splat: u, v, conic A B C, opacity, r g b, depth, radius, valid, box
+/// x_min x_max y_min y_max (i32 bit patterns).
+pub const SPLAT: u32 = 16;
+/// The first floats of a splat, those the compositing reads per pixel (u v, conic, opacity,
+/// rgb, depth).
+pub const SPLAT_SHADED: u32 = 10;
+/// Offset of a splat's screen radius in its floats.
+pub const SPLAT_RADIUS: u32 = 10;
+/// Offset of a splat's validity flag (1.0 when projected) in its floats.
+pub const SPLAT_VALID: u32 = 11;
+/// Offset of a splat's pixel box in its floats.
+pub const SPLAT_BOX: u32 = 12;
+/// Floats of a splat's screen-space gradient: du dv, dA dB dC, d opacity, d rgb, d depth.
+pub const SGRAD: u32 = 10;
+/// Floats of a Gaussian before its SH coefficients (parameters and their gradients): mean,
+/// log-scales, quaternion (w x y z), opacity logit, mask logit.
+pub const PARAM_HEAD: u32 = 12;
+/// Floats per pixel of the composited outputs and their gradients: r g b, depth, opacity.
+pub const PIXEL: u32 = 5;
+/// Floats of the pose twist `(rho, theta)`.
+pub const TWIST: u32 = 6;
+
+/// Device buffers. Sizes are set per call (grown, never shrunk).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum BufferId {
+    /// Gaussian parameters, [`PARAM_HEAD`] `+ 3 * sh_coeffs` floats each.
+    Params,
+    /// Projected splats, [`SPLAT`] floats each.
+    Splats,
+    /// Tiles each Gaussian touches.
+    Counts,
+    /// Tile rectangle of each Gaussian.
+    Rects,
+    /// Depth keys (ping).
+    DepthKeys0,
+    /// Depth keys (pong).
+    DepthKeys1,
+    /// Gaussian indices in depth order (ping).
+    DepthVals0,
+    /// Gaussian indices in depth order (pong).
+    DepthVals1,
+    /// First entry of each Gaussian in depth order.
+    Offsets,
+    /// Depth rank of each Gaussian.
+    Rank,
+    /// Screen radius of each Gaussian.
+    Radii,
+    /// Visibility flag of each Gaussian.
+    Visible,
+    /// Totals of the prefix sums.
+    Total,
+    /// Entry range of each tile.
+    Ranges,
+    /// Composited pixels, [`PIXEL`] floats each.
+    OutPix,
+    /// Final transmittance of each pixel.
+    FinalT,
+    /// Entries each pixel composited.
+    Last,
+    /// Tile keys of the entries (ping).
+    TileKeys0,
+    /// Tile keys (pong).
+    TileKeys1,
+    /// Emission positions in tile order (ping).
+    TileVals0,
+    /// Emission positions in tile order (pong).
+    TileVals1,
+    /// Gaussian of each emission position.
+    EntryGauss,
+    /// Screen-space gradient of each entry, [`SGRAD`] floats.
+    EntryGrads,
+    /// Block totals of a prefix sum.
+    Sums,
+    /// Digit histograms of the radix sort.
+    Hist,
+    /// Gradients of the loss with respect to the pixels, [`PIXEL`] floats each.
+    DPix,
+    /// Parameter gradients, laid out like [`BufferId::Params`].
+    Grads,
+    /// Twist contribution of each Gaussian, [`TWIST`] floats.
+    Twists,
+    /// The reduced twist.
+    TwistOut,
+}
+
+impl BufferId {
+    /// How many there are.
+    pub const COUNT: usize = BufferId::TwistOut as usize + 1;
+
+    /// Debug label.
+    pub fn label(self) -> &'static str {
+        match self {
+            BufferId::Params => "params",
+            BufferId::Splats => "splats",
+            BufferId::Counts => "counts",
+            BufferId::Rects => "rects",
+            BufferId::DepthKeys0 => "depth_keys0",
+            BufferId::DepthKeys1 => "depth_keys1",
+            BufferId::DepthVals0 => "depth_vals0",
+            BufferId::DepthVals1 => "depth_vals1",
+            BufferId::Offsets => "offsets",
+            BufferId::Rank => "rank",
+            BufferId::Radii => "radii",
+            BufferId::Visible => "visible",
+            BufferId::Total => "total",
+            BufferId::Ranges => "ranges",
+            BufferId::OutPix => "out_pix",
+            BufferId::FinalT => "final_t",
+            BufferId::Last => "last",
+            BufferId::TileKeys0 => "tile_keys0",
+            BufferId::TileKeys1 => "tile_keys1",
+            BufferId::TileVals0 => "tile_vals0",
+            BufferId::TileVals1 => "tile_vals1",
+            BufferId::EntryGauss => "entry_gauss",
+            BufferId::EntryGrads => "entry_grads",
+            BufferId::Sums => "sums",
+            BufferId::Hist => "hist",
+            BufferId::DPix => "d_pix",
+            BufferId::Grads => "grads",
+            BufferId::Twists => "twists",
+            BufferId::TwistOut => "twist_out",
+        }
+    }
+}
+
+/// The uniform block at binding 0 of a kernel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UniformBlock {
+    /// [`Globals`], `var<uniform> g`.
+    Globals,
+    /// A per-dispatch block `var<uniform> prm` (a dynamic-offset slot).
+    Radix,
+    /// [`ScanParams`].
+    Scan,
+    /// [`GaussianParams`].
+    Gaussians,
+    /// [`EntryParams`].
+    Entries,
+}
+
+impl UniformBlock {
+    /// The WGSL struct name.
+    pub fn struct_name(self) -> &'static str {
+        match self {
+            UniformBlock::Globals => Globals::NAME,
+            UniformBlock::Radix => RadixParams::NAME,
+            UniformBlock::Scan => ScanParams::NAME,
+            UniformBlock::Gaussians => GaussianParams::NAME,
+            UniformBlock::Entries => EntryParams::NAME,
+        }
+    }
+
+    /// The WGSL variable name.
+    pub fn var_name(self) -> &'static str {
+        match self {
+            UniformBlock::Globals => "g",
+            _ => "prm",
+        }
+    }
+
+    /// Bytes of the block.
+    pub fn size(self) -> u64 {
+        (match self {
+            UniformBlock::Globals => size_of::<Globals>(),
+            UniformBlock::Radix => size_of::<RadixParams>(),
+            UniformBlock::Scan => size_of::<ScanParams>(),
+            UniformBlock::Gaussians => size_of::<GaussianParams>(),
+            UniformBlock::Entries => size_of::<EntryParams>(),
+        }) as u64
+    }
+}
+
+/// A per-dispatch parameter block and which [`UniformBlock`] it is.
+pub trait ParamBlock: WgslStruct {
+    /// Its uniform block.
+    const BLOCK: UniformBlock;
+}
+
+impl ParamBlock for RadixParams {
+    const BLOCK: UniformBlock = UniformBlock::Radix;
+}
+impl ParamBlock for ScanParams {
+    const BLOCK: UniformBlock = UniformBlock::Scan;
+}
+impl ParamBlock for GaussianParams {
+    const BLOCK: UniformBlock = UniformBlock::Gaussians;
+}
+impl ParamBlock for EntryParams {
+    const BLOCK: UniformBlock = UniformBlock::Entries;
+}
+
+/// Access of a storage binding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Access {
+    /// `var<storage, read>`.
+    Read,
+    /// `var<storage, read_write>`.
+    ReadWrite,
+}
+
+/// A kernel's bind group: the uniform at binding 0, then storage buffers at 1, 2, ...
+#[derive(Debug, Clone, Copy)]
+pub struct Bindings {
+    /// Binding 0.
+    pub uniform: UniformBlock,
+    /// Bindings 1.. as `(WGSL name, access)`.
+    pub storage: &'static [(&'static str, Access)],
+}
+
+/// Shared WGSL sources a kernel includes after the generated prelude and `common.wgsl`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Include {
+    /// The projection of one Gaussian (`gaussian.wgsl`).
+    Gaussian,
+    /// The workgroup prefix sum (`scan.wgsl`).
+    Scan,
+}
+
+impl Include {
+    fn source(self) -> &'static str {
+        match self {
+            Include::Gaussian => include_str!("shaders/gaussian.wgsl"),
+            Include::Scan => include_str!("shaders/scan.wgsl"),
+        }
+    }
+}
+
+/// The compute kernels: one entry point (`main`) per file under `src/shaders`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum Kernel {
+    /// Per Gaussian: splat, tile rectangle and count, depth key.
+    Project,
+    /// Prefix sum 1/3: per-block scan.
+    ScanBlock,
+    /// Prefix sum 2/3: scan of the block totals.
+    ScanSums,
+    /// Prefix sum 3/3: block offsets added.
+    ScanAdd,
+    /// Radix sort 1/3: digit histograms.
+    RadixCount,
+    /// Radix sort 3/3: stable scatter.
+    RadixScatter,
+    /// Tile counts in depth order and depth ranks.
+    GatherCounts,
+    /// Tile-list entries.
+    EmitEntries,
+    /// Each tile's run of entries.
+    TileRanges,
+    /// Front-to-back compositing, a workgroup per tile.
+    RasterForward,
+    /// Backward of the compositing.
+    RasterBackward,
+    /// Backward of the projection, per Gaussian.
+    ProjectBackward,
+    /// Sum of the per-Gaussian twists.
+    TwistReduce,
+}
+
+use Access::{Read, ReadWrite};
+
+impl Kernel {
+    /// Every kernel.
+    pub const ALL: [Kernel; 13] = [
+        Kernel::Project,
+        Kernel::ScanBlock,
+        Kernel::ScanSums,
+        Kernel::ScanAdd,
+        Kernel::RadixCount,
+        Kernel::RadixScatter,
+        Kernel::GatherCounts,
+        Kernel::EmitEntries,
+        Kernel::TileRanges,
+        Kernel::RasterForward,
+        Kernel::RasterBackward,
+        Kernel::ProjectBackward,
+        Kernel::TwistReduce,
+    ];
+
+    /// The file name without `.wgsl`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Project => "project",
+            Kernel::ScanBlock => "scan_block",
+            Kernel::ScanSums => "scan_sums",
+            Kernel::ScanAdd => "scan_add",
+            Kernel::RadixCount => "radix_count",
+            Kernel::RadixScatter => "radix_scatter",
+            Kernel::GatherCounts => "gather_counts",
+            Kernel::EmitEntries => "emit_entries",
+            Kernel::TileRanges => "tile_ranges",
+            Kernel::RasterForward => "raster_forward",
+            Kernel::RasterBackward => "raster_backward",
+            Kernel::ProjectBackward => "project_backward",
+            Kernel::TwistReduce => "twist_reduce",
+        }
+    }
+
+    fn body(self) -> &'static str {
+        match self {
+            Kernel::Project => include_str!("shaders/project.wgsl"),
+            Kernel::ScanBlock => include_str!("shaders/scan_block.wgsl"),
+            Kernel::ScanSums => include_str!("shaders/scan_sums.wgsl"),
+            Kernel::ScanAdd => include_str!("shaders/scan_add.wgsl"),
+            Kernel::RadixCount => include_str!("shaders/radix_count.wgsl"),
+            Kernel::RadixScatter => include_str!("shaders/radix_scatter.wgsl"),
+            Kernel::GatherCounts => include_str!("shaders/gather_counts.wgsl"),
+            Kernel::EmitEntries => include_str!("shaders/emit_entries.wgsl"),
+            Kernel::TileRanges => include_str!("shaders/tile_ranges.wgsl"),
+            Kernel::RasterForward => include_str!("shaders/raster_forward.wgsl"),
+            Kernel::RasterBackward => include_str!("shaders/raster_backward.wgsl"),
+            Kernel::ProjectBackward => include_str!("shaders/project_backward.wgsl"),
+            Kernel::TwistReduce => include_str!("shaders/twist_reduce.wgsl"),
+        }
+    }
+
+    fn includes(self) -> &'static [Include] {
+        match self {
+            Kernel::Project | Kernel::ProjectBackward => &[Include::Gaussian],
+            Kernel::ScanBlock | Kernel::ScanSums => &[Include::Scan],
+            _ => &[],
+        }
+    }
+
+    /// The kernel's bind group (the one table the host and the contract test use).
+    pub fn bindings(self) -> Bindings {
+        let (uniform, storage): (UniformBlock, &'static [(&'static str, Access)]) = match self {
+            Kernel::Project => (
+                UniformBlock::Globals,
+                &[
+                    ("params", Read),
+                    ("splats", ReadWrite),
+                    ("counts", ReadWrite),
+                    ("rects", ReadWrite),
+                    ("depth_keys", ReadWrite),
+                    ("depth_vals", ReadWrite),
+                    ("radii", ReadWrite),
+                ],
+            ),
+            Kernel::ScanBlock => (UniformBlock::Scan, &[("data", ReadWrite), ("sums", ReadWrite)]),
+            Kernel::ScanSums => (UniformBlock::Scan, &[("sums", ReadWrite), ("total", ReadWrite)]),
+            Kernel::ScanAdd => (UniformBlock::Scan, &[("data", ReadWrite), ("sums", Read)]),
+            Kernel::RadixCount => (UniformBlock::Radix, &[("keys", Read), ("hist", ReadWrite)]),
+            Kernel::RadixScatter => (
+                UniformBlock::Radix,
+                &[("keys_in", Read), ("vals_in", Read), ("hist", Read), ("keys_out", ReadWrite), ("vals_out", ReadWrite)],
+            ),
+            Kernel::GatherCounts => {
+                (UniformBlock::Gaussians, &[("order", Read), ("counts", Read), ("offsets", ReadWrite), ("rank", ReadWrite)])
+            }
+            Kernel::EmitEntries => (
+                UniformBlock::Gaussians,
+                &[
+                    ("order", Read),
+                    ("offsets", Read),
+                    ("rects", Read),
+                    ("tile_keys", ReadWrite),
+                    ("tile_vals", ReadWrite),
+                    ("entry_gauss", ReadWrite),
+                ],
+            ),
+            Kernel::TileRanges => (UniformBlock::Entries, &[("keys", Read), ("ranges", ReadWrite)]),
+            Kernel::RasterForward => (
+                UniformBlock::Globals,
+                &[
+                    ("splats", Read),
+                    ("ranges", Read),
+                    ("tile_vals", Read),
+                    ("entry_gauss", Read),
+                    ("out_pix", ReadWrite),
+                    ("final_t", ReadWrite),
+                    ("last_entry", ReadWrite),
+                    ("visible", ReadWrite),
+                ],
+            ),
+            Kernel::RasterBackward => (
+                UniformBlock::Globals,
+                &[
+                    ("splats", Read),
+                    ("ranges", Read),
+                    ("tile_vals", Read),
+                    ("entry_gauss", Read),
+                    ("final_t", Read),
+                    ("last_entry", Read),
+                    ("d_pix", Read),
+                    ("entry_grads", ReadWrite),
+                ],
+            ),
+            Kernel::ProjectBackward => (
+                UniformBlock::Globals,
+                &[
+                    ("params", Read),
+                    ("splats", Read),
+                    ("counts", Read),
+                    ("offsets", Read),
+                    ("rank", Read),
+                    ("entry_grads", Read),
+                    ("grads", ReadWrite),
+                    ("twists", ReadWrite),
+                ],
+            ),
+            Kernel::TwistReduce => (UniformBlock::Gaussians, &[("twists", Read), ("twist_out", ReadWrite)]),
+        };
+        Bindings { uniform, storage }
+    }
+
+    /// The full WGSL source as compiled: the generated [`prelude`], `common.wgsl`, the
+    /// includes, the kernel's file.
+    pub fn source(self) -> String {
+        let mut s = prelude();
+        s.push_str(include_str!("shaders/common.wgsl"));
+        for inc in self.includes() {
+            s.push_str(inc.source());
+        }
+        s.push_str(self.body());
+        s
+    }
+}
+
+fn wgsl_f32(v: f32) -> String {
+    // `{:?}` is the shortest representation that round-trips (`0.3`, `3.4028235e38`).
+    let s = format!("{v:?}");
+    if s.contains(['.', 'e']) { s } else { format!("{s}.0") }
+}
+
+fn struct_decl<S: WgslStruct>(out: &mut String) {
+    // Infallible: writing to a String.
+    writeln!(out, "struct {} {{", S::NAME).expect("string write");
+    for m in S::MEMBERS {
+        writeln!(out, "    {}: {},", m.name, m.wgsl).expect("string write");
+    }
+    out.push_str("}\n");
+}
+
+/// The generated start of every kernel: constants and uniform structs of this module and of
+/// `motiongs_core::raster::rules`.
+pub fn prelude() -> String {
+    let mut s = String::from("// Generated by motiongs-raster-gpu's contract.rs: constants and blocks defined once in Rust.\n");
+    let u32s = [
+        ("TILE", rules::TILE),
+        ("TILE_PIXELS", rules::TILE * rules::TILE),
+        ("WORKGROUP", WORKGROUP),
+        ("RADIX_BLOCK", RADIX_BLOCK),
+        ("RADIX_WORKGROUP", RADIX_WORKGROUP),
+        ("RADIX_BITS", RADIX_BITS),
+        ("RADIX_DIGITS", 1 << RADIX_BITS),
+        ("SPLAT", SPLAT),
+        ("SPLAT_SHADED", SPLAT_SHADED),
+        ("SPLAT_RADIUS", SPLAT_RADIUS),
+        ("SPLAT_VALID", SPLAT_VALID),
+        ("SPLAT_BOX", SPLAT_BOX),
+        ("SGRAD", SGRAD),
+        ("PARAM_HEAD", PARAM_HEAD),
+        ("PIXEL", PIXEL),
+        ("TWIST", TWIST),
+        ("FLAG_ON", Flag::On as u32),
+    ];
+    for (name, v) in u32s {
+        writeln!(s, "const {name}: u32 = {v}u;").expect("string write");
+    }
+    let f32s = [
+        ("LOW_PASS", rules::LOW_PASS),
+        ("RADIUS_SIGMAS", rules::RADIUS_SIGMAS),
+        ("SUPPORT_INV_ALPHA", 1.0 / rules::ALPHA_MIN),
+        ("F32_MAX", f32::MAX),
+        ("SH_C0", motiongs_core::gaussians::SH_C0),
+    ];
+    for (name, v) in f32s {
+        writeln!(s, "const {name}: f32 = {};", wgsl_f32(v)).expect("string write");
+    }
+    struct_decl::<Globals>(&mut s);
+    struct_decl::<RadixParams>(&mut s);
+    struct_decl::<ScanParams>(&mut s);
+    struct_decl::<GaussianParams>(&mut s);
+    struct_decl::<EntryParams>(&mut s);
+    s
+}
+
+/// Members of every block, by struct name (for the contract test).
+pub fn blocks() -> [(&'static str, &'static [Member], usize); 5] {
+    [
+        (Globals::NAME, Globals::MEMBERS, size_of::<Globals>()),
+        (RadixParams::NAME, RadixParams::MEMBERS, size_of::<RadixParams>()),
+        (ScanParams::NAME, ScanParams::MEMBERS, size_of::<ScanParams>()),
+        (GaussianParams::NAME, GaussianParams::MEMBERS, size_of::<GaussianParams>()),
+        (EntryParams::NAME, EntryParams::MEMBERS, size_of::<EntryParams>()),
+    ]
+}
