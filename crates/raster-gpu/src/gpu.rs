@@ -3,7 +3,7 @@
 //! per-dispatch blocks, cached bind groups, read-back, and optional per-dispatch timestamps.
 
 use crate::GpuError;
-use crate::contract::{Access, BufferId, Globals, Kernel, ParamBlock, UniformBlock};
+use crate::contract::{Access, BufferId, Globals, Kernel, ParamBlock, UniformBlock, Variant};
 use std::collections::HashMap;
 
 /// Bytes between per-dispatch parameter slots (wgpu's default uniform offset alignment).
@@ -35,6 +35,33 @@ pub enum Profiling {
     /// One compute pass per dispatch with timestamp writes, where the adapter supports them
     /// (`Features::TIMESTAMP_QUERY`); silently off where it does not.
     Timestamps,
+}
+
+/// Whether the compositing kernels may use subgroup operations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Subgroups {
+    /// Where the adapter has `Features::SUBGROUP` (the default).
+    #[default]
+    Auto,
+    /// Never: the portable kernels (to test them, or to work around a driver).
+    Off,
+}
+
+/// How [`crate::GpuRasterizer`] sets up its device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GpuOptions {
+    /// Which adapters to consider.
+    pub adapter: AdapterChoice,
+    /// Per-dispatch timing.
+    pub profiling: Profiling,
+    /// Subgroup operations.
+    pub subgroups: Subgroups,
+}
+
+impl Default for GpuOptions {
+    fn default() -> Self {
+        Self { adapter: AdapterChoice::Primary, profiling: Profiling::Off, subgroups: Subgroups::Auto }
+    }
 }
 
 struct Buf {
@@ -78,6 +105,7 @@ pub(crate) struct Gpu {
     pub device: wgpu::Device,
     pub queue: wgpu::Queue,
     pub adapter: String,
+    pub variant: Variant,
     max_binding: u64,
     max_groups: u32,
     pipes: Vec<wgpu::ComputePipeline>,
@@ -97,8 +125,8 @@ fn usage_storage() -> wgpu::BufferUsages {
 }
 
 impl Gpu {
-    pub fn new(choice: AdapterChoice, profiling: Profiling) -> Result<Self, GpuError> {
-        let backends = match choice {
+    pub fn new(options: GpuOptions) -> Result<Self, GpuError> {
+        let backends = match options.adapter {
             AdapterChoice::Primary => wgpu::Backends::PRIMARY.with_env(),
             AdapterChoice::Vulkan => wgpu::Backends::VULKAN,
             AdapterChoice::Metal => wgpu::Backends::METAL,
@@ -123,8 +151,16 @@ impl Gpu {
             max_storage_buffers_per_shader_stage: alimits.max_storage_buffers_per_shader_stage.min(16),
             ..Default::default()
         };
-        let timed = profiling == Profiling::Timestamps && adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
-        let features = if timed { wgpu::Features::TIMESTAMP_QUERY } else { wgpu::Features::empty() };
+        let timed = options.profiling == Profiling::Timestamps && adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
+        let subgroups = options.subgroups == Subgroups::Auto && adapter.features().contains(wgpu::Features::SUBGROUP);
+        let mut features = wgpu::Features::empty();
+        if timed {
+            features |= wgpu::Features::TIMESTAMP_QUERY;
+        }
+        if subgroups {
+            features |= wgpu::Features::SUBGROUP;
+        }
+        let variant = if subgroups { Variant::Subgroups } else { Variant::Portable };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("motiongs"),
             required_features: features,
@@ -146,7 +182,7 @@ impl Gpu {
             });
             let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
                 label: Some(kernel.name()),
-                source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
+                source: wgpu::ShaderSource::Wgsl(kernel.source(variant).into()),
             });
             pipes.push(device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(kernel.name()),
@@ -199,6 +235,7 @@ impl Gpu {
             device,
             queue,
             adapter: name,
+            variant,
             max_binding: limits.max_storage_buffer_binding_size.min(limits.max_buffer_size),
             max_groups: limits.max_compute_workgroups_per_dimension,
             pipes,

@@ -60,7 +60,8 @@ mod gpu;
 pub mod sort;
 
 pub use contract::{BufferId, Kernel};
-pub use gpu::{AdapterChoice, Profiling};
+pub use contract::Variant;
+pub use gpu::{AdapterChoice, GpuOptions, Profiling, Subgroups};
 pub use sort::GpuSorter;
 
 use contract::{EntryParams, Flag, GaussianParams, Globals, PARAM_HEAD, PIXEL, SGRAD, SPLAT, TWIST, WORKGROUP};
@@ -174,18 +175,23 @@ impl GpuRasterizer {
 
     /// On the first adapter of `choice`.
     pub fn with_adapter(choice: AdapterChoice) -> Result<Self, GpuError> {
-        Self::with_options(choice, Profiling::Off)
+        Self::with_options(GpuOptions { adapter: choice, ..Default::default() })
     }
 
-    /// On the first adapter of `choice`, with per-dispatch timing when `profiling` asks for it
-    /// and the adapter has timestamp queries (see [`GpuRasterizer::take_timings`]).
-    pub fn with_options(choice: AdapterChoice, profiling: Profiling) -> Result<Self, GpuError> {
-        Ok(Self { gpu: Gpu::new(choice, profiling)?, uploaded: None, state: None, transfers: Transfers::default(), host: Vec::new() })
+    /// With `options`: the adapter, per-dispatch timing (see [`GpuRasterizer::take_timings`]),
+    /// subgroup operations.
+    pub fn with_options(options: GpuOptions) -> Result<Self, GpuError> {
+        Ok(Self { gpu: Gpu::new(options)?, uploaded: None, state: None, transfers: Transfers::default(), host: Vec::new() })
     }
 
     /// The adapter's name and backend.
     pub fn adapter(&self) -> &str {
         &self.gpu.adapter
+    }
+
+    /// The kernels in use (subgroup operations or the portable ones).
+    pub fn variant(&self) -> Variant {
+        self.gpu.variant
     }
 
     /// Bytes moved by the last forward and backward.
@@ -346,7 +352,10 @@ impl Rasterizer for GpuRasterizer {
     type Error = GpuError;
 
     fn name(&self) -> String {
-        format!("wgpu:{}", self.gpu.adapter)
+        match self.gpu.variant {
+            Variant::Subgroups => format!("wgpu:{}", self.gpu.adapter),
+            Variant::Portable => format!("wgpu:{} portable", self.gpu.adapter),
+        }
     }
 
     fn forward(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput) -> Result<(), GpuError> {

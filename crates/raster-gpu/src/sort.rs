@@ -12,7 +12,7 @@
 //! [`GpuSorter`] runs them on their own for tests and embedders.
 
 use crate::contract::{BufferId, Kernel, RADIX_BITS, RADIX_BLOCK, RADIX_WORKGROUP, RadixParams, ScanParams, WORKGROUP};
-use crate::gpu::{AdapterChoice, Gpu, Profiling, Recorder};
+use crate::gpu::{Gpu, GpuOptions, Recorder};
 use crate::GpuError;
 
 /// Queues the exclusive prefix sum of `len` u32 of `data` in place; the total lands in
@@ -81,7 +81,7 @@ impl std::fmt::Debug for GpuSorter {
 impl GpuSorter {
     /// On the first primary adapter.
     pub fn new() -> Result<Self, GpuError> {
-        Ok(Self { gpu: Gpu::new(AdapterChoice::Primary, Profiling::Off)? })
+        Ok(Self { gpu: Gpu::new(GpuOptions::default())? })
     }
 
     /// The adapter's name and backend.

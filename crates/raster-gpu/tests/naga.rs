@@ -3,21 +3,29 @@
 //! host builds its layouts from); every uniform block has naga's layout of the generated WGSL
 //! struct (member offsets and size) on the Rust side.
 
-use motiongs_raster_gpu::Kernel;
+use motiongs_raster_gpu::{Kernel, Variant};
+use naga::valid::Capabilities;
 use motiongs_raster_gpu::contract::{Access, blocks};
 use naga::{AddressSpace, StorageAccess, TypeInner};
 
-fn parse(kernel: Kernel) -> Result<naga::Module, String> {
-    let src = kernel.source();
-    naga::front::wgsl::parse_str(&src).map_err(|e| format!("{}: parse: {}", kernel.name(), e.emit_to_string(&src)))
+fn parse(kernel: Kernel, variant: Variant) -> Result<naga::Module, String> {
+    let src = kernel.source(variant);
+    naga::front::wgsl::parse_str(&src).map_err(|e| format!("{} ({variant:?}): parse: {}", kernel.name(), e.emit_to_string(&src)))
+}
+
+fn capabilities(variant: Variant) -> Capabilities {
+    match variant {
+        Variant::Subgroups => Capabilities::SUBGROUP,
+        Variant::Portable => Capabilities::empty(),
+    }
 }
 
 #[test]
 fn every_kernel_validates() {
     let mut failures = Vec::new();
-    for kernel in Kernel::ALL {
-        let name = kernel.name();
-        let module = match parse(kernel) {
+    for (kernel, variant) in Kernel::ALL.into_iter().flat_map(|k| Variant::ALL.map(|v| (k, v))) {
+        let name = format!("{} ({variant:?})", kernel.name());
+        let module = match parse(kernel, variant) {
             Ok(m) => m,
             Err(e) => {
                 failures.push(e);
@@ -28,9 +36,11 @@ fn every_kernel_validates() {
         if eps != ["main"] {
             failures.push(format!("{name}: entry points {eps:?}"));
         }
-        let mut v = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty());
+        let mut v = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), capabilities(variant));
+        v.subgroup_stages(naga::valid::ShaderStages::COMPUTE);
+        v.subgroup_operations(naga::valid::SubgroupOperationSet::all());
         if let Err(e) = v.validate(&module) {
-            failures.push(format!("{name}: validate: {}", e.emit_to_string(&kernel.source())));
+            failures.push(format!("{name}: validate: {}", e.emit_to_string(&kernel.source(variant))));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
@@ -39,9 +49,9 @@ fn every_kernel_validates() {
 #[test]
 fn bind_groups_match_the_binding_table() {
     let mut failures = Vec::new();
-    for kernel in Kernel::ALL {
-        let name = kernel.name();
-        let module = parse(kernel).unwrap();
+    for (kernel, variant) in Kernel::ALL.into_iter().flat_map(|k| Variant::ALL.map(|v| (k, v))) {
+        let name = format!("{} ({variant:?})", kernel.name());
+        let module = parse(kernel, variant).unwrap();
         let table = kernel.bindings();
         // (binding, variable name, what) from the shader.
         let mut found: Vec<(u32, String, String)> = Vec::new();
@@ -77,7 +87,7 @@ fn bind_groups_match_the_binding_table() {
 #[test]
 fn uniform_blocks_have_the_wgsl_layout() {
     // Every kernel's source starts with the same generated prelude; one module has every block.
-    let module = parse(Kernel::Project).unwrap();
+    let module = parse(Kernel::Project, Variant::Portable).unwrap();
     let mut failures = Vec::new();
     for (name, members, size) in blocks() {
         let Some((_, ty)) = module.types.iter().find(|(_, t)| t.name.as_deref() == Some(name)) else {
@@ -102,7 +112,7 @@ fn uniform_blocks_have_the_wgsl_layout() {
 
 #[test]
 fn prelude_states_the_core_rules() {
-    let prelude = motiongs_raster_gpu::contract::prelude();
+    let prelude = motiongs_raster_gpu::contract::prelude(Variant::Portable);
     for line in ["const TILE: u32 = 16u;", "const LOW_PASS: f32 = 0.3;", "const RADIUS_SIGMAS: f32 = 3.0;", "const F32_MAX: f32 = 3.4028235e38;"] {
         assert!(prelude.contains(line), "prelude lacks `{line}`:\n{prelude}");
     }

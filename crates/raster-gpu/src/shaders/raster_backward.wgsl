@@ -50,9 +50,9 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         let p = py * g.width + px;
         t = final_t[p];
         last = last_entry[p];
-        gc = vec3<f32>(d_pix[5u * p], d_pix[5u * p + 1u], d_pix[5u * p + 2u]);
-        gd = d_pix[5u * p + 3u];
-        go = d_pix[5u * p + 4u];
+        gc = vec3<f32>(d_pix[PIXEL * p], d_pix[PIXEL * p + 1u], d_pix[PIXEL * p + 2u]);
+        gd = d_pix[PIXEL * p + 3u];
+        go = d_pix[PIXEL * p + 4u];
     }
     if li == 0u {
         range_s = vec2<u32>(ranges[2u * tile], ranges[2u * tile + 1u]);

@@ -1,7 +1,8 @@
 // Front-to-back compositing: one workgroup per 16x16 tile, one invocation per pixel; the
-// tile's depth-ordered splats are staged through workgroup memory 64 at a time.
+// tile's depth-ordered splats are staged through workgroup memory BATCH at a time.
 @group(0) @binding(0) var<uniform> g: Globals;
-@group(0) @binding(1) var<storage, read> splats: array<f32>;
+// Splats as SPLAT / 4 vec4 each (the box is the last, as i32 bit patterns).
+@group(0) @binding(1) var<storage, read> splats: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> ranges: array<u32>;
 @group(0) @binding(3) var<storage, read> tile_vals: array<u32>;
 @group(0) @binding(4) var<storage, read> entry_gauss: array<u32>;
@@ -11,92 +12,182 @@
 @group(0) @binding(7) var<storage, read_write> last_entry: array<u32>;
 @group(0) @binding(8) var<storage, read_write> visible: array<atomic<u32>>;
 
-const BATCH: u32 = 64u;
-var<workgroup> sh_splat: array<f32, BATCH * SPLAT_SHADED>; // BATCH x (u v A B C opacity r g b depth)
-var<workgroup> sh_box: array<vec4<i32>, BATCH>; // opacity-aware pixel boxes
+// Splats staged per batch: one bit each in a u32 mask of the ones that may reach a pixel.
+const BATCH: u32 = 32u;
+// Per staged splat (u v A B) (C opacity r g) (b depth - -): vector loads, which adapters that
+// emulate memory access per lane (llvmpipe) run once per vector, not once per float.
+var<workgroup> sh_splat: array<vec4<f32>, BATCH * 3u>;
 var<workgroup> sh_gauss: array<u32, BATCH>;
-var<workgroup> sh_vis: array<atomic<u32>, BATCH>; // some pixel of the tile saw the entry with T > vis
+// Bit k: some pixel of the tile composited the batch's splat k while its T > vis. One atomic
+// per pixel and batch (atomics are per lane on SIMD-on-CPU adapters); two words, alternating
+// by batch, so that one is reset while the other is read.
+var<workgroup> sh_vis: array<atomic<u32>, 2>;
 var<workgroup> range_s: vec2<u32>;
+// The tile columns (bits 0..16) and rows (bits 16..32) that each staged splat's box meets.
+var<workgroup> sh_span: array<u32, BATCH>;
+// Bit k of row_mask[r] / col_mask[c]: staged splat k's box meets tile row r / column c. A box
+// is a rectangle, so a pixel's splats are row_mask[its row] & col_mask[its column].
+var<workgroup> row_mask: array<u32, TILE>;
+var<workgroup> col_mask: array<u32, TILE>;
+
+// Bits lo..hi-1 (0 <= lo, hi <= 16).
+fn bit_range(lo: u32, hi: u32) -> u32 {
+    if hi <= lo {
+        return 0u;
+    }
+    return ((1u << hi) - 1u) & ~((1u << lo) - 1u);
+}
+var<workgroup> saturated: atomic<u32>; // pixels of the tile that stopped compositing
+var<workgroup> saturated_s: u32;
 
 @compute @workgroup_size(TILE, TILE)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>) {
     let tile = wid.x;
-    let px = (tile % g.tiles_x) * TILE + lid.x;
-    let py = (tile / g.tiles_x) * TILE + lid.y;
+    let tx0 = (tile % g.tiles_x) * TILE;
+    let ty0 = (tile / g.tiles_x) * TILE;
+    let px = tx0 + lid.x;
+    let py = ty0 + lid.y;
     let inside = px < g.width && py < g.height;
     if li == 0u {
         range_s = vec2<u32>(ranges[2u * tile], ranges[2u * tile + 1u]);
+        atomicStore(&saturated, 0u);
     }
     let range = workgroupUniformLoad(&range_s);
     let fx = f32(px);
     let fy = f32(py);
+    let use_box = g.smooth_cutoff != FLAG_ON;
     var t = 1.0;
     var color = vec3<f32>(0.0);
     var depth = 0.0;
     var last = 0u;
     var done = !inside;
+    if done {
+        atomicAdd(&saturated, 1u);
+    }
+    var prev_nb = 0u;
+    var prev_parity = 0u;
     for (var b = range.x; b < range.y; b += BATCH) {
-        workgroupBarrier();
-        let e = b + li;
-        if li < BATCH {
-            atomicStore(&sh_vis[li], 0u);
+        // Every pixel of the tile stopped: the rest of the list changes nothing. (The count
+        // may lag behind the pixels still compositing the last batch; it only grows.)
+        if li == 0u {
+            saturated_s = atomicLoad(&saturated);
         }
-        if li < BATCH && e < range.y {
-            let gi = entry_gauss[tile_vals[e]];
-            sh_gauss[li] = gi;
-            for (var k = 0u; k < SPLAT_SHADED; k++) {
-                sh_splat[li * SPLAT_SHADED + k] = splats[gi * SPLAT + k];
-            }
-            let bb = gi * SPLAT + SPLAT_BOX;
-            sh_box[li] = vec4<i32>(bitcast<i32>(splats[bb]), bitcast<i32>(splats[bb + 1u]), bitcast<i32>(splats[bb + 2u]), bitcast<i32>(splats[bb + 3u]));
+        if workgroupUniformLoad(&saturated_s) == TILE_PIXELS {
+            break;
         }
-        workgroupBarrier();
+        // The previous batch's word, complete after the barrier above; the other one was read
+        // a batch ago and collects this batch.
+        let parity = ((b - range.x) / BATCH) & 1u;
+        let vis_bits = atomicLoad(&sh_vis[1u - parity]);
+        if li == 0u {
+            atomicStore(&sh_vis[parity], 0u);
+        }
         let nb = min(BATCH, range.y - b);
-        for (var k = 0u; k < nb; k++) {
-            if done {
-                break;
+        if li < BATCH {
+            // The previous batch's visibility, one global write per visible entry (not one
+            // per pixel); this invocation staged that entry, so no other reads its slot.
+            if li < prev_nb && (vis_bits & (1u << li)) != 0u {
+                atomicMax(&visible[sh_gauss[li]], 1u);
             }
-            // Outside the opacity-aware box alpha < 1/255: skipped without the exponential
-            // (the hard cutoff only; the smooth one has no box).
-            let bx = sh_box[k];
-            if g.smooth_cutoff != FLAG_ON && (i32(px) < bx.x || i32(px) > bx.y || i32(py) < bx.z || i32(py) > bx.w) {
-                continue;
+            if li < nb {
+                let gi = entry_gauss[tile_vals[b + li]];
+                sh_gauss[li] = gi;
+                let v = gi * (SPLAT / 4u);
+                sh_splat[3u * li] = splats[v];
+                sh_splat[3u * li + 1u] = splats[v + 1u];
+                sh_splat[3u * li + 2u] = splats[v + 2u];
+                // The columns (low 16 bits) and rows (high 16) of the tile that the splat's
+                // opacity-aware box meets (outside it alpha < 1/255; all with the smooth cutoff).
+                var span = 0xffffffffu;
+                if use_box {
+                    let box = bitcast<vec4<i32>>(splats[gi * (SPLAT / 4u) + SPLAT_BOX / 4u]);
+                    let origin = vec4<i32>(i32(tx0), i32(tx0), i32(ty0), i32(ty0));
+                    let local = vec4<u32>(clamp(box - origin + vec4<i32>(0, 1, 0, 1), vec4<i32>(0), vec4<i32>(i32(TILE))));
+                    span = (bit_range(local.x, local.y)) | (bit_range(local.z, local.w) << TILE);
+                }
+                sh_span[li] = span;
             }
-            let s = k * SPLAT_SHADED;
-            let dx = sh_splat[s] - fx;
-            let dy = sh_splat[s + 1u] - fy;
-            let power = -0.5 * (sh_splat[s + 2u] * dx * dx + sh_splat[s + 4u] * dy * dy) - sh_splat[s + 3u] * dx * dy;
-            let alpha = min(sh_splat[s + 5u] * exp(power), g.alpha_max);
-            if !(power <= 0.0 && alpha >= g.alpha_min) {
-                continue;
-            }
-            let t_new = t * (1.0 - alpha);
-            if t_new < g.t_min {
-                done = true;
-                break;
-            }
-            let w = alpha * t;
-            color += w * vec3<f32>(sh_splat[s + 6u], sh_splat[s + 7u], sh_splat[s + 8u]);
-            depth += w * sh_splat[s + 9u];
-            if t > g.visibility_transmittance {
-                atomicStore(&sh_vis[k], 1u);
-            }
-            t = t_new;
-            last = b - range.x + k + 1u;
         }
-        // One global flag write per visible entry, not one per pixel.
+        prev_nb = nb;
+        prev_parity = parity;
         workgroupBarrier();
-        if li < nb && atomicLoad(&sh_vis[li]) != 0u {
-            atomicMax(&visible[sh_gauss[li]], 1u);
+        // 2 x 16 invocations fold the spans into row and column masks (cheaper than every
+        // pixel reading every span).
+        if li < 2u * TILE {
+            let bit = 1u << (li ^ TILE); // rows are the high half, columns the low
+            var m = 0u;
+            for (var k = 0u; k < nb; k++) {
+                m |= select(0u, 1u << k, (sh_span[k] & bit) != 0u);
+            }
+            if li < TILE {
+                row_mask[li] = m;
+            } else {
+                col_mask[li - TILE] = m;
+            }
         }
+        workgroupBarrier();
+        let was_done = done;
+        // The batch's splats whose box holds this pixel: a pixel walks only its bits, in
+        // order, and its subgroup their union (see below), so SIMD-on-CPU adapters
+        // (llvmpipe), which run both sides of a branch, do not evaluate every splat of the
+        // list at every pixel.
+        var mine = 0u;
+        if !done {
+            mine = row_mask[lid.y] & col_mask[lid.x];
+        }
+        // Walk the splats any invocation of this group needs (`group_union`: the subgroup's
+        // union where subgroups exist, else every splat of the batch) with a group-uniform
+        // index and no divergent break or continue, so that the staged loads are uniform
+        // (scalar loads, not per-lane gathers, on SIMD-on-CPU adapters); a pixel applies only
+        // its own bits.
+        var todo = group_union(mine, 0xffffffffu >> (32u - nb));
+        var seen = 0u;
+        while todo != 0u {
+            if group_all(done) {
+                break;
+            }
+            let k = firstTrailingBit(todo);
+            todo &= todo - 1u;
+            let s0 = sh_splat[3u * k];
+            let s1 = sh_splat[3u * k + 1u];
+            let s2 = sh_splat[3u * k + 2u];
+            let dx = s0.x - fx;
+            let dy = s0.y - fy;
+            let power = -0.5 * (s0.z * dx * dx + s1.x * dy * dy) - s0.w * dx * dy;
+            let alpha = min(s1.y * exp(power), g.alpha_max);
+            let t_new = t * (1.0 - alpha);
+            let take = !done && (mine & (1u << k)) != 0u && power <= 0.0 && alpha >= g.alpha_min;
+            if take && t_new < g.t_min {
+                done = true;
+            } else if take {
+                let w = alpha * t;
+                color += w * vec3<f32>(s1.z, s1.w, s2.x);
+                depth += w * s2.y;
+                if t > g.visibility_transmittance {
+                    seen |= 1u << k;
+                }
+                t = t_new;
+                last = b - range.x + k + 1u;
+            }
+        }
+        if seen != 0u {
+            atomicOr(&sh_vis[parity], seen);
+        }
+        if done && !was_done {
+            atomicAdd(&saturated, 1u);
+        }
+    }
+    workgroupBarrier();
+    if li < prev_nb && (atomicLoad(&sh_vis[prev_parity]) & (1u << li)) != 0u {
+        atomicMax(&visible[sh_gauss[li]], 1u);
     }
     if inside {
         let p = py * g.width + px;
-        out_pix[5u * p] = color.x + t * g.background.x;
-        out_pix[5u * p + 1u] = color.y + t * g.background.y;
-        out_pix[5u * p + 2u] = color.z + t * g.background.z;
-        out_pix[5u * p + 3u] = depth;
-        out_pix[5u * p + 4u] = 1.0 - t;
+        out_pix[PIXEL * p] = color.x + t * g.background.x;
+        out_pix[PIXEL * p + 1u] = color.y + t * g.background.y;
+        out_pix[PIXEL * p + 2u] = color.z + t * g.background.z;
+        out_pix[PIXEL * p + 3u] = depth;
+        out_pix[PIXEL * p + 4u] = 1.0 - t;
         final_t[p] = t;
         last_entry[p] = last;
     }

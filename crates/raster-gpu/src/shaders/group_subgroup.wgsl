@@ -1,0 +1,11 @@
+// Group operations of the compositing kernels on subgroups (wgpu: Features::SUBGROUP).
+
+// The union of `m` over the subgroup (`all`: every bit a caller may need).
+fn group_union(m: u32, all: u32) -> u32 {
+    return subgroupOr(m);
+}
+
+// `b` holds for every invocation of the subgroup.
+fn group_all(b: bool) -> bool {
+    return subgroupAll(b);
+}
