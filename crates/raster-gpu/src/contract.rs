@@ -193,7 +193,7 @@ wgsl_struct! {
 /// Invocations of the 1-D kernels (one per Gaussian, entry or value).
 pub const WORKGROUP: u32 = 256;
 /// Keys per block of the radix sort (one invocation counts and scatters one block).
-pub const RADIX_BLOCK: u32 = 256;
+pub const RADIX_BLOCK: u32 = 1024;
 /// Invocations of the radix kernels' workgroups.
 pub const RADIX_WORKGROUP: u32 = 64;
 /// Bits of a radix digit.
