@@ -10,12 +10,16 @@ use motiongs::core::{
     SplitMix64, View,
 };
 use motiongs::raster_cpu::{CpuRasterizer, SimdPath};
-use motiongs::raster_gpu::{AdapterChoice, GpuError, GpuRasterizer};
+use motiongs::raster_gpu::{AdapterChoice, GpuError, GpuOptions, GpuRasterizer, Subgroups, Variant};
 
 fn gpu() -> Option<GpuRasterizer> {
-    match GpuRasterizer::new() {
+    gpu_with(Subgroups::Auto)
+}
+
+fn gpu_with(subgroups: Subgroups) -> Option<GpuRasterizer> {
+    match GpuRasterizer::with_options(GpuOptions { subgroups, ..Default::default() }) {
         Ok(r) => {
-            println!("adapter: {}", r.adapter());
+            println!("adapter: {} ({:?} kernels)", r.adapter(), r.variant());
             Some(r)
         }
         Err(e) => {
@@ -84,9 +88,19 @@ fn flat3(v: &[[f32; 3]]) -> Vec<f32> {
     v.iter().flatten().copied().collect()
 }
 
+/// Both kernel variants where the adapter has subgroups, the portable ones otherwise.
 #[test]
 fn gpu_matches_cpu_forward_and_gradients() {
-    let Some(mut g) = gpu() else { return };
+    let Some(auto) = gpu() else { return };
+    let with_subgroups = auto.variant() == Variant::Subgroups;
+    matches_cpu(auto);
+    if with_subgroups {
+        matches_cpu(gpu_with(Subgroups::Off).expect("the same adapter"));
+    }
+}
+
+fn matches_cpu(mut g: GpuRasterizer) {
+    let variant = g.variant();
     let mut failures = Vec::new();
     let mut worst_fwd = 0.0f32;
     let mut cases = 0;
@@ -142,7 +156,7 @@ fn gpu_matches_cpu_forward_and_gradients() {
         cases += 1;
     }
     println!(
-        "{cases} scenes; worst forward difference {worst_fwd:e}; worst gradient relative difference {:e}; transfers of the last: {:?}",
+        "{variant:?}: {cases} scenes; worst forward difference {worst_fwd:e}; worst gradient relative difference {:e}; transfers of the last: {:?}",
         WORST_REL.with(|w| w.get()),
         g.transfers()
     );

@@ -8,7 +8,7 @@
 
 use motiongs_core::{GaussianGrads, OutputGrads, Rasterizer, RenderOutput, benchmark_scene};
 use motiongs_raster_cpu::CpuRasterizer;
-use motiongs_raster_gpu::{GpuOptions, GpuRasterizer, Profiling, Subgroups};
+use motiongs_raster_gpu::{GpuOptions, GpuRasterizer, KernelTime, Profiling, Subgroups};
 
 fn main() {
     match GpuRasterizer::new() {
@@ -18,7 +18,7 @@ fn main() {
             return;
         }
     }
-    if std::env::var("NOBWD").is_err() { report_transfers(); }
+    report_transfers();
     report_kernel_times();
     divan::main();
 }
@@ -26,7 +26,7 @@ fn main() {
 /// Device time per kernel of a forward, a backward and a pose-only backward (timestamp
 /// queries; each dispatch in its own pass, so the sum exceeds an unprofiled run a little).
 fn report_kernel_times() {
-    for subgroups in [Subgroups::Auto] {
+    for subgroups in [Subgroups::Auto, Subgroups::Off] {
         kernel_times(subgroups);
     }
 }
@@ -39,17 +39,17 @@ fn kernel_times(subgroups: Subgroups) {
     let dc = vec![0.5f32; 3 * 640 * 480];
     let d_out = OutputGrads { color: &dc, depth: None, opacity: None };
     r.forward(&view, &cloud, &mut out).unwrap();
-    if std::env::var("NOBWD").is_err() { r.backward(&view, &cloud, &d_out, &mut g).unwrap(); }
+    r.backward(&view, &cloud, &d_out, &mut g).unwrap();
     drop(r.take_timings());
     // The run of 5 with the least device time (the machine's noise is large).
-    let mut phase = |what: &str, r: &mut GpuRasterizer, f: &mut dyn FnMut(&mut GpuRasterizer)| {
-        let mut best: Option<(f64, f64, Vec<(&'static str, u32, f64)>)> = None;
+    let phase = |what: &str, r: &mut GpuRasterizer, f: &mut dyn FnMut(&mut GpuRasterizer)| {
+        let mut best: Option<(f64, f64, Vec<KernelTime>)> = None;
         for _ in 0..5 {
             let t = std::time::Instant::now();
             f(r);
             let wall = t.elapsed().as_secs_f64() * 1e3;
             let times = r.take_timings();
-            let device: f64 = times.iter().map(|t| t.2).sum();
+            let device: f64 = times.iter().map(|t| t.ms).sum();
             if best.as_ref().is_none_or(|b| device < b.1 || (times.is_empty() && wall < b.0)) {
                 best = Some((wall, device, times));
             }
@@ -59,16 +59,16 @@ fn kernel_times(subgroups: Subgroups) {
             eprintln!("{what}: {wall:.1} ms wall (the adapter has no timestamp queries)");
             return;
         }
-        let list: Vec<String> = times.iter().map(|(k, n, ms)| format!("{k} {ms:.2} ms ({n}x)")).collect();
+        let list: Vec<String> = times.iter().map(|t| format!("{} {:.2} ms ({}x)", t.kernel.name(), t.ms, t.dispatches)).collect();
         eprintln!("{what}, best of 5: {wall:.1} ms wall, {device:.1} ms in kernels: {}", list.join(", "));
     };
     phase("640x480, 100k forward", &mut r, &mut |r| r.forward(&view, &cloud, &mut out).unwrap());
-    if std::env::var("NOBWD").is_err() { phase("640x480, 100k backward", &mut r, &mut |r| {
+    phase("640x480, 100k backward", &mut r, &mut |r| {
         r.backward(&view, &cloud, &d_out, &mut g).unwrap();
     });
     phase("640x480, 100k pose-only backward", &mut r, &mut |r| {
         r.backward_pose(&view, &cloud, &d_out, &mut g).unwrap();
-    }); }
+    });
 }
 
 /// Host-device traffic of one forward+backward at 640x480 with 100k Gaussians: as in tracking
@@ -88,7 +88,7 @@ fn report_transfers() {
     step(&cloud, &mut r);
     let (tu, td) = step(&cloud, &mut r);
     // A mutable borrow of the parameters bumps the revision: the next call uploads the map.
-    drop(cloud.params_mut());
+    cloud.params_mut();
     let (mu, md) = step(&cloud, &mut r);
     r.forward(&view, &cloud, &mut out).unwrap();
     r.backward_pose(&view, &cloud, &d_out, &mut g).unwrap();

@@ -196,6 +196,9 @@ pub const WORKGROUP: u32 = 256;
 pub const RADIX_BLOCK: u32 = 1024;
 /// Invocations of the radix kernels' workgroups.
 pub const RADIX_WORKGROUP: u32 = 64;
+/// The smallest subgroup the [`Variant::Subgroups`] kernels work with (their workgroup memory
+/// has a slot per subgroup of a tile).
+pub const MIN_SUBGROUP_SIZE: u32 = 8;
 /// Bits of a radix digit.
 pub const RADIX_BITS: u32 = 8;
 /// Floats per projected splat: u, v, conic A B C, opacity, r g b, depth, radius, valid, box
@@ -431,9 +434,13 @@ pub enum Include {
     Gaussian,
     /// The workgroup prefix sum (`scan.wgsl`).
     Scan,
-    /// The group operations of the compositing kernels (`group_subgroup.wgsl` or
+    /// The group operations of the forward compositing (`group_subgroup.wgsl` or
     /// `group_portable.wgsl`, by [`Variant`]).
     Group,
+    /// Which staged splats reach which pixels of a tile (`tile.wgsl`).
+    Tile,
+    /// Bindings, staging and the per-pixel step of the compositing backward (`backward.wgsl`).
+    Backward,
 }
 
 impl Include {
@@ -443,11 +450,14 @@ impl Include {
             (Include::Scan, _) => include_str!("shaders/scan.wgsl"),
             (Include::Group, Variant::Subgroups) => include_str!("shaders/group_subgroup.wgsl"),
             (Include::Group, Variant::Portable) => include_str!("shaders/group_portable.wgsl"),
+            (Include::Tile, _) => include_str!("shaders/tile.wgsl"),
+            (Include::Backward, _) => include_str!("shaders/backward.wgsl"),
         }
     }
 }
 
-/// The compute kernels: one entry point (`main`) per file under `src/shaders`.
+/// The compute kernels: one entry point (`main`) per file under `src/shaders` (the compositing
+/// backward has a file per [`Variant`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
 pub enum Kernel {
@@ -518,8 +528,9 @@ impl Kernel {
         }
     }
 
-    fn body(self) -> &'static str {
+    fn body(self, variant: Variant) -> &'static str {
         match self {
+            Kernel::RasterBackward if variant == Variant::Subgroups => include_str!("shaders/raster_backward_subgroup.wgsl"),
             Kernel::Project => include_str!("shaders/project.wgsl"),
             Kernel::ScanBlock => include_str!("shaders/scan_block.wgsl"),
             Kernel::ScanSums => include_str!("shaders/scan_sums.wgsl"),
@@ -540,7 +551,8 @@ impl Kernel {
         match self {
             Kernel::Project | Kernel::ProjectBackward => &[Include::Gaussian],
             Kernel::ScanBlock | Kernel::ScanSums => &[Include::Scan],
-            Kernel::RasterForward | Kernel::RasterBackward => &[Include::Group],
+            Kernel::RasterForward => &[Include::Tile, Include::Group],
+            Kernel::RasterBackward => &[Include::Tile, Include::Backward],
             _ => &[],
         }
     }
@@ -635,7 +647,7 @@ impl Kernel {
         for inc in self.includes() {
             s.push_str(inc.source(variant));
         }
-        s.push_str(self.body());
+        s.push_str(self.body(variant));
         s
     }
 }
@@ -667,6 +679,7 @@ pub fn prelude(variant: Variant) -> String {
         ("RADIX_BLOCK", RADIX_BLOCK),
         ("RADIX_WORKGROUP", RADIX_WORKGROUP),
         ("RADIX_BITS", RADIX_BITS),
+        ("MIN_SUBGROUP_SIZE", MIN_SUBGROUP_SIZE),
         ("RADIX_DIGITS", 1 << RADIX_BITS),
         ("SPLAT", SPLAT),
         ("SPLAT_SHADED", SPLAT_SHADED),

@@ -64,6 +64,17 @@ impl Default for GpuOptions {
     }
 }
 
+/// Device time of one kernel, accumulated over its dispatches.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KernelTime {
+    /// The kernel.
+    pub kernel: Kernel,
+    /// Dispatches timed.
+    pub dispatches: u32,
+    /// Their device time, milliseconds.
+    pub ms: f64,
+}
+
 struct Buf {
     buf: wgpu::Buffer,
     cap: u64,
@@ -97,8 +108,8 @@ struct Timing {
     period_ns: f32,
     /// Kernels of the queries written since the last read, in order.
     pending: Vec<Kernel>,
-    /// Accumulated `(kernel, dispatches, nanoseconds)`.
-    totals: Vec<(Kernel, u32, f64)>,
+    /// Accumulated per kernel, in order of first dispatch.
+    totals: Vec<KernelTime>,
 }
 
 pub(crate) struct Gpu {
@@ -152,7 +163,9 @@ impl Gpu {
             ..Default::default()
         };
         let timed = options.profiling == Profiling::Timestamps && adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
-        let subgroups = options.subgroups == Subgroups::Auto && adapter.features().contains(wgpu::Features::SUBGROUP);
+        let subgroups = options.subgroups == Subgroups::Auto
+            && adapter.features().contains(wgpu::Features::SUBGROUP)
+            && info.subgroup_min_size >= crate::contract::MIN_SUBGROUP_SIZE;
         let mut features = wgpu::Features::empty();
         if timed {
             features |= wgpu::Features::TIMESTAMP_QUERY;
@@ -405,13 +418,13 @@ impl Gpu {
             let view = t.read.slice(..bytes).get_mapped_range().map_err(|e| GpuError::Runtime(e.to_string()))?;
             let stamps: &[u64] = bytemuck::cast_slice(&view);
             for (k, kernel) in t.pending.iter().enumerate() {
-                let ns = stamps[2 * k + 1].saturating_sub(stamps[2 * k]) as f64 * f64::from(t.period_ns);
-                match t.totals.iter_mut().find(|(kk, _, _)| kk == kernel) {
+                let ms = stamps[2 * k + 1].saturating_sub(stamps[2 * k]) as f64 * f64::from(t.period_ns) * 1e-6;
+                match t.totals.iter_mut().find(|e| e.kernel == *kernel) {
                     Some(e) => {
-                        e.1 += 1;
-                        e.2 += ns;
+                        e.dispatches += 1;
+                        e.ms += ms;
                     }
-                    None => t.totals.push((*kernel, 1, ns)),
+                    None => t.totals.push(KernelTime { kernel: *kernel, dispatches: 1, ms }),
                 }
             }
         }
@@ -420,11 +433,11 @@ impl Gpu {
         Ok(())
     }
 
-    /// Per-kernel `(name, dispatches, milliseconds)` accumulated since the last call (empty
-    /// without profiling), and resets them.
-    pub fn take_timings(&mut self) -> Vec<(&'static str, u32, f64)> {
+    /// Per-kernel device time accumulated since the last call (empty without profiling), and
+    /// resets it.
+    pub fn take_timings(&mut self) -> Vec<KernelTime> {
         match self.timing.as_mut() {
-            Some(t) => t.totals.drain(..).map(|(k, n, ns)| (k.name(), n, ns * 1e-6)).collect(),
+            Some(t) => std::mem::take(&mut t.totals),
             None => Vec::new(),
         }
     }

@@ -61,7 +61,7 @@ pub mod sort;
 
 pub use contract::{BufferId, Kernel};
 pub use contract::Variant;
-pub use gpu::{AdapterChoice, GpuOptions, Profiling, Subgroups};
+pub use gpu::{AdapterChoice, GpuOptions, KernelTime, Profiling, Subgroups};
 pub use sort::GpuSorter;
 
 use contract::{EntryParams, Flag, GaussianParams, Globals, PARAM_HEAD, PIXEL, SGRAD, SPLAT, TWIST, WORKGROUP};
@@ -199,10 +199,9 @@ impl GpuRasterizer {
         self.transfers
     }
 
-    /// Per-kernel `(name, dispatches, milliseconds of device time)` since the last call, from
-    /// timestamp queries; empty unless built with [`Profiling::Timestamps`] on an adapter that
-    /// has them.
-    pub fn take_timings(&mut self) -> Vec<(&'static str, u32, f64)> {
+    /// Per-kernel device time since the last call, from timestamp queries; empty unless built
+    /// with [`Profiling::Timestamps`] on an adapter that has them.
+    pub fn take_timings(&mut self) -> Vec<KernelTime> {
         self.gpu.take_timings()
     }
 

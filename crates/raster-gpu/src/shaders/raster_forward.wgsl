@@ -23,20 +23,6 @@ var<workgroup> sh_gauss: array<u32, BATCH>;
 // by batch, so that one is reset while the other is read.
 var<workgroup> sh_vis: array<atomic<u32>, 2>;
 var<workgroup> range_s: vec2<u32>;
-// The tile columns (bits 0..16) and rows (bits 16..32) that each staged splat's box meets.
-var<workgroup> sh_span: array<u32, BATCH>;
-// Bit k of row_mask[r] / col_mask[c]: staged splat k's box meets tile row r / column c. A box
-// is a rectangle, so a pixel's splats are row_mask[its row] & col_mask[its column].
-var<workgroup> row_mask: array<u32, TILE>;
-var<workgroup> col_mask: array<u32, TILE>;
-
-// Bits lo..hi-1 (0 <= lo, hi <= 16).
-fn bit_range(lo: u32, hi: u32) -> u32 {
-    if hi <= lo {
-        return 0u;
-    }
-    return ((1u << hi) - 1u) & ~((1u << lo) - 1u);
-}
 var<workgroup> saturated: atomic<u32>; // pixels of the tile that stopped compositing
 var<workgroup> saturated_s: u32;
 
@@ -55,7 +41,6 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
     let range = workgroupUniformLoad(&range_s);
     let fx = f32(px);
     let fy = f32(py);
-    let use_box = g.smooth_cutoff != FLAG_ON;
     var t = 1.0;
     var color = vec3<f32>(0.0);
     var depth = 0.0;
@@ -96,35 +81,13 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
                 sh_splat[3u * li] = splats[v];
                 sh_splat[3u * li + 1u] = splats[v + 1u];
                 sh_splat[3u * li + 2u] = splats[v + 2u];
-                // The columns (low 16 bits) and rows (high 16) of the tile that the splat's
-                // opacity-aware box meets (outside it alpha < 1/255; all with the smooth cutoff).
-                var span = 0xffffffffu;
-                if use_box {
-                    let box = bitcast<vec4<i32>>(splats[gi * (SPLAT / 4u) + SPLAT_BOX / 4u]);
-                    let origin = vec4<i32>(i32(tx0), i32(tx0), i32(ty0), i32(ty0));
-                    let local = vec4<u32>(clamp(box - origin + vec4<i32>(0, 1, 0, 1), vec4<i32>(0), vec4<i32>(i32(TILE))));
-                    span = (bit_range(local.x, local.y)) | (bit_range(local.z, local.w) << TILE);
-                }
-                sh_span[li] = span;
+                sh_span[li] = tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), tx0, ty0);
             }
         }
         prev_nb = nb;
         prev_parity = parity;
         workgroupBarrier();
-        // 2 x 16 invocations fold the spans into row and column masks (cheaper than every
-        // pixel reading every span).
-        if li < 2u * TILE {
-            let bit = 1u << (li ^ TILE); // rows are the high half, columns the low
-            var m = 0u;
-            for (var k = 0u; k < nb; k++) {
-                m |= select(0u, 1u << k, (sh_span[k] & bit) != 0u);
-            }
-            if li < TILE {
-                row_mask[li] = m;
-            } else {
-                col_mask[li - TILE] = m;
-            }
-        }
+        fold_masks(li, nb);
         workgroupBarrier();
         let was_done = done;
         // The batch's splats whose box holds this pixel: a pixel walks only its bits, in
@@ -133,7 +96,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         // list at every pixel.
         var mine = 0u;
         if !done {
-            mine = row_mask[lid.y] & col_mask[lid.x];
+            mine = pixel_mask(lid);
         }
         // Walk the splats any invocation of this group needs (`group_union`: the subgroup's
         // union where subgroups exist, else every splat of the batch) with a group-uniform

@@ -1,0 +1,146 @@
+// Shared by both variants of the compositing backward: bindings, staging, and one pixel's
+// step back through one splat. The including kernel declares `const BATCH: u32`.
+//
+// Back to front, a pixel starts from its final transmittance and, for every splat it
+// composited (entries before its `last`, inside the box, alpha >= 1/255), recovers the
+// transmittance in front of it and the colour and depth composited behind it, which give
+// dL/dalpha; from that the screen-space gradient of the splat at this pixel.
+@group(0) @binding(0) var<uniform> g: Globals;
+// Splats as SPLAT / 4 vec4 each (the box is the last, as i32 bit patterns).
+@group(0) @binding(1) var<storage, read> splats: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> ranges: array<u32>;
+@group(0) @binding(3) var<storage, read> tile_vals: array<u32>;
+@group(0) @binding(4) var<storage, read> entry_gauss: array<u32>;
+@group(0) @binding(5) var<storage, read> final_t: array<f32>;
+@group(0) @binding(6) var<storage, read> last_entry: array<u32>;
+// Per pixel: dL/d r, g, b, depth, opacity.
+@group(0) @binding(7) var<storage, read> d_pix: array<f32>;
+@group(0) @binding(8) var<storage, read_write> entry_grads: array<f32>;
+
+// Per staged splat (u v A B) (C opacity r g) (b depth - -), and its emission position.
+var<workgroup> sh_splat: array<vec4<f32>, BATCH * 3u>;
+var<workgroup> sh_pos: array<u32, BATCH>;
+var<workgroup> range_s: vec2<u32>;
+var<workgroup> max_last: atomic<u32>;
+var<workgroup> max_last_s: u32;
+
+// What a pixel carries back to front.
+struct Back {
+    px: u32,
+    py: u32,
+    // Transmittance in front of the next splat back.
+    t: f32,
+    // Entries this pixel composited.
+    last: u32,
+    // dL/d colour and depth.
+    gcd: vec4<f32>,
+    // Terms of dL/dalpha that do not depend on the splat: t_final (dL/d opacity - bg . dL/dc).
+    extra: f32,
+    // Colour and depth composited behind, normalised.
+    acc: vec4<f32>,
+    // Alpha, colour and depth of the last splat stepped through.
+    la: f32,
+    lc: vec4<f32>,
+}
+
+// The pixel of invocation `lid` in tile `tile`, with its state after the forward.
+fn back_start(tile: u32, lid: vec3<u32>) -> Back {
+    var st: Back;
+    st.px = (tile % g.tiles_x) * TILE + lid.x;
+    st.py = (tile / g.tiles_x) * TILE + lid.y;
+    st.t = 1.0;
+    if st.px < g.width && st.py < g.height {
+        let p = st.py * g.width + st.px;
+        st.t = final_t[p];
+        st.last = last_entry[p];
+        st.gcd = vec4<f32>(d_pix[PIXEL * p], d_pix[PIXEL * p + 1u], d_pix[PIXEL * p + 2u], d_pix[PIXEL * p + 3u]);
+        st.extra = st.t * (d_pix[PIXEL * p + 4u] - dot(g.background, st.gcd.xyz));
+    }
+    return st;
+}
+
+// The tile's entry range and the largest `last` of its pixels (every invocation calls it).
+fn back_range(tile: u32, li: u32, last: u32) -> vec3<u32> {
+    if li == 0u {
+        range_s = vec2<u32>(ranges[2u * tile], ranges[2u * tile + 1u]);
+        atomicStore(&max_last, 0u);
+    }
+    workgroupBarrier();
+    atomicMax(&max_last, last);
+    workgroupBarrier();
+    if li == 0u {
+        max_last_s = atomicLoad(&max_last);
+    }
+    let ml = workgroupUniformLoad(&max_last_s);
+    let range = workgroupUniformLoad(&range_s);
+    return vec3<u32>(range, ml);
+}
+
+// Stages entries range_x + lo .. + n (invocations 0..n).
+fn back_stage(li: u32, range_x: u32, lo: u32, n: u32, tile: u32) {
+    if li < n {
+        let pos = tile_vals[range_x + lo + li];
+        sh_pos[li] = pos;
+        let v = entry_gauss[pos] * (SPLAT / 4u);
+        sh_splat[3u * li] = splats[v];
+        sh_splat[3u * li + 1u] = splats[v + 1u];
+        sh_splat[3u * li + 2u] = splats[v + 2u];
+        sh_span[li] = tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), (tile % g.tiles_x) * TILE, (tile / g.tiles_x) * TILE);
+    }
+}
+
+// The staged splats pixel `lid` steps back through in the batch of entries lo.. (its box
+// splats before its `last`).
+fn back_mask(lid: vec3<u32>, st: Back, lo: u32, n: u32) -> u32 {
+    var below = 0u;
+    if st.last > lo {
+        below = 0xffffffffu >> (32u - min(st.last - lo, n));
+    }
+    return pixel_mask(lid) & below;
+}
+
+// The screen-space gradient of staged splat k at this pixel when `apply` (zeros otherwise, and
+// when alpha < 1/255), and the step of the pixel's state back through it.
+fn back_step(k: u32, apply: bool, st: ptr<function, Back>) -> array<f32, SGRAD> {
+    var out: array<f32, SGRAD>;
+    let s0 = sh_splat[3u * k];
+    let s1 = sh_splat[3u * k + 1u];
+    let s2 = sh_splat[3u * k + 2u];
+    let a = s0.z;
+    let b = s0.w;
+    let c = s1.x;
+    let opacity = s1.y;
+    let sc = vec4<f32>(s1.z, s1.w, s2.x, s2.y);
+    let dx = s0.x - f32((*st).px);
+    let dy = s0.y - f32((*st).py);
+    let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
+    let gauss = exp(power);
+    let raw_alpha = opacity * gauss;
+    let alpha = min(raw_alpha, g.alpha_max);
+    if apply && power <= 0.0 && alpha >= g.alpha_min {
+        let one_minus = 1.0 - alpha;
+        let t_before = (*st).t / one_minus;
+        let w = alpha * t_before;
+        let ar = (*st).la * (*st).lc + (1.0 - (*st).la) * (*st).acc;
+        var d_alpha = t_before * dot(sc - ar, (*st).gcd) + (*st).extra / one_minus;
+        if !(raw_alpha <= g.alpha_max) {
+            d_alpha = 0.0;
+        }
+        let d_power = gauss * opacity * d_alpha;
+        out[0] = -d_power * (a * dx + b * dy);
+        out[1] = -d_power * (c * dy + b * dx);
+        out[2] = -0.5 * dx * dx * d_power;
+        out[3] = -dx * dy * d_power;
+        out[4] = -0.5 * dy * dy * d_power;
+        out[5] = gauss * d_alpha;
+        out[6] = w * (*st).gcd.x;
+        out[7] = w * (*st).gcd.y;
+        out[8] = w * (*st).gcd.z;
+        out[9] = w * (*st).gcd.w;
+        (*st).acc = ar;
+        (*st).lc = sc;
+        (*st).la = alpha;
+        (*st).t = t_before;
+    }
+    return out;
+}

@@ -1,0 +1,65 @@
+// Backward of the compositing with subgroup operations: one workgroup per tile, one
+// invocation per pixel, the tile's entries back to front in batches of BATCH. A subgroup
+// walks the union of its pixels' splats (uniform index, no per-lane gathers), sums each
+// splat's screen-space gradient over its pixels with subgroupAdd, and one invocation stores
+// the sum in the subgroup's own slot; the slots are then added in order (deterministic, no
+// atomics) and stored at the entry's emission position. Needs subgroups of at least
+// MIN_SUBGROUP_SIZE invocations (the host checks).
+
+const BATCH: u32 = 8u;
+const MAX_SUBGROUPS: u32 = TILE_PIXELS / MIN_SUBGROUP_SIZE;
+var<workgroup> acc_sg: array<f32, BATCH * SGRAD * MAX_SUBGROUPS>;
+
+// One-dimensional (subgroup builtins need it): invocation li is pixel (li % TILE, li / TILE).
+@compute @workgroup_size(TILE_PIXELS)
+fn main(
+    @builtin(local_invocation_index) li: u32,
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(subgroup_id) sg: u32,
+    @builtin(num_subgroups) subgroups: u32,
+    @builtin(subgroup_invocation_id) lane: u32,
+) {
+    let tile = wid.x;
+    let lid = vec3<u32>(li % TILE, li / TILE, 0u);
+    var st = back_start(tile, lid);
+    let range = back_range(tile, li, st.last);
+    var hi = range.z;
+    loop {
+        if hi == 0u {
+            break;
+        }
+        let lo = max(hi, BATCH) - BATCH;
+        let n = hi - lo;
+        workgroupBarrier();
+        for (var q = li; q < n * SGRAD * MAX_SUBGROUPS; q += TILE_PIXELS) {
+            acc_sg[q] = 0.0;
+        }
+        back_stage(li, range.x, lo, n, tile);
+        workgroupBarrier();
+        fold_masks(li, n);
+        workgroupBarrier();
+        let mine = back_mask(lid, st, lo, n);
+        var todo = subgroupOr(mine);
+        while todo != 0u {
+            let k = firstLeadingBit(todo);
+            todo &= ~(1u << k);
+            let v = back_step(k, (mine & (1u << k)) != 0u, &st);
+            for (var j = 0u; j < SGRAD; j++) {
+                let sum = subgroupAdd(v[j]);
+                // Every invocation of the subgroup is here (its union walk is uniform).
+                if lane == 0u {
+                    acc_sg[(k * SGRAD + j) * MAX_SUBGROUPS + sg] = sum;
+                }
+            }
+        }
+        workgroupBarrier();
+        for (var q = li; q < n * SGRAD; q += TILE_PIXELS) {
+            var sum = 0.0;
+            for (var s = 0u; s < subgroups; s++) {
+                sum += acc_sg[q * MAX_SUBGROUPS + s];
+            }
+            entry_grads[sh_pos[q / SGRAD] * SGRAD + q % SGRAD] = sum;
+        }
+        hi = lo;
+    }
+}

@@ -1,0 +1,51 @@
+// Shared by the compositing kernels (forward and backward): which staged splats can reach
+// which pixels of the tile. Each staged splat k gets the tile columns (bits 0..16) and rows
+// (bits 16..32) its opacity-aware box meets (outside the box alpha < 1/255; every pixel with
+// the smooth cutoff); 2 x 16 invocations fold them into row and column masks, and since a box
+// is a rectangle a pixel's splats are row_mask[its row] & col_mask[its column]. The including
+// kernel declares `const BATCH: u32` (at most 32: one bit per staged splat).
+
+var<workgroup> sh_span: array<u32, BATCH>;
+var<workgroup> row_mask: array<u32, TILE>;
+var<workgroup> col_mask: array<u32, TILE>;
+
+// Bits lo..hi-1 (0 <= lo, hi <= 16).
+fn bit_range(lo: u32, hi: u32) -> u32 {
+    if hi <= lo {
+        return 0u;
+    }
+    return ((1u << hi) - 1u) & ~((1u << lo) - 1u);
+}
+
+// The span of a splat with pixel box `box` (x_min, x_max, y_min, y_max, inclusive) in the tile
+// whose first pixel is (tx0, ty0).
+fn tile_span(box: vec4<i32>, tx0: u32, ty0: u32) -> u32 {
+    if g.smooth_cutoff == FLAG_ON {
+        return 0xffffffffu;
+    }
+    let origin = vec4<i32>(i32(tx0), i32(tx0), i32(ty0), i32(ty0));
+    let local = vec4<u32>(clamp(box - origin + vec4<i32>(0, 1, 0, 1), vec4<i32>(0), vec4<i32>(i32(TILE))));
+    return bit_range(local.x, local.y) | (bit_range(local.z, local.w) << TILE);
+}
+
+// Folds the spans of the `n` staged splats into the row and column masks (invocations
+// 0..2 * TILE; the caller puts barriers around it).
+fn fold_masks(li: u32, n: u32) {
+    if li < 2u * TILE {
+        let bit = 1u << (li ^ TILE); // rows are the high half of a span, columns the low
+        var m = 0u;
+        for (var k = 0u; k < n; k++) {
+            m |= select(0u, 1u << k, (sh_span[k] & bit) != 0u);
+        }
+        if li < TILE {
+            row_mask[li] = m;
+        } else {
+            col_mask[li - TILE] = m;
+        }
+    }
+}
+
+// The staged splats that can reach pixel `lid` of the tile.
+fn pixel_mask(lid: vec3<u32>) -> u32 {
+    return row_mask[lid.y] & col_mask[lid.x];
+}
