@@ -276,7 +276,7 @@ impl CpuRasterizer {
         self.last = None;
         let cam = Camera32::new(view);
         let n = cloud.len();
-        let rules = Rules::new(view.options.cutoff);
+        let rules = Rules::new(&view.options);
         let all_tiles = !rules.use_box;
         let grid = Grid::new(view);
         let n_tiles = grid.count();
@@ -582,7 +582,7 @@ impl CpuRasterizer {
         let npix = w * h;
         d_out.check(npix).map_err(|(name, got, expected)| RasterError::GradientShape { name, got, expected })?;
         let n = cloud.len();
-        let rules = Rules::new(view.options.cutoff);
+        let rules = Rules::new(&view.options);
         let grid = Grid::new(view);
         let n_tiles = grid.count();
 

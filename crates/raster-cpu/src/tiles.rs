@@ -10,7 +10,7 @@
 use crate::math::exp_neg_v;
 use crate::project::{Splat, SplatGrad, SplatTangent};
 use crate::simd::{Isa, MAX_LANES, MAX_TILE_VECS, Portable, Simd};
-use motiongs_core::Cutoff;
+use motiongs_core::{Cutoff, RenderOptions};
 use motiongs_core::raster::rules;
 
 /// Tile side, pixels.
@@ -26,13 +26,16 @@ pub struct Rules {
     pub alpha_min: f32,
     pub t_min: f32,
     pub use_box: bool,
+    /// [`motiongs_core::RenderOptions::visibility_transmittance`].
+    pub visibility_t: f32,
 }
 
 impl Rules {
-    pub fn new(cutoff: Cutoff) -> Self {
-        match cutoff {
-            Cutoff::Hard => Self { alpha_max: ALPHA_MAX, alpha_min: ALPHA_MIN, t_min: T_MIN, use_box: true },
-            Cutoff::Smooth => Self { alpha_max: rules::SMOOTH_ALPHA_MAX, alpha_min: 0.0, t_min: 0.0, use_box: false },
+    pub fn new(options: &RenderOptions) -> Self {
+        let visibility_t = options.visibility_transmittance;
+        match options.cutoff {
+            Cutoff::Hard => Self { alpha_max: ALPHA_MAX, alpha_min: ALPHA_MIN, t_min: T_MIN, use_box: true, visibility_t },
+            Cutoff::Smooth => Self { alpha_max: rules::SMOOTH_ALPHA_MAX, alpha_min: 0.0, t_min: 0.0, use_box: false, visibility_t },
         }
     }
 }
@@ -272,7 +275,7 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
     let mut tan = [PixelTangents { t: [zero; 6], color: [[zero; 6]; 3], depth: [zero; 6] }; MAX_TILE_VECS];
     let mut n_alive: u32 = px[..vecs].iter().map(|p| s.count(p.alive)).sum();
     let (amax, amin, tmin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min), s.splat(rules.t_min));
-    let half = s.splat(0.5);
+    let visibility_t = s.splat(rules.visibility_t);
     let neg_half = s.splat(-0.5);
     for (k, &gid) in job.list.iter().enumerate() {
         if n_alive == 0 {
@@ -336,7 +339,7 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
                     p.alive &= !stops;
                     n_alive -= s.count(stops);
                 }
-                vis |= contributes & s.gt(t_old, half);
+                vis |= contributes & s.gt(t_old, visibility_t);
                 if !JACOBIANS || !s.any(contributes) {
                     continue;
                 }

@@ -67,6 +67,11 @@ fn opaque_gaussian_hides_the_one_behind_and_sets_depth() {
         assert!((d - (0.99 * 1.0 + 0.0099 * 3.0) / 0.9999).abs() < 1e-3, "{d}");
         assert!(out.visible[1], "front is visible");
         assert!(!out.visible[0], "back contributes only below T = 0.5");
+        // The threshold is the view's: below the 1% the front leaves, the back counts too.
+        let mut view = View::new(Se3::IDENTITY, k(32, 32, 30.0));
+        view.options.visibility_transmittance = 0.005;
+        let out = render(path, &view, &cloud);
+        assert!(out.visible[0] && out.visible[1], "{path}: both visible below T = 0.005");
     }
 }
 
