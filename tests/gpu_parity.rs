@@ -6,7 +6,7 @@
 //! `.ci/run`), where they fail.
 
 use motiongs::core::{
-    Cutoff, Gaussian, GaussianCloud, GaussianGrads, Intrinsics, MaskMode, OutputGrads, Rasterizer, RenderOutput, Se3,
+    Cutoff, Gaussian, GaussianCloud, GaussianGrads, Intrinsics, MaskMode, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, Se3,
     SplitMix64, View,
 };
 use motiongs::raster_cpu::{CpuRasterizer, SimdPath};
@@ -83,6 +83,7 @@ fn compare_group(name: &str, gpu: &[f32], cpu: &[f32], failures: &mut Vec<String
 }
 
 thread_local!(static WORST_REL: std::cell::Cell<f32> = const { std::cell::Cell::new(0.0) });
+thread_local!(static WORST_JAC: std::cell::Cell<f32> = const { std::cell::Cell::new(0.0) });
 
 fn flat3(v: &[[f32; 3]]) -> Vec<f32> {
     v.iter().flatten().copied().collect()
@@ -146,6 +147,24 @@ fn matches_cpu(mut g: GpuRasterizer) {
             compare_group(&tag("mask_logits"), &gg.mask_logits, &gc.mask_logits, &mut failures);
         }
         compare_group(&tag("twist"), &tg.map(|v| v as f32), &tc.map(|v| v as f32), &mut failures);
+        // The per-pixel pose Jacobians (and the same outputs from that forward).
+        let (mut jg, mut jc) = (PoseJacobians::default(), PoseJacobians::default());
+        let mut ojg = RenderOutput::default();
+        g.forward_with_pose_jacobians(&view, &cloud, &mut ojg, &mut jg).expect("the wgpu backend has pose Jacobians").unwrap();
+        c.forward_with_pose_jacobians(&view, &cloud, &mut oc, &mut jc).expect("the CPU backend has pose Jacobians").unwrap();
+        if !(max_abs_diff(&ojg.color, &oc.color) <= 1e-4) {
+            failures.push(tag("the forward with Jacobians renders differently"));
+        }
+        let flat6 = |v: &[[f32; 6]]| v.iter().flatten().copied().collect::<Vec<f32>>();
+        for (what, a, b) in [("colour", &jg.color, &jc.color), ("depth", &jg.depth, &jc.depth), ("opacity", &jg.opacity, &jc.opacity)] {
+            let (a, b) = (flat6(a), flat6(b));
+            let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let err = max_abs_diff(&a, &b);
+            WORST_JAC.with(|w| w.set(w.get().max(err / scale.max(f32::MIN_POSITIVE))));
+            if !(err <= 1e-4 * scale) || !(scale > 0.0) {
+                failures.push(tag(&format!("pose Jacobian of {what}: max error {err:e}, scale {scale:e}")));
+            }
+        }
         // The pose-only backward: the same twist, only the twist read back.
         let tp = g.backward_pose(&view, &cloud, &d_out, &mut gg).unwrap();
         compare_group(&tag("pose-only twist"), &tp.map(|v| v as f32), &tc.map(|v| v as f32), &mut failures);
@@ -156,8 +175,9 @@ fn matches_cpu(mut g: GpuRasterizer) {
         cases += 1;
     }
     println!(
-        "{variant:?}: {cases} scenes; worst forward difference {worst_fwd:e}; worst gradient relative difference {:e}; transfers of the last: {:?}",
+        "{variant:?}: {cases} scenes; worst forward difference {worst_fwd:e}; worst gradient relative difference {:e}; worst pose-Jacobian relative difference {:e}; transfers of the last: {:?}",
         WORST_REL.with(|w| w.get()),
+        WORST_JAC.with(|w| w.get()),
         g.transfers()
     );
     assert!(failures.is_empty(), "{}", failures.join("\n"));

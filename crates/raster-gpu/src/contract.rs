@@ -220,6 +220,29 @@ pub const SGRAD: u32 = 10;
 pub const PARAM_HEAD: u32 = 12;
 /// Floats per pixel of the composited outputs and their gradients: r g b, depth, opacity.
 pub const PIXEL: u32 = 5;
+/// Rows of a splat's pose tangent (d / d tau of u, v, conic A B C, r g b, depth).
+pub const TANGENT_ROWS: u32 = 9;
+/// Rows of the tangent: mean u.
+pub const TANGENT_MEAN_U: u32 = 0;
+/// Mean v.
+pub const TANGENT_MEAN_V: u32 = 1;
+/// Conic A.
+pub const TANGENT_CONIC_A: u32 = 2;
+/// Conic B.
+pub const TANGENT_CONIC_B: u32 = 3;
+/// Conic C.
+pub const TANGENT_CONIC_C: u32 = 4;
+/// Colour r (g, b follow).
+pub const TANGENT_COLOR: u32 = 5;
+/// Depth.
+pub const TANGENT_DEPTH: u32 = 8;
+/// vec4s of a splat's tangent: two a row (twist components 0..3, then 4, 5 and two unused).
+pub const TANGENT_VECS: u32 = 2 * TANGENT_ROWS;
+/// Unused component of row 0 that flags a tangent with non-zero colour rows (1.0).
+pub const TANGENT_COLOR_FLAG_SLOT: u32 = 6;
+/// Floats per pixel of the pose Jacobian: d colour r, g, b, d depth, d final transmittance,
+/// 6 twist components each.
+pub const JACOBIAN_FLOATS: u32 = 5 * TWIST;
 /// Floats of the pose twist `(rho, theta)`.
 pub const TWIST: u32 = 6;
 
@@ -285,11 +308,15 @@ pub enum BufferId {
     Twists,
     /// The reduced twist.
     TwistOut,
+    /// Pose tangents of the splats, [`TANGENT_VECS`] vec4 each.
+    Tangents,
+    /// Per-pixel pose Jacobians, [`JACOBIAN_FLOATS`] each.
+    PixJac,
 }
 
 impl BufferId {
     /// How many there are.
-    pub const COUNT: usize = BufferId::TwistOut as usize + 1;
+    pub const COUNT: usize = BufferId::PixJac as usize + 1;
 
     /// Debug label.
     pub fn label(self) -> &'static str {
@@ -323,6 +350,8 @@ impl BufferId {
             BufferId::Grads => "grads",
             BufferId::Twists => "twists",
             BufferId::TwistOut => "twist_out",
+            BufferId::Tangents => "tangents",
+            BufferId::PixJac => "pix_jac",
         }
     }
 }
@@ -487,13 +516,17 @@ pub enum Kernel {
     ProjectBackward,
     /// Sum of the per-Gaussian twists.
     TwistReduce,
+    /// Per Gaussian: the pose tangent of its splat.
+    ProjectTangent,
+    /// [`Kernel::RasterForward`]'s source with `POSE_JACOBIANS`: the per-pixel pose Jacobians.
+    RasterForwardJacobian,
 }
 
 use Access::{Read, ReadWrite};
 
 impl Kernel {
     /// Every kernel.
-    pub const ALL: [Kernel; 13] = [
+    pub const ALL: [Kernel; 15] = [
         Kernel::Project,
         Kernel::ScanBlock,
         Kernel::ScanSums,
@@ -507,6 +540,8 @@ impl Kernel {
         Kernel::RasterBackward,
         Kernel::ProjectBackward,
         Kernel::TwistReduce,
+        Kernel::ProjectTangent,
+        Kernel::RasterForwardJacobian,
     ];
 
     /// The file name without `.wgsl`.
@@ -525,6 +560,8 @@ impl Kernel {
             Kernel::RasterBackward => "raster_backward",
             Kernel::ProjectBackward => "project_backward",
             Kernel::TwistReduce => "twist_reduce",
+            Kernel::ProjectTangent => "project_tangent",
+            Kernel::RasterForwardJacobian => "raster_forward_jacobian",
         }
     }
 
@@ -540,18 +577,19 @@ impl Kernel {
             Kernel::GatherCounts => include_str!("shaders/gather_counts.wgsl"),
             Kernel::EmitEntries => include_str!("shaders/emit_entries.wgsl"),
             Kernel::TileRanges => include_str!("shaders/tile_ranges.wgsl"),
-            Kernel::RasterForward => include_str!("shaders/raster_forward.wgsl"),
+            Kernel::RasterForward | Kernel::RasterForwardJacobian => include_str!("shaders/raster_forward.wgsl"),
             Kernel::RasterBackward => include_str!("shaders/raster_backward.wgsl"),
             Kernel::ProjectBackward => include_str!("shaders/project_backward.wgsl"),
             Kernel::TwistReduce => include_str!("shaders/twist_reduce.wgsl"),
+            Kernel::ProjectTangent => include_str!("shaders/project_tangent.wgsl"),
         }
     }
 
     fn includes(self) -> &'static [Include] {
         match self {
-            Kernel::Project | Kernel::ProjectBackward => &[Include::Gaussian],
+            Kernel::Project | Kernel::ProjectBackward | Kernel::ProjectTangent => &[Include::Gaussian],
             Kernel::ScanBlock | Kernel::ScanSums => &[Include::Scan],
-            Kernel::RasterForward => &[Include::Tile, Include::Group],
+            Kernel::RasterForward | Kernel::RasterForwardJacobian => &[Include::Tile, Include::Group],
             Kernel::RasterBackward => &[Include::Tile, Include::Backward],
             _ => &[],
         }
@@ -595,7 +633,7 @@ impl Kernel {
                 ],
             ),
             Kernel::TileRanges => (UniformBlock::Entries, &[("keys", Read), ("ranges", ReadWrite)]),
-            Kernel::RasterForward => (
+            Kernel::RasterForward | Kernel::RasterForwardJacobian => (
                 UniformBlock::Globals,
                 &[
                     ("splats", Read),
@@ -606,6 +644,8 @@ impl Kernel {
                     ("final_t", ReadWrite),
                     ("last_entry", ReadWrite),
                     ("visible", ReadWrite),
+                    ("tangents", Read),
+                    ("pix_jac", ReadWrite),
                 ],
             ),
             Kernel::RasterBackward => (
@@ -635,8 +675,18 @@ impl Kernel {
                 ],
             ),
             Kernel::TwistReduce => (UniformBlock::Gaussians, &[("twists", Read), ("twist_out", ReadWrite)]),
+            Kernel::ProjectTangent => (UniformBlock::Globals, &[("params", Read), ("tangents", ReadWrite)]),
         };
         Bindings { uniform, storage }
+    }
+
+    /// Values of the kernel's pipeline-overridable constants.
+    pub fn overrides(self) -> &'static [(&'static str, f64)] {
+        match self {
+            Kernel::RasterForward => &[("POSE_JACOBIANS", 0.0)],
+            Kernel::RasterForwardJacobian => &[("POSE_JACOBIANS", 1.0)],
+            _ => &[],
+        }
     }
 
     /// The full WGSL source of `variant` as compiled: the generated [`prelude`],
@@ -689,6 +739,17 @@ pub fn prelude(variant: Variant) -> String {
         ("SGRAD", SGRAD),
         ("PARAM_HEAD", PARAM_HEAD),
         ("PIXEL", PIXEL),
+        ("TANGENT_ROWS", TANGENT_ROWS),
+        ("TANGENT_MEAN_U", TANGENT_MEAN_U),
+        ("TANGENT_MEAN_V", TANGENT_MEAN_V),
+        ("TANGENT_CONIC_A", TANGENT_CONIC_A),
+        ("TANGENT_CONIC_B", TANGENT_CONIC_B),
+        ("TANGENT_CONIC_C", TANGENT_CONIC_C),
+        ("TANGENT_COLOR", TANGENT_COLOR),
+        ("TANGENT_DEPTH", TANGENT_DEPTH),
+        ("TANGENT_VECS", TANGENT_VECS),
+        ("TANGENT_COLOR_FLAG_SLOT", TANGENT_COLOR_FLAG_SLOT),
+        ("JACOBIAN_FLOATS", JACOBIAN_FLOATS),
         ("TWIST", TWIST),
         ("FLAG_ON", Flag::On as u32),
     ];

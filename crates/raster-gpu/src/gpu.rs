@@ -202,7 +202,7 @@ impl Gpu {
                 layout: Some(&pipeline_layout),
                 module: &module,
                 entry_point: Some("main"),
-                compilation_options: Default::default(),
+                compilation_options: wgpu::PipelineCompilationOptions { constants: kernel.overrides(), ..Default::default() },
                 cache: None,
             }));
             layouts.push(layout);

@@ -64,10 +64,10 @@ pub use contract::Variant;
 pub use gpu::{AdapterChoice, GpuOptions, KernelTime, Profiling, Subgroups};
 pub use sort::GpuSorter;
 
-use contract::{EntryParams, Flag, GaussianParams, Globals, PARAM_HEAD, PIXEL, SGRAD, SPLAT, TWIST, WORKGROUP};
+use contract::{EntryParams, Flag, GaussianParams, Globals, JACOBIAN_FLOATS, PARAM_HEAD, PIXEL, SGRAD, SPLAT, TANGENT_VECS, TWIST, WORKGROUP};
 use gpu::{Gpu, Recorder};
 use motiongs_core::raster::rules;
-use motiongs_core::{Cutoff, GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, View};
+use motiongs_core::{Capabilities, Cutoff, GaussianCloud, GaussianGrads, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, View};
 
 /// Errors of the wgpu rasterizer.
 #[derive(Debug, thiserror::Error)]
@@ -287,6 +287,145 @@ impl GpuRasterizer {
         Ok(bytes)
     }
 
+    /// The forward of [`Rasterizer::forward`] and, with `jacobians`, of
+    /// [`Rasterizer::forward_with_pose_jacobians`] (the same kernels' arithmetic for the
+    /// outputs).
+    fn forward_on_device(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput, mut jacobians: Option<&mut PoseJacobians>) -> Result<(), GpuError> {
+        use BufferId as B;
+        validate_view(view)?;
+        self.state = None;
+        let n = cloud.len();
+        let (w, h) = (u64::from(view.intrinsics.width), u64::from(view.intrinsics.height));
+        let npix = w * h;
+        let tile = u64::from(rules::TILE);
+        let tiles_x = w.div_ceil(tile);
+        let tiles = (tiles_x * h.div_ceil(tile)) as u32;
+        let tile_groups = self.gpu.groups("tiles of the image", u64::from(tiles), 1)?;
+        let mut up = self.write_globals(view, cloud, Wanted::All);
+        let per_gaussian = [
+            (B::Splats, u64::from(SPLAT) * 4),
+            (B::Counts, 4),
+            (B::Rects, 16),
+            (B::DepthKeys0, 4),
+            (B::DepthKeys1, 4),
+            (B::DepthVals0, 4),
+            (B::DepthVals1, 4),
+            (B::Offsets, 4),
+            (B::Rank, 4),
+            (B::Radii, 4),
+            (B::Visible, 4),
+        ];
+        for (id, bytes) in per_gaussian {
+            self.ensure(id, n as u64 * bytes)?;
+        }
+        self.ensure(B::Total, 16)?;
+        self.ensure(B::Ranges, u64::from(tiles) * 8)?;
+        self.ensure(B::OutPix, npix * u64::from(PIXEL) * 4)?;
+        self.ensure(B::FinalT, npix * 4)?;
+        self.ensure(B::Last, npix * 4)?;
+        // Bound by the compositing kernel either way (unused without Jacobians).
+        let with_jac = jacobians.is_some();
+        self.ensure(B::Tangents, if with_jac { n as u64 * u64::from(TANGENT_VECS) * 16 } else { 16 })?;
+        self.ensure(B::PixJac, if with_jac { npix * u64::from(JACOBIAN_FLOATS) * 4 } else { 16 })?;
+        up += self.upload_cloud(cloud)?;
+        let gauss_groups = self.gpu.groups("gaussians", n as u64, u64::from(WORKGROUP))?;
+
+        // Phase 1: projection, depth order, each Gaussian's first entry.
+        let mut enc = self.gpu.device.create_command_encoder(&Default::default());
+        enc.clear_buffer(self.gpu.buf(B::Total), 0, None);
+        let mut rec = Recorder::default();
+        let mut order = B::DepthVals0;
+        if n > 0 {
+            self.gpu.dispatch(&mut rec, Kernel::Project, &[B::Params, B::Splats, B::Counts, B::Rects, B::DepthKeys0, B::DepthVals0, B::Radii], gauss_groups);
+            if with_jac {
+                self.gpu.dispatch(&mut rec, Kernel::ProjectTangent, &[B::Params, B::Tangents], gauss_groups);
+            }
+            let r = sort::radix_sort(&mut self.gpu, &mut rec, [B::DepthKeys0, B::DepthKeys1], [B::DepthVals0, B::DepthVals1], n as u64, 32)?;
+            order = [B::DepthVals0, B::DepthVals1][r];
+            let p = GaussianParams { gaussians: n as u32, ..Default::default() };
+            self.gpu.dispatch_with(&mut rec, Kernel::GatherCounts, &p, &[order, B::Counts, B::Offsets, B::Rank], gauss_groups);
+            sort::scan(&mut self.gpu, &mut rec, B::Offsets, n as u64, 0)?;
+        }
+        self.gpu.flush(&mut enc, rec);
+        up += self.gpu.submit(enc)?;
+        let mut down = self.gpu.read_back(&[(B::Total, 4)])?;
+        let entries = u64::from(self.gpu.u32_at(0));
+
+        // Phase 2: tile lists, compositing.
+        for id in [B::TileKeys0, B::TileKeys1, B::TileVals0, B::TileVals1, B::EntryGauss] {
+            self.ensure(id, entries * 4)?;
+        }
+        self.ensure(B::EntryGrads, entries * u64::from(SGRAD) * 4)?;
+        let mut enc = self.gpu.device.create_command_encoder(&Default::default());
+        enc.clear_buffer(self.gpu.buf(B::Ranges), 0, None);
+        enc.clear_buffer(self.gpu.buf(B::Visible), 0, None);
+        let mut rec = Recorder::default();
+        let mut tile_vals = B::TileVals0;
+        if entries > 0 {
+            let p = GaussianParams { gaussians: n as u32, tiles_x: tiles_x as u32, ..Default::default() };
+            self.gpu.dispatch_with(&mut rec, Kernel::EmitEntries, &p, &[order, B::Offsets, B::Rects, B::TileKeys0, B::TileVals0, B::EntryGauss], gauss_groups);
+            let bits = 32 - (tiles.max(2) - 1).leading_zeros();
+            let r = sort::radix_sort(&mut self.gpu, &mut rec, [B::TileKeys0, B::TileKeys1], [B::TileVals0, B::TileVals1], entries, bits)?;
+            tile_vals = [B::TileVals0, B::TileVals1][r];
+            let keys = [B::TileKeys0, B::TileKeys1][r];
+            let eg = self.gpu.groups("tile entries", entries, u64::from(WORKGROUP))?;
+            let p = EntryParams { entries: entries as u32, ..Default::default() };
+            self.gpu.dispatch_with(&mut rec, Kernel::TileRanges, &p, &[keys, B::Ranges], eg);
+        }
+        let composite = if with_jac { Kernel::RasterForwardJacobian } else { Kernel::RasterForward };
+        let buffers = [B::Splats, B::Ranges, tile_vals, B::EntryGauss, B::OutPix, B::FinalT, B::Last, B::Visible, B::Tangents, B::PixJac];
+        self.gpu.dispatch(&mut rec, composite, &buffers, tile_groups);
+        self.gpu.flush(&mut enc, rec);
+        up += self.gpu.submit(enc)?;
+        let jac_bytes = if with_jac { npix * u64::from(JACOBIAN_FLOATS) * 4 } else { 0 };
+        down += self.gpu.read_back(&[
+            (B::OutPix, npix * u64::from(PIXEL) * 4),
+            (B::Visible, n as u64 * 4),
+            (B::Radii, n as u64 * 4),
+            (B::PixJac, jac_bytes),
+        ])?;
+
+        out.width = w as u32;
+        out.height = h as u32;
+        let npix = npix as usize;
+        out.color.resize(3 * npix, 0.0);
+        out.depth.resize(npix, 0.0);
+        out.opacity.resize(npix, 0.0);
+        let px = PIXEL as usize;
+        for p in 0..npix {
+            for c in 0..3 {
+                out.color[3 * p + c] = self.gpu.f32_at(4 * (px * p + c));
+            }
+            out.depth[p] = self.gpu.f32_at(4 * (px * p + 3));
+            out.opacity[p] = self.gpu.f32_at(4 * (px * p + 4));
+        }
+        let base = 4 * px * npix;
+        out.visible.clear();
+        out.visible.extend((0..n).map(|i| self.gpu.u32_at(base + 4 * i) != 0));
+        out.radii.clear();
+        out.radii.extend((0..n).map(|i| self.gpu.f32_at(base + 4 * n + 4 * i)));
+        if let Some(jac) = jacobians.as_deref_mut() {
+            // Rows per pixel: d colour r g b, d depth, d T_final; colour = C + T_final bg and
+            // opacity = 1 - T_final.
+            jac.resize(w as u32, h as u32);
+            let j0 = base + 8 * n;
+            let bg = view.background;
+            for p in 0..npix {
+                let at = |row: usize, j: usize| self.gpu.f32_at(j0 + 4 * (JACOBIAN_FLOATS as usize * p + 6 * row + j));
+                let d_t: [f32; 6] = std::array::from_fn(|j| at(4, j));
+                for c in 0..3 {
+                    jac.color[3 * p + c] = std::array::from_fn(|j| at(c, j) + d_t[j] * bg[c]);
+                }
+                jac.depth[p] = std::array::from_fn(|j| at(3, j));
+                jac.opacity[p] = d_t.map(|v| -v);
+            }
+        }
+        self.transfers.forward_up = up;
+        self.transfers.forward_down = down;
+        self.state = Some(FrameState { revision: cloud.revision(), view: *view, n, entries, tiles, tile_vals });
+        Ok(())
+    }
+
     /// The backward shared by [`Rasterizer::backward`] and [`Rasterizer::backward_pose`]:
     /// uploads `d_out`, runs the kernels, reads back what `wanted` needs into the staging
     /// buffer (parameter gradients, then the twist); returns the twist.
@@ -358,108 +497,21 @@ impl Rasterizer for GpuRasterizer {
     }
 
     fn forward(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput) -> Result<(), GpuError> {
-        use BufferId as B;
-        validate_view(view)?;
-        self.state = None;
-        let n = cloud.len();
-        let (w, h) = (u64::from(view.intrinsics.width), u64::from(view.intrinsics.height));
-        let npix = w * h;
-        let tile = u64::from(rules::TILE);
-        let tiles_x = w.div_ceil(tile);
-        let tiles = (tiles_x * h.div_ceil(tile)) as u32;
-        let tile_groups = self.gpu.groups("tiles of the image", u64::from(tiles), 1)?;
-        let mut up = self.write_globals(view, cloud, Wanted::All);
-        let per_gaussian = [
-            (B::Splats, u64::from(SPLAT) * 4),
-            (B::Counts, 4),
-            (B::Rects, 16),
-            (B::DepthKeys0, 4),
-            (B::DepthKeys1, 4),
-            (B::DepthVals0, 4),
-            (B::DepthVals1, 4),
-            (B::Offsets, 4),
-            (B::Rank, 4),
-            (B::Radii, 4),
-            (B::Visible, 4),
-        ];
-        for (id, bytes) in per_gaussian {
-            self.ensure(id, n as u64 * bytes)?;
-        }
-        self.ensure(B::Total, 16)?;
-        self.ensure(B::Ranges, u64::from(tiles) * 8)?;
-        self.ensure(B::OutPix, npix * u64::from(PIXEL) * 4)?;
-        self.ensure(B::FinalT, npix * 4)?;
-        self.ensure(B::Last, npix * 4)?;
-        up += self.upload_cloud(cloud)?;
-        let gauss_groups = self.gpu.groups("gaussians", n as u64, u64::from(WORKGROUP))?;
+        self.forward_on_device(view, cloud, out, None)
+    }
 
-        // Phase 1: projection, depth order, each Gaussian's first entry.
-        let mut enc = self.gpu.device.create_command_encoder(&Default::default());
-        enc.clear_buffer(self.gpu.buf(B::Total), 0, None);
-        let mut rec = Recorder::default();
-        let mut order = B::DepthVals0;
-        if n > 0 {
-            self.gpu.dispatch(&mut rec, Kernel::Project, &[B::Params, B::Splats, B::Counts, B::Rects, B::DepthKeys0, B::DepthVals0, B::Radii], gauss_groups);
-            let r = sort::radix_sort(&mut self.gpu, &mut rec, [B::DepthKeys0, B::DepthKeys1], [B::DepthVals0, B::DepthVals1], n as u64, 32)?;
-            order = [B::DepthVals0, B::DepthVals1][r];
-            let p = GaussianParams { gaussians: n as u32, ..Default::default() };
-            self.gpu.dispatch_with(&mut rec, Kernel::GatherCounts, &p, &[order, B::Counts, B::Offsets, B::Rank], gauss_groups);
-            sort::scan(&mut self.gpu, &mut rec, B::Offsets, n as u64, 0)?;
-        }
-        self.gpu.flush(&mut enc, rec);
-        up += self.gpu.submit(enc)?;
-        let mut down = self.gpu.read_back(&[(B::Total, 4)])?;
-        let entries = u64::from(self.gpu.u32_at(0));
+    fn capabilities(&self) -> Capabilities {
+        Capabilities { pose_jacobians: true }
+    }
 
-        // Phase 2: tile lists, compositing.
-        for id in [B::TileKeys0, B::TileKeys1, B::TileVals0, B::TileVals1, B::EntryGauss] {
-            self.ensure(id, entries * 4)?;
-        }
-        self.ensure(B::EntryGrads, entries * u64::from(SGRAD) * 4)?;
-        let mut enc = self.gpu.device.create_command_encoder(&Default::default());
-        enc.clear_buffer(self.gpu.buf(B::Ranges), 0, None);
-        enc.clear_buffer(self.gpu.buf(B::Visible), 0, None);
-        let mut rec = Recorder::default();
-        let mut tile_vals = B::TileVals0;
-        if entries > 0 {
-            let p = GaussianParams { gaussians: n as u32, tiles_x: tiles_x as u32, ..Default::default() };
-            self.gpu.dispatch_with(&mut rec, Kernel::EmitEntries, &p, &[order, B::Offsets, B::Rects, B::TileKeys0, B::TileVals0, B::EntryGauss], gauss_groups);
-            let bits = 32 - (tiles.max(2) - 1).leading_zeros();
-            let r = sort::radix_sort(&mut self.gpu, &mut rec, [B::TileKeys0, B::TileKeys1], [B::TileVals0, B::TileVals1], entries, bits)?;
-            tile_vals = [B::TileVals0, B::TileVals1][r];
-            let keys = [B::TileKeys0, B::TileKeys1][r];
-            let eg = self.gpu.groups("tile entries", entries, u64::from(WORKGROUP))?;
-            let p = EntryParams { entries: entries as u32, ..Default::default() };
-            self.gpu.dispatch_with(&mut rec, Kernel::TileRanges, &p, &[keys, B::Ranges], eg);
-        }
-        self.gpu.dispatch(&mut rec, Kernel::RasterForward, &[B::Splats, B::Ranges, tile_vals, B::EntryGauss, B::OutPix, B::FinalT, B::Last, B::Visible], tile_groups);
-        self.gpu.flush(&mut enc, rec);
-        up += self.gpu.submit(enc)?;
-        down += self.gpu.read_back(&[(B::OutPix, npix * u64::from(PIXEL) * 4), (B::Visible, n as u64 * 4), (B::Radii, n as u64 * 4)])?;
-
-        out.width = w as u32;
-        out.height = h as u32;
-        let npix = npix as usize;
-        out.color.resize(3 * npix, 0.0);
-        out.depth.resize(npix, 0.0);
-        out.opacity.resize(npix, 0.0);
-        let px = PIXEL as usize;
-        for p in 0..npix {
-            for c in 0..3 {
-                out.color[3 * p + c] = self.gpu.f32_at(4 * (px * p + c));
-            }
-            out.depth[p] = self.gpu.f32_at(4 * (px * p + 3));
-            out.opacity[p] = self.gpu.f32_at(4 * (px * p + 4));
-        }
-        let base = 4 * px * npix;
-        out.visible.clear();
-        out.visible.extend((0..n).map(|i| self.gpu.u32_at(base + 4 * i) != 0));
-        out.radii.clear();
-        out.radii.extend((0..n).map(|i| self.gpu.f32_at(base + 4 * n + 4 * i)));
-        self.transfers.forward_up = up;
-        self.transfers.forward_down = down;
-        self.state = Some(FrameState { revision: cloud.revision(), view: *view, n, entries, tiles, tile_vals });
-        Ok(())
+    fn forward_with_pose_jacobians(
+        &mut self,
+        view: &View,
+        cloud: &GaussianCloud,
+        out: &mut RenderOutput,
+        jacobians: &mut PoseJacobians,
+    ) -> Option<Result<(), GpuError>> {
+        Some(self.forward_on_device(view, cloud, out, Some(jacobians)))
     }
 
     fn backward(&mut self, view: &View, cloud: &GaussianCloud, d_out: &OutputGrads<'_>, grads: &mut GaussianGrads) -> Result<[f64; 6], GpuError> {

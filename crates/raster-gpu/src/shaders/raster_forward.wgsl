@@ -1,5 +1,10 @@
 // Front-to-back compositing: one workgroup per 16x16 tile, one invocation per pixel; the
-// tile's depth-ordered splats are staged through workgroup memory BATCH at a time.
+// tile's depth-ordered splats are staged through workgroup memory BATCH at a time. With
+// POSE_JACOBIANS (the RasterForwardJacobian pipeline) each pixel also carries the derivatives
+// of its transmittance, colour and depth with respect to the pose twist (forward mode:
+// d alpha = alpha d power, zero where alpha is clamped; d w = d alpha T + alpha d T;
+// d T' = d T (1 - alpha) - T d alpha), from the splats' tangents (project_tangent); the
+// outputs are the same arithmetic either way. Without it the two extra bindings are unused.
 @group(0) @binding(0) var<uniform> g: Globals;
 // Splats as SPLAT / 4 vec4 each (the box is the last, as i32 bit patterns).
 @group(0) @binding(1) var<storage, read> splats: array<vec4<f32>>;
@@ -11,6 +16,12 @@
 @group(0) @binding(6) var<storage, read_write> final_t: array<f32>;
 @group(0) @binding(7) var<storage, read_write> last_entry: array<u32>;
 @group(0) @binding(8) var<storage, read_write> visible: array<atomic<u32>>;
+// TANGENT_VECS per Gaussian (project_tangent).
+@group(0) @binding(9) var<storage, read> tangents: array<vec4<f32>>;
+// JACOBIAN_FLOATS per pixel: d colour r, g, b, d depth, d final transmittance (6 each).
+@group(0) @binding(10) var<storage, read_write> pix_jac: array<f32>;
+
+override POSE_JACOBIANS: bool = false;
 
 // Splats staged per batch: one bit each in a u32 mask of the ones that may reach a pixel.
 const BATCH: u32 = 32u;
@@ -18,6 +29,7 @@ const BATCH: u32 = 32u;
 // emulate memory access per lane (llvmpipe) run once per vector, not once per float.
 var<workgroup> sh_splat: array<vec4<f32>, BATCH * 3u>;
 var<workgroup> sh_gauss: array<u32, BATCH>;
+var<workgroup> sh_tan: array<vec4<f32>, BATCH * TANGENT_VECS>;
 // Bit k: some pixel of the tile composited the batch's splat k while its T > vis. One atomic
 // per pixel and batch (atomics are per lane on SIMD-on-CPU adapters); two words, alternating
 // by batch, so that one is reset while the other is read.
@@ -45,6 +57,10 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
     var color = vec3<f32>(0.0);
     var depth = 0.0;
     var last = 0u;
+    // Forward-mode state, twist components 0..3 and 4..5 (+ 2 unused): d T, d colour, d depth.
+    var d_t = array<vec4<f32>, 2>();
+    var d_color = array<array<vec4<f32>, 2>, 3>();
+    var d_depth = array<vec4<f32>, 2>();
     var done = !inside;
     if done {
         atomicAdd(&saturated, 1u);
@@ -82,6 +98,11 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
                 sh_splat[3u * li + 1u] = splats[v + 1u];
                 sh_splat[3u * li + 2u] = splats[v + 2u];
                 sh_span[li] = tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), tx0, ty0);
+                if POSE_JACOBIANS {
+                    for (var q = 0u; q < TANGENT_VECS; q++) {
+                        sh_tan[li * TANGENT_VECS + q] = tangents[gi * TANGENT_VECS + q];
+                    }
+                }
             }
         }
         prev_nb = nb;
@@ -117,13 +138,42 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             let dx = s0.x - fx;
             let dy = s0.y - fy;
             let power = -0.5 * (s0.z * dx * dx + s1.x * dy * dy) - s0.w * dx * dy;
-            let alpha = min(s1.y * exp(power), g.alpha_max);
+            let raw_alpha = s1.y * exp(power);
+            let alpha = min(raw_alpha, g.alpha_max);
             let t_new = t * (1.0 - alpha);
             let take = !done && (mine & (1u << k)) != 0u && power <= 0.0 && alpha >= g.alpha_min;
             if take && t_new < g.t_min {
                 done = true;
             } else if take {
                 let w = alpha * t;
+                if POSE_JACOBIANS {
+                    let slope = select(0.0, raw_alpha, raw_alpha <= g.alpha_max); // d alpha / d power
+                    let pu = -(s0.z * dx + s0.w * dy);
+                    let pv = -(s1.x * dy + s0.w * dx);
+                    let pa = -0.5 * dx * dx;
+                    let pb = -dx * dy;
+                    let pc = -0.5 * dy * dy;
+                    let tb = k * TANGENT_VECS;
+                    let color_moves = sh_tan[tb + 1u][TANGENT_COLOR_FLAG_SLOT - 4u] != 0.0;
+                    for (var h = 0u; h < 2u; h++) {
+                        let row = tb + h;
+                        let d_power = pu * sh_tan[row + 2u * TANGENT_MEAN_U] + pv * sh_tan[row + 2u * TANGENT_MEAN_V]
+                            + pa * sh_tan[row + 2u * TANGENT_CONIC_A] + pb * sh_tan[row + 2u * TANGENT_CONIC_B]
+                            + pc * sh_tan[row + 2u * TANGENT_CONIC_C];
+                        let d_alpha = slope * d_power;
+                        let d_w = alpha * d_t[h] + d_alpha * t;
+                        d_color[0][h] += d_w * s1.z;
+                        d_color[1][h] += d_w * s1.w;
+                        d_color[2][h] += d_w * s2.x;
+                        d_depth[h] += w * sh_tan[row + 2u * TANGENT_DEPTH] + d_w * s2.y;
+                        if color_moves {
+                            for (var c = 0u; c < 3u; c++) {
+                                d_color[c][h] += w * sh_tan[row + 2u * (TANGENT_COLOR + c)];
+                            }
+                        }
+                        d_t[h] = d_t[h] * (1.0 - alpha) - t * d_alpha;
+                    }
+                }
                 color += w * vec3<f32>(s1.z, s1.w, s2.x);
                 depth += w * s2.y;
                 if t > g.visibility_transmittance {
@@ -153,5 +203,26 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         out_pix[PIXEL * p + 4u] = 1.0 - t;
         final_t[p] = t;
         last_entry[p] = last;
+        if POSE_JACOBIANS {
+            let o = p * JACOBIAN_FLOATS;
+            for (var c = 0u; c < 5u; c++) {
+                var lo = d_t[0];
+                var hi = d_t[1];
+                if c < 3u {
+                    lo = d_color[c][0];
+                    hi = d_color[c][1];
+                } else if c == 3u {
+                    lo = d_depth[0];
+                    hi = d_depth[1];
+                }
+                let q = o + 6u * c;
+                pix_jac[q] = lo.x;
+                pix_jac[q + 1u] = lo.y;
+                pix_jac[q + 2u] = lo.z;
+                pix_jac[q + 3u] = lo.w;
+                pix_jac[q + 4u] = hi.x;
+                pix_jac[q + 5u] = hi.y;
+            }
+        }
     }
 }
