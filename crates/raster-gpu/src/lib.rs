@@ -290,7 +290,7 @@ impl GpuRasterizer {
     /// The forward of [`Rasterizer::forward`] and, with `jacobians`, of
     /// [`Rasterizer::forward_with_pose_jacobians`] (the same kernels' arithmetic for the
     /// outputs).
-    fn forward_on_device(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput, mut jacobians: Option<&mut PoseJacobians>) -> Result<(), GpuError> {
+    fn forward_on_device(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput, jacobians: Option<&mut PoseJacobians>) -> Result<(), GpuError> {
         use BufferId as B;
         validate_view(view)?;
         self.state = None;
@@ -404,7 +404,7 @@ impl GpuRasterizer {
         out.visible.extend((0..n).map(|i| self.gpu.u32_at(base + 4 * i) != 0));
         out.radii.clear();
         out.radii.extend((0..n).map(|i| self.gpu.f32_at(base + 4 * n + 4 * i)));
-        if let Some(jac) = jacobians.as_deref_mut() {
+        if let Some(jac) = jacobians {
             // Rows per pixel: d colour r g b, d depth, d T_final; colour = C + T_final bg and
             // opacity = 1 - T_final.
             jac.resize(w as u32, h as u32);
