@@ -100,9 +100,10 @@ fn back_mask(lid: vec3<u32>, st: Back, lo: u32, n: u32) -> u32 {
 }
 
 // The screen-space gradient of staged splat k at this pixel when `apply` (zeros otherwise, and
-// when alpha < 1/255), and the step of the pixel's state back through it.
-fn back_step(k: u32, apply: bool, st: ptr<function, Back>) -> array<f32, SGRAD> {
-    var out: array<f32, SGRAD>;
+// when alpha < 1/255), SGRAD floats in three vec4 (du dv dA dB) (dC d_opacity dr dg) (db
+// d_depth - -), and the step of the pixel's state back through it.
+fn back_step(k: u32, apply: bool, st: ptr<function, Back>) -> array<vec4<f32>, 3> {
+    var out = array<vec4<f32>, 3>();
     let s0 = sh_splat[3u * k];
     let s1 = sh_splat[3u * k + 1u];
     let s2 = sh_splat[3u * k + 2u];
@@ -127,16 +128,9 @@ fn back_step(k: u32, apply: bool, st: ptr<function, Back>) -> array<f32, SGRAD> 
             d_alpha = 0.0;
         }
         let d_power = gauss * opacity * d_alpha;
-        out[0] = -d_power * (a * dx + b * dy);
-        out[1] = -d_power * (c * dy + b * dx);
-        out[2] = -0.5 * dx * dx * d_power;
-        out[3] = -dx * dy * d_power;
-        out[4] = -0.5 * dy * dy * d_power;
-        out[5] = gauss * d_alpha;
-        out[6] = w * (*st).gcd.x;
-        out[7] = w * (*st).gcd.y;
-        out[8] = w * (*st).gcd.z;
-        out[9] = w * (*st).gcd.w;
+        out[0] = vec4<f32>(-d_power * (a * dx + b * dy), -d_power * (c * dy + b * dx), -0.5 * dx * dx * d_power, -dx * dy * d_power);
+        out[1] = vec4<f32>(-0.5 * dy * dy * d_power, gauss * d_alpha, w * (*st).gcd.x, w * (*st).gcd.y);
+        out[2] = vec4<f32>(w * (*st).gcd.z, w * (*st).gcd.w, 0.0, 0.0);
         (*st).acc = ar;
         (*st).lc = sc;
         (*st).la = alpha;

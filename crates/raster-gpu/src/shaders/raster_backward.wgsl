@@ -48,7 +48,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             if apply {
                 let o = (k * TILE + lid.y) * SGRAD;
                 for (var j = 0u; j < SGRAD; j++) {
-                    add_to(o + j, v[j]);
+                    add_to(o + j, v[j / 4u][j % 4u]);
                 }
             }
         }

@@ -8,7 +8,8 @@
 
 const BATCH: u32 = 8u;
 const MAX_SUBGROUPS: u32 = TILE_PIXELS / MIN_SUBGROUP_SIZE;
-var<workgroup> acc_sg: array<f32, BATCH * SGRAD * MAX_SUBGROUPS>;
+// Per staged splat, its three gradient vec4 (see back_step), per subgroup.
+var<workgroup> acc_sg: array<vec4<f32>, BATCH * 3u * MAX_SUBGROUPS>;
 
 // One-dimensional (subgroup builtins need it): invocation li is pixel (li % TILE, li / TILE).
 @compute @workgroup_size(TILE_PIXELS)
@@ -31,8 +32,8 @@ fn main(
         let lo = max(hi, BATCH) - BATCH;
         let n = hi - lo;
         workgroupBarrier();
-        for (var q = li; q < n * SGRAD * MAX_SUBGROUPS; q += TILE_PIXELS) {
-            acc_sg[q] = 0.0;
+        for (var q = li; q < n * 3u * MAX_SUBGROUPS; q += TILE_PIXELS) {
+            acc_sg[q] = vec4<f32>(0.0);
         }
         back_stage(li, range.x, lo, n, tile);
         workgroupBarrier();
@@ -44,21 +45,25 @@ fn main(
             let k = firstLeadingBit(todo);
             todo &= ~(1u << k);
             let v = back_step(k, (mine & (1u << k)) != 0u, &st);
-            for (var j = 0u; j < SGRAD; j++) {
-                let sum = subgroupAdd(v[j]);
-                // Every invocation of the subgroup is here (its union walk is uniform).
-                if lane == 0u {
-                    acc_sg[(k * SGRAD + j) * MAX_SUBGROUPS + sg] = sum;
-                }
+            let s0 = subgroupAdd(v[0]);
+            let s1 = subgroupAdd(v[1]);
+            let s2 = subgroupAdd(v[2]);
+            // Every invocation of the subgroup is here (its union walk is uniform).
+            if lane == 0u {
+                acc_sg[(3u * k) * MAX_SUBGROUPS + sg] = s0;
+                acc_sg[(3u * k + 1u) * MAX_SUBGROUPS + sg] = s1;
+                acc_sg[(3u * k + 2u) * MAX_SUBGROUPS + sg] = s2;
             }
         }
         workgroupBarrier();
         for (var q = li; q < n * SGRAD; q += TILE_PIXELS) {
+            let e = q / SGRAD;
+            let j = q % SGRAD;
             var sum = 0.0;
             for (var s = 0u; s < subgroups; s++) {
-                sum += acc_sg[q * MAX_SUBGROUPS + s];
+                sum += acc_sg[(3u * e + j / 4u) * MAX_SUBGROUPS + s][j % 4u];
             }
-            entry_grads[sh_pos[q / SGRAD] * SGRAD + q % SGRAD] = sum;
+            entry_grads[sh_pos[e] * SGRAD + j] = sum;
         }
         hi = lo;
     }
