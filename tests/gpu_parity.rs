@@ -169,7 +169,7 @@ fn matches_cpu(mut g: GpuRasterizer) {
         let tp = g.backward_pose(&view, &cloud, &d_out, &mut gg).unwrap();
         compare_group(&tag("pose-only twist"), &tp.map(|v| v as f32), &tc.map(|v| v as f32), &mut failures);
         let down = g.transfers().backward_down;
-        if !(down <= 1024) {
+        if down > 1024 {
             failures.push(tag(&format!("the pose-only backward read back {down} bytes")));
         }
         cases += 1;
