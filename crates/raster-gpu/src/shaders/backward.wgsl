@@ -89,6 +89,15 @@ fn back_stage(li: u32, range_x: u32, lo: u32, n: u32, tile: u32) {
     }
 }
 
+// Stages the batch of entries lo..lo + n and folds its masks (every invocation calls it, after
+// clearing its accumulators; barriers inside).
+fn back_prepare(li: u32, range_x: u32, lo: u32, n: u32, tile: u32) {
+    back_stage(li, range_x, lo, n, tile);
+    workgroupBarrier();
+    fold_masks(li, n);
+    workgroupBarrier();
+}
+
 // The staged splats pixel `lid` steps back through in the batch of entries lo.. (its box
 // splats before its `last`).
 fn back_mask(lid: vec3<u32>, st: Back, lo: u32, n: u32) -> u32 {

@@ -35,10 +35,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         for (var q = li; q < n * TILE * SGRAD; q += TILE_PIXELS) {
             atomicStore(&acc_grad[q], 0u);
         }
-        back_stage(li, range.x, lo, n, tile);
-        workgroupBarrier();
-        fold_masks(li, n);
-        workgroupBarrier();
+        back_prepare(li, range.x, lo, n, tile);
         let mine = back_mask(lid, st, lo, n);
         // Every staged splat with a uniform index (uniform loads), back to front.
         for (var kk = n; kk > 0u; kk--) {

@@ -35,10 +35,7 @@ fn main(
         for (var q = li; q < n * 3u * MAX_SUBGROUPS; q += TILE_PIXELS) {
             acc_sg[q] = vec4<f32>(0.0);
         }
-        back_stage(li, range.x, lo, n, tile);
-        workgroupBarrier();
-        fold_masks(li, n);
-        workgroupBarrier();
+        back_prepare(li, range.x, lo, n, tile);
         let mine = back_mask(lid, st, lo, n);
         var todo = subgroupOr(mine);
         while todo != 0u {
