@@ -10,7 +10,7 @@ use std::path::PathBuf;
 /// Arguments of `motiongs render`.
 #[derive(Args, Debug)]
 pub struct RenderArgs {
-    /// Map in the standard 3DGS PLY layout.
+    /// Map in the standard 3DGS PLY layout or PlayCanvas's compressed one.
     #[arg(long)]
     pub map: PathBuf,
     /// Camera pose in the world as in TUM files: "tx ty tz qx qy qz qw" (camera-to-world).

@@ -57,6 +57,17 @@ pub enum BackendArg {
     Wgpu,
 }
 
+/// How the map is written.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq)]
+pub enum MapFormatArg {
+    /// `map.ply`: the standard 3DGS PLY (float properties; every splat viewer reads it).
+    Ply,
+    /// `map.compressed.ply`: PlayCanvas's compressed PLY (chunked quantisation, about 16 bytes
+    /// a Gaussian at SH degree 0; SuperSplat and the PlayCanvas engine read it). Lossy; mask
+    /// logits are not stored.
+    Compressed,
+}
+
 /// Instruction set of the CPU rasterizer's kernels.
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq)]
 pub enum CpuSimdArg {
@@ -113,6 +124,9 @@ pub struct CommonArgs {
     /// the same names as the results are replaced).
     #[arg(long)]
     pub force: bool,
+    /// How the map is written.
+    #[arg(long, value_enum, default_value_t = MapFormatArg::Ply)]
+    pub map_format: MapFormatArg,
     /// Preset that fills the fields the `--config` file leaves out (default: the dataset's
     /// family).
     #[arg(long, value_enum)]
@@ -458,7 +472,7 @@ where
     if let Some(r) = on_progress.recorder.take() {
         r.finish()?;
     }
-    write_results(&out, loaded, results, &gt)?;
+    write_results(&out, loaded, results, &gt, common.map_format)?;
     if !quiet {
         let m = &out.metrics;
         let cm = |x: Option<f64>| x.map_or("n/a".into(), |v| format!("{:.2} cm", v * 100.0));
@@ -499,11 +513,15 @@ where
     Ok(())
 }
 
-fn write_results(out: &SlamOutput, cfg: &LoadedConfig, results: ResultsDir, gt: &Trajectory) -> Result<()> {
+fn write_results(out: &SlamOutput, cfg: &LoadedConfig, results: ResultsDir, gt: &Trajectory, map_format: MapFormatArg) -> Result<()> {
+    let map = match map_format {
+        MapFormatArg::Ply => ("map.ply", ply::encode_ply(&out.map)),
+        MapFormatArg::Compressed => ("map.compressed.ply", ply::encode_compressed_ply(&out.map)),
+    };
     let mut files: Vec<(&'static str, Vec<u8>)> = vec![
         ("trajectory.txt", out.trajectory.to_tum().into_bytes()),
         ("keyframes.txt", out.keyframes.to_tum().into_bytes()),
-        ("map.ply", ply::encode_ply(&out.map)),
+        map,
         ("metrics.json", serde_json::to_vec_pretty(&out.metrics)?),
         ("config.toml", cfg.to_toml().into_bytes()),
     ];

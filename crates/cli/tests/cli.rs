@@ -233,6 +233,22 @@ fn demo_runs_end_to_end() {
 }
 
 #[test]
+fn demo_writes_a_compressed_map_on_request() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = motiongs(&["demo", "--frames", "6", "--width", "64", "--out", out.to_str().unwrap(), "--threads", "single", "--map-format", "compressed"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!out.join("map.ply").exists());
+    let map = motiongs_core::ply::read_ply(&out.join("map.compressed.ply")).unwrap();
+    let metrics: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(map.len() as u64, metrics["gaussians"].as_u64().unwrap());
+    // The plain map again: the compressed one is a stale file of the previous result, removed.
+    let o = motiongs(&["demo", "--frames", "6", "--width", "64", "--out", out.to_str().unwrap(), "--threads", "single", "--force"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("map.ply").exists() && !out.join("map.compressed.ply").exists());
+}
+
+#[test]
 fn demo_takes_droid_weights_and_names_a_bad_file() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("demo");

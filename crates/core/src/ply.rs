@@ -5,12 +5,19 @@
 //! as logs, quaternion `w x y z`). `f_rest` is channel-major as in 3DGS: `f_rest[c * (K-1) + k-1]`
 //! holds coefficient `k` of channel `c`. A masked cloud adds a `mask_logit` property, which
 //! viewers ignore.
+//!
+//! [`decode_ply`] also reads PlayCanvas's compressed layout (elements `chunk`, `vertex`, `sh`),
+//! which [`encode_compressed_ply`] writes (see the `compressed` module: 16 bytes a Gaussian at
+//! SH degree 0, lossy).
 
 use crate::{CoreError, GaussianCloud, MaskMode, sh_coeffs_for_degree};
 use std::collections::HashMap;
 use crate::io::{MAX_PLY_HEADER_LINE, MAX_PLY_HEADER_LINES, MAX_PLY_PROPERTIES, MAX_PLY_VERTICES};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::Path;
+
+mod compressed;
+pub use compressed::{CHUNK as COMPRESSED_CHUNK, encode_compressed_ply, write_compressed_ply};
 
 /// Property names in file order for a cloud of SH degree `degree`.
 fn property_names(degree: u32, masked: bool) -> Vec<String> {
@@ -63,11 +70,12 @@ pub fn write_ply(cloud: &GaussianCloud, path: &Path) -> Result<(), CoreError> {
     crate::io::write_bytes_atomically(path, &encode_ply(cloud))
 }
 
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
 enum Scalar {
     F32,
     F64,
     U8,
+    U32,
 }
 
 impl Scalar {
@@ -76,6 +84,7 @@ impl Scalar {
             "float" | "float32" => Some(Scalar::F32),
             "double" | "float64" => Some(Scalar::F64),
             "uchar" | "uint8" => Some(Scalar::U8),
+            "uint" | "uint32" => Some(Scalar::U32),
             _ => None,
         }
     }
@@ -84,6 +93,7 @@ impl Scalar {
             Scalar::F32 => 4,
             Scalar::F64 => 8,
             Scalar::U8 => 1,
+            Scalar::U32 => 4,
         }
     }
     fn read(self, b: &[u8]) -> f32 {
@@ -91,6 +101,7 @@ impl Scalar {
             Scalar::F32 => f32::from_le_bytes(b[..4].try_into().expect("4 bytes")),
             Scalar::F64 => f64::from_le_bytes(b[..8].try_into().expect("8 bytes")) as f32,
             Scalar::U8 => b[0] as f32,
+            Scalar::U32 => u32::from_le_bytes(b[..4].try_into().expect("4 bytes")) as f32,
         }
     }
 }
@@ -151,6 +162,34 @@ pub fn read_ply(path: &Path) -> Result<GaussianCloud, CoreError> {
 /// memory grows only with the bytes the file really holds.
 pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud, CoreError> {
     let err = |m: String| CoreError::Ply { path: path.to_path_buf(), message: m };
+    let elements = parse_header(&mut reader, path)?;
+    let names: Vec<&str> = elements.iter().map(|e| e.name.as_str()).collect();
+    match names.as_slice() {
+        ["vertex"] => decode_standard(reader, path, &elements[0]),
+        ["chunk", "vertex"] | ["chunk", "vertex", "sh"] => compressed::decode(reader, path, &elements),
+        [] => Err(err("no vertex element".into())),
+        other => Err(err(format!("elements {other:?} are neither the 3DGS layout (vertex) nor the compressed one (chunk, vertex[, sh])"))),
+    }
+}
+
+/// An element of a PLY header: its name, count and scalar properties.
+struct Element {
+    name: String,
+    count: u64,
+    props: Vec<(String, Scalar)>,
+}
+
+impl Element {
+    /// Bytes of one row.
+    fn stride(&self) -> usize {
+        self.props.iter().map(|(_, s)| s.size()).sum()
+    }
+}
+
+/// The elements of a binary little-endian PLY header, the reader left at the data. Bounded
+/// as [`decode_ply`] says.
+fn parse_header(reader: &mut impl BufRead, path: &Path) -> Result<Vec<Element>, CoreError> {
+    let err = |m: String| CoreError::Ply { path: path.to_path_buf(), message: m };
     let mut line = String::new();
     let mut lines_read = 0usize;
     let mut read_line = |line: &mut String| -> Result<(), CoreError> {
@@ -160,7 +199,7 @@ pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud
             return Err(err(format!("header has more than {MAX_PLY_HEADER_LINES} lines")));
         }
         let limit = MAX_PLY_HEADER_LINE as u64 + 1;
-        let n = (&mut reader).take(limit).read_line(line).map_err(|e| match e.kind() {
+        let n = reader.take(limit).read_line(line).map_err(|e| match e.kind() {
             std::io::ErrorKind::InvalidData => err(format!("header line {lines_read} is not UTF-8 text")),
             _ => CoreError::io(path, e),
         })?;
@@ -176,9 +215,7 @@ pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud
     if line.trim() != "ply" {
         return Err(err("not a PLY file (no 'ply' magic)".into()));
     }
-    let mut count: Option<u64> = None;
-    let mut props: Vec<(String, Scalar)> = Vec::new();
-    let mut in_vertex = false;
+    let mut elements: Vec<Element> = Vec::new();
     let mut format_seen = false;
     loop {
         read_line(&mut line)?;
@@ -192,32 +229,34 @@ pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud
                 format_seen = true;
             }
             ["element", name, n] => {
-                if count.is_some() {
-                    return Err(err(format!("element '{name}' after 'vertex' is not supported")));
+                if elements.len() == 3 {
+                    return Err(err(format!("element '{name}': more than three elements")));
                 }
-                if *name != "vertex" {
-                    return Err(err(format!("element '{name}' before 'vertex' is not supported")));
+                if elements.iter().any(|e| e.name == *name) {
+                    return Err(err(format!("element '{name}' is declared twice")));
                 }
-                let c: u64 = n.parse().map_err(|_| err(format!("bad vertex count '{n}'")))?;
+                let c: u64 = n.parse().map_err(|_| err(format!("bad {name} count '{n}'")))?;
                 if c > MAX_PLY_VERTICES {
                     return Err(CoreError::TooLarge {
                         path: path.to_path_buf(),
-                        message: format!("PLY header declares {c} vertices, more than the limit of {MAX_PLY_VERTICES}"),
+                        message: format!("PLY header declares {c} {name} rows, more than the limit of {MAX_PLY_VERTICES}"),
                     });
                 }
-                count = Some(c);
-                in_vertex = true;
+                elements.push(Element { name: name.to_string(), count: c, props: Vec::new() });
             }
             ["property", "list", ..] => return Err(err("list properties are not supported".into())),
-            ["property", ty, name] if in_vertex => {
+            ["property", ty, name] => {
+                let Some(el) = elements.last_mut() else {
+                    return Err(err(format!("property '{name}' before any element")));
+                };
                 let s = Scalar::parse(ty).ok_or_else(|| err(format!("property '{name}' has unsupported type '{ty}'")))?;
-                if props.iter().any(|(n, _)| n == name) {
+                if el.props.iter().any(|(n, _)| n == name) {
                     return Err(err(format!("property '{name}' is declared twice")));
                 }
-                if props.len() == MAX_PLY_PROPERTIES {
-                    return Err(err(format!("more than {MAX_PLY_PROPERTIES} vertex properties")));
+                if el.props.len() == MAX_PLY_PROPERTIES {
+                    return Err(err(format!("more than {MAX_PLY_PROPERTIES} {} properties", el.name)));
                 }
-                props.push((name.to_string(), s));
+                el.props.push((name.to_string(), s));
             }
             ["comment", ..] | ["obj_info", ..] | [] => {}
             other => return Err(err(format!("unexpected header line '{}'", other.join(" ")))),
@@ -226,10 +265,37 @@ pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud
     if !format_seen {
         return Err(err("no 'format' line".into()));
     }
-    let n = count.ok_or_else(|| err("no vertex element".into()))?;
+    Ok(elements)
+}
+
+/// Reads the rows of `el` (all of them, or an error naming what is missing).
+fn read_rows(reader: &mut impl Read, path: &Path, el: &Element) -> Result<Vec<u8>, CoreError> {
+    let stride = el.stride();
+    let too_large = || CoreError::TooLarge {
+        path: path.to_path_buf(),
+        message: format!("{} {} rows of {stride} bytes overflow the address space", el.count, el.name),
+    };
+    let bytes = el.count.checked_mul(stride as u64).ok_or_else(too_large)?;
+    let bytes = usize::try_from(bytes).map_err(|_| too_large())?;
+    let data = read_at_most(reader, bytes).map_err(|e| CoreError::io(path, e))?;
+    if data.len() < bytes {
+        let what = if el.name == "vertex" { "vertices".to_string() } else { format!("{} rows", el.name) };
+        return Err(CoreError::Ply {
+            path: path.to_path_buf(),
+            message: format!("file holds fewer than the {} {what} its header declares ({} of {bytes} data bytes)", el.count, data.len()),
+        });
+    }
+    Ok(data)
+}
+
+/// The standard layout: one `vertex` element.
+fn decode_standard(mut reader: impl BufRead, path: &Path, el: &Element) -> Result<GaussianCloud, CoreError> {
+    let err = |m: String| CoreError::Ply { path: path.to_path_buf(), message: m };
+    let props = &el.props;
+
     let mut offsets: HashMap<&str, (usize, Scalar)> = HashMap::new();
     let mut stride = 0;
-    for (name, s) in &props {
+    for (name, s) in props {
         offsets.insert(name.as_str(), (stride, *s));
         stride += s.size();
     }
@@ -249,25 +315,13 @@ pub fn decode_ply(mut reader: impl BufRead, path: &Path) -> Result<GaussianCloud
     let rot = req(&["rot_0", "rot_1", "rot_2", "rot_3"])?;
     let mask = offsets.get("mask_logit").copied();
 
-    let too_large = || CoreError::TooLarge {
-        path: path.to_path_buf(),
-        message: format!("{n} vertices of {stride} bytes overflow the address space"),
-    };
-    let bytes = n.checked_mul(stride as u64).ok_or_else(too_large)?;
-    let bytes = usize::try_from(bytes).map_err(|_| too_large())?;
-    let data = read_at_most(&mut reader, bytes).map_err(|e| CoreError::io(path, e))?;
-    if data.len() < bytes {
-        return Err(err(format!(
-            "file holds fewer than the {n} vertices its header declares ({} of {bytes} data bytes)",
-            data.len()
-        )));
-    }
+    let data = read_rows(&mut reader, path, el)?;
     let mut cloud = GaussianCloud::new(degree, if mask.is_some() { MaskMode::Masked } else { MaskMode::Unmasked });
     let mut g = crate::Gaussian::isotropic([0.0; 3], 1.0, 0.5, [0.5; 3]);
     g.sh = vec![[0.0; 3]; k];
     let rd = |row: &[u8], (o, s): (usize, Scalar)| s.read(&row[o..]);
     for (v, row) in data.chunks_exact(stride).enumerate() {
-        if let Some(((name, _), _)) = props.iter().zip(row_values(row, &props)).find(|(_, x)| !x.is_finite()) {
+        if let Some(((name, _), _)) = props.iter().zip(row_values(row, props)).find(|(_, x)| !x.is_finite()) {
             return Err(err(format!("vertex {v}: property '{name}' is not finite")));
         }
         g.mean = [rd(row, pos[0]), rd(row, pos[1]), rd(row, pos[2])];
