@@ -9,18 +9,30 @@
 //!
 //! ## Pipeline (one entry point per file under `src/shaders`)
 //! Forward: `project` (per Gaussian: splat, tile rectangle, tile count, depth key) -> stable
-//! radix sort by depth (`radix_count`, prefix sum `scan_block`/`scan_sums`/`scan_add`,
-//! `radix_scatter`; 8-bit digits) -> `gather_counts` + prefix sum (each Gaussian's first
-//! entry) -> `emit_entries` (key = tile) -> stable radix sort by tile -> `tile_ranges` ->
+//! radix sort by depth ([`sort`]: `radix_count`, prefix sum `scan_block`/`scan_sums`/
+//! `scan_add`, `radix_scatter`; 8-bit digits) -> `gather_counts` + prefix sum (each Gaussian's
+//! first entry) -> `emit_entries` (key = tile) -> stable radix sort by tile -> `tile_ranges` ->
 //! `raster_forward` (workgroup per tile). Ties in depth keep the index order, so every tile's
-//! list is in the CPU's order. Backward: `raster_backward` (each entry's gradient summed over
-//! the tile in workgroup memory: float adds by compare-and-swap on u32 per tile row, then the
-//! 16 row sums in order; stored per entry, no global atomics) -> `project_backward` (per
-//! Gaussian: its entries summed in order, then every parameter and its twist share) ->
-//! `twist_reduce` (one workgroup, tree). Only u32 atomics are used (the CAS adds, `atomicMax`
-//! on visibility flags), so any adapter works without the float-atomic feature. The order of
-//! the CAS adds within a row varies, so gradients may differ from run to run in the last bits.
+//! list is in the CPU's order. The compositing stages 32 splats at a time as vec4s, folds their
+//! boxes into row and column bit masks (`tile.wgsl`), and each pixel walks only the splats
+//! whose box holds it; a tile stops once all its pixels are saturated. With pose Jacobians,
+//! `project_tangent` (per Gaussian: the splat's 9x6 tangent) and the same compositing kernel
+//! with the `POSE_JACOBIANS` override carry them per pixel (forward mode).
+//! Backward: `raster_backward` (each entry's screen-space gradient summed over the tile, stored
+//! per entry: no global atomics) -> `project_backward` (per Gaussian: its entries summed in
+//! order, then every parameter and its twist share; the twist alone for a pose-only backward)
+//! -> `twist_reduce` (one workgroup, tree).
 //!
+//! ## Two kernel variants ([`Variant`])
+//! Where the adapter has subgroup operations (`Features::SUBGROUP`, subgroups of at least
+//! [`contract::MIN_SUBGROUP_SIZE`]), a subgroup walks the union of its pixels' splats with a
+//! uniform index, and the backward sums each splat's gradient with `subgroupAdd` into a slot
+//! per subgroup, added in order: no atomics, deterministic. Elsewhere (or with
+//! [`Subgroups::Off`]) the portable kernels walk every staged splat and add gradients per tile
+//! row by compare-and-swap on u32 bit patterns (no float-atomic feature needed; the order of
+//! those adds varies, so gradients may differ between runs in the last bits). The parity tests
+//! run both where the adapter has subgroups.
+
 //! ## The host-kernel contract ([`contract`])
 //! Uniform blocks are `#[repr(C)]` Pod structs whose WGSL declarations are generated into a
 //! prelude together with the shared constants (the rules of `motiongs_core::raster::rules`,
