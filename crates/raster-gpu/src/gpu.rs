@@ -202,7 +202,10 @@ impl Gpu {
                 layout: Some(&pipeline_layout),
                 module: &module,
                 entry_point: Some("main"),
-                compilation_options: wgpu::PipelineCompilationOptions { constants: kernel.overrides(), ..Default::default() },
+                // Every kernel writes the workgroup memory it reads before reading it (the parity
+                // tests run both variants this way); zeroing it costs the forward, with its 9 KB
+                // of tangent staging, ~15% on llvmpipe.
+                compilation_options: wgpu::PipelineCompilationOptions { constants: kernel.overrides(), zero_initialize_workgroup_memory: false },
                 cache: None,
             }));
             layouts.push(layout);
