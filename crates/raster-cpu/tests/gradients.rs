@@ -44,11 +44,25 @@ impl Check {
     }
 }
 
-fn fd<F: FnMut(f32) -> GaussianCloud>(r: &mut CpuRasterizer, scene: &Scene, f: &Functional, h: f32, mut make: F) -> f64 {
+fn fd<F: FnMut(f32) -> GaussianCloud>(r: &mut CpuRasterizer, scene: &Scene, f: &Functional, h: f32, make: F) -> f64 {
+    fd_sides(r, scene, f, h, make, 0.0).0
+}
+
+/// The central difference and whether the two one-sided differences about the loss `l0` at
+/// zero disagree by more than [`KINK_RATIO`] of the larger: a kink inside `(-h, h)`, where a
+/// difference says nothing about the derivative at zero.
+fn fd_sides<F: FnMut(f32) -> GaussianCloud>(r: &mut CpuRasterizer, scene: &Scene, f: &Functional, h: f32, mut make: F, l0: f64) -> (f64, bool) {
     let lp = loss(r, &scene.view, &make(h), f);
     let lm = loss(r, &scene.view, &make(-h), f);
-    (lp - lm) / (2.0 * h as f64)
+    let (fwd, bwd) = ((lp - l0) / h as f64, (l0 - lm) / h as f64);
+    ((lp - lm) / (2.0 * h as f64), (fwd - bwd).abs() > KINK_RATIO * fwd.abs().max(bwd.abs()))
 }
+
+/// One-sided differences this far apart (relative) mark a kink. The smooth cutoff keeps one:
+/// a colour channel clamped at 0 (3DGS's `max(colour, 0)`), which an SH step can straddle
+/// (CI seed 234875378991840079, n 1, degree 3: analytic -0.348 against fd -0.288). Elsewhere
+/// the loss is smooth and the sides differ by O(h).
+const KINK_RATIO: f64 = 0.2;
 
 /// Checks every gradient of one random scene on every SIMD path; returns the failures.
 fn check_scene(seed: u64, n: usize, degree: u32) -> Vec<String> {
@@ -72,6 +86,8 @@ fn check_scene_on(path: SimdPath, seed: u64, n: usize, degree: u32) -> Vec<Strin
     let mut opac = Vec::new();
     let mut shs = Vec::new();
     let mut masks = Vec::new();
+    let l0 = loss(&mut r, &scene.view, &scene.cloud, &f);
+    let mut sh_kinks = 0;
     for i in 0..n {
         for a in 0..3 {
             let d = fd(&mut r, &scene, &f, h, |e| {
@@ -129,12 +145,23 @@ fn check_scene_on(path: SimdPath, seed: u64, n: usize, degree: u32) -> Vec<Strin
         opac.push((format!("g{i}"), g.opacity_logits[i] as f64, d));
         for kk in 0..coeffs {
             for ch in 0..3 {
-                let d = fd(&mut r, &scene, &f, h, |e| {
-                    let mut c = scene.cloud.clone();
-                    c.params_mut().sh[i * coeffs + kk][ch] += e;
-                    c
-                });
-                shs.push((format!("g{i} k{kk} c{ch}"), g.sh[i * coeffs + kk][ch] as f64, d));
+                let (d, kink) = fd_sides(
+                    &mut r,
+                    &scene,
+                    &f,
+                    h,
+                    |e| {
+                        let mut c = scene.cloud.clone();
+                        c.params_mut().sh[i * coeffs + kk][ch] += e;
+                        c
+                    },
+                    l0,
+                );
+                if kink {
+                    sh_kinks += 1;
+                } else {
+                    shs.push((format!("g{i} k{kk} c{ch}"), g.sh[i * coeffs + kk][ch] as f64, d));
+                }
             }
         }
         let d = fd(&mut r, &scene, &f, h, |e| {
@@ -149,6 +176,10 @@ fn check_scene_on(path: SimdPath, seed: u64, n: usize, degree: u32) -> Vec<Strin
     check.group("quaternion", &quats);
     check.group("opacity_logit", &opac);
     check.group("sh", &shs);
+    // The clamp is a rare corner: most entries must be checked, or the test says little.
+    if !(3 * sh_kinks <= n * coeffs * 3) {
+        check.failures.push(format!("sh: {sh_kinks} of {} entries straddle the colour clamp", n * coeffs * 3));
+    }
     check.group("mask_logit", &masks);
 
     let ht = TWIST_STEP;
@@ -191,4 +222,12 @@ fn scenes_sensitive_to_the_step() {
     let failures: Vec<String> =
         [(11597314513363910465u64, 4, 3), (1499974653414933131, 1, 1)].into_iter().flat_map(|(s, n, d)| check_scene(s, n, d)).collect();
     assert!(failures.is_empty(), "{} failures:\n{}", failures.len(), failures.join("\n"));
+}
+
+#[test]
+fn a_straddled_colour_clamp_is_not_a_gradient_error() {
+    // The scene of the CI failure (see `KINK_RATIO`): blue of its one Gaussian within an SH step
+    // of the clamp.
+    let failures = check_scene(234875378991840079, 1, 3);
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
