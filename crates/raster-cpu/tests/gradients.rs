@@ -177,7 +177,7 @@ fn check_scene_on(path: SimdPath, seed: u64, n: usize, degree: u32) -> Vec<Strin
     check.group("opacity_logit", &opac);
     check.group("sh", &shs);
     // The clamp is a rare corner: most entries must be checked, or the test says little.
-    if !(3 * sh_kinks <= n * coeffs * 3) {
+    if sh_kinks > n * coeffs {
         check.failures.push(format!("sh: {sh_kinks} of {} entries straddle the colour clamp", n * coeffs * 3));
     }
     check.group("mask_logit", &masks);
