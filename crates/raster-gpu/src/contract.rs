@@ -204,9 +204,6 @@ pub const RADIX_BITS: u32 = 8;
 /// Floats per projected splat: u, v, conic A B C, opacity, r g b, depth, radius, valid, box
 /// x_min x_max y_min y_max (i32 bit patterns).
 pub const SPLAT: u32 = 16;
-/// The first floats of a splat, those the compositing reads per pixel (u v, conic, opacity,
-/// rgb, depth).
-pub const SPLAT_SHADED: u32 = 10;
 /// Offset of a splat's screen radius in its floats.
 pub const SPLAT_RADIUS: u32 = 10;
 /// Offset of a splat's validity flag (1.0 when projected) in its floats.
@@ -732,7 +729,6 @@ pub fn prelude(variant: Variant) -> String {
         ("MIN_SUBGROUP_SIZE", MIN_SUBGROUP_SIZE),
         ("RADIX_DIGITS", 1 << RADIX_BITS),
         ("SPLAT", SPLAT),
-        ("SPLAT_SHADED", SPLAT_SHADED),
         ("SPLAT_RADIUS", SPLAT_RADIUS),
         ("SPLAT_VALID", SPLAT_VALID),
         ("SPLAT_BOX", SPLAT_BOX),

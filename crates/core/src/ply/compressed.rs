@@ -136,13 +136,7 @@ fn spread3(v: u32) -> u32 {
 /// the index order), so that a chunk's Gaussians are close and its bounds tight.
 pub(crate) fn morton_order(cloud: &GaussianCloud) -> Vec<usize> {
     let means = cloud.means();
-    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-    for m in means {
-        for a in 0..3 {
-            lo[a] = lo[a].min(m[a]);
-            hi[a] = hi[a].max(m[a]);
-        }
-    }
+    let (lo, hi) = bounds(means.iter().copied());
     let cells = ((1u32 << MORTON_BITS) - 1) as f32;
     let code = |m: &[f32; 3]| {
         let q = |a: usize| (normalise(m[a], lo[a], hi[a]) * cells) as u32;

@@ -1,6 +1,6 @@
 // Backward of the compositing with subgroup operations: one workgroup per tile, one
 // invocation per pixel, the tile's entries back to front in batches of BATCH. A subgroup
-// walks the union of its pixels' splats (uniform index, no per-lane gathers), sums each
+// walks the union of its pixels' splats with a uniform index, sums each
 // splat's screen-space gradient over its pixels with subgroupAdd, and one invocation stores
 // the sum in the subgroup's own slot; the slots are then added in order (deterministic, no
 // atomics) and stored at the entry's emission position. Needs subgroups of at least

@@ -121,9 +121,9 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         }
         // Walk the splats any invocation of this group needs (`group_union`: the subgroup's
         // union where subgroups exist, else every splat of the batch) with a group-uniform
-        // index and no divergent break or continue, so that the staged loads are uniform
-        // (scalar loads, not per-lane gathers, on SIMD-on-CPU adapters); a pixel applies only
-        // its own bits.
+        // index and no divergent break or continue: the staged loads are uniform (a broadcast
+        // on GPUs), and the backward can reduce over the subgroup; a pixel applies only its
+        // own bits.
         var todo = group_union(mine, 0xffffffffu >> (32u - nb));
         var seen = 0u;
         while todo != 0u {
