@@ -499,8 +499,13 @@ where
         println!("map {} Gaussians, {:.2} MB | {:.2} fps ({:.1} s)", m.gaussians, m.map_bytes as f64 / 1e6, m.fps, m.seconds.total);
         let pf = &m.per_frame;
         println!(
-            "tracking {:.0} ms and {:.1} iterations per tracked frame | mapping {:.0} ms per keyframe | mapping queue mean {:.2}, max {}",
-            pf.tracking_ms_per_tracked_frame, pf.tracking_iterations_per_tracked_frame, pf.mapping_ms_per_keyframe, pf.mapping_queue_mean, pf.mapping_queue_max
+            "tracking {:.0} ms, {:.1} renders and {:.1} alignment iterations per tracked frame | mapping {:.0} ms per keyframe | mapping queue mean {:.2}, max {}",
+            pf.tracking_ms_per_tracked_frame,
+            pf.tracking_iterations_per_tracked_frame,
+            pf.alignment_iterations_per_tracked_frame,
+            pf.mapping_ms_per_keyframe,
+            pf.mapping_queue_mean,
+            pf.mapping_queue_max
         );
         if !m.degraded_frames.is_empty() {
             println!("{} frame problems (metrics.json lists them all):", m.degraded_frames.len());

@@ -35,7 +35,7 @@ fn bench_solver(bencher: divan::Bencher, i: usize, solver: Solver) {
     let mut scratch = TrackScratch::default();
     let r = track(&mut raster, &cloud, &pyramid, init, [0.0; 2], &cfg, &view, &mut scratch).expect("tracks");
     let err = r.camera_from_world.log().iter().map(|x| x * x).sum::<f64>().sqrt();
-    eprintln!("{solver:?} {w}x{h} {n}: {} iterations, twist error {err:.2e} (from {:.2e})", r.iterations, init.log().iter().map(|x| x * x).sum::<f64>().sqrt());
+    eprintln!("{solver:?} {w}x{h} {n}: {} iterations, {} alignment iterations, twist error {err:.2e} (from {:.2e})", r.iterations, r.alignment_iterations, init.log().iter().map(|x| x * x).sum::<f64>().sqrt());
     bencher.bench_local(|| track(&mut raster, &cloud, &pyramid, init, [0.0; 2], &cfg, &view, &mut scratch).expect("tracks"));
 }
 

@@ -72,6 +72,20 @@ impl Solver {
     }
 }
 
+/// What the Gauss-Newton tracker does before its rasterizer solve.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WarmStart {
+    /// Render the map once at the initial pose and align the frame to that render by image
+    /// warping over the whole pyramid (no render per iteration); the rasterizer's solve then
+    /// runs on the `rasterizer_levels` finest levels (the default: the coarse levels cost the
+    /// rasterizer's solve most of its evaluations).
+    #[default]
+    RenderAlign,
+    /// The rasterizer's solve on every pyramid level from the initial pose.
+    None,
+}
+
 /// The initial pose of a new motion keyframe.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -93,6 +107,17 @@ pub struct TrackingConfig {
     pub solver: Solver,
     /// Gauss-Newton: evaluations (renders with Jacobians) at most per pyramid level.
     pub gauss_newton_iterations: usize,
+    /// Gauss-Newton: the warm start before the rasterizer's solve (`render-align` or `none`).
+    pub warm_start: WarmStart,
+    /// Gauss-Newton warm start: image-alignment iterations at most per pyramid level.
+    pub warm_start_iterations: usize,
+    /// Gauss-Newton after a warm start: the rasterizer's solve runs on this many finest
+    /// pyramid levels (1 = full resolution only)...
+    pub rasterizer_levels: u32,
+    /// ... with at most this many evaluations a level (instead of `gauss_newton_iterations`:
+    /// from the aligned pose the remaining steps are small, and further evaluations mostly
+    /// creep along directions the cost hardly constrains).
+    pub rasterizer_evaluations: usize,
     /// Gauss-Newton: Huber threshold of the colour residuals (intensity units, 0..1).
     pub huber_color: f32,
     /// Gauss-Newton: Huber threshold of the depth residuals (m).
@@ -250,6 +275,10 @@ impl Default for TrackingConfig {
         Self {
             solver: Solver::Auto,
             gauss_newton_iterations: 10,
+            warm_start: WarmStart::RenderAlign,
+            warm_start_iterations: 20,
+            rasterizer_levels: 1,
+            rasterizer_evaluations: 3,
             huber_color: 0.02,
             huber_depth: 0.01,
             damping: 1e-4,
@@ -504,6 +533,9 @@ impl SlamConfig {
         c.check("tracking.lr_translation", t.lr_translation, Range::NonNegative);
         c.count("tracking.iterations", t.iterations, 0, MAX_COUNT);
         c.count("tracking.gauss_newton_iterations", t.gauss_newton_iterations, 0, MAX_COUNT);
+        c.count("tracking.warm_start_iterations", t.warm_start_iterations, 1, MAX_COUNT);
+        c.check("tracking.rasterizer_levels", t.rasterizer_levels, Range::Within(1.0, 8.0));
+        c.count("tracking.rasterizer_evaluations", t.rasterizer_evaluations, 1, MAX_COUNT);
         c.check("tracking.huber_color", t.huber_color, Range::Positive);
         c.check("tracking.huber_depth", t.huber_depth, Range::Positive);
         c.check("tracking.damping", t.damping, Range::Within(0.0, 1e6));

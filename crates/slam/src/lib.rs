@@ -43,6 +43,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+mod align;
 mod config;
 mod eval;
 pub mod losses;
@@ -53,7 +54,7 @@ mod system;
 pub mod tracking;
 
 pub use eval::{EVAL_INTERVAL, EvalConfig, EvalDescription, EvalProtocol};
-pub use config::{KeyframeConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, Threads, TrackingConfig};
+pub use config::{KeyframeConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, Threads, TrackingConfig, WarmStart};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
     FrameIssue, FrameReport, FrameSeconds, Finished, KeyframeDecision, MIN_VALID_DEPTH_FRACTION, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,

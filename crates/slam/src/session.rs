@@ -68,6 +68,9 @@ pub struct PerFrameFigures {
     pub tracking_ms_per_tracked_frame: f64,
     /// Optimiser iterations (renders) per pose solve.
     pub tracking_iterations_per_tracked_frame: f64,
+    /// Iterations of the Gauss-Newton warm start's image alignment per pose solve (a pass over
+    /// the pixels each, no render).
+    pub alignment_iterations_per_tracked_frame: f64,
     /// Milliseconds of mapping per information keyframe (growth, joint optimisation, colour
     /// refinement; on the mapping thread in two-thread mode).
     pub mapping_ms_per_keyframe: f64,
@@ -335,8 +338,10 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     /// Sum of `in_flight` after each tracked frame, and its maximum (for the metrics).
     queue_sum: usize,
     queue_max: usize,
-    /// Tracking iterations summed over the pose solves, and their number.
+    /// Tracking iterations and warm-start alignment iterations summed over the pose solves,
+    /// and their number.
     tracking_iterations: usize,
+    alignment_iterations: usize,
     pose_solves: usize,
     tracked: Vec<Tracked>,
     /// The keyframe window: its one owner (mapping is told its members with each keyframe).
@@ -401,6 +406,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             queue_sum: 0,
             queue_max: 0,
             tracking_iterations: 0,
+            alignment_iterations: 0,
             pose_solves: 0,
             tracked: Vec::new(),
             window: Vec::new(),
@@ -575,6 +581,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                 Ok(r) => {
                     report.tracking_iterations = r.iterations;
                     self.tracking_iterations += r.iterations;
+                    self.alignment_iterations += r.alignment_iterations;
                     let mut sorted = self.losses.clone();
                     sorted.sort_by(f64::total_cmp);
                     let median = sorted.get(sorted.len() / 2).copied();
@@ -741,6 +748,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                 pose_solves: self.pose_solves,
                 tracking_ms_per_tracked_frame: 1e3 * self.times.tracking / self.pose_solves.max(1) as f64,
                 tracking_iterations_per_tracked_frame: self.tracking_iterations as f64 / self.pose_solves.max(1) as f64,
+                alignment_iterations_per_tracked_frame: self.alignment_iterations as f64 / self.pose_solves.max(1) as f64,
                 mapping_ms_per_keyframe: 1e3 * self.times.mapping / self.info_frames.len().max(1) as f64,
                 mapping_queue_mean: self.queue_sum as f64 / tracked.len().max(1) as f64,
                 mapping_queue_max: self.queue_max,

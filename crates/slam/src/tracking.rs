@@ -24,9 +24,16 @@
 //!   small).
 //! - **Adam** on the analytic twist gradient of the L1 loss (the paper's choice), up to
 //!   `iterations` a level.
+//!
+//! Gauss-Newton's **warm start** (`warm_start = "render-align"`, the default; see the `align`
+//! module): one render at the initial pose, the frame aligned to it by image warping over the
+//! whole pyramid (a pass over the pixels an iteration, no render), then the rasterizer's solve
+//! above on the `rasterizer_levels` finest levels only, with at most `rasterizer_evaluations`
+//! evaluations a level. Without it the rasterizer's solve spends
+//! most of its evaluations on the coarse levels, where each still projects every Gaussian.
 
 use crate::losses::{LossWeights, gradient_mask, has_depth_residual, photometric_depth_loss, residual_scales};
-use crate::{SlamError, Solver, TrackingConfig};
+use crate::{SlamError, Solver, TrackingConfig, WarmStart};
 use motiongs_core::{
     DepthImage, GaussianCloud, GaussianGrads, Intrinsics, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, RgbImage,
     Se3, View,
@@ -79,8 +86,12 @@ pub struct TrackResult {
     pub camera_from_world: Se3,
     /// Final loss at full resolution.
     pub loss: f64,
-    /// Iterations run (all levels).
+    /// Renders made (all levels): Adam iterations, or Gauss-Newton evaluations with pose
+    /// Jacobians plus the warm start's render.
     pub iterations: usize,
+    /// Iterations of the warm start's image alignment (each a pass over the pixels, no
+    /// render); 0 without a warm start.
+    pub alignment_iterations: usize,
     /// Affine exposure `(a, b)`: `exp(a) I + b`.
     pub exposure: [f32; 2],
     /// Sorted lineage ids ([`GaussianCloud::ids`]) of the Gaussians visible at the final pose:
@@ -127,6 +138,7 @@ pub struct TrackScratch {
     /// The weights of the last accepted linearisation (`None` at a level's first evaluation).
     previous: Option<Linearisation>,
     spare: Linearisation,
+    align: crate::align::AlignScratch,
 }
 
 impl TrackScratch {
@@ -194,11 +206,11 @@ pub fn visible_lineages(out: &RenderOutput, cloud: &GaussianCloud) -> Vec<u32> {
 }
 
 /// Unknowns of the Gauss-Newton system: the twist, then log-gain and bias of the exposure.
-const UNKNOWNS: usize = 8;
+pub(crate) const UNKNOWNS: usize = 8;
 
 /// `J^T W J`, `J^T W r` and the robust cost, summed over some pixels.
 #[derive(Debug, Clone, Copy)]
-struct NormalEquations {
+pub(crate) struct NormalEquations {
     h: [[f64; UNKNOWNS]; UNKNOWNS],
     g: [f64; UNKNOWNS],
     cost: f64,
@@ -220,34 +232,46 @@ struct Linearisation {
 
 /// Huber cost of residual `r` and its IRLS weight `huber'(r) / r`.
 #[inline]
-fn huber(r: f32, delta: f32) -> (f32, f32) {
+pub(crate) fn huber(r: f32, delta: f32) -> (f32, f32) {
     let a = r.abs();
     if a <= delta { (0.5 * r * r / delta, 1.0 / delta) } else { (a - 0.5 * delta, 1.0 / a) }
 }
 
 impl NormalEquations {
-    const ZERO: Self = Self { h: [[0.0; UNKNOWNS]; UNKNOWNS], g: [0.0; UNKNOWNS], cost: 0.0, cost_at_previous_weights: 0.0 };
+    pub(crate) const ZERO: Self = Self { h: [[0.0; UNKNOWNS]; UNKNOWNS], g: [0.0; UNKNOWNS], cost: 0.0, cost_at_previous_weights: 0.0 };
 
-    /// Adds one residual `r` with Jacobian row `j`, loss weight `scale` and Huber threshold
-    /// `delta`: cost `scale * huber(r)`, IRLS weight `scale * huber'(r) / r`.
-    #[inline]
-    fn add(&mut self, j: &[f32; UNKNOWNS], r: f32, scale: f32, delta: f32) {
-        let (rho, w) = huber(r, delta);
-        self.cost += (scale * rho) as f64;
-        let sw = scale * w;
+    /// Adds `scale` times `o` (its costs included).
+    pub(crate) fn add_scaled(&mut self, o: &Self, scale: f64) {
+        self.cost += scale * o.cost;
+        self.cost_at_previous_weights += scale * o.cost_at_previous_weights;
         for p in 0..UNKNOWNS {
-            let wj = (sw * j[p]) as f64;
-            if wj == 0.0 {
-                continue;
-            }
-            self.g[p] += wj * r as f64;
+            self.g[p] += scale * o.g[p];
             for q in p..UNKNOWNS {
-                self.h[p][q] += wj * j[q] as f64;
+                self.h[p][q] += scale * o.h[p][q];
             }
         }
     }
 
-    fn add_assign(&mut self, o: &Self) {
+    /// The robust cost.
+    #[cfg(test)]
+    pub(crate) fn cost(&self) -> f64 {
+        self.cost
+    }
+
+    /// `J^T W r`: with IRLS weights, the gradient of the robust cost.
+    #[cfg(test)]
+    pub(crate) fn gradient(&self) -> [f64; UNKNOWNS] {
+        self.g
+    }
+
+    /// For a problem whose weights do not change between linearisations: the cost is what the
+    /// next step is judged by.
+    pub(crate) fn with_fixed_weights(mut self) -> Self {
+        self.cost_at_previous_weights = self.cost;
+        self
+    }
+
+    pub(crate) fn add_assign(&mut self, o: &Self) {
         self.cost += o.cost;
         self.cost_at_previous_weights += o.cost_at_previous_weights;
         for p in 0..UNKNOWNS {
@@ -308,6 +332,88 @@ impl NormalEquations {
     }
 }
 
+/// Residuals a [`PixelSums`] buffers before it sums them into its `f64` sums.
+const BLOCK: usize = 128;
+
+/// Sums of the normal equations over some pixels. Residuals are buffered as weighted and plain
+/// Jacobian rows; a full block is summed by a kernel compiled for the widest instruction set
+/// the CPU has (pulp's runtime dispatch: AVX2 + FMA or AVX-512 on x86-64, NEON on aarch64, the
+/// baseline otherwise; the binary itself targets baseline x86-64), in `f32` over the block
+/// (one 8-wide row of `J^T W J` a vector FMA), then added to the `f64` sums: a block's
+/// rounding is that of a hundred terms. Summed one by one in `f64` these sums were a third of
+/// a Gauss-Newton evaluation's instructions.
+pub(crate) struct PixelSums {
+    total: NormalEquations,
+    weighted: [[f32; UNKNOWNS]; BLOCK],
+    rows: [[f32; UNKNOWNS]; BLOCK],
+    residuals: [f32; BLOCK],
+    pending: usize,
+}
+
+impl PixelSums {
+    pub(crate) fn new() -> Self {
+        Self { total: NormalEquations::ZERO, weighted: [[0.0; UNKNOWNS]; BLOCK], rows: [[0.0; UNKNOWNS]; BLOCK], residuals: [0.0; BLOCK], pending: 0 }
+    }
+
+    /// Adds one residual `r` with Jacobian row `j`, loss weight `scale` and Huber threshold
+    /// `delta`: cost `scale * huber(r)`, IRLS weight `scale * huber'(r) / r`.
+    #[inline]
+    pub(crate) fn add(&mut self, j: &[f32; UNKNOWNS], r: f32, scale: f32, delta: f32) {
+        let (rho, w) = huber(r, delta);
+        self.total.cost += (scale * rho) as f64;
+        let sw = scale * w;
+        let k = self.pending;
+        self.weighted[k] = j.map(|x| sw * x);
+        self.rows[k] = *j;
+        self.residuals[k] = r;
+        self.pending += 1;
+        if self.pending == BLOCK {
+            self.fold();
+        }
+    }
+
+    /// Adds a cost that no unknown moves (a residual that could not be formed).
+    pub(crate) fn add_cost(&mut self, cost: f64) {
+        self.total.cost += cost;
+    }
+
+    fn fold(&mut self) {
+        struct Block<'a>(&'a [[f32; UNKNOWNS]], &'a [[f32; UNKNOWNS]], &'a [f32]);
+        impl pulp::WithSimd for Block<'_> {
+            type Output = ([[f32; UNKNOWNS]; UNKNOWNS], [f32; UNKNOWNS]);
+            #[inline(always)]
+            fn with_simd<S: pulp::Simd>(self, _: S) -> Self::Output {
+                let (mut h, mut g) = ([[0.0f32; UNKNOWNS]; UNKNOWNS], [0.0f32; UNKNOWNS]);
+                for ((wj, j), r) in self.0.iter().zip(self.1).zip(self.2) {
+                    for p in 0..UNKNOWNS {
+                        g[p] += wj[p] * r;
+                        // The full row (the lower triangle is never read): one vector.
+                        for q in 0..UNKNOWNS {
+                            h[p][q] += wj[p] * j[q];
+                        }
+                    }
+                }
+                (h, g)
+            }
+        }
+        let n = self.pending;
+        let (h, g) = pulp::Arch::new().dispatch(Block(&self.weighted[..n], &self.rows[..n], &self.residuals[..n]));
+        for p in 0..UNKNOWNS {
+            self.total.g[p] += g[p] as f64;
+            for q in p..UNKNOWNS {
+                self.total.h[p][q] += h[p][q] as f64;
+            }
+        }
+        self.pending = 0;
+    }
+
+    /// The sums.
+    pub(crate) fn finish(mut self) -> NormalEquations {
+        self.fold();
+        self.total
+    }
+}
+
 /// Rows of pixels each parallel task of the normal equations sums.
 const ROWS_PER_TASK: usize = 8;
 
@@ -355,6 +461,7 @@ fn normal_equations<R: Rasterizer>(
     let depth_weighting = cfg.depth_residual;
     s.partial.par_iter_mut().enumerate().for_each(|(task, ne)| {
         let rows = task * ROWS_PER_TASK..((task + 1) * ROWS_PER_TASK).min(h);
+        let mut sums = PixelSums::new();
         let mut at_previous = 0.0f32;
         for i in rows.start * w..rows.end * w {
             if mask.is_none_or(|m| m[i]) {
@@ -365,7 +472,7 @@ fn normal_equations<R: Rasterizer>(
                     let r = gain * rendered + exposure[1] - target[3 * i + c];
                     let d = &jac.color[3 * i + c];
                     let row = [gain * d[0], gain * d[1], gain * d[2], gain * d[3], gain * d[4], gain * d[5], gain * rendered, 1.0];
-                    ne.add(&row, r, sc * o, hc);
+                    sums.add(&row, r, sc * o, hc);
                     at_previous += o_prev * huber(r, hc).0;
                 }
             }
@@ -374,7 +481,7 @@ fn normal_equations<R: Rasterizer>(
                 if depth_valid[i] {
                     let d = &jac.depth[i];
                     let row = [d[0], d[1], d[2], d[3], d[4], d[5], 0.0, 0.0];
-                    ne.add(&row, r, sd * depth_weighting.weight(out.opacity[i]), hd);
+                    sums.add(&row, r, sd * depth_weighting.weight(out.opacity[i]), hd);
                 }
                 if let Some(p) = previous
                     && p.depth_valid[i]
@@ -385,6 +492,7 @@ fn normal_equations<R: Rasterizer>(
                 }
             }
         }
+        *ne = sums.finish();
         ne.cost_at_previous_weights = at_previous as f64;
     });
     let mut total = NormalEquations::ZERO;
@@ -397,8 +505,92 @@ fn normal_equations<R: Rasterizer>(
     Ok(Some(total))
 }
 
-/// Levenberg-Marquardt over the pyramid (see the module docs). `None` when the backend has no
-/// pose Jacobians (the caller falls back to Adam).
+/// A pose problem the Levenberg-Marquardt loop solves: its normal equations at a pose.
+pub(crate) trait PoseProblem {
+    /// The normal equations at `pose` (`T_cw`) and `exposure`; `None` when the problem cannot
+    /// be linearised (a backend without pose Jacobians).
+    fn linearise(&mut self, pose: Se3, exposure: [f32; 2]) -> Result<Option<NormalEquations>, SlamError>;
+    /// The linearisation just made becomes the one the next candidate is judged against.
+    fn accept(&mut self);
+}
+
+/// Levenberg-Marquardt on one level (see the module docs): at most `max_evaluations`
+/// linearisations, stopping when the twist step is below `tolerance`. Returns the pose, the
+/// exposure and the evaluations made, or `None` when the problem cannot be linearised.
+pub(crate) fn levenberg_marquardt<P: PoseProblem>(
+    problem: &mut P,
+    init: (Se3, [f32; 2]),
+    cfg: &TrackingConfig,
+    tolerance: f64,
+    max_evaluations: usize,
+) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
+    let (mut pose, mut expo) = init;
+    let unknowns = if cfg.exposure { UNKNOWNS } else { 6 };
+    let Some(mut current) = problem.linearise(pose, expo)? else {
+        return Ok(None);
+    };
+    problem.accept();
+    let mut evaluations = 1;
+    let mut lambda = cfg.damping;
+    while evaluations < max_evaluations {
+        let Some(mut step) = current.solve(unknowns, lambda) else { break };
+        // Trust region: a step longer than the bounds is shortened (all unknowns alike).
+        let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let shrink = (cfg.max_step_translation / norm(&step[0..3])).min(cfg.max_step_rotation / norm(&step[3..6])).min(1.0);
+        if shrink < 1.0 {
+            step.iter_mut().for_each(|x| *x *= shrink);
+        }
+        let tau: [f64; 6] = std::array::from_fn(|k| step[k]);
+        let candidate = Se3::exp(tau) * pose;
+        let candidate_expo = if cfg.exposure { [expo[0] + step[6] as f32, expo[1] + step[7] as f32] } else { expo };
+        if !candidate.is_finite() {
+            return Err(SlamError::TrackingDiverged("non-finite Gauss-Newton step".into()));
+        }
+        let next = problem.linearise(candidate, candidate_expo)?.expect("the problem was linearised a moment ago");
+        evaluations += 1;
+        let step_norm = norm(&tau);
+        tracing::trace!(evaluation = evaluations, step_norm, lambda, cost = current.cost, candidate_cost = next.cost_at_previous_weights, "gauss-newton step");
+        if next.cost_at_previous_weights < current.cost {
+            (pose, expo, current) = (candidate, candidate_expo, next);
+            problem.accept();
+            lambda = (lambda / 3.0).max(MIN_DAMPING);
+            if step_norm < tolerance {
+                break;
+            }
+        } else {
+            lambda *= 10.0;
+            if !(lambda < MAX_DAMPING) || step_norm < tolerance {
+                break; // no descent left at this level
+            }
+        }
+    }
+    Ok(Some((pose, expo, evaluations)))
+}
+
+/// One pyramid level of the rasterizer's solve: renders with pose Jacobians.
+struct RasterLevel<'a, R> {
+    raster: &'a mut R,
+    cloud: &'a GaussianCloud,
+    level: &'a FrameLevel,
+    base_view: &'a View,
+    cfg: &'a TrackingConfig,
+    s: &'a mut TrackScratch,
+}
+
+impl<R: Rasterizer> PoseProblem for RasterLevel<'_, R> {
+    fn linearise(&mut self, pose: Se3, exposure: [f32; 2]) -> Result<Option<NormalEquations>, SlamError> {
+        let view = View { camera_from_world: pose, intrinsics: self.level.intrinsics, ..*self.base_view };
+        normal_equations(self.raster, self.cloud, self.level, &view, exposure, self.cfg, self.s)
+    }
+
+    fn accept(&mut self) {
+        self.s.accept_linearisation();
+    }
+}
+
+/// Levenberg-Marquardt over the pyramid (see the module docs), after the warm start where the
+/// configuration asks for one. `None` when the backend has no pose Jacobians (the caller falls
+/// back to Adam).
 #[allow(clippy::too_many_arguments)]
 fn track_gauss_newton<R: Rasterizer>(
     raster: &mut R,
@@ -409,62 +601,49 @@ fn track_gauss_newton<R: Rasterizer>(
     cfg: &TrackingConfig,
     base_view: &View,
     s: &mut TrackScratch,
-) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
+) -> Result<Option<GaussNewtonOutcome>, SlamError> {
     let (mut pose, mut expo) = (init, exposure);
+    let mut outcome = GaussNewtonOutcome { pose, exposure: expo, evaluations: 0, alignment_iterations: 0 };
     if cfg.gauss_newton_iterations == 0 {
-        return Ok(Some((pose, expo, 0)));
+        return Ok(Some(outcome));
     }
-    let unknowns = if cfg.exposure { UNKNOWNS } else { 6 };
-    let mut iterations = 0;
-    for (l, level) in frame.levels.iter().enumerate().rev() {
-        let view_at = |pose: Se3| View { camera_from_world: pose, intrinsics: level.intrinsics, ..*base_view };
+    let (mut levels, mut evaluations) = (frame.levels.len(), cfg.gauss_newton_iterations);
+    // Without pose Jacobians the rasterizer's solve falls back to Adam: no warm start for it.
+    if cfg.warm_start == WarmStart::RenderAlign && raster.capabilities().pose_jacobians {
+        // The render the alignment warps is one evaluation.
+        outcome.evaluations += 1;
+        if let Some((p, e, n)) = crate::align::warm_start(raster, cloud, frame, (pose, expo), cfg, base_view, &mut s.out, &mut s.align)? {
+            (pose, expo) = (p, e);
+            outcome.alignment_iterations = n;
+            levels = levels.min(cfg.rasterizer_levels.max(1) as usize);
+            evaluations = cfg.rasterizer_evaluations.min(cfg.gauss_newton_iterations);
+        }
+    }
+    for l in (0..levels).rev() {
         // A pixel of level `l` is `2^l` full-resolution pixels: a coarse level only has to
         // bring the pose into the next level's basin, so its step tolerance doubles per level.
         let tolerance = cfg.convergence * (1u64 << l) as f64;
         s.previous = None;
-        let Some(mut current) = normal_equations(raster, cloud, level, &view_at(pose), expo, cfg, s)? else {
+        let mut problem = RasterLevel { raster: &mut *raster, cloud, level: &frame.levels[l], base_view, cfg, s: &mut *s };
+        let Some((p, e, n)) = levenberg_marquardt(&mut problem, (pose, expo), cfg, tolerance, evaluations)? else {
             return Ok(None);
         };
-        s.accept_linearisation();
-        iterations += 1;
-        let mut level_evaluations = 1;
-        let mut lambda = cfg.damping;
-        while level_evaluations < cfg.gauss_newton_iterations {
-            let Some(mut step) = current.solve(unknowns, lambda) else { break };
-            // Trust region: a step longer than the bounds is shortened (all unknowns alike).
-            let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
-            let shrink = (cfg.max_step_translation / norm(&step[0..3])).min(cfg.max_step_rotation / norm(&step[3..6])).min(1.0);
-            if shrink < 1.0 {
-                step.iter_mut().for_each(|x| *x *= shrink);
-            }
-            let tau: [f64; 6] = std::array::from_fn(|k| step[k]);
-            let candidate = Se3::exp(tau) * pose;
-            let candidate_expo = if cfg.exposure { [expo[0] + step[6] as f32, expo[1] + step[7] as f32] } else { expo };
-            if !candidate.is_finite() {
-                return Err(SlamError::TrackingDiverged("non-finite Gauss-Newton step".into()));
-            }
-            let next = normal_equations(raster, cloud, level, &view_at(candidate), candidate_expo, cfg, s)?
-                .expect("the backend gave pose Jacobians a moment ago");
-            iterations += 1;
-            level_evaluations += 1;
-            let step_norm = norm(&tau);
-            tracing::trace!(level = l, evaluation = level_evaluations, step_norm, lambda, cost = current.cost, candidate_cost = next.cost_at_previous_weights, "gauss-newton step");
-            if next.cost_at_previous_weights < current.cost {
-                (pose, expo, current) = (candidate, candidate_expo, next);
-                s.accept_linearisation();
-                lambda = (lambda / 3.0).max(MIN_DAMPING);
-                if step_norm < tolerance {
-                    break;
-                }
-            } else {
-                lambda *= 10.0;
-                if !(lambda < MAX_DAMPING) || step_norm < tolerance {
-                    break; // no descent left at this level
-                }
-            }
-        }
+        tracing::trace!(level = l, evaluations = n, moved = (p * pose.inverse()).log().iter().map(|x| x * x).sum::<f64>().sqrt(), "rasterizer solve");
+        (pose, expo) = (p, e);
+        outcome.evaluations += n;
     }
-    Ok(Some((pose, expo, iterations)))
+    (outcome.pose, outcome.exposure) = (pose, expo);
+    Ok(Some(outcome))
+}
+
+/// What the Gauss-Newton path gives back.
+struct GaussNewtonOutcome {
+    pose: Se3,
+    exposure: [f32; 2],
+    /// Renders: the warm start's, and those with pose Jacobians.
+    evaluations: usize,
+    /// Iterations of the warm start's image alignment (no render each).
+    alignment_iterations: usize,
 }
 
 /// Levenberg-Marquardt damping stays within these.
@@ -486,9 +665,12 @@ pub fn track<R: Rasterizer>(
         Solver::Adam => None,
         _ => track_gauss_newton(raster, cloud, frame, init, exposure, cfg, base_view, s)?,
     };
-    let (pose, expo, iterations) = match gauss_newton {
-        Some(r) => r,
-        None => track_adam(raster, cloud, frame, init, exposure, cfg, base_view, s)?,
+    let (pose, expo, iterations, alignment_iterations) = match gauss_newton {
+        Some(r) => (r.pose, r.exposure, r.evaluations, r.alignment_iterations),
+        None => {
+            let (pose, expo, iterations) = track_adam(raster, cloud, frame, init, exposure, cfg, base_view, s)?;
+            (pose, expo, iterations, 0)
+        }
     };
     // The L1 loss at the result, for both solvers alike (the session compares it with its
     // running median to detect failures), and the visible set at the final pose.
@@ -498,7 +680,7 @@ pub fn track<R: Rasterizer>(
     if !(loss.is_finite() && pose.is_finite()) {
         return Err(SlamError::TrackingDiverged(format!("loss {loss}")));
     }
-    Ok(TrackResult { camera_from_world: pose, loss, iterations, exposure: expo, visible: visible_lineages(&s.out, cloud) })
+    Ok(TrackResult { camera_from_world: pose, loss, iterations, alignment_iterations, exposure: expo, visible: visible_lineages(&s.out, cloud) })
 }
 
 /// Adam over the pyramid: `(pose, exposure, iterations)`.

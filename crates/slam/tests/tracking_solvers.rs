@@ -1,6 +1,7 @@
 //! Both pose solvers on one synthetic frame: the map mapping makes of frame 0 (160x120, exact
 //! depth), the frame tracked again from its pose moved by 1.3 cm and 0.5 degrees. Gauss-Newton
-//! must reach at most Adam's loss in under a third of its evaluations; a backend without pose
+//! must reach at most Adam's loss in under a third of its evaluations, and with its warm start
+//! in fewer renders than without; a backend without pose
 //! Jacobians must fall back to Adam and still converge.
 
 use motiongs_core::{Dataset, GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, Se3, SyntheticConfig, View};
@@ -8,7 +9,7 @@ use motiongs_slam::mapping::{Keyframe, Mapper};
 use motiongs_slam::Mode;
 use motiongs_raster_cpu::CpuRasterizer;
 use motiongs_slam::tracking::{FramePyramid, TrackScratch, track};
-use motiongs_slam::{SlamConfig, Solver};
+use motiongs_slam::{SlamConfig, Solver, WarmStart};
 
 /// A rasterizer without the optional pose Jacobians (the trait's defaults).
 struct FirstOrderOnly(CpuRasterizer);
@@ -63,8 +64,13 @@ fn error(pose: Se3, truth: Se3) -> (f64, f64) {
 }
 
 fn run<R: Rasterizer>(raster: &mut R, s: &Setup, solver: Solver) -> (f64, f64, usize, f64) {
+    run_with(raster, s, solver, WarmStart::default())
+}
+
+fn run_with<R: Rasterizer>(raster: &mut R, s: &Setup, solver: Solver, warm_start: WarmStart) -> (f64, f64, usize, f64) {
     let mut cfg = SlamConfig::synthetic().tracking;
     cfg.solver = solver;
+    cfg.warm_start = warm_start;
     let mut scratch = TrackScratch::default();
     let r = track(raster, &s.cloud, &s.pyramid, s.init, [0.0; 2], &cfg, &s.view, &mut scratch).unwrap();
     let (t, deg) = error(r.camera_from_world, s.truth);
@@ -76,11 +82,13 @@ fn gauss_newton_reaches_adams_loss_in_fewer_evaluations() {
     let s = setup();
     let (t0, r0) = error(s.init, s.truth);
     let (t_gn, r_gn, it_gn, loss_gn) = run(&mut CpuRasterizer::new(), &s, Solver::GaussNewton);
+    let (t_cold, r_cold, it_cold, loss_cold) = run_with(&mut CpuRasterizer::new(), &s, Solver::GaussNewton, WarmStart::None);
     let (t_adam, r_adam, it_adam, loss_adam) = run(&mut CpuRasterizer::new(), &s, Solver::Adam);
     let report = format!(
-        "start {:.2} mm {r0:.3} deg; gauss-newton {:.3} mm {r_gn:.4} deg, loss {loss_gn:.6} in {it_gn}; adam {:.3} mm {r_adam:.4} deg, loss {loss_adam:.6} in {it_adam}",
+        "start {:.2} mm {r0:.3} deg; gauss-newton {:.3} mm {r_gn:.4} deg, loss {loss_gn:.6} in {it_gn} renders; without the warm start {:.3} mm {r_cold:.4} deg, loss {loss_cold:.6} in {it_cold}; adam {:.3} mm {r_adam:.4} deg, loss {loss_adam:.6} in {it_adam}",
         t0 * 1e3,
         t_gn * 1e3,
+        t_cold * 1e3,
         t_adam * 1e3
     );
     eprintln!("{report}");
@@ -91,9 +99,11 @@ fn gauss_newton_reaches_adams_loss_in_fewer_evaluations() {
     // is a slightly different pose, so its L1 loss may end a little higher: measured 1.0005x
     // and, after the map changed by rounding alone (the SIMD projection), 1.0033x Adam's (more
     // evaluations do not lower it: it has converged). Hence 0.5%.
-    assert!(loss_gn <= loss_adam * 1.005, "{report}");
-    assert!(t_gn < 0.5 * t0 && r_gn < 0.1, "{report}");
-    assert!(3 * it_gn < it_adam, "{report}");
+    assert!(loss_gn <= loss_adam * 1.005 && loss_cold <= loss_adam * 1.005, "{report}");
+    assert!(t_gn < 0.5 * t0 && r_gn < 0.1 && t_cold < 0.5 * t0 && r_cold < 0.1, "{report}");
+    assert!(3 * it_cold < it_adam, "{report}");
+    // The warm start replaces the coarse levels' renders by image alignment.
+    assert!(it_gn < it_cold, "{report}");
 }
 
 #[test]

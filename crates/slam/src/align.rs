@@ -1,0 +1,477 @@
+//! Warm start of the Gauss-Newton tracker: the live frame aligned to the map's render at the
+//! initial pose by warping, before the rasterizer's solve.
+//!
+//! One forward render at the initial pose `T0` gives a reference RGB-D image: the rendered
+//! colour, and the expected depth normalised by the rendered opacity where that exceeds
+//! `depth_opacity_min` (elsewhere the render is not a surface). A reference pixel `p` with depth
+//! `z` is the point `X0 = z K^-1 p` of the render's camera; at the estimate `T = Exp(tau) T'`
+//! it lands at `X = T T0^-1 X0` in the live camera, at pixel `u = pi(X)` (pixel centres at
+//! integer coordinates, as [`motiongs_core::Intrinsics`]). The residuals are the rasterizer
+//! solve's read through the warp: colour `exp(a) C0(p) + b - I(u)` (on the live frame's
+//! gradient mask when the configuration uses it) and depth `z(X) - D(u)`, Huber-weighted with
+//! the same thresholds and the same colour/depth balance (`a / (3 n_colour)`, `(1 - a) /
+//! n_depth`, the counts fixed at a level's first evaluation). Their Jacobians go through
+//! bilinear samples of the live image's central-difference gradients, the pinhole projection
+//! and the left twist (`dX/dtau = [I | -[X]x]`, `tau = (rho, theta)`). A residual that leaves
+//! the image or the live depth counts at its Huber threshold, so that no step wins by moving
+//! pixels out of view.
+//!
+//! An iteration is a pass over the pixels and touches no Gaussian (direct RGB-D alignment in the
+//! manner of DVO, Kerl et al. 2013): coarse-to-fine over the whole pyramid costs less than one
+//! rasterizer evaluation, where the rasterizer's solve spends most of its evaluations on the
+//! coarse levels. What the warp cannot see (what a render at the moved pose changes besides the
+//! motion: disocclusions, view-dependent colour, the footprints' anti-aliasing) is left to the
+//! rasterizer's solve on the finest levels (`tracking.rasterizer_levels`), which starts from
+//! the aligned pose.
+
+use crate::losses::residual_scales;
+use crate::tracking::{FramePyramid, NormalEquations, PixelSums, PoseProblem, UNKNOWNS, levenberg_marquardt};
+use crate::{SlamError, TrackingConfig};
+use motiongs_core::{GaussianCloud, Intrinsics, Rasterizer, RenderOutput, Se3, View};
+use rayon::prelude::*;
+
+/// A reference pixel: its point in the render's camera (m) and its rendered colour.
+#[derive(Debug, Clone, Copy)]
+struct ReferencePixel {
+    point_in_reference: [f32; 3],
+    color: [f32; 3],
+    /// The rendered opacity: the depth residual compares the expected depth `O z` with the
+    /// measured one, as the rasterizer's solve does (mapping fits that, not `z`).
+    opacity: f32,
+    /// Whether its colour residuals count (the live frame's gradient mask at the pixel, when
+    /// the configuration uses it: a fixed set, so that costs compare across steps).
+    use_color: bool,
+}
+
+/// Floats a live pixel is read through: colour (3) and depth (NaN where invalid).
+const SAMPLE: usize = 4;
+
+/// One level: the reference pixels and the live frame's samples.
+#[derive(Default)]
+struct AlignLevel {
+    reference: Vec<ReferencePixel>,
+    live: Vec<[f32; SAMPLE]>,
+    width: usize,
+    height: usize,
+    intrinsics: Option<Intrinsics>,
+}
+
+/// Buffers of the warm start, reused from frame to frame (allocation-free once sized).
+#[derive(Default)]
+pub struct AlignScratch {
+    levels: Vec<AlignLevel>,
+    /// The reference colour, depth and opacity of the level being built (0 depth: no
+    /// surface).
+    color: Vec<f32>,
+    depth: Vec<f32>,
+    opacity: Vec<f32>,
+    next_color: Vec<f32>,
+    next_depth: Vec<f32>,
+    next_opacity: Vec<f32>,
+    partial: Vec<[NormalEquations; 2]>,
+}
+
+/// The reference must cover at least this fraction of the finest level's pixels, otherwise the
+/// warm start is skipped (too little of the map in view to align to; the rasterizer's solve
+/// runs on the whole pyramid instead).
+pub const MIN_REFERENCE_FRACTION: f64 = 0.1;
+
+/// Points closer to the camera than this (m) are not projected.
+const MIN_POINT_DEPTH: f32 = 1e-3;
+
+/// Reference pixels each parallel task sums (in order: thread-independent results).
+const PIXELS_PER_TASK: usize = 4096;
+
+/// Renders the map at `init` and aligns `frame` to the render over all pyramid levels. Returns
+/// the aligned pose and exposure and the alignment iterations, or `None` when the render
+/// covers too little of the image (see [`MIN_REFERENCE_FRACTION`]). `out` receives the render.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn warm_start<R: Rasterizer>(
+    raster: &mut R,
+    cloud: &GaussianCloud,
+    frame: &FramePyramid,
+    init: (Se3, [f32; 2]),
+    cfg: &TrackingConfig,
+    base_view: &View,
+    out: &mut RenderOutput,
+    s: &mut AlignScratch,
+) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
+    let fine = &frame.levels[0];
+    let view = View { camera_from_world: init.0, intrinsics: fine.intrinsics, ..*base_view };
+    raster.forward(&view, cloud, out).map_err(|e| SlamError::Raster(Box::new(e)))?;
+    let pixels = out.opacity.len();
+    if !prepare(s, frame, out, cfg.depth_opacity_min, cfg.gradient_mask) {
+        return Ok(None);
+    }
+    let covered = s.levels[0].reference.len() as f64 / pixels.max(1) as f64;
+    if !(covered >= MIN_REFERENCE_FRACTION) {
+        return Ok(None);
+    }
+    let reference_from_world = init.0;
+    let (mut pose, mut expo) = init;
+    let mut iterations = 0;
+    for l in (0..frame.levels.len()).rev() {
+        let tolerance = cfg.convergence * (1u64 << l) as f64;
+        let mut problem = Alignment { frame, level: l, s: &mut *s, cfg, reference_from_world, scales: None };
+        let (p, e, n) = levenberg_marquardt(&mut problem, (pose, expo), cfg, tolerance, cfg.warm_start_iterations)?
+            .expect("an alignment is always linearised");
+        tracing::trace!(level = l, iterations = n, moved = (p * pose.inverse()).log().iter().map(|x| x * x).sum::<f64>().sqrt(), "warm-start alignment");
+        (pose, expo) = (p, e);
+        iterations += n;
+    }
+    Ok(Some((pose, expo, iterations)))
+}
+
+/// Builds the reference pyramid from the render and the live samples of every level; `false`
+/// when a level is smaller than the bilinear stencil.
+fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opacity_min: f32, gradient_mask: bool) -> bool {
+    let n_levels = frame.levels.len();
+    s.levels.resize_with(n_levels, AlignLevel::default);
+    s.color.clear();
+    s.color.extend_from_slice(&out.color);
+    s.depth.clear();
+    s.depth.extend(out.depth.iter().zip(&out.opacity).map(|(d, o)| if *o > opacity_min && *o > 0.0 { d / o } else { 0.0 }));
+    s.opacity.clear();
+    s.opacity.extend_from_slice(&out.opacity);
+    for (l, level) in frame.levels.iter().enumerate() {
+        let (w, h) = (level.rgb.width() as usize, level.rgb.height() as usize);
+        if w < 2 || h < 2 {
+            return false;
+        }
+        if l > 0 {
+            let (pw, ph) = (s.levels[l - 1].width, s.levels[l - 1].height);
+            downsample(&s.color, &s.depth, &s.opacity, pw, ph, w, h, [&mut s.next_color, &mut s.next_depth, &mut s.next_opacity]);
+            std::mem::swap(&mut s.color, &mut s.next_color);
+            std::mem::swap(&mut s.depth, &mut s.next_depth);
+            std::mem::swap(&mut s.opacity, &mut s.next_opacity);
+        }
+        assert_eq!(s.depth.len(), w * h, "the reference pyramid follows the frame's");
+        let a = &mut s.levels[l];
+        (a.width, a.height, a.intrinsics) = (w, h, Some(level.intrinsics));
+        let k = level.intrinsics;
+        let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
+        a.reference.clear();
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                let z = s.depth[i];
+                if z > 0.0 && z.is_finite() {
+                    let point_in_reference = [(u as f32 - cx) / fx * z, (v as f32 - cy) / fy * z, z];
+                    let color = [s.color[3 * i], s.color[3 * i + 1], s.color[3 * i + 2]];
+                    a.reference.push(ReferencePixel { point_in_reference, color, opacity: s.opacity[i], use_color: !gradient_mask || level.mask[i] });
+                }
+            }
+        }
+        live_samples(level.rgb.data(), level.depth.as_ref().map(|d| d.data()), w, h, &mut a.live);
+    }
+    true
+}
+
+/// 2x2 area downsampling of the reference (`w x h` from `pw x ph`): colour and opacity
+/// averaged, depth averaged where all four pixels have it (no point floats between two
+/// surfaces).
+#[allow(clippy::too_many_arguments)]
+fn downsample(color: &[f32], depth: &[f32], opacity: &[f32], pw: usize, ph: usize, w: usize, h: usize, out: [&mut Vec<f32>; 3]) {
+    let [out_color, out_depth, out_opacity] = out;
+    assert!(2 * w <= pw && 2 * h <= ph, "a level is at most half its parent");
+    out_color.clear();
+    out_color.resize(3 * w * h, 0.0);
+    out_depth.clear();
+    out_depth.resize(w * h, 0.0);
+    out_opacity.clear();
+    out_opacity.resize(w * h, 0.0);
+    for v in 0..h {
+        for u in 0..w {
+            let ids = [(2 * v) * pw + 2 * u, (2 * v) * pw + 2 * u + 1, (2 * v + 1) * pw + 2 * u, (2 * v + 1) * pw + 2 * u + 1];
+            let o = v * w + u;
+            for c in 0..3 {
+                out_color[3 * o + c] = 0.25 * ids.iter().map(|&i| color[3 * i + c]).sum::<f32>();
+            }
+            out_opacity[o] = 0.25 * ids.iter().map(|&i| opacity[i]).sum::<f32>();
+            if ids.iter().all(|&i| depth[i] > 0.0) {
+                out_depth[o] = 0.25 * ids.iter().map(|&i| depth[i]).sum::<f32>();
+            }
+        }
+    }
+}
+
+/// The live level's samples: colour and depth (NaN where invalid, so that a bilinear sample
+/// that touches a pixel without depth is NaN).
+fn live_samples(rgb: &[f32], depth: Option<&[f32]>, w: usize, h: usize, out: &mut Vec<[f32; SAMPLE]>) {
+    out.clear();
+    out.extend((0..w * h).map(|i| {
+        let d = depth.map_or(f32::NAN, |d| if d[i] > 0.0 && d[i].is_finite() { d[i] } else { f32::NAN });
+        [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2], d]
+    }));
+}
+
+/// Bilinear sample of the live level at `(u, v)` (inside `[0, w - 1) x [0, h - 1)`) and its
+/// exact derivatives along `u` and `v`: the cost the alignment judges steps by is this
+/// interpolant, so its Jacobian is the interpolant's slope (central differences of the image
+/// would describe a smoothed image instead, and on fine texture point where the cost does not
+/// go down).
+#[inline]
+fn sample(live: &[[f32; SAMPLE]], w: usize, u: f32, v: f32) -> [[f32; SAMPLE]; 3] {
+    let (iu, iv) = (u as usize, v as usize);
+    let (fu, fv) = (u - iu as f32, v - iv as f32);
+    let i = iv * w + iu;
+    let (p00, p01, p10, p11) = (&live[i], &live[i + 1], &live[i + w], &live[i + w + 1]);
+    let mut out = [[0.0; SAMPLE]; 3];
+    for k in 0..SAMPLE {
+        let top = p00[k] + fu * (p01[k] - p00[k]);
+        let bottom = p10[k] + fu * (p11[k] - p10[k]);
+        out[0][k] = top + fv * (bottom - top);
+        out[1][k] = (1.0 - fv) * (p01[k] - p00[k]) + fv * (p11[k] - p10[k]);
+        out[2][k] = bottom - top;
+    }
+    out
+}
+
+/// The alignment of one level as a pose problem.
+struct Alignment<'a> {
+    frame: &'a FramePyramid,
+    level: usize,
+    s: &'a mut AlignScratch,
+    cfg: &'a TrackingConfig,
+    reference_from_world: Se3,
+    /// Colour and depth residual scales, fixed at the level's first linearisation.
+    scales: Option<(f32, f32)>,
+}
+
+impl PoseProblem for Alignment<'_> {
+    fn linearise(&mut self, pose: Se3, exposure: [f32; 2]) -> Result<Option<NormalEquations>, SlamError> {
+        let (color, depth, counts) = self.equations(pose, exposure);
+        let has_depth = self.frame.levels[self.level].depth.is_some();
+        let (sc, sd) = *self.scales.get_or_insert_with(|| residual_scales(self.cfg.color_weight, has_depth, counts.0, counts.1));
+        let mut total = NormalEquations::ZERO;
+        total.add_scaled(&color, sc as f64);
+        total.add_scaled(&depth, sd as f64);
+        Ok(Some(total.with_fixed_weights()))
+    }
+
+    fn accept(&mut self) {}
+}
+
+impl Alignment<'_> {
+    /// The unit-scale colour and depth normal equations at `pose`, and the counts of colour
+    /// and depth residuals formed.
+    fn equations(&mut self, pose: Se3, exposure: [f32; 2]) -> (NormalEquations, NormalEquations, (usize, usize)) {
+        let a = &self.s.levels[self.level];
+        let fl = &self.frame.levels[self.level];
+        let k = a.intrinsics.expect("prepared");
+        let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
+        let (w, h) = (a.width, a.height);
+        let rel = pose * self.reference_from_world.inverse();
+        let rot = rel.rotation.matrix().as_mat3();
+        let t = rel.translation.as_vec3();
+        let has_depth = fl.depth.is_some();
+        let gain = exposure[0].exp();
+        let (hc, hd) = (self.cfg.huber_color, self.cfg.huber_depth);
+        // A residual that cannot be formed costs its threshold's Huber value.
+        let (miss_c, miss_d) = (0.5 * hc as f64, 0.5 * hd as f64);
+        let (u_max, v_max) = ((w - 1) as f32, (h - 1) as f32);
+        let tasks = a.reference.len().div_ceil(PIXELS_PER_TASK);
+        self.s.partial.clear();
+        self.s.partial.resize(tasks, [NormalEquations::ZERO; 2]);
+        let live = &a.live;
+        let counts: Vec<(usize, usize)> = self
+            .s
+            .partial
+            .par_iter_mut()
+            .zip(a.reference.par_chunks(PIXELS_PER_TASK))
+            .map(|(partial, chunk)| {
+                let (mut ne_c, mut ne_d) = (PixelSums::new(), PixelSums::new());
+                let (mut n_c, mut n_d) = (0usize, 0usize);
+                for rp in chunk {
+                    let x = rot * glam::Vec3::from_array(rp.point_in_reference) + t;
+                    let (u, v, inv_z) = if x.z > MIN_POINT_DEPTH {
+                        let inv_z = 1.0 / x.z;
+                        (fx * x.x * inv_z + cx, fy * x.y * inv_z + cy, inv_z)
+                    } else {
+                        (f32::NAN, f32::NAN, 0.0)
+                    };
+                    if !(u >= 0.0 && u < u_max && v >= 0.0 && v < v_max) {
+                        if rp.use_color {
+                            ne_c.add_cost(3.0 * miss_c);
+                        }
+                        if has_depth {
+                            ne_d.add_cost(miss_d);
+                        }
+                        continue;
+                    }
+                    let [sm, sx, sy] = sample(live, w, u, v);
+                    // d(u, v) / d tau through the projection and the left twist.
+                    let (xz, yz) = (x.x * inv_z, x.y * inv_z);
+                    let du = [fx * inv_z, 0.0, -fx * xz * inv_z, -fx * xz * yz, fx * (1.0 + xz * xz), -fx * yz];
+                    let dv = [0.0, fy * inv_z, -fy * yz * inv_z, -fy * (1.0 + yz * yz), fy * xz * yz, fy * xz];
+                    if rp.use_color {
+                        n_c += 1;
+                        for c in 0..3 {
+                            let r = gain * rp.color[c] + exposure[1] - sm[c];
+                            let (gx, gy) = (sx[c], sy[c]);
+                            let row: [f32; UNKNOWNS] = [
+                                -(gx * du[0] + gy * dv[0]),
+                                -(gx * du[1] + gy * dv[1]),
+                                -(gx * du[2] + gy * dv[2]),
+                                -(gx * du[3] + gy * dv[3]),
+                                -(gx * du[4] + gy * dv[4]),
+                                -(gx * du[5] + gy * dv[5]),
+                                gain * rp.color[c],
+                                1.0,
+                            ];
+                            ne_c.add(&row, r, 1.0, hc);
+                        }
+                    }
+                    if has_depth {
+                        let (d, gx, gy) = (sm[3], sx[3], sy[3]);
+                        if d.is_finite() && gx.is_finite() && gy.is_finite() {
+                            n_d += 1;
+                            let o = rp.opacity;
+                            let r = o * x.z - d;
+                            // d z / d tau = (0, 0, 1, y, -x, 0).
+                            let dz = [0.0, 0.0, o, o * x.y, -o * x.x, 0.0];
+                            let row: [f32; UNKNOWNS] = std::array::from_fn(|j| if j < 6 { dz[j] - (gx * du[j] + gy * dv[j]) } else { 0.0 });
+                            ne_d.add(&row, r, 1.0, hd);
+                        } else {
+                            ne_d.add_cost(miss_d);
+                        }
+                    }
+                }
+                *partial = [ne_c.finish(), ne_d.finish()];
+                (n_c, n_d)
+            })
+            .collect();
+        let (mut color, mut depth) = (NormalEquations::ZERO, NormalEquations::ZERO);
+        for [c, d] in &self.s.partial {
+            color.add_assign(c);
+            depth.add_assign(d);
+        }
+        let n = counts.iter().fold((0, 0), |acc, c| (acc.0 + c.0, acc.1 + c.1));
+        (color, depth, n)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mapping::{Keyframe, Mapper};
+    use crate::{Mode, SlamConfig};
+    use motiongs_core::{Dataset, SyntheticConfig};
+    use motiongs_raster_cpu::CpuRasterizer;
+
+    /// The map mapping makes of frame 0 of the synthetic room (160x120), the frame, its pose.
+    fn scene() -> (GaussianCloud, FramePyramid, Se3, View) {
+        let seq = SyntheticConfig { width: 160, height: 120, frames: 1, ..Default::default() }.generate().unwrap();
+        let k = seq.camera();
+        let mut cfg = SlamConfig::synthetic();
+        cfg.mapping.iterations = 150;
+        let view = View::new(Se3::IDENTITY, k);
+        let mut mapper = Mapper::new(CpuRasterizer::new(), cfg.mapping.clone(), Mode::Rgbd, k, view, (0.001, 0.003), 0);
+        let frame = seq.frame(0).unwrap();
+        let truth = frame.gt_world_from_camera.unwrap().inverse();
+        let kf = Keyframe { frame: 0, timestamp: frame.timestamp, camera_from_world: truth, rgb: frame.rgb.clone(), depth: frame.depth.clone(), exposure: [0.0; 2] };
+        mapper.add_keyframe(kf, &[0]).unwrap();
+        let pyramid = FramePyramid::new(&frame.rgb, frame.depth.as_ref(), k, 2);
+        (mapper.cloud.clone(), pyramid, truth, view)
+    }
+
+    fn error(pose: Se3, truth: Se3) -> f64 {
+        (pose * truth.inverse()).log().iter().map(|x| x * x).sum::<f64>().sqrt()
+    }
+
+    /// The warm start moves the pose most of the way to where the rasterizer's own solve
+    /// (every level, no warm start, run to convergence) ends on this map (a one-keyframe map
+    /// is not exact, so that optimum is a few millimetres from the ground truth): a tracker
+    /// that does not move, or moves the wrong way, fails.
+    #[test]
+    fn warm_start_moves_to_the_rasterizer_optimum() {
+        let (cloud, pyramid, truth, view) = scene();
+        let mut cfg = SlamConfig::synthetic().tracking;
+        let init = Se3::exp([0.008, -0.006, 0.008, 0.006, -0.005, 0.004]) * truth;
+        let mut raster = CpuRasterizer::new();
+        let mut out = RenderOutput::default();
+        let mut s = AlignScratch::default();
+        let (aligned, _, n) = warm_start(&mut raster, &cloud, &pyramid, (init, [0.0; 2]), &cfg, &view, &mut out, &mut s).unwrap().expect("the map covers the frame");
+        cfg.warm_start = crate::WarmStart::None;
+        cfg.gauss_newton_iterations = 40;
+        let mut ts = crate::tracking::TrackScratch::default();
+        let optimum = crate::tracking::track(&mut raster, &cloud, &pyramid, init, [0.0; 2], &cfg, &view, &mut ts).unwrap().camera_from_world;
+        let (before, after) = (error(init, optimum), error(aligned, optimum));
+        eprintln!("warm start: twist distance to the rasterizer's optimum {before:.2e} -> {after:.2e} in {n} iterations (the optimum is {:.2e} from the truth)", error(optimum, truth));
+        assert!(after < 0.25 * before, "twist distance to the rasterizer's optimum {before:.2e} -> {after:.2e}");
+    }
+
+    /// The alignment's gradient `J^T W r` (the IRLS weights make it the robust cost's
+    /// gradient) against central differences of its cost, in the twist's tangent space and
+    /// the two exposure parameters; colour only, depth only and both, on both levels.
+    /// Tolerance 1% of the gradient's norm (the interpolant's kinks put up to 0.3% there).
+    /// Recorded mutations that fail it: the depth Jacobian without the opacity factor (8% of
+    /// the norm), `dv/dtheta_z` dropped (3%), the `x^2 / z^2` term of `du/dtheta_y` dropped
+    /// (8%), the colour Jacobian's sign flipped.
+    #[test]
+    fn gradient_matches_central_differences() {
+        let (cloud, pyramid, truth, view) = scene();
+        let reference = Se3::exp([0.004, -0.003, 0.004, 0.003, -0.002, 0.002]) * truth;
+        let at = Se3::exp([-0.002, 0.001, 0.003, 0.001, 0.002, -0.001]) * reference;
+        let expo = [0.02f32, -0.01];
+        let mut out = RenderOutput::default();
+        let mut raster = CpuRasterizer::new();
+        raster.forward(&View { camera_from_world: reference, ..view }, &cloud, &mut out).unwrap();
+        let mut failures = Vec::new();
+        for color_weight in [1.0f32, 0.0, 0.9] {
+            let mut cfg = SlamConfig::synthetic().tracking;
+            cfg.color_weight = color_weight;
+            let mut s = AlignScratch::default();
+            assert!(prepare(&mut s, &pyramid, &out, cfg.depth_opacity_min, cfg.gradient_mask));
+            // Only reference pixels whose warp stays well inside the image and the live depth
+            // at `at` (a residual that appears or vanishes within a step is a jump of the cost,
+            // not something a derivative describes); this map renders nearly opaque, so
+            // opacities from 0.6 to 1 exercise the depth residual's opacity factor.
+            let rel = at * reference.inverse();
+            for (level, a) in s.levels.iter_mut().enumerate() {
+                let fl = &pyramid.levels[level];
+                let (w, h) = (a.width, a.height);
+                let k = fl.intrinsics;
+                let depth = fl.depth.as_ref().unwrap();
+                a.reference.retain(|rp| {
+                    let p = rel.act(glam::DVec3::from_array(rp.point_in_reference.map(f64::from)));
+                    let (u, v) = (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy);
+                    let inside = u >= 3.0 && u < (w - 4) as f64 && v >= 3.0 && v < (h - 4) as f64;
+                    inside && (0..5).all(|dv| (0..5).all(|du| depth.get(u as u32 + du - 2, v as u32 + dv - 2) > 0.0))
+                });
+                for (i, rp) in a.reference.iter_mut().enumerate() {
+                    rp.opacity *= 0.6 + 0.4 * ((i * 7919) % 101) as f32 / 100.0;
+                }
+            }
+            for level in 0..pyramid.levels.len() {
+                let mut problem = Alignment { frame: &pyramid, level, s: &mut s, cfg: &cfg, reference_from_world: reference, scales: None };
+                let g = problem.linearise(at, expo).unwrap().unwrap().gradient();
+                let norm = g.iter().map(|x| x * x).sum::<f64>().sqrt();
+                let mut cost = |pose: Se3, e: [f32; 2]| problem.linearise(pose, e).unwrap().unwrap().cost();
+                // Steps of 0.01-0.05 pixels: the interpolant's kinks at pixel borders stay a
+                // small share of the pixels each difference straddles.
+                let (eps_twist, eps_expo) = (1e-4, 1e-3);
+                for k in 0..UNKNOWNS {
+                    let fd = if k < 6 {
+                        let mut tau = [0.0; 6];
+                        tau[k] = eps_twist;
+                        let plus = cost(Se3::exp(tau) * at, expo);
+                        tau[k] = -eps_twist;
+                        (plus - cost(Se3::exp(tau) * at, expo)) / (2.0 * eps_twist)
+                    } else {
+                        let (mut up, mut down) = (expo, expo);
+                        up[k - 6] += eps_expo as f32;
+                        down[k - 6] -= eps_expo as f32;
+                        (cost(at, up) - cost(at, down)) / (2.0 * eps_expo)
+                    };
+                    // Relative to the gradient's norm: components near zero are compared at
+                    // the scale of the others.
+                    if !((g[k] - fd).abs() <= 0.01 * norm) {
+                        failures.push(format!("colour weight {color_weight}, level {level}, unknown {k}: analytic {:.4e}, central differences {fd:.4e} (norm {norm:.3e})", g[k]));
+                    }
+                }
+            }
+        }
+        assert!(failures.is_empty(), "{}", failures.join("\n"));
+    }
+}
