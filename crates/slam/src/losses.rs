@@ -1,5 +1,6 @@
 //! Losses of tracking and mapping and their gradients with respect to the rendered outputs.
 
+use rayon::prelude::*;
 use motiongs_core::metrics::gaussian_blur_zero_pad;
 
 /// Pixel masks and weights of the photometric + depth loss.
@@ -82,43 +83,56 @@ pub fn photometric_depth_loss(
     d_depth.resize(n, 0.0);
     d_opacity.clear();
     d_opacity.resize(n, 0.0);
-    let n_color = color_mask.map_or(n, |m| m.iter().filter(|x| **x).count());
+    let n_color = color_mask.map_or(n, |m| m.par_iter().filter(|x| **x).count());
     let opacity_min = w.depth.opacity_min(w.depth_opacity_min);
     let valid = |i: usize, td: &[f32]| has_depth_residual(td[i], opacity[i], opacity_min);
-    let n_depth = target_depth.map_or(0, |td| (0..n).filter(|&i| valid(i, td)).count());
+    let n_depth = target_depth.map_or(0, |td| (0..n).into_par_iter().filter(|&i| valid(i, td)).count());
     let (sc, sd) = residual_scales(w.color_weight, target_depth.is_some(), n_color, n_depth);
-    let mut loss = 0.0f64;
-    for i in 0..n {
-        if color_mask.is_some_and(|m| !m[i]) {
-            continue;
-        }
-        let o = if w.opacity_weighted { opacity[i] } else { 1.0 };
-        let mut abs_sum = 0.0;
-        for c in 0..3 {
-            let r = color[3 * i + c] - target_rgb[3 * i + c];
-            abs_sum += r.abs();
-            d_color[3 * i + c] = sc * o * r.signum();
-        }
-        loss += (sc * o * abs_sum) as f64;
-        if w.opacity_weighted {
-            d_opacity[i] += sc * abs_sum;
-        }
-    }
-    if let Some(td) = target_depth {
-        for i in 0..n {
-            if valid(i, td) {
-                let r = depth[i] - td[i];
-                let o = w.depth.weight(opacity[i]);
-                loss += (sd * o * r.abs()) as f64;
-                d_depth[i] = sd * o * r.signum();
-                if w.depth == DepthResidual::OpacityWeighted {
-                    d_opacity[i] += sd * r.abs();
+    // Fixed pixel ranges (set by `n` alone), summed in order: the same loss for any thread
+    // count. (This loop ran on the mapping thread alone: 4% of a run's CPU time at 640x480.)
+    let chunk = n.div_ceil(LOSS_TASKS).max(1);
+    let mut partial = [0.0f64; LOSS_TASKS];
+    partial
+        .par_iter_mut()
+        .zip(d_color.par_chunks_mut(3 * chunk))
+        .zip(d_depth.par_chunks_mut(chunk))
+        .zip(d_opacity.par_chunks_mut(chunk))
+        .enumerate()
+        .for_each(|(task, (((loss, d_color), d_depth), d_opacity))| {
+            let base = task * chunk;
+            for (local, (dd, dop)) in d_depth.iter_mut().zip(d_opacity.iter_mut()).enumerate() {
+                let i = base + local;
+                if color_mask.is_none_or(|m| m[i]) {
+                    let o = if w.opacity_weighted { opacity[i] } else { 1.0 };
+                    let mut abs_sum = 0.0;
+                    for c in 0..3 {
+                        let r = color[3 * i + c] - target_rgb[3 * i + c];
+                        abs_sum += r.abs();
+                        d_color[3 * local + c] = sc * o * r.signum();
+                    }
+                    *loss += (sc * o * abs_sum) as f64;
+                    if w.opacity_weighted {
+                        *dop += sc * abs_sum;
+                    }
+                }
+                if let Some(td) = target_depth
+                    && valid(i, td)
+                {
+                    let r = depth[i] - td[i];
+                    let o = w.depth.weight(opacity[i]);
+                    *loss += (sd * o * r.abs()) as f64;
+                    *dd = sd * o * r.signum();
+                    if w.depth == DepthResidual::OpacityWeighted {
+                        *dop += sd * r.abs();
+                    }
                 }
             }
-        }
-    }
-    loss
+        });
+    partial.iter().sum()
 }
+
+/// Pixel ranges the L1 loss is summed over (in parallel).
+const LOSS_TASKS: usize = 64;
 
 /// The form of mapping's scale regulariser.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
