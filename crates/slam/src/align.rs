@@ -401,6 +401,21 @@ mod tests {
         assert!(after < 0.25 * before, "twist distance to the rasterizer's optimum {before:.2e} -> {after:.2e}");
     }
 
+    /// A render that covers too little of the frame (the camera turned away from the map) is
+    /// no reference: the warm start declines, and the rasterizer's solve runs on every level.
+    #[test]
+    fn warm_start_declines_without_the_map_in_view() {
+        let (cloud, pyramid, truth, view) = scene();
+        let cfg = SlamConfig::synthetic().tracking;
+        let away = Se3::exp([0.0, 0.0, 0.0, 0.0, std::f64::consts::PI, 0.0]) * truth;
+        let mut out = RenderOutput::default();
+        let mut s = AlignScratch::default();
+        let got = warm_start(&mut CpuRasterizer::new(), &cloud, &pyramid, (away, [0.0; 2]), &cfg, &view, &mut out, &mut s).unwrap();
+        let covered = out.opacity.iter().filter(|o| **o > cfg.depth_opacity_min).count() as f64 / out.opacity.len() as f64;
+        assert!(covered < MIN_REFERENCE_FRACTION, "the test needs an empty view: {covered}");
+        assert!(got.is_none());
+    }
+
     /// The alignment's gradient `J^T W r` (the IRLS weights make it the robust cost's
     /// gradient) against central differences of its cost, in the twist's tangent space and
     /// the two exposure parameters; colour only, depth only and both, on both levels.
