@@ -8,10 +8,12 @@
 //! it lands at `X = T T0^-1 X0` in the live camera, at pixel `u = pi(X)` (pixel centres at
 //! integer coordinates, as [`motiongs_core::Intrinsics`]). The residuals are the rasterizer
 //! solve's read through the warp: colour `exp(a) C0(p) + b - I(u)` (on the live frame's
-//! gradient mask when the configuration uses it) and depth `z(X) - D(u)`, Huber-weighted with
-//! the same thresholds and the same colour/depth balance (`a / (3 n_colour)`, `(1 - a) /
-//! n_depth`, the counts fixed at a level's first evaluation). Their Jacobians go through
-//! bilinear samples of the live image's central-difference gradients, the pinhole projection
+//! gradient mask when the configuration uses it) and depth `O0(p) z(X) - D(u)` (the rendered
+//! opacity carried along: the rasterizer's solve compares the expected depth, which mapping
+//! fits to the measured one, not the opacity-normalised depth), Huber-weighted with the same
+//! thresholds and the same colour/depth balance (`a / (3 n_colour)`, `(1 - a) / n_depth`, the
+//! counts fixed at a level's first evaluation). Their Jacobians go through the slopes of the
+//! live image's bilinear interpolant (the cost steps are judged by), the pinhole projection
 //! and the left twist (`dX/dtau = [I | -[X]x]`, `tau = (rho, theta)`). A residual that leaves
 //! the image or the live depth counts at its Huber threshold, so that no step wins by moving
 //! pixels out of view.
@@ -27,7 +29,7 @@
 use crate::losses::residual_scales;
 use crate::tracking::{FramePyramid, NormalEquations, PixelSums, PoseProblem, UNKNOWNS, levenberg_marquardt};
 use crate::{SlamError, TrackingConfig};
-use motiongs_core::{GaussianCloud, Intrinsics, Rasterizer, RenderOutput, Se3, View};
+use motiongs_core::{GaussianCloud, Rasterizer, RenderOutput, Se3, View};
 use rayon::prelude::*;
 
 /// A reference pixel: its point in the render's camera (m) and its rendered colour.
@@ -46,14 +48,22 @@ struct ReferencePixel {
 /// Floats a live pixel is read through: colour (3) and depth (NaN where invalid).
 const SAMPLE: usize = 4;
 
-/// One level: the reference pixels and the live frame's samples.
+/// One level (its size and intrinsics are the frame level's): the reference pixels and the
+/// live frame's samples.
 #[derive(Default)]
 struct AlignLevel {
     reference: Vec<ReferencePixel>,
     live: Vec<[f32; SAMPLE]>,
-    width: usize,
-    height: usize,
-    intrinsics: Option<Intrinsics>,
+}
+
+/// One parallel task's sums: colour and depth normal equations at unit scale, and how many
+/// colour and depth residuals it formed.
+#[derive(Clone, Copy)]
+struct TaskSums {
+    color: NormalEquations,
+    depth: NormalEquations,
+    n_color: usize,
+    n_depth: usize,
 }
 
 /// Buffers of the warm start, reused from frame to frame (allocation-free once sized).
@@ -68,7 +78,7 @@ pub struct AlignScratch {
     next_color: Vec<f32>,
     next_depth: Vec<f32>,
     next_opacity: Vec<f32>,
-    partial: Vec<[NormalEquations; 2]>,
+    partial: Vec<TaskSums>,
 }
 
 /// The reference must cover at least this fraction of the finest level's pixels, otherwise the
@@ -139,7 +149,8 @@ fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opaci
             return false;
         }
         if l > 0 {
-            let (pw, ph) = (s.levels[l - 1].width, s.levels[l - 1].height);
+            let parent = &frame.levels[l - 1].rgb;
+            let (pw, ph) = (parent.width() as usize, parent.height() as usize);
             downsample(&s.color, &s.depth, &s.opacity, pw, ph, w, h, [&mut s.next_color, &mut s.next_depth, &mut s.next_opacity]);
             std::mem::swap(&mut s.color, &mut s.next_color);
             std::mem::swap(&mut s.depth, &mut s.next_depth);
@@ -147,7 +158,6 @@ fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opaci
         }
         assert_eq!(s.depth.len(), w * h, "the reference pyramid follows the frame's");
         let a = &mut s.levels[l];
-        (a.width, a.height, a.intrinsics) = (w, h, Some(level.intrinsics));
         let k = level.intrinsics;
         let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
         a.reference.clear();
@@ -240,12 +250,12 @@ struct Alignment<'a> {
 
 impl PoseProblem for Alignment<'_> {
     fn linearise(&mut self, pose: Se3, exposure: [f32; 2]) -> Result<Option<NormalEquations>, SlamError> {
-        let (color, depth, counts) = self.equations(pose, exposure);
+        let sums = self.equations(pose, exposure);
         let has_depth = self.frame.levels[self.level].depth.is_some();
-        let (sc, sd) = *self.scales.get_or_insert_with(|| residual_scales(self.cfg.color_weight, has_depth, counts.0, counts.1));
+        let (sc, sd) = *self.scales.get_or_insert_with(|| residual_scales(self.cfg.color_weight, has_depth, sums.n_color, sums.n_depth));
         let mut total = NormalEquations::ZERO;
-        total.add_scaled(&color, sc as f64);
-        total.add_scaled(&depth, sd as f64);
+        total.add_scaled(&sums.color, sc as f64);
+        total.add_scaled(&sums.depth, sd as f64);
         Ok(Some(total.with_fixed_weights()))
     }
 
@@ -255,12 +265,12 @@ impl PoseProblem for Alignment<'_> {
 impl Alignment<'_> {
     /// The unit-scale colour and depth normal equations at `pose`, and the counts of colour
     /// and depth residuals formed.
-    fn equations(&mut self, pose: Se3, exposure: [f32; 2]) -> (NormalEquations, NormalEquations, (usize, usize)) {
+    fn equations(&mut self, pose: Se3, exposure: [f32; 2]) -> TaskSums {
         let a = &self.s.levels[self.level];
         let fl = &self.frame.levels[self.level];
-        let k = a.intrinsics.expect("prepared");
+        let k = fl.intrinsics;
         let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
-        let (w, h) = (a.width, a.height);
+        let (w, h) = (fl.rgb.width() as usize, fl.rgb.height() as usize);
         let rel = pose * self.reference_from_world.inverse();
         let rot = rel.rotation.matrix().as_mat3();
         let t = rel.translation.as_vec3();
@@ -272,14 +282,10 @@ impl Alignment<'_> {
         let (u_max, v_max) = ((w - 1) as f32, (h - 1) as f32);
         let tasks = a.reference.len().div_ceil(PIXELS_PER_TASK);
         self.s.partial.clear();
-        self.s.partial.resize(tasks, [NormalEquations::ZERO; 2]);
+        let zero = TaskSums { color: NormalEquations::ZERO, depth: NormalEquations::ZERO, n_color: 0, n_depth: 0 };
+        self.s.partial.resize(tasks, zero);
         let live = &a.live;
-        let counts: Vec<(usize, usize)> = self
-            .s
-            .partial
-            .par_iter_mut()
-            .zip(a.reference.par_chunks(PIXELS_PER_TASK))
-            .map(|(partial, chunk)| {
+        self.s.partial.par_iter_mut().zip(a.reference.par_chunks(PIXELS_PER_TASK)).for_each(|(partial, chunk)| {
                 let (mut ne_c, mut ne_d) = (PixelSums::new(), PixelSums::new());
                 let (mut n_c, mut n_d) = (0usize, 0usize);
                 for rp in chunk {
@@ -337,17 +343,16 @@ impl Alignment<'_> {
                         }
                     }
                 }
-                *partial = [ne_c.finish(), ne_d.finish()];
-                (n_c, n_d)
-            })
-            .collect();
-        let (mut color, mut depth) = (NormalEquations::ZERO, NormalEquations::ZERO);
-        for [c, d] in &self.s.partial {
-            color.add_assign(c);
-            depth.add_assign(d);
+                *partial = TaskSums { color: ne_c.finish(), depth: ne_d.finish(), n_color: n_c, n_depth: n_d };
+            });
+        let mut total = zero;
+        for p in &self.s.partial {
+            total.color.add_assign(&p.color);
+            total.depth.add_assign(&p.depth);
+            total.n_color += p.n_color;
+            total.n_depth += p.n_depth;
         }
-        let n = counts.iter().fold((0, 0), |acc, c| (acc.0 + c.0, acc.1 + c.1));
-        (color, depth, n)
+        total
     }
 }
 
@@ -445,7 +450,7 @@ mod tests {
             let rel = at * reference.inverse();
             for (level, a) in s.levels.iter_mut().enumerate() {
                 let fl = &pyramid.levels[level];
-                let (w, h) = (a.width, a.height);
+                let (w, h) = (fl.rgb.width() as usize, fl.rgb.height() as usize);
                 let k = fl.intrinsics;
                 let depth = fl.depth.as_ref().unwrap();
                 a.reference.retain(|rp| {

@@ -272,14 +272,7 @@ impl NormalEquations {
     }
 
     pub(crate) fn add_assign(&mut self, o: &Self) {
-        self.cost += o.cost;
-        self.cost_at_previous_weights += o.cost_at_previous_weights;
-        for p in 0..UNKNOWNS {
-            self.g[p] += o.g[p];
-            for q in p..UNKNOWNS {
-                self.h[p][q] += o.h[p][q];
-            }
-        }
+        self.add_scaled(o, 1.0); // exact: the products by 1 change no bit
     }
 
     /// Solves `(H + lambda diag H) x = -g` over the first `n` unknowns (Cholesky; the damped
@@ -335,8 +328,8 @@ impl NormalEquations {
 /// Residuals a [`PixelSums`] buffers before it sums them into its `f64` sums.
 const BLOCK: usize = 128;
 
-/// Sums of the normal equations over some pixels. Residuals are buffered as weighted and plain
-/// Jacobian rows; a full block is summed by a kernel compiled for the widest instruction set
+/// Sums of the normal equations over some pixels. Residuals are buffered as Jacobian rows with
+/// their IRLS weights; a full block is summed by a kernel compiled for the widest instruction set
 /// the CPU has (pulp's runtime dispatch: AVX2 + FMA or AVX-512 on x86-64, NEON on aarch64, the
 /// baseline otherwise; the binary itself targets baseline x86-64), in `f32` over the block
 /// (one 8-wide row of `J^T W J` a vector FMA), then added to the `f64` sums: a block's
@@ -344,15 +337,23 @@ const BLOCK: usize = 128;
 /// a Gauss-Newton evaluation's instructions.
 pub(crate) struct PixelSums {
     total: NormalEquations,
-    weighted: [[f32; UNKNOWNS]; BLOCK],
     rows: [[f32; UNKNOWNS]; BLOCK],
+    weights: [f32; BLOCK],
     residuals: [f32; BLOCK],
     pending: usize,
+    arch: pulp::Arch,
 }
 
 impl PixelSums {
     pub(crate) fn new() -> Self {
-        Self { total: NormalEquations::ZERO, weighted: [[0.0; UNKNOWNS]; BLOCK], rows: [[0.0; UNKNOWNS]; BLOCK], residuals: [0.0; BLOCK], pending: 0 }
+        Self {
+            total: NormalEquations::ZERO,
+            rows: [[0.0; UNKNOWNS]; BLOCK],
+            weights: [0.0; BLOCK],
+            residuals: [0.0; BLOCK],
+            pending: 0,
+            arch: pulp::Arch::new(),
+        }
     }
 
     /// Adds one residual `r` with Jacobian row `j`, loss weight `scale` and Huber threshold
@@ -361,9 +362,8 @@ impl PixelSums {
     pub(crate) fn add(&mut self, j: &[f32; UNKNOWNS], r: f32, scale: f32, delta: f32) {
         let (rho, w) = huber(r, delta);
         self.total.cost += (scale * rho) as f64;
-        let sw = scale * w;
         let k = self.pending;
-        self.weighted[k] = j.map(|x| sw * x);
+        self.weights[k] = scale * w;
         self.rows[k] = *j;
         self.residuals[k] = r;
         self.pending += 1;
@@ -378,13 +378,14 @@ impl PixelSums {
     }
 
     fn fold(&mut self) {
-        struct Block<'a>(&'a [[f32; UNKNOWNS]], &'a [[f32; UNKNOWNS]], &'a [f32]);
+        struct Block<'a>(&'a [[f32; UNKNOWNS]], &'a [f32], &'a [f32]);
         impl pulp::WithSimd for Block<'_> {
             type Output = ([[f32; UNKNOWNS]; UNKNOWNS], [f32; UNKNOWNS]);
             #[inline(always)]
             fn with_simd<S: pulp::Simd>(self, _: S) -> Self::Output {
                 let (mut h, mut g) = ([[0.0f32; UNKNOWNS]; UNKNOWNS], [0.0f32; UNKNOWNS]);
-                for ((wj, j), r) in self.0.iter().zip(self.1).zip(self.2) {
+                for ((j, w), r) in self.0.iter().zip(self.1).zip(self.2) {
+                    let wj = j.map(|x| w * x);
                     for p in 0..UNKNOWNS {
                         g[p] += wj[p] * r;
                         // The full row (the lower triangle is never read): one vector.
@@ -397,7 +398,7 @@ impl PixelSums {
             }
         }
         let n = self.pending;
-        let (h, g) = pulp::Arch::new().dispatch(Block(&self.weighted[..n], &self.rows[..n], &self.residuals[..n]));
+        let (h, g) = self.arch.dispatch(Block(&self.rows[..n], &self.weights[..n], &self.residuals[..n]));
         for p in 0..UNKNOWNS {
             self.total.g[p] += g[p] as f64;
             for q in p..UNKNOWNS {
@@ -602,8 +603,7 @@ fn track_gauss_newton<R: Rasterizer>(
     base_view: &View,
     s: &mut TrackScratch,
 ) -> Result<Option<GaussNewtonOutcome>, SlamError> {
-    let (mut pose, mut expo) = (init, exposure);
-    let mut outcome = GaussNewtonOutcome { pose, exposure: expo, evaluations: 0, alignment_iterations: 0 };
+    let mut outcome = GaussNewtonOutcome { pose: init, exposure, evaluations: 0, alignment_iterations: 0 };
     if cfg.gauss_newton_iterations == 0 {
         return Ok(Some(outcome));
     }
@@ -612,9 +612,8 @@ fn track_gauss_newton<R: Rasterizer>(
     if cfg.warm_start == WarmStart::RenderAlign && raster.capabilities().pose_jacobians {
         // The render the alignment warps is one evaluation.
         outcome.evaluations += 1;
-        if let Some((p, e, n)) = crate::align::warm_start(raster, cloud, frame, (pose, expo), cfg, base_view, &mut s.out, &mut s.align)? {
-            (pose, expo) = (p, e);
-            outcome.alignment_iterations = n;
+        if let Some((p, e, n)) = crate::align::warm_start(raster, cloud, frame, (init, exposure), cfg, base_view, &mut s.out, &mut s.align)? {
+            (outcome.pose, outcome.exposure, outcome.alignment_iterations) = (p, e, n);
             levels = levels.min(cfg.rasterizer_levels.max(1) as usize);
             evaluations = cfg.rasterizer_evaluations.min(cfg.gauss_newton_iterations);
         }
@@ -625,14 +624,13 @@ fn track_gauss_newton<R: Rasterizer>(
         let tolerance = cfg.convergence * (1u64 << l) as f64;
         s.previous = None;
         let mut problem = RasterLevel { raster: &mut *raster, cloud, level: &frame.levels[l], base_view, cfg, s: &mut *s };
-        let Some((p, e, n)) = levenberg_marquardt(&mut problem, (pose, expo), cfg, tolerance, evaluations)? else {
+        let Some((p, e, n)) = levenberg_marquardt(&mut problem, (outcome.pose, outcome.exposure), cfg, tolerance, evaluations)? else {
             return Ok(None);
         };
-        tracing::trace!(level = l, evaluations = n, moved = (p * pose.inverse()).log().iter().map(|x| x * x).sum::<f64>().sqrt(), "rasterizer solve");
-        (pose, expo) = (p, e);
+        tracing::trace!(level = l, evaluations = n, moved = (p * outcome.pose.inverse()).log().iter().map(|x| x * x).sum::<f64>().sqrt(), "rasterizer solve");
+        (outcome.pose, outcome.exposure) = (p, e);
         outcome.evaluations += n;
     }
-    (outcome.pose, outcome.exposure) = (pose, expo);
     Ok(Some(outcome))
 }
 
