@@ -357,7 +357,7 @@ impl Alignment<'_> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::mapping::{Keyframe, Mapper};
     use crate::{Mode, SlamConfig};
@@ -365,7 +365,7 @@ mod tests {
     use motiongs_raster_cpu::CpuRasterizer;
 
     /// The map mapping makes of frame 0 of the synthetic room (160x120), the frame, its pose.
-    fn scene() -> (GaussianCloud, FramePyramid, Se3, View) {
+    pub(crate) fn scene() -> (GaussianCloud, FramePyramid, Se3, View) {
         let seq = SyntheticConfig { width: 160, height: 120, frames: 1, ..Default::default() }.generate().unwrap();
         let k = seq.camera();
         let mut cfg = SlamConfig::synthetic();

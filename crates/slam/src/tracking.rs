@@ -18,7 +18,9 @@
 //!   came while the pose was still off; keyframe ATE 0.74 -> 1.66 cm on the detailed room at
 //!   640x480.) The opacity weight is held fixed within a linearisation (IRLS), and a step is
 //!   judged by its cost under the weights it was computed with (a step cannot win by turning
-//!   the camera away from the map). Steps longer than `max_step_translation` /
+//!   the camera away from the map); a level's last allowed candidate is judged from a plain
+//!   render (its Jacobians would go unused), and the final loss reuses that render when the
+//!   candidate is kept. Steps longer than `max_step_translation` /
 //!   `max_step_rotation` are shortened (a trust region: on a poorly converged map the cost's
 //!   minimum can lie far from the camera, and one frame's correction of the motion model is
 //!   small).
@@ -86,8 +88,9 @@ pub struct TrackResult {
     pub camera_from_world: Se3,
     /// Final loss at full resolution.
     pub loss: f64,
-    /// Renders made (all levels): Adam iterations, or Gauss-Newton evaluations with pose
-    /// Jacobians plus the warm start's render.
+    /// Renders made (all levels): Adam iterations, or Gauss-Newton evaluations (with pose
+    /// Jacobians, except a level's last candidate, judged by its cost alone) plus the warm
+    /// start's render.
     pub iterations: usize,
     /// Iterations of the warm start's image alignment (each a pass over the pixels, no
     /// render); 0 without a warm start.
@@ -139,6 +142,11 @@ pub struct TrackScratch {
     previous: Option<Linearisation>,
     spare: Linearisation,
     align: crate::align::AlignScratch,
+    /// The view `out` holds the render of, when it was rendered in the current [`track`] call
+    /// (a later evaluation at the same view reuses it).
+    rendered: Option<View>,
+    /// Per-task costs of [`candidate_cost`].
+    task_costs: Vec<f32>,
 }
 
 impl TrackScratch {
@@ -165,7 +173,12 @@ fn evaluate<R: Rasterizer>(
     s: &mut TrackScratch,
     need_grad: bool,
 ) -> Result<(f64, [f64; 6], [f64; 2]), SlamError> {
-    raster.forward(view, cloud, &mut s.out).map_err(raster_err)?;
+    // The loss alone can come from a render made at this view earlier in the call (the
+    // backward needs the rasterizer's own state of this view's forward, so it renders).
+    if need_grad || s.rendered != Some(*view) {
+        raster.forward(view, cloud, &mut s.out).map_err(raster_err)?;
+        s.rendered = Some(*view);
+    }
     let gain = exposure[0].exp();
     s.exposed.clear();
     s.exposed.extend(s.out.color.iter().map(|c| gain * c + exposure[1]));
@@ -429,10 +442,12 @@ fn normal_equations<R: Rasterizer>(
     cfg: &TrackingConfig,
     s: &mut TrackScratch,
 ) -> Result<Option<NormalEquations>, SlamError> {
+    s.rendered = None;
     match raster.forward_with_pose_jacobians(view, cloud, &mut s.out, &mut s.jac) {
         None => return Ok(None),
         Some(r) => r.map_err(raster_err)?,
     }
+    s.rendered = Some(*view);
     let (w, h) = (level.rgb.width() as usize, level.rgb.height() as usize);
     let n = w * h;
     let out = &s.out;
@@ -463,38 +478,28 @@ fn normal_equations<R: Rasterizer>(
     s.partial.par_iter_mut().enumerate().for_each(|(task, ne)| {
         let rows = task * ROWS_PER_TASK..((task + 1) * ROWS_PER_TASK).min(h);
         let mut sums = PixelSums::new();
-        let mut at_previous = 0.0f32;
         for i in rows.start * w..rows.end * w {
             if mask.is_none_or(|m| m[i]) {
                 let o = out.opacity[i];
-                let o_prev = previous.map_or(0.0, |p| p.color_scale * p.opacity[i]);
                 for c in 0..3 {
                     let rendered = out.color[3 * i + c];
                     let r = gain * rendered + exposure[1] - target[3 * i + c];
                     let d = &jac.color[3 * i + c];
                     let row = [gain * d[0], gain * d[1], gain * d[2], gain * d[3], gain * d[4], gain * d[5], gain * rendered, 1.0];
                     sums.add(&row, r, sc * o, hc);
-                    at_previous += o_prev * huber(r, hc).0;
                 }
             }
-            if let Some(td) = target_depth {
+            if let Some(td) = target_depth
+                && depth_valid[i]
+            {
                 let r = out.depth[i] - td[i];
-                if depth_valid[i] {
-                    let d = &jac.depth[i];
-                    let row = [d[0], d[1], d[2], d[3], d[4], d[5], 0.0, 0.0];
-                    sums.add(&row, r, sd * depth_weighting.weight(out.opacity[i]), hd);
-                }
-                if let Some(p) = previous
-                    && p.depth_valid[i]
-                {
-                    // A pixel valid before but not rendered now counts at least the threshold.
-                    let r = if r.is_finite() { r } else { hd };
-                    at_previous += p.depth_scale * depth_weighting.weight(p.opacity[i]) * huber(r, hd).0;
-                }
+                let d = &jac.depth[i];
+                let row = [d[0], d[1], d[2], d[3], d[4], d[5], 0.0, 0.0];
+                sums.add(&row, r, sd * depth_weighting.weight(out.opacity[i]), hd);
             }
         }
         *ne = sums.finish();
-        ne.cost_at_previous_weights = at_previous as f64;
+        ne.cost_at_previous_weights = previous.map_or(0.0, |p| cost_at_weights(p, out, level, exposure, cfg, rows, w) as f64);
     });
     let mut total = NormalEquations::ZERO;
     for p in &s.partial {
@@ -506,6 +511,54 @@ fn normal_equations<R: Rasterizer>(
     Ok(Some(total))
 }
 
+/// The robust cost of the render in `out` over pixel rows `rows` under the weights of the
+/// linearisation `weights` (its opacity and depth-valid pixels): how a candidate step is
+/// judged, with or without a linearisation at the candidate.
+fn cost_at_weights(weights: &Linearisation, out: &RenderOutput, level: &FrameLevel, exposure: [f32; 2], cfg: &TrackingConfig, rows: std::ops::Range<usize>, w: usize) -> f32 {
+    let target = level.rgb.data();
+    let mask = cfg.gradient_mask.then_some(level.mask.as_slice());
+    let target_depth = level.depth.as_ref().map(|d| d.data());
+    let gain = exposure[0].exp();
+    let (hc, hd) = (cfg.huber_color, cfg.huber_depth);
+    let mut cost = 0.0f32;
+    for i in rows.start * w..rows.end * w {
+        if mask.is_none_or(|m| m[i]) {
+            let o = weights.color_scale * weights.opacity[i];
+            for c in 0..3 {
+                let r = gain * out.color[3 * i + c] + exposure[1] - target[3 * i + c];
+                cost += o * huber(r, hc).0;
+            }
+        }
+        if let Some(td) = target_depth
+            && weights.depth_valid[i]
+        {
+            // A pixel valid before but not rendered now counts at least the threshold.
+            let r = out.depth[i] - td[i];
+            let r = if r.is_finite() { r } else { hd };
+            cost += weights.depth_scale * cfg.depth_residual.weight(weights.opacity[i]) * huber(r, hd).0;
+        }
+    }
+    cost
+}
+
+/// Renders (no Jacobians) at `view` and returns the robust cost under the weights of the last
+/// accepted linearisation: the last candidate of a level, whose Jacobians no step would use.
+fn candidate_cost<R: Rasterizer>(raster: &mut R, cloud: &GaussianCloud, level: &FrameLevel, view: &View, exposure: [f32; 2], cfg: &TrackingConfig, s: &mut TrackScratch) -> Result<f64, SlamError> {
+    s.rendered = None;
+    raster.forward(view, cloud, &mut s.out).map_err(raster_err)?;
+    s.rendered = Some(*view);
+    let weights = s.previous.as_ref().expect("a candidate follows an accepted linearisation");
+    let (w, h) = (level.rgb.width() as usize, level.rgb.height() as usize);
+    let (out, tasks) = (&s.out, h.div_ceil(ROWS_PER_TASK));
+    // The same tasks and order as `normal_equations`: the same cost to the bit.
+    s.task_costs.clear();
+    s.task_costs.resize(tasks, 0.0);
+    s.task_costs.par_iter_mut().enumerate().for_each(|(task, c)| {
+        *c = cost_at_weights(weights, out, level, exposure, cfg, task * ROWS_PER_TASK..((task + 1) * ROWS_PER_TASK).min(h), w);
+    });
+    Ok(s.task_costs.iter().map(|c| *c as f64).sum())
+}
+
 /// A pose problem the Levenberg-Marquardt loop solves: its normal equations at a pose.
 pub(crate) trait PoseProblem {
     /// The normal equations at `pose` (`T_cw`) and `exposure`; `None` when the problem cannot
@@ -513,6 +566,12 @@ pub(crate) trait PoseProblem {
     fn linearise(&mut self, pose: Se3, exposure: [f32; 2]) -> Result<Option<NormalEquations>, SlamError>;
     /// The linearisation just made becomes the one the next candidate is judged against.
     fn accept(&mut self);
+    /// The cost of a candidate under the weights of the accepted linearisation, as
+    /// [`NormalEquations::cost_at_previous_weights`] of `linearise` would give it: the last
+    /// candidate of a level needs no Jacobians.
+    fn candidate_cost(&mut self, pose: Se3, exposure: [f32; 2]) -> Result<f64, SlamError> {
+        Ok(self.linearise(pose, exposure)?.expect("the problem was linearised before").cost_at_previous_weights)
+    }
 }
 
 /// Levenberg-Marquardt on one level (see the module docs): at most `max_evaluations`
@@ -547,9 +606,18 @@ pub(crate) fn levenberg_marquardt<P: PoseProblem>(
         if !candidate.is_finite() {
             return Err(SlamError::TrackingDiverged("non-finite Gauss-Newton step".into()));
         }
-        let next = problem.linearise(candidate, candidate_expo)?.expect("the problem was linearised a moment ago");
         evaluations += 1;
         let step_norm = norm(&tau);
+        if evaluations == max_evaluations {
+            // The last candidate: only its cost decides, its Jacobians would go unused.
+            let cost = problem.candidate_cost(candidate, candidate_expo)?;
+            tracing::trace!(evaluation = evaluations, step_norm, lambda, cost = current.cost, candidate_cost = cost, "gauss-newton step (cost only)");
+            if cost < current.cost {
+                (pose, expo) = (candidate, candidate_expo);
+            }
+            break;
+        }
+        let next = problem.linearise(candidate, candidate_expo)?.expect("the problem was linearised a moment ago");
         tracing::trace!(evaluation = evaluations, step_norm, lambda, cost = current.cost, candidate_cost = next.cost_at_previous_weights, "gauss-newton step");
         if next.cost_at_previous_weights < current.cost {
             (pose, expo, current) = (candidate, candidate_expo, next);
@@ -587,6 +655,11 @@ impl<R: Rasterizer> PoseProblem for RasterLevel<'_, R> {
     fn accept(&mut self) {
         self.s.accept_linearisation();
     }
+
+    fn candidate_cost(&mut self, pose: Se3, exposure: [f32; 2]) -> Result<f64, SlamError> {
+        let view = View { camera_from_world: pose, intrinsics: self.level.intrinsics, ..*self.base_view };
+        candidate_cost(self.raster, self.cloud, self.level, &view, exposure, self.cfg, self.s)
+    }
 }
 
 /// Levenberg-Marquardt over the pyramid (see the module docs), after the warm start where the
@@ -612,6 +685,7 @@ fn track_gauss_newton<R: Rasterizer>(
     if cfg.warm_start == WarmStart::RenderAlign && raster.capabilities().pose_jacobians {
         // The render the alignment warps is one evaluation.
         outcome.evaluations += 1;
+        s.rendered = None; // the warm start renders into `out`
         if let Some((p, e, n)) = crate::align::warm_start(raster, cloud, frame, (init, exposure), cfg, base_view, &mut s.out, &mut s.align)? {
             (outcome.pose, outcome.exposure, outcome.alignment_iterations) = (p, e, n);
             levels = levels.min(cfg.rasterizer_levels.max(1) as usize);
@@ -659,6 +733,8 @@ pub fn track<R: Rasterizer>(
     base_view: &View,
     s: &mut TrackScratch,
 ) -> Result<TrackResult, SlamError> {
+    // Renders of an earlier call were of another map or frame.
+    s.rendered = None;
     let gauss_newton = match cfg.solver.resolve(frame.levels[0].depth.is_some()) {
         Solver::Adam => None,
         _ => track_gauss_newton(raster, cloud, frame, init, exposure, cfg, base_view, s)?,
@@ -671,7 +747,8 @@ pub fn track<R: Rasterizer>(
         }
     };
     // The L1 loss at the result, for both solvers alike (the session compares it with its
-    // running median to detect failures), and the visible set at the final pose.
+    // running median to detect failures), and the visible set at the final pose; from the
+    // solve's last render when that was made at the result.
     let fine = &frame.levels[0];
     let view = View { camera_from_world: pose, intrinsics: fine.intrinsics, ..*base_view };
     let (loss, _, _) = evaluate(raster, cloud, fine, &view, expo, cfg, s, false)?;
@@ -720,4 +797,37 @@ fn track_adam<R: Rasterizer>(
         }
     }
     Ok((pose, expo, iterations))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use motiongs_raster_cpu::CpuRasterizer;
+
+    /// A candidate's cost under the accepted weights, as the plain-render path computes it, is
+    /// the linearisation's own robust cost when the candidate is the linearised pose (the same
+    /// weights; the robust cost is summed per residual by `PixelSums`, an independent sum), and
+    /// the linearised path's `cost_at_previous_weights` at another pose, bit for bit. A depth
+    /// term dropped, the opacity weight or the exposure left out, or another task split, fail it.
+    #[test]
+    fn a_candidates_cost_matches_the_linearised_costs() {
+        let (cloud, pyramid, truth, view) = crate::align::tests::scene();
+        let cfg = crate::SlamConfig::synthetic().tracking;
+        let level = &pyramid.levels[0];
+        let at = Se3::exp([0.002, -0.001, 0.002, 0.001, -0.002, 0.001]) * truth;
+        let other = Se3::exp([-0.001, 0.002, 0.0, 0.002, 0.001, -0.001]) * at;
+        let expo = [0.03f32, -0.02];
+        let mut raster = CpuRasterizer::new();
+        let mut s = TrackScratch::default();
+        let v = |pose| View { camera_from_world: pose, intrinsics: level.intrinsics, ..view };
+        let linearised = normal_equations(&mut raster, &cloud, level, &v(at), expo, &cfg, &mut s).unwrap().unwrap();
+        s.accept_linearisation();
+        let same = candidate_cost(&mut raster, &cloud, level, &v(at), expo, &cfg, &mut s).unwrap();
+        let relative = (same - linearised.cost).abs() / linearised.cost;
+        assert!(relative < 1e-5, "cost at the linearised pose {same} against the robust cost {} ({relative:.1e})", linearised.cost);
+        let plain = candidate_cost(&mut raster, &cloud, level, &v(other), expo, &cfg, &mut s).unwrap();
+        let with_jacobians = normal_equations(&mut raster, &cloud, level, &v(other), expo, &cfg, &mut s).unwrap().unwrap();
+        assert_eq!(plain.to_bits(), with_jacobians.cost_at_previous_weights.to_bits(), "{plain} against {}", with_jacobians.cost_at_previous_weights);
+        assert!(plain != same, "the test needs two different poses");
+    }
 }

@@ -4,7 +4,7 @@
 //! in fewer renders than without; a backend without pose
 //! Jacobians must fall back to Adam and still converge.
 
-use motiongs_core::{Dataset, GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, Se3, SyntheticConfig, View};
+use motiongs_core::{Capabilities, Dataset, GaussianCloud, GaussianGrads, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, Se3, SyntheticConfig, View};
 use motiongs_slam::mapping::{Keyframe, Mapper};
 use motiongs_slam::Mode;
 use motiongs_raster_cpu::CpuRasterizer;
@@ -24,6 +24,34 @@ impl Rasterizer for FirstOrderOnly {
     }
     fn backward(&mut self, view: &View, cloud: &GaussianCloud, d_out: &OutputGrads<'_>, grads: &mut GaussianGrads) -> Result<[f64; 6], Self::Error> {
         self.0.backward(view, cloud, d_out, grads)
+    }
+}
+
+/// The CPU backend, counting its plain and its Jacobian forwards.
+struct Counting {
+    inner: CpuRasterizer,
+    plain: usize,
+    jacobian: usize,
+}
+
+impl Rasterizer for Counting {
+    type Error = motiongs_raster_cpu::RasterError;
+    fn name(&self) -> String {
+        "counting".into()
+    }
+    fn forward(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput) -> Result<(), Self::Error> {
+        self.plain += 1;
+        self.inner.forward(view, cloud, out)
+    }
+    fn backward(&mut self, view: &View, cloud: &GaussianCloud, d_out: &OutputGrads<'_>, grads: &mut GaussianGrads) -> Result<[f64; 6], Self::Error> {
+        self.inner.backward(view, cloud, d_out, grads)
+    }
+    fn capabilities(&self) -> Capabilities {
+        self.inner.capabilities()
+    }
+    fn forward_with_pose_jacobians(&mut self, view: &View, cloud: &GaussianCloud, out: &mut RenderOutput, jacobians: &mut PoseJacobians) -> Option<Result<(), Self::Error>> {
+        self.jacobian += 1;
+        self.inner.forward_with_pose_jacobians(view, cloud, out, jacobians)
     }
 }
 
@@ -133,3 +161,34 @@ fn auto_picks_gauss_newton_with_depth_and_adam_without() {
     assert_ne!(without, with_depth);
 }
 
+
+/// Renders of one tracked frame with the warm start: the warm start's render, Jacobian renders
+/// for every linearisation the solve uses, and a plain render for the level's last candidate
+/// (its Jacobians would go unused), whose render also gives the final loss when the candidate
+/// is kept. The loss reported is the one a fresh render at the result gives, bit for bit. A
+/// tracker that linearised its last candidate, or rendered the result again, fails the counts.
+#[test]
+fn the_last_candidate_is_judged_from_a_plain_render_and_gives_the_final_loss() {
+    let s = setup();
+    let mut cfg = SlamConfig::synthetic().tracking;
+    cfg.solver = Solver::GaussNewton;
+    // Enough candidates that the solve reaches its last one (the default is 3 evaluations).
+    assert_eq!(cfg.rasterizer_evaluations, 3);
+    cfg.convergence = 0.0;
+    let mut raster = Counting { inner: CpuRasterizer::new(), plain: 0, jacobian: 0 };
+    let mut scratch = TrackScratch::default();
+    let r = track(&mut raster, &s.cloud, &s.pyramid, s.init, [0.0; 2], &cfg, &s.view, &mut scratch).unwrap();
+    let report = format!("{} plain and {} Jacobian renders, {} reported", raster.plain, raster.jacobian, r.iterations);
+    eprintln!("{report}");
+    assert_eq!(raster.jacobian, cfg.rasterizer_evaluations - 1, "{report}");
+    assert_eq!(r.iterations, 1 + cfg.rasterizer_evaluations, "{report}");
+    // The warm start's render and the last candidate's; a third only if that candidate lost.
+    assert!(raster.plain == 2 || raster.plain == 3, "{report}");
+    // The loss at the result from a fresh render: tracking with no solve renders it anew.
+    let mut fresh_cfg = cfg.clone();
+    fresh_cfg.gauss_newton_iterations = 0;
+    let fresh = track(&mut CpuRasterizer::new(), &s.cloud, &s.pyramid, r.camera_from_world, r.exposure, &fresh_cfg, &s.view, &mut TrackScratch::default()).unwrap();
+    assert_eq!(fresh.camera_from_world, r.camera_from_world);
+    assert_eq!(fresh.loss.to_bits(), r.loss.to_bits(), "final loss {} against a fresh render's {}", r.loss, fresh.loss);
+    assert_eq!(fresh.visible, r.visible);
+}
