@@ -2,8 +2,11 @@
 //!
 //! Scene: `motiongs_core::benchmark_scene` (the rasterizer benchmarks' "SLAM-like" cloud); the
 //! frame to track is the map's own render (colour and expected depth normalised by opacity) at
-//! the identity pose, and tracking starts 1 cm and about 0.5 degrees away. Two pyramid levels,
-//! the TUM defaults otherwise (exposure on, gradient mask). The figure of issue #13 is
+//! the identity pose, and tracking starts 1 cm and about 0.5 degrees away. The TUM defaults
+//! (exposure on, gradient mask), and the pyramid the session builds for the width
+//! (`TrackingConfig::levels_for`: 3 levels at 320, 4 at 640). Until 2026-12-16 the bench built
+//! two levels whatever the width; at 640 the coarsest was then 320x240, where the 1 cm start
+//! lies outside the warm start's basin, so the full-resolution alignment did most of the work. The figure of issue #13 is
 //! `gauss_newton` at 640x480 / 100k.
 //!
 //! Run: `cargo bench -p motiongs-slam --bench tracking`.
@@ -28,8 +31,9 @@ fn bench_solver(bencher: divan::Bencher, i: usize, solver: Solver) {
     let depth: Vec<f32> = out.depth.iter().zip(&out.opacity).map(|(d, o)| if *o > 0.5 { d / o } else { 0.0 }).collect();
     let rgb = RgbImage::from_vec(w, h, out.color.clone()).expect("sized");
     let depth = DepthImage::from_vec(w, h, depth).expect("sized");
-    let pyramid = FramePyramid::new(&rgb, Some(&depth), view.intrinsics, 2);
     let mut cfg = SlamConfig::tum().tracking;
+    // The pyramid the session builds for this width.
+    let pyramid = FramePyramid::new(&rgb, Some(&depth), view.intrinsics, cfg.levels_for(w));
     cfg.solver = solver;
     let init = Se3::exp([0.006, -0.005, 0.006, 0.005, -0.004, 0.004]);
     let mut scratch = TrackScratch::default();
