@@ -249,34 +249,42 @@ pub fn ssim_window() -> [f32; 2 * SSIM_RADIUS + 1] {
 }
 
 /// Separable Gaussian blur with zero padding of a single-channel image (`tmp` is scratch).
+///
+/// Each output is `sum_k w_k x_k` over the taps inside the image, added in tap order (the
+/// same float operations as a per-pixel loop); written tap by tap over whole rows so that the
+/// compiler vectorises it, and in parallel over rows (the rows are independent).
 pub fn gaussian_blur_zero_pad(src: &[f32], w: usize, h: usize, dst: &mut [f32], tmp: &mut [f32]) {
+    use rayon::prelude::*;
     let win = ssim_window();
-    let r = SSIM_RADIUS as isize;
-    for y in 0..h {
-        let row = &src[y * w..(y + 1) * w];
-        for x in 0..w {
-            let mut acc = 0.0;
-            for (k, &wk) in win.iter().enumerate() {
-                let xx = x as isize + k as isize - r;
-                if xx >= 0 && (xx as usize) < w {
-                    acc += wk * row[xx as usize];
-                }
-            }
-            tmp[y * w + x] = acc;
-        }
+    let r = SSIM_RADIUS;
+    assert!(src.len() >= w * h && dst.len() >= w * h && tmp.len() >= w * h, "blur buffers of {w}x{h}");
+    if w == 0 || h == 0 {
+        return;
     }
-    for y in 0..h {
-        for x in 0..w {
-            let mut acc = 0.0;
-            for (k, &wk) in win.iter().enumerate() {
-                let yy = y as isize + k as isize - r;
-                if yy >= 0 && (yy as usize) < h {
-                    acc += wk * tmp[yy as usize * w + x];
-                }
+    tmp[..w * h].par_chunks_mut(w).zip(src[..w * h].par_chunks(w)).for_each(|(out, row)| {
+        out.fill(0.0);
+        for (k, &wk) in win.iter().enumerate() {
+            // Output x reads input x + k - r: the outputs whose tap lies inside the row.
+            let (lo, hi) = (r.saturating_sub(k), (w + r).saturating_sub(k).min(w));
+            if lo >= hi {
+                continue;
             }
-            dst[y * w + x] = acc;
+            let shift = lo + k - r;
+            for (o, x) in out[lo..hi].iter_mut().zip(&row[shift..shift + (hi - lo)]) {
+                *o += wk * x;
+            }
         }
-    }
+    });
+    let tmp = &tmp[..w * h];
+    dst[..w * h].par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+        out.fill(0.0);
+        for (k, &wk) in win.iter().enumerate() {
+            let Some(yy) = (y + k).checked_sub(r).filter(|yy| *yy < h) else { continue };
+            for (o, x) in out.iter_mut().zip(&tmp[yy * w..(yy + 1) * w]) {
+                *o += wk * x;
+            }
+        }
+    });
 }
 
 /// SSIM with its per-pixel map (averaged over the channels).
@@ -352,6 +360,48 @@ pub fn ssim(a: &RgbImage, b: &RgbImage) -> Result<SsimResult, CoreError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The row-wise parallel blur against the per-pixel definition (every in-image tap, in
+    /// tap order), bit for bit, on sizes below, at and above the window: an off-by-one tap
+    /// range, a dropped border tap or a transposed pass fails it.
+    #[test]
+    fn blur_equals_the_per_pixel_definition() {
+        let win = ssim_window();
+        let r = SSIM_RADIUS as isize;
+        for (w, h) in [(1, 1), (3, 2), (11, 11), (12, 5), (37, 23), (64, 3)] {
+            let src: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 101) as f32 / 100.0 - 0.3).collect();
+            let mut expected = vec![0.0f32; w * h];
+            let mut across = vec![0.0f32; w * h];
+            for y in 0..h {
+                for x in 0..w {
+                    let mut acc = 0.0;
+                    for (k, &wk) in win.iter().enumerate() {
+                        let xx = x as isize + k as isize - r;
+                        if xx >= 0 && (xx as usize) < w {
+                            acc += wk * src[y * w + xx as usize];
+                        }
+                    }
+                    across[y * w + x] = acc;
+                }
+            }
+            for y in 0..h {
+                for x in 0..w {
+                    let mut acc = 0.0;
+                    for (k, &wk) in win.iter().enumerate() {
+                        let yy = y as isize + k as isize - r;
+                        if yy >= 0 && (yy as usize) < h {
+                            acc += wk * across[yy as usize * w + x];
+                        }
+                    }
+                    expected[y * w + x] = acc;
+                }
+            }
+            let (mut got, mut tmp) = (vec![f32::NAN; w * h], vec![f32::NAN; w * h]);
+            gaussian_blur_zero_pad(&src, w, h, &mut got, &mut tmp);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&expected), "{w}x{h}");
+        }
+    }
 
     fn traj(points: &[DVec3]) -> Trajectory {
         let mut t = Trajectory::default();

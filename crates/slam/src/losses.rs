@@ -197,17 +197,24 @@ pub fn gradient_mask(rgb: &[f32], width: usize, height: usize) -> Vec<bool> {
     mag.iter().map(|&m| m > median).collect()
 }
 
+/// The single-channel images [`ssim_loss_grad`] works in, kept between calls (the colour
+/// refinement calls it every iteration).
+#[derive(Debug, Default)]
+pub struct SsimScratch {
+    buffers: [Vec<f32>; 15],
+}
+
 /// `1 - SSIM(x, y)` (3DGS SSIM, channel mean) and its gradient with respect to `x`, added to
 /// `d_x` scaled by `weight`. Returns `weight * (1 - SSIM)`.
-pub fn ssim_loss_grad(x: &[f32], y: &[f32], width: usize, height: usize, weight: f32, d_x: &mut [f32]) -> f64 {
+pub fn ssim_loss_grad(x: &[f32], y: &[f32], width: usize, height: usize, weight: f32, d_x: &mut [f32], scratch: &mut SsimScratch) -> f64 {
     const C1: f32 = 0.01 * 0.01;
     const C2: f32 = 0.03 * 0.03;
     let n = width * height;
-    let buf = |_: usize| vec![0.0f32; n];
-    let (mut xc, mut yc, mut prod, mut tmp) = (buf(0), buf(0), buf(0), buf(0));
-    let (mut mx, mut my, mut exx, mut eyy, mut exy) = (buf(0), buf(0), buf(0), buf(0), buf(0));
-    let (mut g_m, mut g_e11, mut g_e12) = (buf(0), buf(0), buf(0));
-    let (mut b_m, mut b_e11, mut b_e12) = (buf(0), buf(0), buf(0));
+    for b in &mut scratch.buffers {
+        b.clear();
+        b.resize(n, 0.0);
+    }
+    let [xc, yc, prod, tmp, mx, my, exx, eyy, exy, g_m, g_e11, g_e12, b_m, b_e11, b_e12] = &mut scratch.buffers;
     let scale = -weight / (3 * n) as f32;
     let mut total = 0.0f64;
     for c in 0..3 {
@@ -215,20 +222,20 @@ pub fn ssim_loss_grad(x: &[f32], y: &[f32], width: usize, height: usize, weight:
             xc[i] = x[3 * i + c];
             yc[i] = y[3 * i + c];
         }
-        gaussian_blur_zero_pad(&xc, width, height, &mut mx, &mut tmp);
-        gaussian_blur_zero_pad(&yc, width, height, &mut my, &mut tmp);
+        gaussian_blur_zero_pad(xc, width, height, mx, tmp);
+        gaussian_blur_zero_pad(yc, width, height, my, tmp);
         for i in 0..n {
             prod[i] = xc[i] * xc[i];
         }
-        gaussian_blur_zero_pad(&prod, width, height, &mut exx, &mut tmp);
+        gaussian_blur_zero_pad(prod, width, height, exx, tmp);
         for i in 0..n {
             prod[i] = yc[i] * yc[i];
         }
-        gaussian_blur_zero_pad(&prod, width, height, &mut eyy, &mut tmp);
+        gaussian_blur_zero_pad(prod, width, height, eyy, tmp);
         for i in 0..n {
             prod[i] = xc[i] * yc[i];
         }
-        gaussian_blur_zero_pad(&prod, width, height, &mut exy, &mut tmp);
+        gaussian_blur_zero_pad(prod, width, height, exy, tmp);
         for i in 0..n {
             let (m1, m2) = (mx[i], my[i]);
             let a1 = 2.0 * m1 * m2 + C1;
@@ -243,9 +250,9 @@ pub fn ssim_loss_grad(x: &[f32], y: &[f32], width: usize, height: usize, weight:
             g_e12[i] = scale * (2.0 * a1 / bb);
         }
         // Adjoint of the symmetric zero-padded blur is the same blur.
-        gaussian_blur_zero_pad(&g_m, width, height, &mut b_m, &mut tmp);
-        gaussian_blur_zero_pad(&g_e11, width, height, &mut b_e11, &mut tmp);
-        gaussian_blur_zero_pad(&g_e12, width, height, &mut b_e12, &mut tmp);
+        gaussian_blur_zero_pad(g_m, width, height, b_m, tmp);
+        gaussian_blur_zero_pad(g_e11, width, height, b_e11, tmp);
+        gaussian_blur_zero_pad(g_e12, width, height, b_e12, tmp);
         for i in 0..n {
             d_x[3 * i + c] += b_m[i] + 2.0 * xc[i] * b_e11[i] + yc[i] * b_e12[i];
         }
@@ -304,7 +311,8 @@ mod tests {
         let x: Vec<f32> = (0..3 * w * h).map(|_| rnd()).collect();
         let y: Vec<f32> = (0..3 * w * h).map(|_| rnd()).collect();
         let mut g = vec![0.0f32; 3 * w * h];
-        ssim_loss_grad(&x, &y, w, h, 1.0, &mut g);
+        let mut scratch = SsimScratch::default();
+        ssim_loss_grad(&x, &y, w, h, 1.0, &mut g, &mut scratch);
         let mut failures = Vec::new();
         let mut dummy = vec![0.0f32; 3 * w * h];
         for &i in &[0usize, 17, 100, 200, 3 * w * h - 1] {
@@ -312,8 +320,8 @@ mod tests {
             let (mut xp, mut xm) = (x.clone(), x.clone());
             xp[i] += hh;
             xm[i] -= hh;
-            let lp = ssim_loss_grad(&xp, &y, w, h, 1.0, &mut dummy);
-            let lm = ssim_loss_grad(&xm, &y, w, h, 1.0, &mut dummy);
+            let lp = ssim_loss_grad(&xp, &y, w, h, 1.0, &mut dummy, &mut scratch);
+            let lm = ssim_loss_grad(&xm, &y, w, h, 1.0, &mut dummy, &mut scratch);
             let fd = ((lp - lm) / (2.0 * hh as f64)) as f32;
             if (fd - g[i]).abs() > 2e-2 * fd.abs().max(g[i].abs()) + 1e-5 {
                 failures.push(format!("{i}: {} vs fd {fd}", g[i]));

@@ -2,7 +2,7 @@
 //! the Gaussians with Adam, the compact mask, densification and pruning, colour refinement and
 //! the final refinement.
 
-use crate::losses::{DepthResidual, LossWeights, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
+use crate::losses::{DepthResidual, LossWeights, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
 use crate::tracking::Adam;
 use crate::{MappingConfig, Mode, SlamError};
 use glam::{DVec3, Vec3};
@@ -75,6 +75,7 @@ pub struct Mapper<R: Rasterizer> {
     d_depth: Vec<f32>,
     d_opacity: Vec<f32>,
     exposed: Vec<f32>,
+    ssim: SsimScratch,
     since_refine: usize,
     /// Counters.
     pub stats: MappingStats,
@@ -125,6 +126,7 @@ impl<R: Rasterizer> Mapper<R> {
             d_depth: Vec::new(),
             d_opacity: Vec::new(),
             exposed: Vec::new(),
+            ssim: SsimScratch::default(),
             since_refine: 0,
             stats: MappingStats::default(),
         }
@@ -286,7 +288,7 @@ impl<R: Rasterizer> Mapper<R> {
                 let lw = LossWeights { color_weight: 1.0, opacity_weighted: false, depth_opacity_min: -1.0, depth: DepthResidual::OpacityMask };
                 photometric_depth_loss(exposed, &self.out.depth, &self.out.opacity, kf.rgb.data(), None, None, &lw, &mut self.d_color, &mut self.d_depth, &mut self.d_opacity);
                 self.d_color.iter_mut().for_each(|g| *g *= 1.0 - l1);
-                ssim_loss_grad(exposed, kf.rgb.data(), w, h, l1, &mut self.d_color);
+                ssim_loss_grad(exposed, kf.rgb.data(), w, h, l1, &mut self.d_color, &mut self.ssim);
             }
         }
         self.d_color.iter_mut().for_each(|g| *g *= gain);
