@@ -14,6 +14,7 @@
 
 use crate::CoreError;
 use std::sync::atomic::{AtomicU64, Ordering};
+use rayon::prelude::*;
 
 /// SH band-0 constant `1 / (2 sqrt(pi))`.
 pub const SH_C0: f32 = 0.282_094_8;
@@ -430,26 +431,26 @@ impl GaussianGrads {
         self.means.is_empty()
     }
 
-    /// `self += other` (same shape).
+    /// `self += other` (same shape). Element-wise, so it runs in parallel chunks with the
+    /// serial result.
     pub fn add_assign(&mut self, other: &GaussianGrads) {
         assert_eq!(self.len(), other.len(), "gradient shapes differ");
-        fn add<const N: usize>(a: &mut [[f32; N]], b: &[[f32; N]]) {
-            for (x, y) in a.iter_mut().zip(b) {
-                for k in 0..N {
-                    x[k] += y[k];
+        assert_eq!(self.sh.len(), other.sh.len(), "gradient shapes differ");
+        /// Numbers per parallel task.
+        const CHUNK: usize = 8192;
+        fn add(a: &mut [f32], b: &[f32]) {
+            a.par_chunks_mut(CHUNK).zip(b.par_chunks(CHUNK)).for_each(|(a, b)| {
+                for (x, y) in a.iter_mut().zip(b) {
+                    *x += y;
                 }
-            }
+            });
         }
-        add(&mut self.means, &other.means);
-        add(&mut self.log_scales, &other.log_scales);
-        add(&mut self.rotations, &other.rotations);
-        add(&mut self.sh, &other.sh);
-        for (x, y) in self.opacity_logits.iter_mut().zip(&other.opacity_logits) {
-            *x += y;
-        }
-        for (x, y) in self.mask_logits.iter_mut().zip(&other.mask_logits) {
-            *x += y;
-        }
+        add(self.means.as_flattened_mut(), other.means.as_flattened());
+        add(self.log_scales.as_flattened_mut(), other.log_scales.as_flattened());
+        add(self.rotations.as_flattened_mut(), other.rotations.as_flattened());
+        add(self.sh.as_flattened_mut(), other.sh.as_flattened());
+        add(&mut self.opacity_logits, &other.opacity_logits);
+        add(&mut self.mask_logits, &other.mask_logits);
     }
 }
 

@@ -6,6 +6,7 @@
 //! optimizer of 3DGS.
 
 use crate::{GaussianCloud, GaussianGrads};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// An optimizer of a Gaussian cloud.
@@ -108,17 +109,26 @@ impl GaussianAdam {
     }
 }
 
-fn adam_update(p: &mut [f32], g: &[f32], mo: &mut Moments, lr: f32, b1: f32, b2: f32, eps: f32, bc1: f32, bc2: f32) {
-    for i in 0..p.len() {
-        let gi = g[i];
-        let m = b1 * mo.m[i] + (1.0 - b1) * gi;
-        let v = b2 * mo.v[i] + (1.0 - b2) * gi * gi;
-        mo.m[i] = m;
-        mo.v[i] = v;
-        let mhat = m / bc1;
-        let vhat = v / bc2;
-        p[i] -= lr * mhat / (vhat.sqrt() + eps);
-    }
+/// Parameters per parallel task of an update: large enough that a task outweighs its
+/// scheduling, small enough to share a 40k-Gaussian map between two cores.
+const UPDATE_CHUNK: usize = 8192;
+
+/// One Adam update of `p` from `g`; `stride` parameters per Gaussian, the `j`-th of which
+/// steps at `rate(j)`. Element-wise, so the chunks run in parallel with the serial result.
+#[allow(clippy::too_many_arguments)]
+fn adam_update(p: &mut [f32], g: &[f32], mo: &mut Moments, stride: usize, rate: impl Fn(usize) -> f32 + Sync, b1: f32, b2: f32, eps: f32, bc1: f32, bc2: f32) {
+    assert!(p.len() == g.len() && p.len() == mo.m.len() && p.len() == mo.v.len(), "Adam state does not match the parameters");
+    let chunk = UPDATE_CHUNK.div_ceil(stride) * stride;
+    p.par_chunks_mut(chunk).zip(g.par_chunks(chunk)).zip(mo.m.par_chunks_mut(chunk)).zip(mo.v.par_chunks_mut(chunk)).for_each(|(((p, g), m), v)| {
+        for i in 0..p.len() {
+            let gi = g[i];
+            let mi = b1 * m[i] + (1.0 - b1) * gi;
+            let vi = b2 * v[i] + (1.0 - b2) * gi * gi;
+            m[i] = mi;
+            v[i] = vi;
+            p[i] -= rate(i % stride) * (mi / bc1) / ((vi / bc2).sqrt() + eps);
+        }
+    });
 }
 
 impl Optimizer for GaussianAdam {
@@ -131,28 +141,16 @@ impl Optimizer for GaussianAdam {
         let (b1, b2, eps, lr, k) = (self.beta1, self.beta2, self.eps, self.lr, self.coeffs);
         let p = cloud.params_mut();
         let [gm, gs, gr, go, gsh, gmask] = &mut self.groups;
-        adam_update(p.means.as_flattened_mut(), grads.means.as_flattened(), gm, lr.means, b1, b2, eps, bc1, bc2);
-        adam_update(p.log_scales.as_flattened_mut(), grads.log_scales.as_flattened(), gs, lr.log_scales, b1, b2, eps, bc1, bc2);
-        adam_update(p.rotations.as_flattened_mut(), grads.rotations.as_flattened(), gr, lr.rotations, b1, b2, eps, bc1, bc2);
-        adam_update(p.opacity_logits, &grads.opacity_logits, go, lr.opacity_logits, b1, b2, eps, bc1, bc2);
-        // SH: band 0 and the rest have different rates; update per Gaussian slice.
-        let sh = p.sh.as_flattened_mut();
-        let gsh_flat = grads.sh.as_flattened();
-        let per = 3 * k;
-        for i in 0..self.n {
-            for j in 0..per {
-                let idx = i * per + j;
-                let g = gsh_flat[idx];
-                let m = b1 * gsh.m[idx] + (1.0 - b1) * g;
-                let v = b2 * gsh.v[idx] + (1.0 - b2) * g * g;
-                gsh.m[idx] = m;
-                gsh.v[idx] = v;
-                let rate = if j < 3 { lr.sh_dc } else { lr.sh_rest };
-                sh[idx] -= rate * (m / bc1) / ((v / bc2).sqrt() + eps);
-            }
-        }
+        let group = |rate: f32| move |_: usize| rate;
+        adam_update(p.means.as_flattened_mut(), grads.means.as_flattened(), gm, 3, group(lr.means), b1, b2, eps, bc1, bc2);
+        adam_update(p.log_scales.as_flattened_mut(), grads.log_scales.as_flattened(), gs, 3, group(lr.log_scales), b1, b2, eps, bc1, bc2);
+        adam_update(p.rotations.as_flattened_mut(), grads.rotations.as_flattened(), gr, 4, group(lr.rotations), b1, b2, eps, bc1, bc2);
+        adam_update(p.opacity_logits, &grads.opacity_logits, go, 1, group(lr.opacity_logits), b1, b2, eps, bc1, bc2);
+        // SH: band 0 (the first 3 numbers of a Gaussian) and the rest have different rates.
+        let (dc, rest) = (lr.sh_dc, lr.sh_rest);
+        adam_update(p.sh.as_flattened_mut(), grads.sh.as_flattened(), gsh, 3 * k, move |j| if j < 3 { dc } else { rest }, b1, b2, eps, bc1, bc2);
         if let Some(mask) = p.mask_logits {
-            adam_update(mask, &grads.mask_logits, gmask, lr.mask_logits, b1, b2, eps, bc1, bc2);
+            adam_update(mask, &grads.mask_logits, gmask, 1, group(lr.mask_logits), b1, b2, eps, bc1, bc2);
         }
     }
 
@@ -218,5 +216,51 @@ mod tests {
         assert_eq!(adam.len(), cloud.len());
         grads.reset_for(&cloud);
         adam.step(&mut cloud, &grads);
+    }
+
+    /// The chunked, parallel update against the textbook serial one, over several chunks and
+    /// SH band 1 (12 numbers a Gaussian, of which the first 3 step at the band-0 rate), two
+    /// steps so that the moments carry over.
+    #[test]
+    fn parallel_update_equals_the_serial_definition() {
+        let n = 3000;
+        let gs: Vec<_> = (0..n)
+            .map(|i| {
+                let mut g = Gaussian::isotropic([i as f32 * 1e-3, 1.0, 2.0], 0.1, 0.5, [0.5; 3]);
+                g.sh = vec![[0.1, 0.2, 0.3]; 4];
+                g
+            })
+            .collect();
+        let mut cloud = GaussianCloud::from_gaussians(&gs, MaskMode::Masked).unwrap();
+        assert_eq!(cloud.coeffs(), 4);
+        let lr = LearningRates { means: 0.01, log_scales: 0.02, rotations: 0.03, opacity_logits: 0.04, sh_dc: 0.05, sh_rest: 0.005, mask_logits: 0.06 };
+        let mut adam = GaussianAdam::new(&cloud, lr);
+        let mut grads = GaussianGrads::zeros_like(&cloud);
+        let wave = |k: usize, step: usize| ((k * 7919 + step * 104729) % 1000) as f32 / 500.0 - 1.0;
+        // The serial reference: (parameter, moments m and v) per number, in the cloud's order.
+        let (mut sh, mut m, mut v) = (cloud.sh().as_flattened().to_vec(), vec![0.0f32; 12 * n], vec![0.0f32; 12 * n]);
+        let mut means = (cloud.means().as_flattened().to_vec(), vec![0.0f32; 3 * n], vec![0.0f32; 3 * n]);
+        for step in 1..=2 {
+            grads.reset_for(&cloud);
+            for (k, g) in grads.sh.as_flattened_mut().iter_mut().enumerate() {
+                *g = wave(k, step);
+            }
+            for (k, g) in grads.means.as_flattened_mut().iter_mut().enumerate() {
+                *g = wave(k + 1, step);
+            }
+            adam.step(&mut cloud, &grads);
+            let (bc1, bc2) = (1.0 - 0.9f32.powi(step as i32), 1.0 - 0.999f32.powi(step as i32));
+            let serial = |p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], rate: &dyn Fn(usize) -> f32| {
+                for k in 0..p.len() {
+                    m[k] = 0.9 * m[k] + (1.0 - 0.9) * g[k];
+                    v[k] = 0.999 * v[k] + (1.0 - 0.999) * g[k] * g[k];
+                    p[k] -= rate(k) * (m[k] / bc1) / ((v[k] / bc2).sqrt() + 1e-15);
+                }
+            };
+            serial(&mut sh, &mut m, &mut v, grads.sh.as_flattened(), &|k| if k % 12 < 3 { 0.05 } else { 0.005 });
+            serial(&mut means.0, &mut means.1, &mut means.2, grads.means.as_flattened(), &|_| 0.01);
+        }
+        assert_eq!(cloud.sh().as_flattened(), sh.as_slice(), "SH after two steps");
+        assert_eq!(cloud.means().as_flattened(), means.0.as_slice(), "means after two steps");
     }
 }

@@ -10,7 +10,11 @@ use motiongs_core::{
     DepthImage, Gaussian, GaussianAdam, GaussianCloud, GaussianGrads, Intrinsics, LearningRates, MaskMode, Optimizer,
     OutputGrads, Rasterizer, RenderOutput, RgbImage, SH_C0, Se3, SplitMix64, View, logit, sigmoid,
 };
+use rayon::prelude::*;
 use std::collections::HashMap;
+
+/// Gaussians per parallel task of the densification statistics.
+const STATS_CHUNK: usize = 4096;
 
 /// A keyframe as mapping keeps it.
 #[derive(Debug, Clone)]
@@ -301,18 +305,23 @@ impl<R: Rasterizer> Mapper<R> {
         // dL/du = dL/dx_c * z / fx (pixels), then NDC units (times W/2, H/2) as 3DGS thresholds.
         let (fx, fy) = (self.intrinsics.fx as f32, self.intrinsics.fy as f32);
         let (half_w, half_h) = (0.5 * self.intrinsics.width as f32, 0.5 * self.intrinsics.height as f32);
-        for i in 0..self.cloud.len() {
-            let r = self.out.radii[i];
-            if r > 0.0 {
-                let p = rot * Vec3::from_array(self.cloud.means()[i]) + t;
-                let g = rot * Vec3::from_array(self.grads.means[i]);
-                let (gu, gv) = (g.x * p.z / fx * half_w, g.y * p.z / fy * half_h);
-                let screen = (gu * gu + gv * gv).sqrt();
-                self.grad_accum[i] += screen;
-                self.grad_count[i] += 1;
-                self.max_radius[i] = self.max_radius[i].max(r);
+        // Per Gaussian, so in parallel chunks with the serial result.
+        let (means, grad_means, radii) = (self.cloud.means(), &self.grads.means, &self.out.radii);
+        let stats = self.grad_accum.par_chunks_mut(STATS_CHUNK).zip(self.grad_count.par_chunks_mut(STATS_CHUNK)).zip(self.max_radius.par_chunks_mut(STATS_CHUNK));
+        stats.enumerate().for_each(|(c, ((accum, count), max_radius))| {
+            for (k, ((accum, count), max_radius)) in accum.iter_mut().zip(count).zip(max_radius).enumerate() {
+                let i = c * STATS_CHUNK + k;
+                let r = radii[i];
+                if r > 0.0 {
+                    let p = rot * Vec3::from_array(means[i]) + t;
+                    let g = rot * Vec3::from_array(grad_means[i]);
+                    let (gu, gv) = (g.x * p.z / fx * half_w, g.y * p.z / fy * half_h);
+                    *accum += (gu * gu + gv * gv).sqrt();
+                    *count += 1;
+                    *max_radius = max_radius.max(r);
+                }
             }
-        }
+        });
         Ok(twist)
     }
 
