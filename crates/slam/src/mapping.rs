@@ -306,6 +306,7 @@ impl<R: Rasterizer> Mapper<R> {
         let (fx, fy) = (self.intrinsics.fx as f32, self.intrinsics.fy as f32);
         let (half_w, half_h) = (0.5 * self.intrinsics.width as f32, 0.5 * self.intrinsics.height as f32);
         // Per Gaussian, so in parallel chunks with the serial result.
+        assert!(self.grad_accum.len() == self.cloud.len() && self.grad_count.len() == self.cloud.len() && self.max_radius.len() == self.cloud.len(), "densification statistics follow the cloud");
         let (means, grad_means, radii) = (self.cloud.means(), &self.grads.means, &self.out.radii);
         let stats = self.grad_accum.par_chunks_mut(STATS_CHUNK).zip(self.grad_count.par_chunks_mut(STATS_CHUNK)).zip(self.max_radius.par_chunks_mut(STATS_CHUNK));
         stats.enumerate().for_each(|(c, ((accum, count), max_radius))| {
@@ -446,15 +447,33 @@ impl<R: Rasterizer> Mapper<R> {
         self.cloud.append_derived(&extra, &parents)?;
         self.adam.append(added);
         keep.resize(self.cloud.len(), true);
-        let removed = self.cloud.retain(&keep);
-        self.adam.retain(&keep);
+        // The statistics start over with each densification interval.
+        for v in [&mut self.grad_accum, &mut self.max_radius] {
+            v.clear();
+            v.resize(self.cloud.len(), 0.0);
+        }
+        self.grad_count.clear();
+        self.grad_count.resize(self.cloud.len(), 0);
+        let removed = self.retain_gaussians(&keep);
         self.stats.densified += added;
         self.stats.pruned += removed;
         self.stats.pruned_by_mask += by_mask;
-        self.grad_accum = vec![0.0; self.cloud.len()];
-        self.grad_count = vec![0; self.cloud.len()];
-        self.max_radius = vec![0.0; self.cloud.len()];
         Ok(())
+    }
+
+    /// Keeps Gaussian `i` where `keep[i]`, in the cloud and in everything kept per Gaussian
+    /// (Adam's moments, the densification statistics); returns how many went.
+    fn retain_gaussians(&mut self, keep: &[bool]) -> usize {
+        let removed = self.cloud.retain(keep);
+        self.adam.retain(keep);
+        fn follow<T>(v: &mut Vec<T>, keep: &[bool]) {
+            let mut k = keep.iter();
+            v.retain(|_| *k.next().expect("one flag a Gaussian"));
+        }
+        follow(&mut self.grad_accum, keep);
+        follow(&mut self.grad_count, keep);
+        follow(&mut self.max_radius, keep);
+        removed
     }
 
     /// The final refinement: colour refinement over all keyframes, then redundant (masked-out)
@@ -466,8 +485,7 @@ impl<R: Rasterizer> Mapper<R> {
         if let Some(m) = self.cloud.mask_logits() {
             let eps = self.cfg.mask_threshold;
             let keep: Vec<bool> = m.iter().map(|b| sigmoid(*b) > eps).collect();
-            let removed = self.cloud.retain(&keep);
-            self.adam.retain(&keep);
+            let removed = self.retain_gaussians(&keep);
             self.stats.pruned += removed;
             self.stats.pruned_by_mask += removed;
             self.cloud.discard_masks();
