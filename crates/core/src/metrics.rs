@@ -361,6 +361,13 @@ pub fn ssim(a: &RgbImage, b: &RgbImage) -> Result<SsimResult, CoreError> {
 mod tests {
     use super::*;
 
+    /// The direction of one pass of the separable blur.
+    #[derive(PartialEq, Clone, Copy)]
+    enum Axis {
+        Rows,
+        Columns,
+    }
+
     /// The row-wise parallel blur against the per-pixel definition (every in-image tap, in
     /// tap order), bit for bit, on sizes below, at and above the window: an off-by-one tap
     /// range, a dropped border tap or a transposed pass fails it.
@@ -370,32 +377,26 @@ mod tests {
         let r = SSIM_RADIUS as isize;
         for (w, h) in [(1, 1), (3, 2), (11, 11), (12, 5), (37, 23), (64, 3)] {
             let src: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 101) as f32 / 100.0 - 0.3).collect();
-            let mut expected = vec![0.0f32; w * h];
-            let mut across = vec![0.0f32; w * h];
-            for y in 0..h {
-                for x in 0..w {
-                    let mut acc = 0.0;
-                    for (k, &wk) in win.iter().enumerate() {
-                        let xx = x as isize + k as isize - r;
-                        if xx >= 0 && (xx as usize) < w {
-                            acc += wk * src[y * w + xx as usize];
+            // One zero-padded pass of the window along rows or columns, taps in order.
+            let pass = |src: &[f32], along: Axis| {
+                let mut out = vec![0.0f32; w * h];
+                for y in 0..h {
+                    for x in 0..w {
+                        let (pos, len) = if along == Axis::Rows { (x, w) } else { (y, h) };
+                        let mut acc = 0.0;
+                        for (k, &wk) in win.iter().enumerate() {
+                            let q = pos as isize + k as isize - r;
+                            if q >= 0 && (q as usize) < len {
+                                let (xx, yy) = if along == Axis::Rows { (q as usize, y) } else { (x, q as usize) };
+                                acc += wk * src[yy * w + xx];
+                            }
                         }
+                        out[y * w + x] = acc;
                     }
-                    across[y * w + x] = acc;
                 }
-            }
-            for y in 0..h {
-                for x in 0..w {
-                    let mut acc = 0.0;
-                    for (k, &wk) in win.iter().enumerate() {
-                        let yy = y as isize + k as isize - r;
-                        if yy >= 0 && (yy as usize) < h {
-                            acc += wk * across[yy as usize * w + x];
-                        }
-                    }
-                    expected[y * w + x] = acc;
-                }
-            }
+                out
+            };
+            let expected = pass(&pass(&src, Axis::Rows), Axis::Columns);
             let (mut got, mut tmp) = (vec![f32::NAN; w * h], vec![f32::NAN; w * h]);
             gaussian_blur_zero_pad(&src, w, h, &mut got, &mut tmp);
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
