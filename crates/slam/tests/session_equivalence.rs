@@ -14,7 +14,10 @@
 //! (`project_batch`: polynomial `exp` / `ln` / sigmoid instead of libm's, within 2e-7 relative),
 //! the tile kernels' exponent was regrouped into column and row terms, and the per-Gaussian
 //! backward moved to SIMD lanes (rounding only; each checked by its own tests). Re-blessed on 2026-12-16 when the backward tile
-//! kernel took one reciprocal of `1 - alpha` instead of two divisions (poses moved by 1e-5 m). Since then the fixture guards the Session against unintended changes.
+//! kernel took one reciprocal of `1 - alpha` instead of two divisions (poses moved by 1e-5 m), and
+//! again that day when the colour refinements began visiting keyframes in shuffled passes
+//! instead of drawing them with replacement (a different random stream; at the commit before,
+//! the fixture still matched). Since then the fixture guards the Session against unintended changes.
 
 use motiongs_core::{SyntheticConfig, ply};
 use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
