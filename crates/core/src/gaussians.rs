@@ -243,16 +243,16 @@ impl GaussianCloud {
     pub fn retain(&mut self, keep: &[bool]) -> usize {
         assert_eq!(keep.len(), self.len(), "retain mask length");
         let before = self.len();
-        retain_by(&mut self.means, keep, 1);
-        retain_by(&mut self.log_scales, keep, 1);
-        retain_by(&mut self.rotations, keep, 1);
-        retain_by(&mut self.opacity_logits, keep, 1);
+        retain_flagged(&mut self.means, keep, 1);
+        retain_flagged(&mut self.log_scales, keep, 1);
+        retain_flagged(&mut self.rotations, keep, 1);
+        retain_flagged(&mut self.opacity_logits, keep, 1);
         let k = self.coeffs();
-        retain_by(&mut self.sh, keep, k);
+        retain_flagged(&mut self.sh, keep, k);
         if let Some(m) = &mut self.mask_logits {
-            retain_by(m, keep, 1);
+            retain_flagged(m, keep, 1);
         }
-        retain_by(&mut self.ids, keep, 1);
+        retain_flagged(&mut self.ids, keep, 1);
         self.revision = next_revision();
         before - self.len()
     }
@@ -366,14 +366,16 @@ impl GaussianCloud {
 /// Mask logit given to Gaussians that enter a masked cloud without one: sigmoid(1) ~ 0.73.
 pub const DEFAULT_MASK_LOGIT: f32 = 1.0;
 
-fn retain_by<T: Copy>(v: &mut Vec<T>, keep: &[bool], stride: usize) {
+/// Keeps the `stride` consecutive values of item `i` of `v` where `keep[i]`, in order, for
+/// everything stored per Gaussian (the cloud's parameters, optimizer state, statistics).
+/// `v` holds exactly one item a flag of `keep` (asserted).
+pub fn retain_flagged<T: Copy>(v: &mut Vec<T>, keep: &[bool], stride: usize) {
+    assert!(v.len() == keep.len() * stride, "{} values for {} items of {stride}", v.len(), keep.len());
     let mut w = 0;
     for (i, &k) in keep.iter().enumerate() {
         if k {
             if w != i {
-                for j in 0..stride {
-                    v[w * stride + j] = v[i * stride + j];
-                }
+                v.copy_within(i * stride..(i + 1) * stride, w * stride);
             }
             w += 1;
         }

@@ -54,7 +54,7 @@ pub use error::CoreError;
 pub use folder::{DatasetFrames, FolderDataset, FolderFollower, FolderOptions, FollowOptions, FrameSource};
 pub use gaussians::{
     DEFAULT_MASK_LOGIT, Gaussian, GaussianCloud, GaussianGrads, GaussianParamsMut, MaskMode, SH_C0, logit,
-    sh_coeffs_for_degree, sigmoid,
+    retain_flagged, sh_coeffs_for_degree, sigmoid,
 };
 pub use image::{DepthImage, RgbImage};
 pub use lie::{Se3, Sim3, So3, hat};

@@ -5,7 +5,7 @@
 //! [`GaussianAdam`] is Adam (Kingma & Ba) with one learning rate per parameter group, the
 //! optimizer of 3DGS.
 
-use crate::{GaussianCloud, GaussianGrads};
+use crate::{GaussianCloud, GaussianGrads, retain_flagged};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -53,16 +53,8 @@ struct Moments {
 
 impl Moments {
     fn retain(&mut self, keep: &[bool], stride: usize) {
-        for buf in [&mut self.m, &mut self.v] {
-            let mut w = 0;
-            for (i, &k) in keep.iter().enumerate() {
-                if k {
-                    buf.copy_within(i * stride..(i + 1) * stride, w * stride);
-                    w += 1;
-                }
-            }
-            buf.truncate(w * stride);
-        }
+        retain_flagged(&mut self.m, keep, stride);
+        retain_flagged(&mut self.v, keep, stride);
     }
     fn append(&mut self, count: usize) {
         self.m.resize(self.m.len() + count, 0.0);

@@ -210,8 +210,8 @@ pub fn ssim_loss_grad(x: &[f32], y: &[f32], width: usize, height: usize, weight:
     const C1: f32 = 0.01 * 0.01;
     const C2: f32 = 0.03 * 0.03;
     let n = width * height;
+    // Sized only: every buffer is written in full before it is read, below.
     for b in &mut scratch.buffers {
-        b.clear();
         b.resize(n, 0.0);
     }
     let [xc, yc, prod, tmp, mx, my, exx, eyy, exy, g_m, g_e11, g_e12, b_m, b_e11, b_e12] = &mut scratch.buffers;
@@ -298,6 +298,27 @@ mod tests {
         assert!(scale_regulariser(ScaleRegulariser::Isotropic, &ls, 1.0, &mut gi) < 1e-6);
         assert!(scale_regulariser(ScaleRegulariser::GlobalMean, &ls, 1.0, &mut gg) > 0.1);
         assert!(gi.iter().flatten().all(|g| g.abs() < 1e-6) && gg[0][0] > 0.1 && gg[1][0] < -0.01, "{gi:?} {gg:?}");
+    }
+
+    /// The scratch's buffers are only sized, never cleared, between calls: a scratch full of
+    /// NaN (and longer than needed) gives the fresh scratch's loss and gradient bit for bit, so
+    /// no buffer is read before the call writes it.
+    #[test]
+    fn ssim_scratch_contents_do_not_leak_into_the_result() {
+        let (w, h) = (13, 9);
+        let x: Vec<f32> = (0..3 * w * h).map(|i| ((i * 37) % 101) as f32 / 100.0).collect();
+        let y: Vec<f32> = (0..3 * w * h).map(|i| ((i * 53) % 97) as f32 / 96.0).collect();
+        let run = |scratch: &mut SsimScratch| {
+            let mut g = vec![0.0f32; 3 * w * h];
+            let loss = ssim_loss_grad(&x, &y, w, h, 0.7, &mut g, scratch);
+            (loss.to_bits(), g.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
+        };
+        let fresh = run(&mut SsimScratch::default());
+        let mut dirty = SsimScratch::default();
+        for b in &mut dirty.buffers {
+            *b = vec![f32::NAN; 2 * w * h];
+        }
+        assert_eq!(run(&mut dirty), fresh);
     }
 
     #[test]

@@ -8,7 +8,7 @@ use crate::{MappingConfig, Mode, SlamError};
 use glam::{DVec3, Vec3};
 use motiongs_core::{
     DepthImage, Gaussian, GaussianAdam, GaussianCloud, GaussianGrads, Intrinsics, LearningRates, MaskMode, Optimizer,
-    OutputGrads, Rasterizer, RenderOutput, RgbImage, SH_C0, Se3, SplitMix64, View, logit, sigmoid,
+    OutputGrads, Rasterizer, RenderOutput, RgbImage, SH_C0, Se3, SplitMix64, View, logit, retain_flagged, sigmoid,
 };
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -474,13 +474,9 @@ impl<R: Rasterizer> Mapper<R> {
     fn retain_gaussians(&mut self, keep: &[bool]) -> usize {
         let removed = self.cloud.retain(keep);
         self.adam.retain(keep);
-        fn follow<T>(v: &mut Vec<T>, keep: &[bool]) {
-            let mut k = keep.iter();
-            v.retain(|_| *k.next().expect("one flag a Gaussian"));
-        }
-        follow(&mut self.grad_accum, keep);
-        follow(&mut self.grad_count, keep);
-        follow(&mut self.max_radius, keep);
+        retain_flagged(&mut self.grad_accum, keep, 1);
+        retain_flagged(&mut self.grad_count, keep, 1);
+        retain_flagged(&mut self.max_radius, keep, 1);
         removed
     }
 

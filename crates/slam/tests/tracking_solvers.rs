@@ -119,7 +119,6 @@ fn gauss_newton_reaches_adams_loss_in_fewer_evaluations() {
         t_cold * 1e3,
         t_adam * 1e3
     );
-    eprintln!("{report}");
     // The loss's minimum on this one-keyframe map lies a few millimetres from the true pose
     // (both solvers end there): judge the optimiser by the loss it reaches and the pose by a
     // bound well inside the starting error. The loss reported is the L1 tracking loss, which
@@ -161,7 +160,6 @@ fn auto_picks_gauss_newton_with_depth_and_adam_without() {
     assert_ne!(without, with_depth);
 }
 
-
 /// Renders of one tracked frame with the warm start: the warm start's render, Jacobian renders
 /// for every linearisation the solve uses, and a plain render for the level's last candidate
 /// (its Jacobians would go unused), whose render also gives the final loss when the candidate
@@ -179,7 +177,6 @@ fn the_last_candidate_is_judged_from_a_plain_render_and_gives_the_final_loss() {
     let mut scratch = TrackScratch::default();
     let r = track(&mut raster, &s.cloud, &s.pyramid, s.init, [0.0; 2], &cfg, &s.view, &mut scratch).unwrap();
     let report = format!("{} plain and {} Jacobian renders, {} reported", raster.plain, raster.jacobian, r.iterations);
-    eprintln!("{report}");
     assert_eq!(raster.jacobian, cfg.rasterizer_evaluations - 1, "{report}");
     assert_eq!(r.iterations, 1 + cfg.rasterizer_evaluations, "{report}");
     // The warm start's render and the last candidate's; a third only if that candidate lost.
