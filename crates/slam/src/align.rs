@@ -374,7 +374,7 @@ pub(crate) mod tests {
         let mut mapper = Mapper::new(CpuRasterizer::new(), cfg.mapping.clone(), Mode::Rgbd, k, view, (0.001, 0.003), 0);
         let frame = seq.frame(0).unwrap();
         let truth = frame.gt_world_from_camera.unwrap().inverse();
-        let kf = Keyframe { frame: 0, timestamp: frame.timestamp, camera_from_world: truth, rgb: frame.rgb.clone(), depth: frame.depth.clone(), exposure: [0.0; 2] };
+        let kf = Keyframe { frame: 0, timestamp: frame.timestamp, camera_from_world: truth, rgb: frame.rgb.clone(), depth: frame.depth.clone(), exposure: [0.0; 2], stereo_partner: None, estimated_depth: None };
         mapper.add_keyframe(kf, &[0]).unwrap();
         let pyramid = FramePyramid::new(&frame.rgb, frame.depth.as_ref(), k, 2);
         (mapper.cloud.clone(), pyramid, truth, view)

@@ -215,8 +215,18 @@ pub struct MappingConfig {
     pub grow_opacity: f32,
     /// ... or where the depth error exceeds this many times its median.
     pub grow_depth_ratio: f32,
-    /// Monocular: initial depth of new Gaussians when the map has none (m).
+    /// Monocular: the map's scale. The bootstrap scales its two-view translation so that the
+    /// median triangulated depth is this; without a bootstrap, new Gaussians start at this
+    /// depth.
     pub mono_initial_depth: f32,
+    /// Monocular bootstrap: median parallax (degrees) of the feature tracks at which the first
+    /// keyframe's geometry is triangulated against the current frame.
+    pub mono_init_parallax_deg: f64,
+    /// Monocular bootstrap: frames after the first within which it must succeed; after them
+    /// the map starts at `mono_initial_depth` (and a frame issue says so).
+    pub mono_init_max_frames: usize,
+    /// Monocular: earlier keyframes the depth search of a new keyframe matches against.
+    pub mono_stereo_sources: usize,
     /// Scale regulariser weight `beta`.
     pub isotropic_weight: f32,
     /// Form of the scale regulariser: `isotropic` (MonoGS, the default) or `global-mean`
@@ -342,6 +352,9 @@ impl Default for MappingConfig {
             grow_opacity: 0.5,
             grow_depth_ratio: 10.0,
             mono_initial_depth: 2.0,
+            mono_init_parallax_deg: 2.0,
+            mono_init_max_frames: 60,
+            mono_stereo_sources: 3,
             isotropic_weight: 10.0,
             scale_regulariser: crate::losses::ScaleRegulariser::Isotropic,
             color_weight: 0.9,
@@ -568,6 +581,9 @@ impl SlamConfig {
         c.check("mapping.grow_opacity", m.grow_opacity, Range::Unit);
         c.check("mapping.grow_depth_ratio", m.grow_depth_ratio, Range::Positive);
         c.check("mapping.mono_initial_depth", m.mono_initial_depth, Range::Positive);
+        c.check("mapping.mono_init_parallax_deg", m.mono_init_parallax_deg, Range::Positive);
+        c.count("mapping.mono_init_max_frames", m.mono_init_max_frames, 0, MAX_COUNT);
+        c.count("mapping.mono_stereo_sources", m.mono_stereo_sources, 0, 64);
         c.check("mapping.isotropic_weight", m.isotropic_weight, Range::NonNegative);
         c.check("mapping.color_weight", m.color_weight, Range::Unit);
         for (name, lr) in [

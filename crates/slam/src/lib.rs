@@ -49,7 +49,9 @@ mod eval;
 pub mod losses;
 pub mod mapping;
 pub mod policy;
+mod mono;
 mod session;
+pub mod stereo;
 mod system;
 pub mod tracking;
 

@@ -3,6 +3,7 @@
 //! the final refinement.
 
 use crate::losses::{DepthResidual, LossWeights, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
+use crate::stereo::{self, DepthEstimate, GrayImage, StereoConfig, StereoView};
 use crate::tracking::Adam;
 use crate::{MappingConfig, Mode, SlamError};
 use glam::{DVec3, Vec3};
@@ -31,7 +32,35 @@ pub struct Keyframe {
     pub depth: Option<DepthImage>,
     /// Affine exposure `(a, b)` found by tracking.
     pub exposure: [f32; 2],
+    /// Monocular: an image that is not a keyframe, with its pose, that the depth search of this
+    /// keyframe matches against beside earlier keyframes (the bootstrap's second view).
+    pub stereo_partner: Option<Box<StereoPartner>>,
+    /// Monocular: the depth search's estimates (0 where it gave none), which mapping fills
+    /// when the keyframe joins and uses as a depth term; callers leave it `None`.
+    pub estimated_depth: Option<DepthImage>,
 }
+
+/// A second view for the monocular depth search of one keyframe.
+#[derive(Debug, Clone)]
+pub struct StereoPartner {
+    /// Colour.
+    pub rgb: RgbImage,
+    /// `T_cw`, in the map's frame and scale.
+    pub camera_from_world: Se3,
+}
+
+/// Monocular depth search: an earlier keyframe is a source when its baseline to the new
+/// keyframe, relative to the scene's median depth, lies in this range (too short: no depth
+/// resolution; too long: the views differ too much for a fronto-parallel patch).
+const STEREO_BASELINE_RATIO: (f64, f64) = (0.01, 0.5);
+/// Monocular: the depth search also runs on every this-many-th pixel of each row and column,
+/// for the keyframe's depth term.
+const DEPTH_TERM_STRIDE: usize = 4;
+/// Monocular growth: relative jitter of the depth given to pixels the search rejected.
+const FALLBACK_DEPTH_JITTER: f32 = 0.2;
+/// Monocular growth: a rejected pixel takes the rendered depth where the map covers it at
+/// least this much.
+const FALLBACK_RENDERED_OPACITY: f32 = 0.1;
 
 /// Counters mapping reports.
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -48,6 +77,11 @@ pub struct MappingStats {
     pub iterations: usize,
     /// Keyframes whose joint optimisation stopped at `mapping.seconds_per_keyframe`.
     pub budget_stops: usize,
+    /// Monocular: pixels the depth search looked at (growth candidates and the depth term's
+    /// grid).
+    pub depth_searched: usize,
+    /// Monocular: of those, pixels it gave a depth.
+    pub depth_found: usize,
 }
 
 /// The mapper, generic over the rasterizer backend.
@@ -194,6 +228,34 @@ impl<R: Rasterizer> Mapper<R> {
         Some(d[d.len() / 2])
     }
 
+    /// Monocular: depths of keyframe `idx` at `pixels` by the epipolar search
+    /// ([`crate::stereo`]) against its stereo partner and up to `mono_stereo_sources` earlier
+    /// keyframes at a usable baseline, newest first. `scene_depth` centres the search range.
+    fn search_depths(&self, idx: usize, pixels: &[usize], scene_depth: f32) -> Vec<Option<DepthEstimate>> {
+        let kf = &self.keyframes[idx];
+        let centre = kf.camera_from_world.inverse().translation;
+        let depth = scene_depth as f64;
+        let mut images: Vec<(GrayImage, Se3)> = Vec::new();
+        if let Some(p) = &kf.stereo_partner {
+            images.push((GrayImage::from_rgb(&p.rgb), p.camera_from_world));
+        }
+        for other in self.keyframes[..idx].iter().rev() {
+            if images.len() >= self.cfg.mono_stereo_sources + usize::from(kf.stereo_partner.is_some()) {
+                break;
+            }
+            let ratio = (other.camera_from_world.inverse().translation - centre).length() / depth;
+            if ratio >= STEREO_BASELINE_RATIO.0 && ratio <= STEREO_BASELINE_RATIO.1 {
+                images.push((GrayImage::from_rgb(&other.rgb), other.camera_from_world));
+            }
+        }
+        if images.is_empty() {
+            return vec![None; pixels.len()];
+        }
+        let reference = GrayImage::from_rgb(&kf.rgb);
+        let sources: Vec<StereoView<'_>> = images.iter().map(|(g, pose)| StereoView { gray: g, camera_from_world: *pose }).collect();
+        stereo::sweep(StereoView { gray: &reference, camera_from_world: kf.camera_from_world }, &sources, &self.intrinsics, pixels, &StereoConfig::around(depth))
+    }
+
     /// Back-projects new Gaussians where the map does not explain keyframe `idx` yet.
     fn grow(&mut self, idx: usize) -> Result<(), SlamError> {
         let view = self.view_of(&self.keyframes[idx]);
@@ -219,15 +281,23 @@ impl<R: Rasterizer> Mapper<R> {
             rd.get(rd.len() / 2).copied().unwrap_or(self.cfg.mono_initial_depth)
         };
         let world_from_camera = kf.camera_from_world.inverse();
-        let mut points: Vec<(Vec3, [f32; 3], f32)> = Vec::new();
+        // (point, colour, depth, depth standard deviation: 0 when measured by the sensor)
+        let mut points: Vec<(Vec3, [f32; 3], f32, f32)> = Vec::new();
         let step = self.cfg.subsample.max(1);
-        for i in 0..w * h {
-            if self.rng.below(step) != 0 {
-                continue;
-            }
-            let o = self.out.opacity[i];
-            let z = match (&kf.depth, self.mode) {
-                (Some(d), Mode::Rgbd) => {
+        let rgb = kf.rgb.data();
+        let unproject = |i: usize, z: f32| {
+            let (u, v) = ((i % w) as f64, (i / w) as f64);
+            world_from_camera.act(self.intrinsics.unproject(u, v, z as f64)).as_vec3()
+        };
+        let colour = |i: usize| [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]];
+        let mut estimated_depth = None;
+        match (&kf.depth, self.mode) {
+            (Some(d), Mode::Rgbd) => {
+                for i in 0..w * h {
+                    if self.rng.below(step) != 0 {
+                        continue;
+                    }
+                    let o = self.out.opacity[i];
                     let z = d.data()[i];
                     if !DepthImage::is_valid(z) {
                         continue;
@@ -236,19 +306,52 @@ impl<R: Rasterizer> Mapper<R> {
                     if !(o < self.cfg.grow_opacity || err > self.cfg.grow_depth_ratio * median_err) {
                         continue;
                     }
-                    z
+                    points.push((unproject(i, z), colour(i), z, 0.0));
                 }
-                _ => {
-                    if !(o < self.cfg.grow_opacity) {
-                        continue;
+            }
+            _ => {
+                // The depth search runs on the growth candidates and a regular grid (the
+                // keyframe's depth term); only candidates grow.
+                let mut candidates = Vec::new();
+                let mut searched = Vec::new();
+                for i in 0..w * h {
+                    let grows = self.rng.below(step) == 0 && self.out.opacity[i] < self.cfg.grow_opacity;
+                    if grows {
+                        candidates.push(i);
                     }
-                    mono_depth * (1.0 + 0.2 * (self.rng.uniform() - 0.5))
+                    if grows || ((i % w) % DEPTH_TERM_STRIDE == 0 && (i / w) % DEPTH_TERM_STRIDE == 0) {
+                        searched.push(i);
+                    }
                 }
-            };
-            let (u, v) = ((i % w) as f64, (i / w) as f64);
-            let p = world_from_camera.act(self.intrinsics.unproject(u, v, z as f64));
-            let rgb = kf.rgb.data();
-            points.push((p.as_vec3(), [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]], z));
+                let all = self.search_depths(idx, &searched, mono_depth);
+                let mut estimated = DepthImage::new(w as u32, h as u32);
+                for (&i, e) in searched.iter().zip(&all) {
+                    if let Some(e) = e {
+                        estimated.data_mut()[i] = e.depth;
+                    }
+                }
+                let mut found: Vec<f32> = all.iter().flatten().map(|e| e.depth).collect();
+                found.sort_by(f32::total_cmp);
+                let typical = found.get(found.len() / 2).copied().unwrap_or(mono_depth);
+                let estimates: Vec<Option<DepthEstimate>> = searched.iter().zip(&all).filter(|(i, _)| candidates.binary_search(i).is_ok()).map(|(_, e)| *e).collect();
+                self.stats.depth_searched += searched.len();
+                self.stats.depth_found += all.iter().filter(|e| e.is_some()).count();
+                estimated_depth = (!found.is_empty()).then_some(estimated);
+                for (&i, e) in candidates.iter().zip(&estimates) {
+                    let o = self.out.opacity[i];
+                    let (z, sigma_z) = match e {
+                        Some(e) => (e.depth, e.depth * e.depth * e.inv_depth_sigma),
+                        None => {
+                            let base = if o > FALLBACK_RENDERED_OPACITY { self.out.depth[i] / o } else { typical };
+                            (base * (1.0 + FALLBACK_DEPTH_JITTER * (self.rng.uniform() - 0.5)), f32::INFINITY)
+                        }
+                    };
+                    points.push((unproject(i, z), colour(i), z, sigma_z));
+                }
+            }
+        }
+        if estimated_depth.is_some() {
+            self.keyframes[idx].estimated_depth = estimated_depth;
         }
         if points.is_empty() {
             return Ok(());
@@ -256,8 +359,10 @@ impl<R: Rasterizer> Mapper<R> {
         let nn = knn_mean_distance(&points.iter().map(|p| p.0).collect::<Vec<_>>(), 3);
         let fallback = |z: f32| z / self.intrinsics.fx as f32 * (step as f32).sqrt();
         let mut added = GaussianCloud::new(0, if self.cloud.mask_logits().is_some() { MaskMode::Masked } else { MaskMode::Unmasked });
-        for ((p, c, z), d) in points.iter().zip(&nn) {
+        for ((p, c, z, sigma_z), d) in points.iter().zip(&nn) {
             let sigma = if d.is_finite() && *d > 0.0 { d.min(4.0 * fallback(*z)) } else { fallback(*z) };
+            // An uncertain depth starts as a larger Gaussian (up to the same cap).
+            let sigma = sigma.max(sigma_z.min(4.0 * fallback(*z)));
             let mut g = Gaussian::isotropic(p.to_array(), sigma.max(1e-4), 0.5, *c);
             g.sh = vec![c.map(|x| (x - 0.5) / SH_C0)];
             g.mask_logit = logit(0.73);
@@ -283,7 +388,11 @@ impl<R: Rasterizer> Mapper<R> {
         self.exposed.clear();
         self.exposed.extend(self.out.color.iter().map(|c| gain * c + kf.exposure[1]));
         let exposed = &self.exposed;
-        let depth = if self.mode == Mode::Rgbd { kf.depth.as_ref().map(|d| d.data()) } else { None };
+        let depth = match self.mode {
+            Mode::Rgbd => kf.depth.as_ref(),
+            Mode::Mono => kf.estimated_depth.as_ref(),
+        }
+        .map(|d| d.data());
         let (w, h) = (self.intrinsics.width as usize, self.intrinsics.height as usize);
         match objective {
             Objective::Joint => {

@@ -23,8 +23,10 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-use crate::mapping::{Keyframe, Mapper, MappingStats};
-use crate::policy::{KeyframeInfo, KeyframePolicy, WindowDecision};
+use crate::mapping::{Keyframe, Mapper, MappingStats, StereoPartner};
+use crate::mono::{self, Bootstrap};
+use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
+use crate::stereo::GrayImage;
 use crate::tracking::{FramePyramid, TrackScratch, track};
 use crate::eval::PsnrPixels;
 use crate::MotionModel;
@@ -234,6 +236,25 @@ pub struct FrameReport {
     pub running_ate_m: Option<f64>,
 }
 
+impl FrameReport {
+    /// The report of a frame nothing has been done with yet.
+    fn untracked(frame: usize, timestamp: f64) -> Self {
+        Self {
+            frame,
+            timestamp,
+            tracked: false,
+            world_from_camera: None,
+            keyframe: KeyframeDecision::None,
+            tracking_failure: false,
+            issue: None,
+            tracking_iterations: 0,
+            mapping_queue: 0,
+            seconds: FrameSeconds::default(),
+            running_ate_m: None,
+        }
+    }
+}
+
 enum ToMapper {
     Keyframe(Box<Keyframe>, Vec<usize>),
     Finish,
@@ -359,6 +380,18 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     start: Instant,
     ground_truth: Option<Trajectory>,
     dataset_name: String,
+    /// Monocular: frames held by the bootstrap until the first keyframe's depth can be found.
+    held: Option<Held>,
+    /// Monocular: the bootstrap's second view, for the first keyframe.
+    partner: Option<Box<StereoPartner>>,
+    /// Monocular: initial poses of the frames the bootstrap held, in place of the motion model.
+    guesses: Vec<(usize, Se3)>,
+}
+
+/// The monocular bootstrap's tracks and the frames it holds, with their motion verdicts.
+struct Held {
+    tracks: Bootstrap,
+    frames: Vec<(Frame, MotionVerdict)>,
 }
 
 impl<R: Rasterizer + Send + 'static> Session<R> {
@@ -421,6 +454,9 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             start: Instant::now(),
             ground_truth: None,
             dataset_name: "session".into(),
+            held: None,
+            partner: None,
+            guesses: Vec::new(),
         })
     }
 
@@ -524,24 +560,80 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             return Err(SlamError::Input(format!("frame {i} has no depth: RGB-D mode needs depth; use mono mode for colour-only data")));
         }
         self.stamps.push((i, frame.timestamp));
-        let mut report = FrameReport {
-            frame: i,
-            timestamp: frame.timestamp,
-            tracked: false,
-            world_from_camera: None,
-            keyframe: KeyframeDecision::None,
-            tracking_failure: false,
-            issue: None,
-            tracking_iterations: 0,
-            mapping_queue: 0,
-            seconds: FrameSeconds::default(),
-            running_ate_m: None,
-        };
+        let mut report = FrameReport::untracked(i, frame.timestamp);
         let t1 = Instant::now();
         let verdict = self.policy.motion_stage(i, &frame.rgb)?;
         report.seconds.keyframe_policy = t1.elapsed().as_secs_f64();
         self.times.keyframe_policy += report.seconds.keyframe_policy;
         self.poll_mapping()?;
+        if self.cfg.mode == Mode::Mono && self.tracked.is_empty() {
+            return self.bootstrap(frame, verdict, report);
+        }
+        self.process(frame, verdict, report)
+    }
+
+    /// Monocular, before the map exists: follows the bootstrap's tracks into `frame` and holds
+    /// it; once the two-view pose is found (or `mapping.mono_init_max_frames` have passed, or
+    /// too few tracks are left), the held frames are tracked and mapped in order, the first
+    /// keyframe matching the newest one for its depth. Held frames are reported untracked when
+    /// they arrive; they are in the trajectory once the bootstrap ends.
+    fn bootstrap(&mut self, frame: Frame, verdict: MotionVerdict, mut report: FrameReport) -> Result<FrameReport, SlamError> {
+        let t = Instant::now();
+        let gray = GrayImage::from_rgb(&frame.rgb);
+        let m = &self.cfg.mapping;
+        let Some(state) = self.held.as_mut() else {
+            let tracks = Bootstrap::new(gray, self.intrinsics, self.cfg.seed);
+            tracing::info!(frame = frame.index, tracks = tracks.tracks(), "monocular bootstrap: tracking corners for the first keyframe's depth");
+            self.held = Some(Held { tracks, frames: vec![(frame, verdict)] });
+            self.times.tracking += t.elapsed().as_secs_f64();
+            return Ok(report);
+        };
+        let found = state.tracks.push(gray, m.mono_init_parallax_deg, m.mono_initial_depth as f64);
+        state.frames.push((frame, verdict));
+        let exhausted = state.frames.len() > m.mono_init_max_frames || state.tracks.tracks() < mono::MIN_INLIERS;
+        let tracks_left = state.tracks.tracks();
+        self.times.tracking += t.elapsed().as_secs_f64();
+        if found.is_none() && !exhausted {
+            return Ok(report);
+        }
+        let Held { frames, .. } = self.held.take().expect("held frames");
+        let newest = frames.last().expect("at least two frames").0.index;
+        match found {
+            Some(pose) => {
+                tracing::info!(frame = newest, parallax_deg = pose.parallax_deg, inliers = pose.inliers, "monocular bootstrap: two-view pose found");
+                let rgb = frames.last().expect("non-empty").0.rgb.clone();
+                let partner = pose.current_from_reference;
+                self.partner = Some(Box::new(StereoPartner { rgb, camera_from_world: partner }));
+                // The held frames start tracking from the two-view motion spread over time.
+                let (t0, t1) = (frames[0].0.timestamp, frames.last().expect("non-empty").0.timestamp);
+                let tau = partner.log();
+                self.guesses = frames[1..].iter().map(|(f, _)| (f.index, Se3::exp(tau.map(|v| v * (f.timestamp - t0) / (t1 - t0))))).collect();
+            }
+            None => {
+                let problem = format!(
+                    "monocular bootstrap found no two-view pose by frame {newest} ({tracks_left} tracks left); the map starts at depth {} m",
+                    m.mono_initial_depth
+                );
+                tracing::warn!(frame = newest, %problem, "degraded start");
+                self.issues.push(FrameIssue { frame: newest, problem });
+            }
+        }
+        for (frame, verdict) in frames {
+            let index = frame.index;
+            let r = FrameReport::untracked(index, frame.timestamp);
+            let r = self.process(frame, verdict, r)?;
+            if index == newest {
+                report = FrameReport { seconds: FrameSeconds { keyframe_policy: report.seconds.keyframe_policy, ..r.seconds }, ..r };
+            }
+        }
+        Ok(report)
+    }
+
+    /// Tracks a frame the motion stage has judged, maps it if it becomes an information
+    /// keyframe.
+    fn process(&mut self, frame: Frame, verdict: MotionVerdict, mut report: FrameReport) -> Result<FrameReport, SlamError> {
+        let i = frame.index;
+        let k = self.intrinsics;
         if !(verdict.track || self.tracked.is_empty()) {
             return Ok(report);
         }
@@ -572,7 +664,10 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         let (pose, visible, exposure) = if self.tracked.is_empty() {
             (Se3::IDENTITY, Vec::new(), [0.0f32; 2])
         } else {
-            let init = predict(&self.tracked, i, self.cfg.tracking.motion_model);
+            let init = match self.guesses.iter().position(|g| g.0 == i) {
+                Some(g) => self.guesses.swap_remove(g).1,
+                None => predict(&self.tracked, i, self.cfg.tracking.motion_model),
+            };
             let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.levels_for(k.width));
             let last_exposure = [0.0f32; 2];
             let cfg = &self.cfg.tracking;
@@ -624,8 +719,11 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             self.window.push(info);
             self.info_frames.push(i);
             let members: Vec<usize> = self.window.iter().map(|m| m.frame).collect();
-            let kf = Keyframe { frame: i, timestamp: frame.timestamp, camera_from_world: pose, rgb: frame.rgb, depth: frame.depth, exposure };
             let first = self.info_frames.len() == 1;
+            let stereo_partner = if first { self.partner.take() } else { None };
+            // Monocular mapping never sees a sensor's depth, even where the data has one.
+            let depth = if self.cfg.mode == Mode::Rgbd { frame.depth } else { None };
+            let kf = Keyframe { frame: i, timestamp: frame.timestamp, camera_from_world: pose, rgb: frame.rgb, depth, exposure, stereo_partner, estimated_depth: None };
             let t3 = Instant::now();
             let update = match &mut self.mapping {
                 Mapping::Thread { to, from, .. } => {

@@ -20,7 +20,7 @@ fn final_densified(fraction: f32) -> usize {
     let mut mapper = Mapper::new(CpuRasterizer::new(), cfg, Mode::Rgbd, k, View::new(motiongs_core::Se3::IDENTITY, k), (0.001, 0.003), 0);
     for (n, i) in [0, 10].into_iter().enumerate() {
         let f = seq.frame(i).unwrap();
-        let kf = Keyframe { frame: i, timestamp: f.timestamp, camera_from_world: f.gt_world_from_camera.unwrap().inverse(), rgb: f.rgb, depth: f.depth, exposure: [0.0; 2] };
+        let kf = Keyframe { frame: i, timestamp: f.timestamp, camera_from_world: f.gt_world_from_camera.unwrap().inverse(), rgb: f.rgb, depth: f.depth, exposure: [0.0; 2], stereo_partner: None, estimated_depth: None };
         let window: Vec<usize> = [0, 10][..=n].to_vec();
         mapper.add_keyframe(kf, &window).unwrap();
     }

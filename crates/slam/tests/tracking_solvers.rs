@@ -73,7 +73,7 @@ fn setup() -> Setup {
     let mut mapper = Mapper::new(CpuRasterizer::new(), cfg.mapping.clone(), Mode::Rgbd, k, view, (0.001, 0.003), 0);
     let first = seq.frame(0).unwrap();
     let first_pose = first.gt_world_from_camera.unwrap().inverse();
-    let kf = Keyframe { frame: 0, timestamp: first.timestamp, camera_from_world: first_pose, rgb: first.rgb, depth: first.depth, exposure: [0.0; 2] };
+    let kf = Keyframe { frame: 0, timestamp: first.timestamp, camera_from_world: first_pose, rgb: first.rgb, depth: first.depth, exposure: [0.0; 2], stereo_partner: None, estimated_depth: None };
     mapper.add_keyframe(kf, &[0]).unwrap();
     // Frame 0 tracked from its pose moved by 1.3 cm and about 0.5 degrees.
     let frame = seq.frame(0).unwrap();
