@@ -3,7 +3,7 @@
 
 use motiongs::core::{Dataset, InMemoryDataset, SyntheticConfig};
 use motiongs::raster_cpu::CpuRasterizer;
-use motiongs::slam::{Mode, PolicyRegistry, SlamConfig, SlamOutput, Threads, run};
+use motiongs::slam::{Mode, PolicyRegistry, SlamConfig, SlamOutput, Solver, Threads, run};
 
 fn small_config() -> SlamConfig {
     let mut cfg = SlamConfig::synthetic();
@@ -71,14 +71,31 @@ fn dual_thread_mode_runs_and_localises() {
 }
 
 #[test]
-fn monocular_mode_runs() {
-    let seq = sequence(16);
+fn monocular_slam_localises_from_its_own_depth() {
+    let seq = sequence(60);
     let mut cfg = small_config();
     cfg.mode = Mode::Mono;
+    cfg.tracking.solver = Solver::GaussNewton;
     let out = slam(&seq, &cfg);
-    assert_eq!(out.metrics.mode, Mode::Mono);
-    assert!(out.metrics.ate_keyframes_m.unwrap().is_finite());
-    assert!(out.metrics.gaussians > 0);
+    let m = &out.metrics;
+    println!("{}", serde_json::to_string_pretty(m).unwrap());
+    assert_eq!(m.mode, Mode::Mono);
+    assert!(m.degraded_frames.is_empty(), "the bootstrap must find its two-view pose: {:?}", m.degraded_frames);
+    assert!(m.mapping.depth_found > 0, "the depth search gave no depth");
+    let ate = m.ate_keyframes_m.unwrap();
+    assert!(ate < MONO_ATE_BOUND_M, "Sim(3) keyframe ATE {ate} m");
+    assert!(m.ate_scale.is_some_and(|s| s.is_finite() && s > 0.0));
+
+    // Without pose optimisation the bound fails.
+    let mut blind = cfg.clone();
+    blind.tracking.iterations = 0;
+    blind.tracking.gauss_newton_iterations = 0;
+    blind.mapping.optimised_poses = 0;
+    let b = slam(&seq, &blind);
+    println!("no tracking: ATE {:?}", b.metrics.ate_keyframes_m);
+    assert!(b.metrics.ate_keyframes_m.unwrap() > MONO_ATE_BOUND_M, "the bound must catch a broken tracker");
 }
 
-
+/// Monocular bound of the test above (Sim(3)-aligned keyframe ATE, m): the run reaches about
+/// 0.9 cm, the blind tracker about 2.6 cm (60 frames at 160x120).
+const MONO_ATE_BOUND_M: f64 = 0.015;

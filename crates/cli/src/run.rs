@@ -8,6 +8,7 @@ use motiongs_core::{
     SyntheticConfig, Trajectory, TumDataset, metrics, ply,
 };
 use motiongs_core::Rasterizer;
+use motiongs_core::metrics::Alignment;
 use motiongs_raster_cpu::{CpuRasterizer, RasterError, SimdPath};
 use motiongs_raster_gpu::GpuRasterizer;
 use motiongs_slam::{Mode, PolicyRegistry, Preset, SlamConfig, SlamOutput, Threads};
@@ -19,6 +20,12 @@ pub enum Family {
     Tum,
     Replica,
     Synthetic,
+    /// The TUM defaults in monocular mode.
+    TumMono,
+    /// The Replica defaults in monocular mode.
+    ReplicaMono,
+    /// The synthetic room's defaults in monocular mode.
+    SyntheticMono,
 }
 
 impl From<Family> for Preset {
@@ -27,6 +34,9 @@ impl From<Family> for Preset {
             Family::Tum => Preset::Tum,
             Family::Replica => Preset::Replica,
             Family::Synthetic => Preset::Synthetic,
+            Family::TumMono => Preset::TumMono,
+            Family::ReplicaMono => Preset::ReplicaMono,
+            Family::SyntheticMono => Preset::SyntheticMono,
         }
     }
 }
@@ -479,11 +489,15 @@ where
         println!("{}: {} frames, {} tracked, {} keyframes, backend {}", m.dataset, m.frames, m.tracked_frames, m.information_keyframes, m.backend);
         if m.has_ground_truth {
             println!(
-                "ATE keyframes {} (information keyframes {}) | all frames {} ({:?} aligned)",
+                "ATE keyframes {} (information keyframes {}) | all frames {} ({:?} aligned{})",
                 cm(m.ate_keyframes_m),
                 cm(m.ate_information_keyframes_m),
                 cm(m.ate_all_frames_m),
-                m.ate_alignment
+                m.ate_alignment,
+                match (m.ate_alignment, m.ate_scale) {
+                    (Alignment::Sim3, Some(s)) => format!(", scale {s:.3}"),
+                    _ => String::new(),
+                }
             );
         } else {
             println!("ATE: no ground truth for this data");

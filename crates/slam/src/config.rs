@@ -48,9 +48,10 @@ pub struct SlamConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Solver {
-    /// Gauss-Newton where the frame has depth, Adam where it has none (monocular, or an RGB-D
-    /// frame whose depth is unusable): the default, after the ablations of `docs/paper.md`
-    /// (Gauss-Newton is faster with depth; Adam is far more accurate monocular).
+    /// The project's pick after the ablations of `docs/paper.md` (the default): Gauss-Newton
+    /// for every frame. Until the monocular bootstrap (2026-12-16) it was Adam for frames
+    /// without depth; with the bootstrap's geometry Gauss-Newton is the more accurate there too
+    /// (room, 300 frames, monocular: 3.1 against 13.1 cm, BENCHMARKS.md).
     Auto,
     /// Levenberg-Marquardt on the per-pixel pose Jacobians (robust Huber weights, exposure in
     /// the same system); needs a backend with [`motiongs_core::Capabilities::pose_jacobians`],
@@ -61,12 +62,10 @@ pub enum Solver {
 }
 
 impl Solver {
-    /// The solver a frame is tracked with: [`Solver::Auto`] resolved by whether the frame has
-    /// depth; the others as they are.
-    pub fn resolve(self, has_depth: bool) -> Solver {
+    /// The solver a frame is tracked with: [`Solver::Auto`] resolved; the others as they are.
+    pub fn resolve(self) -> Solver {
         match self {
-            Solver::Auto if has_depth => Solver::GaussNewton,
-            Solver::Auto => Solver::Adam,
+            Solver::Auto => Solver::GaussNewton,
             other => other,
         }
     }
@@ -392,7 +391,7 @@ impl Default for SlamConfig {
 /// The default configurations, one per dataset family. A configuration file fills the fields it
 /// leaves out from the preset of the dataset it runs on ([`SlamConfig::from_toml_over`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum Preset {
     /// [`SlamConfig::tum`].
     Tum,
@@ -400,6 +399,12 @@ pub enum Preset {
     Replica,
     /// [`SlamConfig::synthetic`].
     Synthetic,
+    /// [`SlamConfig::tum`] in monocular mode.
+    TumMono,
+    /// [`SlamConfig::replica`] in monocular mode.
+    ReplicaMono,
+    /// [`SlamConfig::synthetic`] in monocular mode.
+    SyntheticMono,
 }
 
 impl Preset {
@@ -409,6 +414,9 @@ impl Preset {
             Preset::Tum => SlamConfig::tum(),
             Preset::Replica => SlamConfig::replica(),
             Preset::Synthetic => SlamConfig::synthetic(),
+            Preset::TumMono => SlamConfig { mode: Mode::Mono, ..SlamConfig::tum() },
+            Preset::ReplicaMono => SlamConfig { mode: Mode::Mono, ..SlamConfig::replica() },
+            Preset::SyntheticMono => SlamConfig { mode: Mode::Mono, ..SlamConfig::synthetic() },
         }
     }
     /// Lower-case name, as in TOML and on the command line.
@@ -417,6 +425,9 @@ impl Preset {
             Preset::Tum => "tum",
             Preset::Replica => "replica",
             Preset::Synthetic => "synthetic",
+            Preset::TumMono => "tum-mono",
+            Preset::ReplicaMono => "replica-mono",
+            Preset::SyntheticMono => "synthetic-mono",
         }
     }
 }
@@ -699,7 +710,7 @@ mod tests {
         if !(e.contains("lr_color") && e.contains("lr_opacity")) {
             failures.push(e);
         }
-        for preset in [Preset::Tum, Preset::Replica, Preset::Synthetic] {
+        for preset in [Preset::Tum, Preset::Replica, Preset::Synthetic, Preset::TumMono, Preset::ReplicaMono, Preset::SyntheticMono] {
             if let Err(e) = preset.config().validate() {
                 failures.push(format!("preset {}: {e}", preset.name()));
             }

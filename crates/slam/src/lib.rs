@@ -13,6 +13,29 @@
 //! paper's choice, is listed choice by choice in `docs/paper.md` of the repository; the
 //! evaluation protocol is in [`EvalProtocol`].
 //!
+//! ## Monocular input
+//! What each system does without a depth sensor:
+//! - **MonoGS** starts every new Gaussian at the median rendered depth (or a constant) with
+//!   noise and relies on many mapping iterations over the keyframe window to move them; its
+//!   first keyframe has no geometry at all.
+//! - **The MotionGS paper** says nothing of monocular geometry beyond MonoGS's scheme (it
+//!   reports TUM monocular ATE, 3.3 cm, without a depth source of its own).
+//! - **Here** the geometry comes from multi-view correspondences, so tracking never renders a
+//!   flat map: [`Session`] holds the first frames while a bootstrap (`mono.rs`: Shi-Tomasi
+//!   corners, pyramidal Lucas-Kanade against the first frame, essential matrix by RANSAC,
+//!   Levenberg-Marquardt refinement) finds the two-view pose; its scale is fixed once by the
+//!   median triangulated depth (`mapping.mono_init_parallax_deg`, `mono_initial_depth`,
+//!   `mono_init_max_frames`, after which it falls back to MonoGS's constant depth with a
+//!   frame issue). Every information keyframe then gets depths from [`stereo`]'s epipolar
+//!   search against the bootstrap's second view or up to `mapping.mono_stereo_sources`
+//!   earlier keyframes: accepted depths place new Gaussians and size them by their
+//!   inverse-depth uncertainty, rejected pixels (no texture, occlusion, repeated texture)
+//!   take the rendered or the median found depth, and the accepted depths on a regular grid
+//!   are the keyframe's depth term in mapping (the RGB-D term, on estimated depth). Because
+//!   the search uses tracked poses, new geometry inherits the map's scale. The held frames are
+//!   tracked from the two-view motion spread over their timestamps. Monocular keyframes never
+//!   carry a sensor's depth, even where the data has one.
+//!
 //! ## Entry points
 //! - [`Session`]: frames pushed one at a time (live cameras, embedding); see its module docs.
 //! - [`run`] / [`try_run`]: a whole [`motiongs_core::Dataset`], evaluated against its ground

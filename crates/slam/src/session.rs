@@ -133,6 +133,9 @@ pub struct SlamMetrics {
     pub ate_all_frames_m: Option<f64>,
     /// Alignment used for the ATE.
     pub ate_alignment: Alignment,
+    /// Scale of the all-frame ATE's alignment `reference_from_estimate` (1 with SE(3);
+    /// monocular: metres of the ground truth per unit of the map).
+    pub ate_scale: Option<f64>,
     /// PSNR (dB) on the evaluation frames, over the pixels of the protocol (`evaluation`).
     pub psnr_db: Option<f64>,
     /// SSIM on the same frames.
@@ -832,6 +835,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             ate_keyframes_m: None,
             ate_information_keyframes_m: None,
             ate_all_frames_m: None,
+            ate_scale: None,
             ate_alignment: if self.cfg.mode == Mode::Rgbd { Alignment::Se3 } else { Alignment::Sim3 },
             psnr_db: None,
             ssim: None,
@@ -940,6 +944,7 @@ impl<R: Rasterizer> Finished<R> {
         m.ate_information_keyframes_m = ate(&info).map(|r| r.rmse);
         let all = ate(&out.trajectory);
         m.ate_all_frames_m = all.as_ref().map(|r| r.rmse);
+        m.ate_scale = all.as_ref().map(|r| r.alignment.scale);
         out.alignment = all.map(|r| r.alignment);
         let k = dataset.camera();
         // The protocol's frames: `(frame, position in the trajectory)`.

@@ -735,7 +735,7 @@ pub fn track<R: Rasterizer>(
 ) -> Result<TrackResult, SlamError> {
     // Renders of an earlier call were of another map or frame.
     s.rendered = None;
-    let gauss_newton = match cfg.solver.resolve(frame.levels[0].depth.is_some()) {
+    let gauss_newton = match cfg.solver.resolve() {
         Solver::Adam => None,
         _ => track_gauss_newton(raster, cloud, frame, init, exposure, cfg, base_view, s)?,
     };

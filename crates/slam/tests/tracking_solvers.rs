@@ -145,10 +145,10 @@ fn a_backend_without_pose_jacobians_falls_back_to_adam() {
     assert!(fallback.0 < 0.5 * t0, "Adam still tracks: {} m from {t0} m", fallback.0);
 }
 
-/// `auto` is Gauss-Newton on a frame with depth and Adam on one without (monocular), step for
-/// step.
+/// `auto` is Gauss-Newton, step for step, on a frame with depth and on one without
+/// (monocular).
 #[test]
-fn auto_picks_gauss_newton_with_depth_and_adam_without() {
+fn auto_is_gauss_newton_with_and_without_depth() {
     let mut s = setup();
     let with_depth = run(&mut CpuRasterizer::new(), &s, Solver::Auto);
     assert_eq!(with_depth, run(&mut CpuRasterizer::new(), &s, Solver::GaussNewton));
@@ -156,7 +156,8 @@ fn auto_picks_gauss_newton_with_depth_and_adam_without() {
     let frame = seq.frame(0).unwrap();
     s.pyramid = FramePyramid::new(&frame.rgb, None, seq.camera(), 2);
     let without = run(&mut CpuRasterizer::new(), &s, Solver::Auto);
-    assert_eq!(without, run(&mut CpuRasterizer::new(), &s, Solver::Adam));
+    assert_eq!(without, run(&mut CpuRasterizer::new(), &s, Solver::GaussNewton));
+    assert_ne!(without, run(&mut CpuRasterizer::new(), &s, Solver::Adam));
     assert_ne!(without, with_depth);
 }
 
