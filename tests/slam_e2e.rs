@@ -80,6 +80,8 @@ fn monocular_slam_localises_from_its_own_depth() {
     let m = &out.metrics;
     println!("{}", serde_json::to_string_pretty(m).unwrap());
     assert_eq!(m.mode, Mode::Mono);
+    // The frames the bootstrap held are tracked once it ends.
+    assert_eq!(out.trajectory.len(), seq.len());
     assert!(m.degraded_frames.is_empty(), "the bootstrap must find its two-view pose: {:?}", m.degraded_frames);
     assert!(m.mapping.depth_found > 0, "the depth search gave no depth");
     let ate = m.ate_keyframes_m.unwrap();

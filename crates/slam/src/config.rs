@@ -226,6 +226,8 @@ pub struct MappingConfig {
     pub mono_init_max_frames: usize,
     /// Monocular: earlier keyframes the depth search of a new keyframe matches against.
     pub mono_stereo_sources: usize,
+    /// Monocular: the depth search runs on images halved until at most this wide (pixels).
+    pub mono_search_width: u32,
     /// Scale regulariser weight `beta`.
     pub isotropic_weight: f32,
     /// Form of the scale regulariser: `isotropic` (MonoGS, the default) or `global-mean`
@@ -353,7 +355,8 @@ impl Default for MappingConfig {
             mono_initial_depth: 2.0,
             mono_init_parallax_deg: 2.0,
             mono_init_max_frames: 60,
-            mono_stereo_sources: 3,
+            mono_stereo_sources: 5,
+            mono_search_width: 320,
             isotropic_weight: 10.0,
             scale_regulariser: crate::losses::ScaleRegulariser::Isotropic,
             color_weight: 0.9,
@@ -595,6 +598,7 @@ impl SlamConfig {
         c.check("mapping.mono_init_parallax_deg", m.mono_init_parallax_deg, Range::Positive);
         c.count("mapping.mono_init_max_frames", m.mono_init_max_frames, 0, MAX_COUNT);
         c.count("mapping.mono_stereo_sources", m.mono_stereo_sources, 0, 64);
+        c.count("mapping.mono_search_width", m.mono_search_width as usize, 16, 1 << 16);
         c.check("mapping.isotropic_weight", m.isotropic_weight, Range::NonNegative);
         c.check("mapping.color_weight", m.color_weight, Range::Unit);
         for (name, lr) in [

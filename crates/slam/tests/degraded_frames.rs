@@ -103,3 +103,21 @@ fn an_invalid_configuration_is_refused_before_the_run() {
         .to_string();
     assert!(e.contains("mapping.lr_color = NaN"), "{e}");
 }
+
+/// A monocular start whose bootstrap cannot succeed (the parallax it asks for is never
+/// reached) holds its frames for `mono_init_max_frames`, then starts the map at a constant
+/// depth: the run goes on, every frame is in the trajectory, and the frame where it gave up
+/// is reported. Without held frames given back, the trajectory would miss them.
+#[test]
+fn a_monocular_bootstrap_that_finds_no_pose_falls_back_and_says_so() {
+    let seq = SyntheticConfig { width: 160, height: 120, frames: 14, ..Default::default() }.generate().unwrap();
+    let mut cfg = config();
+    cfg.mode = motiongs_slam::Mode::Mono;
+    cfg.mapping.mono_init_parallax_deg = 89.0;
+    cfg.mapping.mono_init_max_frames = 8;
+    let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {}).unwrap();
+    assert_eq!(out.trajectory.len(), 14);
+    let issues = &out.metrics.degraded_frames;
+    assert!(issues.len() == 1 && issues[0].frame == 8 && issues[0].problem.contains("no two-view pose"), "{issues:?}");
+    assert!(out.metrics.gaussians > 0);
+}
