@@ -23,6 +23,17 @@ fn slam(seq: &InMemoryDataset, cfg: &SlamConfig) -> SlamOutput {
     run(seq, CpuRasterizer::new, policy, cfg, &mut |_| {}).unwrap()
 }
 
+/// The keyframe ATE of `cfg` without pose optimisation (the motion model's poses only).
+fn blind_ate(seq: &InMemoryDataset, cfg: &SlamConfig) -> f64 {
+    let mut blind = cfg.clone();
+    blind.tracking.iterations = 0;
+    blind.tracking.gauss_newton_iterations = 0;
+    blind.mapping.optimised_poses = 0;
+    let ate = slam(seq, &blind).metrics.ate_keyframes_m.unwrap();
+    println!("no tracking: ATE {ate} m");
+    ate
+}
+
 #[test]
 fn rgbd_slam_localises_and_maps() {
     let seq = sequence(40);
@@ -40,13 +51,7 @@ fn rgbd_slam_localises_and_maps() {
     assert!(m.gaussians > 1000);
 
     // Without pose optimisation (constant-velocity poses only) the same bounds fail.
-    let mut blind = cfg.clone();
-    blind.tracking.iterations = 0;
-    blind.tracking.gauss_newton_iterations = 0;
-    blind.mapping.optimised_poses = 0;
-    let b = slam(&seq, &blind);
-    println!("no tracking: ATE {:?}", b.metrics.ate_keyframes_m);
-    assert!(b.metrics.ate_keyframes_m.unwrap() > 0.02, "the bound must catch a broken tracker");
+    assert!(blind_ate(&seq, &cfg) > 0.02, "the bound must catch a broken tracker");
 }
 
 #[test]
@@ -89,13 +94,7 @@ fn monocular_slam_localises_from_its_own_depth() {
     assert!(m.ate_scale.is_some_and(|s| s.is_finite() && s > 0.0));
 
     // Without pose optimisation the bound fails.
-    let mut blind = cfg.clone();
-    blind.tracking.iterations = 0;
-    blind.tracking.gauss_newton_iterations = 0;
-    blind.mapping.optimised_poses = 0;
-    let b = slam(&seq, &blind);
-    println!("no tracking: ATE {:?}", b.metrics.ate_keyframes_m);
-    assert!(b.metrics.ate_keyframes_m.unwrap() > MONO_ATE_BOUND_M, "the bound must catch a broken tracker");
+    assert!(blind_ate(&seq, &cfg) > MONO_ATE_BOUND_M, "the bound must catch a broken tracker");
 }
 
 /// Monocular bound of the test above (Sim(3)-aligned keyframe ATE, m): the run reaches about

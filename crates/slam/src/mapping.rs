@@ -3,7 +3,7 @@
 //! the final refinement.
 
 use crate::losses::{DepthResidual, LossWeights, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
-use crate::stereo::{self, BlockDepths, DepthEstimate, GrayImage, StereoConfig, StereoView};
+use crate::stereo::{self, DepthEstimate, GrayImage, StereoConfig, StereoView};
 use crate::tracking::Adam;
 use crate::{MappingConfig, Mode, SlamError};
 use glam::{DVec3, Vec3};
@@ -56,9 +56,6 @@ const STEREO_BASELINE_RATIO: (f64, f64) = (0.01, 0.5);
 /// Monocular: the depth search also runs on every this-many-th pixel of each row and column,
 /// for the keyframe's depth term.
 const DEPTH_TERM_STRIDE: usize = 4;
-/// Monocular growth: a rejected pixel the map does not cover takes the depth of its cell
-/// ([`BlockDepths`]); this many cells span the image's width (16-pixel cells at 320).
-const FALLBACK_BLOCKS_ACROSS: usize = 20;
 /// Monocular growth: relative jitter of the depth given to pixels the search rejected.
 const FALLBACK_DEPTH_JITTER: f32 = 0.2;
 /// Monocular growth: a rejected pixel takes the rendered depth where the map covers it at
@@ -336,7 +333,6 @@ impl<R: Rasterizer> Mapper<R> {
                 let mut found: Vec<f32> = all.iter().flatten().map(|e| e.depth).collect();
                 found.sort_by(f32::total_cmp);
                 let typical = found.get(found.len() / 2).copied().unwrap_or(mono_depth);
-                let blocks = BlockDepths::new(estimated.data(), w, h, w.div_ceil(FALLBACK_BLOCKS_ACROSS), typical);
                 let estimates: Vec<Option<DepthEstimate>> = searched.iter().zip(&all).filter(|(i, _)| candidates.binary_search(i).is_ok()).map(|(_, e)| *e).collect();
                 self.stats.depth_searched += searched.len();
                 self.stats.depth_found += all.iter().filter(|e| e.is_some()).count();
@@ -346,7 +342,7 @@ impl<R: Rasterizer> Mapper<R> {
                     let (z, sigma_z) = match e {
                         Some(e) => (e.depth, e.depth * e.depth * e.inv_depth_sigma),
                         None => {
-                            let base = if o > FALLBACK_RENDERED_OPACITY { self.out.depth[i] / o } else { blocks.at(i % w, i / w) };
+                            let base = if o > FALLBACK_RENDERED_OPACITY { self.out.depth[i] / o } else { typical };
                             (base * (1.0 + FALLBACK_DEPTH_JITTER * (self.rng.uniform() - 0.5)), f32::INFINITY)
                         }
                     };

@@ -21,6 +21,7 @@ use motiongs_core::{Intrinsics, Se3, So3, SplitMix64};
 const LK_LEVELS: usize = 3;
 /// Half-size of its window (pixels of each level).
 const LK_RADIUS: i32 = 5;
+const LK_SIDE: usize = 2 * LK_RADIUS as usize + 1;
 /// Gauss-Newton iterations per level, and the step (pixels) that ends them.
 const LK_ITERATIONS: usize = 12;
 const LK_MIN_STEP: f32 = 0.01;
@@ -61,10 +62,10 @@ impl Pyramid {
 fn lk_track(from: &Pyramid, to: &Pyramid, p: DVec2, guess: DVec2) -> Option<DVec2> {
     let top = from.levels.len().min(to.levels.len());
     let mut d = (guess - p).as_vec2() / (1 << (top - 1)) as f32;
-    let side = (2 * LK_RADIUS + 1) as usize;
-    let mut template = vec![0.0f32; side * side];
-    let mut gx = vec![0.0f32; side * side];
-    let mut gy = vec![0.0f32; side * side];
+    let side = LK_SIDE;
+    let mut template = [0.0f32; LK_SIDE * LK_SIDE];
+    let mut gx = [0.0f32; LK_SIDE * LK_SIDE];
+    let mut gy = [0.0f32; LK_SIDE * LK_SIDE];
     for level in (0..top).rev() {
         let (a, b) = (&from.levels[level], &to.levels[level]);
         // Level pixel centres of the 2x2-mean pyramid: u' = (u + 0.5) / 2^level - 0.5.
@@ -293,7 +294,7 @@ fn refine(x0: &[DVec3], x1: &[DVec3], inliers: &[usize], r: DMat3, t: DVec3) -> 
         (So3::exp(DVec3::new(d[0], d[1], d[2])).matrix() * *r, t)
     };
     let (mut r, mut t) = (r, t.normalize());
-    let (mut res, mut trial) = (Vec::new(), Vec::new());
+    let (mut res, mut trial, mut plus) = (Vec::new(), Vec::new(), Vec::new());
     residuals(&r, t, &mut res);
     let mut cost: f64 = res.iter().map(|v| v * v).sum();
     let mut lambda = 1e-3;
@@ -304,10 +305,9 @@ fn refine(x0: &[DVec3], x1: &[DVec3], inliers: &[usize], r: DMat3, t: DVec3) -> 
             let mut d = [0.0; 5];
             d[k] = h;
             let (rp, tp) = apply(&r, t, &d);
-            residuals(&rp, tp, &mut trial);
+            residuals(&rp, tp, &mut plus);
             d[k] = -h;
             let (rm, tm) = apply(&r, t, &d);
-            let plus = trial.clone();
             residuals(&rm, tm, &mut trial);
             for (row, (p, m)) in jac.iter_mut().zip(plus.iter().zip(&trial)) {
                 row[k] = (p - m) / (2.0 * h);

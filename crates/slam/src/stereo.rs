@@ -321,67 +321,6 @@ fn best_of(costs: &[f64], rho_lo: f64, step: f64, cfg: &StereoConfig) -> Option<
     Some(DepthEstimate { depth: (1.0 / rho) as f32, inv_depth_sigma: sigma as f32 })
 }
 
-/// A coarse depth for the pixels the search rejected: the median accepted depth of each
-/// `block x block` cell, cells without one filled from their filled neighbours (repeatedly,
-/// so untextured regions take the depth of the textured ones around them), `fallback` where
-/// nothing was accepted at all.
-pub struct BlockDepths {
-    block: usize,
-    columns: usize,
-    depths: Vec<f32>,
-}
-
-impl BlockDepths {
-    /// From a `width x height` image of accepted depths (0 where none).
-    pub fn new(accepted: &[f32], width: usize, height: usize, block: usize, fallback: f32) -> Self {
-        assert!(block > 0 && accepted.len() == width * height, "block depths: bad sizes");
-        let (columns, rows) = (width.div_ceil(block), height.div_ceil(block));
-        let mut depths = vec![0.0f32; columns * rows];
-        let mut cell = Vec::new();
-        for by in 0..rows {
-            for bx in 0..columns {
-                cell.clear();
-                for y in by * block..((by + 1) * block).min(height) {
-                    cell.extend(accepted[y * width + bx * block..y * width + ((bx + 1) * block).min(width)].iter().copied().filter(|z| *z > 0.0));
-                }
-                if !cell.is_empty() {
-                    cell.sort_by(f32::total_cmp);
-                    depths[by * columns + bx] = cell[cell.len() / 2];
-                }
-            }
-        }
-        // Grow the filled cells into the empty ones, a ring at a time (means of the filled
-        // 4-neighbours), until every cell is filled or nothing is left to grow from.
-        loop {
-            let before = depths.clone();
-            let mut changed = false;
-            for by in 0..rows {
-                for bx in 0..columns {
-                    if before[by * columns + bx] > 0.0 {
-                        continue;
-                    }
-                    let neighbours = [(bx.wrapping_sub(1), by), (bx + 1, by), (bx, by.wrapping_sub(1)), (bx, by + 1)];
-                    let (sum, n) = neighbours.iter().filter(|(x, y)| *x < columns && *y < rows).map(|(x, y)| before[y * columns + x]).filter(|z| *z > 0.0).fold((0.0, 0), |(s, n), z| (s + z, n + 1));
-                    if n > 0 {
-                        depths[by * columns + bx] = sum / n as f32;
-                        changed = true;
-                    }
-                }
-            }
-            if !changed {
-                break;
-            }
-        }
-        depths.iter_mut().filter(|z| **z <= 0.0).for_each(|z| *z = fallback);
-        Self { block, columns, depths }
-    }
-
-    /// The depth of the cell holding pixel `(x, y)`.
-    pub fn at(&self, x: usize, y: usize) -> f32 {
-        self.depths[(y / self.block) * self.columns + x / self.block]
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -457,29 +396,6 @@ mod tests {
             s[s.len() / 2]
         };
         assert!(sigma_median > 0.2 * median && sigma_median < 0.1, "relative sigma {sigma_median} against error {median}");
-    }
-
-    #[test]
-    fn block_depths_fill_rejected_regions_from_their_surroundings() {
-        // 8x4 pixels, blocks of 2: depths only in the left column of blocks (1.0) and the
-        // right one (3.0); the middle blocks take them over ring by ring.
-        let (w, h) = (8, 4);
-        let mut accepted = vec![0.0f32; w * h];
-        for y in 0..h {
-            accepted[y * w] = 1.0;
-            accepted[y * w + 7] = 3.0;
-        }
-        let b = BlockDepths::new(&accepted, w, h, 2, 9.0);
-        let row: Vec<f32> = (0..w).map(|x| b.at(x, 3)).collect();
-        assert_eq!(row, vec![1.0, 1.0, 1.0, 1.0, 3.0, 3.0, 3.0, 3.0]);
-        // Nothing accepted: the fallback everywhere.
-        let none = BlockDepths::new(&vec![0.0; w * h], w, h, 2, 9.0);
-        assert!((0..w).all(|x| none.at(x, 0) == 9.0));
-        // A median per cell, not a mean: one outlier in a cell does not move it.
-        let mut cell = vec![0.0f32; 4];
-        cell.copy_from_slice(&[2.0, 2.0, 2.0, 50.0]);
-        let one = BlockDepths::new(&cell, 2, 2, 2, 9.0);
-        assert_eq!(one.at(1, 1), 2.0);
     }
 
     #[test]
