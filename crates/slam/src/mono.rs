@@ -68,9 +68,12 @@ fn lk_track(from: &Pyramid, to: &Pyramid, p: DVec2, guess: DVec2) -> Option<DVec
     let mut gy = [0.0f32; LK_SIDE * LK_SIDE];
     for level in (0..top).rev() {
         let (a, b) = (&from.levels[level], &to.levels[level]);
-        // Level pixel centres of the 2x2-mean pyramid: u' = (u + 0.5) / 2^level - 0.5.
+        // The coarse levels sample at u / 2^level, not at the 2x2-mean pyramid's pixel centres
+        // (u + 0.5) / 2^level - 0.5: the displacement found is the same in principle (template
+        // and target shift alike), and the centred form measured worse on all three monocular
+        // sequences it was tried on (BENCHMARKS.md, "Monocular").
         let scale = (1 << level) as f32;
-        let c = (p.as_vec2() + 0.5) / scale - 0.5;
+        let c = p.as_vec2() / scale;
         // Template and its gradient (inverse compositional: the Hessian is fixed).
         let (mut h00, mut h01, mut h11) = (0.0f32, 0.0f32, 0.0f32);
         for dy in -LK_RADIUS..=LK_RADIUS {
