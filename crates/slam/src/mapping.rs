@@ -312,12 +312,13 @@ impl<R: Rasterizer> Mapper<R> {
             _ => {
                 // The depth search runs on the growth candidates and a regular grid (the
                 // keyframe's depth term); only candidates grow.
+                // `candidates` index into `searched`.
                 let mut candidates = Vec::new();
                 let mut searched = Vec::new();
                 for i in 0..w * h {
                     let grows = self.rng.below(step) == 0 && self.out.opacity[i] < self.cfg.grow_opacity;
                     if grows {
-                        candidates.push(i);
+                        candidates.push(searched.len());
                     }
                     if grows || ((i % w) % DEPTH_TERM_STRIDE == 0 && (i / w) % DEPTH_TERM_STRIDE == 0) {
                         searched.push(i);
@@ -333,13 +334,13 @@ impl<R: Rasterizer> Mapper<R> {
                 let mut found: Vec<f32> = all.iter().flatten().map(|e| e.depth).collect();
                 found.sort_by(f32::total_cmp);
                 let typical = found.get(found.len() / 2).copied().unwrap_or(mono_depth);
-                let estimates: Vec<Option<DepthEstimate>> = searched.iter().zip(&all).filter(|(i, _)| candidates.binary_search(i).is_ok()).map(|(_, e)| *e).collect();
                 self.stats.depth_searched += searched.len();
                 self.stats.depth_found += all.iter().filter(|e| e.is_some()).count();
                 estimated_depth = (!found.is_empty()).then_some(estimated);
-                for (&i, e) in candidates.iter().zip(&estimates) {
+                for &k in &candidates {
+                    let i = searched[k];
                     let o = self.out.opacity[i];
-                    let (z, sigma_z) = match e {
+                    let (z, sigma_z) = match all[k] {
                         Some(e) => (e.depth, e.depth * e.depth * e.inv_depth_sigma),
                         None => {
                             let base = if o > FALLBACK_RENDERED_OPACITY { self.out.depth[i] / o } else { typical };
@@ -350,9 +351,7 @@ impl<R: Rasterizer> Mapper<R> {
                 }
             }
         }
-        if estimated_depth.is_some() {
-            self.keyframes[idx].estimated_depth = estimated_depth;
-        }
+        self.keyframes[idx].estimated_depth = estimated_depth;
         if points.is_empty() {
             return Ok(());
         }

@@ -42,7 +42,7 @@ const MIN_CHEIRALITY_FRACTION: f64 = 0.9;
 /// Levenberg-Marquardt iterations of the two-view refinement.
 const REFINE_ITERATIONS: usize = 20;
 
-/// A luminance pyramid with central-difference gradients.
+/// A luminance pyramid of 2x2 means (Lucas-Kanade takes its gradients per window).
 struct Pyramid {
     levels: Vec<GrayImage>,
 }

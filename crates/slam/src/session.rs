@@ -593,8 +593,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         };
         let found = state.tracks.push(gray, m.mono_init_parallax_deg, m.mono_initial_depth as f64);
         state.frames.push((frame, verdict));
-        let exhausted = state.frames.len() > m.mono_init_max_frames || state.tracks.tracks() < mono::MIN_INLIERS;
         let tracks_left = state.tracks.tracks();
+        let exhausted = state.frames.len() > m.mono_init_max_frames || tracks_left < mono::MIN_INLIERS;
         self.times.tracking += t.elapsed().as_secs_f64();
         if found.is_none() && !exhausted {
             return Ok(report);

@@ -169,8 +169,8 @@ pub struct DepthEstimate {
     pub inv_depth_sigma: f32,
 }
 
-/// The reference patch, centred and normalised (`None` without enough texture or inside the
-/// border).
+/// Writes the reference patch at `(x, y)`, centred and normalised, into `patch`; `false`
+/// (nothing usable) without enough texture or too near the border.
 fn reference_patch(gray: &GrayImage, x: usize, y: usize, r: usize, min_texture: f32, patch: &mut Vec<f32>) -> bool {
     if x < r || y < r || x + r >= gray.width || y + r >= gray.height {
         return false;
