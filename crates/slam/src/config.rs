@@ -224,6 +224,10 @@ pub struct MappingConfig {
     /// Monocular bootstrap: frames after the first within which it must succeed; after them
     /// the map starts at `mono_initial_depth` (and a frame issue says so).
     pub mono_init_max_frames: usize,
+    /// Monocular: the initial phase. While the map holds at most this many information
+    /// keyframes, each tracked pose is checked against the image motion, and a camera lost
+    /// that early discards the map and restarts the bootstrap (0: never checked).
+    pub mono_init_keyframes: usize,
     /// Monocular: earlier keyframes the depth search of a new keyframe matches against.
     pub mono_stereo_sources: usize,
     /// Monocular: the depth search runs on images halved until at most this wide (pixels).
@@ -355,6 +359,7 @@ impl Default for MappingConfig {
             mono_initial_depth: 2.0,
             mono_init_parallax_deg: 2.0,
             mono_init_max_frames: 60,
+            mono_init_keyframes: 8,
             mono_stereo_sources: 5,
             mono_search_width: 320,
             isotropic_weight: 10.0,
@@ -597,6 +602,7 @@ impl SlamConfig {
         c.check("mapping.mono_initial_depth", m.mono_initial_depth, Range::Positive);
         c.check("mapping.mono_init_parallax_deg", m.mono_init_parallax_deg, Range::Positive);
         c.count("mapping.mono_init_max_frames", m.mono_init_max_frames, 0, MAX_COUNT);
+        c.count("mapping.mono_init_keyframes", m.mono_init_keyframes, 0, MAX_COUNT);
         c.count("mapping.mono_stereo_sources", m.mono_stereo_sources, 0, 64);
         c.count("mapping.mono_search_width", m.mono_search_width as usize, 16, 1 << 16);
         c.check("mapping.isotropic_weight", m.isotropic_weight, Range::NonNegative);

@@ -35,6 +35,18 @@
 //!   the search uses tracked poses, new geometry inherits the map's scale. The held frames are
 //!   tracked from the two-view motion spread over their timestamps. Monocular keyframes never
 //!   carry a sensor's depth, even where the data has one.
+//! - **Initial phase and re-initialisation** (as ORB-SLAM resets a map lost with few
+//!   keyframes): while the map holds at most `mapping.mono_init_keyframes` information
+//!   keyframes, every tracked pose is checked against the image motion (corners followed by Lucas-Kanade into the previous tracked frame, compared
+//!   with where the map's rendered depth and the two poses put them). A failed solve or a
+//!   contradicted pose discards the map and the poses tracked in it, and the bootstrap starts
+//!   again at that frame; a bootstrap whose corner tracks are lost (a cut, fast motion)
+//!   starts again at the newest frame. Both are reported in `degraded_frames`; frames without
+//!   a pose in the final map hold the nearest tracked pose in the trajectory, as frames before
+//!   an RGB-D map's first depth do. (MonoGS's front end also waits for its back end until
+//!   the window is full; tracking that waited for mapping through the first 8 keyframes
+//!   measured worse on the synthetic room, 3.39 against 2.98 cm, so tracking here runs ahead
+//!   as after the phase.)
 //!
 //! ## Entry points
 //! - [`Session`]: frames pushed one at a time (live cameras, embedding); see its module docs.

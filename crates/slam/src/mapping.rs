@@ -173,6 +173,23 @@ impl<R: Rasterizer> Mapper<R> {
         }
     }
 
+    /// Discards the map and every keyframe (a monocular re-initialisation): the next keyframe
+    /// starts a new map as the first one did. The counters and the random stream go on.
+    pub fn reset(&mut self) {
+        let mask = if self.cfg.mask { MaskMode::Masked } else { MaskMode::Unmasked };
+        self.cloud = GaussianCloud::new(0, mask);
+        self.adam = GaussianAdam::new(&self.cloud, Self::rates(&self.cfg, 1.0));
+        self.keyframes.clear();
+        self.window.clear();
+        self.pose_adam.clear();
+        self.refine_order.clear();
+        self.extent = 1.0;
+        self.grad_accum.clear();
+        self.grad_count.clear();
+        self.max_radius.clear();
+        self.since_refine = 0;
+    }
+
     fn rates(cfg: &MappingConfig, extent: f32) -> LearningRates {
         LearningRates {
             means: cfg.lr_means * extent,

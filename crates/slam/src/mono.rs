@@ -225,6 +225,85 @@ impl Bootstrap {
     }
 }
 
+/// The early-phase tracking check: a young monocular map can lose the camera (a cut, fast
+/// motion, a map that has not converged) without its photometric loss standing out, so each
+/// tracked pose is checked against the image motion. Corners of the newest tracked frame are
+/// followed by Lucas-Kanade into the previous tracked frame (forward-backward checked) and
+/// compared with where the map's rendered depth and the two tracked poses put them.
+pub(crate) struct TrackCheck {
+    previous: Option<(Pyramid, Se3)>,
+}
+
+/// What [`TrackCheck::check`] measured for a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct CheckCounts {
+    /// Corners of the frame.
+    pub corners: usize,
+    /// Of them, followed into the previous tracked frame.
+    pub followed: usize,
+    /// Of those, with a rendered depth (the map covers them).
+    pub compared: usize,
+    /// Of those, reprojected by the tracked poses within [`CHECK_REPROJECTION_FRACTION`] of
+    /// the image width of where they were followed to.
+    pub consistent: usize,
+}
+
+/// A followed corner agrees with the tracked poses when its reprojection lies within this
+/// fraction of the image width (6.4 px at 320x240: a young map's depth is coarse, a lost pose
+/// is off by far more).
+pub(crate) const CHECK_REPROJECTION_FRACTION: f64 = 0.02;
+/// The camera is lost when fewer than this fraction of the corners are followed...
+const CHECK_MIN_FOLLOWED_FRACTION: f64 = 0.3;
+/// ... or fewer than this fraction of the compared ones agree with the tracked poses.
+const CHECK_MIN_CONSISTENT_FRACTION: f64 = 0.5;
+/// Fewest compared corners for the consistency verdict.
+const CHECK_MIN_COMPARED: usize = 20;
+
+impl CheckCounts {
+    /// Whether the counts say the camera is lost.
+    pub fn lost(&self) -> bool {
+        let followed_enough = self.followed as f64 >= CHECK_MIN_FOLLOWED_FRACTION * self.corners as f64;
+        let consistent_enough = self.compared < CHECK_MIN_COMPARED || self.consistent as f64 >= CHECK_MIN_CONSISTENT_FRACTION * self.compared as f64;
+        self.corners > 0 && !(followed_enough && consistent_enough)
+    }
+}
+
+impl TrackCheck {
+    pub fn new() -> Self {
+        Self { previous: None }
+    }
+
+    /// Checks the frame `gray` tracked at `camera_from_world` against the previous frame
+    /// checked; `depth_at(u, v)` is the map's rendered depth at the frame's pixel, if the map
+    /// covers it. The frame becomes the previous one. `None` for the first frame.
+    pub fn check(&mut self, gray: GrayImage, camera_from_world: Se3, intrinsics: &Intrinsics, depth_at: impl Fn(usize, usize) -> Option<f64>) -> Option<CheckCounts> {
+        let points = corners(&gray);
+        let next = Pyramid::new(gray);
+        let counts = self.previous.as_ref().map(|(previous, previous_from_world)| {
+            let previous_from_current = *previous_from_world * camera_from_world.inverse();
+            let threshold = CHECK_REPROJECTION_FRACTION * intrinsics.width as f64;
+            let mut c = CheckCounts { corners: points.len(), followed: 0, compared: 0, consistent: 0 };
+            for &p in &points {
+                let Some(q) = lk_track(&next, previous, p, p) else { continue };
+                let Some(back) = lk_track(previous, &next, q, p) else { continue };
+                if !((back - p).length() <= FORWARD_BACKWARD_PX as f64) {
+                    continue;
+                }
+                c.followed += 1;
+                let Some(z) = depth_at(p.x as usize, p.y as usize) else { continue };
+                c.compared += 1;
+                let point_in_previous = previous_from_current.act(intrinsics.unproject(p.x, p.y, z));
+                if point_in_previous.z > 0.0 && (intrinsics.project(point_in_previous) - q).length() <= threshold {
+                    c.consistent += 1;
+                }
+            }
+            c
+        });
+        self.previous = Some((next, camera_from_world));
+        counts
+    }
+}
+
 /// The essential matrix of the correspondences `idx` (at least eight), rank two with equal
 /// singular values.
 fn essential(x0: &[DVec3], x1: &[DVec3], idx: &[usize]) -> Option<DMat3> {
@@ -494,6 +573,16 @@ mod tests {
         let rotation = Se3::new(So3::exp(DVec3::new(0.02, -0.05, 0.01)), DVec3::ZERO);
         let (x0, x1, _) = scene(rotation, 200, 4);
         assert!(two_view(&x0, &x1, 1.5 / 300.0, 1.0, 2.0, &mut SplitMix64::new(1)).is_none());
+    }
+
+    #[test]
+    fn the_tracking_check_judges_followed_and_consistent_fractions() {
+        let counts = |followed, compared, consistent| CheckCounts { corners: 200, followed, compared, consistent };
+        assert!(!counts(150, 140, 120).lost());
+        assert!(counts(50, 50, 50).lost(), "too few corners followed (a cut)");
+        assert!(counts(150, 140, 60).lost(), "the image motion contradicts the poses");
+        assert!(!counts(150, 10, 0).lost(), "too few corners with map depth to judge the poses");
+        assert!(!CheckCounts { corners: 0, followed: 0, compared: 0, consistent: 0 }.lost(), "nothing to judge");
     }
 
     #[test]

@@ -24,7 +24,7 @@
 //! ```
 
 use crate::mapping::{Keyframe, Mapper, MappingStats, StereoPartner};
-use crate::mono::{self, Bootstrap};
+use crate::mono::{self, Bootstrap, TrackCheck, TwoViewPose};
 use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
 use crate::stereo::GrayImage;
 use crate::tracking::{FramePyramid, TrackScratch, track};
@@ -260,6 +260,8 @@ impl FrameReport {
 
 enum ToMapper {
     Keyframe(Box<Keyframe>, Vec<usize>),
+    /// Discard the map (a monocular re-initialisation); no reply.
+    Reset,
     Finish,
 }
 
@@ -295,6 +297,7 @@ fn mapper_thread<R: Rasterizer + Send + 'static>(
                     break;
                 }
             }
+            ToMapper::Reset => mapper.reset(),
             ToMapper::Finish => break,
         }
     }
@@ -338,6 +341,9 @@ fn refine_poses(tracked: &mut [Tracked], poses: &[(usize, Se3)]) {
         }
     }
 }
+
+/// The initial phase's check reads the map's depth where its rendered opacity exceeds this.
+const CHECK_MIN_OPACITY: f32 = 0.5;
 
 fn mapping_stopped() -> SlamError {
     SlamError::Mapping("mapping thread stopped".into())
@@ -389,12 +395,21 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     partner: Option<Box<StereoPartner>>,
     /// Monocular: initial poses of the frames the bootstrap held, in place of the motion model.
     guesses: Vec<(usize, Se3)>,
+    /// Monocular: the initial phase's check of each tracked pose against the image motion,
+    /// and the render of the map it reads depth from.
+    check: TrackCheck,
+    check_render: RenderOutput,
+    /// Monocular: the map started from a two-view pose (not from the constant-depth fallback).
+    bootstrapped: bool,
 }
 
 /// The monocular bootstrap's tracks and the frames it holds, with their motion verdicts.
 struct Held {
     tracks: Bootstrap,
     frames: Vec<(Frame, MotionVerdict)>,
+    /// Frames dropped by earlier restarts of this bootstrap (they count towards
+    /// `mapping.mono_init_max_frames`).
+    dropped: usize,
 }
 
 impl<R: Rasterizer + Send + 'static> Session<R> {
@@ -460,6 +475,9 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             held: None,
             partner: None,
             guesses: Vec::new(),
+            check: TrackCheck::new(),
+            check_render: RenderOutput::default(),
+            bootstrapped: false,
         })
     }
 
@@ -580,27 +598,53 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// too few tracks are left), the held frames are tracked and mapped in order, the first
     /// keyframe matching the newest one for its depth. Held frames are reported untracked when
     /// they arrive; they are in the trajectory once the bootstrap ends.
-    fn bootstrap(&mut self, frame: Frame, verdict: MotionVerdict, mut report: FrameReport) -> Result<FrameReport, SlamError> {
+    fn bootstrap(&mut self, frame: Frame, verdict: MotionVerdict, report: FrameReport) -> Result<FrameReport, SlamError> {
         let t = Instant::now();
         let gray = GrayImage::from_rgb(&frame.rgb);
         let m = &self.cfg.mapping;
         let Some(state) = self.held.as_mut() else {
             let tracks = Bootstrap::new(gray, self.intrinsics, self.cfg.seed);
             tracing::info!(frame = frame.index, tracks = tracks.tracks(), "monocular bootstrap: tracking corners for the first keyframe's depth");
-            self.held = Some(Held { tracks, frames: vec![(frame, verdict)] });
+            self.held = Some(Held { tracks, frames: vec![(frame, verdict)], dropped: 0 });
             self.times.tracking += t.elapsed().as_secs_f64();
             return Ok(report);
         };
         let found = state.tracks.push(gray, m.mono_init_parallax_deg, m.mono_initial_depth as f64);
         state.frames.push((frame, verdict));
         let tracks_left = state.tracks.tracks();
-        let exhausted = state.frames.len() > m.mono_init_max_frames || tracks_left < mono::MIN_INLIERS;
-        self.times.tracking += t.elapsed().as_secs_f64();
-        if found.is_none() && !exhausted {
+        let out_of_frames = state.frames.len() + state.dropped > m.mono_init_max_frames;
+        if found.is_none() && tracks_left < mono::MIN_INLIERS && !out_of_frames {
+            // The tracks are lost (a cut, fast motion): start again at the newest frame.
+            let Held { mut frames, dropped, .. } = self.held.take().expect("held frames");
+            let (newest, newest_verdict) = frames.pop().expect("just pushed");
+            let problem = format!(
+                "monocular bootstrap lost its tracks ({tracks_left} left): frames {}-{} are dropped and it restarts here",
+                frames[0].0.index,
+                frames.last().expect("the first frame stays").0.index
+            );
+            tracing::warn!(frame = newest.index, %problem, "bootstrap restart");
+            self.issues.push(FrameIssue { frame: newest.index, problem });
+            let tracks = Bootstrap::new(GrayImage::from_rgb(&newest.rgb), self.intrinsics, self.cfg.seed);
+            self.held = Some(Held { tracks, frames: vec![(newest, newest_verdict)], dropped: dropped + frames.len() });
+            self.times.tracking += t.elapsed().as_secs_f64();
             return Ok(report);
         }
-        let Held { frames, .. } = self.held.take().expect("held frames");
-        let newest = frames.last().expect("at least two frames").0.index;
+        self.times.tracking += t.elapsed().as_secs_f64();
+        if found.is_none() && !out_of_frames {
+            return Ok(report);
+        }
+        let r = self.release_held(found)?;
+        Ok(FrameReport { seconds: FrameSeconds { keyframe_policy: report.seconds.keyframe_policy, ..r.seconds }, ..r })
+    }
+
+    /// Ends the bootstrap: tracks and maps the held frames in order, from the two-view pose
+    /// `found` or, without one, from the constant-depth start (reported). The newest frame's
+    /// report.
+    fn release_held(&mut self, found: Option<TwoViewPose>) -> Result<FrameReport, SlamError> {
+        let Held { frames, tracks, .. } = self.held.take().expect("held frames");
+        let newest = frames.last().expect("at least one frame").0.index;
+        let mut report = FrameReport::untracked(newest, frames.last().expect("non-empty").0.timestamp);
+        self.bootstrapped = found.is_some();
         match found {
             Some(pose) => {
                 tracing::info!(frame = newest, parallax_deg = pose.parallax_deg, inliers = pose.inliers, "monocular bootstrap: two-view pose found");
@@ -614,8 +658,9 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             }
             None => {
                 let problem = format!(
-                    "monocular bootstrap found no two-view pose by frame {newest} ({tracks_left} tracks left); the map starts at depth {} m",
-                    m.mono_initial_depth
+                    "monocular bootstrap found no two-view pose by frame {newest} ({} tracks left); the map starts at depth {} m",
+                    tracks.tracks(),
+                    self.cfg.mapping.mono_initial_depth
                 );
                 tracing::warn!(frame = newest, %problem, "degraded start");
                 self.issues.push(FrameIssue { frame: newest, problem });
@@ -624,9 +669,10 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         for (frame, verdict) in frames {
             let index = frame.index;
             let r = FrameReport::untracked(index, frame.timestamp);
-            let r = self.process(frame, verdict, r)?;
+            // A re-initialisation among the held frames restarts the bootstrap at it.
+            let r = if self.tracked.is_empty() && self.held.is_some() { self.bootstrap(frame, verdict, r)? } else { self.process(frame, verdict, r)? };
             if index == newest {
-                report = FrameReport { seconds: FrameSeconds { keyframe_policy: report.seconds.keyframe_policy, ..r.seconds }, ..r };
+                report = r;
             }
         }
         Ok(report)
@@ -704,8 +750,17 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                 Err(e) => return Err(e),
             }
         };
+        // Monocular initial phase: a failed solve, or a pose the image motion contradicts,
+        // means the young map lost the camera; it is discarded and the bootstrap restarts here.
+        // A map started at a constant depth (no two-view pose) is not checked: its depth is a
+        // guess the image motion would contradict.
+        let lost = if self.bootstrapped && self.in_initial_phase() { self.initial_check(&frame.rgb, pose, report.tracking_failure)? } else { None };
         report.seconds.tracking = t2.elapsed().as_secs_f64();
         self.times.tracking += report.seconds.tracking;
+        if let Some(why) = lost {
+            report.issue = Some(self.reinitialise(i, &why)?);
+            return self.bootstrap(frame, verdict, report);
+        }
         self.tracked.push(Tracked { frame: i, timestamp: frame.timestamp, camera_from_world: pose });
         report.tracked = true;
         report.keyframe = KeyframeDecision::Motion;
@@ -770,10 +825,86 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         Ok(report)
     }
 
+    /// Monocular, while the map holds at most `mapping.mono_init_keyframes` information
+    /// keyframes: each tracked pose is checked, and a lost camera restarts the bootstrap.
+    fn in_initial_phase(&self) -> bool {
+        self.cfg.mode == Mode::Mono && self.info_frames.len() <= self.cfg.mapping.mono_init_keyframes
+    }
+
+    /// The initial phase's check of the pose tracked for `rgb` ([`TrackCheck`]): why the
+    /// camera is lost, or `None`.
+    fn initial_check(&mut self, rgb: &RgbImage, camera_from_world: Se3, solve_failed: bool) -> Result<Option<String>, SlamError> {
+        let k = self.intrinsics;
+        let gray = GrayImage::from_rgb(rgb);
+        if self.tracked.is_empty() {
+            self.check = TrackCheck::new();
+            self.check.check(gray, camera_from_world, &k, |_, _| None);
+            return Ok(None);
+        }
+        if solve_failed {
+            return Ok(Some("the pose solve failed".into()));
+        }
+        let view = View { camera_from_world, ..self.base_view };
+        self.tracker.forward(&view, &self.map, &mut self.check_render).map_err(|e| SlamError::Raster(Box::new(e)))?;
+        let out = &self.check_render;
+        let w = k.width as usize;
+        let depth_at = |u: usize, v: usize| {
+            let o = out.opacity[v * w + u];
+            (o > CHECK_MIN_OPACITY).then(|| (out.depth[v * w + u] / o) as f64)
+        };
+        let counts = self.check.check(gray, camera_from_world, &k, depth_at);
+        Ok(counts.filter(|c| c.lost()).map(|c| {
+            format!(
+                "{} of {} corners followed into the previous tracked frame, {} of {} with map depth where the tracked poses put them",
+                c.followed, c.corners, c.consistent, c.compared
+            )
+        }))
+    }
+
+    /// Discards the map and the poses tracked in it (the mapping thread's queue is drained
+    /// first), so that the bootstrap can start again at `frame`; the issue says what was lost.
+    fn reinitialise(&mut self, frame: usize, why: &str) -> Result<FrameIssue, SlamError> {
+        match &mut self.mapping {
+            Mapping::Thread { to, from, .. } => {
+                while self.in_flight > 0 {
+                    from.recv().map_err(|_| mapping_stopped())??;
+                    self.in_flight -= 1;
+                }
+                to.send(ToMapper::Reset).map_err(|_| mapping_stopped())?;
+            }
+            Mapping::Inline { mapper, .. } => mapper.reset(),
+        }
+        let span = match (self.tracked.first(), self.tracked.last()) {
+            (Some(a), Some(b)) => format!("{}-{}", a.frame, b.frame),
+            _ => "none".into(),
+        };
+        let problem = format!(
+            "monocular tracking lost ({why}) with {} information keyframes mapped: the map and the poses of frames {span} are discarded and the bootstrap restarts here",
+            self.info_frames.len()
+        );
+        tracing::warn!(frame, %problem, "re-initialisation");
+        self.map = GaussianCloud::new(0, MaskMode::Unmasked);
+        self.tracked.clear();
+        self.window.clear();
+        self.info_frames.clear();
+        self.losses.clear();
+        self.partner = None;
+        self.guesses.clear();
+        self.bootstrapped = false;
+        self.policy.reset_motion();
+        let issue = FrameIssue { frame, problem };
+        self.issues.push(issue.clone());
+        Ok(issue)
+    }
+
     /// Stops mapping (waiting for the keyframes it holds), runs the final refinement, and
     /// builds the trajectories and the map. Evaluation against a dataset is
     /// [`Finished::evaluate`].
     pub fn finish(mut self) -> Result<Finished<R>, SlamError> {
+        if self.held.is_some() {
+            // The sequence ended inside the bootstrap: its frames start from the constant depth.
+            self.release_held(None)?;
+        }
         let (mut mapper, mapping_secs) = match self.mapping {
             Mapping::Inline { mapper, seconds } => (*mapper, seconds),
             Mapping::Thread { to, from, handle } => {

@@ -121,3 +121,75 @@ fn a_monocular_bootstrap_that_finds_no_pose_falls_back_and_says_so() {
     assert!(issues.len() == 1 && issues[0].frame == 8 && issues[0].problem.contains("no two-view pose"), "{issues:?}");
     assert!(out.metrics.gaussians > 0);
 }
+
+/// The room at 160x120 with a cut: frames 0..before of its trajectory, then frames 150-209 (a
+/// view the first frames never mapped), renumbered at 30 Hz.
+fn cut_sequence(before: usize) -> InMemoryDataset {
+    let full = SyntheticConfig { width: 160, height: 120, frames: 210, speed: 1.0, ..Default::default() }.generate().unwrap();
+    let frames = full.frames[..before].iter().chain(&full.frames[150..]).cloned().enumerate().map(|(k, f)| Frame { index: k, timestamp: 1.0 + k as f64 / 30.0, ..f }).collect();
+    InMemoryDataset { name: "cut".into(), intrinsics: full.intrinsics, frames }
+}
+
+fn mono_config() -> SlamConfig {
+    let mut cfg = SlamConfig::synthetic();
+    cfg.mode = motiongs_slam::Mode::Mono;
+    cfg.threads = Threads::Single;
+    cfg.mapping.iterations = 30;
+    cfg.mapping.final_iterations = 60;
+    cfg
+}
+
+/// A young monocular map that loses the camera (here at a cut) is discarded and the bootstrap
+/// starts again at the lost frame, which is reported; the new map tracks the rest. Without the
+/// initial phase's check the run goes on against the old map and its keyframes drift.
+#[test]
+fn a_monocular_map_that_loses_the_camera_early_starts_again_and_says_so() {
+    let seq = cut_sequence(25);
+    let slam = |cfg: &SlamConfig| run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), cfg, &mut |_| {}).unwrap();
+    let out = slam(&mono_config());
+    let m = &out.metrics;
+    let restarts: Vec<_> = m.degraded_frames.iter().filter(|f| f.problem.contains("monocular tracking lost")).collect();
+    assert!(restarts.len() == 1 && restarts[0].frame == 25 && restarts[0].problem.contains("bootstrap restarts here"), "{:?}", m.degraded_frames);
+    // The map is the new one: every information keyframe comes after the cut.
+    assert!(!out.information_keyframes.is_empty() && out.information_keyframes.iter().all(|&i| i >= 25), "{:?}", out.information_keyframes);
+    let ate = m.ate_keyframes_m.unwrap();
+
+    let mut blind = mono_config();
+    blind.mapping.mono_init_keyframes = 0; // no initial phase: nothing checks the poses
+    let without = slam(&blind);
+    assert!(without.metrics.degraded_frames.iter().all(|f| !f.problem.contains("lost")), "{:?}", without.metrics.degraded_frames);
+    let drifted = without.metrics.ate_keyframes_m.unwrap();
+    println!("keyframe ATE with the restart {ate} m, without {drifted} m");
+    assert!(ate < 0.02 && drifted > 0.05, "keyframe ATE with the restart {ate} m, without {drifted} m");
+}
+
+/// A cut inside the bootstrap (before its two-view pose) loses the corner tracks: the bootstrap
+/// starts again at the frame after the cut, drops the frames before it (reported) and the run
+/// initialises from the new view.
+#[test]
+fn a_monocular_bootstrap_that_loses_its_tracks_starts_again() {
+    let seq = cut_sequence(5);
+    let cfg = mono_config();
+    let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {}).unwrap();
+    let m = &out.metrics;
+    assert!(
+        m.degraded_frames.len() == 1 && m.degraded_frames[0].frame == 5 && m.degraded_frames[0].problem.contains("frames 0-4 are dropped"),
+        "{:?}",
+        m.degraded_frames
+    );
+    assert!(out.information_keyframes.first() == Some(&5), "{:?}", out.information_keyframes);
+    let ate = m.ate_keyframes_m.unwrap();
+    assert!(ate < 0.02, "keyframe ATE {ate} m");
+}
+
+/// A monocular sequence that ends before the bootstrap finds its two-view pose is not lost:
+/// its frames start from the constant depth, as after `mono_init_max_frames`.
+#[test]
+fn a_monocular_sequence_shorter_than_the_bootstrap_still_gives_a_trajectory() {
+    let seq = SyntheticConfig { width: 64, height: 48, frames: 4, ..Default::default() }.generate().unwrap();
+    let mut cfg = config();
+    cfg.mode = motiongs_slam::Mode::Mono;
+    let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {}).unwrap();
+    assert_eq!(out.trajectory.len(), 4);
+    assert!(out.metrics.degraded_frames.iter().any(|f| f.frame == 3 && f.problem.contains("no two-view pose")), "{:?}", out.metrics.degraded_frames);
+}
