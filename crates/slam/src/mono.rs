@@ -225,36 +225,47 @@ impl Bootstrap {
     }
 }
 
-/// The early-phase tracking check: a young monocular map can lose the camera (a cut, fast
-/// motion, a map that has not converged) without its photometric loss standing out, so each
-/// tracked pose is checked against the image motion. Corners of the newest tracked frame are
-/// followed by Lucas-Kanade into the previous tracked frame (forward-backward checked) and
-/// compared with where the map's rendered depth and the two tracked poses put them.
-pub(crate) struct TrackCheck {
-    previous: Option<(Pyramid, Se3)>,
+/// Corner tracks from the previous tracked frame: the check of a young monocular map's poses.
+/// Such a map can lose the camera (a cut, fast motion, a map that has not converged) without
+/// its photometric loss standing out; the image motion of corners says where the camera went
+/// independently of the map's appearance. After a tracked frame its corners get the map's
+/// rendered depth ([`FrameTracks::anchor`]); the next frame follows them by Lucas-Kanade
+/// (forward-backward checked, [`FrameTracks::follow`]), and [`FrameTracks::check`] compares
+/// the 2D-3D correspondences with the pose tracking found.
+///
+/// (A pose guess from the same correspondences, Huber-weighted Gauss-Newton, as the start of
+/// every monocular pose solve collapsed the room's scale: 38.5 cm against 2.98 cm, BENCHMARKS.md;
+/// corners sit on depth edges, where the rendered depth blends two surfaces.)
+pub(crate) struct FrameTracks {
+    /// The previous tracked frame's pyramid and its corners' world points (the map's depth).
+    anchors: Option<(Pyramid, Vec<(DVec2, Option<DVec3>)>)>,
+    /// The newest frame's pyramid, from `follow` to `anchor`.
+    current: Option<Pyramid>,
+    /// `(anchor, where it was followed to)` in the newest frame.
+    followed: Vec<(usize, DVec2)>,
 }
 
-/// What [`TrackCheck::check`] measured for a frame.
+/// What [`FrameTracks::check`] measured for a frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct CheckCounts {
-    /// Corners of the frame.
+    /// Corners of the previous tracked frame.
     pub corners: usize,
-    /// Of them, followed into the previous tracked frame.
+    /// Of them, followed into this frame.
     pub followed: usize,
-    /// Of those, with a rendered depth (the map covers them).
+    /// Of those, with a world point (the map covered them).
     pub compared: usize,
-    /// Of those, reprojected by the tracked poses within [`CHECK_REPROJECTION_FRACTION`] of
-    /// the image width of where they were followed to.
+    /// Of those, projected by the tracked pose within [`CHECK_REPROJECTION_FRACTION`] of the
+    /// image width of where they were followed to.
     pub consistent: usize,
 }
 
-/// A followed corner agrees with the tracked poses when its reprojection lies within this
-/// fraction of the image width (6.4 px at 320x240: a young map's depth is coarse, a lost pose
-/// is off by far more).
-pub(crate) const CHECK_REPROJECTION_FRACTION: f64 = 0.02;
+/// A followed corner agrees with a pose when its projection lies within this fraction of the
+/// image width (6.4 px at 320x240: a young map's depth is coarse, a lost pose is off by far
+/// more).
+const CHECK_REPROJECTION_FRACTION: f64 = 0.02;
 /// The camera is lost when fewer than this fraction of the corners are followed...
 const CHECK_MIN_FOLLOWED_FRACTION: f64 = 0.3;
-/// ... or fewer than this fraction of the compared ones agree with the tracked poses.
+/// ... or fewer than this fraction of the compared ones agree with the tracked pose.
 const CHECK_MIN_CONSISTENT_FRACTION: f64 = 0.5;
 /// Fewest compared corners for the consistency verdict.
 const CHECK_MIN_COMPARED: usize = 20;
@@ -268,39 +279,59 @@ impl CheckCounts {
     }
 }
 
-impl TrackCheck {
+impl FrameTracks {
     pub fn new() -> Self {
-        Self { previous: None }
+        Self { anchors: None, current: None, followed: Vec::new() }
     }
 
-    /// Checks the frame `gray` tracked at `camera_from_world` against the previous frame
-    /// checked; `depth_at(u, v)` is the map's rendered depth at the frame's pixel, if the map
-    /// covers it. The frame becomes the previous one. `None` for the first frame.
-    pub fn check(&mut self, gray: GrayImage, camera_from_world: Se3, intrinsics: &Intrinsics, depth_at: impl Fn(usize, usize) -> Option<f64>) -> Option<CheckCounts> {
-        let points = corners(&gray);
+    /// Follows the previous tracked frame's corners into the frame `gray`.
+    pub fn follow(&mut self, gray: GrayImage) {
         let next = Pyramid::new(gray);
-        let counts = self.previous.as_ref().map(|(previous, previous_from_world)| {
-            let previous_from_current = *previous_from_world * camera_from_world.inverse();
-            let threshold = CHECK_REPROJECTION_FRACTION * intrinsics.width as f64;
-            let mut c = CheckCounts { corners: points.len(), followed: 0, compared: 0, consistent: 0 };
-            for &p in &points {
-                let Some(q) = lk_track(&next, previous, p, p) else { continue };
-                let Some(back) = lk_track(previous, &next, q, p) else { continue };
-                if !((back - p).length() <= FORWARD_BACKWARD_PX as f64) {
-                    continue;
-                }
-                c.followed += 1;
-                let Some(z) = depth_at(p.x as usize, p.y as usize) else { continue };
-                c.compared += 1;
-                let point_in_previous = previous_from_current.act(intrinsics.unproject(p.x, p.y, z));
-                if point_in_previous.z > 0.0 && (intrinsics.project(point_in_previous) - q).length() <= threshold {
-                    c.consistent += 1;
+        self.followed.clear();
+        if let Some((previous, corners)) = &self.anchors {
+            for (a, &(p, _)) in corners.iter().enumerate() {
+                let Some(q) = lk_track(previous, &next, p, p) else { continue };
+                let Some(back) = lk_track(&next, previous, q, p) else { continue };
+                if (back - p).length() <= FORWARD_BACKWARD_PX as f64 {
+                    self.followed.push((a, q));
                 }
             }
-            c
-        });
-        self.previous = Some((next, camera_from_world));
-        counts
+        }
+        self.current = Some(next);
+    }
+
+    /// The followed corners with world points: `(point_in_world, pixel)`.
+    fn correspondences(&self) -> impl Iterator<Item = (DVec3, DVec2)> + '_ {
+        let corners = self.anchors.as_ref().map(|a| a.1.as_slice()).unwrap_or(&[]);
+        self.followed.iter().filter_map(move |&(a, q)| corners[a].1.map(|x| (x, q)))
+    }
+
+    /// How the followed corners agree with the newest frame's pose `camera_from_world`.
+    pub fn check(&self, camera_from_world: Se3, intrinsics: &Intrinsics) -> CheckCounts {
+        let corners = self.anchors.as_ref().map_or(0, |a| a.1.len());
+        let threshold = CHECK_REPROJECTION_FRACTION * intrinsics.width as f64;
+        let mut c = CheckCounts { corners, followed: self.followed.len(), compared: 0, consistent: 0 };
+        for (x, q) in self.correspondences() {
+            c.compared += 1;
+            let p = camera_from_world.act(x);
+            if p.z > 0.0 && (intrinsics.project(p) - q).length() <= threshold {
+                c.consistent += 1;
+            }
+        }
+        c
+    }
+
+    /// Makes the newest frame (tracked at `camera_from_world`) the one the next frame follows:
+    /// its corners, with world points where `depth_at(u, v)` gives the map's depth.
+    pub fn anchor(&mut self, gray: &GrayImage, camera_from_world: Se3, intrinsics: &Intrinsics, depth_at: impl Fn(usize, usize) -> Option<f64>) {
+        let pyramid = self.current.take().unwrap_or_else(|| Pyramid::new(gray.clone()));
+        let world_from_camera = camera_from_world.inverse();
+        let corners = corners(gray)
+            .into_iter()
+            .map(|p| (p, depth_at(p.x as usize, p.y as usize).map(|z| world_from_camera.act(intrinsics.unproject(p.x, p.y, z)))))
+            .collect();
+        self.anchors = Some((pyramid, corners));
+        self.followed.clear();
     }
 }
 
@@ -411,7 +442,7 @@ fn refine(x0: &[DVec3], x1: &[DVec3], inliers: &[usize], r: DMat3, t: DVec3) -> 
             for (p, row) in m.iter_mut().enumerate() {
                 row[p] += lambda * (a[p][p] + 1e-12);
             }
-            let Some(step) = solve5(m, g) else { break };
+            let Some(step) = solve_dense(m, g) else { break };
             let d = step.map(|v| -v);
             let (rn, tn) = apply(&r, t, &d);
             residuals(&rn, tn, &mut trial);
@@ -432,26 +463,26 @@ fn refine(x0: &[DVec3], x1: &[DVec3], inliers: &[usize], r: DMat3, t: DVec3) -> 
     (r, t)
 }
 
-/// Solves the 5x5 system `m x = b` by Gaussian elimination with partial pivoting.
-fn solve5(mut m: [[f64; 5]; 5], mut b: [f64; 5]) -> Option<[f64; 5]> {
-    for c in 0..5 {
-        let p = (c..5).max_by(|&i, &j| m[i][c].abs().total_cmp(&m[j][c].abs()))?;
+/// Solves the `N`x`N` system `m x = b` by Gaussian elimination with partial pivoting.
+fn solve_dense<const N: usize>(mut m: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
+    for c in 0..N {
+        let p = (c..N).max_by(|&i, &j| m[i][c].abs().total_cmp(&m[j][c].abs()))?;
         if !(m[p][c].abs() > 1e-300) {
             return None;
         }
         m.swap(c, p);
         b.swap(c, p);
-        for r in c + 1..5 {
+        for r in c + 1..N {
             let f = m[r][c] / m[c][c];
-            for k in c..5 {
+            for k in c..N {
                 m[r][k] -= f * m[c][k];
             }
             b[r] -= f * b[c];
         }
     }
-    let mut x = [0.0; 5];
-    for c in (0..5).rev() {
-        let s: f64 = (c + 1..5).map(|k| m[c][k] * x[k]).sum();
+    let mut x = [0.0; N];
+    for c in (0..N).rev() {
+        let s: f64 = (c + 1..N).map(|k| m[c][k] * x[k]).sum();
         x[c] = (b[c] - s) / m[c][c];
     }
     x.iter().all(|v| v.is_finite()).then_some(x)
@@ -573,6 +604,40 @@ mod tests {
         let rotation = Se3::new(So3::exp(DVec3::new(0.02, -0.05, 0.01)), DVec3::ZERO);
         let (x0, x1, _) = scene(rotation, 200, 4);
         assert!(two_view(&x0, &x1, 1.5 / 300.0, 1.0, 2.0, &mut SplitMix64::new(1)).is_none());
+    }
+
+    /// Corner tracks of a known motion: world points, where the true pose `camera_from_world`
+    /// puts them (with a fifth of them moved far off as outliers).
+    fn followed_scene(camera_from_world: Se3, k: &Intrinsics) -> FrameTracks {
+        let mut rng = SplitMix64::new(3);
+        let mut corners = Vec::new();
+        let mut followed = Vec::new();
+        for a in 0..200 {
+            let mut u = || rng.uniform() as f64;
+            let x = DVec3::new(u() * 2.0 - 1.0, u() * 1.5 - 0.75, 1.5 + u() * 2.0);
+            let mut q = k.project(camera_from_world.act(x));
+            if a % 5 == 0 {
+                q += DVec2::new(25.0, -18.0);
+            }
+            corners.push((DVec2::ZERO, Some(x)));
+            followed.push((a, q));
+        }
+        let pyramid = Pyramid::new(GrayImage::from_vec(64, 64, vec![0.0; 64 * 64]));
+        FrameTracks { anchors: Some((pyramid, corners)), current: None, followed }
+    }
+
+    #[test]
+    fn the_tracking_check_accepts_the_true_pose_and_rejects_a_wrong_one() {
+        let k = Intrinsics { width: 320, height: 240, fx: 260.0, fy: 260.0, cx: 160.0, cy: 120.0 };
+        let truth = Se3::exp([0.04, -0.02, 0.03, 0.01, -0.02, 0.015]);
+        let tracks = followed_scene(truth, &k);
+        let at_truth = tracks.check(truth, &k);
+        assert_eq!((at_truth.corners, at_truth.followed, at_truth.compared, at_truth.consistent), (200, 200, 200, 160), "{at_truth:?}");
+        assert!(!at_truth.lost());
+        // A lost camera: 15 cm and 3 degrees away (a few centimetres stay within the tolerance
+        // a young map's depth needs).
+        let off = tracks.check(Se3::exp([0.15, 0.0, 0.0, 0.0, 0.05, 0.0]) * truth, &k);
+        assert!(off.lost(), "the wrong pose contradicts the tracks: {off:?}");
     }
 
     #[test]

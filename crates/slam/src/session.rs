@@ -24,7 +24,7 @@
 //! ```
 
 use crate::mapping::{Keyframe, Mapper, MappingStats, StereoPartner};
-use crate::mono::{self, Bootstrap, TrackCheck, TwoViewPose};
+use crate::mono::{self, Bootstrap, FrameTracks, TwoViewPose};
 use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
 use crate::stereo::GrayImage;
 use crate::tracking::{FramePyramid, TrackScratch, track};
@@ -342,7 +342,7 @@ fn refine_poses(tracked: &mut [Tracked], poses: &[(usize, Se3)]) {
     }
 }
 
-/// The initial phase's check reads the map's depth where its rendered opacity exceeds this.
+/// Monocular corner tracks read the map's depth where its rendered opacity exceeds this.
 const CHECK_MIN_OPACITY: f32 = 0.5;
 
 fn mapping_stopped() -> SlamError {
@@ -395,10 +395,10 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     partner: Option<Box<StereoPartner>>,
     /// Monocular: initial poses of the frames the bootstrap held, in place of the motion model.
     guesses: Vec<(usize, Se3)>,
-    /// Monocular: the initial phase's check of each tracked pose against the image motion,
-    /// and the render of the map it reads depth from.
-    check: TrackCheck,
-    check_render: RenderOutput,
+    /// Monocular: corner tracks from the previous tracked frame (the initial phase's check),
+    /// and the render of the map they read depth from.
+    frame_tracks: FrameTracks,
+    anchor_render: RenderOutput,
     /// Monocular: the map started from a two-view pose (not from the constant-depth fallback).
     bootstrapped: bool,
 }
@@ -475,8 +475,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             held: None,
             partner: None,
             guesses: Vec::new(),
-            check: TrackCheck::new(),
-            check_render: RenderOutput::default(),
+            frame_tracks: FrameTracks::new(),
+            anchor_render: RenderOutput::default(),
             bootstrapped: false,
         })
     }
@@ -710,6 +710,11 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         }
         let depth = if self.cfg.mode == Mode::Rgbd && depth_usable { frame.depth.as_ref() } else { None };
         let t2 = Instant::now();
+        // Corner tracks for the initial phase's check.
+        let gray = (self.bootstrapped && self.in_initial_phase()).then(|| GrayImage::from_rgb(&frame.rgb));
+        if let Some(g) = &gray {
+            self.frame_tracks.follow(g.clone());
+        }
         let (pose, visible, exposure) = if self.tracked.is_empty() {
             (Se3::IDENTITY, Vec::new(), [0.0f32; 2])
         } else {
@@ -754,7 +759,21 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         // means the young map lost the camera; it is discarded and the bootstrap restarts here.
         // A map started at a constant depth (no two-view pose) is not checked: its depth is a
         // guess the image motion would contradict.
-        let lost = if self.bootstrapped && self.in_initial_phase() { self.initial_check(&frame.rgb, pose, report.tracking_failure)? } else { None };
+        let lost = if self.bootstrapped && self.in_initial_phase() && !self.tracked.is_empty() {
+            if report.tracking_failure {
+                Some("the pose solve failed".to_string())
+            } else {
+                let c = self.frame_tracks.check(pose, &k);
+                c.lost().then(|| {
+                    format!(
+                        "{} of {} corners followed from the previous tracked frame, {} of {} with map depth where the tracked pose puts them",
+                        c.followed, c.corners, c.consistent, c.compared
+                    )
+                })
+            }
+        } else {
+            None
+        };
         report.seconds.tracking = t2.elapsed().as_secs_f64();
         self.times.tracking += report.seconds.tracking;
         if let Some(why) = lost {
@@ -813,6 +832,11 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             }
             report.keyframe = KeyframeDecision::Information { evicted: evict };
         }
+        if let Some(g) = gray.as_ref().filter(|_| self.in_initial_phase()) {
+            // At the pose mapping may just have refined.
+            let newest = self.tracked.last().expect("just pushed").camera_from_world;
+            self.anchor(g, newest)?;
+        }
         report.mapping_queue = self.in_flight;
         self.queue_sum += self.in_flight;
         self.queue_max = self.queue_max.max(self.in_flight);
@@ -831,34 +855,20 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         self.cfg.mode == Mode::Mono && self.info_frames.len() <= self.cfg.mapping.mono_init_keyframes
     }
 
-    /// The initial phase's check of the pose tracked for `rgb` ([`TrackCheck`]): why the
-    /// camera is lost, or `None`.
-    fn initial_check(&mut self, rgb: &RgbImage, camera_from_world: Se3, solve_failed: bool) -> Result<Option<String>, SlamError> {
+    /// Monocular: makes the frame just tracked (at `camera_from_world`) the one the next
+    /// frame's corners are followed from, with the newest map's depth.
+    fn anchor(&mut self, gray: &GrayImage, camera_from_world: Se3) -> Result<(), SlamError> {
         let k = self.intrinsics;
-        let gray = GrayImage::from_rgb(rgb);
-        if self.tracked.is_empty() {
-            self.check = TrackCheck::new();
-            self.check.check(gray, camera_from_world, &k, |_, _| None);
-            return Ok(None);
-        }
-        if solve_failed {
-            return Ok(Some("the pose solve failed".into()));
-        }
         let view = View { camera_from_world, ..self.base_view };
-        self.tracker.forward(&view, &self.map, &mut self.check_render).map_err(|e| SlamError::Raster(Box::new(e)))?;
-        let out = &self.check_render;
+        self.tracker.forward(&view, &self.map, &mut self.anchor_render).map_err(|e| SlamError::Raster(Box::new(e)))?;
+        let out = &self.anchor_render;
         let w = k.width as usize;
         let depth_at = |u: usize, v: usize| {
             let o = out.opacity[v * w + u];
             (o > CHECK_MIN_OPACITY).then(|| (out.depth[v * w + u] / o) as f64)
         };
-        let counts = self.check.check(gray, camera_from_world, &k, depth_at);
-        Ok(counts.filter(|c| c.lost()).map(|c| {
-            format!(
-                "{} of {} corners followed into the previous tracked frame, {} of {} with map depth where the tracked poses put them",
-                c.followed, c.corners, c.consistent, c.compared
-            )
-        }))
+        self.frame_tracks.anchor(gray, camera_from_world, &k, depth_at);
+        Ok(())
     }
 
     /// Discards the map and the poses tracked in it (the mapping thread's queue is drained
@@ -891,6 +901,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         self.partner = None;
         self.guesses.clear();
         self.bootstrapped = false;
+        self.frame_tracks = FrameTracks::new();
         self.policy.reset_motion();
         let issue = FrameIssue { frame, problem };
         self.issues.push(issue.clone());
