@@ -7,7 +7,8 @@
 # paper-depth (opacity-weighted depth residual), paper-motion (the last motion applied once, the
 # default since 2026-12-16) and gap-motion (the motion scaled to the frame gap, the old default),
 # and mono-adam, mono-paper-pixels, mono-paper-scale, mono-paper-motion (the same in monocular
-# mode).
+# mode); mono-seedN and rgbd-seedN run the defaults with `seed = N` (the random streams of the
+# bootstrap's RANSAC and of mapping), for the spread of a result rather than one draw.
 # Usage: bash benchmarks/slam_synthetic.sh [OUT_DIR [RUN...]]   (default: the first five;
 # each takes several minutes to tens of minutes on 2 cores)
 set -euo pipefail
@@ -37,6 +38,10 @@ for r in "${runs[@]}"; do
         mono) $bin --quiet run "$seq" --mode mono --out "$out/mono" --force ;;
         adam|no-mask|every-k|paper-pixels|paper-map-loss|paper-scale|paper-depth|paper-motion|gap-motion) $bin --quiet run "$seq" --config "$out/$r.toml" --out "$out/$r" --force ;;
         mono-adam|mono-paper-pixels|mono-paper-scale|mono-paper-motion) $bin --quiet run "$seq" --mode mono --config "$out/${r#mono-}.toml" --out "$out/$r" --force ;;
+        mono-seed[0-9]*|rgbd-seed[0-9]*)
+            printf 'seed = %s\n' "${r#*-seed}" > "$out/$r.toml"
+            mode=${r%%-seed*}
+            $bin --quiet run "$seq" --mode "$mode" --config "$out/$r.toml" --out "$out/$r" --force ;;
         *) echo "unknown run $r" >&2; exit 2 ;;
     esac
     echo "== $r"

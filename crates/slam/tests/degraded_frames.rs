@@ -146,13 +146,18 @@ fn mono_config() -> SlamConfig {
 fn a_monocular_map_that_loses_the_camera_early_starts_again_and_says_so() {
     let seq = cut_sequence(25);
     let slam = |cfg: &SlamConfig| run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), cfg, &mut |_| {}).unwrap();
-    let out = slam(&mono_config());
-    let m = &out.metrics;
-    let restarts: Vec<_> = m.degraded_frames.iter().filter(|f| f.problem.contains("monocular tracking lost")).collect();
-    assert!(restarts.len() == 1 && restarts[0].frame == 25 && restarts[0].problem.contains("bootstrap restarts here"), "{:?}", m.degraded_frames);
-    // The map is the new one: every information keyframe comes after the cut.
-    assert!(!out.information_keyframes.is_empty() && out.information_keyframes.iter().all(|&i| i >= 25), "{:?}", out.information_keyframes);
-    let ate = m.ate_keyframes_m.unwrap();
+    let restarted = |out: &SlamOutput| {
+        let m = &out.metrics;
+        let restarts: Vec<_> = m.degraded_frames.iter().filter(|f| f.problem.contains("monocular tracking lost")).collect();
+        assert!(restarts.len() == 1 && restarts[0].frame == 25 && restarts[0].problem.contains("bootstrap restarts here"), "{:?}", m.degraded_frames);
+        // The map is the new one: every information keyframe comes after the cut.
+        assert!(!out.information_keyframes.is_empty() && out.information_keyframes.iter().all(|&i| i >= 25), "{:?}", out.information_keyframes);
+        m.ate_keyframes_m.unwrap()
+    };
+    let ate = restarted(&slam(&mono_config()));
+    // With its own mapping thread the session drains the thread's queue before the reset.
+    let dual_ate = restarted(&slam(&SlamConfig { threads: Threads::Dual, ..mono_config() }));
+    assert!(dual_ate < 0.02, "two threads: keyframe ATE with the restart {dual_ate} m");
 
     let mut blind = mono_config();
     blind.mapping.mono_init_keyframes = 0; // no initial phase: nothing checks the poses
