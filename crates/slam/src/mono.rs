@@ -237,12 +237,18 @@ impl Bootstrap {
 /// every monocular pose solve collapsed the room's scale: 38.5 cm against 2.98 cm, BENCHMARKS.md;
 /// corners sit on depth edges, where the rendered depth blends two surfaces.)
 pub(crate) struct FrameTracks {
-    /// The previous tracked frame's pyramid and its corners' world points (the map's depth).
-    anchors: Option<(Pyramid, Vec<(DVec2, Option<DVec3>)>)>,
+    anchors: Option<Anchors>,
     /// The newest frame's pyramid, from `follow` to `anchor`.
     current: Option<Pyramid>,
     /// `(anchor, where it was followed to)` in the newest frame.
     followed: Vec<(usize, DVec2)>,
+}
+
+/// The previous tracked frame: its pyramid, its corners and their world points (where the
+/// map's depth covers them).
+struct Anchors {
+    pyramid: Pyramid,
+    corners: Vec<(DVec2, Option<DVec3>)>,
 }
 
 /// What [`FrameTracks::check`] measured for a frame.
@@ -288,7 +294,7 @@ impl FrameTracks {
     pub fn follow(&mut self, gray: GrayImage) {
         let next = Pyramid::new(gray);
         self.followed.clear();
-        if let Some((previous, corners)) = &self.anchors {
+        if let Some(Anchors { pyramid: previous, corners }) = &self.anchors {
             for (a, &(p, _)) in corners.iter().enumerate() {
                 let Some(q) = lk_track(previous, &next, p, p) else { continue };
                 let Some(back) = lk_track(&next, previous, q, p) else { continue };
@@ -302,13 +308,13 @@ impl FrameTracks {
 
     /// The followed corners with world points: `(point_in_world, pixel)`.
     fn correspondences(&self) -> impl Iterator<Item = (DVec3, DVec2)> + '_ {
-        let corners = self.anchors.as_ref().map(|a| a.1.as_slice()).unwrap_or(&[]);
+        let corners = self.anchors.as_ref().map_or(&[][..], |a| a.corners.as_slice());
         self.followed.iter().filter_map(move |&(a, q)| corners[a].1.map(|x| (x, q)))
     }
 
     /// How the followed corners agree with the newest frame's pose `camera_from_world`.
     pub fn check(&self, camera_from_world: Se3, intrinsics: &Intrinsics) -> CheckCounts {
-        let corners = self.anchors.as_ref().map_or(0, |a| a.1.len());
+        let corners = self.anchors.as_ref().map_or(0, |a| a.corners.len());
         let threshold = CHECK_REPROJECTION_FRACTION * intrinsics.width as f64;
         let mut c = CheckCounts { corners, followed: self.followed.len(), compared: 0, consistent: 0 };
         for (x, q) in self.correspondences() {
@@ -330,7 +336,7 @@ impl FrameTracks {
             .into_iter()
             .map(|p| (p, depth_at(p.x as usize, p.y as usize).map(|z| world_from_camera.act(intrinsics.unproject(p.x, p.y, z)))))
             .collect();
-        self.anchors = Some((pyramid, corners));
+        self.anchors = Some(Anchors { pyramid, corners });
         self.followed.clear();
     }
 }
@@ -623,7 +629,7 @@ mod tests {
             followed.push((a, q));
         }
         let pyramid = Pyramid::new(GrayImage::from_vec(64, 64, vec![0.0; 64 * 64]));
-        FrameTracks { anchors: Some((pyramid, corners)), current: None, followed }
+        FrameTracks { anchors: Some(Anchors { pyramid, corners }), current: None, followed }
     }
 
     #[test]
