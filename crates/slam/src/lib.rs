@@ -37,8 +37,9 @@
 //!   carry a sensor's depth, even where the data has one.
 //! - **Initial phase and re-initialisation** (as ORB-SLAM resets a map lost with few
 //!   keyframes): while the map holds at most `mapping.mono_init_keyframes` information
-//!   keyframes, every tracked pose is checked against the image motion (corners followed by Lucas-Kanade into the previous tracked frame, compared
-//!   with where the map's rendered depth and the two poses put them). A failed solve or a
+//!   keyframes, every tracked pose is checked against the image motion (corners of the
+//!   previous tracked frame, with the map's rendered depth, followed by Lucas-Kanade into the
+//!   new frame and compared with where the tracked pose puts them). A failed solve or a
 //!   contradicted pose discards the map and the poses tracked in it, and the bootstrap starts
 //!   again at that frame; a bootstrap whose corner tracks are lost (a cut, fast motion)
 //!   starts again at the newest frame. Both are reported in `degraded_frames`; frames without

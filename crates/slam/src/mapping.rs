@@ -137,9 +137,7 @@ enum Objective {
 impl<R: Rasterizer> Mapper<R> {
     /// An empty map. `tracking_lr` are the tracking pose rates `(translation, rotation)`.
     pub fn new(raster: R, cfg: MappingConfig, mode: Mode, intrinsics: Intrinsics, base_view: View, tracking_lr: (f64, f64), seed: u64) -> Self {
-        let mask = if cfg.mask { MaskMode::Masked } else { MaskMode::Unmasked };
-        let cloud = GaussianCloud::new(0, mask);
-        let adam = GaussianAdam::new(&cloud, Self::rates(&cfg, 1.0));
+        let (cloud, adam) = Self::empty_map(&cfg);
         let f = cfg.pose_lr_fraction;
         let (t, r) = (tracking_lr.0 * f, tracking_lr.1 * f);
         Self {
@@ -176,9 +174,7 @@ impl<R: Rasterizer> Mapper<R> {
     /// Discards the map and every keyframe (a monocular re-initialisation): the next keyframe
     /// starts a new map as the first one did. The counters and the random stream go on.
     pub fn reset(&mut self) {
-        let mask = if self.cfg.mask { MaskMode::Masked } else { MaskMode::Unmasked };
-        self.cloud = GaussianCloud::new(0, mask);
-        self.adam = GaussianAdam::new(&self.cloud, Self::rates(&self.cfg, 1.0));
+        (self.cloud, self.adam) = Self::empty_map(&self.cfg);
         self.keyframes.clear();
         self.window.clear();
         self.pose_adam.clear();
@@ -188,6 +184,15 @@ impl<R: Rasterizer> Mapper<R> {
         self.grad_count.clear();
         self.max_radius.clear();
         self.since_refine = 0;
+    }
+
+    /// The map before the first keyframe, and its optimiser (rates for a unit scene extent
+    /// until the first keyframe gives one).
+    fn empty_map(cfg: &MappingConfig) -> (GaussianCloud, GaussianAdam) {
+        let mask = if cfg.mask { MaskMode::Masked } else { MaskMode::Unmasked };
+        let cloud = GaussianCloud::new(0, mask);
+        let adam = GaussianAdam::new(&cloud, Self::rates(cfg, 1.0));
+        (cloud, adam)
     }
 
     fn rates(cfg: &MappingConfig, extent: f32) -> LearningRates {

@@ -238,7 +238,7 @@ impl Bootstrap {
 /// corners sit on depth edges, where the rendered depth blends two surfaces.)
 pub(crate) struct FrameTracks {
     anchors: Option<Anchors>,
-    /// The newest frame's pyramid, from `follow` to `anchor`.
+    /// The newest frame's pyramid, from `follow` to `anchor` (its level 0 is the frame).
     current: Option<Pyramid>,
     /// `(anchor, where it was followed to)` in the newest frame.
     followed: Vec<(usize, DVec2)>,
@@ -327,12 +327,13 @@ impl FrameTracks {
         c
     }
 
-    /// Makes the newest frame (tracked at `camera_from_world`) the one the next frame follows:
-    /// its corners, with world points where `depth_at(u, v)` gives the map's depth.
-    pub fn anchor(&mut self, gray: &GrayImage, camera_from_world: Se3, intrinsics: &Intrinsics, depth_at: impl Fn(usize, usize) -> Option<f64>) {
-        let pyramid = self.current.take().unwrap_or_else(|| Pyramid::new(gray.clone()));
+    /// Makes the frame last given to [`FrameTracks::follow`] (tracked at `camera_from_world`)
+    /// the one the next frame follows: its corners, with world points where `depth_at(u, v)`
+    /// gives the map's depth.
+    pub fn anchor(&mut self, camera_from_world: Se3, intrinsics: &Intrinsics, depth_at: impl Fn(usize, usize) -> Option<f64>) {
+        let pyramid = self.current.take().expect("anchor follows follow");
         let world_from_camera = camera_from_world.inverse();
-        let corners = corners(gray)
+        let corners = corners(&pyramid.levels[0])
             .into_iter()
             .map(|p| (p, depth_at(p.x as usize, p.y as usize).map(|z| world_from_camera.act(intrinsics.unproject(p.x, p.y, z)))))
             .collect();

@@ -711,9 +711,9 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         let depth = if self.cfg.mode == Mode::Rgbd && depth_usable { frame.depth.as_ref() } else { None };
         let t2 = Instant::now();
         // Corner tracks for the initial phase's check.
-        let gray = (self.bootstrapped && self.in_initial_phase()).then(|| GrayImage::from_rgb(&frame.rgb));
-        if let Some(g) = &gray {
-            self.frame_tracks.follow(g.clone());
+        let checked = self.bootstrapped && self.in_initial_phase();
+        if checked {
+            self.frame_tracks.follow(GrayImage::from_rgb(&frame.rgb));
         }
         let (pose, visible, exposure) = if self.tracked.is_empty() {
             (Se3::IDENTITY, Vec::new(), [0.0f32; 2])
@@ -759,10 +759,10 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         // means the young map lost the camera; it is discarded and the bootstrap restarts here.
         // A map started at a constant depth (no two-view pose) is not checked: its depth is a
         // guess the image motion would contradict.
-        let lost = if self.bootstrapped && self.in_initial_phase() && !self.tracked.is_empty() {
-            if report.tracking_failure {
-                Some("the pose solve failed".to_string())
-            } else {
+        let lost = match (checked && !self.tracked.is_empty(), report.tracking_failure) {
+            (false, _) => None,
+            (true, true) => Some("the pose solve failed".to_string()),
+            (true, false) => {
                 let c = self.frame_tracks.check(pose, &k);
                 c.lost().then(|| {
                     format!(
@@ -771,8 +771,6 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                     )
                 })
             }
-        } else {
-            None
         };
         report.seconds.tracking = t2.elapsed().as_secs_f64();
         self.times.tracking += report.seconds.tracking;
@@ -832,10 +830,10 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             }
             report.keyframe = KeyframeDecision::Information { evicted: evict };
         }
-        if let Some(g) = gray.as_ref().filter(|_| self.in_initial_phase()) {
+        if checked && self.in_initial_phase() {
             // At the pose mapping may just have refined.
             let newest = self.tracked.last().expect("just pushed").camera_from_world;
-            self.anchor(g, newest)?;
+            self.anchor(newest)?;
         }
         report.mapping_queue = self.in_flight;
         self.queue_sum += self.in_flight;
@@ -857,7 +855,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
 
     /// Monocular: makes the frame just tracked (at `camera_from_world`) the one the next
     /// frame's corners are followed from, with the newest map's depth.
-    fn anchor(&mut self, gray: &GrayImage, camera_from_world: Se3) -> Result<(), SlamError> {
+    fn anchor(&mut self, camera_from_world: Se3) -> Result<(), SlamError> {
         let k = self.intrinsics;
         let view = View { camera_from_world, ..self.base_view };
         self.tracker.forward(&view, &self.map, &mut self.anchor_render).map_err(|e| SlamError::Raster(Box::new(e)))?;
@@ -867,7 +865,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             let o = out.opacity[v * w + u];
             (o > CHECK_MIN_OPACITY).then(|| (out.depth[v * w + u] / o) as f64)
         };
-        self.frame_tracks.anchor(gray, camera_from_world, &k, depth_at);
+        self.frame_tracks.anchor(camera_from_world, &k, depth_at);
         Ok(())
     }
 
