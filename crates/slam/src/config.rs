@@ -208,6 +208,14 @@ pub struct MappingConfig {
     pub seconds_per_keyframe: f64,
     /// Random older keyframes added to the window each iteration.
     pub random_older: usize,
+    /// Views rendered per joint-optimisation iteration (0: all of the window and the random
+    /// older keyframes, as MonoGS). Fewer: the newest keyframe and a random draw of the
+    /// others, without replacement (SplaTAM draws one keyframe an iteration), so an iteration
+    /// costs that many forward+backward renders instead of up to `window_size +
+    /// random_older`. The default 3 with 75 iterations renders 225 views a keyframe where the
+    /// whole window with 60 rendered 600, at equal quality (BENCHMARKS.md, "Mapping on a draw
+    /// of the window").
+    pub views_per_iteration: usize,
     /// Keep one in this many candidate pixels when growing the map.
     pub subsample: usize,
     /// Grow where the rendered opacity is below this...
@@ -349,10 +357,11 @@ impl Default for KeyframeConfig {
 impl Default for MappingConfig {
     fn default() -> Self {
         Self {
-            iterations: 60,
+            iterations: 75,
             max_keyframes_ahead: 1,
             seconds_per_keyframe: 0.0,
             random_older: 2,
+            views_per_iteration: 3,
             subsample: 16,
             grow_opacity: 0.5,
             grow_depth_ratio: 10.0,
@@ -596,6 +605,7 @@ impl SlamConfig {
         c.count("mapping.max_keyframes_ahead", m.max_keyframes_ahead, 0, 10_000);
         c.check("mapping.seconds_per_keyframe", m.seconds_per_keyframe, Range::NonNegative);
         c.count("mapping.random_older", m.random_older, 0, 10_000);
+        c.count("mapping.views_per_iteration", m.views_per_iteration, 0, 10_000);
         c.count("mapping.subsample", m.subsample, 1, MAX_COUNT);
         c.check("mapping.grow_opacity", m.grow_opacity, Range::Unit);
         c.check("mapping.grow_depth_ratio", m.grow_depth_ratio, Range::Positive);

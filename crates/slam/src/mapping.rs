@@ -1,6 +1,12 @@
 //! Mapping: map growth from information keyframes, joint optimisation of the window poses and
 //! the Gaussians with Adam, the compact mask, densification and pruning, colour refinement and
 //! the final refinement.
+//!
+//! A joint-optimisation iteration sums the gradients of a batch of views and takes one Adam
+//! step: the newest keyframe and, by default, two more drawn from the rest of the window and
+//! `random_older` older keyframes (`mapping.views_per_iteration`; 0 renders the whole batch,
+//! as MonoGS). Rendering ten views for one step spent most of the system's time re-fitting
+//! keyframes the map already fits; more, cheaper steps reach the same quality sooner.
 
 use crate::losses::{DepthResidual, LossWeights, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
 use crate::stereo::{self, DepthEstimate, GrayImage, StereoConfig, StereoView};
@@ -479,6 +485,9 @@ impl<R: Rasterizer> Mapper<R> {
                     for _ in 0..self.cfg.random_older.min(older.len()) {
                         ids.push(older[self.rng.below(older.len())]);
                     }
+                    if self.cfg.views_per_iteration > 0 {
+                        draw_views(&mut ids, self.window.len() - 1, self.cfg.views_per_iteration, &mut self.rng);
+                    }
                 }
                 Objective::ColorRefine => ids = vec![self.next_refine_view()],
             }
@@ -700,6 +709,24 @@ pub fn knn_mean_distance(points: &[Vec3], k: usize) -> Vec<f32> {
         .collect()
 }
 
+/// Keeps `views` of `ids`: the one at `keep` (the newest keyframe, whose region mapping has
+/// just grown) and a uniform draw without replacement of the others (a partial Fisher-Yates
+/// shuffle), in the drawn order with the kept one last. Fewer than `views` are all kept.
+fn draw_views(ids: &mut Vec<usize>, keep: usize, views: usize, rng: &mut SplitMix64) {
+    assert!(views > 0 && keep < ids.len(), "a draw keeps at least the newest keyframe");
+    if ids.len() <= views {
+        return;
+    }
+    let last = ids.len() - 1;
+    ids.swap(keep, last);
+    for k in 0..views - 1 {
+        let j = k + rng.below(last - k);
+        ids.swap(k, j);
+    }
+    ids.swap(views - 1, last);
+    ids.truncate(views);
+}
+
 /// The next of `0..n` in passes that visit each once in a random order, then again in a new
 /// order (3DGS's view schedule); `pending` holds what the current pass has left. Drawing with
 /// replacement instead left some keyframes seen twice as often as others in a short
@@ -719,6 +746,33 @@ fn next_in_passes(pending: &mut Vec<usize>, n: usize, rng: &mut SplitMix64) -> u
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A draw keeps the newest keyframe and `views - 1` distinct others, every other keyframe
+    /// as often as the rest (within sampling noise), and leaves short batches alone.
+    #[test]
+    fn a_view_draw_keeps_the_newest_and_samples_the_rest_uniformly() {
+        let mut rng = SplitMix64::new(3);
+        let mut seen = [0usize; 10];
+        let draws = 6000;
+        for _ in 0..draws {
+            // A window of 8 (newest: 17, at position 7) and two older keyframes.
+            let mut ids = vec![10, 11, 12, 13, 14, 15, 16, 17, 2, 5];
+            draw_views(&mut ids, 7, 3, &mut rng);
+            assert_eq!(ids.len(), 3, "{ids:?}");
+            assert_eq!(ids[2], 17, "the newest keyframe is always rendered: {ids:?}");
+            assert!(ids[0] != ids[1] && ids[..2].iter().all(|&i| i != 17), "without replacement: {ids:?}");
+            for &i in &ids[..2] {
+                seen[[10, 11, 12, 13, 14, 15, 16, 17, 2, 5].iter().position(|&k| k == i).expect("drawn from the batch")] += 1;
+            }
+        }
+        // 9 others, 2 a draw: each expected 6000 * 2 / 9 = 1333 times (sd about 33).
+        let expected = draws as f64 * 2.0 / 9.0;
+        let off: Vec<(usize, usize)> = seen.iter().enumerate().filter(|&(k, &n)| k != 7 && (n as f64 - expected).abs() > 0.1 * expected).map(|(k, &n)| (k, n)).collect();
+        assert!(off.is_empty(), "uniform over the others ({expected:.0} each): {seen:?}");
+        let mut short = vec![4, 9];
+        draw_views(&mut short, 1, 3, &mut rng);
+        assert_eq!(short, vec![4, 9], "a batch no longer than the draw is kept whole");
+    }
 
     /// Each pass visits every keyframe exactly once, the passes differ in order, and a pass
     /// started before keyframes were added ends before the new ones join.

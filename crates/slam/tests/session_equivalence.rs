@@ -41,6 +41,8 @@ fn session_reproduces_the_pre_session_run_bit_for_bit() {
     cfg.mapping.final_iterations = 10;
     // A small window, so that keyframes leave it (the window has one owner now).
     cfg.keyframes.window_size = 3;
+    // Every view of the window an iteration, as the pre-Session code rendered them.
+    cfg.mapping.views_per_iteration = 0;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
     let out = pool.install(|| {
         let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
