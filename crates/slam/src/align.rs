@@ -120,7 +120,9 @@ pub(crate) fn warm_start<R: Rasterizer>(
     let reference_from_world = init.0;
     let (mut pose, mut expo) = init;
     let mut iterations = 0;
-    for l in (0..frame.levels.len()).rev() {
+    let coarsest = frame.levels.len() - 1;
+    let finest = frame.levels.iter().position(|l| l.rgb.width() <= cfg.warm_start_max_width).unwrap_or(coarsest);
+    for l in (finest..frame.levels.len()).rev() {
         let tolerance = cfg.convergence * (1u64 << l) as f64;
         let mut problem = Alignment { frame, level: l, s: &mut *s, cfg, reference_from_world, scales: None };
         let (p, e, n) = levenberg_marquardt(&mut problem, (pose, expo), cfg, tolerance, cfg.warm_start_iterations)?
@@ -387,7 +389,8 @@ pub(crate) mod tests {
     /// The warm start moves the pose most of the way to where the rasterizer's own solve
     /// (every level, no warm start, run to convergence) ends on this map (a one-keyframe map
     /// is not exact, so that optimum is a few millimetres from the ground truth): a tracker
-    /// that does not move, or moves the wrong way, fails.
+    /// that does not move, or moves the wrong way, fails. Both on the whole pyramid (the
+    /// default at this size) and on the coarse level only (80x60: it gets less close).
     #[test]
     fn warm_start_moves_to_the_rasterizer_optimum() {
         let (cloud, pyramid, truth, view) = scene();
@@ -395,15 +398,24 @@ pub(crate) mod tests {
         let init = Se3::exp([0.008, -0.006, 0.008, 0.006, -0.005, 0.004]) * truth;
         let mut raster = CpuRasterizer::new();
         let mut out = RenderOutput::default();
-        let mut s = AlignScratch::default();
-        let (aligned, _, n) = warm_start(&mut raster, &cloud, &pyramid, (init, [0.0; 2]), &cfg, &view, &mut out, &mut s).unwrap().expect("the map covers the frame");
-        cfg.warm_start = crate::WarmStart::None;
-        cfg.gauss_newton_iterations = 40;
-        let mut ts = crate::tracking::TrackScratch::default();
-        let optimum = crate::tracking::track(&mut raster, &cloud, &pyramid, init, [0.0; 2], &cfg, &view, &mut ts).unwrap().camera_from_world;
-        let (before, after) = (error(init, optimum), error(aligned, optimum));
-        eprintln!("warm start: twist distance to the rasterizer's optimum {before:.2e} -> {after:.2e} in {n} iterations (the optimum is {:.2e} from the truth)", error(optimum, truth));
-        assert!(after < 0.25 * before, "twist distance to the rasterizer's optimum {before:.2e} -> {after:.2e}");
+        let mut failures = Vec::new();
+        // The pyramid is 160x120 and 80x60.
+        for (max_width, finest, bound) in [(160, 0, 0.25), (80, 1, 0.3)] {
+            let mut align_cfg = cfg.clone();
+            align_cfg.warm_start_max_width = max_width;
+            let mut s = AlignScratch::default();
+            let (aligned, _, n) = warm_start(&mut raster, &cloud, &pyramid, (init, [0.0; 2]), &align_cfg, &view, &mut out, &mut s).unwrap().expect("the map covers the frame");
+            cfg.warm_start = crate::WarmStart::None;
+            cfg.gauss_newton_iterations = 40;
+            let mut ts = crate::tracking::TrackScratch::default();
+            let optimum = crate::tracking::track(&mut raster, &cloud, &pyramid, init, [0.0; 2], &cfg, &view, &mut ts).unwrap().camera_from_world;
+            let (before, after) = (error(init, optimum), error(aligned, optimum));
+            eprintln!("warm start down to level {finest}: twist distance to the rasterizer's optimum {before:.2e} -> {after:.2e} in {n} iterations (the optimum is {:.2e} from the truth)", error(optimum, truth));
+            if !(after < bound * before) {
+                failures.push(format!("down to level {finest}: {before:.2e} -> {after:.2e}, bound {bound} x"));
+            }
+        }
+        assert!(failures.is_empty(), "twist distance to the rasterizer's optimum: {failures:?}");
     }
 
     /// A render that covers too little of the frame (the camera turned away from the map) is

@@ -110,12 +110,23 @@ pub struct TrackingConfig {
     pub warm_start: WarmStart,
     /// Gauss-Newton warm start: image-alignment iterations at most per pyramid level.
     pub warm_start_iterations: usize,
+    /// Gauss-Newton warm start: the alignment runs on the pyramid levels at most this wide
+    /// (px; the coarsest level always), leaving wider ones to the rasterizer's solve. At the
+    /// default 320, a 640x480 frame aligns down to 320x240: aligning at full resolution cost
+    /// it 12 ms and moved the pose towards the warp's optimum rather than the rasterizer's;
+    /// smaller frames align at full resolution, where one rasterizer step from a half-
+    /// resolution alignment was not enough for monocular tracking at 160x120
+    /// (BENCHMARKS.md, "Tracking: one rasterizer step").
+    pub warm_start_max_width: u32,
     /// Gauss-Newton after a warm start: the rasterizer's solve runs on this many finest
     /// pyramid levels (1 = full resolution only)...
     pub rasterizer_levels: u32,
     /// ... with at most this many evaluations a level (instead of `gauss_newton_iterations`:
     /// from the aligned pose the remaining steps are small, and further evaluations mostly
-    /// creep along directions the cost hardly constrains).
+    /// creep along directions the cost hardly constrains). The default 2 is one step from the
+    /// aligned pose, judged by a plain render; 3 (the default until 2026-12-16) adds a second
+    /// step with its Jacobian render: better on fine texture, worse on smooth walls, 1.5x the
+    /// cost of a frame (BENCHMARKS.md, "Tracking: one rasterizer step").
     pub rasterizer_evaluations: usize,
     /// Gauss-Newton: Huber threshold of the colour residuals (intensity units, 0..1).
     pub huber_color: f32,
@@ -300,8 +311,9 @@ impl Default for TrackingConfig {
             gauss_newton_iterations: 10,
             warm_start: WarmStart::RenderAlign,
             warm_start_iterations: 20,
+            warm_start_max_width: 320,
             rasterizer_levels: 1,
-            rasterizer_evaluations: 3,
+            rasterizer_evaluations: 2,
             huber_color: 0.02,
             huber_depth: 0.01,
             damping: 1e-4,
@@ -575,6 +587,7 @@ impl SlamConfig {
         c.count("tracking.iterations", t.iterations, 0, MAX_COUNT);
         c.count("tracking.gauss_newton_iterations", t.gauss_newton_iterations, 0, MAX_COUNT);
         c.count("tracking.warm_start_iterations", t.warm_start_iterations, 1, MAX_COUNT);
+        c.count("tracking.warm_start_max_width", t.warm_start_max_width as usize, 1, 1 << 16);
         c.check("tracking.rasterizer_levels", t.rasterizer_levels, Range::Within(1.0, 8.0));
         c.count("tracking.rasterizer_evaluations", t.rasterizer_evaluations, 1, MAX_COUNT);
         c.check("tracking.huber_color", t.huber_color, Range::Positive);

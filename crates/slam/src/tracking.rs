@@ -29,9 +29,10 @@
 //!
 //! Gauss-Newton's **warm start** (`warm_start = "render-align"`, the default; see the `align`
 //! module): one render at the initial pose, the frame aligned to it by image warping over the
-//! whole pyramid (a pass over the pixels an iteration, no render), then the rasterizer's solve
-//! above on the `rasterizer_levels` finest levels only, with at most `rasterizer_evaluations`
-//! evaluations a level. Without it the rasterizer's solve spends
+//! pyramid levels at most `warm_start_max_width` wide (a pass over the pixels an iteration, no render),
+//! then the rasterizer's solve above on the `rasterizer_levels` finest levels only, with at
+//! most `rasterizer_evaluations` evaluations a level (by default 2: one Gauss-Newton step from
+//! the aligned pose, judged by a plain render). Without it the rasterizer's solve spends
 //! most of its evaluations on the coarse levels, where each still projects every Gaussian.
 
 use crate::losses::{LossWeights, gradient_mask, has_depth_residual, photometric_depth_loss, residual_scales};

@@ -171,8 +171,9 @@ fn the_last_candidate_is_judged_from_a_plain_render_and_gives_the_final_loss() {
     let s = setup();
     let mut cfg = SlamConfig::synthetic().tracking;
     cfg.solver = Solver::GaussNewton;
-    // Enough candidates that the solve reaches its last one (the default is 3 evaluations).
-    assert_eq!(cfg.rasterizer_evaluations, 3);
+    // Three evaluations (the default has 2): a linearisation at the aligned pose, one at the
+    // first candidate, and the last candidate's plain render.
+    cfg.rasterizer_evaluations = 3;
     cfg.convergence = 0.0;
     let mut raster = Counting { inner: CpuRasterizer::new(), plain: 0, jacobian: 0 };
     let mut scratch = TrackScratch::default();
