@@ -297,10 +297,13 @@ pub struct MappingConfig {
     pub color_refine_iterations: usize,
     /// SSIM weight `l1` of the colour refinement loss.
     pub ssim_weight: f32,
-    /// Final refinement iterations over all keyframes.
+    /// Final refinement iterations over all keyframes (400 since mapping's view draw made
+    /// time for them: +0.66 dB on the textured 640 room, BENCHMARKS.md, "A longer final
+    /// refinement").
     pub final_iterations: usize,
     /// Densification runs in this leading fraction of the final refinement only (3DGS
-    /// densifies in the first half of its schedule and then only optimises).
+    /// densifies in the first half of its schedule and then only optimises; the default
+    /// quarter densifies three times in 400 iterations, as half of 200 did).
     pub final_densify_fraction: f32,
 }
 
@@ -405,8 +408,8 @@ impl Default for MappingConfig {
             color_refine_every: 4,
             color_refine_iterations: 20,
             ssim_weight: 0.2,
-            final_iterations: 200,
-            final_densify_fraction: 0.5,
+            final_iterations: 400,
+            final_densify_fraction: 0.25,
         }
     }
 }
