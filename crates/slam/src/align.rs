@@ -92,7 +92,8 @@ const MIN_POINT_DEPTH: f32 = 1e-3;
 /// Reference pixels each parallel task sums (in order: thread-independent results).
 const PIXELS_PER_TASK: usize = 4096;
 
-/// Renders the map at `init` and aligns `frame` to the render over all pyramid levels. Returns
+/// Renders the map at `init` and aligns `frame` to the render on its levels at most
+/// `tracking.warm_start_max_width` wide ([`aligned_levels`]), coarse to fine. Returns
 /// the aligned pose and exposure and the alignment iterations, or `None` when the render
 /// covers too little of the image (see [`MIN_REFERENCE_FRACTION`]). `out` receives the render.
 #[allow(clippy::too_many_arguments)]
@@ -110,19 +111,18 @@ pub(crate) fn warm_start<R: Rasterizer>(
     let view = View { camera_from_world: init.0, intrinsics: fine.intrinsics, ..*base_view };
     raster.forward(&view, cloud, out).map_err(|e| SlamError::Raster(Box::new(e)))?;
     let pixels = out.opacity.len();
-    if !prepare(s, frame, out, cfg.depth_opacity_min, cfg.gradient_mask) {
+    let levels = aligned_levels(frame, cfg.warm_start_max_width);
+    let Some(surface) = prepare(s, frame, out, cfg.depth_opacity_min, cfg.gradient_mask, levels.start) else {
         return Ok(None);
-    }
-    let covered = s.levels[0].reference.len() as f64 / pixels.max(1) as f64;
+    };
+    let covered = surface as f64 / pixels.max(1) as f64;
     if !(covered >= MIN_REFERENCE_FRACTION) {
         return Ok(None);
     }
     let reference_from_world = init.0;
     let (mut pose, mut expo) = init;
     let mut iterations = 0;
-    let coarsest = frame.levels.len() - 1;
-    let finest = frame.levels.iter().position(|l| l.rgb.width() <= cfg.warm_start_max_width).unwrap_or(coarsest);
-    for l in (finest..frame.levels.len()).rev() {
+    for l in levels.rev() {
         let tolerance = cfg.convergence * (1u64 << l) as f64;
         let mut problem = Alignment { frame, level: l, s: &mut *s, cfg, reference_from_world, scales: None };
         let (p, e, n) = levenberg_marquardt(&mut problem, (pose, expo), cfg, tolerance, cfg.warm_start_iterations)?
@@ -134,9 +134,19 @@ pub(crate) fn warm_start<R: Rasterizer>(
     Ok(Some((pose, expo, iterations)))
 }
 
-/// Builds the reference pyramid from the render and the live samples of every level; `false`
-/// when a level is smaller than the bilinear stencil.
-fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opacity_min: f32, gradient_mask: bool) -> bool {
+/// The pyramid levels the alignment runs on: those at most `max_width` wide (the coarsest
+/// always), as a range of level indices (0 = full resolution).
+fn aligned_levels(frame: &FramePyramid, max_width: u32) -> std::ops::Range<usize> {
+    let coarsest = frame.levels.len() - 1;
+    let finest = frame.levels.iter().position(|l| l.rgb.width() <= max_width).unwrap_or(coarsest);
+    finest..frame.levels.len()
+}
+
+/// Builds the reference pyramid from the render, and the reference pixels and live samples of
+/// the levels from `finest` on (finer levels are only downsampled through). Returns the
+/// full-resolution render's surface pixels (those with a depth), or `None` when a level is
+/// smaller than the bilinear stencil.
+fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opacity_min: f32, gradient_mask: bool, finest: usize) -> Option<usize> {
     let n_levels = frame.levels.len();
     s.levels.resize_with(n_levels, AlignLevel::default);
     s.color.clear();
@@ -145,10 +155,11 @@ fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opaci
     s.depth.extend(out.depth.iter().zip(&out.opacity).map(|(d, o)| if *o > opacity_min && *o > 0.0 { d / o } else { 0.0 }));
     s.opacity.clear();
     s.opacity.extend_from_slice(&out.opacity);
+    let surface = s.depth.iter().filter(|z| **z > 0.0 && z.is_finite()).count();
     for (l, level) in frame.levels.iter().enumerate() {
         let (w, h) = (level.rgb.width() as usize, level.rgb.height() as usize);
         if w < 2 || h < 2 {
-            return false;
+            return None;
         }
         if l > 0 {
             let parent = &frame.levels[l - 1].rgb;
@@ -160,9 +171,13 @@ fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opaci
         }
         assert_eq!(s.depth.len(), w * h, "the reference pyramid follows the frame's");
         let a = &mut s.levels[l];
+        a.reference.clear();
+        if l < finest {
+            a.live.clear();
+            continue;
+        }
         let k = level.intrinsics;
         let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
-        a.reference.clear();
         for v in 0..h {
             for u in 0..w {
                 let i = v * w + u;
@@ -176,7 +191,7 @@ fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opaci
         }
         live_samples(level.rgb.data(), level.depth.as_ref().map(|d| d.data()), w, h, &mut a.live);
     }
-    true
+    Some(surface)
 }
 
 /// 2x2 area downsampling of the reference (`w x h` from `pw x ph`): colour and opacity
@@ -398,24 +413,58 @@ pub(crate) mod tests {
         let init = Se3::exp([0.008, -0.006, 0.008, 0.006, -0.005, 0.004]) * truth;
         let mut raster = CpuRasterizer::new();
         let mut out = RenderOutput::default();
+        let mut solve_cfg = cfg.clone();
+        solve_cfg.warm_start = crate::WarmStart::None;
+        solve_cfg.gauss_newton_iterations = 40;
+        let optimum = crate::tracking::track(&mut raster, &cloud, &pyramid, init, [0.0; 2], &solve_cfg, &view, &mut crate::tracking::TrackScratch::default()).unwrap().camera_from_world;
+        let before = error(init, optimum);
         let mut failures = Vec::new();
         // The pyramid is 160x120 and 80x60.
         for (max_width, finest, bound) in [(160, 0, 0.25), (80, 1, 0.3)] {
-            let mut align_cfg = cfg.clone();
-            align_cfg.warm_start_max_width = max_width;
+            cfg.warm_start_max_width = max_width;
             let mut s = AlignScratch::default();
-            let (aligned, _, n) = warm_start(&mut raster, &cloud, &pyramid, (init, [0.0; 2]), &align_cfg, &view, &mut out, &mut s).unwrap().expect("the map covers the frame");
-            cfg.warm_start = crate::WarmStart::None;
-            cfg.gauss_newton_iterations = 40;
-            let mut ts = crate::tracking::TrackScratch::default();
-            let optimum = crate::tracking::track(&mut raster, &cloud, &pyramid, init, [0.0; 2], &cfg, &view, &mut ts).unwrap().camera_from_world;
-            let (before, after) = (error(init, optimum), error(aligned, optimum));
+            let (aligned, _, n) = warm_start(&mut raster, &cloud, &pyramid, (init, [0.0; 2]), &cfg, &view, &mut out, &mut s).unwrap().expect("the map covers the frame");
+            let after = error(aligned, optimum);
             eprintln!("warm start down to level {finest}: twist distance to the rasterizer's optimum {before:.2e} -> {after:.2e} in {n} iterations (the optimum is {:.2e} from the truth)", error(optimum, truth));
             if !(after < bound * before) {
                 failures.push(format!("down to level {finest}: {before:.2e} -> {after:.2e}, bound {bound} x"));
             }
         }
         assert!(failures.is_empty(), "twist distance to the rasterizer's optimum: {failures:?}");
+    }
+
+    /// The alignment's levels follow `warm_start_max_width`: a 640-wide pyramid aligns from
+    /// 320 down, a 320-wide one at full resolution, a limit below the coarsest level keeps the
+    /// coarsest; `prepare` builds no reference pixels or live samples for the skipped levels
+    /// and counts the full-resolution surface all the same.
+    #[test]
+    fn the_alignment_runs_on_the_levels_at_most_the_width_limit() {
+        let pyramid_of = |w: u32, h: u32| {
+            let seq = motiongs_core::SyntheticConfig { width: w, height: h, frames: 1, ..Default::default() }.generate().unwrap();
+            let frame = seq.frame(0).unwrap();
+            let levels = SlamConfig::synthetic().tracking.levels_for(w);
+            (FramePyramid::new(&frame.rgb, frame.depth.as_ref(), seq.camera(), levels), frame)
+        };
+        let (p640, _) = pyramid_of(640, 480);
+        let (p320, f320) = pyramid_of(320, 240);
+        assert_eq!(p640.levels.len(), 4);
+        assert_eq!(aligned_levels(&p640, 320), 1..4);
+        assert_eq!(aligned_levels(&p640, 640), 0..4);
+        assert_eq!(aligned_levels(&p320, 320), 0..p320.levels.len());
+        assert_eq!(aligned_levels(&p320, 10), p320.levels.len() - 1..p320.levels.len());
+        // A render that is the frame itself: every pixel with depth is surface.
+        let out = RenderOutput { color: f320.rgb.data().to_vec(), depth: f320.depth.as_ref().unwrap().data().to_vec(), opacity: vec![1.0; 320 * 240], ..Default::default() };
+        let cfg = SlamConfig::synthetic().tracking;
+        let (mut all, mut coarse) = (AlignScratch::default(), AlignScratch::default());
+        let every = prepare(&mut all, &p320, &out, cfg.depth_opacity_min, cfg.gradient_mask, 0).unwrap();
+        let from_one = prepare(&mut coarse, &p320, &out, cfg.depth_opacity_min, cfg.gradient_mask, 1).unwrap();
+        assert_eq!(every, all.levels[0].reference.len(), "the surface count is the full level's reference");
+        assert_eq!(from_one, every);
+        assert!(coarse.levels[0].reference.is_empty() && coarse.levels[0].live.is_empty(), "level 0 is not aligned: nothing built for it");
+        for l in 1..p320.levels.len() {
+            assert_eq!(coarse.levels[l].reference.len(), all.levels[l].reference.len(), "level {l}");
+            assert!(coarse.levels[l].reference.len() > 0 && coarse.levels[l].live.len() == all.levels[l].live.len());
+        }
     }
 
     /// A render that covers too little of the frame (the camera turned away from the map) is
@@ -454,7 +503,7 @@ pub(crate) mod tests {
             let mut cfg = SlamConfig::synthetic().tracking;
             cfg.color_weight = color_weight;
             let mut s = AlignScratch::default();
-            assert!(prepare(&mut s, &pyramid, &out, cfg.depth_opacity_min, cfg.gradient_mask));
+            assert!(prepare(&mut s, &pyramid, &out, cfg.depth_opacity_min, cfg.gradient_mask, 0).is_some());
             // Only reference pixels whose warp stays well inside the image and the live depth
             // at `at` (a residual that appears or vanishes within a step is a jump of the cost,
             // not something a derivative describes); this map renders nearly opaque, so
