@@ -463,7 +463,7 @@ pub(crate) mod tests {
         assert!(coarse.levels[0].reference.is_empty() && coarse.levels[0].live.is_empty(), "level 0 is not aligned: nothing built for it");
         for l in 1..p320.levels.len() {
             assert_eq!(coarse.levels[l].reference.len(), all.levels[l].reference.len(), "level {l}");
-            assert!(coarse.levels[l].reference.len() > 0 && coarse.levels[l].live.len() == all.levels[l].live.len());
+            assert!(!coarse.levels[l].reference.is_empty() && coarse.levels[l].live.len() == all.levels[l].live.len());
         }
     }
 
