@@ -305,6 +305,10 @@ pub struct MappingConfig {
     /// densifies in the first half of its schedule and then only optimises; the default
     /// quarter densifies three times in 400 iterations, as half of 200 did).
     pub final_densify_fraction: f32,
+    /// The leading fraction of the final refinement that keeps the compact mask: after it the
+    /// masked-out Gaussians are dropped, the masks discarded and the rest of the refinement
+    /// lets the remaining Gaussians make up for the dropped ones (1 = mask to the end).
+    pub final_mask_fraction: f32,
 }
 
 impl Default for TrackingConfig {
@@ -410,6 +414,7 @@ impl Default for MappingConfig {
             ssim_weight: 0.2,
             final_iterations: 400,
             final_densify_fraction: 0.25,
+            final_mask_fraction: 1.0,
         }
     }
 }
@@ -657,6 +662,7 @@ impl SlamConfig {
         c.check("mapping.ssim_weight", m.ssim_weight, Range::Unit);
         c.count("mapping.final_iterations", m.final_iterations, 0, MAX_COUNT);
         c.check("mapping.final_densify_fraction", m.final_densify_fraction, Range::Unit);
+        c.check("mapping.final_mask_fraction", m.final_mask_fraction, Range::Unit);
         if c.0.is_empty() { Ok(()) } else { Err(crate::SlamError::Config(c.0.join("; "))) }
     }
 

@@ -18,6 +18,7 @@ use motiongs_core::{
     OutputGrads, Rasterizer, RenderOutput, RgbImage, SH_C0, Se3, SplitMix64, View, logit, retain_flagged, sigmoid,
 };
 use rayon::prelude::*;
+use std::ops::Range;
 use std::collections::HashMap;
 
 /// Gaussians per parallel task of the densification statistics.
@@ -237,11 +238,11 @@ impl<R: Rasterizer> Mapper<R> {
             self.adam.lr = Self::rates(&self.cfg, self.extent);
         }
         let iters = if first { self.cfg.iterations * 2 } else { self.cfg.iterations };
-        self.optimise(iters, Objective::Joint, true, iters)?;
+        self.optimise(0..iters, Objective::Joint, true, iters)?;
         self.since_refine += 1;
         if self.cfg.color_refine_every > 0 && self.since_refine >= self.cfg.color_refine_every {
             self.since_refine = 0;
-            self.optimise(self.cfg.color_refine_iterations, Objective::ColorRefine, false, self.cfg.color_refine_iterations)?;
+            self.optimise(0..self.cfg.color_refine_iterations, Objective::ColorRefine, false, self.cfg.color_refine_iterations)?;
         }
         Ok(())
     }
@@ -465,15 +466,15 @@ impl<R: Rasterizer> Mapper<R> {
         Ok(twist)
     }
 
-    /// `iterations` steps of `objective`; densification and pruning every `densify_every`
-    /// iterations among the first `densify_until`.
-    fn optimise(&mut self, iterations: usize, objective: Objective, poses: bool, densify_until: usize) -> Result<(), SlamError> {
+    /// The steps `iterations` of a schedule of `objective`; densification and pruning every
+    /// `densify_every` iterations of the schedule among its first `densify_until`.
+    fn optimise(&mut self, iterations: Range<usize>, objective: Objective, poses: bool, densify_until: usize) -> Result<(), SlamError> {
         if self.cloud.is_empty() {
             return Ok(());
         }
         let start = std::time::Instant::now();
         let budget = (poses && self.cfg.seconds_per_keyframe > 0.0).then_some(self.cfg.seconds_per_keyframe);
-        for it in 0..iterations {
+        for it in iterations {
             if budget.is_some_and(|b| start.elapsed().as_secs_f64() >= b) {
                 self.stats.budget_stops += 1;
                 break;
@@ -624,7 +625,17 @@ impl<R: Rasterizer> Mapper<R> {
     pub fn final_refine(&mut self) -> Result<(), SlamError> {
         self.window = (0..self.keyframes.len()).collect();
         let densify_until = (self.cfg.final_iterations as f64 * self.cfg.final_densify_fraction as f64).round() as usize;
-        self.optimise(self.cfg.final_iterations, Objective::ColorRefine, false, densify_until)?;
+        let n = self.cfg.final_iterations;
+        let masked = ((n as f64 * self.cfg.final_mask_fraction as f64).round() as usize).min(n);
+        self.optimise(0..masked, Objective::ColorRefine, false, densify_until)?;
+        self.drop_masks();
+        self.optimise(masked..n, Objective::ColorRefine, false, densify_until)?;
+        Ok(())
+    }
+
+    /// Drops the masked-out Gaussians and then the masks: the map from here on is the one
+    /// written out.
+    fn drop_masks(&mut self) {
         if let Some(m) = self.cloud.mask_logits() {
             let eps = self.cfg.mask_threshold;
             let keep: Vec<bool> = m.iter().map(|b| sigmoid(*b) > eps).collect();
@@ -633,7 +644,6 @@ impl<R: Rasterizer> Mapper<R> {
             self.stats.pruned_by_mask += removed;
             self.cloud.discard_masks();
         }
-        Ok(())
     }
 
     /// Refined poses of every information keyframe: `(frame, T_cw)`.
