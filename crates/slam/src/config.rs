@@ -307,8 +307,17 @@ pub struct MappingConfig {
     pub final_densify_fraction: f32,
     /// The leading fraction of the final refinement that keeps the compact mask: after it the
     /// masked-out Gaussians are dropped, the masks discarded and the rest of the refinement
-    /// lets the remaining Gaussians make up for the dropped ones (1 = mask to the end).
+    /// lets the remaining Gaussians make up for the dropped ones (1 = mask to the end). The
+    /// default quarter ends right after the last densification.
     pub final_mask_fraction: f32,
+    /// Where the final refinement's masked phase ends, Gaussians whose largest contribution to
+    /// a keyframe (the sum over its pixels of their blending weight `alpha * T`, LightGaussian's
+    /// significance) is below this fraction of the keyframe's pixels are dropped too (0 =
+    /// never). A fraction of the image, not pixels, because PSNR averages over the pixels: a
+    /// Gaussian of 0.5 px matters 16 times more at 160x120 than at 640x480. The default is
+    /// 0.5 px at 640x480: -35% of the Gaussians on the textured 640 room at +0.07 dB, -6% on
+    /// the smooth one at -0.02 dB (BENCHMARKS.md, "Pruning by contribution").
+    pub prune_contribution: f32,
 }
 
 impl Default for TrackingConfig {
@@ -414,7 +423,8 @@ impl Default for MappingConfig {
             ssim_weight: 0.2,
             final_iterations: 400,
             final_densify_fraction: 0.25,
-            final_mask_fraction: 1.0,
+            final_mask_fraction: 0.25,
+            prune_contribution: 0.5 / (640.0 * 480.0),
         }
     }
 }
@@ -663,6 +673,7 @@ impl SlamConfig {
         c.count("mapping.final_iterations", m.final_iterations, 0, MAX_COUNT);
         c.check("mapping.final_densify_fraction", m.final_densify_fraction, Range::Unit);
         c.check("mapping.final_mask_fraction", m.final_mask_fraction, Range::Unit);
+        c.check("mapping.prune_contribution", m.prune_contribution, Range::Unit);
         if c.0.is_empty() { Ok(()) } else { Err(crate::SlamError::Config(c.0.join("; "))) }
     }
 

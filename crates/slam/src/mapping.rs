@@ -7,6 +7,17 @@
 //! `random_older` older keyframes (`mapping.views_per_iteration`; 0 renders the whole batch,
 //! as MonoGS). Rendering ten views for one step spent most of the system's time re-fitting
 //! keyframes the map already fits; more, cheaper steps reach the same quality sooner.
+//!
+//! Compaction. The compact mask (Compact-3DGS) runs through the keyframes' optimisation and the
+//! final refinement's first `mapping.final_mask_fraction`; at that point the masked-out
+//! Gaussians are dropped, the masks discarded, and so are the Gaussians whose largest
+//! contribution to a keyframe, the sum of their blending weight `alpha * T` over its pixels
+//! (LightGaussian's significance), is below `mapping.prune_contribution` of its pixels; the rest of
+//! the refinement lets the remaining Gaussians make up for them. The mask's straight-through
+//! gradient is about zero wherever opacity and scales are converged (it multiplies both), so
+//! in our ~10^3 iterations its loss decides alone and prunes few Gaussians at its weight, and
+//! many, important ones too, at larger weights; the contribution measures what a Gaussian
+//! adds to the images.
 
 use crate::losses::{DepthResidual, LossWeights, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
 use crate::stereo::{self, DepthEstimate, GrayImage, StereoConfig, StereoView};
@@ -80,6 +91,9 @@ pub struct MappingStats {
     pub pruned: usize,
     /// Of those, pruned because their mask switched off.
     pub pruned_by_mask: usize,
+    /// Of those, pruned at the end of the final refinement's masked phase because no keyframe
+    /// saw enough of them (`mapping.prune_contribution`).
+    pub pruned_by_contribution: usize,
     /// Joint-optimisation iterations run.
     pub iterations: usize,
     /// Keyframes whose joint optimisation stopped at `mapping.seconds_per_keyframe`.
@@ -629,8 +643,52 @@ impl<R: Rasterizer> Mapper<R> {
         let masked = ((n as f64 * self.cfg.final_mask_fraction as f64).round() as usize).min(n);
         self.optimise(0..masked, Objective::ColorRefine, false, densify_until)?;
         self.drop_masks();
+        self.prune_by_contribution()?;
         self.optimise(masked..n, Objective::ColorRefine, false, densify_until)?;
         Ok(())
+    }
+
+    /// Drops the Gaussians whose largest contribution to a keyframe is below
+    /// `mapping.prune_contribution` of its pixels (nothing at 0).
+    fn prune_by_contribution(&mut self) -> Result<(), SlamError> {
+        let pixels = self.intrinsics.width as f64 * self.intrinsics.height as f64;
+        let threshold = (self.cfg.prune_contribution as f64 * pixels) as f32;
+        if !(threshold > 0.0) || self.cloud.is_empty() {
+            return Ok(());
+        }
+        let contribution = self.max_contributions()?;
+        let keep: Vec<bool> = contribution.iter().map(|c| *c >= threshold).collect();
+        let removed = self.retain_gaussians(&keep);
+        tracing::debug!(removed, kept = self.cloud.len(), threshold_px = threshold, "final refinement: pruned by contribution");
+        self.stats.pruned += removed;
+        self.stats.pruned_by_contribution += removed;
+        Ok(())
+    }
+
+    /// Each Gaussian's largest contribution to one keyframe's image: the sum over that
+    /// keyframe's pixels of its blending weight `alpha * T` (LightGaussian's global
+    /// significance without its volume factor), in pixels. It renders a copy of the map whose
+    /// colours are all 0.5, so that the clamp at 0 never cuts and the gradient of the red
+    /// channel's sum with respect to `sh_0` is `C0 * sum alpha T`: any backend's backward
+    /// gives it.
+    fn max_contributions(&mut self) -> Result<Vec<f32>, SlamError> {
+        let mut probe = self.cloud.clone();
+        probe.params_mut().sh.fill([0.0; 3]);
+        let coeffs = probe.coeffs();
+        let mut best = vec![0.0f32; probe.len()];
+        for idx in 0..self.keyframes.len() {
+            let view = self.view_of(&self.keyframes[idx]);
+            self.raster.forward(&view, &probe, &mut self.out).map_err(raster_err)?;
+            self.d_color.clear();
+            self.d_color.resize(self.out.color.len(), 0.0);
+            self.d_color.iter_mut().step_by(3).for_each(|g| *g = 1.0);
+            let d_out = OutputGrads { color: &self.d_color, depth: None, opacity: None };
+            self.raster.backward(&view, &probe, &d_out, &mut self.grads).map_err(raster_err)?;
+            for (b, g) in best.iter_mut().zip(self.grads.sh.chunks_exact(coeffs)) {
+                *b = b.max(g[0][0] / SH_C0);
+            }
+        }
+        Ok(best)
     }
 
     /// Drops the masked-out Gaussians and then the masks: the map from here on is the one
@@ -756,6 +814,47 @@ fn next_in_passes(pending: &mut Vec<usize>, n: usize, rng: &mut SplitMix64) -> u
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A mapper over `gaussians` with one keyframe at the origin looking down +z, 96x96,
+    /// focal length 100 px.
+    fn one_view_mapper(gaussians: &[Gaussian]) -> Mapper<motiongs_raster_cpu::CpuRasterizer> {
+        let k = Intrinsics { width: 96, height: 96, fx: 100.0, fy: 100.0, cx: 47.5, cy: 47.5 };
+        let cfg = MappingConfig { mask: false, ..crate::SlamConfig::synthetic().mapping };
+        let mut m = Mapper::new(motiongs_raster_cpu::CpuRasterizer::new(), cfg, Mode::Rgbd, k, View::new(Se3::IDENTITY, k), (0.001, 0.003), 0);
+        m.cloud = GaussianCloud::from_gaussians(gaussians, MaskMode::Unmasked).unwrap();
+        m.adam = GaussianAdam::new(&m.cloud, Mapper::<motiongs_raster_cpu::CpuRasterizer>::rates(&m.cfg, 1.0));
+        let n = m.cloud.len();
+        (m.grad_accum, m.grad_count, m.max_radius) = (vec![0.0; n], vec![0; n], vec![0.0; n]);
+        let kf = Keyframe { frame: 0, timestamp: 0.0, camera_from_world: Se3::IDENTITY, rgb: RgbImage::new(96, 96), depth: None, exposure: [0.0; 2], stereo_partner: None, estimated_depth: None };
+        m.keyframes.push(kf);
+        m
+    }
+
+    /// A lone Gaussian contributes its screen-space integral `opacity * 2 pi sigma^2` pixels,
+    /// whatever its colour (black is clamped at 0 in the render, not in the probe); one hidden
+    /// behind an opaque Gaussian contributes almost nothing and is the one pruned.
+    #[test]
+    fn contributions_are_blending_weight_sums_and_prune_the_hidden() {
+        // sigma 0.2 m at 2 m: 10 px on screen.
+        let lone = Gaussian::isotropic([0.0, 0.0, 2.0], 0.2, 0.5, [0.0, 0.0, 0.0]);
+        let mut m = one_view_mapper(std::slice::from_ref(&lone));
+        let c = m.max_contributions().unwrap();
+        let expected = 0.5 * std::f32::consts::TAU * 100.0;
+        assert!((c[0] / expected - 1.0).abs() < 0.02, "contribution {} px, closed form {expected} px", c[0]);
+
+        let front = Gaussian::isotropic([0.0, 0.0, 2.0], 0.3, 0.99, [0.8, 0.2, 0.2]);
+        let hidden = Gaussian::isotropic([0.0, 0.0, 3.0], 0.02, 0.9, [0.2, 0.8, 0.2]);
+        let aside = Gaussian::isotropic([0.6, 0.0, 2.0], 0.02, 0.9, [0.2, 0.2, 0.8]);
+        let mut m = one_view_mapper(&[front.clone(), hidden, aside.clone()]);
+        let c = m.max_contributions().unwrap();
+        assert!(c[1] < 0.1 && c[2] > 1.0 && c[0] > 100.0, "front, hidden, aside: {c:?}");
+        // One pixel of the 96x96 image.
+        m.cfg.prune_contribution = 1.0 / (96.0 * 96.0);
+        m.prune_by_contribution().unwrap();
+        assert_eq!(m.cloud.len(), 2);
+        assert_eq!((m.cloud.means()[0], m.cloud.means()[1]), (front.mean, aside.mean));
+        assert_eq!(m.stats.pruned_by_contribution, 1);
+    }
 
     /// A draw keeps the newest keyframe and `views - 1` distinct others, every other keyframe
     /// as often as the rest (within sampling noise), and leaves short batches alone.

@@ -43,6 +43,9 @@ fn session_reproduces_the_pre_session_run_bit_for_bit() {
     cfg.keyframes.window_size = 3;
     // Every view of the window an iteration, as the pre-Session code rendered them.
     cfg.mapping.views_per_iteration = 0;
+    // The mask to the end of the final refinement and no pruning by contribution, as then.
+    cfg.mapping.final_mask_fraction = 1.0;
+    cfg.mapping.prune_contribution = 0.0;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
     let out = pool.install(|| {
         let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
