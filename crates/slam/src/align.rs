@@ -19,7 +19,7 @@
 //! pixels out of view.
 //!
 //! An iteration is a pass over the pixels and touches no Gaussian (direct RGB-D alignment in the
-//! manner of DVO, Kerl et al. 2013): coarse-to-fine over the whole pyramid costs less than one
+//! manner of DVO, Kerl et al. 2013): coarse-to-fine over the pyramid costs less than one
 //! rasterizer evaluation, where the rasterizer's solve spends most of its evaluations on the
 //! coarse levels. What the warp cannot see (what a render at the moved pose changes besides the
 //! motion: disocclusions, view-dependent colour, the footprints' anti-aliasing) is left to the

@@ -76,7 +76,8 @@ impl Solver {
 #[serde(rename_all = "kebab-case")]
 pub enum WarmStart {
     /// Render the map once at the initial pose and align the frame to that render by image
-    /// warping over the whole pyramid (no render per iteration); the rasterizer's solve then
+    /// warping on the pyramid levels at most `warm_start_max_width` wide (no render per
+    /// iteration); the rasterizer's solve then
     /// runs on the `rasterizer_levels` finest levels (the default: the coarse levels cost the
     /// rasterizer's solve most of its evaluations).
     #[default]

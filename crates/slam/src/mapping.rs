@@ -815,9 +815,9 @@ fn next_in_passes(pending: &mut Vec<usize>, n: usize, rng: &mut SplitMix64) -> u
 mod tests {
     use super::*;
 
-    /// A mapper over `gaussians` with one keyframe at the origin looking down +z, 96x96,
-    /// focal length 100 px.
-    fn one_view_mapper(gaussians: &[Gaussian]) -> Mapper<motiongs_raster_cpu::CpuRasterizer> {
+    /// A mapper over `gaussians` with a keyframe at each of `camera_from_world`, 96x96, focal
+    /// length 100 px.
+    fn mapper_with_views(gaussians: &[Gaussian], camera_from_world: &[Se3]) -> Mapper<motiongs_raster_cpu::CpuRasterizer> {
         let k = Intrinsics { width: 96, height: 96, fx: 100.0, fy: 100.0, cx: 47.5, cy: 47.5 };
         let cfg = MappingConfig { mask: false, ..crate::SlamConfig::synthetic().mapping };
         let mut m = Mapper::new(motiongs_raster_cpu::CpuRasterizer::new(), cfg, Mode::Rgbd, k, View::new(Se3::IDENTITY, k), (0.001, 0.003), 0);
@@ -825,27 +825,32 @@ mod tests {
         m.adam = GaussianAdam::new(&m.cloud, Mapper::<motiongs_raster_cpu::CpuRasterizer>::rates(&m.cfg, 1.0));
         let n = m.cloud.len();
         (m.grad_accum, m.grad_count, m.max_radius) = (vec![0.0; n], vec![0; n], vec![0.0; n]);
-        let kf = Keyframe { frame: 0, timestamp: 0.0, camera_from_world: Se3::IDENTITY, rgb: RgbImage::new(96, 96), depth: None, exposure: [0.0; 2], stereo_partner: None, estimated_depth: None };
-        m.keyframes.push(kf);
+        for (frame, &camera_from_world) in camera_from_world.iter().enumerate() {
+            let kf = Keyframe { frame, timestamp: frame as f64, camera_from_world, rgb: RgbImage::new(96, 96), depth: None, exposure: [0.0; 2], stereo_partner: None, estimated_depth: None };
+            m.keyframes.push(kf);
+        }
         m
     }
 
     /// A lone Gaussian contributes its screen-space integral `opacity * 2 pi sigma^2` pixels,
-    /// whatever its colour (black is clamped at 0 in the render, not in the probe); one hidden
+    /// whatever its colour (black is clamped at 0 in the render, not in the probe), and the
+    /// score is the largest over the keyframes (not their sum, not the last one); one hidden
     /// behind an opaque Gaussian contributes almost nothing and is the one pruned.
     #[test]
     fn contributions_are_blending_weight_sums_and_prune_the_hidden() {
         // sigma 0.2 m at 2 m: 10 px on screen.
         let lone = Gaussian::isotropic([0.0, 0.0, 2.0], 0.2, 0.5, [0.0, 0.0, 0.0]);
-        let mut m = one_view_mapper(std::slice::from_ref(&lone));
-        let c = m.max_contributions().unwrap();
         let expected = 0.5 * std::f32::consts::TAU * 100.0;
+        // Seen twice, then from a camera it is behind (4 m along +z: the Gaussian at -2 m).
+        let behind = Se3::exp([0.0, 0.0, -4.0, 0.0, 0.0, 0.0]);
+        let mut m = mapper_with_views(std::slice::from_ref(&lone), &[Se3::IDENTITY, Se3::IDENTITY, behind]);
+        let c = m.max_contributions().unwrap();
         assert!((c[0] / expected - 1.0).abs() < 0.02, "contribution {} px, closed form {expected} px", c[0]);
 
         let front = Gaussian::isotropic([0.0, 0.0, 2.0], 0.3, 0.99, [0.8, 0.2, 0.2]);
         let hidden = Gaussian::isotropic([0.0, 0.0, 3.0], 0.02, 0.9, [0.2, 0.8, 0.2]);
         let aside = Gaussian::isotropic([0.6, 0.0, 2.0], 0.02, 0.9, [0.2, 0.2, 0.8]);
-        let mut m = one_view_mapper(&[front.clone(), hidden, aside.clone()]);
+        let mut m = mapper_with_views(&[front.clone(), hidden, aside.clone()], &[Se3::IDENTITY]);
         let c = m.max_contributions().unwrap();
         assert!(c[1] < 0.1 && c[2] > 1.0 && c[0] > 100.0, "front, hidden, aside: {c:?}");
         // One pixel of the 96x96 image.
