@@ -39,10 +39,17 @@ pub const MAX_TILE_VECS: usize = crate::tiles::TILE_PIXELS / 8;
 /// The vector operations the tile kernels use. `V` is a vector of `LANES` f32, `M` a lane mask
 /// (from comparisons; NaN compares false).
 pub trait Simd: Copy + Send + Sync {
-    /// Lanes of a vector: 8 or 16 (a divisor of the tile side).
+    /// Lanes of a vector: 8 or 16.
     const LANES: usize;
-    /// Vectors per tile row.
-    const ROW_VECS: usize = crate::tiles::TILE / Self::LANES;
+    /// Columns of the pixel block a vector of the tile kernels covers (a divisor of the tile
+    /// side and of `LANES`): lane `l` is the pixel at column `l % BLOCK_W`, row `l / BLOCK_W`
+    /// of the block. Square-ish blocks fit the small footprints of SLAM maps with fewer idle
+    /// lanes than a tile row's run of `LANES` pixels.
+    const BLOCK_W: usize;
+    /// Rows of the pixel block.
+    const BLOCK_H: usize = Self::LANES / Self::BLOCK_W;
+    /// Blocks across a tile.
+    const BLOCK_COLS: usize = crate::tiles::TILE / Self::BLOCK_W;
     /// Vectors per tile.
     const TILE_VECS: usize = crate::tiles::TILE_PIXELS / Self::LANES;
     /// A vector of `LANES` f32.
@@ -115,11 +122,11 @@ pub enum SimdPath {
 }
 
 impl SimdPath {
-    /// Every path, in the order [`SimdPath::best`] prefers them: AVX2 + FMA before AVX-512,
-    /// because on the Xeon measured (BENCHMARKS.md) the 16-lane rows of the AVX-512 path were
-    /// no faster at 640x480 / 100k and 20-25% slower with many small splats (most lanes of a
-    /// 16-pixel row lie outside a splat a few pixels wide).
-    pub const ALL: [SimdPath; 3] = [SimdPath::Avx2, SimdPath::Avx512, SimdPath::Portable];
+    /// Every path, in the order [`SimdPath::best`] prefers them: AVX-512 before AVX2 + FMA,
+    /// because on the Xeon measured (BENCHMARKS.md, 2026-12-17) its 4x4-pixel blocks were the
+    /// fastest in every pass. (While a 16-lane vector covered a whole tile row, most of its
+    /// lanes lay outside a splat a few pixels wide, and AVX2 came first.)
+    pub const ALL: [SimdPath; 3] = [SimdPath::Avx512, SimdPath::Avx2, SimdPath::Portable];
 
     /// The name used by the CLI and in logs.
     pub fn name(self) -> &'static str {
@@ -148,7 +155,7 @@ impl SimdPath {
         Self::ALL.into_iter().filter(|p| p.is_available()).collect()
     }
 
-    /// The preferred path this CPU can run: AVX2 + FMA, else AVX-512, else portable.
+    /// The preferred path this CPU can run: AVX-512, else AVX2 + FMA, else portable.
     pub fn best() -> SimdPath {
         Self::ALL.into_iter().find(|p| p.is_available()).unwrap_or(SimdPath::Portable)
     }
@@ -215,6 +222,7 @@ pub struct Portable;
 
 impl Simd for Portable {
     const LANES: usize = 8;
+    const BLOCK_W: usize = 4;
     type V = wide::f32x8;
     type M = wide::f32x8;
 
@@ -441,6 +449,7 @@ mod x86 {
     // and FMA; slices are checked for length before the unaligned loads and stores.
     impl Simd for Avx2 {
         const LANES: usize = 8;
+        const BLOCK_W: usize = 4;
         type V = F8;
         type M = M8;
 
@@ -613,6 +622,7 @@ mod x86 {
     // AVX-512F; slices are checked for length before the unaligned loads and stores.
     impl Simd for Avx512 {
         const LANES: usize = 16;
+        const BLOCK_W: usize = 4;
         type V = F16;
         type M = M16;
 

@@ -4,8 +4,12 @@
 //! that meet the Gaussian's opacity-aware box (everything with the smooth cutoff), `S::LANES`
 //! pixels at a time. They are written once, generic over [`Simd`], and entered through
 //! [`Isa`] (runtime dispatch: the `#[target_feature]` entry points below inline the generic
-//! body for AVX2 + FMA and AVX-512). Lanes of a vector are independent pixels of one tile row;
-//! masks replace branches.
+//! body for AVX2 + FMA and AVX-512). Lanes of a vector are independent pixels of one block of
+//! the tile, [`Simd::BLOCK_W`] columns by [`Simd::BLOCK_H`] rows (4x2 on 8 lanes, 4x4 on 16):
+//! a SLAM map's footprints are a few pixels across, and square blocks around them leave fewer
+//! lanes idle than runs of a tile row (issue #14: 18% fewer vectors on 8 lanes, 36% on 16, for
+//! the benchmark scene's footprints). Masks replace branches. The arithmetic of each pixel does
+//! not depend on the block shape: a pixel's outputs are the same bits in any layout.
 
 use crate::math::exp_neg_v;
 use crate::project::{Splat, SplatGrad, SplatTangent};
@@ -50,11 +54,12 @@ pub struct TileGeom {
     pub rows: u32,
 }
 
-/// Rows `[first, last)` and column vectors `[first, last)` of the tile a splat can touch.
+/// Rows of blocks `[first, last)` and columns of blocks `[first, last)` of the tile a splat
+/// can touch.
 #[inline(always)]
 fn tile_span<S: Simd>(s: &Splat, tile: &TileGeom, rules: &Rules) -> (usize, usize, usize, usize) {
     if !rules.use_box {
-        return (0, tile.rows as usize, 0, S::ROW_VECS);
+        return (0, (tile.rows as usize).div_ceil(S::BLOCK_H), 0, S::BLOCK_COLS);
     }
     let [xmin, xmax, ymin, ymax] = s.bbox;
     let (x0, y0) = (tile.x0 as i32, tile.y0 as i32);
@@ -65,53 +70,83 @@ fn tile_span<S: Simd>(s: &Splat, tile: &TileGeom, rules: &Rules) -> (usize, usiz
     if r1 <= r0 || c1 < c0 {
         return (0, 0, 0, 0);
     }
-    (r0 as usize, r1 as usize, c0 as usize / S::LANES, c1 as usize / S::LANES + 1)
+    (r0 as usize / S::BLOCK_H, (r1 as usize - 1) / S::BLOCK_H + 1, c0 as usize / S::BLOCK_W, c1 as usize / S::BLOCK_W + 1)
 }
 
-/// Most vectors in a tile row (8 lanes).
-const MAX_ROW_VECS: usize = TILE / 8;
+/// Most blocks across a tile (4 columns a block).
+const MAX_BLOCK_COLS: usize = TILE / 4;
+
+/// Column and row of each lane in its block, as vectors (`l % BLOCK_W`, `l / BLOCK_W`).
+#[derive(Clone, Copy)]
+struct BlockLanes<S: Simd> {
+    x: S::V,
+    y: S::V,
+}
+
+impl<S: Simd> BlockLanes<S> {
+    #[inline(always)]
+    fn new(s: S) -> Self {
+        let (mut x, mut y) = ([0.0f32; MAX_LANES], [0.0f32; MAX_LANES]);
+        for l in 0..S::LANES {
+            x[l] = (l % S::BLOCK_W) as f32;
+            y[l] = (l / S::BLOCK_W) as f32;
+        }
+        Self { x: s.load(&x), y: s.load(&y) }
+    }
+}
+
+/// The tile pixel (tile-major index) that lane `lane` of vector `v` covers.
+#[inline(always)]
+fn pixel_of<S: Simd>(v: usize, lane: usize) -> usize {
+    let (block_row, block_col) = (v / S::BLOCK_COLS, v % S::BLOCK_COLS);
+    (block_row * S::BLOCK_H + lane / S::BLOCK_W) * TILE + block_col * S::BLOCK_W + lane % S::BLOCK_W
+}
 
 /// A splat's exponent over a tile, split into column and row terms: with `dx = u - x` and
 /// `dy = v - y`, `power = -(A dx^2 + C dy^2) / 2 - B dx dy = col_term + row_term + col_slope dy`,
-/// where the column terms are vectors (one per column vector of the tile row) made once per
-/// list entry and the row terms scalars made once per row. The forward and the backward both
-/// evaluate it this way, so the backward recomputes the forward's alphas bit for bit.
+/// where the column terms are vectors (one per column of blocks the splat touches) made once
+/// per list entry and the row terms vectors made once per row of blocks. The forward and the
+/// backward both evaluate it this way, so the backward recomputes the forward's alphas bit for
+/// bit.
 #[derive(Clone, Copy)]
 struct Footprint<S: Simd> {
-    /// `u - x` of each column vector.
-    dx: [S::V; MAX_ROW_VECS],
+    /// `u - x` of each column of blocks (set in the splat's span only).
+    dx: [S::V; MAX_BLOCK_COLS],
     /// `-A dx^2 / 2`.
-    col_term: [S::V; MAX_ROW_VECS],
+    col_term: [S::V; MAX_BLOCK_COLS],
     /// `-B dx`.
-    col_slope: [S::V; MAX_ROW_VECS],
+    col_slope: [S::V; MAX_BLOCK_COLS],
     /// `-C / 2` and the mean's `v`, for the row terms.
-    neg_half_c: f32,
-    v: f32,
-    y0: f32,
+    neg_half_c: S::V,
+    v: S::V,
+    /// `y` of each lane in a block's first row, less the block row's offset.
+    lane_y: S::V,
 }
 
 impl<S: Simd> Footprint<S> {
+    /// The footprint over the columns of blocks `[c0, c1)`.
     #[inline(always)]
-    fn new(s: S, sp: &Splat, tile: &TileGeom) -> Self {
+    fn new(s: S, sp: &Splat, tile: &TileGeom, lanes: &BlockLanes<S>, c0: usize, c1: usize) -> Self {
         let zero = s.splat(0.0);
-        let (mut dx, mut col_term, mut col_slope) = ([zero; MAX_ROW_VECS], [zero; MAX_ROW_VECS], [zero; MAX_ROW_VECS]);
+        let (mut dx, mut col_term, mut col_slope) = ([zero; MAX_BLOCK_COLS], [zero; MAX_BLOCK_COLS], [zero; MAX_BLOCK_COLS]);
         let (neg_half_a, neg_b) = (s.splat(-0.5 * sp.conic[0]), s.splat(-sp.conic[1]));
         let u = s.splat(sp.mean[0]);
         // A loop, not `array::from_fn`: closures would not inline into the `#[target_feature]`
-        // entry points.
-        for c in 0..S::ROW_VECS {
-            dx[c] = u - (s.iota() + s.splat((tile.x0 as usize + c * S::LANES) as f32));
+        // entry points. `x` and `y` are integers, exact in f32 in any order of additions.
+        for c in c0..c1 {
+            dx[c] = u - (lanes.x + s.splat((tile.x0 as usize + c * S::BLOCK_W) as f32));
             col_term[c] = neg_half_a * dx[c] * dx[c];
             col_slope[c] = neg_b * dx[c];
         }
-        Self { dx, col_term, col_slope, neg_half_c: -0.5 * sp.conic[2], v: sp.mean[1], y0: tile.y0 as f32 }
+        let lane_y = lanes.y + s.splat(tile.y0 as f32);
+        Self { dx, col_term, col_slope, neg_half_c: s.splat(-0.5 * sp.conic[2]), v: s.splat(sp.mean[1]), lane_y }
     }
 
-    /// `dy` and the row term of tile row `r`, broadcast.
+    /// `dy` and the row term of the tile's row of blocks `r`.
     #[inline(always)]
     fn row(&self, s: S, r: usize) -> (S::V, S::V) {
-        let dy = self.v - (self.y0 + r as f32);
-        (s.splat(dy), s.splat(self.neg_half_c * dy * dy))
+        let dy = self.v - (self.lane_y + s.splat((r * S::BLOCK_H) as f32));
+        (dy, self.neg_half_c * dy * dy)
     }
 
     /// The exponent at column vector `c` of a row with `(dy, row_term)`.
@@ -123,10 +158,10 @@ impl<S: Simd> Footprint<S> {
 
 /// Mask of the lanes of vector `v` that are real pixels of the tile.
 #[inline(always)]
-fn valid_mask<S: Simd>(s: S, tile: &TileGeom, v: usize) -> S::M {
-    let (row, c0) = (v / S::ROW_VECS, (v % S::ROW_VECS) * S::LANES);
-    let cols = s.lt(s.iota() + s.splat(c0 as f32), s.splat(tile.cols as f32));
-    cols & s.mask_all(row < tile.rows as usize)
+fn valid_mask<S: Simd>(s: S, tile: &TileGeom, lanes: &BlockLanes<S>, v: usize) -> S::M {
+    let (row, col) = ((v / S::BLOCK_COLS) * S::BLOCK_H, (v % S::BLOCK_COLS) * S::BLOCK_W);
+    let cols = s.lt(lanes.x + s.splat(col as f32), s.splat(tile.cols as f32));
+    cols & s.lt(lanes.y + s.splat(row as f32), s.splat(tile.rows as f32))
 }
 
 /// How many list entries ahead the kernels prefetch a splat (tile lists are in depth order,
@@ -269,8 +304,9 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
     let one = s.splat(1.0);
     // One struct a vector of pixels: the inner loop walks one array (one pointer).
     let mut px = [PixelState::<S> { t: one, alive: s.mask_all(false), last: zero, color: [zero; 3], depth: zero }; MAX_TILE_VECS];
+    let lanes = BlockLanes::new(s);
     for (v, p) in px[..vecs].iter_mut().enumerate() {
-        p.alive = valid_mask(s, tile, v);
+        p.alive = valid_mask(s, tile, &lanes, v);
     }
     let mut tan = [PixelTangents { t: [zero; 6], color: [[zero; 6]; 3], depth: [zero; 6] }; MAX_TILE_VECS];
     let mut n_alive: u32 = px[..vecs].iter().map(|p| s.count(p.alive)).sum();
@@ -283,7 +319,7 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
         }
         let sp = &job.splats[gid as usize];
         let (r0, r1, c0, c1) = tile_span::<S>(sp, tile, rules);
-        let fp = Footprint::new(s, sp, tile);
+        let fp = Footprint::new(s, sp, tile, &lanes, c0, c1);
         let (opacity, depth) = (s.splat(sp.opacity), s.splat(sp.depth));
         let (sr, sg, sb) = (s.splat(sp.color[0]), s.splat(sp.color[1]), s.splat(sp.color[2]));
         let mut rows = [[zero; 6]; 9];
@@ -306,7 +342,7 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
         let mut vis = s.mask_all(false);
         for r in r0..r1 {
             let (dy, row_term) = fp.row(s, r);
-            let row = r * S::ROW_VECS;
+            let row = r * S::BLOCK_COLS;
             for (col, p) in (c0..c1).zip(&mut px[row + c0..row + c1]) {
                 let vi = row + col;
                 if !s.any(p.alive) {
@@ -320,9 +356,6 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
                 let raw_alpha = opacity * exp_neg_v(s, power);
                 let alpha = s.min(raw_alpha, amax);
                 let passes = candidates & s.ge(alpha, amin);
-                if !s.any(passes) {
-                    continue; // alpha < 1/255 in every lane: nothing changes
-                }
                 let t_old = p.t;
                 let t_new = t_old * (one - alpha);
                 let stops = passes & s.lt(t_new, tmin);
@@ -387,20 +420,21 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
     }
     let mut buf = [[0.0f32; MAX_LANES]; 6];
     for vi in 0..vecs {
-        let base = vi * S::LANES;
         let p = &px[vi];
         for (arr, x) in buf.iter_mut().zip([p.color[0], p.color[1], p.color[2], p.depth, p.t, p.last]) {
             s.store(x, arr);
         }
         let [r, g, bl, d, tt, l] = &buf;
-        for lane in 0..S::LANES {
-            let i = base + lane;
-            out.color[3 * i] = r[lane];
-            out.color[3 * i + 1] = g[lane];
-            out.color[3 * i + 2] = bl[lane];
-            out.depth[i] = d[lane];
-            out.final_t[i] = tt[lane];
-            out.last[i] = l[lane] as u32;
+        // Each row of the block is a run of `BLOCK_W` pixels of the tile.
+        for block_row in 0..S::BLOCK_H {
+            let first_lane = block_row * S::BLOCK_W;
+            let (lanes, first) = (first_lane..first_lane + S::BLOCK_W, pixel_of::<S>(vi, first_lane));
+            out.depth[first..first + S::BLOCK_W].copy_from_slice(&d[lanes.clone()]);
+            out.final_t[first..first + S::BLOCK_W].copy_from_slice(&tt[lanes.clone()]);
+            for (i, lane) in (first..).zip(lanes) {
+                out.color[3 * i..3 * i + 3].copy_from_slice(&[r[lane], g[lane], bl[lane]]);
+                out.last[i] = l[lane] as u32;
+            }
         }
         if JACOBIANS {
             let st = &tan[vi];
@@ -410,7 +444,7 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
                     s.store(src[j], &mut lanes[j]);
                 }
                 for lane in 0..S::LANES {
-                    jac[JACOBIAN_ROWS * (base + lane) + row] = std::array::from_fn(|j| lanes[j][lane]);
+                    jac[JACOBIAN_ROWS * pixel_of::<S>(vi, lane) + row] = std::array::from_fn(|j| lanes[j][lane]);
                 }
             }
         }
@@ -445,29 +479,32 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
     let (mut t, mut last_i, mut behind) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
     let (mut gcr, mut gcg, mut gcb, mut gdep) = ([zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS], [zero; MAX_TILE_VECS]);
     let (bg_r, bg_g, bg_b) = (s.splat(gin.background[0]), s.splat(gin.background[1]), s.splat(gin.background[2]));
-    let mut lanes = [[0.0f32; MAX_LANES]; 4];
+    let mut lanes = [[0.0f32; MAX_LANES]; 7];
     for vi in 0..vecs {
-        let base = vi * S::LANES;
         for l in 0..S::LANES {
-            let i = base + l;
+            let i = pixel_of::<S>(vi, l);
             lanes[0][l] = gin.last[i] as f32;
             lanes[1][l] = gin.color[3 * i];
             lanes[2][l] = gin.color[3 * i + 1];
             lanes[3][l] = gin.color[3 * i + 2];
+            lanes[4][l] = gin.depth[i];
+            lanes[5][l] = gin.final_t[i];
+            lanes[6][l] = gin.opacity[i];
         }
         last_i[vi] = s.load(&lanes[0]);
         (gcr[vi], gcg[vi], gcb[vi]) = (s.load(&lanes[1]), s.load(&lanes[2]), s.load(&lanes[3]));
-        gdep[vi] = s.load(&gin.depth[base..]);
-        t[vi] = s.load(&gin.final_t[base..]);
+        gdep[vi] = s.load(&lanes[4]);
+        t[vi] = s.load(&lanes[5]);
         let bg_dot = gcr[vi] * bg_r + gcg[vi] * bg_g + gcb[vi] * bg_b;
-        behind[vi] = -(t[vi] * (s.load(&gin.opacity[base..]) - bg_dot));
+        behind[vi] = -(t[vi] * (s.load(&lanes[6]) - bg_dot));
     }
+    let block_lanes = BlockLanes::new(s);
     let (amax, amin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min));
     for k in (0..max_last).rev() {
         let gid = job.list[k] as usize;
         let sp = &job.splats[gid];
         let (r0, r1, c0, c1) = tile_span::<S>(sp, tile, rules);
-        let fp = Footprint::new(s, sp, tile);
+        let fp = Footprint::new(s, sp, tile, &block_lanes, c0, c1);
         let (opacity, depth) = (s.splat(sp.opacity), s.splat(sp.depth));
         let (sr, sg, sb) = (s.splat(sp.color[0]), s.splat(sp.color[1]), s.splat(sp.color[2]));
         let kf = s.splat(k as f32);
@@ -480,7 +517,7 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
         for r in r0..r1 {
             let (dy, row_term) = fp.row(s, r);
             for col in c0..c1 {
-                let vi = r * S::ROW_VECS + col;
+                let vi = r * S::BLOCK_COLS + col;
                 let walked = s.lt(kf, last_i[vi]);
                 if !s.any(walked) {
                     continue;
@@ -545,5 +582,44 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
         dst[2] = -0.5 * sxx;
         dst[3] = -sxy;
         dst[4] = -0.5 * syy;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every lane of every vector covers one pixel of the tile, and every pixel is covered once.
+    fn blocks_tile_the_tile<S: Simd>() -> Vec<String> {
+        let mut failures = Vec::new();
+        let mut seen = [0u32; TILE_PIXELS];
+        for v in 0..S::TILE_VECS {
+            for lane in 0..S::LANES {
+                let i = pixel_of::<S>(v, lane);
+                let (row, col) = ((v / S::BLOCK_COLS) * S::BLOCK_H + lane / S::BLOCK_W, (v % S::BLOCK_COLS) * S::BLOCK_W + lane % S::BLOCK_W);
+                if i != row * TILE + col {
+                    failures.push(format!("{}: vector {v} lane {lane} -> pixel {i}, expected row {row} col {col}", std::any::type_name::<S>()));
+                }
+                seen[i.min(TILE_PIXELS - 1)] += 1;
+            }
+        }
+        if S::BLOCK_W * S::BLOCK_H != S::LANES || !TILE.is_multiple_of(S::BLOCK_W) || !TILE.is_multiple_of(S::BLOCK_H) {
+            failures.push(format!("{}: block {}x{} does not fit {} lanes and the tile", std::any::type_name::<S>(), S::BLOCK_W, S::BLOCK_H, S::LANES));
+        }
+        if let Some(i) = seen.iter().position(|&n| n != 1) {
+            failures.push(format!("{}: pixel {i} covered {} times", std::any::type_name::<S>(), seen[i]));
+        }
+        failures
+    }
+
+    #[test]
+    fn every_path_covers_each_tile_pixel_once() {
+        let mut failures = blocks_tile_the_tile::<Portable>();
+        #[cfg(target_arch = "x86_64")]
+        {
+            failures.extend(blocks_tile_the_tile::<crate::simd::Avx2>());
+            failures.extend(blocks_tile_the_tile::<crate::simd::Avx512>());
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
     }
 }

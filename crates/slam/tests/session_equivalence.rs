@@ -17,7 +17,12 @@
 //! kernel took one reciprocal of `1 - alpha` instead of two divisions (poses moved by 1e-5 m), and
 //! again that day when the colour refinements began visiting keyframes in shuffled passes
 //! instead of drawing them with replacement (a different random stream; at the commit before,
-//! the fixture still matched). Since then the fixture guards the Session against unintended changes.
+//! the fixture still matched). Re-blessed on 2026-12-17 when the tile kernels' vectors began to
+//! cover 4x2-pixel blocks instead of runs of 8 pixels of a tile row: every pixel's forward outputs
+//! (colour, depth, opacity, visibility, pose Jacobians) stayed the same bits on every path, at
+//! sizes with partial tiles too; only the order in which the backward sums an entry's gradient
+//! over its pixels changed (Gaussian gradients within 3e-7 of their largest, the twist within
+//! 9e-6 relative). Since then the fixture guards the Session against unintended changes.
 
 use motiongs_core::{SyntheticConfig, ply};
 use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
