@@ -265,7 +265,10 @@ pub struct MappingConfig {
     pub lr_color: f32,
     /// Learning rate of the opacity logits.
     pub lr_opacity: f32,
-    /// Learning rate of the log-scales.
+    /// Learning rate of the log-scales (dimensionless, so not scaled by the scene extent):
+    /// 3DGS's 0.005; MonoGS's 0.001 times its constant extent 6 is about the same. 0.001 (until
+    /// 2026-12-17) left textured maps blurry: -2.4 dB on the textured 640 room (BENCHMARKS.md,
+    /// "The log-scale learning rate").
     pub lr_scales: f32,
     /// Learning rate of the quaternions.
     pub lr_rotation: f32,
@@ -406,7 +409,7 @@ impl Default for MappingConfig {
             lr_means: 1.6e-4,
             lr_color: 0.0025,
             lr_opacity: 0.05,
-            lr_scales: 0.001,
+            lr_scales: 0.005,
             lr_rotation: 0.001,
             pose_lr_fraction: 0.5,
             optimised_poses: 3,
