@@ -319,8 +319,9 @@ pub struct MappingConfig {
     /// significance) is below this fraction of the keyframe's pixels are dropped too (0 =
     /// never). A fraction of the image, not pixels, because PSNR averages over the pixels: a
     /// Gaussian of 0.5 px matters 16 times more at 160x120 than at 640x480. The default is
-    /// 0.5 px at 640x480: -35% of the Gaussians on the textured 640 room at +0.07 dB, -6% on
-    /// the smooth one at -0.02 dB (BENCHMARKS.md, "Pruning by contribution").
+    /// 1 px at 640x480 (0.5 px until 2026-12-17, when the faster log-scale rate left PSNR to
+    /// spare): against 0.5 px, -21% of the Gaussians on the textured 640 room at -0.29 dB (5.73
+    /// MB), -5% on the smooth one at +0.02 dB (BENCHMARKS.md, "The log-scale learning rate").
     pub prune_contribution: f32,
 }
 
@@ -428,7 +429,7 @@ impl Default for MappingConfig {
             final_iterations: 400,
             final_densify_fraction: 0.25,
             final_mask_fraction: 0.25,
-            prune_contribution: 0.5 / (640.0 * 480.0),
+            prune_contribution: 1.0 / (640.0 * 480.0),
         }
     }
 }
