@@ -252,6 +252,12 @@ pub struct MappingConfig {
     pub mono_stereo_sources: usize,
     /// Monocular: the depth search runs on images halved until at most this wide (pixels).
     pub mono_search_width: u32,
+    /// Monocular: [`Self::lr_scales`] without a depth sensor. It stays at the old 0.001:
+    /// with 0.005 the room's seeds gave 3.40 / 1.77 / 9.22 cm keyframe ATE, and the
+    /// restart test's two-thread run 2.10 against 0.93 cm (BENCHMARKS.md, "The log-scale
+    /// learning rate"). Probably because the depth search's geometry is uncertain and faster
+    /// scales fit the images before it settles (not measured).
+    pub mono_lr_scales: f32,
     /// Scale regulariser weight `beta`.
     pub isotropic_weight: f32,
     /// Form of the scale regulariser: `isotropic` (MonoGS, the default) or `global-mean`
@@ -404,6 +410,7 @@ impl Default for MappingConfig {
             mono_init_keyframes: 8,
             mono_stereo_sources: 5,
             mono_search_width: 320,
+            mono_lr_scales: 0.001,
             isotropic_weight: 10.0,
             scale_regulariser: crate::losses::ScaleRegulariser::Isotropic,
             color_weight: 0.9,
@@ -658,6 +665,7 @@ impl SlamConfig {
             ("mapping.lr_color", m.lr_color),
             ("mapping.lr_opacity", m.lr_opacity),
             ("mapping.lr_scales", m.lr_scales),
+            ("mapping.mono_lr_scales", m.mono_lr_scales),
             ("mapping.lr_rotation", m.lr_rotation),
             ("mapping.lr_mask", m.lr_mask),
         ] {
