@@ -51,6 +51,8 @@ fn session_reproduces_the_pre_session_run_bit_for_bit() {
     // The mask to the end of the final refinement and no pruning by contribution, as then.
     cfg.mapping.final_mask_fraction = 1.0;
     cfg.mapping.prune_contribution = 0.0;
+    // The log-scale rate of then (the default became 0.005 on 2026-12-17).
+    cfg.mapping.lr_scales = 0.001;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
     let out = pool.install(|| {
         let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
