@@ -76,30 +76,51 @@ fn tile_span<S: Simd>(s: &Splat, tile: &TileGeom, rules: &Rules) -> (usize, usiz
 /// Most blocks across a tile (4 columns a block).
 const MAX_BLOCK_COLS: usize = TILE / 4;
 
-/// Column and row of each lane in its block, as vectors (`l % BLOCK_W`, `l / BLOCK_W`).
+/// Image coordinates of the lanes of a tile's blocks, made once per tile: `x` of each column
+/// of blocks, and `y` of the first row of blocks (row of blocks `r` adds `r * BLOCK_H`). They
+/// are integers, exact in f32 in any order of additions.
 #[derive(Clone, Copy)]
-struct BlockLanes<S: Simd> {
-    x: S::V,
+struct TileLanes<S: Simd> {
+    x: [S::V; MAX_BLOCK_COLS],
     y: S::V,
 }
 
-impl<S: Simd> BlockLanes<S> {
+impl<S: Simd> TileLanes<S> {
     #[inline(always)]
-    fn new(s: S) -> Self {
+    fn new(s: S, tile: &TileGeom) -> Self {
         let (mut x, mut y) = ([0.0f32; MAX_LANES], [0.0f32; MAX_LANES]);
         for l in 0..S::LANES {
             x[l] = (l % S::BLOCK_W) as f32;
             y[l] = (l / S::BLOCK_W) as f32;
         }
-        Self { x: s.load(&x), y: s.load(&y) }
+        let (lane_x, lane_y) = (s.load(&x), s.load(&y));
+        let mut cols = [s.splat(0.0); MAX_BLOCK_COLS];
+        // A loop, not `array::from_fn`: closures would not inline into the `#[target_feature]`
+        // entry points.
+        for (c, col) in cols[..S::BLOCK_COLS].iter_mut().enumerate() {
+            *col = lane_x + s.splat((tile.x0 as usize + c * S::BLOCK_W) as f32);
+        }
+        Self { x: cols, y: lane_y + s.splat(tile.y0 as f32) }
     }
+
+    /// `y` of the lanes of row of blocks `r`.
+    #[inline(always)]
+    fn row_y(&self, s: S, r: usize) -> S::V {
+        self.y + s.splat((r * S::BLOCK_H) as f32)
+    }
+}
+
+/// Tile row and column of the first pixel (lane 0) of vector `v`'s block.
+#[inline(always)]
+fn block_origin<S: Simd>(v: usize) -> (usize, usize) {
+    ((v / S::BLOCK_COLS) * S::BLOCK_H, (v % S::BLOCK_COLS) * S::BLOCK_W)
 }
 
 /// The tile pixel (tile-major index) that lane `lane` of vector `v` covers.
 #[inline(always)]
 fn pixel_of<S: Simd>(v: usize, lane: usize) -> usize {
-    let (block_row, block_col) = (v / S::BLOCK_COLS, v % S::BLOCK_COLS);
-    (block_row * S::BLOCK_H + lane / S::BLOCK_W) * TILE + block_col * S::BLOCK_W + lane % S::BLOCK_W
+    let (row, col) = block_origin::<S>(v);
+    (row + lane / S::BLOCK_W) * TILE + col + lane % S::BLOCK_W
 }
 
 /// A splat's exponent over a tile, split into column and row terms: with `dx = u - x` and
@@ -119,33 +140,30 @@ struct Footprint<S: Simd> {
     /// `-C / 2` and the mean's `v`, for the row terms.
     neg_half_c: S::V,
     v: S::V,
-    /// `y` of each lane in a block's first row, less the block row's offset.
-    lane_y: S::V,
 }
 
 impl<S: Simd> Footprint<S> {
     /// The footprint over the columns of blocks `[c0, c1)`.
     #[inline(always)]
-    fn new(s: S, sp: &Splat, tile: &TileGeom, lanes: &BlockLanes<S>, c0: usize, c1: usize) -> Self {
+    fn new(s: S, sp: &Splat, lanes: &TileLanes<S>, c0: usize, c1: usize) -> Self {
         let zero = s.splat(0.0);
         let (mut dx, mut col_term, mut col_slope) = ([zero; MAX_BLOCK_COLS], [zero; MAX_BLOCK_COLS], [zero; MAX_BLOCK_COLS]);
         let (neg_half_a, neg_b) = (s.splat(-0.5 * sp.conic[0]), s.splat(-sp.conic[1]));
         let u = s.splat(sp.mean[0]);
         // A loop, not `array::from_fn`: closures would not inline into the `#[target_feature]`
-        // entry points. `x` and `y` are integers, exact in f32 in any order of additions.
+        // entry points.
         for c in c0..c1 {
-            dx[c] = u - (lanes.x + s.splat((tile.x0 as usize + c * S::BLOCK_W) as f32));
+            dx[c] = u - lanes.x[c];
             col_term[c] = neg_half_a * dx[c] * dx[c];
             col_slope[c] = neg_b * dx[c];
         }
-        let lane_y = lanes.y + s.splat(tile.y0 as f32);
-        Self { dx, col_term, col_slope, neg_half_c: s.splat(-0.5 * sp.conic[2]), v: s.splat(sp.mean[1]), lane_y }
+        Self { dx, col_term, col_slope, neg_half_c: s.splat(-0.5 * sp.conic[2]), v: s.splat(sp.mean[1]) }
     }
 
     /// `dy` and the row term of the tile's row of blocks `r`.
     #[inline(always)]
-    fn row(&self, s: S, r: usize) -> (S::V, S::V) {
-        let dy = self.v - (self.lane_y + s.splat((r * S::BLOCK_H) as f32));
+    fn row(&self, s: S, lanes: &TileLanes<S>, r: usize) -> (S::V, S::V) {
+        let dy = self.v - lanes.row_y(s, r);
         (dy, self.neg_half_c * dy * dy)
     }
 
@@ -158,10 +176,9 @@ impl<S: Simd> Footprint<S> {
 
 /// Mask of the lanes of vector `v` that are real pixels of the tile.
 #[inline(always)]
-fn valid_mask<S: Simd>(s: S, tile: &TileGeom, lanes: &BlockLanes<S>, v: usize) -> S::M {
-    let (row, col) = ((v / S::BLOCK_COLS) * S::BLOCK_H, (v % S::BLOCK_COLS) * S::BLOCK_W);
-    let cols = s.lt(lanes.x + s.splat(col as f32), s.splat(tile.cols as f32));
-    cols & s.lt(lanes.y + s.splat(row as f32), s.splat(tile.rows as f32))
+fn valid_mask<S: Simd>(s: S, tile: &TileGeom, lanes: &TileLanes<S>, v: usize) -> S::M {
+    let cols = s.lt(lanes.x[v % S::BLOCK_COLS], s.splat((tile.x0 + tile.cols) as f32));
+    cols & s.lt(lanes.row_y(s, v / S::BLOCK_COLS), s.splat((tile.y0 + tile.rows) as f32))
 }
 
 /// How many list entries ahead the kernels prefetch a splat (tile lists are in depth order,
@@ -304,7 +321,7 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
     let one = s.splat(1.0);
     // One struct a vector of pixels: the inner loop walks one array (one pointer).
     let mut px = [PixelState::<S> { t: one, alive: s.mask_all(false), last: zero, color: [zero; 3], depth: zero }; MAX_TILE_VECS];
-    let lanes = BlockLanes::new(s);
+    let lanes = TileLanes::new(s, tile);
     for (v, p) in px[..vecs].iter_mut().enumerate() {
         p.alive = valid_mask(s, tile, &lanes, v);
     }
@@ -319,7 +336,7 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
         }
         let sp = &job.splats[gid as usize];
         let (r0, r1, c0, c1) = tile_span::<S>(sp, tile, rules);
-        let fp = Footprint::new(s, sp, tile, &lanes, c0, c1);
+        let fp = Footprint::new(s, sp, &lanes, c0, c1);
         let (opacity, depth) = (s.splat(sp.opacity), s.splat(sp.depth));
         let (sr, sg, sb) = (s.splat(sp.color[0]), s.splat(sp.color[1]), s.splat(sp.color[2]));
         let mut rows = [[zero; 6]; 9];
@@ -341,7 +358,7 @@ fn composite<S: Simd, const JACOBIANS: bool>(s: S, job: &TileJob<'_>, out: TileO
         }
         let mut vis = s.mask_all(false);
         for r in r0..r1 {
-            let (dy, row_term) = fp.row(s, r);
+            let (dy, row_term) = fp.row(s, &lanes, r);
             let row = r * S::BLOCK_COLS;
             for (col, p) in (c0..c1).zip(&mut px[row + c0..row + c1]) {
                 let vi = row + col;
@@ -498,13 +515,13 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
         let bg_dot = gcr[vi] * bg_r + gcg[vi] * bg_g + gcb[vi] * bg_b;
         behind[vi] = -(t[vi] * (s.load(&lanes[6]) - bg_dot));
     }
-    let block_lanes = BlockLanes::new(s);
+    let tile_lanes = TileLanes::new(s, tile);
     let (amax, amin) = (s.splat(rules.alpha_max), s.splat(rules.alpha_min));
     for k in (0..max_last).rev() {
         let gid = job.list[k] as usize;
         let sp = &job.splats[gid];
         let (r0, r1, c0, c1) = tile_span::<S>(sp, tile, rules);
-        let fp = Footprint::new(s, sp, tile, &block_lanes, c0, c1);
+        let fp = Footprint::new(s, sp, &tile_lanes, c0, c1);
         let (opacity, depth) = (s.splat(sp.opacity), s.splat(sp.depth));
         let (sr, sg, sb) = (s.splat(sp.color[0]), s.splat(sp.color[1]), s.splat(sp.color[2]));
         let kf = s.splat(k as f32);
@@ -515,7 +532,7 @@ fn backward<S: Simd>(s: S, job: &TileJob<'_>, gin: &TileGradIn<'_>, entry_grads:
         let mut g = [zero; SplatGrad::LEN];
         let mut touched = false;
         for r in r0..r1 {
-            let (dy, row_term) = fp.row(s, r);
+            let (dy, row_term) = fp.row(s, &tile_lanes, r);
             for col in c0..c1 {
                 let vi = r * S::BLOCK_COLS + col;
                 let walked = s.lt(kf, last_i[vi]);
@@ -595,12 +612,10 @@ mod tests {
         let mut seen = [0u32; TILE_PIXELS];
         for v in 0..S::TILE_VECS {
             for lane in 0..S::LANES {
-                let i = pixel_of::<S>(v, lane);
-                let (row, col) = ((v / S::BLOCK_COLS) * S::BLOCK_H + lane / S::BLOCK_W, (v % S::BLOCK_COLS) * S::BLOCK_W + lane % S::BLOCK_W);
-                if i != row * TILE + col {
-                    failures.push(format!("{}: vector {v} lane {lane} -> pixel {i}, expected row {row} col {col}", std::any::type_name::<S>()));
+                match seen.get_mut(pixel_of::<S>(v, lane)) {
+                    Some(n) => *n += 1,
+                    None => failures.push(format!("{}: vector {v} lane {lane} lies outside the tile", std::any::type_name::<S>())),
                 }
-                seen[i.min(TILE_PIXELS - 1)] += 1;
             }
         }
         if S::BLOCK_W * S::BLOCK_H != S::LANES || !TILE.is_multiple_of(S::BLOCK_W) || !TILE.is_multiple_of(S::BLOCK_H) {
@@ -610,6 +625,29 @@ mod tests {
             failures.push(format!("{}: pixel {i} covered {} times", std::any::type_name::<S>(), seen[i]));
         }
         failures
+    }
+
+    /// The coordinates the kernels compute a lane's exponent at are those of the pixel its
+    /// output is written to (portable path; the others share the generic code).
+    #[test]
+    fn lane_coordinates_are_the_pixels_written() {
+        let s = Portable;
+        let tile = TileGeom { x0: 32, y0: 48, cols: TILE as u32, rows: TILE as u32 };
+        let lanes = TileLanes::new(s, &tile);
+        let (mut xs, mut ys) = ([0.0f32; MAX_LANES], [0.0f32; MAX_LANES]);
+        let mut failures = Vec::new();
+        for v in 0..Portable::TILE_VECS {
+            s.store(lanes.x[v % Portable::BLOCK_COLS], &mut xs);
+            s.store(lanes.row_y(s, v / Portable::BLOCK_COLS), &mut ys);
+            for lane in 0..Portable::LANES {
+                let i = pixel_of::<Portable>(v, lane);
+                let written = ((tile.x0 as usize + i % TILE) as f32, (tile.y0 as usize + i / TILE) as f32);
+                if (xs[lane], ys[lane]) != written {
+                    failures.push(format!("vector {v} lane {lane}: evaluated at {:?}, written to {written:?}", (xs[lane], ys[lane])));
+                }
+            }
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
     }
 
     #[test]
