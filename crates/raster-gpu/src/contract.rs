@@ -190,6 +190,15 @@ wgsl_struct! {
     }
 }
 
+/// Pixels of a tile column each invocation of the compositing kernels (forward and backward)
+/// carries: a tile is `TILE * TILE / PIXEL_ROWS` invocations, and a staged splat read once
+/// serves that many pixels. Chosen on llvmpipe (BENCHMARKS.md, "Several pixels per
+/// invocation"), where 4 took 35% less CPU time than 1 in the forward and 59% less in the
+/// backward, and 8 no less than 4.
+pub const PIXEL_ROWS: u32 = 4;
+// A tile's invocations must still cover the staging of a forward batch (32 splats, one each)
+// and the fold of the row and column masks (2 x TILE).
+const _: () = assert!(rules::TILE.is_multiple_of(PIXEL_ROWS) && rules::TILE * rules::TILE / PIXEL_ROWS >= 32 && rules::TILE * rules::TILE / PIXEL_ROWS >= 2 * rules::TILE);
 /// Invocations of the 1-D kernels (one per Gaussian, entry or value).
 pub const WORKGROUP: u32 = 256;
 /// Keys per block of the radix sort (one invocation counts and scatters one block).
@@ -722,6 +731,7 @@ pub fn prelude(variant: Variant) -> String {
     let u32s = [
         ("TILE", rules::TILE),
         ("TILE_PIXELS", rules::TILE * rules::TILE),
+        ("PIXEL_ROWS", PIXEL_ROWS),
         ("WORKGROUP", WORKGROUP),
         ("RADIX_BLOCK", RADIX_BLOCK),
         ("RADIX_WORKGROUP", RADIX_WORKGROUP),

@@ -15,7 +15,11 @@
 //! `raster_forward` (workgroup per tile). Ties in depth keep the index order, so every tile's
 //! list is in the CPU's order. The compositing stages 32 splats at a time as vec4s, folds their
 //! boxes into row and column bit masks (`tile.wgsl`), and each pixel walks only the splats
-//! whose box holds it; a tile stops once all its pixels are saturated. With pose Jacobians,
+//! whose box holds it; a tile stops once all its pixels are saturated. Forward and backward
+//! give each invocation [`contract::PIXEL_ROWS`] pixels of a tile column, so that a staged
+//! splat read once serves that many pixels: adapters that run invocations as SIMD lanes on a
+//! CPU (llvmpipe) emulate workgroup-memory reads lane by lane, and there the reads and the
+//! per-invocation control flow are most of a kernel's time. With pose Jacobians,
 //! `project_tangent` (per Gaussian: the splat's 9x6 tangent) and the same compositing kernel
 //! with the `POSE_JACOBIANS` override carry them per pixel (forward mode).
 //! Backward: `raster_backward` (each entry's screen-space gradient summed over the tile, stored

@@ -1,5 +1,7 @@
 // Shared by both variants of the compositing backward: bindings, staging, and one pixel's
-// step back through one splat. The including kernel declares `const BATCH: u32`.
+// step back through one splat. The including kernel declares `const BATCH: u32`. As in the
+// forward, an invocation carries PIXEL_ROWS pixels of one column of the tile (rows
+// (li / TILE) * PIXEL_ROWS + r): a staged splat is loaded once for all of them.
 //
 // Back to front, a pixel starts from its final transmittance and, for every splat it
 // composited (entries before its `last`, inside the box, alpha >= 1/255), recovers the
@@ -43,11 +45,11 @@ struct Back {
     lc: vec4<f32>,
 }
 
-// The pixel of invocation `lid` in tile `tile`, with its state after the forward.
-fn back_start(tile: u32, lid: vec3<u32>) -> Back {
+// Pixel (col, row) of tile `tile`, with its state after the forward.
+fn back_start(tile: u32, col: u32, row: u32) -> Back {
     var st: Back;
-    st.px = (tile % g.tiles_x) * TILE + lid.x;
-    st.py = (tile / g.tiles_x) * TILE + lid.y;
+    st.px = (tile % g.tiles_x) * TILE + col;
+    st.py = (tile / g.tiles_x) * TILE + row;
     st.t = 1.0;
     if st.px < g.width && st.py < g.height {
         let p = st.py * g.width + st.px;
@@ -59,7 +61,8 @@ fn back_start(tile: u32, lid: vec3<u32>) -> Back {
     return st;
 }
 
-// The tile's entry range and the largest `last` of its pixels (every invocation calls it).
+// The tile's entry range and the largest `last` of its pixels (every invocation calls it with
+// the largest of its own).
 fn back_range(tile: u32, li: u32, last: u32) -> vec3<u32> {
     if li == 0u {
         range_s = vec2<u32>(ranges[2u * tile], ranges[2u * tile + 1u]);
@@ -98,52 +101,63 @@ fn back_prepare(li: u32, range_x: u32, lo: u32, n: u32, tile: u32) {
     workgroupBarrier();
 }
 
-// The staged splats pixel `lid` steps back through in the batch of entries lo.. (its box
-// splats before its `last`).
-fn back_mask(lid: vec3<u32>, st: Back, lo: u32, n: u32) -> u32 {
+// The staged splats pixel (col, row) of the tile steps back through in the batch of entries
+// lo.. (its box splats before its `last`).
+fn back_mask(col: u32, row: u32, st: Back, lo: u32, n: u32) -> u32 {
     var below = 0u;
     if st.last > lo {
         below = 0xffffffffu >> (32u - min(st.last - lo, n));
     }
-    return pixel_mask(lid) & below;
+    return pixel_mask(col, row) & below;
 }
 
-// The screen-space gradient of staged splat k at this pixel when `apply` (zeros otherwise, and
-// when alpha < 1/255), SGRAD floats in three vec4 (du dv dA dB) (dC d_opacity dr dg) (db
-// d_depth - -), and the step of the pixel's state back through it.
-fn back_step(k: u32, apply: bool, st: ptr<function, Back>) -> array<vec4<f32>, 3> {
-    var out = array<vec4<f32>, 3>();
-    let s0 = sh_splat[3u * k];
-    let s1 = sh_splat[3u * k + 1u];
-    let s2 = sh_splat[3u * k + 2u];
+// Staged splat k: (u v A B) (C opacity r g) (b depth - -).
+fn staged(k: u32) -> array<vec4<f32>, 3> {
+    return array<vec4<f32>, 3>(sh_splat[3u * k], sh_splat[3u * k + 1u], sh_splat[3u * k + 2u]);
+}
+
+// A pixel's step back through one splat: its screen-space gradient and its state behind it.
+struct Step {
+    grad: array<vec4<f32>, 3>,
+    st: Back,
+}
+
+// The screen-space gradient of staged splat `s` at this pixel when `apply` (zeros otherwise,
+// and when alpha < 1/255), SGRAD floats in three vec4 (du dv dA dB) (dC d_opacity dr dg)
+// (db d_depth - -), and the pixel's state stepped back through it.
+fn back_step(s: array<vec4<f32>, 3>, apply: bool, st_in: Back) -> Step {
+    var out = Step(array<vec4<f32>, 3>(), st_in);
+    let s0 = s[0];
+    let s1 = s[1];
+    let s2 = s[2];
     let a = s0.z;
     let b = s0.w;
     let c = s1.x;
     let opacity = s1.y;
     let sc = vec4<f32>(s1.z, s1.w, s2.x, s2.y);
-    let dx = s0.x - f32((*st).px);
-    let dy = s0.y - f32((*st).py);
+    let dx = s0.x - f32(st_in.px);
+    let dy = s0.y - f32(st_in.py);
     let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
     let gauss = exp(power);
     let raw_alpha = opacity * gauss;
     let alpha = min(raw_alpha, g.alpha_max);
     if apply && power <= 0.0 && alpha >= g.alpha_min {
         let one_minus = 1.0 - alpha;
-        let t_before = (*st).t / one_minus;
+        let t_before = st_in.t / one_minus;
         let w = alpha * t_before;
-        let ar = (*st).la * (*st).lc + (1.0 - (*st).la) * (*st).acc;
-        var d_alpha = t_before * dot(sc - ar, (*st).gcd) + (*st).extra / one_minus;
+        let ar = st_in.la * st_in.lc + (1.0 - st_in.la) * st_in.acc;
+        var d_alpha = t_before * dot(sc - ar, st_in.gcd) + st_in.extra / one_minus;
         if !(raw_alpha <= g.alpha_max) {
             d_alpha = 0.0;
         }
         let d_power = gauss * opacity * d_alpha;
-        out[0] = vec4<f32>(-d_power * (a * dx + b * dy), -d_power * (c * dy + b * dx), -0.5 * dx * dx * d_power, -dx * dy * d_power);
-        out[1] = vec4<f32>(-0.5 * dy * dy * d_power, gauss * d_alpha, w * (*st).gcd.x, w * (*st).gcd.y);
-        out[2] = vec4<f32>(w * (*st).gcd.z, w * (*st).gcd.w, 0.0, 0.0);
-        (*st).acc = ar;
-        (*st).lc = sc;
-        (*st).la = alpha;
-        (*st).t = t_before;
+        out.grad[0] = vec4<f32>(-d_power * (a * dx + b * dy), -d_power * (c * dy + b * dx), -0.5 * dx * dx * d_power, -dx * dy * d_power);
+        out.grad[1] = vec4<f32>(-0.5 * dy * dy * d_power, gauss * d_alpha, w * st_in.gcd.x, w * st_in.gcd.y);
+        out.grad[2] = vec4<f32>(w * st_in.gcd.z, w * st_in.gcd.w, 0.0, 0.0);
+        out.st.acc = ar;
+        out.st.lc = sc;
+        out.st.la = alpha;
+        out.st.t = t_before;
     }
     return out;
 }

@@ -1,12 +1,14 @@
 // Backward of the compositing, portable variant (no subgroup operations): one workgroup per
-// tile, one invocation per pixel, the tile's entries back to front in batches of BATCH. Each
-// entry's screen-space gradient is summed per tile row in workgroup memory (float adds by
-// compare-and-swap on u32 bit patterns: no float-atomic feature; only contributing pixels
-// add, at most 16 per address), then the 16 row sums are added in order and stored at the
-// entry's emission position. Every entry belongs to one tile: no global atomics.
+// tile, PIXEL_ROWS pixels per invocation (backward.wgsl), the tile's entries back to front in
+// batches of BATCH. Each entry's screen-space gradient is summed over an invocation's pixels,
+// then per band of PIXEL_ROWS tile rows in workgroup memory (float adds by compare-and-swap on
+// u32 bit patterns: no float-atomic feature; only contributing invocations add, at most 16
+// per address), then the band sums are added in order and stored at the entry's emission
+// position. Every entry belongs to one tile: no global atomics.
 
 const BATCH: u32 = 16u;
-var<workgroup> acc_grad: array<atomic<u32>, BATCH * TILE * SGRAD>; // f32 bit patterns
+const BANDS: u32 = TILE / PIXEL_ROWS;
+var<workgroup> acc_grad: array<atomic<u32>, BATCH * BANDS * SGRAD>; // f32 bit patterns
 
 fn add_to(idx: u32, v: f32) {
     var old = atomicLoad(&acc_grad[idx]);
@@ -19,11 +21,17 @@ fn add_to(idx: u32, v: f32) {
     }
 }
 
-@compute @workgroup_size(TILE, TILE)
+@compute @workgroup_size(TILE, BANDS)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>) {
     let tile = wid.x;
-    var st = back_start(tile, lid);
-    let range = back_range(tile, li, st.last);
+    let row0 = lid.y * PIXEL_ROWS;
+    var st: array<Back, PIXEL_ROWS>;
+    var last = 0u;
+    for (var r = 0u; r < PIXEL_ROWS; r++) {
+        st[r] = back_start(tile, lid.x, row0 + r);
+        last = max(last, st[r].last);
+    }
+    let range = back_range(tile, li, last);
     var hi = range.z;
     loop {
         if hi == 0u {
@@ -32,30 +40,42 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         let lo = max(hi, BATCH) - BATCH;
         let n = hi - lo;
         workgroupBarrier();
-        for (var q = li; q < n * TILE * SGRAD; q += TILE_PIXELS) {
+        for (var q = li; q < n * BANDS * SGRAD; q += TILE * BANDS) {
             atomicStore(&acc_grad[q], 0u);
         }
         back_prepare(li, range.x, lo, n, tile);
-        let mine = back_mask(lid, st, lo, n);
+        var mine = array<u32, PIXEL_ROWS>();
+        var any = 0u;
+        for (var r = 0u; r < PIXEL_ROWS; r++) {
+            mine[r] = back_mask(lid.x, row0 + r, st[r], lo, n);
+            any |= mine[r];
+        }
         // Every staged splat with a uniform index (uniform loads), back to front.
         for (var kk = n; kk > 0u; kk--) {
             let k = kk - 1u;
-            let apply = (mine & (1u << k)) != 0u;
-            let v = back_step(k, apply, &st);
-            if apply {
-                let o = (k * TILE + lid.y) * SGRAD;
+            let s = staged(k);
+            var v = array<vec4<f32>, 3>();
+            for (var r = 0u; r < PIXEL_ROWS; r++) {
+                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r]);
+                st[r] = step.st;
+                v[0] += step.grad[0];
+                v[1] += step.grad[1];
+                v[2] += step.grad[2];
+            }
+            if (any & (1u << k)) != 0u {
+                let o = (k * BANDS + lid.y) * SGRAD;
                 for (var j = 0u; j < SGRAD; j++) {
                     add_to(o + j, v[j / 4u][j % 4u]);
                 }
             }
         }
         workgroupBarrier();
-        for (var q = li; q < n * SGRAD; q += TILE_PIXELS) {
+        for (var q = li; q < n * SGRAD; q += TILE * BANDS) {
             let e = q / SGRAD;
             let j = q % SGRAD;
             var sum = 0.0;
-            for (var r = 0u; r < TILE; r++) {
-                sum += bitcast<f32>(atomicLoad(&acc_grad[(e * TILE + r) * SGRAD + j]));
+            for (var r = 0u; r < BANDS; r++) {
+                sum += bitcast<f32>(atomicLoad(&acc_grad[(e * BANDS + r) * SGRAD + j]));
             }
             entry_grads[sh_pos[e] * SGRAD + j] = sum;
         }

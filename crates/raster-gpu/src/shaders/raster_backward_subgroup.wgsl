@@ -1,18 +1,19 @@
-// Backward of the compositing with subgroup operations: one workgroup per tile, one
-// invocation per pixel, the tile's entries back to front in batches of BATCH. A subgroup
-// walks the union of its pixels' splats with a uniform index, sums each
-// splat's screen-space gradient over its pixels with subgroupAdd, and one invocation stores
-// the sum in the subgroup's own slot; the slots are then added in order (deterministic, no
-// atomics) and stored at the entry's emission position. Needs subgroups of at least
-// MIN_SUBGROUP_SIZE invocations (the host checks).
+// Backward of the compositing with subgroup operations: one workgroup per tile, PIXEL_ROWS
+// pixels per invocation (backward.wgsl), the tile's entries back to front in batches of
+// BATCH. A subgroup walks the union of its pixels' splats with a uniform index, sums each
+// splat's screen-space gradient over its invocation's pixels and then over the subgroup with
+// subgroupAdd, and one invocation stores the sum in the subgroup's own slot; the slots are
+// then added in order (deterministic, no atomics) and stored at the entry's emission
+// position. Needs subgroups of at least MIN_SUBGROUP_SIZE invocations (the host checks).
 
 const BATCH: u32 = 8u;
-const MAX_SUBGROUPS: u32 = TILE_PIXELS / MIN_SUBGROUP_SIZE;
+const INVOCATIONS: u32 = TILE_PIXELS / PIXEL_ROWS;
+const MAX_SUBGROUPS: u32 = INVOCATIONS / MIN_SUBGROUP_SIZE;
 // Per staged splat, its three gradient vec4 (see back_step), per subgroup.
 var<workgroup> acc_sg: array<vec4<f32>, BATCH * 3u * MAX_SUBGROUPS>;
 
-// One-dimensional (subgroup builtins need it): invocation li is pixel (li % TILE, li / TILE).
-@compute @workgroup_size(TILE_PIXELS)
+// One-dimensional (subgroup builtins need it).
+@compute @workgroup_size(INVOCATIONS)
 fn main(
     @builtin(local_invocation_index) li: u32,
     @builtin(workgroup_id) wid: vec3<u32>,
@@ -21,9 +22,15 @@ fn main(
     @builtin(subgroup_invocation_id) lane: u32,
 ) {
     let tile = wid.x;
-    let lid = vec3<u32>(li % TILE, li / TILE, 0u);
-    var st = back_start(tile, lid);
-    let range = back_range(tile, li, st.last);
+    let col = li % TILE;
+    let row0 = (li / TILE) * PIXEL_ROWS;
+    var st: array<Back, PIXEL_ROWS>;
+    var last = 0u;
+    for (var r = 0u; r < PIXEL_ROWS; r++) {
+        st[r] = back_start(tile, col, row0 + r);
+        last = max(last, st[r].last);
+    }
+    let range = back_range(tile, li, last);
     var hi = range.z;
     loop {
         if hi == 0u {
@@ -32,16 +39,29 @@ fn main(
         let lo = max(hi, BATCH) - BATCH;
         let n = hi - lo;
         workgroupBarrier();
-        for (var q = li; q < n * 3u * MAX_SUBGROUPS; q += TILE_PIXELS) {
+        for (var q = li; q < n * 3u * MAX_SUBGROUPS; q += INVOCATIONS) {
             acc_sg[q] = vec4<f32>(0.0);
         }
         back_prepare(li, range.x, lo, n, tile);
-        let mine = back_mask(lid, st, lo, n);
-        var todo = subgroupOr(mine);
+        var mine = array<u32, PIXEL_ROWS>();
+        var any = 0u;
+        for (var r = 0u; r < PIXEL_ROWS; r++) {
+            mine[r] = back_mask(col, row0 + r, st[r], lo, n);
+            any |= mine[r];
+        }
+        var todo = subgroupOr(any);
         while todo != 0u {
             let k = firstLeadingBit(todo);
             todo &= ~(1u << k);
-            let v = back_step(k, (mine & (1u << k)) != 0u, &st);
+            let s = staged(k);
+            var v = array<vec4<f32>, 3>();
+            for (var r = 0u; r < PIXEL_ROWS; r++) {
+                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r]);
+                st[r] = step.st;
+                v[0] += step.grad[0];
+                v[1] += step.grad[1];
+                v[2] += step.grad[2];
+            }
             let s0 = subgroupAdd(v[0]);
             let s1 = subgroupAdd(v[1]);
             let s2 = subgroupAdd(v[2]);
@@ -53,7 +73,7 @@ fn main(
             }
         }
         workgroupBarrier();
-        for (var q = li; q < n * SGRAD; q += TILE_PIXELS) {
+        for (var q = li; q < n * SGRAD; q += INVOCATIONS) {
             let e = q / SGRAD;
             let j = q % SGRAD;
             var sum = 0.0;

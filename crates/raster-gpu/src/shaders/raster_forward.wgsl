@@ -1,4 +1,6 @@
-// Front-to-back compositing: one workgroup per 16x16 tile, one invocation per pixel; the
+// Front-to-back compositing: one workgroup per 16x16 tile, TILE x TILE / PIXEL_ROWS
+// invocations, each carrying PIXEL_ROWS pixels of one column of the tile (rows
+// lid.y * PIXEL_ROWS + r), so that a staged splat loaded once serves PIXEL_ROWS pixels; the
 // tile's depth-ordered splats are staged through workgroup memory BATCH at a time. With
 // POSE_JACOBIANS (the RasterForwardJacobian pipeline) each pixel also carries the derivatives
 // of its transmittance, colour and depth with respect to the pose twist (forward mode:
@@ -31,39 +33,50 @@ var<workgroup> sh_splat: array<vec4<f32>, BATCH * 3u>;
 var<workgroup> sh_gauss: array<u32, BATCH>;
 var<workgroup> sh_tan: array<vec4<f32>, BATCH * TANGENT_VECS>;
 // Bit k: some pixel of the tile composited the batch's splat k while its T > vis. One atomic
-// per pixel and batch (atomics are per lane on SIMD-on-CPU adapters); two words, alternating
-// by batch, so that one is reset while the other is read.
+// per invocation and batch (atomics are per lane on SIMD-on-CPU adapters); two words,
+// alternating by batch, so that one is reset while the other is read.
 var<workgroup> sh_vis: array<atomic<u32>, 2>;
 var<workgroup> range_s: vec2<u32>;
 var<workgroup> saturated: atomic<u32>; // pixels of the tile that stopped compositing
 var<workgroup> saturated_s: u32;
 
-@compute @workgroup_size(TILE, TILE)
+// What one pixel carries front to back.
+struct Front {
+    t: f32,
+    color: vec3<f32>,
+    depth: f32,
+    // Entries composited (one past the last one taken).
+    last: u32,
+    // Stopped (transmittance below t_min) or outside the image.
+    done: bool,
+    // Forward-mode state, twist components 0..3 and 4..5 (+ 2 unused): d T, d colour, d depth.
+    d_t: array<vec4<f32>, 2>,
+    d_color: array<array<vec4<f32>, 2>, 3>,
+    d_depth: array<vec4<f32>, 2>,
+}
+
+@compute @workgroup_size(TILE, TILE / PIXEL_ROWS)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>) {
     let tile = wid.x;
     let tx0 = (tile % g.tiles_x) * TILE;
     let ty0 = (tile / g.tiles_x) * TILE;
     let px = tx0 + lid.x;
-    let py = ty0 + lid.y;
-    let inside = px < g.width && py < g.height;
+    let row0 = lid.y * PIXEL_ROWS; // this invocation's first row in the tile
     if li == 0u {
         range_s = vec2<u32>(ranges[2u * tile], ranges[2u * tile + 1u]);
         atomicStore(&saturated, 0u);
     }
     let range = workgroupUniformLoad(&range_s);
     let fx = f32(px);
-    let fy = f32(py);
-    var t = 1.0;
-    var color = vec3<f32>(0.0);
-    var depth = 0.0;
-    var last = 0u;
-    // Forward-mode state, twist components 0..3 and 4..5 (+ 2 unused): d T, d colour, d depth.
-    var d_t = array<vec4<f32>, 2>();
-    var d_color = array<array<vec4<f32>, 2>, 3>();
-    var d_depth = array<vec4<f32>, 2>();
-    var done = !inside;
-    if done {
-        atomicAdd(&saturated, 1u);
+    var pix: array<Front, PIXEL_ROWS>;
+    var outside = 0u;
+    for (var r = 0u; r < PIXEL_ROWS; r++) {
+        pix[r].t = 1.0;
+        pix[r].done = !(px < g.width && ty0 + row0 + r < g.height);
+        outside += select(0u, 1u, pix[r].done);
+    }
+    if outside != 0u {
+        atomicAdd(&saturated, outside);
     }
     var prev_nb = 0u;
     var prev_parity = 0u;
@@ -110,118 +123,135 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         workgroupBarrier();
         fold_masks(li, nb);
         workgroupBarrier();
-        let was_done = done;
-        // The batch's splats whose box holds this pixel: a pixel walks only its bits, in
+        var newly_done = 0u;
+        // The batch's splats whose box holds each pixel: a pixel walks only its bits, in
         // order, and its subgroup their union (see below), so SIMD-on-CPU adapters
         // (llvmpipe), which run both sides of a branch, do not evaluate every splat of the
         // list at every pixel.
-        var mine = 0u;
-        if !done {
-            mine = pixel_mask(lid);
+        var mine = array<u32, PIXEL_ROWS>();
+        var any = 0u;
+        for (var r = 0u; r < PIXEL_ROWS; r++) {
+            if !pix[r].done {
+                mine[r] = pixel_mask(lid.x, row0 + r);
+                any |= mine[r];
+            }
         }
         // Walk the splats any invocation of this group needs (`group_union`: the subgroup's
         // union where subgroups exist, else every splat of the batch) with a group-uniform
         // index and no divergent break or continue: the staged loads are uniform (a broadcast
-        // on GPUs), and the backward can reduce over the subgroup; a pixel applies only its
-        // own bits.
-        var todo = group_union(mine, 0xffffffffu >> (32u - nb));
+        // on GPUs) and made once for the invocation's PIXEL_ROWS pixels; a pixel applies only
+        // its own bits.
+        var todo = group_union(any, 0xffffffffu >> (32u - nb));
         var seen = 0u;
         while todo != 0u {
-            if group_all(done) {
+            var all_done = true;
+            for (var r = 0u; r < PIXEL_ROWS; r++) {
+                all_done = all_done && pix[r].done;
+            }
+            if group_all(all_done) {
                 break;
             }
             let k = firstTrailingBit(todo);
             todo &= todo - 1u;
+            let bit = 1u << k;
             let s0 = sh_splat[3u * k];
             let s1 = sh_splat[3u * k + 1u];
             let s2 = sh_splat[3u * k + 2u];
             let dx = s0.x - fx;
-            let dy = s0.y - fy;
-            let power = -0.5 * (s0.z * dx * dx + s1.x * dy * dy) - s0.w * dx * dy;
-            let raw_alpha = s1.y * exp(power);
-            let alpha = min(raw_alpha, g.alpha_max);
-            let t_new = t * (1.0 - alpha);
-            let take = !done && (mine & (1u << k)) != 0u && power <= 0.0 && alpha >= g.alpha_min;
-            if take && t_new < g.t_min {
-                done = true;
-            } else if take {
-                let w = alpha * t;
-                if POSE_JACOBIANS {
-                    let slope = select(0.0, raw_alpha, raw_alpha <= g.alpha_max); // d alpha / d power
-                    let pu = -(s0.z * dx + s0.w * dy);
-                    let pv = -(s1.x * dy + s0.w * dx);
-                    let pa = -0.5 * dx * dx;
-                    let pb = -dx * dy;
-                    let pc = -0.5 * dy * dy;
-                    let tb = k * TANGENT_VECS;
-                    let color_moves = sh_tan[tb + 1u][TANGENT_COLOR_FLAG_SLOT - 4u] != 0.0;
-                    for (var h = 0u; h < 2u; h++) {
-                        let row = tb + h;
-                        let d_power = pu * sh_tan[row + 2u * TANGENT_MEAN_U] + pv * sh_tan[row + 2u * TANGENT_MEAN_V]
-                            + pa * sh_tan[row + 2u * TANGENT_CONIC_A] + pb * sh_tan[row + 2u * TANGENT_CONIC_B]
-                            + pc * sh_tan[row + 2u * TANGENT_CONIC_C];
-                        let d_alpha = slope * d_power;
-                        let d_w = alpha * d_t[h] + d_alpha * t;
-                        d_color[0][h] += d_w * s1.z;
-                        d_color[1][h] += d_w * s1.w;
-                        d_color[2][h] += d_w * s2.x;
-                        d_depth[h] += w * sh_tan[row + 2u * TANGENT_DEPTH] + d_w * s2.y;
-                        if color_moves {
-                            for (var c = 0u; c < 3u; c++) {
-                                d_color[c][h] += w * sh_tan[row + 2u * (TANGENT_COLOR + c)];
+            for (var r = 0u; r < PIXEL_ROWS; r++) {
+                let dy = s0.y - f32(ty0 + row0 + r);
+                let power = -0.5 * (s0.z * dx * dx + s1.x * dy * dy) - s0.w * dx * dy;
+                let raw_alpha = s1.y * exp(power);
+                let alpha = min(raw_alpha, g.alpha_max);
+                let t = pix[r].t;
+                let t_new = t * (1.0 - alpha);
+                let take = !pix[r].done && (mine[r] & bit) != 0u && power <= 0.0 && alpha >= g.alpha_min;
+                if take && t_new < g.t_min {
+                    pix[r].done = true;
+                    newly_done += 1u;
+                } else if take {
+                    let w = alpha * t;
+                    if POSE_JACOBIANS {
+                        let slope = select(0.0, raw_alpha, raw_alpha <= g.alpha_max); // d alpha / d power
+                        let pu = -(s0.z * dx + s0.w * dy);
+                        let pv = -(s1.x * dy + s0.w * dx);
+                        let pa = -0.5 * dx * dx;
+                        let pb = -dx * dy;
+                        let pc = -0.5 * dy * dy;
+                        let tb = k * TANGENT_VECS;
+                        let color_moves = sh_tan[tb + 1u][TANGENT_COLOR_FLAG_SLOT - 4u] != 0.0;
+                        for (var h = 0u; h < 2u; h++) {
+                            let row = tb + h;
+                            let d_power = pu * sh_tan[row + 2u * TANGENT_MEAN_U] + pv * sh_tan[row + 2u * TANGENT_MEAN_V]
+                                + pa * sh_tan[row + 2u * TANGENT_CONIC_A] + pb * sh_tan[row + 2u * TANGENT_CONIC_B]
+                                + pc * sh_tan[row + 2u * TANGENT_CONIC_C];
+                            let d_alpha = slope * d_power;
+                            let d_w = alpha * pix[r].d_t[h] + d_alpha * t;
+                            pix[r].d_color[0][h] += d_w * s1.z;
+                            pix[r].d_color[1][h] += d_w * s1.w;
+                            pix[r].d_color[2][h] += d_w * s2.x;
+                            pix[r].d_depth[h] += w * sh_tan[row + 2u * TANGENT_DEPTH] + d_w * s2.y;
+                            if color_moves {
+                                for (var c = 0u; c < 3u; c++) {
+                                    pix[r].d_color[c][h] += w * sh_tan[row + 2u * (TANGENT_COLOR + c)];
+                                }
                             }
+                            pix[r].d_t[h] = pix[r].d_t[h] * (1.0 - alpha) - t * d_alpha;
                         }
-                        d_t[h] = d_t[h] * (1.0 - alpha) - t * d_alpha;
                     }
+                    pix[r].color += w * vec3<f32>(s1.z, s1.w, s2.x);
+                    pix[r].depth += w * s2.y;
+                    if t > g.visibility_transmittance {
+                        seen |= bit;
+                    }
+                    pix[r].t = t_new;
+                    pix[r].last = b - range.x + k + 1u;
                 }
-                color += w * vec3<f32>(s1.z, s1.w, s2.x);
-                depth += w * s2.y;
-                if t > g.visibility_transmittance {
-                    seen |= 1u << k;
-                }
-                t = t_new;
-                last = b - range.x + k + 1u;
             }
         }
         if seen != 0u {
             atomicOr(&sh_vis[parity], seen);
         }
-        if done && !was_done {
-            atomicAdd(&saturated, 1u);
+        if newly_done != 0u {
+            atomicAdd(&saturated, newly_done);
         }
     }
     workgroupBarrier();
     if li < prev_nb && (atomicLoad(&sh_vis[prev_parity]) & (1u << li)) != 0u {
         atomicMax(&visible[sh_gauss[li]], 1u);
     }
-    if inside {
-        let p = py * g.width + px;
-        out_pix[PIXEL * p] = color.x + t * g.background.x;
-        out_pix[PIXEL * p + 1u] = color.y + t * g.background.y;
-        out_pix[PIXEL * p + 2u] = color.z + t * g.background.z;
-        out_pix[PIXEL * p + 3u] = depth;
-        out_pix[PIXEL * p + 4u] = 1.0 - t;
-        final_t[p] = t;
-        last_entry[p] = last;
-        if POSE_JACOBIANS {
-            let o = p * JACOBIAN_FLOATS;
-            for (var c = 0u; c < 5u; c++) {
-                var lo = d_t[0];
-                var hi = d_t[1];
-                if c < 3u {
-                    lo = d_color[c][0];
-                    hi = d_color[c][1];
-                } else if c == 3u {
-                    lo = d_depth[0];
-                    hi = d_depth[1];
+    for (var r = 0u; r < PIXEL_ROWS; r++) {
+        let py = ty0 + row0 + r;
+        if px < g.width && py < g.height {
+            let p = py * g.width + px;
+            let t = pix[r].t;
+            out_pix[PIXEL * p] = pix[r].color.x + t * g.background.x;
+            out_pix[PIXEL * p + 1u] = pix[r].color.y + t * g.background.y;
+            out_pix[PIXEL * p + 2u] = pix[r].color.z + t * g.background.z;
+            out_pix[PIXEL * p + 3u] = pix[r].depth;
+            out_pix[PIXEL * p + 4u] = 1.0 - t;
+            final_t[p] = t;
+            last_entry[p] = pix[r].last;
+            if POSE_JACOBIANS {
+                let o = p * JACOBIAN_FLOATS;
+                for (var c = 0u; c < 5u; c++) {
+                    var lo = pix[r].d_t[0];
+                    var hi = pix[r].d_t[1];
+                    if c < 3u {
+                        lo = pix[r].d_color[c][0];
+                        hi = pix[r].d_color[c][1];
+                    } else if c == 3u {
+                        lo = pix[r].d_depth[0];
+                        hi = pix[r].d_depth[1];
+                    }
+                    let q = o + 6u * c;
+                    pix_jac[q] = lo.x;
+                    pix_jac[q + 1u] = lo.y;
+                    pix_jac[q + 2u] = lo.z;
+                    pix_jac[q + 3u] = lo.w;
+                    pix_jac[q + 4u] = hi.x;
+                    pix_jac[q + 5u] = hi.y;
                 }
-                let q = o + 6u * c;
-                pix_jac[q] = lo.x;
-                pix_jac[q + 1u] = lo.y;
-                pix_jac[q + 2u] = lo.z;
-                pix_jac[q + 3u] = lo.w;
-                pix_jac[q + 4u] = hi.x;
-                pix_jac[q + 5u] = hi.y;
             }
         }
     }

@@ -45,7 +45,7 @@ fn fold_masks(li: u32, n: u32) {
     }
 }
 
-// The staged splats that can reach pixel `lid` of the tile.
-fn pixel_mask(lid: vec3<u32>) -> u32 {
-    return row_mask[lid.y] & col_mask[lid.x];
+// The staged splats that can reach the tile's pixel in column `x`, row `y`.
+fn pixel_mask(x: u32, y: u32) -> u32 {
+    return row_mask[y] & col_mask[x];
 }
