@@ -5,8 +5,3 @@
 fn group_union(m: u32, all: u32) -> u32 {
     return all;
 }
-
-// Never known without subgroups (the batch loop checks the whole tile instead).
-fn group_all(b: bool) -> bool {
-    return false;
-}

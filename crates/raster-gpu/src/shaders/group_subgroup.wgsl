@@ -4,8 +4,3 @@
 fn group_union(m: u32, all: u32) -> u32 {
     return subgroupOr(m);
 }
-
-// `b` holds for every invocation of the subgroup.
-fn group_all(b: bool) -> bool {
-    return subgroupAll(b);
-}

@@ -6,11 +6,13 @@
 // then added in order (deterministic, no atomics) and stored at the entry's emission
 // position. Needs subgroups of at least MIN_SUBGROUP_SIZE invocations (the host checks).
 
-const BATCH: u32 = 8u;
+const BATCH: u32 = 32u;
 const INVOCATIONS: u32 = TILE_PIXELS / PIXEL_ROWS;
 const MAX_SUBGROUPS: u32 = INVOCATIONS / MIN_SUBGROUP_SIZE;
-// Per staged splat, its three gradient vec4 (see back_step), per subgroup.
+// Per staged splat, its three gradient vec4 (see back_step), per subgroup; a slot holds a
+// value only where its subgroup's bit of the batch is set in sg_union (no clearing).
 var<workgroup> acc_sg: array<vec4<f32>, BATCH * 3u * MAX_SUBGROUPS>;
+var<workgroup> sg_union: array<u32, MAX_SUBGROUPS>;
 
 // One-dimensional (subgroup builtins need it).
 @compute @workgroup_size(INVOCATIONS)
@@ -39,9 +41,6 @@ fn main(
         let lo = max(hi, BATCH) - BATCH;
         let n = hi - lo;
         workgroupBarrier();
-        for (var q = li; q < n * 3u * MAX_SUBGROUPS; q += INVOCATIONS) {
-            acc_sg[q] = vec4<f32>(0.0);
-        }
         back_prepare(li, range.x, lo, n, tile);
         var mine = array<u32, PIXEL_ROWS>();
         var any = 0u;
@@ -50,6 +49,9 @@ fn main(
             any |= mine[r];
         }
         var todo = subgroupOr(any);
+        if lane == 0u {
+            sg_union[sg] = todo;
+        }
         while todo != 0u {
             let k = firstLeadingBit(todo);
             todo &= ~(1u << k);
@@ -62,25 +64,34 @@ fn main(
                 v[1] += step.grad[1];
                 v[2] += step.grad[2];
             }
+            // SGRAD = 10 floats: the third vec4's last two are zeros, not reduced.
             let s0 = subgroupAdd(v[0]);
             let s1 = subgroupAdd(v[1]);
-            let s2 = subgroupAdd(v[2]);
+            let s2 = subgroupAdd(v[2].xy);
             // Every invocation of the subgroup is here (its union walk is uniform).
             if lane == 0u {
                 acc_sg[(3u * k) * MAX_SUBGROUPS + sg] = s0;
                 acc_sg[(3u * k + 1u) * MAX_SUBGROUPS + sg] = s1;
-                acc_sg[(3u * k + 2u) * MAX_SUBGROUPS + sg] = s2;
+                acc_sg[(3u * k + 2u) * MAX_SUBGROUPS + sg] = vec4<f32>(s2, 0.0, 0.0);
             }
         }
         workgroupBarrier();
-        for (var q = li; q < n * SGRAD; q += INVOCATIONS) {
-            let e = q / SGRAD;
-            let j = q % SGRAD;
-            var sum = 0.0;
+        // One vec4 of one entry per invocation: the subgroups that walked it, in order.
+        for (var q = li; q < n * 3u; q += INVOCATIONS) {
+            let e = q / 3u;
+            var sum = vec4<f32>(0.0);
             for (var s = 0u; s < subgroups; s++) {
-                sum += acc_sg[(3u * e + j / 4u) * MAX_SUBGROUPS + s][j % 4u];
+                if (sg_union[s] & (1u << e)) != 0u {
+                    sum += acc_sg[q * MAX_SUBGROUPS + s];
+                }
             }
-            entry_grads[sh_pos[e] * SGRAD + j] = sum;
+            let o = sh_pos[e] * SGRAD + 4u * (q % 3u);
+            entry_grads[o] = sum.x;
+            entry_grads[o + 1u] = sum.y;
+            if q % 3u != 2u {
+                entry_grads[o + 2u] = sum.z;
+                entry_grads[o + 3u] = sum.w;
+            }
         }
         hi = lo;
     }

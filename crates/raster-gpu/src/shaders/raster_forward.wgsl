@@ -27,9 +27,11 @@ override POSE_JACOBIANS: bool = false;
 
 // Splats staged per batch: one bit each in a u32 mask of the ones that may reach a pixel.
 const BATCH: u32 = 32u;
-// Per staged splat (u v A B) (C opacity r g) (b depth - -): vector loads, which adapters that
-// emulate memory access per lane (llvmpipe) run once per vector, not once per float.
-var<workgroup> sh_splat: array<vec4<f32>, BATCH * 3u>;
+// Per staged splat (u v A B) (C opacity r g) (b depth): vector loads, which adapters that
+// emulate memory access per lane (llvmpipe) run once per vector, not once per float, and
+// no padding, which they would read per float.
+var<workgroup> sh_splat: array<vec4<f32>, BATCH * 2u>;
+var<workgroup> sh_splat_tail: array<vec2<f32>, BATCH>;
 var<workgroup> sh_gauss: array<u32, BATCH>;
 var<workgroup> sh_tan: array<vec4<f32>, BATCH * TANGENT_VECS>;
 // Bit k: some pixel of the tile composited the batch's splat k while its T > vis. One atomic
@@ -107,9 +109,9 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
                 let gi = entry_gauss[tile_vals[b + li]];
                 sh_gauss[li] = gi;
                 let v = gi * (SPLAT / 4u);
-                sh_splat[3u * li] = splats[v];
-                sh_splat[3u * li + 1u] = splats[v + 1u];
-                sh_splat[3u * li + 2u] = splats[v + 2u];
+                sh_splat[2u * li] = splats[v];
+                sh_splat[2u * li + 1u] = splats[v + 1u];
+                sh_splat_tail[li] = splats[v + 2u].xy;
                 sh_span[li] = tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), tx0, ty0);
                 if POSE_JACOBIANS {
                     for (var q = 0u; q < TANGENT_VECS; q++) {
@@ -140,23 +142,17 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         // union where subgroups exist, else every splat of the batch) with a group-uniform
         // index and no divergent break or continue: the staged loads are uniform (a broadcast
         // on GPUs) and made once for the invocation's PIXEL_ROWS pixels; a pixel applies only
-        // its own bits.
+        // its own bits. Pixels that stop within the batch leave the walk at the next batch
+        // (an early exit per splat, a cross-lane vote, cost more than it saved on llvmpipe).
         var todo = group_union(any, 0xffffffffu >> (32u - nb));
         var seen = 0u;
         while todo != 0u {
-            var all_done = true;
-            for (var r = 0u; r < PIXEL_ROWS; r++) {
-                all_done = all_done && pix[r].done;
-            }
-            if group_all(all_done) {
-                break;
-            }
             let k = firstTrailingBit(todo);
             todo &= todo - 1u;
             let bit = 1u << k;
-            let s0 = sh_splat[3u * k];
-            let s1 = sh_splat[3u * k + 1u];
-            let s2 = sh_splat[3u * k + 2u];
+            let s0 = sh_splat[2u * k];
+            let s1 = sh_splat[2u * k + 1u];
+            let s2 = sh_splat_tail[k];
             let dx = s0.x - fx;
             for (var r = 0u; r < PIXEL_ROWS; r++) {
                 let dy = s0.y - f32(ty0 + row0 + r);
