@@ -89,13 +89,19 @@ fn flat3(v: &[[f32; 3]]) -> Vec<f32> {
     v.iter().flatten().copied().collect()
 }
 
-/// Both kernel variants where the adapter has subgroups, the portable ones otherwise.
+/// Every kernel variant the adapter can run: the subgroup ones (the generic and, on a CPU
+/// adapter, the broadcast sums) and the portable ones.
 #[test]
 fn gpu_matches_cpu_forward_and_gradients() {
     let Some(auto) = gpu() else { return };
-    let with_subgroups = auto.variant() == Variant::Subgroups;
+    let variant = auto.variant();
     matches_cpu(auto);
-    if with_subgroups {
+    if variant == Variant::CpuSubgroups {
+        let generic = gpu_with(Subgroups::Generic).expect("the same adapter");
+        assert_eq!(generic.variant(), Variant::Subgroups);
+        matches_cpu(generic);
+    }
+    if variant != Variant::Portable {
         matches_cpu(gpu_with(Subgroups::Off).expect("the same adapter"));
     }
 }

@@ -26,7 +26,7 @@ fn main() {
 /// Device time per kernel of a forward, a backward and a pose-only backward (timestamp
 /// queries; each dispatch in its own pass, so the sum exceeds an unprofiled run a little).
 fn report_kernel_times() {
-    for subgroups in [Subgroups::Auto, Subgroups::Off] {
+    for subgroups in [Subgroups::Auto, Subgroups::Generic, Subgroups::Off] {
         kernel_times(subgroups);
     }
 }

@@ -40,9 +40,13 @@ pub enum Profiling {
 /// Whether the compositing kernels may use subgroup operations.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Subgroups {
-    /// Where the adapter has `Features::SUBGROUP` (the default).
+    /// Where the adapter has `Features::SUBGROUP` (the default); on a CPU adapter with fixed
+    /// subgroups of [`crate::contract::CPU_SUBGROUP_LANES`] lanes, [`Variant::CpuSubgroups`].
     #[default]
     Auto,
+    /// Where the adapter has them, but always [`Variant::Subgroups`] (`subgroupAdd`), also on
+    /// a CPU adapter (to test those kernels there).
+    Generic,
     /// Never: the portable kernels (to test them, or to work around a driver).
     Off,
 }
@@ -163,9 +167,12 @@ impl Gpu {
             ..Default::default()
         };
         let timed = options.profiling == Profiling::Timestamps && adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
-        let subgroups = options.subgroups == Subgroups::Auto
+        let subgroups = options.subgroups != Subgroups::Off
             && adapter.features().contains(wgpu::Features::SUBGROUP)
             && info.subgroup_min_size >= crate::contract::MIN_SUBGROUP_SIZE;
+        let cpu_lanes = info.device_type == wgpu::DeviceType::Cpu
+            && info.subgroup_min_size == crate::contract::CPU_SUBGROUP_LANES
+            && info.subgroup_max_size == crate::contract::CPU_SUBGROUP_LANES;
         let mut features = wgpu::Features::empty();
         if timed {
             features |= wgpu::Features::TIMESTAMP_QUERY;
@@ -173,7 +180,11 @@ impl Gpu {
         if subgroups {
             features |= wgpu::Features::SUBGROUP;
         }
-        let variant = if subgroups { Variant::Subgroups } else { Variant::Portable };
+        let variant = match (subgroups, cpu_lanes && options.subgroups == Subgroups::Auto) {
+            (true, true) => Variant::CpuSubgroups,
+            (true, false) => Variant::Subgroups,
+            (false, _) => Variant::Portable,
+        };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("motiongs"),
             required_features: features,

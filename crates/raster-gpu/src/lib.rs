@@ -27,15 +27,19 @@
 //! order, then every parameter and its twist share; the twist alone for a pose-only backward)
 //! -> `twist_reduce` (one workgroup, tree).
 //!
-//! ## Two kernel variants ([`Variant`])
+//! ## Three kernel variants ([`Variant`])
 //! Where the adapter has subgroup operations (`Features::SUBGROUP`, subgroups of at least
 //! [`contract::MIN_SUBGROUP_SIZE`]), a subgroup walks the union of its pixels' splats with a
 //! uniform index, and the backward sums each splat's gradient with `subgroupAdd` into a slot
-//! per subgroup, added in order: no atomics, deterministic. Elsewhere (or with
-//! [`Subgroups::Off`]) the portable kernels walk every staged splat and add gradients per tile
-//! row by compare-and-swap on u32 bit patterns (no float-atomic feature needed; the order of
-//! those adds varies, so gradients may differ between runs in the last bits). The parity tests
-//! run both where the adapter has subgroups.
+//! per subgroup, added in order: no atomics, deterministic. On a CPU adapter whose subgroups
+//! are always [`contract::CPU_SUBGROUP_LANES`] lanes (llvmpipe), those sums are trees of
+//! broadcasts instead ([`Variant::CpuSubgroups`]): there `subgroupAdd` is a serial loop over
+//! the lanes, a broadcast a vector extract. Elsewhere (or with [`Subgroups::Off`]) the
+//! portable kernels walk every staged splat and add gradients per band of tile rows by
+//! compare-and-swap on u32 bit patterns (no float-atomic feature needed; the order of those
+//! adds varies, so gradients may differ between runs in the last bits). The parity tests run
+//! every variant the adapter can ([`Subgroups::Generic`] picks the `subgroupAdd` kernels on a
+//! CPU adapter).
 
 //! ## The host-kernel contract ([`contract`])
 //! Uniform blocks are `#[repr(C)]` Pod structs whose WGSL declarations are generated into a
@@ -507,7 +511,7 @@ impl Rasterizer for GpuRasterizer {
 
     fn name(&self) -> String {
         match self.gpu.variant {
-            Variant::Subgroups => format!("wgpu:{}", self.gpu.adapter),
+            Variant::Subgroups | Variant::CpuSubgroups => format!("wgpu:{}", self.gpu.adapter),
             Variant::Portable => format!("wgpu:{} portable", self.gpu.adapter),
         }
     }

@@ -15,7 +15,7 @@ fn parse(kernel: Kernel, variant: Variant) -> Result<naga::Module, String> {
 
 fn capabilities(variant: Variant) -> Capabilities {
     match variant {
-        Variant::Subgroups => Capabilities::SUBGROUP,
+        Variant::Subgroups | Variant::CpuSubgroups => Capabilities::SUBGROUP,
         Variant::Portable => Capabilities::empty(),
     }
 }
