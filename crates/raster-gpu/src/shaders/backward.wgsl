@@ -19,10 +19,13 @@
 @group(0) @binding(7) var<storage, read> d_pix: array<f32>;
 @group(0) @binding(8) var<storage, read_write> entry_grads: array<f32>;
 
-// Per staged splat (u v A B) (C opacity r g) (b depth - -), and its emission position.
-var<workgroup> sh_splat: array<vec4<f32>, BATCH * 3u>;
+// Per staged splat (u v A B) (C opacity r g) (b depth) (see raster_forward), and its
+// emission position.
+var<workgroup> sh_splat: array<vec4<f32>, BATCH * 2u>;
+var<workgroup> sh_splat_tail: array<vec2<f32>, BATCH>;
 var<workgroup> sh_pos: array<u32, BATCH>;
 var<workgroup> range_s: vec2<u32>;
+var<workgroup> origin_s: vec2<u32>;
 var<workgroup> max_last: atomic<u32>;
 var<workgroup> max_last_s: u32;
 
@@ -45,11 +48,28 @@ struct Back {
     lc: vec4<f32>,
 }
 
-// Pixel (col, row) of tile `tile`, with its state after the forward.
-fn back_start(tile: u32, col: u32, row: u32) -> Back {
+// The tile's entry range and first pixel, loaded once (every invocation calls it; a barrier
+// inside): see compositing_rules for why loaded, not recomputed.
+struct TileInfo {
+    range: vec2<u32>,
+    origin: vec2<u32>,
+}
+
+fn back_tile(tile: u32, li: u32) -> TileInfo {
+    if li == 0u {
+        range_s = vec2<u32>(ranges[2u * tile], ranges[2u * tile + 1u]);
+        origin_s = vec2<u32>(tile % g.tiles_x, tile / g.tiles_x) * TILE;
+        atomicStore(&max_last, 0u);
+    }
+    let range = workgroupUniformLoad(&range_s);
+    return TileInfo(range, workgroupUniformLoad(&origin_s));
+}
+
+// Pixel (col, row) of the tile whose first pixel is `origin`, with its state after the forward.
+fn back_start(origin: vec2<u32>, col: u32, row: u32) -> Back {
     var st: Back;
-    st.px = (tile % g.tiles_x) * TILE + col;
-    st.py = (tile / g.tiles_x) * TILE + row;
+    st.px = origin.x + col;
+    st.py = origin.y + row;
     st.t = 1.0;
     if st.px < g.width && st.py < g.height {
         let p = st.py * g.width + st.px;
@@ -61,41 +81,34 @@ fn back_start(tile: u32, col: u32, row: u32) -> Back {
     return st;
 }
 
-// The tile's entry range and the largest `last` of its pixels (every invocation calls it with
-// the largest of its own).
-fn back_range(tile: u32, li: u32, last: u32) -> vec3<u32> {
-    if li == 0u {
-        range_s = vec2<u32>(ranges[2u * tile], ranges[2u * tile + 1u]);
-        atomicStore(&max_last, 0u);
-    }
-    workgroupBarrier();
+// The largest `last` of the tile's pixels (every invocation calls it, after back_tile, with
+// the largest of its own; barriers inside).
+fn back_max_last(li: u32, last: u32) -> u32 {
     atomicMax(&max_last, last);
     workgroupBarrier();
     if li == 0u {
         max_last_s = atomicLoad(&max_last);
     }
-    let ml = workgroupUniformLoad(&max_last_s);
-    let range = workgroupUniformLoad(&range_s);
-    return vec3<u32>(range, ml);
+    return workgroupUniformLoad(&max_last_s);
 }
 
 // Stages entries range_x + lo .. + n (invocations 0..n).
-fn back_stage(li: u32, range_x: u32, lo: u32, n: u32, tile: u32) {
+fn back_stage(li: u32, range_x: u32, lo: u32, n: u32, origin: vec2<u32>, rules: Rules) {
     if li < n {
         let pos = tile_vals[range_x + lo + li];
         sh_pos[li] = pos;
         let v = entry_gauss[pos] * (SPLAT / 4u);
-        sh_splat[3u * li] = splats[v];
-        sh_splat[3u * li + 1u] = splats[v + 1u];
-        sh_splat[3u * li + 2u] = splats[v + 2u];
-        sh_span[li] = tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), (tile % g.tiles_x) * TILE, (tile / g.tiles_x) * TILE);
+        sh_splat[2u * li] = splats[v];
+        sh_splat[2u * li + 1u] = splats[v + 1u];
+        sh_splat_tail[li] = splats[v + 2u].xy;
+        sh_span[li] = tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), origin.x, origin.y, rules.smooth_cutoff);
     }
 }
 
 // Stages the batch of entries lo..lo + n and folds its masks (every invocation calls it, after
 // clearing its accumulators; barriers inside).
-fn back_prepare(li: u32, range_x: u32, lo: u32, n: u32, tile: u32) {
-    back_stage(li, range_x, lo, n, tile);
+fn back_prepare(li: u32, range_x: u32, lo: u32, n: u32, origin: vec2<u32>, rules: Rules) {
+    back_stage(li, range_x, lo, n, origin, rules);
     workgroupBarrier();
     fold_masks(li, n);
     workgroupBarrier();
@@ -111,9 +124,9 @@ fn back_mask(col: u32, row: u32, st: Back, lo: u32, n: u32) -> u32 {
     return pixel_mask(col, row) & below;
 }
 
-// Staged splat k: (u v A B) (C opacity r g) (b depth - -).
+// Staged splat k: (u v A B) (C opacity r g) (b depth 0 0).
 fn staged(k: u32) -> array<vec4<f32>, 3> {
-    return array<vec4<f32>, 3>(sh_splat[3u * k], sh_splat[3u * k + 1u], sh_splat[3u * k + 2u]);
+    return array<vec4<f32>, 3>(sh_splat[2u * k], sh_splat[2u * k + 1u], vec4<f32>(sh_splat_tail[k], 0.0, 0.0));
 }
 
 // A pixel's step back through one splat: its screen-space gradient and its state behind it.
@@ -125,7 +138,7 @@ struct Step {
 // The screen-space gradient of staged splat `s` at this pixel when `apply` (zeros otherwise,
 // and when alpha < 1/255), SGRAD floats in three vec4 (du dv dA dB) (dC d_opacity dr dg)
 // (db d_depth - -), and the pixel's state stepped back through it.
-fn back_step(s: array<vec4<f32>, 3>, apply: bool, st_in: Back) -> Step {
+fn back_step(s: array<vec4<f32>, 3>, apply: bool, st_in: Back, rules: Rules) -> Step {
     var out = Step(array<vec4<f32>, 3>(), st_in);
     let s0 = s[0];
     let s1 = s[1];
@@ -140,14 +153,14 @@ fn back_step(s: array<vec4<f32>, 3>, apply: bool, st_in: Back) -> Step {
     let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
     let gauss = exp(power);
     let raw_alpha = opacity * gauss;
-    let alpha = min(raw_alpha, g.alpha_max);
-    if apply && power <= 0.0 && alpha >= g.alpha_min {
+    let alpha = min(raw_alpha, rules.alpha_max);
+    if apply && power <= 0.0 && alpha >= rules.alpha_min {
         let one_minus = 1.0 - alpha;
         let t_before = st_in.t / one_minus;
         let w = alpha * t_before;
         let ar = st_in.la * st_in.lc + (1.0 - st_in.la) * st_in.acc;
         var d_alpha = t_before * dot(sc - ar, st_in.gcd) + st_in.extra / one_minus;
-        if !(raw_alpha <= g.alpha_max) {
+        if !(raw_alpha <= rules.alpha_max) {
             d_alpha = 0.0;
         }
         let d_power = gauss * opacity * d_alpha;

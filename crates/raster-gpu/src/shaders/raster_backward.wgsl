@@ -25,14 +25,15 @@ fn add_to(idx: u32, v: f32) {
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>) {
     let tile = wid.x;
     let row0 = lid.y * PIXEL_ROWS;
+    let info = back_tile(tile, li);
+    let rules = compositing_rules();
     var st: array<Back, PIXEL_ROWS>;
     var last = 0u;
     for (var r = 0u; r < PIXEL_ROWS; r++) {
-        st[r] = back_start(tile, lid.x, row0 + r);
+        st[r] = back_start(info.origin, lid.x, row0 + r);
         last = max(last, st[r].last);
     }
-    let range = back_range(tile, li, last);
-    var hi = range.z;
+    var hi = back_max_last(li, last);
     loop {
         if hi == 0u {
             break;
@@ -43,7 +44,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         for (var q = li; q < n * BANDS * SGRAD; q += TILE * BANDS) {
             atomicStore(&acc_grad[q], 0u);
         }
-        back_prepare(li, range.x, lo, n, tile);
+        back_prepare(li, info.range.x, lo, n, info.origin, rules);
         var mine = array<u32, PIXEL_ROWS>();
         var any = 0u;
         for (var r = 0u; r < PIXEL_ROWS; r++) {
@@ -56,7 +57,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             let s = staged(k);
             var v = array<vec4<f32>, 3>();
             for (var r = 0u; r < PIXEL_ROWS; r++) {
-                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r]);
+                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r], rules);
                 st[r] = step.st;
                 v[0] += step.grad[0];
                 v[1] += step.grad[1];

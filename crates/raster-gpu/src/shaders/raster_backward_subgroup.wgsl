@@ -27,14 +27,15 @@ fn main(
     let tile = wid.x;
     let col = li % TILE;
     let row0 = (li / TILE) * PIXEL_ROWS;
+    let info = back_tile(tile, li);
+    let rules = compositing_rules();
     var st: array<Back, PIXEL_ROWS>;
     var last = 0u;
     for (var r = 0u; r < PIXEL_ROWS; r++) {
-        st[r] = back_start(tile, col, row0 + r);
+        st[r] = back_start(info.origin, col, row0 + r);
         last = max(last, st[r].last);
     }
-    let range = back_range(tile, li, last);
-    var hi = range.z;
+    var hi = back_max_last(li, last);
     loop {
         if hi == 0u {
             break;
@@ -42,7 +43,7 @@ fn main(
         let lo = max(hi, BATCH) - BATCH;
         let n = hi - lo;
         workgroupBarrier();
-        back_prepare(li, range.x, lo, n, tile);
+        back_prepare(li, info.range.x, lo, n, info.origin, rules);
         var mine = array<u32, PIXEL_ROWS>();
         var any = 0u;
         for (var r = 0u; r < PIXEL_ROWS; r++) {
@@ -59,7 +60,7 @@ fn main(
             let s = staged(k);
             var v = array<vec4<f32>, 3>();
             for (var r = 0u; r < PIXEL_ROWS; r++) {
-                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r]);
+                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r], rules);
                 st[r] = step.st;
                 v[0] += step.grad[0];
                 v[1] += step.grad[1];

@@ -39,6 +39,7 @@ var<workgroup> sh_tan: array<vec4<f32>, BATCH * TANGENT_VECS>;
 // alternating by batch, so that one is reset while the other is read.
 var<workgroup> sh_vis: array<atomic<u32>, 2>;
 var<workgroup> range_s: vec2<u32>;
+var<workgroup> origin_s: vec2<u32>; // the tile's first pixel
 var<workgroup> saturated: atomic<u32>; // pixels of the tile that stopped compositing
 var<workgroup> saturated_s: u32;
 
@@ -60,15 +61,20 @@ struct Front {
 @compute @workgroup_size(TILE, TILE / PIXEL_ROWS)
 fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>) {
     let tile = wid.x;
-    let tx0 = (tile % g.tiles_x) * TILE;
-    let ty0 = (tile / g.tiles_x) * TILE;
-    let px = tx0 + lid.x;
-    let row0 = lid.y * PIXEL_ROWS; // this invocation's first row in the tile
     if li == 0u {
         range_s = vec2<u32>(ranges[2u * tile], ranges[2u * tile + 1u]);
+        origin_s = vec2<u32>(tile % g.tiles_x, tile / g.tiles_x) * TILE;
         atomicStore(&saturated, 0u);
     }
     let range = workgroupUniformLoad(&range_s);
+    // Loaded once, outside the loops: a compiler that keeps values across barriers in a frame
+    // (llvmpipe's coroutines) recomputes arithmetic at every use, per-lane divisions included.
+    let origin = workgroupUniformLoad(&origin_s);
+    let tx0 = origin.x;
+    let ty0 = origin.y;
+    let rules = compositing_rules();
+    let px = tx0 + lid.x;
+    let row0 = lid.y * PIXEL_ROWS; // this invocation's first row in the tile
     let fx = f32(px);
     var pix: array<Front, PIXEL_ROWS>;
     var outside = 0u;
@@ -112,7 +118,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
                 sh_splat[2u * li] = splats[v];
                 sh_splat[2u * li + 1u] = splats[v + 1u];
                 sh_splat_tail[li] = splats[v + 2u].xy;
-                sh_span[li] = tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), tx0, ty0);
+                sh_span[li] = tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), tx0, ty0, rules.smooth_cutoff);
                 if POSE_JACOBIANS {
                     for (var q = 0u; q < TANGENT_VECS; q++) {
                         sh_tan[li * TANGENT_VECS + q] = tangents[gi * TANGENT_VECS + q];
@@ -158,17 +164,17 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
                 let dy = s0.y - f32(ty0 + row0 + r);
                 let power = -0.5 * (s0.z * dx * dx + s1.x * dy * dy) - s0.w * dx * dy;
                 let raw_alpha = s1.y * exp(power);
-                let alpha = min(raw_alpha, g.alpha_max);
+                let alpha = min(raw_alpha, rules.alpha_max);
                 let t = pix[r].t;
                 let t_new = t * (1.0 - alpha);
-                let take = !pix[r].done && (mine[r] & bit) != 0u && power <= 0.0 && alpha >= g.alpha_min;
-                if take && t_new < g.t_min {
+                let take = !pix[r].done && (mine[r] & bit) != 0u && power <= 0.0 && alpha >= rules.alpha_min;
+                if take && t_new < rules.t_min {
                     pix[r].done = true;
                     newly_done += 1u;
                 } else if take {
                     let w = alpha * t;
                     if POSE_JACOBIANS {
-                        let slope = select(0.0, raw_alpha, raw_alpha <= g.alpha_max); // d alpha / d power
+                        let slope = select(0.0, raw_alpha, raw_alpha <= rules.alpha_max); // d alpha / d power
                         let pu = -(s0.z * dx + s0.w * dy);
                         let pv = -(s1.x * dy + s0.w * dx);
                         let pa = -0.5 * dx * dx;
@@ -197,7 +203,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
                     }
                     pix[r].color += w * vec3<f32>(s1.z, s1.w, s2.x);
                     pix[r].depth += w * s2.y;
-                    if t > g.visibility_transmittance {
+                    if t > rules.visibility {
                         seen |= bit;
                     }
                     pix[r].t = t_new;

@@ -18,9 +18,9 @@ fn bit_range(lo: u32, hi: u32) -> u32 {
 }
 
 // The span of a splat with pixel box `box` (x_min, x_max, y_min, y_max, inclusive) in the tile
-// whose first pixel is (tx0, ty0).
-fn tile_span(box: vec4<i32>, tx0: u32, ty0: u32) -> u32 {
-    if g.smooth_cutoff == FLAG_ON {
+// whose first pixel is (tx0, ty0); every tile with the smooth cutoff.
+fn tile_span(box: vec4<i32>, tx0: u32, ty0: u32, smooth_cutoff: bool) -> u32 {
+    if smooth_cutoff {
         return 0xffffffffu;
     }
     let origin = vec4<i32>(i32(tx0), i32(tx0), i32(ty0), i32(ty0));
@@ -48,4 +48,19 @@ fn fold_masks(li: u32, n: u32) {
 // The staged splats that can reach the tile's pixel in column `x`, row `y`.
 fn pixel_mask(x: u32, y: u32) -> u32 {
     return row_mask[y] & col_mask[x];
+}
+
+// The compositing rules of the uniform block, read once into a value: a compiler that keeps
+// values across barriers in a frame (llvmpipe's coroutines) reads uniform members used in a
+// loop as per-lane gathers at every use.
+struct Rules {
+    alpha_min: f32,
+    alpha_max: f32,
+    t_min: f32,
+    visibility: f32,
+    smooth_cutoff: bool,
+}
+
+fn compositing_rules() -> Rules {
+    return Rules(g.alpha_min, g.alpha_max, g.t_min, g.visibility_transmittance, g.smooth_cutoff == FLAG_ON);
 }
