@@ -221,6 +221,8 @@ pub const SPLAT_VALID: u32 = 11;
 pub const SPLAT_BOX: u32 = 12;
 /// Floats of a splat's screen-space gradient: du dv, dA dB dC, d opacity, d rgb, d depth.
 pub const SGRAD: u32 = 10;
+// The compositing backward stores them as SGRAD / 2 vec2.
+const _: () = assert!(SGRAD.is_multiple_of(2));
 /// Floats of a Gaussian before its SH coefficients (parameters and their gradients): mean,
 /// log-scales, quaternion (w x y z), opacity logit, mask logit.
 pub const PARAM_HEAD: u32 = 12;

@@ -17,7 +17,8 @@
 @group(0) @binding(6) var<storage, read> last_entry: array<u32>;
 // Per pixel: dL/d r, g, b, depth, opacity.
 @group(0) @binding(7) var<storage, read> d_pix: array<f32>;
-@group(0) @binding(8) var<storage, read_write> entry_grads: array<f32>;
+// SGRAD / 2 vec2 per entry (vector stores, see raster_forward).
+@group(0) @binding(8) var<storage, read_write> entry_grads: array<vec2<f32>>;
 
 // Per staged splat (u v A B) (C opacity r g) (b depth) (see raster_forward), and its
 // emission position.

@@ -71,14 +71,15 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             }
         }
         workgroupBarrier();
-        for (var q = li; q < n * SGRAD; q += TILE * BANDS) {
-            let e = q / SGRAD;
-            let j = q % SGRAD;
-            var sum = 0.0;
+        for (var q = li; q < n * (SGRAD / 2u); q += TILE * BANDS) {
+            let e = q / (SGRAD / 2u);
+            let j = 2u * (q % (SGRAD / 2u));
+            var sum = vec2<f32>(0.0);
             for (var r = 0u; r < BANDS; r++) {
-                sum += bitcast<f32>(atomicLoad(&acc_grad[(e * BANDS + r) * SGRAD + j]));
+                let a = (e * BANDS + r) * SGRAD + j;
+                sum += vec2<f32>(bitcast<f32>(atomicLoad(&acc_grad[a])), bitcast<f32>(atomicLoad(&acc_grad[a + 1u])));
             }
-            entry_grads[sh_pos[e] * SGRAD + j] = sum;
+            entry_grads[sh_pos[e] * (SGRAD / 2u) + j / 2u] = sum;
         }
         hi = lo;
     }

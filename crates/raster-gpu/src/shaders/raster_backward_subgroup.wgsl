@@ -13,7 +13,7 @@ const MAX_SUBGROUPS: u32 = INVOCATIONS / MIN_SUBGROUP_SIZE;
 // Per staged splat, its three gradient vec4 (see back_step), per subgroup; a slot holds a
 // value only where its subgroup's bit of the batch is set in sg_union (no clearing).
 var<workgroup> acc_sg: array<vec4<f32>, BATCH * 3u * MAX_SUBGROUPS>;
-var<workgroup> sg_union: array<u32, MAX_SUBGROUPS>;
+var<workgroup> sg_union: array<vec4<u32>, MAX_SUBGROUPS / 4u>;
 
 // One-dimensional (subgroup builtins need it).
 @compute @workgroup_size(INVOCATIONS)
@@ -52,7 +52,7 @@ fn main(
         }
         var todo = subgroupOr(any);
         if lane == 0u {
-            sg_union[sg] = todo;
+            sg_union[sg / 4u][sg % 4u] = todo;
         }
         while todo != 0u {
             let k = firstLeadingBit(todo);
@@ -78,21 +78,21 @@ fn main(
             }
         }
         workgroupBarrier();
-        // One vec4 of one entry per invocation: the subgroups that walked it, in order.
+        // One vec4 of one entry per invocation: the subgroups that walked it, in order (a
+        // constant trip count, so that the union words stay in registers).
+        let unions = sg_union;
         for (var q = li; q < n * 3u; q += INVOCATIONS) {
             let e = q / 3u;
             var sum = vec4<f32>(0.0);
-            for (var s = 0u; s < subgroups; s++) {
-                if (sg_union[s] & (1u << e)) != 0u {
+            for (var s = 0u; s < MAX_SUBGROUPS; s++) {
+                if s < subgroups && (unions[s / 4u][s % 4u] & (1u << e)) != 0u {
                     sum += acc_sg[q * MAX_SUBGROUPS + s];
                 }
             }
-            let o = sh_pos[e] * SGRAD + 4u * (q % 3u);
-            entry_grads[o] = sum.x;
-            entry_grads[o + 1u] = sum.y;
+            let o = sh_pos[e] * (SGRAD / 2u) + 2u * (q % 3u);
+            entry_grads[o] = sum.xy;
             if q % 3u != 2u {
-                entry_grads[o + 2u] = sum.z;
-                entry_grads[o + 3u] = sum.w;
+                entry_grads[o + 1u] = sum.zw;
             }
         }
         hi = lo;
