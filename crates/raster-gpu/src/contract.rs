@@ -201,6 +201,10 @@ pub const PIXEL_ROWS: u32 = 4;
 const _: () = assert!(rules::TILE.is_multiple_of(PIXEL_ROWS) && rules::TILE * rules::TILE / PIXEL_ROWS >= 32 && rules::TILE * rules::TILE / PIXEL_ROWS >= 2 * rules::TILE);
 /// Invocations of the 1-D kernels (one per Gaussian, entry or value).
 pub const WORKGROUP: u32 = 256;
+/// Consecutive values each invocation of the prefix sum's `scan_block` and `scan_add` takes.
+pub const SCAN_ITEMS: u32 = 4;
+/// Values per block of the prefix sum (one workgroup of `scan_block`).
+pub const SCAN_BLOCK: u32 = WORKGROUP * SCAN_ITEMS;
 /// Keys per block of the radix sort (one invocation counts and scatters one block).
 pub const RADIX_BLOCK: u32 = 1024;
 /// Invocations of the radix kernels' workgroups.
@@ -773,6 +777,8 @@ pub fn prelude(variant: Variant) -> String {
         ("TILE_PIXELS", rules::TILE * rules::TILE),
         ("PIXEL_ROWS", PIXEL_ROWS),
         ("WORKGROUP", WORKGROUP),
+        ("SCAN_ITEMS", SCAN_ITEMS),
+        ("SCAN_BLOCK", SCAN_BLOCK),
         ("RADIX_BLOCK", RADIX_BLOCK),
         ("RADIX_WORKGROUP", RADIX_WORKGROUP),
         ("RADIX_BITS", RADIX_BITS),

@@ -1,7 +1,7 @@
 //! Device prefix sum and stable radix sort, the two primitives of the tile binning.
 //!
 //! - **Exclusive prefix sum** of `u32` in place, three kernels: `scan_block` (each workgroup
-//!   scans [`WORKGROUP`] values and writes its total), `scan_sums` (one workgroup scans the
+//!   scans [`SCAN_BLOCK`] values and writes its total), `scan_sums` (one workgroup scans the
 //!   totals with a running carry and writes the grand total), `scan_add`.
 //! - **Stable LSD radix sort** of `(key, value)` pairs on the low `bits` bits of the keys,
 //!   [`RADIX_BITS`] per pass: `radix_count` (per block of [`RADIX_BLOCK`] keys, a digit
@@ -11,14 +11,14 @@
 //!
 //! [`GpuSorter`] runs them on their own for tests and embedders.
 
-use crate::contract::{BufferId, Kernel, RADIX_BITS, RADIX_BLOCK, RADIX_WORKGROUP, RadixParams, ScanParams, WORKGROUP};
+use crate::contract::{BufferId, Kernel, RADIX_BITS, RADIX_BLOCK, RADIX_WORKGROUP, RadixParams, SCAN_BLOCK, ScanParams};
 use crate::gpu::{Gpu, GpuOptions, Recorder};
 use crate::GpuError;
 
 /// Queues the exclusive prefix sum of `len` u32 of `data` in place; the total lands in
 /// `Total[total_index]`.
 pub(crate) fn scan(gpu: &mut Gpu, rec: &mut Recorder, data: BufferId, len: u64, total_index: u32) -> Result<(), GpuError> {
-    let blocks = gpu.groups("prefix sum", len, u64::from(WORKGROUP))?;
+    let blocks = gpu.groups("prefix sum", len, u64::from(SCAN_BLOCK))?;
     gpu.ensure(BufferId::Sums, u64::from(blocks) * 4)?;
     let len32 = u32::try_from(len).map_err(|_| too_many(gpu, "prefix sum", len))?;
     let block = ScanParams { len: len32, ..Default::default() };

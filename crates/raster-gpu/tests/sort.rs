@@ -20,7 +20,7 @@ fn sorter() -> Option<GpuSorter> {
     }
 }
 
-const SIZES: [usize; 8] = [0, 1, 7, 255, 256, 257, 4099, 70_001];
+const SIZES: [usize; 12] = [0, 1, 7, 255, 256, 257, 1023, 1024, 1025, 4099, 70_001, 300_001];
 
 #[test]
 fn exclusive_scan_matches_a_serial_sum() {

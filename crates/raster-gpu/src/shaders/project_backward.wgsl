@@ -7,7 +7,8 @@
 @group(0) @binding(3) var<storage, read> counts: array<u32>;
 @group(0) @binding(4) var<storage, read> offsets: array<u32>;
 @group(0) @binding(5) var<storage, read> rank: array<u32>;
-@group(0) @binding(6) var<storage, read> entry_grads: array<f32>;
+// SGRAD / 2 vec2 per entry (raster_backward).
+@group(0) @binding(6) var<storage, read> entry_grads: array<vec2<f32>>;
 @group(0) @binding(7) var<storage, read_write> grads: array<f32>;
 @group(0) @binding(8) var<storage, read_write> twists: array<f32>;
 
@@ -39,19 +40,20 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let gs = param_stride(coeffs);
     // Pose only: the twist, no parameter gradient is written (the host reads none back).
     let want_params = g.pose_only != FLAG_ON;
-    if want_params {
-        for (var k = 0u; k < gs; k++) {
-            grads[i * gs + k] = 0.0;
-        }
+    var pr: Proj;
+    if splats[i * SPLAT + SPLAT_VALID] == 1.0 {
+        pr = project_gaussian(i);
     }
-    for (var k = 0u; k < TWIST; k++) {
-        twists[i * TWIST + k] = 0.0;
-    }
-    if splats[i * SPLAT + SPLAT_VALID] != 1.0 {
-        return;
-    }
-    let pr = project_gaussian(i);
     if !pr.valid {
+        // Zeros (a projected Gaussian writes every value below).
+        if want_params {
+            for (var k = 0u; k < gs; k++) {
+                grads[i * gs + k] = 0.0;
+            }
+        }
+        for (var k = 0u; k < TWIST; k++) {
+            twists[i * TWIST + k] = 0.0;
+        }
         return;
     }
     // Screen-space gradient summed over the Gaussian's entries.
@@ -61,8 +63,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let first = offsets[rank[i]];
     for (var e = first; e < first + counts[i]; e++) {
-        for (var j = 0u; j < SGRAD; j++) {
-            sg[j] += entry_grads[e * SGRAD + j];
+        for (var j = 0u; j < SGRAD / 2u; j++) {
+            let v = entry_grads[e * (SGRAD / 2u) + j];
+            sg[2u * j] += v.x;
+            sg[2u * j + 1u] += v.y;
         }
     }
     let p = pr.p;
