@@ -190,15 +190,24 @@ wgsl_struct! {
     }
 }
 
-/// Pixels of a tile column each invocation of the compositing kernels (forward and backward)
-/// carries: a tile is `TILE * TILE / PIXEL_ROWS` invocations, and a staged splat read once
-/// serves that many pixels. Chosen on llvmpipe (BENCHMARKS.md, "Several pixels per
-/// invocation"), where 4 took 35% less CPU time than 1 in the forward and 59% less in the
-/// backward, and 8 no less than 4.
-pub const PIXEL_ROWS: u32 = 4;
+/// Pixels of a tile column each invocation of a compositing kernel carries ([`Kernel::pixel_rows`]):
+/// a tile is `TILE * TILE / rows` invocations, and a staged splat read once serves `rows`
+/// pixels. Chosen on llvmpipe (BENCHMARKS.md, "Several pixels per invocation"): the
+/// forward is fastest at 8, the backward at 4, the forward with pose Jacobians (ten vec4
+/// of state a pixel) at [`PIXEL_ROWS_JACOBIAN`].
+pub const PIXEL_ROWS_FORWARD: u32 = 8;
+/// [`PIXEL_ROWS_FORWARD`] of the compositing backward.
+pub const PIXEL_ROWS_BACKWARD: u32 = 4;
+/// [`PIXEL_ROWS_FORWARD`] of the forward with pose Jacobians.
+pub const PIXEL_ROWS_JACOBIAN: u32 = 1;
+
 // A tile's invocations must still cover the staging of a forward batch (32 splats, one each)
 // and the fold of the row and column masks (2 x TILE).
-const _: () = assert!(rules::TILE.is_multiple_of(PIXEL_ROWS) && rules::TILE * rules::TILE / PIXEL_ROWS >= 32 && rules::TILE * rules::TILE / PIXEL_ROWS >= 2 * rules::TILE);
+const fn pixel_rows_fit(rows: u32) -> bool {
+    rules::TILE.is_multiple_of(rows) && rules::TILE * rules::TILE / rows >= 32 && rules::TILE * rules::TILE / rows >= 2 * rules::TILE
+}
+const _: () = assert!(pixel_rows_fit(PIXEL_ROWS_FORWARD) && pixel_rows_fit(PIXEL_ROWS_BACKWARD) && pixel_rows_fit(PIXEL_ROWS_JACOBIAN));
+
 /// Invocations of the 1-D kernels (one per Gaussian, entry or value).
 pub const WORKGROUP: u32 = 256;
 /// Consecutive values each invocation of the prefix sum's `scan_block` and `scan_add` takes.
@@ -727,6 +736,17 @@ impl Kernel {
         Bindings { uniform, storage }
     }
 
+    /// Pixels of a tile column per invocation of a compositing kernel (its WGSL
+    /// `PIXEL_ROWS`); 1 for the others, which do not read it.
+    pub fn pixel_rows(self) -> u32 {
+        match self {
+            Kernel::RasterForward => PIXEL_ROWS_FORWARD,
+            Kernel::RasterForwardJacobian => PIXEL_ROWS_JACOBIAN,
+            Kernel::RasterBackward => PIXEL_ROWS_BACKWARD,
+            _ => 1,
+        }
+    }
+
     /// Values of the kernel's pipeline-overridable constants.
     pub fn overrides(self) -> &'static [(&'static str, f64)] {
         match self {
@@ -740,6 +760,10 @@ impl Kernel {
     /// `common.wgsl`, the includes, the kernel's file.
     pub fn source(self, variant: Variant) -> String {
         let mut s = prelude(variant);
+        if self.includes().contains(&Include::Tile) {
+            // Infallible: writing to a String.
+            writeln!(s, "const PIXEL_ROWS: u32 = {}u;", self.pixel_rows()).expect("string write");
+        }
         s.push_str(include_str!("shaders/common.wgsl"));
         for inc in self.includes() {
             s.push_str(inc.source(variant));
@@ -775,7 +799,6 @@ pub fn prelude(variant: Variant) -> String {
     let u32s = [
         ("TILE", rules::TILE),
         ("TILE_PIXELS", rules::TILE * rules::TILE),
-        ("PIXEL_ROWS", PIXEL_ROWS),
         ("WORKGROUP", WORKGROUP),
         ("SCAN_ITEMS", SCAN_ITEMS),
         ("SCAN_BLOCK", SCAN_BLOCK),

@@ -16,7 +16,7 @@
 //! list is in the CPU's order. The compositing stages 32 splats at a time as vec4s, folds their
 //! boxes into row and column bit masks (`tile.wgsl`), and each pixel walks only the splats
 //! whose box holds it; a tile stops once all its pixels are saturated. Forward and backward
-//! give each invocation [`contract::PIXEL_ROWS`] pixels of a tile column, so that a staged
+//! give each invocation several pixels of a tile column ([`Kernel::pixel_rows`]), so that a staged
 //! splat read once serves that many pixels: adapters that run invocations as SIMD lanes on a
 //! CPU (llvmpipe) emulate workgroup-memory reads lane by lane, and there the reads and the
 //! per-invocation control flow are most of a kernel's time. With pose Jacobians,
