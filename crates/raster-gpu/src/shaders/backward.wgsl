@@ -30,10 +30,9 @@ var<workgroup> origin_s: vec2<u32>;
 var<workgroup> max_last: atomic<u32>;
 var<workgroup> max_last_s: u32;
 
-// What a pixel carries back to front.
+// What a pixel carries back to front (its position is the caller's: fewer values to keep
+// per pixel, which a CPU adapter keeps in memory once they outnumber its registers).
 struct Back {
-    px: u32,
-    py: u32,
     // Transmittance in front of the next splat back.
     t: f32,
     // Entries this pixel composited.
@@ -42,11 +41,8 @@ struct Back {
     gcd: vec4<f32>,
     // Terms of dL/dalpha that do not depend on the splat: t_final (dL/d opacity - bg . dL/dc).
     extra: f32,
-    // Colour and depth composited behind, normalised.
+    // Colour and depth composited behind the next splat back, normalised.
     acc: vec4<f32>,
-    // Alpha, colour and depth of the last splat stepped through.
-    la: f32,
-    lc: vec4<f32>,
 }
 
 // The tile's entry range and first pixel, loaded once (every invocation calls it; a barrier
@@ -66,14 +62,12 @@ fn back_tile(tile: u32, li: u32) -> TileInfo {
     return TileInfo(range, workgroupUniformLoad(&origin_s));
 }
 
-// Pixel (col, row) of the tile whose first pixel is `origin`, with its state after the forward.
-fn back_start(origin: vec2<u32>, col: u32, row: u32) -> Back {
+// Pixel (px, py), with its state after the forward.
+fn back_start(px: u32, py: u32) -> Back {
     var st: Back;
-    st.px = origin.x + col;
-    st.py = origin.y + row;
     st.t = 1.0;
-    if st.px < g.width && st.py < g.height {
-        let p = st.py * g.width + st.px;
+    if px < g.width && py < g.height {
+        let p = py * g.width + px;
         st.t = final_t[p];
         st.last = last_entry[p];
         st.gcd = vec4<f32>(d_pix[PIXEL * p], d_pix[PIXEL * p + 1u], d_pix[PIXEL * p + 2u], d_pix[PIXEL * p + 3u]);
@@ -139,7 +133,7 @@ struct Step {
 // The screen-space gradient of staged splat `s` at this pixel when `apply` (zeros otherwise,
 // and when alpha < 1/255), SGRAD floats in three vec4 (du dv dA dB) (dC d_opacity dr dg)
 // (db d_depth - -), and the pixel's state stepped back through it.
-fn back_step(s: array<vec4<f32>, 3>, apply: bool, st_in: Back, rules: Rules) -> Step {
+fn back_step(s: array<vec4<f32>, 3>, apply: bool, st_in: Back, fx: f32, fy: f32, rules: Rules) -> Step {
     var out = Step(array<vec4<f32>, 3>(), st_in);
     let s0 = s[0];
     let s1 = s[1];
@@ -149,8 +143,8 @@ fn back_step(s: array<vec4<f32>, 3>, apply: bool, st_in: Back, rules: Rules) -> 
     let c = s1.x;
     let opacity = s1.y;
     let sc = vec4<f32>(s1.z, s1.w, s2.x, s2.y);
-    let dx = s0.x - f32(st_in.px);
-    let dy = s0.y - f32(st_in.py);
+    let dx = s0.x - fx;
+    let dy = s0.y - fy;
     let power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy;
     let gauss = exp(power);
     let raw_alpha = opacity * gauss;
@@ -159,8 +153,7 @@ fn back_step(s: array<vec4<f32>, 3>, apply: bool, st_in: Back, rules: Rules) -> 
         let one_minus = 1.0 - alpha;
         let t_before = st_in.t / one_minus;
         let w = alpha * t_before;
-        let ar = st_in.la * st_in.lc + (1.0 - st_in.la) * st_in.acc;
-        var d_alpha = t_before * dot(sc - ar, st_in.gcd) + st_in.extra / one_minus;
+        var d_alpha = t_before * dot(sc - st_in.acc, st_in.gcd) + st_in.extra / one_minus;
         if !(raw_alpha <= rules.alpha_max) {
             d_alpha = 0.0;
         }
@@ -168,9 +161,7 @@ fn back_step(s: array<vec4<f32>, 3>, apply: bool, st_in: Back, rules: Rules) -> 
         out.grad[0] = vec4<f32>(-d_power * (a * dx + b * dy), -d_power * (c * dy + b * dx), -0.5 * dx * dx * d_power, -dx * dy * d_power);
         out.grad[1] = vec4<f32>(-0.5 * dy * dy * d_power, gauss * d_alpha, w * st_in.gcd.x, w * st_in.gcd.y);
         out.grad[2] = vec4<f32>(w * st_in.gcd.z, w * st_in.gcd.w, 0.0, 0.0);
-        out.st.acc = ar;
-        out.st.lc = sc;
-        out.st.la = alpha;
+        out.st.acc = alpha * sc + (1.0 - alpha) * st_in.acc;
         out.st.t = t_before;
     }
     return out;

@@ -30,10 +30,11 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
     var st: array<Back, PIXEL_ROWS>;
     var last = 0u;
     for (var r = 0u; r < PIXEL_ROWS; r++) {
-        st[r] = back_start(info.origin, lid.x, row0 + r);
+        st[r] = back_start(info.origin.x + lid.x, info.origin.y + row0 + r);
         last = max(last, st[r].last);
     }
     var hi = back_max_last(li, last);
+    let fx = f32(info.origin.x + lid.x);
     loop {
         if hi == 0u {
             break;
@@ -57,7 +58,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             let s = staged(k);
             var v = array<vec4<f32>, 3>();
             for (var r = 0u; r < PIXEL_ROWS; r++) {
-                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r], rules);
+                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r], fx, f32(info.origin.y + row0 + r), rules);
                 st[r] = step.st;
                 v[0] += step.grad[0];
                 v[1] += step.grad[1];

@@ -32,10 +32,11 @@ fn main(
     var st: array<Back, PIXEL_ROWS>;
     var last = 0u;
     for (var r = 0u; r < PIXEL_ROWS; r++) {
-        st[r] = back_start(info.origin, col, row0 + r);
+        st[r] = back_start(info.origin.x + col, info.origin.y + row0 + r);
         last = max(last, st[r].last);
     }
     var hi = back_max_last(li, last);
+    let fx = f32(info.origin.x + col);
     loop {
         if hi == 0u {
             break;
@@ -60,7 +61,7 @@ fn main(
             let s = staged(k);
             var v = array<vec4<f32>, 3>();
             for (var r = 0u; r < PIXEL_ROWS; r++) {
-                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r], rules);
+                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r], fx, f32(info.origin.y + row0 + r), rules);
                 st[r] = step.st;
                 v[0] += step.grad[0];
                 v[1] += step.grad[1];
@@ -70,11 +71,17 @@ fn main(
             let s0 = group_sum4(v[0]);
             let s1 = group_sum4(v[1]);
             let s2 = group_sum2(v[2].xy);
-            // Every invocation of the subgroup is here (its union walk is uniform).
-            if lane == 0u {
-                acc_sg[(3u * k) * MAX_SUBGROUPS + sg] = s0;
-                acc_sg[(3u * k + 1u) * MAX_SUBGROUPS + sg] = s1;
-                acc_sg[(3u * k + 2u) * MAX_SUBGROUPS + sg] = vec4<f32>(s2, 0.0, 0.0);
+            // Every invocation of the subgroup is here (its union walk is uniform) and holds
+            // the sums: lanes 0, 1, 2 store one vec4 each (one store, not three, on adapters
+            // that emulate stores lane by lane).
+            if lane < 3u {
+                var part = s0;
+                if lane == 1u {
+                    part = s1;
+                } else if lane == 2u {
+                    part = vec4<f32>(s2, 0.0, 0.0);
+                }
+                acc_sg[(3u * k + lane) * MAX_SUBGROUPS + sg] = part;
             }
         }
         workgroupBarrier();
