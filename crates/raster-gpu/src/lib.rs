@@ -479,6 +479,14 @@ impl GpuRasterizer {
         if entries > 0 {
             enc.clear_buffer(self.gpu.buf(BufferId::EntryGrads), 0, Some(entries * u64::from(SGRAD) * 4));
         }
+        // Zeros for the Gaussians project_backward does not project (it writes every value of
+        // the others): a memset, not a per-invocation loop of stores.
+        if n > 0 {
+            if wanted == Wanted::All {
+                enc.clear_buffer(self.gpu.buf(BufferId::Grads), 0, Some(n as u64 * gs * 4));
+            }
+            enc.clear_buffer(self.gpu.buf(BufferId::Twists), 0, Some(n as u64 * u64::from(TWIST) * 4));
+        }
         let tile_groups = self.gpu.groups("tiles of the image", u64::from(tiles), 1)?;
         let gauss_groups = self.gpu.groups("gaussians", n as u64, u64::from(WORKGROUP))?;
         let mut rec = Recorder::default();

@@ -45,15 +45,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         pr = project_gaussian(i);
     }
     if !pr.valid {
-        // Zeros (a projected Gaussian writes every value below).
-        if want_params {
-            for (var k = 0u; k < gs; k++) {
-                grads[i * gs + k] = 0.0;
-            }
-        }
-        for (var k = 0u; k < TWIST; k++) {
-            twists[i * TWIST + k] = 0.0;
-        }
+        // Its gradients stay the zeros the host cleared the buffers to (a projected Gaussian
+        // writes every value below).
         return;
     }
     // Screen-space gradient summed over the Gaussian's entries.
