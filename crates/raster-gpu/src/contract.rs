@@ -232,6 +232,8 @@ pub const SPLAT_RADIUS: u32 = 10;
 pub const SPLAT_VALID: u32 = 11;
 /// Offset of a splat's pixel box in its floats.
 pub const SPLAT_BOX: u32 = 12;
+// project.wgsl stores a splat as four vec4 in this order.
+const _: () = assert!(SPLAT == 16 && SPLAT_RADIUS == 10 && SPLAT_VALID == 11 && SPLAT_BOX == 12);
 /// Floats of a splat's screen-space gradient: du dv, dA dB dC, d opacity, d rgb, d depth.
 pub const SGRAD: u32 = 10;
 // The compositing backward stores them as SGRAD / 2 vec2.

@@ -2,7 +2,8 @@
 // tile count, and the depth sort key (culled Gaussians: key 0xffffffff, count 0).
 @group(0) @binding(0) var<uniform> g: Globals;
 @group(0) @binding(1) var<storage, read> params: array<f32>;
-@group(0) @binding(2) var<storage, read_write> splats: array<f32>;
+// SPLAT / 4 vec4 per Gaussian (vector stores: llvmpipe emulates each store lane by lane).
+@group(0) @binding(2) var<storage, read_write> splats: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> counts: array<u32>;
 @group(0) @binding(4) var<storage, read_write> rects: array<vec4<u32>>;
 @group(0) @binding(5) var<storage, read_write> depth_keys: array<u32>;
@@ -18,11 +19,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let pr = project_gaussian(i);
     let rect = tile_rect(pr);
     let on_screen = pr.valid && pr.opacity > 0.0 && rect.x < rect.y && rect.z < rect.w;
-    let s = i * SPLAT;
+    let s = i * (SPLAT / 4u);
     depth_vals[i] = i;
     if !on_screen {
-        for (var k = 0u; k < SPLAT; k++) {
-            splats[s + k] = 0.0;
+        for (var k = 0u; k < SPLAT / 4u; k++) {
+            splats[s + k] = vec4<f32>(0.0);
         }
         counts[i] = 0u;
         rects[i] = vec4<u32>(0u);
@@ -30,23 +31,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         radii[i] = 0.0;
         return;
     }
-    splats[s] = pr.uv.x;
-    splats[s + 1u] = pr.uv.y;
-    splats[s + 2u] = pr.conic.x;
-    splats[s + 3u] = pr.conic.y;
-    splats[s + 4u] = pr.conic.z;
-    splats[s + 5u] = pr.opacity;
+    // (u v A B) (C opacity r g) (b depth radius valid) (box), as SPLAT / SPLAT_RADIUS /
+    // SPLAT_VALID / SPLAT_BOX lay them out.
     let color = max(pr.color_raw, vec3<f32>(0.0));
-    splats[s + 6u] = color.x;
-    splats[s + 7u] = color.y;
-    splats[s + 8u] = color.z;
-    splats[s + 9u] = pr.p.z;
-    splats[s + SPLAT_RADIUS] = pr.radius;
-    splats[s + SPLAT_VALID] = 1.0;
-    splats[s + SPLAT_BOX] = bitcast<f32>(pr.bbox.x);
-    splats[s + SPLAT_BOX + 1u] = bitcast<f32>(pr.bbox.y);
-    splats[s + SPLAT_BOX + 2u] = bitcast<f32>(pr.bbox.z);
-    splats[s + SPLAT_BOX + 3u] = bitcast<f32>(pr.bbox.w);
+    splats[s] = vec4<f32>(pr.uv, pr.conic.x, pr.conic.y);
+    splats[s + 1u] = vec4<f32>(pr.conic.z, pr.opacity, color.x, color.y);
+    splats[s + 2u] = vec4<f32>(color.z, pr.p.z, pr.radius, 1.0);
+    splats[s + SPLAT_BOX / 4u] = bitcast<vec4<f32>>(pr.bbox);
     counts[i] = (rect.y - rect.x) * (rect.w - rect.z);
     rects[i] = rect;
     depth_keys[i] = bitcast<u32>(pr.p.z);
