@@ -96,7 +96,7 @@ fn back_stage(li: u32, range_x: u32, lo: u32, n: u32, origin: vec2<u32>, rules: 
         sh_splat[2u * li] = splats[v];
         sh_splat[2u * li + 1u] = splats[v + 1u];
         sh_splat_tail[li] = splats[v + 2u].xy;
-        sh_span[li] = tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), origin.x, origin.y, rules.smooth_cutoff);
+        stage_span(li, tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), origin.x, origin.y, rules.smooth_cutoff));
     }
 }
 

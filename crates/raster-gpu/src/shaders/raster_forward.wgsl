@@ -118,7 +118,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
                 sh_splat[2u * li] = splats[v];
                 sh_splat[2u * li + 1u] = splats[v + 1u];
                 sh_splat_tail[li] = splats[v + 2u].xy;
-                sh_span[li] = tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), tx0, ty0, rules.smooth_cutoff);
+                stage_span(li, tile_span(bitcast<vec4<i32>>(splats[v + SPLAT_BOX / 4u]), tx0, ty0, rules.smooth_cutoff));
                 if POSE_JACOBIANS {
                     for (var q = 0u; q < TANGENT_VECS; q++) {
                         sh_tan[li * TANGENT_VECS + q] = tangents[gi * TANGENT_VECS + q];

@@ -5,7 +5,8 @@
 // is a rectangle a pixel's splats are row_mask[its row] & col_mask[its column]. The including
 // kernel declares `const BATCH: u32` (at most 32: one bit per staged splat).
 
-var<workgroup> sh_span: array<u32, BATCH>;
+// Span of staged splat k at [k / 4][k % 4]: the fold reads four with one vector load.
+var<workgroup> sh_span: array<vec4<u32>, (BATCH + 3u) / 4u>;
 var<workgroup> row_mask: array<u32, TILE>;
 var<workgroup> col_mask: array<u32, TILE>;
 
@@ -28,15 +29,25 @@ fn tile_span(box: vec4<i32>, tx0: u32, ty0: u32, smooth_cutoff: bool) -> u32 {
     return bit_range(local.x, local.y) | (bit_range(local.z, local.w) << TILE);
 }
 
+// Stages the span of splat k.
+fn stage_span(k: u32, span: u32) {
+    sh_span[k / 4u][k % 4u] = span;
+}
+
 // Folds the spans of the `n` staged splats into the row and column masks (invocations
 // 0..2 * TILE; the caller puts barriers around it).
 fn fold_masks(li: u32, n: u32) {
     if li < 2u * TILE {
         let bit = 1u << (li ^ TILE); // rows are the high half of a span, columns the low
         var m = 0u;
-        for (var k = 0u; k < n; k++) {
-            m |= select(0u, 1u << k, (sh_span[k] & bit) != 0u);
+        for (var q = 0u; q < (BATCH + 3u) / 4u; q++) {
+            let spans = sh_span[q];
+            for (var c = 0u; c < 4u; c++) {
+                m |= select(0u, 1u << (4u * q + c), (spans[c] & bit) != 0u);
+            }
         }
+        // Spans past n are stale (a previous batch's).
+        m &= select(0u, 0xffffffffu >> (32u - n), n > 0u);
         if li < TILE {
             row_mask[li] = m;
         } else {
