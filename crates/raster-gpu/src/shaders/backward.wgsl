@@ -109,14 +109,14 @@ fn back_prepare(li: u32, range_x: u32, lo: u32, n: u32, origin: vec2<u32>, rules
     workgroupBarrier();
 }
 
-// The staged splats pixel (col, row) of the tile steps back through in the batch of entries
-// lo.. (its box splats before its `last`).
-fn back_mask(col: u32, row: u32, st: Back, lo: u32, n: u32) -> u32 {
+// The staged splats a pixel whose box mask is `mask` (pixel_masks) steps back through in the
+// batch of entries lo.. (its box splats before its `last`).
+fn back_mask(mask: u32, st: Back, lo: u32, n: u32) -> u32 {
     var below = 0u;
     if st.last > lo {
         below = 0xffffffffu >> (32u - min(st.last - lo, n));
     }
-    return pixel_mask(col, row) & below;
+    return mask & below;
 }
 
 // Staged splat k: (u v A B) (C opacity r g) (b depth 0 0).

@@ -46,10 +46,11 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             atomicStore(&acc_grad[q], 0u);
         }
         back_prepare(li, info.range.x, lo, n, info.origin, rules);
+        let masks = pixel_masks(lid.x, row0);
         var mine = array<u32, PIXEL_ROWS>();
         var any = 0u;
         for (var r = 0u; r < PIXEL_ROWS; r++) {
-            mine[r] = back_mask(lid.x, row0 + r, st[r], lo, n);
+            mine[r] = back_mask(masks[r], st[r], lo, n);
             any |= mine[r];
         }
         // Every staged splat with a uniform index (uniform loads), back to front.

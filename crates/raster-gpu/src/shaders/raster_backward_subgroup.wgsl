@@ -45,10 +45,11 @@ fn main(
         let n = hi - lo;
         workgroupBarrier();
         back_prepare(li, info.range.x, lo, n, info.origin, rules);
+        let masks = pixel_masks(col, row0);
         var mine = array<u32, PIXEL_ROWS>();
         var any = 0u;
         for (var r = 0u; r < PIXEL_ROWS; r++) {
-            mine[r] = back_mask(col, row0 + r, st[r], lo, n);
+            mine[r] = back_mask(masks[r], st[r], lo, n);
             any |= mine[r];
         }
         var todo = subgroupOr(any);

@@ -136,11 +136,12 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         // order, and its subgroup their union (see below), so SIMD-on-CPU adapters
         // (llvmpipe), which run both sides of a branch, do not evaluate every splat of the
         // list at every pixel.
+        let masks = pixel_masks(lid.x, row0);
         var mine = array<u32, PIXEL_ROWS>();
         var any = 0u;
         for (var r = 0u; r < PIXEL_ROWS; r++) {
             if !pix[r].done {
-                mine[r] = pixel_mask(lid.x, row0 + r);
+                mine[r] = masks[r];
                 any |= mine[r];
             }
         }

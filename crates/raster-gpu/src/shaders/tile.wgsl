@@ -7,7 +7,8 @@
 
 // Span of staged splat k at [k / 4][k % 4]: the fold reads four with one vector load.
 var<workgroup> sh_span: array<vec4<u32>, (BATCH + 3u) / 4u>;
-var<workgroup> row_mask: array<u32, TILE>;
+// Row y at [y / 4][y % 4]: an invocation reads its rows four at a time.
+var<workgroup> row_mask: array<vec4<u32>, TILE / 4u>;
 var<workgroup> col_mask: array<u32, TILE>;
 
 // Bits lo..hi-1 (0 <= lo, hi <= 16).
@@ -49,16 +50,27 @@ fn fold_masks(li: u32, n: u32) {
         // Spans past n are stale (a previous batch's).
         m &= select(0u, 0xffffffffu >> (32u - n), n > 0u);
         if li < TILE {
-            row_mask[li] = m;
+            row_mask[li / 4u][li % 4u] = m;
         } else {
             col_mask[li - TILE] = m;
         }
     }
 }
 
-// The staged splats that can reach the tile's pixel in column `x`, row `y`.
-fn pixel_mask(x: u32, y: u32) -> u32 {
-    return row_mask[y] & col_mask[x];
+// The staged splats that can reach the tile's pixels in column `x`, rows row0 ..
+// row0 + PIXEL_ROWS (the including kernel declares PIXEL_ROWS).
+fn pixel_masks(x: u32, row0: u32) -> array<u32, PIXEL_ROWS> {
+    let col = col_mask[x];
+    var m = array<u32, PIXEL_ROWS>();
+    var quad = vec4<u32>();
+    for (var r = 0u; r < PIXEL_ROWS; r++) {
+        let y = row0 + r;
+        if r == 0u || y % 4u == 0u {
+            quad = row_mask[y / 4u];
+        }
+        m[r] = quad[y % 4u] & col;
+    }
+    return m;
 }
 
 // The compositing rules of the uniform block, read once into a value: a compiler that keeps
