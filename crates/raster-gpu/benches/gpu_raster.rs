@@ -6,7 +6,7 @@
 //! Run: `cargo bench -p motiongs-raster-gpu --bench gpu_raster` (prints the adapter; skips
 //! without one).
 
-use motiongs_core::{GaussianGrads, OutputGrads, Rasterizer, RenderOutput, benchmark_scene};
+use motiongs_core::{GaussianGrads, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, benchmark_scene};
 use motiongs_raster_cpu::CpuRasterizer;
 use motiongs_raster_gpu::{GpuOptions, GpuRasterizer, KernelTime, Profiling, Subgroups};
 
@@ -23,8 +23,9 @@ fn main() {
     divan::main();
 }
 
-/// Device time per kernel of a forward, a backward and a pose-only backward (timestamp
-/// queries; each dispatch in its own pass, so the sum exceeds an unprofiled run a little).
+/// Device time per kernel of a forward, a backward, a pose-only backward and a forward with
+/// pose Jacobians (timestamp queries; each dispatch in its own pass, so the sum exceeds an
+/// unprofiled run a little), for each kernel variant the adapter runs.
 fn report_kernel_times() {
     for subgroups in [Subgroups::Auto, Subgroups::Generic, Subgroups::Off] {
         kernel_times(subgroups);
@@ -68,6 +69,10 @@ fn kernel_times(subgroups: Subgroups) {
     });
     phase("640x480, 100k pose-only backward", &mut r, &mut |r| {
         r.backward_pose(&view, &cloud, &d_out, &mut g).unwrap();
+    });
+    let mut jac = PoseJacobians::default();
+    phase("640x480, 100k forward with pose Jacobians", &mut r, &mut |r| {
+        r.forward_with_pose_jacobians(&view, &cloud, &mut out, &mut jac).unwrap().unwrap();
     });
 }
 
