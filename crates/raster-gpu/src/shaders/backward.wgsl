@@ -166,3 +166,18 @@ fn back_step(s: array<vec4<f32>, 3>, apply: bool, st_in: Back, fx: f32, fy: f32,
     }
     return out;
 }
+
+// Steps the invocation's PIXEL_ROWS pixels (column x = fx, rows y0 ..) back through staged
+// splat k where their masks `mine` have it; their screen-space gradients summed.
+fn back_rows(k: u32, mine: array<u32, PIXEL_ROWS>, st: ptr<function, array<Back, PIXEL_ROWS>>, fx: f32, y0: u32, rules: Rules) -> array<vec4<f32>, 3> {
+    let s = staged(k);
+    var v = array<vec4<f32>, 3>();
+    for (var r = 0u; r < PIXEL_ROWS; r++) {
+        let step = back_step(s, (mine[r] & (1u << k)) != 0u, (*st)[r], fx, f32(y0 + r), rules);
+        (*st)[r] = step.st;
+        v[0] += step.grad[0];
+        v[1] += step.grad[1];
+        v[2] += step.grad[2];
+    }
+    return v;
+}

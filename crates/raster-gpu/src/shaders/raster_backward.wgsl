@@ -56,15 +56,7 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
         // Every staged splat with a uniform index (uniform loads), back to front.
         for (var kk = n; kk > 0u; kk--) {
             let k = kk - 1u;
-            let s = staged(k);
-            var v = array<vec4<f32>, 3>();
-            for (var r = 0u; r < PIXEL_ROWS; r++) {
-                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r], fx, f32(info.origin.y + row0 + r), rules);
-                st[r] = step.st;
-                v[0] += step.grad[0];
-                v[1] += step.grad[1];
-                v[2] += step.grad[2];
-            }
+            let v = back_rows(k, mine, &st, fx, info.origin.y + row0, rules);
             if (any & (1u << k)) != 0u {
                 let o = (k * BANDS + lid.y) * SGRAD;
                 for (var j = 0u; j < SGRAD; j++) {

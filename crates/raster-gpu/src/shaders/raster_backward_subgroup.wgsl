@@ -59,15 +59,7 @@ fn main(
         while todo != 0u {
             let k = firstLeadingBit(todo);
             todo &= ~(1u << k);
-            let s = staged(k);
-            var v = array<vec4<f32>, 3>();
-            for (var r = 0u; r < PIXEL_ROWS; r++) {
-                let step = back_step(s, (mine[r] & (1u << k)) != 0u, st[r], fx, f32(info.origin.y + row0 + r), rules);
-                st[r] = step.st;
-                v[0] += step.grad[0];
-                v[1] += step.grad[1];
-                v[2] += step.grad[2];
-            }
+            let v = back_rows(k, mine, &st, fx, info.origin.y + row0, rules);
             // SGRAD = 10 floats: the third vec4's last two are zeros, not reduced.
             let s0 = group_sum4(v[0]);
             let s1 = group_sum4(v[1]);
