@@ -100,8 +100,8 @@ fn back_stage(li: u32, range_x: u32, lo: u32, n: u32, origin: vec2<u32>, rules: 
     }
 }
 
-// Stages the batch of entries lo..lo + n and folds its masks (every invocation calls it, after
-// clearing its accumulators; barriers inside).
+// Stages the batch of entries lo..lo + n and folds its masks (every invocation calls it;
+// barriers inside).
 fn back_prepare(li: u32, range_x: u32, lo: u32, n: u32, origin: vec2<u32>, rules: Rules) {
     back_stage(li, range_x, lo, n, origin, rules);
     workgroupBarrier();

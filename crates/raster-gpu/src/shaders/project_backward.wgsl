@@ -40,13 +40,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let gs = param_stride(coeffs);
     // Pose only: the twist, no parameter gradient is written (the host reads none back).
     let want_params = g.pose_only != FLAG_ON;
-    var pr: Proj;
-    if splats[i * SPLAT + SPLAT_VALID] == 1.0 {
-        pr = project_gaussian(i);
+    // An unprojected Gaussian's gradients stay the zeros the host cleared the buffers to (a
+    // projected one writes every value below).
+    if splats[i * SPLAT + SPLAT_VALID] != 1.0 {
+        return;
     }
+    let pr = project_gaussian(i);
     if !pr.valid {
-        // Its gradients stay the zeros the host cleared the buffers to (a projected Gaussian
-        // writes every value below).
         return;
     }
     // Screen-space gradient summed over the Gaussian's entries.

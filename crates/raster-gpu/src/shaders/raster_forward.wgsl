@@ -161,6 +161,11 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
             let s1 = sh_splat[2u * k + 1u];
             let s2 = sh_splat_tail[k];
             let dx = s0.x - fx;
+            let tb = k * TANGENT_VECS; // the splat's staged pose tangent (POSE_JACOBIANS)
+            var color_moves = false;
+            if POSE_JACOBIANS {
+                color_moves = sh_tan[tb + 1u][TANGENT_COLOR_FLAG_SLOT - 4u] != 0.0;
+            }
             for (var r = 0u; r < PIXEL_ROWS; r++) {
                 let dy = s0.y - f32(ty0 + row0 + r);
                 let power = -0.5 * (s0.z * dx * dx + s1.x * dy * dy) - s0.w * dx * dy;
@@ -181,8 +186,6 @@ fn main(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(local_invocation_
                         let pa = -0.5 * dx * dx;
                         let pb = -dx * dy;
                         let pc = -0.5 * dy * dy;
-                        let tb = k * TANGENT_VECS;
-                        let color_moves = sh_tan[tb + 1u][TANGENT_COLOR_FLAG_SLOT - 4u] != 0.0;
                         for (var h = 0u; h < 2u; h++) {
                             let row = tb + h;
                             let d_power = pu * sh_tan[row + 2u * TANGENT_MEAN_U] + pv * sh_tan[row + 2u * TANGENT_MEAN_V]
