@@ -4,7 +4,7 @@ import sys
 
 m = json.load(open(sys.argv[1]))
 keys = ["frames", "tracked_frames", "information_keyframes", "tracking_failures", "ate_keyframes_m",
-        "ate_information_keyframes_m", "ate_all_frames_m", "psnr_db", "ssim", "gaussians", "map_bytes", "fps"]
+        "ate_information_keyframes_m", "ate_all_frames_m", "rpe_keyframes_translation_m", "rpe_keyframes_rotation_deg", "psnr_db", "ssim", "gaussians", "map_bytes", "fps"]
 print({k: m[k] for k in keys})
 print("per_frame", m["per_frame"])
 print("seconds", m["seconds"])

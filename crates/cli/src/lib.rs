@@ -95,8 +95,9 @@ enum Command {
         #[arg(long, default_value_t = 1.5, requires = "wall_image")]
         wall_image_width: f64,
     },
-    /// Absolute trajectory error (RMSE, metres) of an estimate against ground truth (TUM files,
-    /// `--gt` and `--est`), or PSNR, SSIM and LPIPS of one image against a reference
+    /// Absolute trajectory error (RMSE, metres) and relative pose error (translation and
+    /// rotation, as `evo_rpe`) of an estimate against ground truth (TUM files, `--gt` and
+    /// `--est`), or PSNR, SSIM and LPIPS of one image against a reference
     /// (`--image` and `--reference`).
     #[command(group(clap::ArgGroup::new("what").required(true).args(["gt", "image"])))]
     Eval {
@@ -112,6 +113,9 @@ enum Command {
         /// Largest timestamp difference of a match, seconds.
         #[arg(long, default_value_t = metrics::DEFAULT_MAX_TIME_DIFF)]
         max_time_diff: f64,
+        /// Pose delta of the RPE, in matched poses (`evo_rpe --delta N --delta_unit f`).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+        rpe_delta: u32,
         /// An image (PNG or JPEG) to measure against `--reference`.
         #[arg(long, requires = "reference")]
         image: Option<PathBuf>,
@@ -207,8 +211,8 @@ pub fn execute(cli: Cli, policies: &motiongs_slam::PolicyRegistry) -> Result<()>
                 );
             }
         }
-        Command::Eval { gt, est, align, max_time_diff, image, reference, lpips_weights, json } => match (gt, est, image, reference) {
-            (Some(gt), Some(est), None, None) => eval_trajectories(&gt, &est, align, max_time_diff, json, cli.quiet)?,
+        Command::Eval { gt, est, align, max_time_diff, rpe_delta, image, reference, lpips_weights, json } => match (gt, est, image, reference) {
+            (Some(gt), Some(est), None, None) => eval_trajectories(&gt, &est, align, max_time_diff, rpe_delta as usize, json, cli.quiet)?,
             (None, None, Some(image), Some(reference)) => eval_images(&image, &reference, lpips_weights.as_deref(), json, cli.quiet)?,
             _ => bail!("eval needs --gt and --est (trajectories) or --image and --reference (images)"),
         },
@@ -258,7 +262,7 @@ fn write_synthetic(cfg: &SyntheticConfig, out: &Path, force: bool) -> Result<()>
 }
 
 /// `motiongs eval --gt --est`: the ATE of an estimate.
-fn eval_trajectories(gt: &Path, est: &Path, align: AlignArg, max_time_diff: f64, json: bool, quiet: bool) -> Result<()> {
+fn eval_trajectories(gt: &Path, est: &Path, align: AlignArg, max_time_diff: f64, rpe_delta: usize, json: bool, quiet: bool) -> Result<()> {
     let reference = Trajectory::read_tum(gt)?;
     let estimate = Trajectory::read_tum(est)?;
     if reference.is_empty() {
@@ -273,13 +277,17 @@ fn eval_trajectories(gt: &Path, est: &Path, align: AlignArg, max_time_diff: f64,
         AlignArg::None => Alignment::None,
     };
     let r = metrics::ate(&reference, &estimate, alignment, max_time_diff)?;
+    let rpe = metrics::rpe(&reference, &estimate, alignment, rpe_delta, max_time_diff)?;
     if json {
         println!("{}", serde_json::json!({
             "ate_rmse_m": r.rmse, "ate_mean_m": r.mean, "ate_max_m": r.max,
             "matched": r.matched, "alignment": alignment, "scale": r.alignment.scale,
+            "rpe_translation_m": rpe.translation_rmse, "rpe_rotation_deg": rpe.rotation_rmse_deg,
+            "rpe_pairs": rpe.pairs, "rpe_delta": rpe_delta,
         }));
     } else if !quiet {
         println!("ATE RMSE {:.6} m over {} matched poses (mean {:.6} m, max {:.6} m, scale {:.6})", r.rmse, r.matched, r.mean, r.max, r.alignment.scale);
+        println!("RPE RMSE {:.6} m, {:.6} deg over {} pose pairs {rpe_delta} apart", rpe.translation_rmse, rpe.rotation_rmse_deg, rpe.pairs);
     }
     Ok(())
 }

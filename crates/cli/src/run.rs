@@ -499,6 +499,9 @@ where
                     _ => String::new(),
                 }
             );
+            if let (Some(t), Some(r)) = (m.rpe_keyframes_translation_m, m.rpe_keyframes_rotation_deg) {
+                println!("RPE between keyframes: {:.2} cm, {r:.3} deg", t * 100.0);
+            }
         } else {
             println!("ATE: no ground truth for this data");
         }

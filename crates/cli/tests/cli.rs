@@ -92,6 +92,16 @@ fn eval_matches_evo_and_prints_json() {
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert!((v["ate_rmse_m"].as_f64().unwrap() - 0.816847).abs() < 2e-6, "{v}");
     assert_eq!(v["matched"], 72);
+    // The RPE of a pair with rotation drift: evo_rpe -as --delta 4 --delta_unit f printed
+    // 0.048838 m and 0.449536 deg over 20 pairs (fixtures/rpe.json).
+    let (gt, est) = (core_fixture("pair3_gt.txt"), core_fixture("pair3_est.txt"));
+    let o = motiongs(&["eval", "--gt", &gt, "--est", &est, "--align", "sim3", "--rpe-delta", "4"]);
+    assert!(stdout(&o).contains("RPE RMSE 0.048838 m, 0.449536 deg over 20 pose pairs 4 apart"), "{}", stdout(&o));
+    let o = motiongs(&["eval", "--gt", &gt, "--est", &est, "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!((v["rpe_translation_m"].as_f64().unwrap() - 0.044067).abs() < 2e-6 && (v["rpe_rotation_deg"].as_f64().unwrap() - 0.412665).abs() < 2e-6, "{v}");
+    assert_eq!(v["rpe_pairs"], 82);
+    assert_eq!(motiongs(&["eval", "--gt", &gt, "--est", &est, "--rpe-delta", "0"]).status.code(), Some(2));
 }
 
 #[test]
@@ -201,6 +211,12 @@ fn run_writes_the_results_folder() {
     let o = motiongs(&["eval", "--gt", seq.join("groundtruth.txt").to_str().unwrap(), "--est", out.join("trajectory.txt").to_str().unwrap(), "--json"]);
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert!((v["ate_rmse_m"].as_f64().unwrap() - m["ate_all_frames_m"].as_f64().unwrap()).abs() < 1e-9);
+    // ... and so does its RPE between the keyframes.
+    let o = motiongs(&["eval", "--gt", seq.join("groundtruth.txt").to_str().unwrap(), "--est", out.join("keyframes.txt").to_str().unwrap(), "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    for (eval_key, run_key) in [("rpe_translation_m", "rpe_keyframes_translation_m"), ("rpe_rotation_deg", "rpe_keyframes_rotation_deg")] {
+        assert!((v[eval_key].as_f64().unwrap() - m[run_key].as_f64().unwrap()).abs() < 1e-9, "{eval_key}: {v} / {m}");
+    }
 }
 
 #[test]

@@ -2,6 +2,8 @@
 //!
 //! - [`ate`]: absolute trajectory error, RMSE of positions after Umeyama alignment (SE(3) for
 //!   RGB-D, Sim(3) for monocular), poses matched by nearest timestamp like `evo` does.
+//! - [`rpe`]: relative pose error between poses a fixed number of matches apart, translation
+//!   and rotation (`evo_rpe`), in the ATE alignment's scale.
 //! - [`psnr`]: `10 log10(1 / MSE)` for images in `[0, 1]`, optionally over a pixel mask.
 //! - [`psnr_over_positive_reference`]: the same over the values where the reference is `> 0`
 //!   (MonoGS's evaluation).
@@ -136,8 +138,9 @@ fn rms_spread(points: &[DVec3]) -> f64 {
 /// Default timestamp tolerance of the association, seconds (as `evo`).
 pub const DEFAULT_MAX_TIME_DIFF: f64 = 0.01;
 
-/// ATE RMSE of `estimate` against `reference` (both `world_from_camera`).
-pub fn ate(reference: &Trajectory, estimate: &Trajectory, alignment: Alignment, max_diff: f64) -> Result<AteResult, CoreError> {
+/// Poses matched by timestamp and the alignment `reference_from_estimate` fitted to their
+/// positions: what [`ate`] and [`rpe`] share.
+fn matched_and_aligned(reference: &Trajectory, estimate: &Trajectory, alignment: Alignment, max_diff: f64) -> Result<(Vec<(usize, usize)>, Sim3), CoreError> {
     let pairs = associate(reference, estimate, max_diff);
     let min = if alignment == Alignment::None { 1 } else { 3 };
     if pairs.len() < min {
@@ -166,7 +169,13 @@ pub fn ate(reference: &Trajectory, estimate: &Trajectory, alignment: Alignment, 
         Alignment::Se3 => umeyama(&ests, &refs, false)?,
         Alignment::Sim3 => umeyama(&ests, &refs, true)?,
     };
-    let errs: Vec<f64> = ests.iter().zip(&refs).map(|(e, r)| (align.act(*e) - *r).length()).collect();
+    Ok((pairs, align))
+}
+
+/// ATE RMSE of `estimate` against `reference` (both `world_from_camera`).
+pub fn ate(reference: &Trajectory, estimate: &Trajectory, alignment: Alignment, max_diff: f64) -> Result<AteResult, CoreError> {
+    let (pairs, align) = matched_and_aligned(reference, estimate, alignment, max_diff)?;
+    let errs: Vec<f64> = pairs.iter().map(|&(r, e)| (align.act(estimate.poses[e].translation) - reference.poses[r].translation).length()).collect();
     let n = errs.len() as f64;
     Ok(AteResult {
         rmse: (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
@@ -175,6 +184,50 @@ pub fn ate(reference: &Trajectory, estimate: &Trajectory, alignment: Alignment, 
         matched: errs.len(),
         alignment: align,
     })
+}
+
+/// Result of an RPE evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RpeResult {
+    /// RMSE of the relative translation error, metres (after the alignment's scale).
+    pub translation_rmse: f64,
+    /// RMSE of the relative rotation error, degrees.
+    pub rotation_rmse_deg: f64,
+    /// Number of pose pairs compared.
+    pub pairs: usize,
+    /// The scale applied to the estimate's translations (1 unless [`Alignment::Sim3`]).
+    pub scale: f64,
+}
+
+/// Relative pose error of `estimate` against `reference` (both `world_from_camera`), as
+/// `evo_rpe` computes it with `--delta DELTA --delta_unit f` on the poses matched by
+/// timestamp (its default pairing: matched poses `0, delta, 2 delta, ...`, each with the
+/// next): for each pair `(i, j = i + delta)`,
+/// `E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j)` with `Q` the reference and `P` the estimate; the
+/// translation error is `|t(E)|`, the rotation error the angle of `R(E)`. A rigid alignment
+/// does not change relative poses; [`Alignment::Sim3`] scales the estimate's translations by
+/// the Umeyama scale first (`evo_rpe -as`), as a monocular trajectory needs.
+pub fn rpe(reference: &Trajectory, estimate: &Trajectory, alignment: Alignment, delta: usize, max_diff: f64) -> Result<RpeResult, CoreError> {
+    if delta == 0 {
+        return Err(CoreError::Metric("RPE needs a pose delta of at least 1".into()));
+    }
+    let (pairs, align) = matched_and_aligned(reference, estimate, alignment, max_diff)?;
+    if pairs.len() <= delta {
+        return Err(CoreError::Metric(format!("RPE with delta {delta} needs more than {delta} matched poses, got {}", pairs.len())));
+    }
+    let scaled = |p: Se3| Se3::new(p.rotation, p.translation * align.scale);
+    let (mut t2, mut r2) = (0.0, 0.0);
+    let starts: Vec<usize> = (0..pairs.len() - delta).step_by(delta).collect();
+    let n = starts.len();
+    for &k in &starts {
+        let ((ri, ei), (rj, ej)) = (pairs[k], pairs[k + delta]);
+        let truth = reference.poses[ri].inverse() * reference.poses[rj];
+        let est = scaled(estimate.poses[ei]).inverse() * scaled(estimate.poses[ej]);
+        let e = truth.inverse() * est;
+        t2 += e.translation.length_squared();
+        r2 += e.rotation.log().length().to_degrees().powi(2);
+    }
+    Ok(RpeResult { translation_rmse: (t2 / n as f64).sqrt(), rotation_rmse_deg: (r2 / n as f64).sqrt(), pairs: n, scale: align.scale })
 }
 
 /// Aligns a whole trajectory with a similarity (for plots).

@@ -35,6 +35,46 @@ fn ate_matches_evo() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
+fn rpe_reference() -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(fixture("rpe.json")).unwrap()).unwrap()
+}
+
+/// `evo_rpe` on three pairs (the third with rotation noise and drift), SE(3) and Sim(3)
+/// alignment, pose deltas 1 and 4 (evo's consecutive pairing).
+#[test]
+fn rpe_matches_evo() {
+    let r = rpe_reference();
+    let mut failures = Vec::new();
+    let mut compared = 0;
+    for pair in ["pair1", "pair2", "pair3"] {
+        let gt = Trajectory::read_tum(&fixture(&format!("{pair}_gt.txt"))).unwrap();
+        let est = Trajectory::read_tum(&fixture(&format!("{pair}_est.txt"))).unwrap();
+        for (key, align) in [("se3", Alignment::Se3), ("sim3", Alignment::Sim3)] {
+            for delta in [1, 4] {
+                let name = format!("{pair}_{key}_delta{delta}");
+                let expected = &r["rpe"][&name];
+                let ours = metrics::rpe(&gt, &est, align, delta, metrics::DEFAULT_MAX_TIME_DIFF).unwrap();
+                let pairs = expected["pairs"].as_u64().unwrap() as usize;
+                if ours.pairs != pairs {
+                    failures.push(format!("{name}: {} pairs, evo {pairs}", ours.pairs));
+                }
+                // evo prints six decimals (metres, degrees): 2e-6 against the printout; the
+                // full-precision API value to 1e-9.
+                for (field, value) in [("translation", ours.translation_rmse), ("rotation_deg", ours.rotation_rmse_deg)] {
+                    let cli = expected[field]["evo_rpe_cli"].as_f64().unwrap();
+                    let api = expected[field]["evo_api"].as_f64().unwrap();
+                    compared += 1;
+                    if !((value - cli).abs() <= 2e-6 && (value - api).abs() <= 1e-9) {
+                        failures.push(format!("{name} {field}: ours {value}, evo {cli} / {api}"));
+                    }
+                }
+            }
+        }
+    }
+    assert_eq!(compared, 24);
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
 #[test]
 fn psnr_and_ssim_match_scikit_image() {
     let r = reference();

@@ -136,6 +136,12 @@ pub struct SlamMetrics {
     /// Scale of the all-frame ATE's alignment `reference_from_estimate` (1 with SE(3);
     /// monocular: metres of the ground truth per unit of the map).
     pub ate_scale: Option<f64>,
+    /// RPE between consecutive tracked frames (the keyframes of `ate_keyframes_m`): RMSE of
+    /// the relative translation error (m, in the ATE alignment's scale) ...
+    pub rpe_keyframes_translation_m: Option<f64>,
+    /// ... and of the relative rotation error (degrees). A monocular run whose rotation
+    /// drifts (BENCHMARKS.md, "Monocular drift") shows here before it shows in the ATE.
+    pub rpe_keyframes_rotation_deg: Option<f64>,
     /// PSNR (dB) on the evaluation frames, over the pixels of the protocol (`evaluation`).
     pub psnr_db: Option<f64>,
     /// SSIM on the same frames.
@@ -976,6 +982,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             ate_information_keyframes_m: None,
             ate_all_frames_m: None,
             ate_scale: None,
+            rpe_keyframes_translation_m: None,
+            rpe_keyframes_rotation_deg: None,
             ate_alignment: if self.cfg.mode == Mode::Rgbd { Alignment::Se3 } else { Alignment::Sim3 },
             psnr_db: None,
             ssim: None,
@@ -1072,6 +1080,9 @@ impl<R: Rasterizer> Finished<R> {
         m.evaluation = protocol.describe();
         let ate = |est: &Trajectory| (gt.len() >= 3).then(|| metrics::ate(&gt, est, m.ate_alignment, metrics::DEFAULT_MAX_TIME_DIFF).ok()).flatten();
         m.ate_keyframes_m = ate(&out.keyframes).map(|r| r.rmse);
+        let rpe = (gt.len() >= 3).then(|| metrics::rpe(&gt, &out.keyframes, m.ate_alignment, 1, metrics::DEFAULT_MAX_TIME_DIFF).ok()).flatten();
+        m.rpe_keyframes_translation_m = rpe.as_ref().map(|r| r.translation_rmse);
+        m.rpe_keyframes_rotation_deg = rpe.map(|r| r.rotation_rmse_deg);
         // The information keyframes (the mapped subset of the tracked frames), by timestamp.
         let mapped: std::collections::HashSet<usize> = out.information_keyframes.iter().copied().collect();
         let info_stamps: Vec<f64> = self.stamps.iter().filter(|(i, _)| mapped.contains(i)).map(|s| s.1).collect();
