@@ -8,8 +8,12 @@ fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
 }
 
+fn reference_json(name: &str) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(fixture(name)).unwrap()).unwrap()
+}
+
 fn reference() -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(fixture("reference.json")).unwrap()).unwrap()
+    reference_json("reference.json")
 }
 
 #[test]
@@ -35,15 +39,11 @@ fn ate_matches_evo() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
-fn rpe_reference() -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(fixture("rpe.json")).unwrap()).unwrap()
-}
-
 /// `evo_rpe` on three pairs (the third with rotation noise and drift), SE(3) and Sim(3)
 /// alignment, pose deltas 1 and 4 (evo's consecutive pairing).
 #[test]
 fn rpe_matches_evo() {
-    let r = rpe_reference();
+    let r = reference_json("rpe.json");
     let mut failures = Vec::new();
     let mut compared = 0;
     for pair in ["pair1", "pair2", "pair3"] {
