@@ -497,6 +497,32 @@ mod tests {
         assert!(r.rmse > 0.1);
     }
 
+    /// A rigid (or, with Sim(3), similar) copy has no relative error; a rotation added to
+    /// every step shows as that angle per pair; a delta the matches cannot span is an error.
+    #[test]
+    fn rpe_ignores_alignment_and_measures_step_errors() {
+        let truth: Vec<Se3> = (0..12).map(|i| Se3::exp([0.1 * i as f64, 0.02 * i as f64, 0.01, 0.0, 0.0, 0.05 * i as f64])).collect();
+        let reference = Trajectory { stamps: (0..12).map(|i| i as f64).collect(), poses: truth.clone() };
+        let offset = Sim3::new(So3::exp(DVec3::new(0.4, -0.1, 0.7)), DVec3::new(1.0, -2.0, 0.5), 0.3);
+        let moved = Trajectory { stamps: reference.stamps.clone(), poses: truth.iter().map(|p| Se3::new(offset.rotation * p.rotation, offset.act(p.translation))).collect() };
+        let r = rpe(&reference, &moved, Alignment::Sim3, 1, 0.01).unwrap();
+        assert!(r.translation_rmse < 1e-9 && r.rotation_rmse_deg < 1e-6 && r.pairs == 11 && (r.scale - 1.0 / 0.3).abs() < 1e-9, "{r:?}");
+        // Without the scale, the relative translations are 0.3 times too short.
+        assert!(rpe(&reference, &moved, Alignment::Se3, 1, 0.01).unwrap().translation_rmse > 0.05);
+        // 0.5 degrees more rotation about z at every pose, growing (the truth turns about z
+        // too, so the two commute): each step is 0.5 deg off.
+        let drifted = Trajectory {
+            stamps: reference.stamps.clone(),
+            poses: truth.iter().enumerate().map(|(i, p)| Se3::new(p.rotation * So3::exp(DVec3::new(0.0, 0.0, (0.5 * i as f64).to_radians())), p.translation)).collect(),
+        };
+        let r = rpe(&reference, &drifted, Alignment::Se3, 1, 0.01).unwrap();
+        assert!((r.rotation_rmse_deg - 0.5).abs() < 1e-6, "{r:?}");
+        let r = rpe(&reference, &drifted, Alignment::Se3, 3, 0.01).unwrap();
+        assert!((r.rotation_rmse_deg - 1.5).abs() < 1e-6 && r.pairs == 3, "{r:?}");
+        assert!(rpe(&reference, &drifted, Alignment::Se3, 12, 0.01).unwrap_err().to_string().contains("delta 12"));
+        assert!(rpe(&reference, &drifted, Alignment::Se3, 0, 0.01).is_err());
+    }
+
     #[test]
     fn ate_needs_matches() {
         let a = traj(&[DVec3::ZERO; 5]);
