@@ -216,10 +216,9 @@ pub fn rpe(reference: &Trajectory, estimate: &Trajectory, alignment: Alignment, 
         return Err(CoreError::Metric(format!("RPE with delta {delta} needs more than {delta} matched poses, got {}", pairs.len())));
     }
     let scaled = |p: Se3| Se3::new(p.rotation, p.translation * align.scale);
-    let (mut t2, mut r2) = (0.0, 0.0);
-    let starts: Vec<usize> = (0..pairs.len() - delta).step_by(delta).collect();
-    let n = starts.len();
-    for &k in &starts {
+    let (mut t2, mut r2, mut n) = (0.0, 0.0, 0usize);
+    for k in (0..pairs.len() - delta).step_by(delta) {
+        n += 1;
         let ((ri, ei), (rj, ej)) = (pairs[k], pairs[k + delta]);
         let truth = reference.poses[ri].inverse() * reference.poses[rj];
         let est = scaled(estimate.poses[ei]).inverse() * scaled(estimate.poses[ej]);

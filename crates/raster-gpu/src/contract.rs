@@ -190,16 +190,15 @@ wgsl_struct! {
     }
 }
 
-/// Pixels of a tile column each invocation of a compositing kernel carries ([`Kernel::pixel_rows`]):
-/// a tile is `TILE * TILE / rows` invocations, and a staged splat read once serves `rows`
-/// pixels. Chosen on llvmpipe (BENCHMARKS.md, "wgpu on llvmpipe: four to eight pixels per
-/// invocation"): the
-/// forward is fastest at 8, the backward at 4, the forward with pose Jacobians (ten vec4
-/// of state a pixel) at [`PIXEL_ROWS_JACOBIAN`].
+/// Pixels of a tile column each invocation of the compositing forward carries
+/// ([`Kernel::pixel_rows`]): a tile is `TILE * TILE / rows` invocations, and a staged splat
+/// read once serves `rows` pixels. Chosen per kernel on llvmpipe (BENCHMARKS.md, "wgpu on
+/// llvmpipe: four to eight pixels per invocation"): the forward is fastest at 8, the backward
+/// at 4, the forward with pose Jacobians (ten vec4 of state a pixel) at 1.
 pub const PIXEL_ROWS_FORWARD: u32 = 8;
-/// [`PIXEL_ROWS_FORWARD`] of the compositing backward.
+/// Pixels per invocation of the compositing backward (see [`PIXEL_ROWS_FORWARD`]).
 pub const PIXEL_ROWS_BACKWARD: u32 = 4;
-/// [`PIXEL_ROWS_FORWARD`] of the forward with pose Jacobians.
+/// Pixels per invocation of the forward with pose Jacobians (see [`PIXEL_ROWS_FORWARD`]).
 pub const PIXEL_ROWS_JACOBIAN: u32 = 1;
 
 // A tile's invocations must still cover the staging of a forward batch (32 splats, one each)
