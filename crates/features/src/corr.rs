@@ -340,7 +340,7 @@ pub const MIN_DISTINCTIVENESS: f32 = 0.05;
 
 /// Mean motion norm over the cells whose flow is trusted: the match reaches
 /// `min_confidence`, is distinct (see [`CellFlow::distinctiveness`] and
-/// [`MIN_DISTINCTIVENESS`]), lands inside the `w x h` map, and agrees with the median flow
+/// `MIN_DISTINCTIVENESS`), lands inside the `w x h` map, and agrees with the median flow
 /// vector of those cells to within `1.5 + 0.5 |median|` cells (a repetitive texture's wrong
 /// match does not). 0 when no cell is trusted.
 pub fn mean_motion(flow: &[CellFlow], w: usize, h: usize, min_confidence: f32) -> f32 {

@@ -16,7 +16,7 @@
 //! level `max(COST_NOISE_FRACTION c0, COST_NOISE_FLOOR)` the inverse-depth standard deviation is
 //! `sigma_rho = sqrt(noise / a)`. A pixel gets a depth only if its patch has texture
 //! (`min_texture`, the patch's standard deviation of luminance), the best ZNCC reaches
-//! `min_zncc`, no other minimum farther than `UNIQUENESS_SAMPLES` (3) samples comes within
+//! `min_zncc`, no other minimum farther than `UNIQUENESS_SAMPLES` samples comes within
 //! `min_margin` of it (repeated texture), the minimum is not at the range's end, and
 //! `sigma_rho / rho <= max_relative_sigma`.
 //!
