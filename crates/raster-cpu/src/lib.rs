@@ -11,13 +11,13 @@
 //!   alpha below 1/255 skipped, a pixel stops when its transmittance would fall below `1e-4`.
 //! - Pixel `(x, y)` is sampled at the point `(x, y)` (integer pixel centres, OpenCV convention;
 //!   gsplat samples at `+0.5`).
-//! - **Support**: with [`Cutoff::Hard`](motiongs_core::Cutoff::Hard) a Gaussian touches exactly the pixels where its alpha
-//!   reaches 1/255; its opacity-aware box (`|dx| <= sqrt(2 ln(255 o) cov_xx)`, likewise in y)
-//!   only bounds the work, it never changes a result (gsplat-style tile culling by the 3-sigma
-//!   radius would drop pixels with alpha above 1/255 beyond 3 sigma when `o > 0.35`). The
-//!   reported screen radius is the 3DGS one, `ceil(3 sqrt(lambda_max))`, for pruning. With
-//!   [`Cutoff::Smooth`](motiongs_core::Cutoff::Smooth) a Gaussian touches every pixel, nothing is clamped, skipped or stopped,
-//!   and the compact mask is the plain sigmoid, so that finite differences see the same
+//! - **Support**: with [`Cutoff::Hard`](motiongs_core::Cutoff::Hard) a Gaussian touches exactly
+//!   the pixels where its alpha reaches 1/255; its opacity-aware box (`|dx| <= sqrt(2 ln(255 o)
+//!   cov_xx)`, likewise in y) only bounds the work, it never changes a result (gsplat-style tile
+//!   culling by the 3-sigma radius would drop pixels with alpha above 1/255 beyond 3 sigma when
+//!   `o > 0.35`). The reported screen radius is the 3DGS one, `ceil(3 sqrt(lambda_max))`, for
+//!   pruning. With [`Cutoff::Smooth`](motiongs_core::Cutoff::Smooth) a Gaussian touches every
+//!   pixel, nothing is clamped, skipped or stopped, and the compact mask is the plain sigmoid, so that finite differences see the same
 //!   function the analytic gradient differentiates.
 //! - Pose gradient: `dL/dtau` for `T_cw <- Exp(tau) T_cw`, `tau = (rho, theta)`, flowing through
 //!   the means, through `W` in the screen covariance and through the SH view direction.

@@ -20,9 +20,9 @@ pub enum Threads {
     /// output (run it inside a one-thread rayon pool for bit-identical results).
     Single,
     /// Tracking and mapping on two threads talking through channels. Tracking reads the map
-    /// as far as mapping has got, so results depend on the threads' timing: the same on an
-    /// idle machine, not under load (a monocular run moved from 2.45 to 1.63 cm,
-    /// BENCHMARKS.md, "A new machine: dev-2c-epyc baselines").
+    /// as far as mapping has got, so results depend on the threads' timing: reproducible on
+    /// an idle machine, not under load (BENCHMARKS.md, "A new machine: dev-2c-epyc
+    /// baselines").
     Dual,
 }
 
