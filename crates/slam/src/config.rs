@@ -19,10 +19,10 @@ pub enum Threads {
     /// Tracking and mapping interleaved on the calling thread: the same input gives the same
     /// output (run it inside a one-thread rayon pool for bit-identical results).
     Single,
-    /// Tracking and mapping on two threads talking through channels. Tracking reads the map
-    /// as far as mapping has got, so results depend on the threads' timing: reproducible on
-    /// an idle machine, not under load (BENCHMARKS.md, "A new machine: dev-2c-epyc
-    /// baselines").
+    /// Tracking and mapping on two threads talking through channels: mapping a keyframe
+    /// overlaps tracking the frames after it. The same output as `Single` for the same input
+    /// (tracking takes each map at a point the frames fix, `mapping.max_keyframes_ahead`), on
+    /// a loaded machine too; only the time differs.
     Dual,
 }
 
@@ -214,9 +214,13 @@ pub struct KeyframeConfig {
 pub struct MappingConfig {
     /// Joint-optimisation iterations per new information keyframe.
     pub iterations: usize,
-    /// Two-thread mode: tracking waits while the mapping thread has more than this many
-    /// keyframes it has not published a map for (0: wait for every keyframe's map), so that
-    /// the map tracking renders stays fresh and the queue stays bounded.
+    /// How many information keyframes the map tracking renders lags behind: right after
+    /// keyframe `n` is handed to mapping, tracking takes the maps of keyframes up to
+    /// `n - max_keyframes_ahead` (with two threads waiting for mapping to publish them) and no
+    /// newer one, so that the output does not depend on the threads' timing. With two threads
+    /// mapping overlaps tracking by this many keyframes; 0 tracks every frame against the map
+    /// of the newest keyframe (no overlap), as the first keyframe and a monocular map's
+    /// initial phase (`mono_init_keyframes`) always do.
     pub max_keyframes_ahead: usize,
     /// Stop a keyframe's joint optimisation after this many seconds (0: no time budget; the
     /// iteration count alone bounds it). A budget makes runs depend on the machine's speed.

@@ -3,6 +3,13 @@
 //! keyframes to mapping (inline or on its own thread), and at [`Session::finish`] runs the final
 //! refinement. [`Finished::evaluate`] then measures it against a dataset's ground truth.
 //!
+//! Which map tracking renders is fixed by the frames, not by the threads' timing: right after
+//! information keyframe `n` is handed to mapping, tracking takes the maps published for
+//! keyframes up to `n - mapping.max_keyframes_ahead` (waiting for them if mapping has not got
+//! that far) and no newer one, even if mapping has already published it. So
+//! [`Threads::Single`] and [`Threads::Dual`] give the same output for the same input; the second
+//! thread changes only how long it takes (`tests/thread_equivalence.rs`).
+//!
 //! ```
 //! use motiongs_core::{Dataset, SyntheticConfig};
 //! use motiongs_raster_cpu::CpuRasterizer;
@@ -38,6 +45,7 @@ use motiongs_core::{
     Se3, Sim3, Trajectory, View, interpolate_pose,
 };
 use serde::Serialize;
+use std::collections::VecDeque;
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::Instant;
@@ -235,8 +243,9 @@ pub struct FrameReport {
     /// Optimiser iterations spent on the pose (renders: with Jacobians for Gauss-Newton,
     /// forward+backward for Adam).
     pub tracking_iterations: usize,
-    /// Keyframes the mapping thread still had to publish a map for after this frame (0 with
-    /// inline mapping; at most `mapping.max_keyframes_ahead` once the first map exists).
+    /// Keyframes the mapping thread still had to publish a map for when this frame came (0
+    /// with inline mapping; at most `mapping.max_keyframes_ahead` once the first map exists).
+    /// It depends on the threads' timing; what tracking renders does not.
     pub mapping_queue: usize,
     /// Where this frame's time went.
     pub seconds: FrameSeconds,
@@ -369,9 +378,14 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     mapping: Mapping<R>,
     /// The newest map mapping has published (what tracking renders).
     map: GaussianCloud,
-    /// Keyframes handed to the mapping thread that it has not published a map for yet.
+    /// Keyframes handed to mapping whose map tracking has not taken yet: published and waiting
+    /// in `published`, or still being mapped.
     in_flight: usize,
-    /// Sum of `in_flight` after each tracked frame, and its maximum (for the metrics).
+    /// Maps published (in keyframe order) that tracking has not taken yet: it takes them at
+    /// fixed points only ([`Session::take_maps`]), whenever they arrived.
+    published: VecDeque<FromMapper>,
+    /// Sum of the keyframes without a published map after each tracked frame, and its
+    /// maximum (for the metrics).
     queue_sum: usize,
     queue_max: usize,
     /// Tracking iterations and warm-start alignment iterations summed over the pose solves,
@@ -460,6 +474,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             mapping,
             map: GaussianCloud::new(0, MaskMode::Unmasked),
             in_flight: 0,
+            published: VecDeque::new(),
             queue_sum: 0,
             queue_max: 0,
             tracking_iterations: 0,
@@ -546,19 +561,37 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         self.cfg.mode
     }
 
-    /// Takes the newest maps the mapping thread published, if any.
+    /// Collects the maps the mapping thread has published since the last call (without taking
+    /// them: see [`Self::take_maps`]); a mapping error surfaces here.
     fn poll_mapping(&mut self) -> Result<(), SlamError> {
-        let mut updates = Vec::new();
         if let Mapping::Thread { from, .. } = &self.mapping {
             while let Ok(update) = from.try_recv() {
-                updates.push(update?);
+                self.published.push_back(update?);
             }
         }
-        self.in_flight = self.in_flight.saturating_sub(updates.len());
-        for u in updates {
-            apply(u, &mut self.map, &mut self.tracked);
+        Ok(())
+    }
+
+    /// Takes the oldest maps, in order, until at most `limit` keyframes handed to mapping have
+    /// not been taken, waiting for the mapping thread where it has not published them yet.
+    fn take_maps(&mut self, limit: usize) -> Result<(), SlamError> {
+        while self.in_flight > limit {
+            let update = match self.published.pop_front() {
+                Some(u) => u,
+                None => match &self.mapping {
+                    Mapping::Thread { from, .. } => from.recv().map_err(|_| mapping_stopped())??,
+                    Mapping::Inline { .. } => unreachable!("inline mapping publishes every keyframe's map as it is handed over"),
+                },
+            };
+            self.in_flight -= 1;
+            apply(update, &mut self.map, &mut self.tracked);
         }
         Ok(())
+    }
+
+    /// Keyframes handed to mapping that it has not published a map for yet.
+    fn unpublished(&self) -> usize {
+        self.in_flight - self.published.len()
     }
 
     /// Processes one frame: motion filter, tracking, keyframe decisions, mapping. Frames must
@@ -806,34 +839,25 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             let depth = if self.cfg.mode == Mode::Rgbd { frame.depth } else { None };
             let kf = Keyframe { frame: i, timestamp: frame.timestamp, camera_from_world: pose, rgb: frame.rgb, depth, exposure, stereo_partner, estimated_depth: None };
             let t3 = Instant::now();
-            let update = match &mut self.mapping {
-                Mapping::Thread { to, from, .. } => {
+            match &mut self.mapping {
+                Mapping::Thread { to, .. } => {
                     to.send(ToMapper::Keyframe(Box::new(kf), members)).map_err(|_| mapping_stopped())?;
-                    self.in_flight += 1;
-                    // Nothing to track against before the first map exists; later, tracking
-                    // waits while mapping is more than `max_keyframes_ahead` keyframes behind,
-                    // so that the map it tracks against stays fresh.
-                    let limit = if first { 0 } else { self.cfg.mapping.max_keyframes_ahead };
-                    let mut newest = None;
-                    while self.in_flight > limit {
-                        let u = from.recv().map_err(|_| mapping_stopped())??;
-                        self.in_flight -= 1;
-                        if let Some(older) = newest.replace(u) {
-                            apply(older, &mut self.map, &mut self.tracked);
-                        }
-                    }
-                    newest
                 }
                 Mapping::Inline { mapper, seconds } => {
                     mapper.add_keyframe(kf, &members)?;
                     *seconds += t3.elapsed().as_secs_f64();
-                    Some(FromMapper { cloud: mapper.cloud.clone(), poses: mapper.poses() })
+                    self.published.push_back(FromMapper { cloud: mapper.cloud.clone(), poses: mapper.poses() });
                 }
-            };
-            report.seconds.mapping = t3.elapsed().as_secs_f64();
-            if let Some(u) = update {
-                apply(u, &mut self.map, &mut self.tracked);
             }
+            self.in_flight += 1;
+            // Nothing to track against before the first map exists, and a young monocular map
+            // (the initial phase) needs each keyframe's geometry before the next frame; later,
+            // tracking takes the map of the keyframe `max_keyframes_ahead` before this one
+            // (waiting for it), so that the map it tracks against stays fresh and does not
+            // depend on timing.
+            let limit = if first || self.in_initial_phase() { 0 } else { self.cfg.mapping.max_keyframes_ahead };
+            self.take_maps(limit)?;
+            report.seconds.mapping = t3.elapsed().as_secs_f64();
             report.keyframe = KeyframeDecision::Information { evicted: evict };
         }
         if checked && self.in_initial_phase() {
@@ -841,9 +865,10 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             let newest = self.tracked.last().expect("just pushed").camera_from_world;
             self.anchor(newest)?;
         }
-        report.mapping_queue = self.in_flight;
-        self.queue_sum += self.in_flight;
-        self.queue_max = self.queue_max.max(self.in_flight);
+        let queue = self.unpublished();
+        report.mapping_queue = queue;
+        self.queue_sum += queue;
+        self.queue_max = self.queue_max.max(queue);
         let newest = self.tracked.last().expect("just pushed");
         report.world_from_camera = Some(newest.camera_from_world.inverse());
         if let Some(gt) = &self.ground_truth {
@@ -880,14 +905,15 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     fn reinitialise(&mut self, frame: usize, why: &str) -> Result<FrameIssue, SlamError> {
         match &mut self.mapping {
             Mapping::Thread { to, from, .. } => {
-                while self.in_flight > 0 {
+                for _ in 0..self.in_flight - self.published.len() {
                     from.recv().map_err(|_| mapping_stopped())??;
-                    self.in_flight -= 1;
                 }
                 to.send(ToMapper::Reset).map_err(|_| mapping_stopped())?;
             }
             Mapping::Inline { mapper, .. } => mapper.reset(),
         }
+        self.published.clear();
+        self.in_flight = 0;
         let span = match (self.tracked.first(), self.tracked.last()) {
             (Some(a), Some(b)) => format!("{}-{}", a.frame, b.frame),
             _ => "none".into(),
@@ -930,11 +956,14 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                 drop(to);
                 let joined = handle.join().map_err(|_| SlamError::Mapping("mapping thread panicked".into()))??;
                 while let Ok(update) = from.try_recv() {
-                    apply(update?, &mut self.map, &mut self.tracked);
+                    self.published.push_back(update?);
                 }
                 joined
             }
         };
+        for update in std::mem::take(&mut self.published) {
+            apply(update, &mut self.map, &mut self.tracked);
+        }
         if self.tracked.is_empty() {
             let first: Vec<String> = self.issues.iter().take(3).map(|f| format!("frame {}: {}", f.frame, f.problem)).collect();
             return Err(SlamError::Input(format!("no frame could be tracked ({})", first.join("; "))));
