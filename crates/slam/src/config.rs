@@ -19,10 +19,10 @@ pub enum Threads {
     /// Tracking and mapping interleaved on the calling thread: the same input gives the same
     /// output (run it inside a one-thread rayon pool for bit-identical results).
     Single,
-    /// Tracking and mapping on two threads talking through channels: mapping a keyframe
-    /// overlaps tracking the frames after it. The same output as `Single` for the same input
-    /// (tracking takes each map at a point the frames fix, `mapping.max_keyframes_ahead`), on
-    /// a loaded machine too; only the time differs.
+    /// Tracking and mapping on two threads talking through channels: with
+    /// `mapping.max_keyframes_ahead` above 0, mapping a keyframe overlaps tracking the frames
+    /// after it. The same output as `Single` for the same input (tracking takes each map at a
+    /// point the frames fix), on a loaded machine too; only the time differs.
     Dual,
 }
 
@@ -218,9 +218,15 @@ pub struct MappingConfig {
     /// keyframe `n` is handed to mapping, tracking takes the maps of keyframes up to
     /// `n - max_keyframes_ahead` (with two threads waiting for mapping to publish them) and no
     /// newer one, so that the output does not depend on the threads' timing. With two threads
-    /// mapping overlaps tracking by this many keyframes; 0 tracks every frame against the map
-    /// of the newest keyframe (no overlap), as the first keyframe and a monocular map's
-    /// initial phase (`mono_init_keyframes`) always do.
+    /// mapping overlaps tracking by this many keyframes. The first keyframe and a monocular
+    /// map's initial phase (`mono_init_keyframes`) always lag 0.
+    ///
+    /// The default 0 tracks every frame against the newest keyframe's map. On the synthetic
+    /// rooms mapping a keyframe takes 20-50 times as long as tracking a frame, so the overlap of
+    /// 1 saved no time (dev-2c-epyc: 228.8 s at 0 against 234.8 s for the old two-thread
+    /// schedule on the room 300, monocular), and with 1 that room's monocular run drifted to
+    /// 25.2 cm keyframe ATE against 3.31 cm at 0 (BENCHMARKS.md, "Two threads, one output").
+    /// A live camera whose frames must not wait for mapping wants 1 or more.
     pub max_keyframes_ahead: usize,
     /// Stop a keyframe's joint optimisation after this many seconds (0: no time budget; the
     /// iteration count alone bounds it). A budget makes runs depend on the machine's speed.
@@ -404,7 +410,7 @@ impl Default for MappingConfig {
     fn default() -> Self {
         Self {
             iterations: 75,
-            max_keyframes_ahead: 1,
+            max_keyframes_ahead: 0,
             seconds_per_keyframe: 0.0,
             random_older: 2,
             views_per_iteration: 3,

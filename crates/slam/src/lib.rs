@@ -5,8 +5,9 @@
 //! gradients), the keyframe policies (the paper's dual strategy: motion filter + information
 //! filter; and `every-k`), mapping (growth from depth, joint optimisation of window poses and
 //! Gaussians, isotropic regulariser, compact mask, densify/prune, colour refinement) and the
-//! final refinement. Tracking and mapping run on two threads, or interleaved on one for
-//! deterministic runs. This crate never names a rasterizer: the caller hands one in.
+//! final refinement. Tracking and mapping run on two threads or interleaved on one, with the
+//! same output either way (tracking takes each map at a point the frames fix). This crate
+//! never names a rasterizer: the caller hands one in.
 //!
 //! Where the defaults differ from the paper (tracking pixels and solver, the depth terms, the
 //! form of the scale regulariser), and the config field that gives the

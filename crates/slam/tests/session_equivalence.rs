@@ -53,8 +53,8 @@ fn session_reproduces_the_pre_session_run_bit_for_bit() {
     cfg.mapping.prune_contribution = 0.0;
     // The log-scale rate of then (the default became 0.005 on 2026-12-17).
     cfg.mapping.lr_scales = 0.001;
-    // Single-thread tracking rendered the newest keyframe's map then (since 2026-12-17 it
-    // takes the map `max_keyframes_ahead` keyframes back in both threadings, default 1).
+    // Tracking rendered the newest keyframe's map then (since 2026-12-17 it takes the map
+    // `max_keyframes_ahead` keyframes back with either threading; the default 0 is then's).
     cfg.mapping.max_keyframes_ahead = 0;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
     let out = pool.install(|| {

@@ -86,6 +86,8 @@ fn small_config(mode: Mode) -> SlamConfig {
     cfg.tracking.solver = Solver::GaussNewton;
     cfg.mapping.iterations = 6;
     cfg.mapping.final_iterations = 6;
+    // Mapping a keyframe overlaps tracking the frames after it: where timing could matter.
+    cfg.mapping.max_keyframes_ahead = 1;
     cfg
 }
 
