@@ -17,8 +17,8 @@
 //!   culling by the 3-sigma radius would drop pixels with alpha above 1/255 beyond 3 sigma when
 //!   `o > 0.35`). The reported screen radius is the 3DGS one, `ceil(3 sqrt(lambda_max))`, for
 //!   pruning. With [`Cutoff::Smooth`](motiongs_core::Cutoff::Smooth) a Gaussian touches every
-//!   pixel, nothing is clamped, skipped or stopped, and the compact mask is the plain sigmoid, so that finite differences see the same
-//!   function the analytic gradient differentiates.
+//!   pixel, nothing is clamped, skipped or stopped, and the compact mask is the plain sigmoid,
+//!   so that finite differences see the same function the analytic gradient differentiates.
 //! - Pose gradient: `dL/dtau` for `T_cw <- Exp(tau) T_cw`, `tau = (rho, theta)`, flowing through
 //!   the means, through `W` in the screen covariance and through the SH view direction.
 //! - Pose Jacobians ([`Rasterizer::forward_with_pose_jacobians`]): forward mode of the same

@@ -243,8 +243,8 @@ pub struct FrameReport {
     /// Optimiser iterations spent on the pose (renders: with Jacobians for Gauss-Newton,
     /// forward+backward for Adam).
     pub tracking_iterations: usize,
-    /// Keyframes the mapping thread still had to publish a map for when this frame came (0
-    /// with inline mapping; at most `mapping.max_keyframes_ahead` once the first map exists).
+    /// Keyframes the mapping thread still had to publish a map for after this frame (0 with
+    /// inline mapping; at most `mapping.max_keyframes_ahead` once the first map exists).
     /// It depends on the threads' timing; what tracking renders does not.
     pub mapping_queue: usize,
     /// Where this frame's time went.
@@ -903,9 +903,10 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// Discards the map and the poses tracked in it (the mapping thread's queue is drained
     /// first), so that the bootstrap can start again at `frame`; the issue says what was lost.
     fn reinitialise(&mut self, frame: usize, why: &str) -> Result<FrameIssue, SlamError> {
+        let unpublished = self.unpublished();
         match &mut self.mapping {
             Mapping::Thread { to, from, .. } => {
-                for _ in 0..self.in_flight - self.published.len() {
+                for _ in 0..unpublished {
                     from.recv().map_err(|_| mapping_stopped())??;
                 }
                 to.send(ToMapper::Reset).map_err(|_| mapping_stopped())?;

@@ -62,11 +62,13 @@ enum Slow {
 
 fn slam(seq: &InMemoryDataset, cfg: &SlamConfig, slow: Slow) -> SlamOutput {
     let made = AtomicUsize::new(0);
-    let nap = Duration::from_millis(4);
     let make = || {
         let tracker = made.fetch_add(1, Ordering::SeqCst) == 0;
+        // Long enough that each thread in turn is the much slower one (a monocular keyframe's
+        // depth search does not render, so a slow tracker needs the longer nap).
         let pause = match (slow, tracker) {
-            (Slow::Tracking, true) | (Slow::Mapping, false) => nap,
+            (Slow::Tracking, true) => Duration::from_millis(40),
+            (Slow::Mapping, false) => Duration::from_millis(15),
             _ => Duration::ZERO,
         };
         Sleepy { inner: CpuRasterizer::new(), pause }
@@ -88,6 +90,9 @@ fn small_config(mode: Mode) -> SlamConfig {
     cfg.mapping.final_iterations = 6;
     // Mapping a keyframe overlaps tracking the frames after it: where timing could matter.
     cfg.mapping.max_keyframes_ahead = 1;
+    // A short monocular initial phase (which takes every keyframe's map at once), so that
+    // most keyframes take the lagged one.
+    cfg.mapping.mono_init_keyframes = 2;
     cfg
 }
 
@@ -96,7 +101,11 @@ fn check(mode: Mode, frames: usize) {
     let single = SlamConfig { threads: Threads::Single, ..small_config(mode) };
     let dual = SlamConfig { threads: Threads::Dual, ..single.clone() };
     let reference = slam(&seq, &single, Slow::Neither);
-    assert!(reference.information_keyframes.len() >= 3, "too few keyframes to tell the schedules apart: {:?}", reference.information_keyframes);
+    assert!(reference.information_keyframes.len() >= 4, "too few keyframes to tell the schedules apart: {:?}", reference.information_keyframes);
+    // The lag is in force: tracking every frame against the newest keyframe's map gives
+    // another output (else the comparison below would not see a session that ignores it).
+    let fresh = slam(&seq, &SlamConfig { mapping: motiongs_slam::MappingConfig { max_keyframes_ahead: 0, ..single.mapping.clone() }, ..single.clone() }, Slow::Neither);
+    assert!(fingerprint(&fresh) != fingerprint(&reference), "{mode:?}: lag 1 and lag 0 gave the same output");
     let mut differ = Vec::new();
     for (slow, name) in [(Slow::Neither, "neither slow"), (Slow::Tracking, "slow tracking"), (Slow::Mapping, "slow mapping")] {
         let out = slam(&seq, &dual, slow);
@@ -109,10 +118,10 @@ fn check(mode: Mode, frames: usize) {
 
 #[test]
 fn two_threads_give_the_single_thread_output_rgbd() {
-    check(Mode::Rgbd, 30);
+    check(Mode::Rgbd, 60);
 }
 
 #[test]
 fn two_threads_give_the_single_thread_output_monocular() {
-    check(Mode::Mono, 40);
+    check(Mode::Mono, 70);
 }
