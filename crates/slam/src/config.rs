@@ -265,6 +265,11 @@ pub struct MappingConfig {
     pub mono_stereo_sources: usize,
     /// Monocular: the depth search runs on images halved until at most this wide (pixels).
     pub mono_search_width: u32,
+    /// Monocular: Levenberg-Marquardt iterations of the window's photometric bundle adjustment
+    /// ([`crate::photo_ba`]) each information keyframe runs before its depth search (0: none).
+    pub mono_ba_iterations: usize,
+    /// Monocular: most points the bundle adjustment takes from each host keyframe.
+    pub mono_ba_points: usize,
     /// Monocular: [`Self::lr_scales`] without a depth sensor. It stays at the old 0.001:
     /// with 0.005 the room's seeds gave 3.40 / 1.77 / 9.22 cm keyframe ATE, and the
     /// restart test's two-thread run 2.10 against 0.93 cm (BENCHMARKS.md, "The log-scale
@@ -423,6 +428,8 @@ impl Default for MappingConfig {
             mono_init_keyframes: 8,
             mono_stereo_sources: 5,
             mono_search_width: 320,
+            mono_ba_iterations: 12,
+            mono_ba_points: 400,
             mono_lr_scales: 0.001,
             isotropic_weight: 10.0,
             scale_regulariser: crate::losses::ScaleRegulariser::Isotropic,
@@ -671,6 +678,8 @@ impl SlamConfig {
         c.count("mapping.mono_init_keyframes", m.mono_init_keyframes, 0, MAX_COUNT);
         c.count("mapping.mono_stereo_sources", m.mono_stereo_sources, 0, 64);
         c.count("mapping.mono_search_width", m.mono_search_width as usize, 16, 1 << 16);
+        c.count("mapping.mono_ba_iterations", m.mono_ba_iterations, 0, MAX_COUNT);
+        c.count("mapping.mono_ba_points", m.mono_ba_points, 0, MAX_COUNT);
         c.check("mapping.isotropic_weight", m.isotropic_weight, Range::NonNegative);
         c.check("mapping.color_weight", m.color_weight, Range::Unit);
         for (name, lr) in [

@@ -87,6 +87,7 @@ pub mod losses;
 pub mod mapping;
 pub mod policy;
 mod mono;
+pub mod photo_ba;
 mod session;
 pub mod stereo;
 mod system;

@@ -22,6 +22,7 @@
 //! than a higher contribution threshold within a run's ~10^3 iterations; it is not on main
 //! (BENCHMARKS.md, "What compacts the map"; branch `exp/existence-mask`).
 
+use crate::photo_ba::{self, BaConfig, BaFrame, BaPoint, PoseFreedom};
 use crate::losses::{DepthResidual, LossWeights, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
 use crate::stereo::{self, DepthEstimate, GrayImage, StereoConfig, StereoView};
 use crate::tracking::Adam;
@@ -77,6 +78,11 @@ const STEREO_BASELINE_RATIO: (f64, f64) = (0.01, 0.5);
 /// Monocular: the depth search also runs on every this-many-th pixel of each row and column,
 /// for the keyframe's depth term.
 const DEPTH_TERM_STRIDE: usize = 4;
+/// Monocular bundle adjustment: points are picked one per cell of this many pixels (at the
+/// depth search's resolution) ...
+const BA_CELL: usize = 8;
+/// ... where the luminance gradient (central differences) is at least this.
+const BA_MIN_GRADIENT: f32 = 4.0 / 255.0;
 /// Monocular growth: relative jitter of the depth given to pixels the search rejected.
 const FALLBACK_DEPTH_JITTER: f32 = 0.2;
 /// Monocular growth: a rejected pixel takes the rendered depth where the map covers it at
@@ -250,6 +256,9 @@ impl<R: Rasterizer> Mapper<R> {
             self.window.retain(|&i| i != idx);
             self.window.push(idx);
         }
+        if self.mode == Mode::Mono && self.cfg.mono_ba_iterations > 0 {
+            self.adjust_window();
+        }
         self.grow(idx)?;
         if first {
             // Scene extent from the first map: 3DGS scales position rates by it.
@@ -303,6 +312,59 @@ impl<R: Rasterizer> Mapper<R> {
         let reference = GrayImage::from_rgb(&kf.rgb);
         let sources: Vec<StereoView<'_>> = images.iter().map(|(g, pose)| StereoView { gray: g, camera_from_world: *pose }).collect();
         stereo::sweep(StereoView { gray: &reference, camera_from_world: kf.camera_from_world }, &sources, &self.intrinsics, pixels, &StereoConfig { search_width: self.cfg.mono_search_width, ..StereoConfig::around(depth) })
+    }
+
+    /// Monocular: the photometric bundle adjustment ([`crate::photo_ba`]) of the window's
+    /// poses, on images at the depth search's resolution, with points where earlier keyframes'
+    /// depth search found a depth (the strongest gradient per cell). The oldest member and the
+    /// first keyframe stay fixed.
+    fn adjust_window(&mut self) {
+        let mut factor = 1usize;
+        while self.intrinsics.width as usize / factor > self.cfg.mono_search_width as usize {
+            factor *= 2;
+        }
+        let k = self.intrinsics.downsampled(factor as u32);
+        let (w, cw, ch) = (self.intrinsics.width as usize, k.width as usize, k.height as usize);
+        let mut frames = Vec::with_capacity(self.window.len());
+        let mut points = Vec::new();
+        for (n, &i) in self.window.iter().enumerate() {
+            let kf = &self.keyframes[i];
+            let gray = (1..factor.trailing_zeros() as usize + 1).fold(GrayImage::from_rgb(&kf.rgb), |g, _| g.half());
+            let freedom = if n == 0 || i == 0 { PoseFreedom::Fixed } else { PoseFreedom::Free };
+            let frame = BaFrame::new(gray, kf.camera_from_world, freedom);
+            if let Some(depth) = &kf.estimated_depth {
+                let mut host = Vec::new();
+                for cy in (BA_CELL / 2..ch.saturating_sub(BA_CELL / 2)).step_by(BA_CELL) {
+                    for cx in (BA_CELL / 2..cw.saturating_sub(BA_CELL / 2)).step_by(BA_CELL) {
+                        // The strongest gradient of the cell where the search found a depth.
+                        let mut best: Option<(f32, usize, usize, f32)> = None;
+                        for y in cy - BA_CELL / 2..cy + BA_CELL / 2 {
+                            for x in cx - BA_CELL / 2..cx + BA_CELL / 2 {
+                                let z = depth.data()[(y * factor) * w + x * factor];
+                                let g = frame.gradient_sq(x, y);
+                                if z > 0.0 && g >= BA_MIN_GRADIENT * BA_MIN_GRADIENT && best.is_none_or(|b| g > b.0) {
+                                    best = Some((g, x, y, z));
+                                }
+                            }
+                        }
+                        if let Some((g, x, y, z)) = best {
+                            host.push((g, BaPoint { host: n, pixel: (x, y), inv_depth: 1.0 / z as f64 }));
+                        }
+                    }
+                }
+                host.sort_by(|a, b| b.0.total_cmp(&a.0));
+                points.extend(host.into_iter().take(self.cfg.mono_ba_points).map(|(_, p)| p));
+            }
+            frames.push(frame);
+        }
+        if points.is_empty() || frames.iter().all(|f| f.freedom == PoseFreedom::Fixed) {
+            return;
+        }
+        let report = photo_ba::adjust(&mut frames, &mut points, &k, &BaConfig { iterations: self.cfg.mono_ba_iterations, ..Default::default() });
+        tracing::debug!(?report, points = points.len(), "window bundle adjustment");
+        for (&i, f) in self.window.iter().zip(&frames) {
+            self.keyframes[i].camera_from_world = f.camera_from_world;
+        }
     }
 
     /// Back-projects new Gaussians where the map does not explain keyframe `idx` yet.
