@@ -23,12 +23,14 @@ fn slam(seq: &InMemoryDataset, cfg: &SlamConfig) -> SlamOutput {
     run(seq, CpuRasterizer::new, policy, cfg, &mut |_| {}).unwrap()
 }
 
-/// The keyframe ATE of `cfg` without pose optimisation (the motion model's poses only).
+/// The keyframe ATE of `cfg` without pose optimisation (the motion model's poses only: no
+/// tracking solve, no pose refinement in mapping, no monocular bundle adjustment).
 fn blind_ate(seq: &InMemoryDataset, cfg: &SlamConfig) -> f64 {
     let mut blind = cfg.clone();
     blind.tracking.iterations = 0;
     blind.tracking.gauss_newton_iterations = 0;
     blind.mapping.optimised_poses = 0;
+    blind.mapping.mono_ba_iterations = 0;
     let ate = slam(seq, &blind).metrics.ate_keyframes_m.unwrap();
     println!("no tracking: ATE {ate} m");
     ate

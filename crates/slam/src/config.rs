@@ -74,6 +74,37 @@ impl Solver {
     }
 }
 
+/// What mapping's refinement of an information keyframe's pose does to the frames tracked
+/// after it (until the next information keyframe), the other motion keyframes of the output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FramePoses {
+    /// [`FramePoses::FollowKeyframe`] monocular, [`FramePoses::AsTracked`] with depth (the
+    /// default). Monocular refinements are systematic (the window bundle adjustment corrects
+    /// the drift the map carries): following them took the room's 300-frame keyframe ATE from
+    /// 1.28 to 0.64 cm and its PSNR from 28.3 to 30.5 dB. With depth they are noise-level and
+    /// following them measured worse (0.313 against 0.274 cm; BENCHMARKS.md, "Monocular: a
+    /// window bundle adjustment").
+    Auto,
+    /// Each frame keeps the pose tracking gave it.
+    AsTracked,
+    /// A frame keeps its pose relative to the newest information keyframe it was tracked
+    /// after (`T_cw = T_rel T_cw(keyframe)`), as ORB-SLAM's trajectory follows its reference
+    /// keyframes; the motion model then predicts from the refined poses.
+    FollowKeyframe,
+}
+
+impl FramePoses {
+    /// [`FramePoses::Auto`] resolved for `mode`; the others as they are.
+    pub fn resolve(self, mode: Mode) -> FramePoses {
+        match (self, mode) {
+            (FramePoses::Auto, Mode::Mono) => FramePoses::FollowKeyframe,
+            (FramePoses::Auto, Mode::Rgbd) => FramePoses::AsTracked,
+            (other, _) => other,
+        }
+    }
+}
+
 /// What the Gauss-Newton tracker does before its rasterizer solve.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -270,6 +301,8 @@ pub struct MappingConfig {
     pub mono_ba_iterations: usize,
     /// Monocular: most points the bundle adjustment takes from each host keyframe.
     pub mono_ba_points: usize,
+    /// What a keyframe's refined pose does to the frames tracked after it.
+    pub frame_poses: FramePoses,
     /// Monocular: [`Self::lr_scales`] without a depth sensor. It stays at the old 0.001:
     /// with 0.005 the room's seeds gave 3.40 / 1.77 / 9.22 cm keyframe ATE, and the
     /// restart test's two-thread run 2.10 against 0.93 cm (BENCHMARKS.md, "The log-scale
@@ -430,6 +463,7 @@ impl Default for MappingConfig {
             mono_search_width: 320,
             mono_ba_iterations: 12,
             mono_ba_points: 400,
+            frame_poses: FramePoses::Auto,
             mono_lr_scales: 0.001,
             isotropic_weight: 10.0,
             scale_regulariser: crate::losses::ScaleRegulariser::Isotropic,

@@ -36,6 +36,19 @@
 //!   the search uses tracked poses, new geometry inherits the map's scale. The held frames are
 //!   tracked from the two-view motion spread over their timestamps. Monocular keyframes never
 //!   carry a sensor's depth, even where the data has one.
+//! - **A window bundle adjustment** ([`photo_ba`], DSO's windowed photometric optimisation
+//!   without its brightness terms and marginalisation; neither MonoGS nor the paper has one):
+//!   before a new information keyframe's depth search, the window's poses (all but the oldest
+//!   member and the first keyframe) and the inverse depths of points where earlier keyframes'
+//!   search found a depth are adjusted together on the keyframes' own images, by
+//!   Levenberg-Marquardt on the Schur complement (`mapping.mono_ba_iterations`,
+//!   `mono_ba_points`). Tracking against the fitted Gaussians and the depth search fed with
+//!   tracked poses share a near-null mode (an inverse-depth offset of the map, a rotation of
+//!   every pose by the offset times its translation) that neither leaves; re-fitting the
+//!   depths with the poses on raw images does (the room's camera over-rotated by 10% before,
+//!   0.0% after; BENCHMARKS.md, "Monocular: a window bundle adjustment"). The frames tracked
+//!   between information keyframes follow their keyframe's corrected pose
+//!   (`mapping.frame_poses`).
 //! - **Initial phase and re-initialisation** (as ORB-SLAM resets a map lost with few
 //!   keyframes): while the map holds at most `mapping.mono_init_keyframes` information
 //!   keyframes, every tracked pose is checked against the image motion (corners of the
@@ -94,7 +107,7 @@ mod system;
 pub mod tracking;
 
 pub use eval::{EVAL_INTERVAL, EvalConfig, EvalDescription, EvalProtocol};
-pub use config::{KeyframeConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, Threads, TrackingConfig, WarmStart};
+pub use config::{FramePoses, KeyframeConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, Threads, TrackingConfig, WarmStart};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
     FrameIssue, FrameReport, FrameSeconds, Finished, KeyframeDecision, MIN_VALID_DEPTH_FRACTION, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,

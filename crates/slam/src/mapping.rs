@@ -8,6 +8,10 @@
 //! as MonoGS). Rendering ten views for one step spent most of the system's time re-fitting
 //! keyframes the map already fits; more, cheaper steps reach the same quality sooner.
 //!
+//! Monocular keyframes first run the window's photometric bundle adjustment
+//! ([`crate::photo_ba`]), which moves the window's poses, then the depth search with those
+//! poses; the search's depths grow the map and are the keyframe's depth term.
+//!
 //! Compaction. The compact mask (Compact-3DGS) runs through the keyframes' optimisation and the
 //! final refinement's first `mapping.final_mask_fraction`; at that point the masked-out
 //! Gaussians are dropped, the masks discarded, and so are the Gaussians whose largest

@@ -8,8 +8,11 @@
 //! against the fitted Gaussians cannot leave that valley (the Gaussians prefer the poses they
 //! were fitted at), and the depth search inherits the poses it is given. Here the residuals are
 //! raw image differences, the inverse depths are re-fitted together with the poses by a
-//! second-order (Levenberg-Marquardt) solve, and only the perspective terms of a wide view
-//! (which the mode does not fit) decide where along the valley the solve ends.
+//! second-order (Levenberg-Marquardt) solve, and the perspective terms of a wide view (which
+//! the mode does not fit) decide where along the valley the solve ends. Not exactly at the
+//! truth: on the synthetic room a solve started at the true poses and depths moves about 0.1
+//! degree along the mode over a 30-frame window (occlusion edges and the fronto-parallel
+//! pattern bias the cost), against the 10% over-rotation of tracking alone.
 //!
 //! ## Method
 //! A point is a pixel `q` of a host keyframe with an inverse depth `rho`. Its residual in
@@ -139,7 +142,7 @@ impl Default for BaConfig {
 /// What [`adjust`] did.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct BaReport {
-    /// Robust cost before and after.
+    /// Robust cost before the first step.
     pub initial_cost: f64,
     /// Robust cost after the last accepted step.
     pub final_cost: f64,
@@ -153,8 +156,9 @@ pub struct BaReport {
 struct PointBlock {
     hdd: f64,
     bd: f64,
-    /// `(slot, H_pd column)` for each free frame the point touches.
-    hpd: Vec<(usize, [f64; 6])>,
+    /// Its `(slot, H_pd column)` pairs, one per free frame it touches: a range of
+    /// [`Linearised::columns`].
+    hpd: std::ops::Range<usize>,
 }
 
 /// One linearisation: the reduced system's pieces and the robust cost.
@@ -162,6 +166,8 @@ struct Linearised {
     hpp: Vec<f64>,
     bp: Vec<f64>,
     points: Vec<PointBlock>,
+    /// The points' pose-depth columns.
+    columns: Vec<(usize, [f64; 6])>,
     cost: f64,
     residuals: usize,
     /// Per point, the frames whose observation's RMS residual is within `outlier_rms`.
@@ -197,13 +203,14 @@ fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intr
         .zip(inv_depths.par_chunks(POINT_CHUNK))
         .enumerate()
         .map(|(c, (pts, rhos))| {
-            let mut out = Linearised { hpp: if jacobians { vec![0.0; n * n] } else { Vec::new() }, bp: vec![0.0; n], points: Vec::new(), cost: 0.0, residuals: 0, inliers: Vec::new() };
+            let mut out = Linearised { hpp: if jacobians { vec![0.0; n * n] } else { Vec::new() }, bp: vec![0.0; n], points: Vec::new(), columns: Vec::new(), cost: 0.0, residuals: 0, inliers: Vec::new() };
             for (pi, (p, &rho)) in pts.iter().zip(rhos).enumerate() {
                 let mask = active.map_or(u64::MAX, |a| a[c * POINT_CHUNK + pi]);
                 let mut inliers = 0u64;
                 let host = &frames[p.host];
                 let world_from_host = host.camera_from_world.inverse();
-                let mut block = PointBlock { hdd: 0.0, bd: 0.0, hpd: Vec::new() };
+                let first = out.columns.len();
+                let mut block = PointBlock { hdd: 0.0, bd: 0.0, hpd: first..first };
                 for (t, target) in frames.iter().enumerate() {
                     if t == p.host || mask & (1 << t) == 0 {
                         continue;
@@ -290,15 +297,16 @@ fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intr
                     if jacobians {
                         for (slot, col) in [(ts, jt_sum), (hs, jh_sum)] {
                             if let Some(s) = slot {
-                                match block.hpd.iter_mut().find(|(q, _)| *q == s) {
+                                match out.columns[first..].iter_mut().find(|(q, _)| *q == s) {
                                     Some((_, c)) => (0..6).for_each(|i| c[i] += col[i]),
-                                    None => block.hpd.push((s, col)),
+                                    None => out.columns.push((s, col)),
                                 }
                             }
                         }
                     }
                 }
                 if jacobians {
+                    block.hpd = first..out.columns.len();
                     out.points.push(block);
                 }
                 out.inliers.push(inliers);
@@ -306,11 +314,13 @@ fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intr
             out
         })
         .collect();
-    let mut total = Linearised { hpp: if jacobians { vec![0.0; n * n] } else { Vec::new() }, bp: vec![0.0; n], points: Vec::with_capacity(points.len()), cost: 0.0, residuals: 0, inliers: Vec::with_capacity(points.len()) };
+    let mut total = Linearised { hpp: if jacobians { vec![0.0; n * n] } else { Vec::new() }, bp: vec![0.0; n], points: Vec::with_capacity(points.len()), columns: Vec::new(), cost: 0.0, residuals: 0, inliers: Vec::with_capacity(points.len()) };
     for c in chunks {
         total.hpp.iter_mut().zip(&c.hpp).for_each(|(a, b)| *a += b);
         total.bp.iter_mut().zip(&c.bp).for_each(|(a, b)| *a += b);
-        total.points.extend(c.points);
+        let offset = total.columns.len();
+        total.points.extend(c.points.into_iter().map(|b| PointBlock { hpd: b.hpd.start + offset..b.hpd.end + offset, ..b }));
+        total.columns.extend(c.columns);
         total.inliers.extend(c.inliers);
         total.cost += c.cost;
         total.residuals += c.residuals;
@@ -393,11 +403,12 @@ pub fn adjust(frames: &mut [BaFrame], points: &mut [BaPoint], k: &Intrinsics, cf
         }
         let hdd: Vec<f64> = lin.points.iter().map(|b| b.hdd * (1.0 + lambda) + 1e-12).collect();
         for (b, &d) in lin.points.iter().zip(&hdd) {
-            for (sa, ca) in &b.hpd {
+            let cols = &lin.columns[b.hpd.clone()];
+            for (sa, ca) in cols {
                 for i in 0..6 {
                     g[6 * sa + i] -= ca[i] * b.bd / d;
                 }
-                for (sb, cb) in &b.hpd {
+                for (sb, cb) in cols {
                     for i in 0..6 {
                         for j in 0..6 {
                             s[(6 * sa + i) * n + 6 * sb + j] -= ca[i] * cb[j] / d;
@@ -418,7 +429,7 @@ pub fn adjust(frames: &mut [BaFrame], points: &mut [BaPoint], k: &Intrinsics, cf
             .zip(&hdd)
             .zip(rho.iter().zip(&floor))
             .map(|((b, &d), (&r, &lo))| {
-                let coupling: f64 = b.hpd.iter().map(|(sl, c)| (0..6).map(|i| c[i] * dp[6 * sl + i]).sum::<f64>()).sum();
+                let coupling: f64 = lin.columns[b.hpd.clone()].iter().map(|(sl, c)| (0..6).map(|i| c[i] * dp[6 * sl + i]).sum::<f64>()).sum();
                 (r - (b.bd + coupling) / d).max(lo)
             })
             .collect();

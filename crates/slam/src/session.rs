@@ -36,7 +36,7 @@ use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision}
 use crate::stereo::GrayImage;
 use crate::tracking::{FramePyramid, TrackScratch, track};
 use crate::eval::PsnrPixels;
-use crate::MotionModel;
+use crate::{FramePoses, MotionModel};
 use crate::{EVAL_INTERVAL, EvalDescription, EvalProtocol, Mode, SlamConfig, SlamError, Threads};
 use motiongs_features::Lpips;
 use motiongs_core::metrics::{self, Alignment};
@@ -323,6 +323,10 @@ struct Tracked {
     frame: usize,
     timestamp: f64,
     camera_from_world: Se3,
+    /// With [`FramePoses::FollowKeyframe`], the newest information keyframe when this frame was
+    /// tracked: mapping's refinements of that keyframe move this frame with it (`None` for an
+    /// information keyframe itself, and with [`FramePoses::AsTracked`]).
+    reference: Option<usize>,
 }
 
 fn predict(tracked: &[Tracked], frame: usize, model: MotionModel) -> Se3 {
@@ -349,10 +353,23 @@ fn apply(update: FromMapper, map: &mut GaussianCloud, tracked: &mut [Tracked]) {
     refine_poses(tracked, &update.poses);
 }
 
+/// Sets the keyframes' refined poses; a frame tracked against a keyframe keeps its pose
+/// relative to it (`T_cw = T_rel T_cw(keyframe)`, ORB-SLAM's reference keyframes).
 fn refine_poses(tracked: &mut [Tracked], poses: &[(usize, Se3)]) {
     for &(frame, pose) in poses {
-        if let Some(t) = tracked.iter_mut().find(|t| t.frame == frame) {
-            t.camera_from_world = pose;
+        let Some(old) = tracked.iter().find(|t| t.frame == frame).map(|t| t.camera_from_world) else {
+            continue;
+        };
+        if old.translation == pose.translation && old.rotation.quat() == pose.rotation.quat() {
+            continue;
+        }
+        let old_from_new = old.inverse() * pose;
+        for t in tracked.iter_mut() {
+            if t.frame == frame {
+                t.camera_from_world = pose;
+            } else if t.reference == Some(frame) {
+                t.camera_from_world = t.camera_from_world * old_from_new;
+            }
         }
     }
 }
@@ -817,7 +834,11 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             report.issue = Some(self.reinitialise(i, &why)?);
             return self.bootstrap(frame, verdict, report);
         }
-        self.tracked.push(Tracked { frame: i, timestamp: frame.timestamp, camera_from_world: pose });
+        let reference = match self.cfg.mapping.frame_poses.resolve(self.cfg.mode) {
+            FramePoses::FollowKeyframe => self.info_frames.last().copied(),
+            FramePoses::AsTracked | FramePoses::Auto => None,
+        };
+        self.tracked.push(Tracked { frame: i, timestamp: frame.timestamp, camera_from_world: pose, reference });
         report.tracked = true;
         report.keyframe = KeyframeDecision::Motion;
         let info = KeyframeInfo { frame: i, visible, position: pose.inverse().translation };
@@ -832,6 +853,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             self.window.retain(|m| !evict.contains(&m.frame));
             self.window.push(info);
             self.info_frames.push(i);
+            self.tracked.last_mut().expect("just pushed").reference = None;
             let members: Vec<usize> = self.window.iter().map(|m| m.frame).collect();
             let first = self.info_frames.len() == 1;
             let stereo_partner = if first { self.partner.take() } else { None };
@@ -1220,9 +1242,29 @@ mod tests {
     #[test]
     fn the_motion_model_scales_to_the_gap_or_applies_the_last_motion_once() {
         let at = |x: f64| Se3::exp([x, 0.0, 0.0, 0.0, 0.0, 0.0]);
-        let tracked = [Tracked { frame: 10, timestamp: 0.0, camera_from_world: at(0.0) }, Tracked { frame: 12, timestamp: 0.1, camera_from_world: at(0.02) }];
+        let tracked = [Tracked { frame: 10, timestamp: 0.0, camera_from_world: at(0.0), reference: None }, Tracked { frame: 12, timestamp: 0.1, camera_from_world: at(0.02), reference: None }];
         let x = |m| predict(&tracked, 18, m).translation.x;
         assert!((x(MotionModel::ScaledToGap) - 0.08).abs() < 1e-9, "{}", x(MotionModel::ScaledToGap));
         assert!((x(MotionModel::LastMotion) - 0.04).abs() < 1e-9, "{}", x(MotionModel::LastMotion));
+    }
+
+    /// A keyframe's refinement moves the frames tracked against it (their pose relative to it
+    /// kept) and nothing else: not a frame without a reference, not one of another keyframe.
+    #[test]
+    fn frames_follow_their_reference_keyframe() {
+        let pose = |x: f64, yaw: f64| Se3::exp([x, 0.1 * x, 0.0, 0.0, yaw, 0.0]);
+        let at = |frame, camera_from_world, reference| Tracked { frame, timestamp: frame as f64, camera_from_world, reference };
+        let mut tracked = [at(0, pose(0.0, 0.0), None), at(1, pose(0.01, 0.01), Some(0)), at(2, pose(0.02, 0.02), None), at(3, pose(0.03, 0.03), Some(2)), at(4, pose(0.04, 0.04), None)];
+        let before: Vec<Se3> = tracked.iter().map(|t| t.camera_from_world).collect();
+        let refined = pose(0.025, 0.05);
+        refine_poses(&mut tracked, &[(2, refined)]);
+        let close = |a: Se3, b: Se3| a.log().iter().zip(b.log()).all(|(x, y)| (x - y).abs() < 1e-12);
+        assert!(close(tracked[2].camera_from_world, refined));
+        // T_3 T_2^-1 is kept.
+        assert!(close(tracked[3].camera_from_world * refined.inverse(), before[3] * before[2].inverse()));
+        assert!(!close(tracked[3].camera_from_world, before[3]));
+        for i in [0, 1, 4] {
+            assert!(close(tracked[i].camera_from_world, before[i]), "frame {i} moved");
+        }
     }
 }
