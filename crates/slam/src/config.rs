@@ -301,6 +301,9 @@ pub struct MappingConfig {
     pub mono_ba_iterations: usize,
     /// Monocular: most points the bundle adjustment takes from each host keyframe.
     pub mono_ba_points: usize,
+    /// Monocular: the bundle adjustment moves the newest this many window members (never the
+    /// oldest member or the first keyframe); the others are held.
+    pub mono_ba_free_poses: usize,
     /// What a keyframe's refined pose does to the frames tracked after it.
     pub frame_poses: FramePoses,
     /// Monocular: [`Self::lr_scales`] without a depth sensor. It stays at the old 0.001:
@@ -463,6 +466,7 @@ impl Default for MappingConfig {
             mono_search_width: 320,
             mono_ba_iterations: 12,
             mono_ba_points: 400,
+            mono_ba_free_poses: 10_000,
             frame_poses: FramePoses::Auto,
             mono_lr_scales: 0.001,
             isotropic_weight: 10.0,
@@ -714,6 +718,7 @@ impl SlamConfig {
         c.count("mapping.mono_search_width", m.mono_search_width as usize, 16, 1 << 16);
         c.count("mapping.mono_ba_iterations", m.mono_ba_iterations, 0, MAX_COUNT);
         c.count("mapping.mono_ba_points", m.mono_ba_points, 0, MAX_COUNT);
+        c.count("mapping.mono_ba_free_poses", m.mono_ba_free_poses, 0, MAX_COUNT);
         c.check("mapping.isotropic_weight", m.isotropic_weight, Range::NonNegative);
         c.check("mapping.color_weight", m.color_weight, Range::Unit);
         for (name, lr) in [

@@ -334,7 +334,8 @@ impl<R: Rasterizer> Mapper<R> {
         for (n, &i) in self.window.iter().enumerate() {
             let kf = &self.keyframes[i];
             let gray = (1..factor.trailing_zeros() as usize + 1).fold(GrayImage::from_rgb(&kf.rgb), |g, _| g.half());
-            let freedom = if n == 0 || i == 0 { PoseFreedom::Fixed } else { PoseFreedom::Free };
+            let held = n == 0 || i == 0 || n + self.cfg.mono_ba_free_poses < self.window.len();
+            let freedom = if held { PoseFreedom::Fixed } else { PoseFreedom::Free };
             let frame = BaFrame::new(gray, kf.camera_from_world, freedom);
             if let Some(depth) = &kf.estimated_depth {
                 let mut host = Vec::new();
