@@ -229,7 +229,7 @@ fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intr
                             break;
                         }
                         let uv = k.project(point_in_target);
-                        if !target.inside(uv.x, uv.y) || !(u >= 0.0 && v >= 0.0 && u < host.gray.width() as f64 && v < host.gray.height() as f64) {
+                        if !(target.inside(uv.x, uv.y) && u >= 0.0 && v >= 0.0 && u < host.gray.width() as f64 && v < host.gray.height() as f64) {
                             ok = false;
                             break;
                         }
