@@ -91,6 +91,7 @@ fn monocular_slam_localises_from_its_own_depth() {
     assert_eq!(out.trajectory.len(), seq.len());
     assert!(m.degraded_frames.is_empty(), "the bootstrap must find its two-view pose: {:?}", m.degraded_frames);
     assert!(m.mapping.depth_found > 0, "the depth search gave no depth");
+    assert!(m.mapping.bundle_adjustments > 0, "no window bundle adjustment ran");
     let ate = m.ate_keyframes_m.unwrap();
     assert!(ate < MONO_ATE_BOUND_M, "Sim(3) keyframe ATE {ate} m");
     assert!(m.ate_scale.is_some_and(|s| s.is_finite() && s > 0.0));

@@ -116,6 +116,10 @@ pub struct MappingStats {
     pub depth_searched: usize,
     /// Monocular: of those, pixels it gave a depth.
     pub depth_found: usize,
+    /// Monocular: window bundle adjustments run.
+    pub bundle_adjustments: usize,
+    /// Monocular: seconds they took (point selection included).
+    pub bundle_adjustment_seconds: f64,
 }
 
 /// The mapper, generic over the rasterizer backend.
@@ -323,6 +327,7 @@ impl<R: Rasterizer> Mapper<R> {
     /// depth search found a depth (the strongest gradient per cell). The oldest member and the
     /// first keyframe stay fixed.
     fn adjust_window(&mut self) {
+        let start = std::time::Instant::now();
         let mut factor = 1usize;
         while self.intrinsics.width as usize / factor > self.cfg.mono_search_width as usize {
             factor *= 2;
@@ -370,6 +375,8 @@ impl<R: Rasterizer> Mapper<R> {
         for (&i, f) in self.window.iter().zip(&frames) {
             self.keyframes[i].camera_from_world = f.camera_from_world;
         }
+        self.stats.bundle_adjustments += 1;
+        self.stats.bundle_adjustment_seconds += start.elapsed().as_secs_f64();
     }
 
     /// Back-projects new Gaussians where the map does not explain keyframe `idx` yet.
