@@ -81,10 +81,10 @@ impl Solver {
 pub enum FramePoses {
     /// [`FramePoses::FollowKeyframe`] monocular, [`FramePoses::AsTracked`] with depth (the
     /// default). Monocular refinements are systematic (the window bundle adjustment corrects
-    /// the drift the map carries): following them took the room's 300-frame keyframe ATE from
-    /// 1.28 to 0.64 cm and its PSNR from 28.3 to 30.5 dB. With depth they are noise-level and
-    /// following them measured worse (0.313 against 0.274 cm; BENCHMARKS.md, "Monocular: a
-    /// window bundle adjustment").
+    /// the drift the map carries): with the adjustment's first build, following them took the
+    /// 300-frame room's keyframe ATE from 1.28 to 0.64 cm and its PSNR from 28.3 to 30.5 dB.
+    /// With depth they are noise-level and following them measured worse (0.313 against 0.274
+    /// cm; BENCHMARKS.md, "Monocular: a window bundle adjustment").
     Auto,
     /// Each frame keeps the pose tracking gave it.
     AsTracked,
