@@ -29,13 +29,11 @@
 
 use crate::stereo::GrayImage;
 use glam::DVec3;
-use motiongs_core::{Intrinsics, Se3};
+use motiongs_core::{Intrinsics, Se3, hat};
 use rayon::prelude::*;
 
 /// The residual pattern around a point (DSO's eight-pixel pattern).
 const PATTERN: [(i32, i32); 8] = [(0, -2), (-1, -1), (1, -1), (-2, 0), (0, 0), (2, 0), (-1, 1), (0, 2)];
-/// The index of `(0, 0)` in [`PATTERN`].
-const PATTERN_CENTRE: usize = 4;
 /// Pixels a projected pattern keeps from the image border (bilinear sampling of the gradient).
 const BORDER: f64 = 3.0;
 /// The damping of the first iteration, relative to the diagonal.
@@ -185,6 +183,15 @@ fn huber_cost(r: f64, k: f64) -> f64 {
     if a <= k { 0.5 * r * r } else { k * (a - 0.5 * k) }
 }
 
+/// Adds `w J_a^T J_b` into the 6x6 block `(a, b)` of the row-major `n x n` matrix `h`.
+fn add_block(h: &mut [f64], n: usize, a: usize, b: usize, ja: &[f64; 6], jb: &[f64; 6], w: f64) {
+    for i in 0..6 {
+        for j in 0..6 {
+            h[(6 * a + i) * n + 6 * b + j] += w * ja[i] * jb[j];
+        }
+    }
+}
+
 /// Evaluates (and, with `jacobians`, linearises) every residual at the given state.
 /// `active`, per point, are the frames whose observations count (all when `None`).
 #[allow(clippy::too_many_arguments)]
@@ -232,83 +239,70 @@ fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intr
                         continue;
                     }
                     let (hs, ts) = (slots[p.host], slots[t]);
-                    // The pattern's image terms: sum of w g g^T and w g r over its pixels.
-                    let (mut a, mut gr) = ([[0.0f64; 2]; 2], [0.0f64; 2]);
+                    let (mut jh_sum, mut jt_sum) = ([0.0f64; 6], [0.0f64; 6]);
                     let mut sq = 0.0;
-                    for &(_, pt, reference) in &obs {
+                    for &(ray, pt, reference) in &obs {
                         let uv = k.project(pt);
                         let (value, gx, gy) = target.sample(uv.x, uv.y);
                         let r = value - reference;
                         sq += r * r;
                         out.cost += huber_cost(r, cfg.huber);
                         out.residuals += 1;
+                        if !jacobians {
+                            continue;
+                        }
                         let w = huber_weight(r, cfg.huber);
-                        let g = [gx, gy];
-                        for i in 0..2 {
-                            gr[i] += w * g[i] * r;
-                            for j in 0..2 {
-                                a[i][j] += w * g[i] * g[j];
-                            }
-                        }
-                    }
-                    if jacobians {
-                        // Geometry at the pattern's centre for all its pixels (as DSO): the
-                        // pixel motion's Jacobians, 2 x 6 per pose and 2 x 1 in inverse depth.
-                        let (ray, pt, _) = obs[PATTERN_CENTRE];
                         let z = pt.z;
-                        let dpi = [DVec3::new(k.fx / z, 0.0, -k.fx * pt.x / (z * z)), DVec3::new(0.0, k.fy / z, -k.fy * pt.y / (z * z))];
+                        // d r / d point_in_target.
+                        let dr = DVec3::new(gx * k.fx / z, gy * k.fy / z, -(gx * k.fx * pt.x + gy * k.fy * pt.y) / (z * z));
+                        // Target: d pt / d tau_t = [I | -[pt]x].
+                        let rot_t = hat(pt) * dr; // (-[pt]x)^T dr
+                        let jt = [dr.x, dr.y, dr.z, rot_t.x, rot_t.y, rot_t.z];
+                        // Host: d pt / d tau_h = -R_th [I | -[X_h]x].
                         let x_h = ray / rho;
-                        let d_rho = r_th * (-ray / (rho * rho));
-                        let mut jt = [[0.0f64; 6]; 2];
-                        let mut jh = [[0.0f64; 6]; 2];
-                        let mut jd = [0.0f64; 2];
-                        for row in 0..2 {
-                            // Target: d pt / d tau_t = [I | -[pt]x]; host: -R_th [I | -[X_h]x].
-                            let rot = pt.cross(dpi[row]);
-                            jt[row] = [dpi[row].x, dpi[row].y, dpi[row].z, rot.x, rot.y, rot.z];
-                            let lin_h = -(r_th.transpose() * dpi[row]);
-                            let rot_h = x_h.cross(lin_h);
-                            jh[row] = [lin_h.x, lin_h.y, lin_h.z, rot_h.x, rot_h.y, rot_h.z];
-                            jd[row] = dpi[row].dot(d_rho);
-                        }
-                        // A J for each block, then J^T (A J).
-                        let times_a = |j: &[[f64; 6]; 2]| -> [[f64; 6]; 2] { std::array::from_fn(|r| std::array::from_fn(|c| a[r][0] * j[0][c] + a[r][1] * j[1][c])) };
-                        let (at, ah) = (times_a(&jt), times_a(&jh));
-                        let ad = [a[0][0] * jd[0] + a[0][1] * jd[1], a[1][0] * jd[0] + a[1][1] * jd[1]];
-                        block.hdd += jd[0] * ad[0] + jd[1] * ad[1];
-                        block.bd += jd[0] * gr[0] + jd[1] * gr[1];
-                        let jtb = |j: &[[f64; 6]; 2], v: &[f64; 2]| -> [f64; 6] { std::array::from_fn(|c| j[0][c] * v[0] + j[1][c] * v[1]) };
-                        let mut add = |row: usize, col: usize, ja: &[[f64; 6]; 2], ajb: &[[f64; 6]; 2]| {
-                            for i in 0..6 {
-                                for j in 0..6 {
-                                    out.hpp[(6 * row + i) * n + 6 * col + j] += ja[0][i] * ajb[0][j] + ja[1][i] * ajb[1][j];
-                                }
-                            }
-                        };
-                        if let Some(st) = ts {
-                            add(st, st, &jt, &at);
-                        }
-                        if let Some(sh) = hs {
-                            add(sh, sh, &jh, &ah);
-                            if let Some(st) = ts {
-                                add(sh, st, &jh, &at);
-                                add(st, sh, &jt, &ah);
-                            }
-                        }
+                        let dr_h = -(r_th.transpose() * dr);
+                        let rot_h = hat(x_h) * dr_h;
+                        let jh = [dr_h.x, dr_h.y, dr_h.z, rot_h.x, rot_h.y, rot_h.z];
+                        // Inverse depth: d pt / d rho = -R_th ray / rho^2.
+                        let jd = dr.dot(r_th * (-ray / (rho * rho)));
+                        block.hdd += w * jd * jd;
+                        block.bd += w * jd * r;
                         for (slot, j) in [(ts, &jt), (hs, &jh)] {
-                            if let Some(sl) = slot {
-                                let b = jtb(j, &gr);
-                                (0..6).for_each(|i| out.bp[6 * sl + i] += b[i]);
-                                let col = jtb(j, &ad);
-                                match out.columns[first..].iter_mut().find(|(q, _)| *q == sl) {
-                                    Some((_, c)) => (0..6).for_each(|i| c[i] += col[i]),
-                                    None => out.columns.push((sl, col)),
+                            if let Some(s) = slot {
+                                for i in 0..6 {
+                                    out.bp[6 * s + i] += w * j[i] * r;
                                 }
+                            }
+                        }
+                        if let Some(s) = ts {
+                            add_block(&mut out.hpp, n, s, s, &jt, &jt, w);
+                            for i in 0..6 {
+                                jt_sum[i] += w * jt[i] * jd;
+                            }
+                        }
+                        if let Some(s) = hs {
+                            add_block(&mut out.hpp, n, s, s, &jh, &jh, w);
+                            for i in 0..6 {
+                                jh_sum[i] += w * jh[i] * jd;
+                            }
+                            if let Some(st) = ts {
+                                add_block(&mut out.hpp, n, s, st, &jh, &jt, w);
+                                add_block(&mut out.hpp, n, st, s, &jt, &jh, w);
                             }
                         }
                     }
                     if sq <= cfg.outlier_rms * cfg.outlier_rms * PATTERN.len() as f64 {
                         inliers |= 1 << t;
+                    }
+                    if jacobians {
+                        for (slot, col) in [(ts, jt_sum), (hs, jh_sum)] {
+                            if let Some(s) = slot {
+                                match out.columns[first..].iter_mut().find(|(q, _)| *q == s) {
+                                    Some((_, c)) => (0..6).for_each(|i| c[i] += col[i]),
+                                    None => out.columns.push((s, col)),
+                                }
+                            }
+                        }
                     }
                 }
                 if jacobians {
