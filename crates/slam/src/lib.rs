@@ -46,7 +46,7 @@
 //!   tracked poses share a near-null mode (an inverse-depth offset of the map, a rotation of
 //!   every pose by the offset times its translation) that neither leaves; re-fitting the
 //!   depths with the poses on raw images does (the room's camera over-rotated by 10% before,
-//!   0.2% after; BENCHMARKS.md, "Monocular: a window bundle adjustment"). The frames tracked
+//!   0.3% after; BENCHMARKS.md, "Monocular: a window bundle adjustment"). The frames tracked
 //!   between information keyframes follow their keyframe's corrected pose
 //!   (`mapping.frame_poses`).
 //! - **Initial phase and re-initialisation** (as ORB-SLAM resets a map lost with few
