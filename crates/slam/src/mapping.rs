@@ -338,7 +338,7 @@ impl<R: Rasterizer> Mapper<R> {
         let mut points = Vec::new();
         for (n, &i) in self.window.iter().enumerate() {
             let kf = &self.keyframes[i];
-            let gray = (1..factor.trailing_zeros() as usize + 1).fold(GrayImage::from_rgb(&kf.rgb), |g, _| g.half());
+            let gray = GrayImage::from_rgb(&kf.rgb).downsampled(factor);
             let held = n == 0 || i == 0 || n + self.cfg.mono_ba_free_poses < self.window.len();
             let freedom = if held { PoseFreedom::Fixed } else { PoseFreedom::Free };
             let frame = BaFrame::new(gray, kf.camera_from_world, freedom);

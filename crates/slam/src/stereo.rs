@@ -95,6 +95,13 @@ impl GrayImage {
         Some(top * (1.0 - fy) + bottom * fy)
     }
 
+    /// Downsampled by a power-of-two `factor` ([`Self::half`] repeated; 1 is a copy), as
+    /// [`Intrinsics::downsampled`] by the same factor describes it.
+    pub fn downsampled(&self, factor: usize) -> Self {
+        assert!(factor.is_power_of_two(), "downsampling factor {factor} is not a power of two");
+        (0..factor.trailing_zeros()).fold(self.clone(), |g, _| g.half())
+    }
+
     /// Half resolution by 2x2 box averaging (odd last row/column dropped).
     pub fn half(&self) -> Self {
         let (w, h) = (self.width / 2, self.height / 2);
@@ -309,9 +316,8 @@ pub fn sweep(reference: StereoView<'_>, sources: &[StereoView<'_>], intrinsics: 
     if factor == 1 {
         return sweep_full(reference, sources, intrinsics, pixels, cfg);
     }
-    let halve = |g: &GrayImage| (1..factor.trailing_zeros() as usize + 1).fold(g.clone(), |g, _| g.half());
-    let coarse_reference = halve(reference.gray);
-    let coarse_sources: Vec<GrayImage> = sources.iter().map(|s| halve(s.gray)).collect();
+    let coarse_reference = reference.gray.downsampled(factor);
+    let coarse_sources: Vec<GrayImage> = sources.iter().map(|s| s.gray.downsampled(factor)).collect();
     let views: Vec<StereoView<'_>> = coarse_sources.iter().zip(sources).map(|(g, s)| StereoView { gray: g, camera_from_world: s.camera_from_world }).collect();
     let k = intrinsics.downsampled(factor as u32);
     let (w, cw, ch) = (reference.gray.width, coarse_reference.width, coarse_reference.height);
