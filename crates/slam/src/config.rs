@@ -306,12 +306,6 @@ pub struct MappingConfig {
     pub mono_ba_free_poses: usize,
     /// What a keyframe's refined pose does to the frames tracked after it.
     pub frame_poses: FramePoses,
-    /// Monocular: [`Self::lr_scales`] without a depth sensor. It stays at the old 0.001:
-    /// with 0.005 the room's seeds gave 3.40 / 1.77 / 9.22 cm keyframe ATE, and the
-    /// restart test's two-thread run 2.10 against 0.93 cm (BENCHMARKS.md, "The log-scale
-    /// learning rate"). Probably because the depth search's geometry is uncertain and faster
-    /// scales fit the images before it settles (not measured).
-    pub mono_lr_scales: f32,
     /// Scale regulariser weight `beta`.
     pub isotropic_weight: f32,
     /// Form of the scale regulariser: `isotropic` (MonoGS, the default) or `global-mean`
@@ -328,7 +322,10 @@ pub struct MappingConfig {
     /// Learning rate of the log-scales (dimensionless, so not scaled by the scene extent):
     /// 3DGS's 0.005; MonoGS's 0.001 times its constant extent 6 is about the same. 0.001 (until
     /// 2026-12-17) left textured maps blurry: -2.4 dB on the textured 640 room (BENCHMARKS.md,
-    /// "The log-scale learning rate").
+    /// "The log-scale learning rate"). Both modes: monocular runs kept 0.001 (a separate
+    /// `mono_lr_scales`) until the window bundle adjustment; with it 0.005 gave the room's
+    /// monocular seeds 0.44 / 0.53 / 0.59 cm keyframe ATE against 0.64 / 0.54 / 0.59 cm, and
+    /// +1.3 to +2.5 dB (BENCHMARKS.md, "One log-scale rate for both modes").
     pub lr_scales: f32,
     /// Learning rate of the quaternions.
     pub lr_rotation: f32,
@@ -468,7 +465,6 @@ impl Default for MappingConfig {
             mono_ba_points: 400,
             mono_ba_free_poses: 10_000,
             frame_poses: FramePoses::Auto,
-            mono_lr_scales: 0.001,
             isotropic_weight: 10.0,
             scale_regulariser: crate::losses::ScaleRegulariser::Isotropic,
             color_weight: 0.9,
@@ -726,7 +722,6 @@ impl SlamConfig {
             ("mapping.lr_color", m.lr_color),
             ("mapping.lr_opacity", m.lr_opacity),
             ("mapping.lr_scales", m.lr_scales),
-            ("mapping.mono_lr_scales", m.mono_lr_scales),
             ("mapping.lr_rotation", m.lr_rotation),
             ("mapping.lr_mask", m.lr_mask),
         ] {

@@ -175,7 +175,7 @@ enum Objective {
 impl<R: Rasterizer> Mapper<R> {
     /// An empty map. `tracking_lr` are the tracking pose rates `(translation, rotation)`.
     pub fn new(raster: R, cfg: MappingConfig, mode: Mode, intrinsics: Intrinsics, base_view: View, tracking_lr: (f64, f64), seed: u64) -> Self {
-        let (cloud, adam) = Self::empty_map(&cfg, mode);
+        let (cloud, adam) = Self::empty_map(&cfg);
         let f = cfg.pose_lr_fraction;
         let (t, r) = (tracking_lr.0 * f, tracking_lr.1 * f);
         Self {
@@ -212,7 +212,7 @@ impl<R: Rasterizer> Mapper<R> {
     /// Discards the map and every keyframe (a monocular re-initialisation): the next keyframe
     /// starts a new map as the first one did. The counters and the random stream go on.
     pub fn reset(&mut self) {
-        (self.cloud, self.adam) = Self::empty_map(&self.cfg, self.mode);
+        (self.cloud, self.adam) = Self::empty_map(&self.cfg);
         self.keyframes.clear();
         self.window.clear();
         self.pose_adam.clear();
@@ -226,20 +226,17 @@ impl<R: Rasterizer> Mapper<R> {
 
     /// The map before the first keyframe, and its optimiser (rates for a unit scene extent
     /// until the first keyframe gives one).
-    fn empty_map(cfg: &MappingConfig, mode: Mode) -> (GaussianCloud, GaussianAdam) {
+    fn empty_map(cfg: &MappingConfig) -> (GaussianCloud, GaussianAdam) {
         let mask = if cfg.mask { MaskMode::Masked } else { MaskMode::Unmasked };
         let cloud = GaussianCloud::new(0, mask);
-        let adam = GaussianAdam::new(&cloud, Self::rates(cfg, mode, 1.0));
+        let adam = GaussianAdam::new(&cloud, Self::rates(cfg, 1.0));
         (cloud, adam)
     }
 
-    fn rates(cfg: &MappingConfig, mode: Mode, extent: f32) -> LearningRates {
+    fn rates(cfg: &MappingConfig, extent: f32) -> LearningRates {
         LearningRates {
             means: cfg.lr_means * extent,
-            log_scales: match mode {
-                Mode::Rgbd => cfg.lr_scales,
-                Mode::Mono => cfg.mono_lr_scales,
-            },
+            log_scales: cfg.lr_scales,
             rotations: cfg.lr_rotation,
             opacity_logits: cfg.lr_opacity,
             sh_dc: cfg.lr_color,
@@ -272,7 +269,7 @@ impl<R: Rasterizer> Mapper<R> {
             // Scene extent from the first map: 3DGS scales position rates by it.
             let depth_extent = self.median_depth(idx).unwrap_or(self.cfg.mono_initial_depth);
             self.extent = depth_extent.max(0.5);
-            self.adam.lr = Self::rates(&self.cfg, self.mode, self.extent);
+            self.adam.lr = Self::rates(&self.cfg, self.extent);
         }
         let iters = if first { self.cfg.iterations * 2 } else { self.cfg.iterations };
         self.optimise(0..iters, Objective::Joint, true, iters)?;
@@ -902,7 +899,7 @@ mod tests {
         let cfg = MappingConfig { mask: false, ..crate::SlamConfig::synthetic().mapping };
         let mut m = Mapper::new(motiongs_raster_cpu::CpuRasterizer::new(), cfg, Mode::Rgbd, k, View::new(Se3::IDENTITY, k), (0.001, 0.003), 0);
         m.cloud = GaussianCloud::from_gaussians(gaussians, MaskMode::Unmasked).unwrap();
-        m.adam = GaussianAdam::new(&m.cloud, Mapper::<motiongs_raster_cpu::CpuRasterizer>::rates(&m.cfg, Mode::Rgbd, 1.0));
+        m.adam = GaussianAdam::new(&m.cloud, Mapper::<motiongs_raster_cpu::CpuRasterizer>::rates(&m.cfg, 1.0));
         let n = m.cloud.len();
         (m.grad_accum, m.grad_count, m.max_radius) = (vec![0.0; n], vec![0; n], vec![0.0; n]);
         for (frame, &camera_from_world) in camera_from_world.iter().enumerate() {
