@@ -101,6 +101,6 @@ fn monocular_slam_localises_from_its_own_depth() {
 }
 
 /// Monocular bound of the test above (Sim(3)-aligned keyframe ATE, m): the run reaches about
-/// 1.0 cm (0.87 cm before the window bundle adjustment: 160x120 leaves it few points), the
-/// blind tracker about 2.6 cm (60 frames at 160x120).
+/// 0.73 cm (1.03 cm with the old monocular log-scale rate, 0.87 cm before the window bundle
+/// adjustment), the blind tracker about 2.6 cm (60 frames at 160x120).
 const MONO_ATE_BOUND_M: f64 = 0.015;

@@ -302,7 +302,8 @@ pub struct MappingConfig {
     /// Monocular: most points the bundle adjustment takes from each host keyframe.
     pub mono_ba_points: usize,
     /// Monocular: the bundle adjustment moves the newest this many window members (never the
-    /// oldest member or the first keyframe); the others are held.
+    /// oldest member or the first keyframe); the others are held. The default, 10000, is more
+    /// than any window holds: every member but those two moves.
     pub mono_ba_free_poses: usize,
     /// What a keyframe's refined pose does to the frames tracked after it.
     pub frame_poses: FramePoses,

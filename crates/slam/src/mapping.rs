@@ -322,7 +322,8 @@ impl<R: Rasterizer> Mapper<R> {
     /// Monocular: the photometric bundle adjustment ([`crate::photo_ba`]) of the window's
     /// poses, on images at the depth search's resolution, with points where earlier keyframes'
     /// depth search found a depth (the strongest gradient per cell). The oldest member and the
-    /// first keyframe stay fixed.
+    /// first keyframe stay fixed; a window longer than [`photo_ba::MAX_FRAMES`] gives the
+    /// adjustment its newest members only.
     fn adjust_window(&mut self) {
         let start = std::time::Instant::now();
         let mut factor = 1usize;
@@ -331,12 +332,13 @@ impl<R: Rasterizer> Mapper<R> {
         }
         let k = self.intrinsics.downsampled(factor as u32);
         let (w, cw, ch) = (self.intrinsics.width as usize, k.width as usize, k.height as usize);
-        let mut frames = Vec::with_capacity(self.window.len());
+        let members = &self.window[self.window.len().saturating_sub(photo_ba::MAX_FRAMES)..];
+        let mut frames = Vec::with_capacity(members.len());
         let mut points = Vec::new();
-        for (n, &i) in self.window.iter().enumerate() {
+        for (n, &i) in members.iter().enumerate() {
             let kf = &self.keyframes[i];
             let gray = GrayImage::from_rgb(&kf.rgb).downsampled(factor);
-            let held = n == 0 || i == 0 || n + self.cfg.mono_ba_free_poses < self.window.len();
+            let held = n == 0 || i == 0 || n + self.cfg.mono_ba_free_poses < members.len();
             let freedom = if held { PoseFreedom::Fixed } else { PoseFreedom::Free };
             let frame = BaFrame::new(gray, kf.camera_from_world, freedom);
             if let Some(depth) = &kf.estimated_depth {
@@ -369,7 +371,7 @@ impl<R: Rasterizer> Mapper<R> {
         }
         let report = photo_ba::adjust(&mut frames, &mut points, &k, &BaConfig { iterations: self.cfg.mono_ba_iterations, ..Default::default() });
         tracing::debug!(?report, points = points.len(), "window bundle adjustment");
-        for (&i, f) in self.window.iter().zip(&frames) {
+        for (&i, f) in members.iter().zip(&frames) {
             self.keyframes[i].camera_from_world = f.camera_from_world;
         }
         self.stats.bundle_adjustments += 1;
@@ -907,6 +909,31 @@ mod tests {
             m.keyframes.push(kf);
         }
         m
+    }
+
+    /// A window longer than one adjustment can take gives it its newest members: no panic,
+    /// and the members before them keep their poses.
+    #[test]
+    fn a_window_longer_than_the_adjustment_takes_adjusts_its_newest_members() {
+        let n = photo_ba::MAX_FRAMES + 6;
+        let poses: Vec<Se3> = (0..n).map(|f| Se3::exp([0.002 * f as f64, 0.0, 0.0, 0.0, 0.0005 * f as f64, 0.0])).collect();
+        let mut m = mapper_with_views(&[], &poses);
+        (m.cfg.mono_ba_iterations, m.cfg.mono_ba_points) = (2, 4);
+        for kf in &mut m.keyframes {
+            for (i, px) in kf.rgb.data_mut().chunks_exact_mut(3).enumerate() {
+                let (x, y) = ((i % 96) as f32, (i / 96) as f32);
+                px.fill(0.5 + 0.2 * (0.7 * x).sin() * (0.45 * y).cos() + 0.1 * (0.23 * x + 0.31 * y).sin());
+            }
+            kf.estimated_depth = Some(DepthImage::from_vec(96, 96, vec![2.0; 96 * 96]).unwrap());
+        }
+        m.window = (0..n).collect();
+        m.adjust_window();
+        assert_eq!(m.stats.bundle_adjustments, 1);
+        // The oldest member the adjustment takes is held too.
+        for (i, kf) in m.keyframes.iter().enumerate().take(n - photo_ba::MAX_FRAMES + 1) {
+            assert!(kf.camera_from_world.log() == poses[i].log(), "keyframe {i} moved");
+        }
+        assert!(m.keyframes[n - photo_ba::MAX_FRAMES + 1..].iter().zip(&poses[n - photo_ba::MAX_FRAMES + 1..]).any(|(kf, p)| kf.camera_from_world.log() != p.log()), "the adjustment moved nothing");
     }
 
     /// A lone Gaussian contributes its screen-space integral `opacity * 2 pi sigma^2` pixels,

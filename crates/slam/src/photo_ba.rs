@@ -42,6 +42,8 @@ const INITIAL_DAMPING: f64 = 1e-4;
 const MIN_INV_DEPTH_FRACTION: f64 = 0.2;
 /// Points per parallel task.
 const POINT_CHUNK: usize = 64;
+/// Most frames one solve takes (a point's observations are a 64-bit set of frames).
+pub const MAX_FRAMES: usize = u64::BITS as usize;
 
 /// Whether the solve may move a frame's pose.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -196,7 +198,7 @@ fn add_block(h: &mut [f64], n: usize, a: usize, b: usize, ja: &[f64; 6], jb: &[f
 /// `active`, per point, are the frames whose observations count (all when `None`).
 #[allow(clippy::too_many_arguments)]
 fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intrinsics, slots: &[Option<usize>], cfg: &BaConfig, active: Option<&[u64]>, jacobians: bool) -> Linearised {
-    assert!(frames.len() <= 64, "at most 64 frames");
+    assert!(frames.len() <= MAX_FRAMES, "at most {MAX_FRAMES} frames");
     let n = 6 * slots.iter().flatten().count();
     let chunks: Vec<Linearised> = points
         .par_chunks(POINT_CHUNK)

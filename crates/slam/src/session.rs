@@ -834,10 +834,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             report.issue = Some(self.reinitialise(i, &why)?);
             return self.bootstrap(frame, verdict, report);
         }
-        let reference = match self.cfg.mapping.frame_poses.resolve(self.cfg.mode) {
-            FramePoses::FollowKeyframe => self.info_frames.last().copied(),
-            FramePoses::AsTracked | FramePoses::Auto => None,
-        };
+        let follows = self.cfg.mapping.frame_poses.resolve(self.cfg.mode) == FramePoses::FollowKeyframe;
+        let reference = self.info_frames.last().copied().filter(|_| follows);
         self.tracked.push(Tracked { frame: i, timestamp: frame.timestamp, camera_from_world: pose, reference });
         report.tracked = true;
         report.keyframe = KeyframeDecision::Motion;
