@@ -335,9 +335,47 @@ pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()>
     }
 }
 
+/// Seconds between two progress lines when stderr is not a terminal.
+const PROGRESS_LINE_SECONDS: f64 = 5.0;
+
+/// Progress as plain lines, for a log file (indicatif hides its bar when stderr is not a
+/// terminal, and a long run would print nothing between its first and last lines).
+struct ProgressLines {
+    start: std::time::Instant,
+    /// Seconds since `start` of the last line.
+    last: f64,
+}
+
+impl ProgressLines {
+    /// The line for `p` when one is due at `elapsed` seconds (every [`PROGRESS_LINE_SECONDS`],
+    /// and at the last frame).
+    fn line(&mut self, p: &motiongs_slam::Progress, elapsed: f64) -> Option<String> {
+        let last_frame = p.frames > 0 && p.frame >= p.frames;
+        if !(elapsed - self.last >= PROGRESS_LINE_SECONDS || last_frame) {
+            return None;
+        }
+        self.last = elapsed;
+        let fps = p.frame as f64 / elapsed.max(1e-9);
+        let mut line = match p.frames {
+            0 => format!("frame {}", p.frame),
+            n => format!("frame {}/{n}", p.frame),
+        };
+        line += &format!(" | {fps:.2} fps | tracked {} | keyframes {}", p.tracked, p.information);
+        if let Some(ate) = p.running_ate_m {
+            line += &format!(" | ATE {:.2} cm", 100.0 * ate);
+        }
+        if p.frames > p.frame && fps > 0.0 {
+            line += &format!(" | ETA {:.0} s", (p.frames - p.frame) as f64 / fps);
+        }
+        Some(line)
+    }
+}
+
 /// The CLI's view of a run: the progress bar and, when asked for, the Rerun recording.
 struct Observer<'a> {
     bar: &'a indicatif::ProgressBar,
+    /// Plain progress lines instead of the bar (stderr not a terminal, not `--quiet`).
+    lines: Option<ProgressLines>,
     ate_text: String,
     /// The last pose solve's milliseconds and iterations, and the mapping queue.
     timing_text: String,
@@ -372,6 +410,11 @@ impl<R: Rasterizer + Send + 'static> motiongs_slam::RunObserver<R> for Observer<
         self.record(|r| r.frame_done(report, session));
     }
     fn progress(&mut self, p: motiongs_slam::Progress) {
+        if let Some(lines) = self.lines.as_mut()
+            && let Some(line) = lines.line(&p, lines.start.elapsed().as_secs_f64())
+        {
+            eprintln!("{line}");
+        }
         self.bar.set_position(p.frame as u64);
         if let Some(ate) = p.running_ate_m {
             self.ate_text = format!(" ATE {:.2} cm", ate * 100.0);
@@ -459,7 +502,9 @@ where
         Input::Follow(f) => motiongs_core::FrameSource::camera(f.as_ref()),
     };
     let recorder = sink.map(|s| crate::viewer::Recorder::new(&s, camera)).transpose()?;
-    let mut on_progress = Observer { bar: &bar, ate_text: String::new(), timing_text: String::new(), recorder };
+    use std::io::IsTerminal;
+    let lines = (!quiet && !std::io::stderr().is_terminal()).then(|| ProgressLines { start: std::time::Instant::now(), last: 0.0 });
+    let mut on_progress = Observer { bar: &bar, lines, ate_text: String::new(), timing_text: String::new(), recorder };
     let _graceful = crate::interrupt::Graceful::new();
     if !quiet {
         match frames {
@@ -606,4 +651,27 @@ fn plot_trajectories(gt: &Trajectory, est: &Trajectory, alignment: Option<&Sim3>
     }
     let image = RgbImage::from_vec(SIZE, SIZE, pixels.iter().map(|&b| b as f32 / 255.0).collect())?;
     Ok(Some(image.to_png()?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn progress(frame: usize, frames: usize) -> motiongs_slam::Progress {
+        motiongs_slam::Progress { frame, frames, tracked: frame, information: 2, tracked_pose: None, running_ate_m: Some(0.0123) }
+    }
+
+    #[test]
+    fn progress_lines_come_every_few_seconds_and_at_the_end() {
+        let mut lines = ProgressLines { start: std::time::Instant::now(), last: 0.0 };
+        assert_eq!(lines.line(&progress(1, 100), 1.0), None);
+        let line = lines.line(&progress(10, 100), PROGRESS_LINE_SECONDS).expect("due");
+        // 10 frames in 5 s: 2 fps, 90 frames left: 45 s.
+        assert_eq!(line, "frame 10/100 | 2.00 fps | tracked 10 | keyframes 2 | ATE 1.23 cm | ETA 45 s");
+        assert_eq!(lines.line(&progress(11, 100), PROGRESS_LINE_SECONDS + 1.0), None);
+        assert!(lines.line(&progress(100, 100), PROGRESS_LINE_SECONDS + 2.0).expect("the last frame").starts_with("frame 100/100 |"));
+        // A followed folder has no length: no ETA.
+        let line = lines.line(&progress(12, 0), 4.0 * PROGRESS_LINE_SECONDS).expect("due");
+        assert!(line.starts_with("frame 12 |") && !line.contains("ETA"), "{line}");
+    }
 }

@@ -196,6 +196,10 @@ fn run_writes_the_results_folder() {
     let o = motiongs(&["run", seq.to_str().unwrap(), "--config", cfg_path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "single"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("ATE keyframes"), "{}", stdout(&o));
+    // stderr is a pipe here, as a log file would be: the progress comes as lines (the last
+    // frame's always), not as a hidden bar.
+    let progress = stderr(&o);
+    assert!(progress.lines().any(|l| l.starts_with("frame 14/14 | ") && l.contains("fps") && l.contains("ATE")), "{progress}");
     for f in ["trajectory.txt", "keyframes.txt", "map.ply", "metrics.json", "config.toml", "views.png", "trajectory.png"] {
         assert!(out.join(f).exists(), "{f} missing");
     }

@@ -46,6 +46,27 @@ pub trait Dataset: Send + Sync {
     fn ground_truth(&self) -> Result<Trajectory, CoreError>;
 }
 
+impl<T: Dataset + ?Sized> Dataset for &T {
+    fn name(&self) -> String {
+        (**self).name()
+    }
+    fn camera(&self) -> Intrinsics {
+        (**self).camera()
+    }
+    fn len(&self) -> usize {
+        (**self).len()
+    }
+    fn has_depth(&self) -> bool {
+        (**self).has_depth()
+    }
+    fn frame(&self, index: usize) -> Result<Frame, CoreError> {
+        (**self).frame(index)
+    }
+    fn ground_truth(&self) -> Result<Trajectory, CoreError> {
+        (**self).ground_truth()
+    }
+}
+
 /// Options common to the dataset loaders.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -537,10 +558,105 @@ impl Dataset for InMemoryDataset {
     }
 }
 
+/// Largest relative depth spread within a block that [`Downscaled`] still averages (see
+/// [`DepthImage::downsampled_edge_aware`]): 5%, about twice a Kinect v1's depth noise at 3 m
+/// (Khoshelham and Elberink 2012: sigma about 1.4% of the depth there).
+pub const DOWNSCALE_DEPTH_SPREAD: f32 = 0.05;
+
+impl Frame {
+    /// This frame at `1/factor` of its resolution: colour by area averaging, depth by
+    /// edge-aware averaging ([`DepthImage::downsampled_edge_aware`] with
+    /// [`DOWNSCALE_DEPTH_SPREAD`]); the camera becomes [`Intrinsics::downsampled`] (pixel
+    /// centres kept). A size that is not a multiple of `factor` loses the remainder at the
+    /// right and bottom edges. Factor 1 returns the frame unchanged.
+    pub fn downscaled(self, factor: u32) -> Frame {
+        if factor == 1 {
+            return self;
+        }
+        Frame {
+            rgb: self.rgb.downsampled(factor),
+            depth: self.depth.map(|d| d.downsampled_edge_aware(factor, DOWNSCALE_DEPTH_SPREAD)),
+            ..self
+        }
+    }
+}
+
+/// Any dataset served at `1/factor` of its resolution ([`Frame::downscaled`]).
+pub struct Downscaled<D> {
+    inner: D,
+    factor: u32,
+}
+
+impl<D: Dataset> Downscaled<D> {
+    /// `inner` at `1/factor`; the factor must leave an image of at least 16x16 pixels.
+    pub fn new(inner: D, factor: u32) -> Result<Self, CoreError> {
+        let k = inner.camera();
+        if !(factor >= 1 && k.width / factor.max(1) >= 16 && k.height / factor.max(1) >= 16) {
+            return Err(CoreError::InvalidInput(format!(
+                "downscale factor {factor} for a {}x{} camera: it must be at least 1 and leave 16x16 pixels",
+                k.width, k.height
+            )));
+        }
+        Ok(Self { inner, factor })
+    }
+
+    /// The factor.
+    pub fn factor(&self) -> u32 {
+        self.factor
+    }
+}
+
+impl<D: Dataset> Dataset for Downscaled<D> {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+    fn camera(&self) -> Intrinsics {
+        self.inner.camera().downsampled(self.factor)
+    }
+    fn len(&self) -> usize {
+        self.inner.len()
+    }
+    fn has_depth(&self) -> bool {
+        self.inner.has_depth()
+    }
+    fn frame(&self, index: usize) -> Result<Frame, CoreError> {
+        Ok(self.inner.frame(index)?.downscaled(self.factor))
+    }
+    fn ground_truth(&self) -> Result<Trajectory, CoreError> {
+        self.inner.ground_truth()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::fs;
+
+    #[test]
+    fn downscaled_datasets_halve_frames_and_camera() {
+        let k = Intrinsics { width: 64, height: 48, fx: 50.0, fy: 50.0, cx: 31.5, cy: 23.5 };
+        let mut rgb = RgbImage::new(64, 48);
+        rgb.set(10, 6, [1.0, 1.0, 1.0]);
+        let mut depth = DepthImage::new(64, 48);
+        depth.data_mut().iter_mut().for_each(|d| *d = 2.0);
+        depth.set(21, 11, 4.0); // an edge inside the block of half-resolution pixel (10, 5)
+        let frame = Frame { index: 0, timestamp: 1.0, rgb, depth: Some(depth), gt_world_from_camera: Some(Se3::IDENTITY) };
+        let inner = InMemoryDataset { name: "m".into(), intrinsics: k, frames: vec![frame] };
+        let half = Downscaled::new(inner.clone(), 2).unwrap();
+        assert_eq!(half.camera(), k.downsampled(2));
+        let f = half.frame(0).unwrap();
+        assert_eq!((f.rgb.width(), f.rgb.height()), (32, 24));
+        assert_eq!(f.rgb.get(5, 3), [0.25, 0.25, 0.25]);
+        let d = f.depth.unwrap();
+        assert_eq!(d.get(10, 5), 0.0, "the block across the edge is dropped");
+        assert_eq!(d.get(3, 3), 2.0);
+        assert_eq!(half.ground_truth().unwrap().len(), 1);
+        // Factor 1 is the identity; a factor leaving fewer than 16 pixels is refused, naming it.
+        assert_eq!(Downscaled::new(inner.clone(), 1).unwrap().frame(0).unwrap().rgb, inner.frame(0).unwrap().rgb);
+        let err = Downscaled::new(inner.clone(), 4).err().expect("12 px high").to_string();
+        assert!(err.contains("factor 4"), "{err}");
+        assert!(Downscaled::new(inner, 0).is_err());
+    }
 
     fn write_tum(dir: &Path, rgb: &str, depth: &str, gt: &str, size: (u32, u32)) {
         fs::create_dir_all(dir.join("rgb")).unwrap();

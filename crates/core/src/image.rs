@@ -210,6 +210,39 @@ impl DepthImage {
         out
     }
 
+    /// Downsampling for a sensor's depth: each block keeps the mean of its valid depths only
+    /// when every one of them lies within `max_relative_spread` of the block's nearest depth
+    /// (`max - min <= spread * min`); a block that straddles a depth edge, or holds fewer than
+    /// half valid samples, becomes invalid. Averaging across an edge would invent a surface
+    /// between foreground and background (a "flying pixel"), and a block half missing is
+    /// what a Kinect leaves at edges and on dark or shiny surfaces.
+    pub fn downsampled_edge_aware(&self, factor: u32, max_relative_spread: f32) -> DepthImage {
+        assert!(factor >= 1 && self.width >= factor && self.height >= factor, "bad downsampling factor");
+        let (w, h) = (self.width / factor, self.height / factor);
+        let mut out = DepthImage::new(w, h);
+        let need = (factor * factor).div_ceil(2);
+        for v in 0..h {
+            for u in 0..w {
+                let (mut sum, mut n, mut lo, mut hi) = (0.0f32, 0u32, f32::INFINITY, 0.0f32);
+                for dv in 0..factor {
+                    for du in 0..factor {
+                        let d = self.get(u * factor + du, v * factor + dv);
+                        if Self::is_valid(d) {
+                            sum += d;
+                            n += 1;
+                            lo = lo.min(d);
+                            hi = hi.max(d);
+                        }
+                    }
+                }
+                if n >= need && hi - lo <= max_relative_spread * lo {
+                    out.set(u, v, sum / n as f32);
+                }
+            }
+        }
+        out
+    }
+
     /// Reads a 16-bit depth PNG, dividing raw values by `factor` (TUM 5000, Replica 6553.5).
     /// 8-bit images are rejected: they cannot hold metric depth.
     pub fn read_png16(path: &Path, factor: f64) -> Result<Self, CoreError> {
@@ -277,6 +310,26 @@ mod tests {
         assert_eq!(d.get(0, 0), [0.5, 0.375, 0.625]);
         let depth = DepthImage::from_vec(2, 2, vec![1.0, 0.0, 3.0, f32::NAN]).unwrap();
         assert_eq!(depth.downsampled(2).get(0, 0), 2.0);
+    }
+
+    #[test]
+    fn edge_aware_depth_downsampling_drops_edges_and_holes() {
+        // Four 2x2 blocks: flat (kept, averaged), across an edge (1 m beside 3 m: dropped),
+        // half missing (kept: 2 of 4 valid), one valid (dropped).
+        #[rustfmt::skip]
+        let data = vec![
+            2.0, 2.02, 1.0, 3.0,   1.5, 0.0, 4.0, 0.0,
+            2.0, 2.02, 1.0, 3.0,   1.5, 0.0, 0.0, f32::NAN,
+        ];
+        let depth = DepthImage::from_vec(8, 2, data).unwrap();
+        let d = depth.downsampled_edge_aware(2, 0.05);
+        assert_eq!((d.width(), d.height()), (4, 1));
+        assert!((d.get(0, 0) - 2.01).abs() < 1e-6, "{}", d.get(0, 0));
+        assert_eq!(d.get(1, 0), 0.0);
+        assert_eq!(d.get(2, 0), 1.5);
+        assert_eq!(d.get(3, 0), 0.0);
+        // The plain average keeps the edge block as a surface that is not there.
+        assert_eq!(depth.downsampled(2).get(1, 0), 2.0);
     }
 
     #[test]

@@ -37,6 +37,8 @@ pub struct SlamConfig {
     pub threads: Threads,
     /// Seed of every random choice (older keyframes, pixel subsets).
     pub seed: u64,
+    /// What the session does to each frame before using it.
+    pub input: InputConfig,
     /// Tracking.
     pub tracking: TrackingConfig,
     /// Keyframe policy.
@@ -45,6 +47,24 @@ pub struct SlamConfig {
     pub mapping: MappingConfig,
     /// Evaluation: protocol and LPIPS weights.
     pub eval: crate::EvalConfig,
+}
+
+/// The session's working resolution.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InputConfig {
+    /// Every frame (and every frame the evaluation compares against) is used at `1/downscale`
+    /// of the camera's resolution: colour area-averaged, depth averaged only within blocks
+    /// that hold no depth edge ([`motiongs_core::DepthImage::downsampled_edge_aware`]). The
+    /// map, the poses and the trajectories do not depend on the resolution; tracking, mapping
+    /// and the evaluation's renders cost about `1/downscale^2`. 1 = the camera's resolution.
+    pub downscale: u32,
+}
+
+impl Default for InputConfig {
+    fn default() -> Self {
+        Self { downscale: 1 }
+    }
 }
 
 /// The pose optimiser of tracking.
@@ -224,6 +244,11 @@ pub struct KeyframeConfig {
     /// Information filter: a motion keyframe this many frames after the last information
     /// keyframe enters the window anyway (minimum mapping frame distance).
     pub min_mapping_distance: usize,
+    /// Information filter: a motion keyframe enters the window when the map covers less than
+    /// this share of its pixels (rendered opacity above
+    /// [`crate::tracking::COVERED_OPACITY`]): the view is leaving the map. RC alone cannot
+    /// see that, since only mapped Gaussians are ever visible (0 = never).
+    pub min_coverage: f32,
     /// Window size.
     pub window_size: usize,
     /// A window member leaves when its overlap coefficient with the new keyframe is at most this.
@@ -436,6 +461,7 @@ impl Default for KeyframeConfig {
             max_motion_interval: 10,
             rc_threshold: 0.15,
             min_mapping_distance: 30,
+            min_coverage: 0.9,
             window_size: 8,
             overlap_threshold: 0.3,
             min_displacement: 0.02,
@@ -612,6 +638,7 @@ impl SlamConfig {
             mode: Mode::Rgbd,
             threads: Threads::Dual,
             seed: 0,
+            input: InputConfig::default(),
             tracking: TrackingConfig::default(),
             keyframes: KeyframeConfig::default(),
             mapping: MappingConfig::default(),
@@ -666,6 +693,7 @@ impl SlamConfig {
     /// (`mapping.lr_color = NaN: must be a finite number >= 0`).
     pub fn validate(&self) -> Result<(), crate::SlamError> {
         let mut c = Checker::default();
+        c.count("input.downscale", self.input.downscale as usize, 1, 16);
         let t = &self.tracking;
         c.check("tracking.lr_rotation", t.lr_rotation, Range::NonNegative);
         c.check("tracking.lr_translation", t.lr_translation, Range::NonNegative);
@@ -694,6 +722,7 @@ impl SlamConfig {
         c.count("keyframes.max_motion_interval", k.max_motion_interval, 1, MAX_COUNT);
         c.check("keyframes.rc_threshold", k.rc_threshold, Range::Unit);
         c.count("keyframes.min_mapping_distance", k.min_mapping_distance, 0, MAX_COUNT);
+        c.check("keyframes.min_coverage", k.min_coverage, Range::Unit);
         c.count("keyframes.window_size", k.window_size, 1, 10_000);
         c.check("keyframes.overlap_threshold", k.overlap_threshold, Range::Unit);
         c.check("keyframes.min_displacement", k.min_displacement, Range::NonNegative);

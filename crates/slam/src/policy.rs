@@ -20,6 +20,9 @@ pub struct KeyframeInfo {
     pub visible: Vec<u32>,
     /// Camera centre in the world.
     pub position: DVec3,
+    /// Share of the frame's pixels the map covered at its tracked pose
+    /// ([`crate::tracking::coverage`]; 1 for a frame with nothing to compare against).
+    pub coverage: f32,
 }
 
 /// The motion stage's verdict on a frame.
@@ -129,7 +132,9 @@ impl KeyframePolicy for DualKeyframes {
         let Some(last) = window.last() else { return WindowDecision::Add { evict: Vec::new() } };
         let rc = relative_complement(&candidate.visible, &last.visible);
         let far = candidate.frame.saturating_sub(last.frame) >= self.cfg.min_mapping_distance;
-        if !(rc > self.cfg.rc_threshold || far) {
+        // The view leaves the map: RC cannot see it (only mapped Gaussians are visible).
+        let uncovered = !(candidate.coverage >= self.cfg.min_coverage);
+        if !(rc > self.cfg.rc_threshold || far || uncovered) {
             return WindowDecision::Skip;
         }
         // Removal: never the two newest (the candidate and the last member).
@@ -233,7 +238,7 @@ mod tests {
     use super::*;
 
     fn info(frame: usize, visible: &[u32], x: f64) -> KeyframeInfo {
-        KeyframeInfo { frame, visible: visible.to_vec(), position: DVec3::new(x, 0.0, 0.0) }
+        KeyframeInfo { frame, visible: visible.to_vec(), position: DVec3::new(x, 0.0, 0.0), coverage: 1.0 }
     }
 
     #[test]
@@ -264,6 +269,27 @@ mod tests {
             WindowDecision::Add { evict } => assert_eq!(evict, vec![5]),
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn a_view_leaving_the_map_enters_the_window() {
+        let cfg = KeyframeConfig { rc_threshold: 0.2, min_mapping_distance: 100, min_coverage: 0.9, ..Default::default() };
+        let mut p = DualKeyframes::new(&cfg).unwrap();
+        let window = vec![info(0, &[1, 2, 3, 4, 5, 6, 7, 8], 0.0)];
+        // Turning away from the map: it sees a subset of what the keyframe saw (RC 0), but the
+        // map covers only 60% of the frame.
+        let turning = KeyframeInfo { coverage: 0.6, ..info(4, &[5, 6, 7, 8], 0.0) };
+        assert_eq!(relative_complement(&turning.visible, &window[0].visible), 0.0);
+        assert!(matches!(p.window_stage(&turning, &window), WindowDecision::Add { .. }));
+        // Covered well enough, and NaN coverage counts as not covered.
+        let covered = KeyframeInfo { coverage: 0.95, ..turning.clone() };
+        assert_eq!(p.window_stage(&covered, &window), WindowDecision::Skip);
+        let unknown = KeyframeInfo { coverage: f32::NAN, ..turning };
+        assert!(matches!(p.window_stage(&unknown, &window), WindowDecision::Add { .. }));
+        // Off: only RC and the frame distance decide.
+        let mut off = DualKeyframes::new(&KeyframeConfig { min_coverage: 0.0, ..cfg }).unwrap();
+        let turning = KeyframeInfo { coverage: 0.6, ..info(4, &[5, 6, 7, 8], 0.0) };
+        assert_eq!(off.window_stage(&turning, &window), WindowDecision::Skip);
     }
 
     #[test]

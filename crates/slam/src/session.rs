@@ -41,7 +41,7 @@ use crate::{EVAL_INTERVAL, EvalDescription, EvalProtocol, Mode, SlamConfig, Slam
 use motiongs_features::Lpips;
 use motiongs_core::metrics::{self, Alignment};
 use motiongs_core::{
-    Dataset, DepthImage, Frame, GaussianCloud, Intrinsics, MaskMode, Rasterizer, RenderOptions, RenderOutput, RgbImage,
+    Dataset, DepthImage, Downscaled, Frame, GaussianCloud, Intrinsics, MaskMode, Rasterizer, RenderOptions, RenderOutput, RgbImage,
     Se3, Sim3, Trajectory, View, interpolate_pose,
 };
 use serde::Serialize;
@@ -377,6 +377,10 @@ fn refine_poses(tracked: &mut [Tracked], poses: &[(usize, Se3)]) {
 /// Monocular corner tracks read the map's depth where its rendered opacity exceeds this.
 const CHECK_MIN_OPACITY: f32 = 0.5;
 
+/// The working camera (`input.downscale` applied) must keep at least this many pixels in each
+/// direction.
+const MIN_WORKING_SIZE: u32 = 16;
+
 fn mapping_stopped() -> SlamError {
     SlamError::Mapping("mapping thread stopped".into())
 }
@@ -387,6 +391,8 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     /// LPIPS for the evaluation, loaded from `eval.lpips_weights` when the session starts (a
     /// bad file fails then, not after the run).
     lpips: Option<Lpips>,
+    /// The camera frames arrive in, and the working camera (`input.downscale` applied).
+    sensor: Intrinsics,
     intrinsics: Intrinsics,
     base_view: View,
     policy: Box<dyn KeyframePolicy>,
@@ -460,6 +466,15 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     {
         cfg.validate()?;
         intrinsics.validate()?;
+        let sensor = intrinsics;
+        let factor = cfg.input.downscale;
+        if !(sensor.width / factor >= MIN_WORKING_SIZE && sensor.height / factor >= MIN_WORKING_SIZE) {
+            return Err(SlamError::Config(format!(
+                "input.downscale = {factor}: a {}x{} camera would be smaller than {MIN_WORKING_SIZE}x{MIN_WORKING_SIZE} pixels",
+                sensor.width, sensor.height
+            )));
+        }
+        let intrinsics = sensor.downsampled(factor);
         let lpips = cfg.eval.lpips_weights.as_deref().map(Lpips::load).transpose()?;
         let make = || make_raster().map_err(|e| SlamError::Raster(Box::new(e)));
         let options = RenderOptions { mask_threshold: cfg.mapping.mask_threshold, ..RenderOptions::default() };
@@ -483,6 +498,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         Ok(Self {
             cfg,
             lpips,
+            sensor,
             intrinsics,
             base_view,
             policy,
@@ -568,7 +584,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         self.tracker.forward(&view, &self.map, out).map_err(|e| SlamError::Raster(Box::new(e)))
     }
 
-    /// The camera of the session.
+    /// The working camera of the session: the camera it was made for at `1/input.downscale`
+    /// (what [`Session::render`] renders).
     pub fn intrinsics(&self) -> Intrinsics {
         self.intrinsics
     }
@@ -615,7 +632,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// come in order of increasing index and timestamp, in the session's camera.
     pub fn push(&mut self, frame: Frame) -> Result<FrameReport, SlamError> {
         let i = frame.index;
-        let k = self.intrinsics;
+        let k = self.sensor;
         if (frame.rgb.width(), frame.rgb.height()) != (k.width, k.height) {
             return Err(SlamError::Input(format!(
                 "frame {i} is {}x{}, the session's camera {}x{}",
@@ -625,6 +642,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                 k.height
             )));
         }
+        let frame = frame.downscaled(self.cfg.input.downscale);
         if let Some(&(last, t)) = self.stamps.last()
             && !(i > last && frame.timestamp > t)
         {
@@ -771,8 +789,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         if checked {
             self.frame_tracks.follow(GrayImage::from_rgb(&frame.rgb));
         }
-        let (pose, visible, exposure) = if self.tracked.is_empty() {
-            (Se3::IDENTITY, Vec::new(), [0.0f32; 2])
+        let (pose, visible, exposure, coverage) = if self.tracked.is_empty() {
+            (Se3::IDENTITY, Vec::new(), [0.0f32; 2], 1.0)
         } else {
             let init = match self.guesses.iter().position(|g| g.0 == i) {
                 Some(g) => self.guesses.swap_remove(g).1,
@@ -795,10 +813,10 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                         self.failures += 1;
                         report.tracking_failure = true;
                         self.policy.reset_motion();
-                        (init, Vec::new(), [0.0; 2])
+                        (init, Vec::new(), [0.0; 2], 0.0)
                     } else {
                         self.losses.push(r.loss);
-                        (r.camera_from_world, r.visible, r.exposure)
+                        (r.camera_from_world, r.visible, r.exposure, r.coverage)
                     }
                 }
                 Err(SlamError::TrackingDiverged(why)) => {
@@ -806,7 +824,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                     self.failures += 1;
                     report.tracking_failure = true;
                     self.policy.reset_motion();
-                    (init, Vec::new(), [0.0; 2])
+                    (init, Vec::new(), [0.0; 2], 0.0)
                 }
                 Err(e) => return Err(e),
             }
@@ -839,7 +857,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         self.tracked.push(Tracked { frame: i, timestamp: frame.timestamp, camera_from_world: pose, reference });
         report.tracked = true;
         report.keyframe = KeyframeDecision::Motion;
-        let info = KeyframeInfo { frame: i, visible, position: pose.inverse().translation };
+        let info = KeyframeInfo { frame: i, visible, position: pose.inverse().translation, coverage };
         let decision = if self.info_frames.is_empty() {
             WindowDecision::Add { evict: Vec::new() }
         } else if info.visible.is_empty() || !depth_usable {
@@ -1067,6 +1085,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             start: self.start,
             protocol: self.cfg.eval.protocol,
             lpips: self.lpips,
+            downscale: self.cfg.input.downscale,
         })
     }
 }
@@ -1102,6 +1121,8 @@ pub struct Finished<R: Rasterizer> {
     /// The configured protocol and LPIPS network (`eval.*`), for [`Finished::evaluate`].
     protocol: EvalProtocol,
     lpips: Option<Lpips>,
+    /// `input.downscale`: the evaluation compares at the working resolution.
+    downscale: u32,
 }
 
 impl<R: Rasterizer> Finished<R> {
@@ -1123,6 +1144,8 @@ impl<R: Rasterizer> Finished<R> {
     /// reported), and a few views.
     pub fn evaluate_with(&mut self, dataset: &dyn Dataset, protocol: EvalProtocol, mut lpips: Option<&mut Lpips>) -> Result<(), SlamError> {
         let t4 = Instant::now();
+        // The frames as the session used them: at the working resolution.
+        let dataset = &Downscaled::new(dataset, self.downscale)?;
         let out = &mut self.output;
         let m = &mut out.metrics;
         let gt = dataset.ground_truth()?;

@@ -101,6 +101,8 @@ pub struct TrackResult {
     /// Sorted lineage ids ([`GaussianCloud::ids`]) of the Gaussians visible at the final pose:
     /// comparable across map revisions, unlike indices.
     pub visible: Vec<u32>,
+    /// Share of the frame's pixels the map covers at the final pose ([`coverage`]).
+    pub coverage: f32,
 }
 
 /// Adam over a small fixed vector (pose twists, exposure).
@@ -208,6 +210,19 @@ fn evaluate<R: Rasterizer>(
     let d_out = OutputGrads { color: &s.d_color, depth: Some(&s.d_depth), opacity: Some(&s.d_opacity) };
     let twist = raster.backward_pose(view, cloud, &d_out, &mut s.grads).map_err(raster_err)?;
     Ok((loss, twist, [da, db]))
+}
+
+/// A pixel counts as covered by the map where its rendered opacity exceeds this (the
+/// transmittance the visible sets use, 0.5).
+pub const COVERED_OPACITY: f32 = 0.5;
+
+/// Share of `out`'s pixels whose rendered opacity exceeds [`COVERED_OPACITY`]: how much of the
+/// frame the map explains. The visible sets of the information filter cannot say this (a view
+/// turning away from the map sees a subset of what the last keyframe saw, so its relative
+/// complement stays near 0 while less and less of the frame is mapped).
+pub fn coverage(out: &RenderOutput) -> f32 {
+    let covered = out.opacity.iter().filter(|&&o| o > COVERED_OPACITY).count();
+    covered as f32 / out.opacity.len().max(1) as f32
 }
 
 /// The lineage ids of the Gaussians `out` saw as visible, sorted and without repeats.
@@ -756,7 +771,8 @@ pub fn track<R: Rasterizer>(
     if !(loss.is_finite() && pose.is_finite()) {
         return Err(SlamError::TrackingDiverged(format!("loss {loss}")));
     }
-    Ok(TrackResult { camera_from_world: pose, loss, iterations, alignment_iterations, exposure: expo, visible: visible_lineages(&s.out, cloud) })
+    let coverage = coverage(&s.out);
+    Ok(TrackResult { camera_from_world: pose, loss, iterations, alignment_iterations, exposure: expo, visible: visible_lineages(&s.out, cloud), coverage })
 }
 
 /// Adam over the pyramid: `(pose, exposure, iterations)`.
