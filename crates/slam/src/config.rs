@@ -227,6 +227,16 @@ pub struct TrackingConfig {
     pub pyramid_coarsest_width: u32,
     /// A frame whose final loss exceeds this many times the running median is a failure.
     pub failure_ratio: f64,
+    /// A solve that turns the camera further than this from its initial pose (degrees) is a
+    /// failure: a frame's correction of the motion model is a few degrees even on TUM's
+    /// fastest rotations (fr1_rpy: at most 4.4 deg between consecutive frames), while a solve
+    /// that slides into another part of the map jumps tens of degrees.
+    pub max_correction_rotation_deg: f64,
+    /// ... or moves it further than this (m).
+    pub max_correction_translation: f64,
+    /// A solve whose result leaves less than this share of the frame covered by the map is a
+    /// failure (too little of the map in view to trust the pose).
+    pub min_tracking_coverage: f32,
 }
 
 /// Which keyframe policy, and its settings.
@@ -436,6 +446,9 @@ impl Default for TrackingConfig {
             pyramid_levels: 4,
             pyramid_coarsest_width: 80,
             failure_ratio: 10.0,
+            max_correction_rotation_deg: 20.0,
+            max_correction_translation: 0.2,
+            min_tracking_coverage: 0.25,
         }
     }
 }
@@ -631,17 +644,27 @@ impl Checker {
 /// low enough that a typo cannot make a run last forever or allocate without bound.
 const MAX_COUNT: usize = 1_000_000;
 
+/// Joint-optimisation iterations per keyframe of the `tum` preset: the coverage trigger makes
+/// keyframes several times as frequent on fast rotations, and on fr1_rpy's first 60 frames 40
+/// iterations gave 2.69 cm keyframe ATE in 186 s where 75 gave 4.38 cm in 324 s
+/// (BENCHMARKS.md, "Real data: TUM fr1_rpy").
+const TUM_MAPPING_ITERATIONS: usize = 40;
+
 impl SlamConfig {
-    /// TUM RGB-D defaults (window 8, overlap 0.3, colour weight 0.9, exposure on).
+    /// TUM RGB-D defaults (window 8, overlap 0.3, colour weight 0.9, exposure on), chosen on
+    /// the real fr1_rpy sequence (docs/paper.md): frames used at half resolution
+    /// (`input.downscale = 2`, 320x240: DVO's and DROID-SLAM's working size on TUM), and a
+    /// keyframe whenever the map covers less than 90% of the view (`keyframes.min_coverage`:
+    /// without it the map stayed one keyframe wide while fr1_rpy turned 65 deg away).
     pub fn tum() -> Self {
         Self {
             mode: Mode::Rgbd,
             threads: Threads::Dual,
             seed: 0,
-            input: InputConfig::default(),
+            input: InputConfig { downscale: 2 },
             tracking: TrackingConfig::default(),
             keyframes: KeyframeConfig::default(),
-            mapping: MappingConfig::default(),
+            mapping: MappingConfig { iterations: TUM_MAPPING_ITERATIONS, ..MappingConfig::default() },
             eval: crate::EvalConfig::default(),
         }
     }
@@ -649,6 +672,11 @@ impl SlamConfig {
     /// Replica defaults (window 10, overlap 0.4, colour weight 0.95).
     pub fn replica() -> Self {
         let mut c = Self::tum();
+        // Not measured on Replica (nor on the synthetic room that derives from it): the
+        // camera's resolution and no coverage trigger, the figures of BENCHMARKS.md as they were.
+        c.input.downscale = 1;
+        c.keyframes.min_coverage = 0.0;
+        c.mapping.iterations = MappingConfig::default().iterations;
         c.tracking.color_weight = 0.95;
         c.tracking.exposure = false;
         c.keyframes.window_size = 10;
@@ -714,6 +742,9 @@ impl SlamConfig {
         c.check("tracking.pyramid_levels", t.pyramid_levels, Range::Within(1.0, 8.0));
         c.check("tracking.pyramid_coarsest_width", t.pyramid_coarsest_width, Range::Within(8.0, 65536.0));
         c.check("tracking.failure_ratio", t.failure_ratio, Range::AtLeast(1.0));
+        c.check("tracking.max_correction_rotation_deg", t.max_correction_rotation_deg, Range::Within(0.0, 180.0));
+        c.check("tracking.max_correction_translation", t.max_correction_translation, Range::Positive);
+        c.check("tracking.min_tracking_coverage", t.min_tracking_coverage, Range::Unit);
         let k = &self.keyframes;
         if k.policy.trim().is_empty() {
             c.0.push("keyframes.policy is empty: name a registered policy (dual, every-k)".into());

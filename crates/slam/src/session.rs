@@ -34,7 +34,7 @@ use crate::mapping::{Keyframe, Mapper, MappingStats, StereoPartner};
 use crate::mono::{self, Bootstrap, FrameTracks, TwoViewPose};
 use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
 use crate::stereo::GrayImage;
-use crate::tracking::{FramePyramid, TrackScratch, track};
+use crate::tracking::{FramePyramid, TrackResult, TrackScratch, track};
 use crate::eval::PsnrPixels;
 use crate::{FramePoses, MotionModel};
 use crate::{EVAL_INTERVAL, EvalDescription, EvalProtocol, Mode, SlamConfig, SlamError, Threads};
@@ -126,8 +126,15 @@ pub struct SlamMetrics {
     pub tracked_frames: usize,
     /// Information keyframes (mapped).
     pub information_keyframes: usize,
-    /// Tracking failures detected and recovered from.
+    /// Tracked frames whose pose no solve could be trusted for (kept at the motion model's
+    /// prediction and not mapped).
     pub tracking_failures: usize,
+    /// Those frames as runs of consecutive frames of the sequence (a span ends at the first
+    /// frame that is tracked again, or at the end).
+    pub lost_spans: Vec<LostSpan>,
+    /// Frames whose solve from the motion model failed but which were relocalised from a
+    /// window keyframe's pose.
+    pub relocalised_frames: Vec<usize>,
     /// Whether the run was measured against a ground truth (`false`: the ATE fields are
     /// absent because the data has none, not because they failed).
     pub has_ground_truth: bool,
@@ -176,6 +183,54 @@ pub struct SlamMetrics {
     pub mapping: MappingStats,
     /// Frames that could not be loaded or used fully (each with its index), in order.
     pub degraded_frames: Vec<FrameIssue>,
+}
+
+/// A run of frames tracking lost, in `metrics.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LostSpan {
+    /// First lost frame (index in the sequence).
+    pub first_frame: usize,
+    /// Last lost frame.
+    pub last_frame: usize,
+    /// Lost frames in the span.
+    pub frames: usize,
+    /// Seconds from the first to the last lost frame.
+    pub seconds: f64,
+}
+
+impl LostSpan {
+    /// `lost` (increasing frame indices) as spans: lost frames with no frame tracked well
+    /// between them (`tracked`: every tracked frame, lost ones included, increasing; frames
+    /// the motion filter passed over do not end a span).
+    fn spans(lost: &[usize], tracked: &[usize], stamps: &[(usize, f64)]) -> Vec<LostSpan> {
+        let time = |f: usize| stamps.iter().find(|s| s.0 == f).map_or(0.0, |s| s.1);
+        let mut out: Vec<LostSpan> = Vec::new();
+        for &f in lost {
+            let continues = out.last().is_some_and(|span| {
+                let (a, b) = (span.last_frame, f);
+                !tracked.iter().any(|&t| t > a && t < b && lost.binary_search(&t).is_err())
+            });
+            match out.last_mut() {
+                Some(span) if continues => {
+                    span.last_frame = f;
+                    span.frames += 1;
+                    span.seconds = time(f) - time(span.first_frame);
+                }
+                _ => out.push(LostSpan { first_frame: f, last_frame: f, frames: 1, seconds: 0.0 }),
+            }
+        }
+        out
+    }
+}
+
+/// The median of `values` (the upper one of an even count), by selection; `None` when empty.
+fn median(values: &[f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v = values.to_vec();
+    let mid = v.len() / 2;
+    Some(*v.select_nth_unstable_by(mid, f64::total_cmp).1)
 }
 
 /// Everything a run produces.
@@ -381,6 +436,23 @@ const CHECK_MIN_OPACITY: f32 = 0.5;
 /// direction.
 const MIN_WORKING_SIZE: u32 = 16;
 
+/// How many of the newest window keyframes a failed frame is relocalised from.
+const RELOCALISE_KEYFRAMES: usize = 3;
+
+/// A frame whose pose could not be trusted from any start.
+struct TrackingFailure {
+    /// Why the solve from the motion model failed.
+    why: String,
+    /// Renders spent on it and on the relocalisation attempts.
+    iterations: usize,
+}
+
+impl std::fmt::Display for TrackingFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.why)
+    }
+}
+
 fn mapping_stopped() -> SlamError {
     SlamError::Mapping("mapping thread stopped".into())
 }
@@ -421,6 +493,9 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     window: Vec<KeyframeInfo>,
     info_frames: Vec<usize>,
     failures: usize,
+    /// Frames tracking lost (no start gave a pose to trust), and frames relocalised.
+    lost: Vec<usize>,
+    relocalised: Vec<usize>,
     losses: Vec<f64>,
     scratch: TrackScratch,
     /// `(frame, timestamp)` of every frame pushed, in order.
@@ -517,6 +592,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             window: Vec::new(),
             info_frames: Vec::new(),
             failures: 0,
+            lost: Vec::new(),
+            relocalised: Vec::new(),
             losses: Vec::new(),
             scratch: TrackScratch::default(),
             stamps: Vec::new(),
@@ -797,36 +874,21 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                 None => predict(&self.tracked, i, self.cfg.tracking.motion_model),
             };
             let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.levels_for(k.width));
-            let last_exposure = [0.0f32; 2];
-            let cfg = &self.cfg.tracking;
-            self.pose_solves += 1;
-            match track(&mut self.tracker, &self.map, &pyramid, init, last_exposure, cfg, &self.base_view, &mut self.scratch) {
+            match self.track_or_relocalise(i, &pyramid, init)? {
                 Ok(r) => {
                     report.tracking_iterations = r.iterations;
-                    self.tracking_iterations += r.iterations;
-                    self.alignment_iterations += r.alignment_iterations;
-                    let mut sorted = self.losses.clone();
-                    sorted.sort_by(f64::total_cmp);
-                    let median = sorted.get(sorted.len() / 2).copied();
-                    if median.is_some_and(|m| r.loss > cfg.failure_ratio * m) {
-                        tracing::warn!(frame = i, loss = r.loss, "tracking failure: loss far above its running level; keeping the motion-model pose");
-                        self.failures += 1;
-                        report.tracking_failure = true;
-                        self.policy.reset_motion();
-                        (init, Vec::new(), [0.0; 2], 0.0)
-                    } else {
-                        self.losses.push(r.loss);
-                        (r.camera_from_world, r.visible, r.exposure, r.coverage)
-                    }
+                    self.losses.push(r.loss);
+                    (r.camera_from_world, r.visible, r.exposure, r.coverage)
                 }
-                Err(SlamError::TrackingDiverged(why)) => {
-                    tracing::warn!(frame = i, %why, "tracking failure; keeping the motion-model pose");
+                Err(failure) => {
+                    tracing::warn!(frame = i, %failure, "tracking failure; keeping the motion-model pose, not mapped");
                     self.failures += 1;
+                    self.lost.push(i);
                     report.tracking_failure = true;
+                    report.tracking_iterations = failure.iterations;
                     self.policy.reset_motion();
                     (init, Vec::new(), [0.0; 2], 0.0)
                 }
-                Err(e) => return Err(e),
             }
         };
         // Monocular initial phase: a failed solve, or a pose the image motion contradicts,
@@ -914,6 +976,79 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             report.running_ate_m = metrics::ate(gt, &self.trajectory(), align, metrics::DEFAULT_MAX_TIME_DIFF).ok().map(|r| r.rmse);
         }
         Ok(report)
+    }
+
+    /// Tracks a frame from the motion model's `init`; a solve that fails the checks of
+    /// [`Session::judge`] is tried again from the poses of the newest window keyframes
+    /// (relocalisation: render-align from each, newest first), and the first that passes is
+    /// kept. `Err` (inside `Ok`) carries why the first solve failed when none passes.
+    fn track_or_relocalise(&mut self, i: usize, pyramid: &FramePyramid, init: Se3) -> Result<Result<TrackResult, TrackingFailure>, SlamError> {
+        let first = self.solve(pyramid, init)?;
+        let failure = match self.judge(&first, init) {
+            None => return Ok(Ok(first.expect("judged good"))),
+            Some(why) => why,
+        };
+        let mut iterations = first.as_ref().map_or(0, |r| r.iterations);
+        let starts: Vec<(usize, Se3)> = self
+            .window
+            .iter()
+            .rev()
+            .take(RELOCALISE_KEYFRAMES)
+            .filter_map(|m| self.tracked.iter().rev().find(|t| t.frame == m.frame).map(|t| (t.frame, t.camera_from_world)))
+            .collect();
+        for (keyframe, start) in starts {
+            let attempt = self.solve(pyramid, start)?;
+            iterations += attempt.as_ref().map_or(0, |r| r.iterations);
+            if self.judge(&attempt, start).is_none() {
+                let r = attempt.expect("judged good");
+                tracing::info!(frame = i, keyframe, %failure, "relocalised against a window keyframe");
+                self.relocalised.push(i);
+                return Ok(Ok(TrackResult { iterations, ..r }));
+            }
+        }
+        Ok(Err(TrackingFailure { why: failure, iterations }))
+    }
+
+    /// One pose solve from `init`; a diverged solve is `Err(reason)` inside `Ok`.
+    fn solve(&mut self, pyramid: &FramePyramid, init: Se3) -> Result<Result<TrackResult, String>, SlamError> {
+        self.pose_solves += 1;
+        let cfg = &self.cfg.tracking;
+        match track(&mut self.tracker, &self.map, pyramid, init, [0.0f32; 2], cfg, &self.base_view, &mut self.scratch) {
+            Ok(r) => {
+                self.tracking_iterations += r.iterations;
+                self.alignment_iterations += r.alignment_iterations;
+                Ok(Ok(r))
+            }
+            Err(SlamError::TrackingDiverged(why)) => Ok(Err(why)),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Why a solve started at `init` is not to be trusted, or `None` when it is: it diverged;
+    /// its loss is far above the running median (`tracking.failure_ratio`); it moved the pose
+    /// further from `init` than a frame's correction can be (`tracking.max_correction_*`: a
+    /// jump, as when the solve slides into another part of the map); or the map covers less
+    /// than `tracking.min_tracking_coverage` of the frame at the result.
+    fn judge(&self, solve: &Result<TrackResult, String>, init: Se3) -> Option<String> {
+        let cfg = &self.cfg.tracking;
+        let r = match solve {
+            Ok(r) => r,
+            Err(why) => return Some(format!("the solve diverged ({why})")),
+        };
+        let median = median(&self.losses);
+        if median.is_some_and(|m| !(r.loss <= cfg.failure_ratio * m)) {
+            return Some(format!("loss {:.4} above {} times its running median {:.4}", r.loss, cfg.failure_ratio, median.unwrap_or(0.0)));
+        }
+        let correction = r.camera_from_world * init.inverse();
+        let angle_deg = correction.rotation.log().length().to_degrees();
+        let shift = correction.translation.length();
+        if !(angle_deg <= cfg.max_correction_rotation_deg && shift <= cfg.max_correction_translation) {
+            return Some(format!("the solve moved the pose {angle_deg:.1} deg and {:.1} cm from its start", 100.0 * shift));
+        }
+        if !(r.coverage >= cfg.min_tracking_coverage) {
+            return Some(format!("the map covers {:.0}% of the frame at the result", 100.0 * r.coverage));
+        }
+        None
     }
 
     /// Monocular, while the map holds at most `mapping.mono_init_keyframes` information
@@ -1045,6 +1180,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             tracked_frames: tracked.len(),
             information_keyframes: self.info_frames.len(),
             tracking_failures: self.failures,
+            lost_spans: LostSpan::spans(&self.lost, &tracked.iter().map(|t| t.frame).collect::<Vec<_>>(), &self.stamps),
+            relocalised_frames: self.relocalised,
             has_ground_truth: false,
             ate_keyframes_m: None,
             ate_information_keyframes_m: None,

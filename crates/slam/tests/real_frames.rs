@@ -1,0 +1,65 @@
+//! Real Kinect frames with a fast rotation: eight frames of TUM RGB-D fr1_rpy (every second
+//! frame of 22..36, where the camera turns 2-4 degrees a frame: 4-7 degrees between the frames
+//! here, about 35 degrees in all), reduced to 160x120 by `tools/real_fixture.py` (the fixture's
+//! README-like header in its `rgb.txt` names the source; TUM RGB-D is CC BY 4.0). The
+//! `tum` preset's tracking is held to a bound on them, and the same run without the coverage
+//! trigger of the information filter (what the keyframe policy was before it) misses it.
+
+use motiongs_core::{Dataset, DatasetOptions, TumDataset};
+use motiongs_raster_cpu::CpuRasterizer;
+use motiongs_slam::{PolicyRegistry, SlamConfig, SlamOutput, Threads, run};
+use std::path::Path;
+
+fn fixture() -> TumDataset {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fr1_rpy_fast");
+    TumDataset::open(&dir, &DatasetOptions::default()).expect("the committed fixture opens")
+}
+
+/// The `tum` preset at the fixture's size: it is already 160x120 (no further downscale), one
+/// thread, a short final refinement (its poses are not what is measured).
+fn config() -> SlamConfig {
+    let mut cfg = SlamConfig::tum();
+    cfg.input.downscale = 1;
+    cfg.threads = Threads::Single;
+    cfg.mapping.final_iterations = 10;
+    cfg
+}
+
+fn slam(ds: &dyn Dataset, cfg: &SlamConfig) -> SlamOutput {
+    run(ds, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), cfg, &mut |_| {}).unwrap()
+}
+
+/// Keyframe ATE bound (m): the preset measured 1.73 cm here (dev-2c-epyc, AVX2), 3.11 cm
+/// without the coverage trigger; the bound lies between, with room for other SIMD paths.
+const ATE_BOUND_M: f64 = 0.024;
+
+#[test]
+fn a_fast_real_rotation_is_tracked() {
+    let ds = fixture();
+    assert_eq!((ds.len(), ds.camera().width, ds.camera().height), (8, 160, 120));
+    let cfg = config();
+    let out = slam(&ds, &cfg);
+    let m = &out.metrics;
+    let ate = m.ate_keyframes_m.expect("the fixture has ground truth");
+    println!("tum preset: keyframe ATE {:.2} cm, {} tracked, {} information keyframes, lost {:?}", 100.0 * ate, m.tracked_frames, m.information_keyframes, m.lost_spans);
+    let mut failures = Vec::new();
+    if !(ate <= ATE_BOUND_M) {
+        failures.push(format!("keyframe ATE {:.2} cm above {:.2} cm", 100.0 * ate, 100.0 * ATE_BOUND_M));
+    }
+    if !m.lost_spans.is_empty() {
+        failures.push(format!("lost spans {:?}", m.lost_spans));
+    }
+    // Without the coverage trigger the map stays one keyframe wide while the view turns away.
+    let mut blind = config();
+    blind.keyframes.min_coverage = 0.0;
+    let old = slam(&ds, &blind).metrics;
+    let old_ate = old.ate_keyframes_m.expect("ground truth");
+    println!("without the coverage trigger: keyframe ATE {:.2} cm, {} information keyframes", 100.0 * old_ate, old.information_keyframes);
+    if !(old_ate > ATE_BOUND_M) {
+        failures.push(format!("without the coverage trigger the ATE {:.2} cm is within the bound: the fixture does not test it", 100.0 * old_ate));
+    }
+    if !(m.information_keyframes > old.information_keyframes) {
+        failures.push(format!("{} information keyframes with the trigger, {} without", m.information_keyframes, old.information_keyframes));
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
