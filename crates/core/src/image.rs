@@ -187,27 +187,7 @@ impl DepthImage {
 
     /// Area downsampling averaging the valid depths of each block (invalid if none).
     pub fn downsampled(&self, factor: u32) -> DepthImage {
-        assert!(factor >= 1 && self.width >= factor && self.height >= factor, "bad downsampling factor");
-        let (w, h) = (self.width / factor, self.height / factor);
-        let mut out = DepthImage::new(w, h);
-        for v in 0..h {
-            for u in 0..w {
-                let (mut sum, mut n) = (0.0f32, 0u32);
-                for dv in 0..factor {
-                    for du in 0..factor {
-                        let d = self.get(u * factor + du, v * factor + dv);
-                        if Self::is_valid(d) {
-                            sum += d;
-                            n += 1;
-                        }
-                    }
-                }
-                if n > 0 {
-                    out.set(u, v, sum / n as f32);
-                }
-            }
-        }
-        out
+        self.downsampled_where(factor, |b| b.valid > 0)
     }
 
     /// Downsampling for a sensor's depth: each block keeps the mean of its valid depths only
@@ -217,26 +197,32 @@ impl DepthImage {
     /// between foreground and background (a "flying pixel"), and a block half missing is
     /// what a Kinect leaves at edges and on dark or shiny surfaces.
     pub fn downsampled_edge_aware(&self, factor: u32, max_relative_spread: f32) -> DepthImage {
+        let need = (factor * factor).div_ceil(2);
+        self.downsampled_where(factor, |b| b.valid >= need && b.max - b.min <= max_relative_spread * b.min)
+    }
+
+    /// Each `factor` x `factor` block becomes the mean of its valid depths where `keep` accepts
+    /// the block's statistics, invalid elsewhere.
+    fn downsampled_where(&self, factor: u32, keep: impl Fn(&DepthBlock) -> bool) -> DepthImage {
         assert!(factor >= 1 && self.width >= factor && self.height >= factor, "bad downsampling factor");
         let (w, h) = (self.width / factor, self.height / factor);
         let mut out = DepthImage::new(w, h);
-        let need = (factor * factor).div_ceil(2);
         for v in 0..h {
             for u in 0..w {
-                let (mut sum, mut n, mut lo, mut hi) = (0.0f32, 0u32, f32::INFINITY, 0.0f32);
+                let mut b = DepthBlock { sum: 0.0, valid: 0, min: f32::INFINITY, max: 0.0 };
                 for dv in 0..factor {
                     for du in 0..factor {
                         let d = self.get(u * factor + du, v * factor + dv);
                         if Self::is_valid(d) {
-                            sum += d;
-                            n += 1;
-                            lo = lo.min(d);
-                            hi = hi.max(d);
+                            b.sum += d;
+                            b.valid += 1;
+                            b.min = b.min.min(d);
+                            b.max = b.max.max(d);
                         }
                     }
                 }
-                if n >= need && hi - lo <= max_relative_spread * lo {
-                    out.set(u, v, sum / n as f32);
+                if keep(&b) {
+                    out.set(u, v, b.sum / b.valid as f32);
                 }
             }
         }
@@ -290,6 +276,14 @@ fn write_image_atomically(
 /// The size of the image in `path`, read from its header only (nothing is decoded).
 pub fn image_size(path: &Path) -> Result<(u32, u32), CoreError> {
     image::image_dimensions(path).map_err(|e| CoreError::image(path, e))
+}
+
+/// The valid depths of one block of a downsampling: their sum, count and range.
+struct DepthBlock {
+    sum: f32,
+    valid: u32,
+    min: f32,
+    max: f32,
 }
 
 #[cfg(test)]

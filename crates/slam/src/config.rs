@@ -382,6 +382,10 @@ pub struct MappingConfig {
     /// Clone or split when the mean gradient norm of the projected mean exceeds this, in
     /// normalised device coordinates (as 3DGS: 0.0002).
     pub densify_grad: f32,
+    /// Densification never takes the map past this many Gaussians: when more candidates pass
+    /// the gradient threshold than there is room for, the strongest gradients are taken
+    /// (0 = no bound). Growth into unmapped parts of the view is not bounded by it.
+    pub max_gaussians: usize,
     /// Prune below this opacity.
     pub prune_opacity: f32,
     /// Prune above this screen radius (pixels).
@@ -521,6 +525,7 @@ impl Default for MappingConfig {
             mask_weight: 5e-4,
             densify_every: 30,
             densify_grad: 0.0002,
+            max_gaussians: 0,
             prune_opacity: 0.005,
             prune_screen_radius: 20.0,
             prune_world_size: 0.1,
@@ -650,6 +655,12 @@ const MAX_COUNT: usize = 1_000_000;
 /// (BENCHMARKS.md, "Real data: TUM fr1_rpy").
 const TUM_MAPPING_ITERATIONS: usize = 40;
 
+/// The `tum` preset's densification budget (`mapping.max_gaussians`; 5.6 MB at SH degree 0).
+/// Without one, fr1_rpy's first 455 frames densified 898k times (Kinect noise, blur and
+/// exposure keep the gradients high), ended at 226k Gaussians and 19.6 s of mapping a keyframe
+/// (BENCHMARKS.md, "Real data: TUM fr1_rpy").
+const TUM_MAX_GAUSSIANS: usize = 100_000;
+
 impl SlamConfig {
     /// TUM RGB-D defaults (window 8, overlap 0.3, colour weight 0.9, exposure on), chosen on
     /// the real fr1_rpy sequence (docs/paper.md): frames used at half resolution
@@ -663,8 +674,11 @@ impl SlamConfig {
             seed: 0,
             input: InputConfig { downscale: 2 },
             tracking: TrackingConfig::default(),
-            keyframes: KeyframeConfig::default(),
-            mapping: MappingConfig { iterations: TUM_MAPPING_ITERATIONS, ..MappingConfig::default() },
+            // The motion filter measures in cells of 1/8 of the image it sees: at half
+            // resolution half the threshold is the same motion (12 px at 640x480, as 1.5 at
+            // full resolution was).
+            keyframes: KeyframeConfig { motion_threshold: 0.75, ..KeyframeConfig::default() },
+            mapping: MappingConfig { iterations: TUM_MAPPING_ITERATIONS, max_gaussians: TUM_MAX_GAUSSIANS, ..MappingConfig::default() },
             eval: crate::EvalConfig::default(),
         }
     }
@@ -675,8 +689,10 @@ impl SlamConfig {
         // Not measured on Replica (nor on the synthetic room that derives from it): the
         // camera's resolution and no coverage trigger, the figures of BENCHMARKS.md as they were.
         c.input.downscale = 1;
+        c.keyframes.motion_threshold = KeyframeConfig::default().motion_threshold;
         c.keyframes.min_coverage = 0.0;
         c.mapping.iterations = MappingConfig::default().iterations;
+        c.mapping.max_gaussians = MappingConfig::default().max_gaussians;
         c.tracking.color_weight = 0.95;
         c.tracking.exposure = false;
         c.keyframes.window_size = 10;
@@ -794,6 +810,7 @@ impl SlamConfig {
         c.check("mapping.mask_weight", m.mask_weight, Range::NonNegative);
         c.count("mapping.densify_every", m.densify_every, 0, MAX_COUNT);
         c.check("mapping.densify_grad", m.densify_grad, Range::Positive);
+        c.count("mapping.max_gaussians", m.max_gaussians, 0, 100_000_000);
         c.check("mapping.prune_opacity", m.prune_opacity, Range::Unit);
         c.check("mapping.prune_screen_radius", m.prune_screen_radius, Range::Positive);
         c.check("mapping.prune_world_size", m.prune_world_size, Range::Positive);
@@ -836,7 +853,8 @@ mod tests {
         let partial = SlamConfig::from_toml("mode = \"mono\"\n[tracking]\niterations = 7\n").unwrap();
         assert_eq!(partial.mode, Mode::Mono);
         assert_eq!(partial.tracking.iterations, 7);
-        assert_eq!(partial.mapping, MappingConfig::default());
+        assert_eq!(partial.mapping, SlamConfig::tum().mapping);
+        assert_eq!((partial.input.downscale, partial.mapping.iterations), (2, TUM_MAPPING_ITERATIONS));
         assert!(SlamConfig::from_toml("[tracking]\niteration = 7\n").is_err());
     }
 

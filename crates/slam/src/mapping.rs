@@ -107,6 +107,9 @@ pub struct MappingStats {
     /// Of those, pruned at the end of the final refinement's masked phase because no keyframe
     /// saw enough of them (`mapping.prune_contribution`).
     pub pruned_by_contribution: usize,
+    /// Densifications that had more candidates than `mapping.max_gaussians` left room for
+    /// (the strongest gradients were taken).
+    pub densify_deferred: usize,
     /// Joint-optimisation iterations run.
     pub iterations: usize,
     /// Keyframes whose joint optimisation stopped at `mapping.seconds_per_keyframe`.
@@ -634,9 +637,22 @@ impl<R: Rasterizer> Mapper<R> {
         let mut split_src = vec![false; n];
         // Clones and split children inherit their source's lineage id.
         let mut parents = Vec::new();
-        for i in 0..n {
-            let avg = if self.grad_count[i] > 0 { self.grad_accum[i] / self.grad_count[i] as f32 } else { 0.0 };
-            if avg > self.cfg.densify_grad {
+        // Candidates: above the gradient threshold. Each adds one Gaussian net (a clone one, a
+        // split two children in place of its source); under a budget the strongest gradients
+        // go first and the rest wait.
+        let avg = |i: usize| if self.grad_count[i] > 0 { self.grad_accum[i] / self.grad_count[i] as f32 } else { 0.0 };
+        let mut candidates: Vec<usize> = (0..n).filter(|&i| avg(i) > self.cfg.densify_grad).collect();
+        if self.cfg.max_gaussians > 0 {
+            let room = self.cfg.max_gaussians.saturating_sub(n);
+            if candidates.len() > room {
+                candidates.sort_by(|&a, &b| avg(b).total_cmp(&avg(a)).then(a.cmp(&b)));
+                candidates.truncate(room);
+                candidates.sort_unstable();
+                self.stats.densify_deferred += 1;
+            }
+        }
+        for i in candidates {
+            {
                 let g = self.cloud.gaussian(i);
                 let max_scale = g.log_scale.iter().copied().fold(f32::NEG_INFINITY, f32::max).exp();
                 if max_scale <= 0.01 * extent {
@@ -963,6 +979,30 @@ mod tests {
         assert_eq!(m.cloud.len(), 2);
         assert_eq!((m.cloud.means()[0], m.cloud.means()[1]), (front.mean, aside.mean));
         assert_eq!(m.stats.pruned_by_contribution, 1);
+    }
+
+    /// Under `max_gaussians`, densification takes the strongest gradients up to the budget and
+    /// counts the deferral; without a budget every candidate is taken.
+    #[test]
+    fn densification_stops_at_the_gaussian_budget() {
+        // Six small Gaussians (clones, not splits), all above the threshold, gradients 1..6.
+        let g: Vec<Gaussian> = (0..6).map(|i| Gaussian::isotropic([0.1 * i as f32, 0.0, 2.0], 0.001, 0.9, [0.5; 3])).collect();
+        let run = |budget: usize| {
+            let mut m = mapper_with_views(&g, &[Se3::IDENTITY]);
+            m.cfg.max_gaussians = budget;
+            m.extent = 1.0;
+            for i in 0..6 {
+                (m.grad_accum[i], m.grad_count[i]) = (1.0 * (i + 1) as f32, 1);
+            }
+            m.densify_and_prune().unwrap();
+            let mut xs: Vec<i32> = m.cloud.means().iter().map(|p| (10.0 * p[0]).round() as i32).collect();
+            xs.sort_unstable();
+            (xs, m.stats.densify_deferred)
+        };
+        // Room for two more: the clones of the two strongest (x = 0.4 and 0.5).
+        assert_eq!(run(8), (vec![0, 1, 2, 3, 4, 4, 5, 5], 1));
+        assert_eq!(run(0), (vec![0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5], 0));
+        assert_eq!(run(6), (vec![0, 1, 2, 3, 4, 5], 1));
     }
 
     /// A draw keeps the newest keyframe and `views - 1` distinct others, every other keyframe

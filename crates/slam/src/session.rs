@@ -223,6 +223,33 @@ impl LostSpan {
     }
 }
 
+/// Why a solve started at `init` is not to be trusted, or `None` when it is: it diverged;
+/// its loss is far above `median_loss` (`tracking.failure_ratio`); it moved the pose further
+/// from `init` than a frame's correction can be (`tracking.max_correction_*`: a jump, as when
+/// the solve slides into another part of the map); or the map covers less than
+/// `tracking.min_tracking_coverage` of the frame at the result. Phrased so that NaN fails.
+fn judge_solve(solve: &Result<TrackResult, String>, init: Se3, median_loss: Option<f64>, cfg: &crate::TrackingConfig) -> Option<String> {
+    let r = match solve {
+        Ok(r) => r,
+        Err(why) => return Some(format!("the solve diverged ({why})")),
+    };
+    if let Some(m) = median_loss
+        && !(r.loss <= cfg.failure_ratio * m)
+    {
+        return Some(format!("loss {:.4} above {} times its running median {m:.4}", r.loss, cfg.failure_ratio));
+    }
+    let correction = r.camera_from_world * init.inverse();
+    let angle_deg = correction.rotation.log().length().to_degrees();
+    let shift = correction.translation.length();
+    if !(angle_deg <= cfg.max_correction_rotation_deg && shift <= cfg.max_correction_translation) {
+        return Some(format!("the solve moved the pose {angle_deg:.1} deg and {:.1} cm from its start", 100.0 * shift));
+    }
+    if !(r.coverage >= cfg.min_tracking_coverage) {
+        return Some(format!("the map covers {:.0}% of the frame at the result", 100.0 * r.coverage));
+    }
+    None
+}
+
 /// The median of `values` (the upper one of an even count), by selection; `None` when empty.
 fn median(values: &[f64]) -> Option<f64> {
     if values.is_empty() {
@@ -1024,31 +1051,9 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         }
     }
 
-    /// Why a solve started at `init` is not to be trusted, or `None` when it is: it diverged;
-    /// its loss is far above the running median (`tracking.failure_ratio`); it moved the pose
-    /// further from `init` than a frame's correction can be (`tracking.max_correction_*`: a
-    /// jump, as when the solve slides into another part of the map); or the map covers less
-    /// than `tracking.min_tracking_coverage` of the frame at the result.
+    /// [`judge_solve`] against this session's running median loss.
     fn judge(&self, solve: &Result<TrackResult, String>, init: Se3) -> Option<String> {
-        let cfg = &self.cfg.tracking;
-        let r = match solve {
-            Ok(r) => r,
-            Err(why) => return Some(format!("the solve diverged ({why})")),
-        };
-        let median = median(&self.losses);
-        if median.is_some_and(|m| !(r.loss <= cfg.failure_ratio * m)) {
-            return Some(format!("loss {:.4} above {} times its running median {:.4}", r.loss, cfg.failure_ratio, median.unwrap_or(0.0)));
-        }
-        let correction = r.camera_from_world * init.inverse();
-        let angle_deg = correction.rotation.log().length().to_degrees();
-        let shift = correction.translation.length();
-        if !(angle_deg <= cfg.max_correction_rotation_deg && shift <= cfg.max_correction_translation) {
-            return Some(format!("the solve moved the pose {angle_deg:.1} deg and {:.1} cm from its start", 100.0 * shift));
-        }
-        if !(r.coverage >= cfg.min_tracking_coverage) {
-            return Some(format!("the map covers {:.0}% of the frame at the result", 100.0 * r.coverage));
-        }
-        None
+        judge_solve(solve, init, median(&self.losses), &self.cfg.tracking)
     }
 
     /// Monocular, while the map holds at most `mapping.mono_init_keyframes` information
@@ -1393,6 +1398,8 @@ impl<R: Rasterizer> Finished<R> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use glam::DVec3;
+    use motiongs_core::So3;
 
     /// Two motion keyframes 2 frames apart, 2 cm along x: the next keyframe 6 frames after the
     /// last is predicted 6 cm further when scaled to the gap, 2 cm when the motion is applied
@@ -1408,6 +1415,40 @@ mod tests {
 
     /// A keyframe's refinement moves the frames tracked against it (their pose relative to it
     /// kept) and nothing else: not a frame without a reference, not one of another keyframe.
+    #[test]
+    fn lost_frames_form_spans_that_a_tracked_frame_ends() {
+        let stamps: Vec<(usize, f64)> = (0..20).map(|i| (i, 0.1 * i as f64)).collect();
+        // Tracked: 2, 4 (lost), 5 (lost), 7 (lost; 6 passed over by the motion filter), 8, 9
+        // (lost), 12 (lost).
+        let tracked = [2, 4, 5, 7, 8, 9, 12];
+        let spans = LostSpan::spans(&[4, 5, 7, 9, 12], &tracked, &stamps);
+        let firsts: Vec<(usize, usize, usize)> = spans.iter().map(|s| (s.first_frame, s.last_frame, s.frames)).collect();
+        assert_eq!(firsts, [(4, 7, 3), (9, 12, 2)]);
+        assert!((spans[0].seconds - 0.3).abs() < 1e-12);
+        assert!(LostSpan::spans(&[], &tracked, &stamps).is_empty());
+    }
+
+    #[test]
+    fn a_solve_is_judged_by_its_jump_loss_and_coverage() {
+        let cfg = crate::TrackingConfig::default();
+        let init = Se3::new(So3::exp(DVec3::new(0.1, 0.0, 0.0)), DVec3::new(0.5, 0.0, 0.0));
+        let result = |turn_deg: f64, shift: f64, loss: f64, coverage: f32| -> Result<TrackResult, String> {
+            let delta = Se3::new(So3::exp(DVec3::new(0.0, turn_deg.to_radians(), 0.0)), DVec3::new(0.0, 0.0, shift));
+            Ok(TrackResult { camera_from_world: delta * init, loss, iterations: 3, alignment_iterations: 0, exposure: [0.0; 2], visible: vec![1], coverage })
+        };
+        assert_eq!(judge_solve(&result(4.0, 0.02, 0.1, 0.9), init, Some(0.1), &cfg), None);
+        // fr1_rpy's jump at frame 27 was 34 degrees.
+        let jump = judge_solve(&result(34.0, 0.0, 0.1, 0.9), init, Some(0.1), &cfg).expect("a jump");
+        assert!(jump.contains("34.0 deg"), "{jump}");
+        assert!(judge_solve(&result(1.0, 0.5, 0.1, 0.9), init, Some(0.1), &cfg).is_some(), "half a metre in a frame");
+        assert!(judge_solve(&result(1.0, 0.0, 2.0, 0.9), init, Some(0.1), &cfg).expect("loss").contains("median"));
+        assert!(judge_solve(&result(1.0, 0.0, f64::NAN, 0.9), init, Some(0.1), &cfg).is_some(), "NaN loss");
+        assert!(judge_solve(&result(1.0, 0.0, 0.1, 0.1), init, Some(0.1), &cfg).expect("coverage").contains("10%"));
+        // No median yet (the first frames): the loss is not judged.
+        assert_eq!(judge_solve(&result(1.0, 0.0, 2.0, 0.9), init, None, &cfg), None);
+        assert!(judge_solve(&Err("non-finite".into()), init, None, &cfg).expect("diverged").contains("non-finite"));
+    }
+
     #[test]
     fn frames_follow_their_reference_keyframe() {
         let pose = |x: f64, yaw: f64| Se3::exp([x, 0.1 * x, 0.0, 0.0, yaw, 0.0]);
