@@ -2,8 +2,9 @@
 //! frame of 22..36, where the camera turns 2-4 degrees a frame: 4-7 degrees between the frames
 //! here, about 35 degrees in all), reduced to 160x120 by `tools/real_fixture.py` (the fixture's
 //! README-like header in its `rgb.txt` names the source; TUM RGB-D is CC BY 4.0). The
-//! `tum` preset's tracking is held to a bound on them, and the same run without the coverage
-//! trigger of the information filter (what the keyframe policy was before it) misses it.
+//! `tum` preset is held to a bound on them, and the same run with the keyframe settings the
+//! preset had before it was chosen on real data (no coverage trigger, the motion threshold
+//! of 1.5 cells, 75 mapping iterations) misses it.
 
 use motiongs_core::{Dataset, DatasetOptions, TumDataset};
 use motiongs_raster_cpu::CpuRasterizer;
@@ -29,9 +30,11 @@ fn slam(ds: &dyn Dataset, cfg: &SlamConfig) -> SlamOutput {
     run(ds, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), cfg, &mut |_| {}).unwrap()
 }
 
-/// Keyframe ATE bound (m): the preset measured 1.73 cm here (dev-2c-epyc, AVX2), 3.11 cm
-/// without the coverage trigger; the bound lies between, with room for other SIMD paths.
-const ATE_BOUND_M: f64 = 0.024;
+/// Keyframe ATE bound (m): the preset measured 0.50 cm here (dev-2c-epyc, AVX2; every frame
+/// tracked, every one an information keyframe), the settings before 3.11 cm (6 of 8 frames
+/// tracked, 2 information keyframes; 1.73 cm with the coverage trigger alone, 0.86 cm with
+/// the lower motion threshold alone); the bound leaves room for other SIMD paths.
+const ATE_BOUND_M: f64 = 0.01;
 
 #[test]
 fn a_fast_real_rotation_is_tracked() {
@@ -49,14 +52,17 @@ fn a_fast_real_rotation_is_tracked() {
     if !m.lost_spans.is_empty() {
         failures.push(format!("lost spans {:?}", m.lost_spans));
     }
-    // Without the coverage trigger the map stays one keyframe wide while the view turns away.
-    let mut blind = config();
-    blind.keyframes.min_coverage = 0.0;
-    let old = slam(&ds, &blind).metrics;
+    // The settings before: the map stays one keyframe wide while the view turns away, and
+    // frames are skipped.
+    let mut before = config();
+    before.keyframes.min_coverage = 0.0;
+    before.keyframes.motion_threshold = 1.5;
+    before.mapping.iterations = 75;
+    let old = slam(&ds, &before).metrics;
     let old_ate = old.ate_keyframes_m.expect("ground truth");
-    println!("without the coverage trigger: keyframe ATE {:.2} cm, {} information keyframes", 100.0 * old_ate, old.information_keyframes);
+    println!("the settings before: keyframe ATE {:.2} cm, {} tracked, {} information keyframes", 100.0 * old_ate, old.tracked_frames, old.information_keyframes);
     if !(old_ate > ATE_BOUND_M) {
-        failures.push(format!("without the coverage trigger the ATE {:.2} cm is within the bound: the fixture does not test it", 100.0 * old_ate));
+        failures.push(format!("with the settings before the ATE {:.2} cm is within the bound: the fixture does not test them", 100.0 * old_ate));
     }
     if !(m.information_keyframes > old.information_keyframes) {
         failures.push(format!("{} information keyframes with the trigger, {} without", m.information_keyframes, old.information_keyframes));
