@@ -344,12 +344,15 @@ struct ProgressLines {
     start: std::time::Instant,
     /// Seconds since `start` of the last line.
     last: f64,
+    /// The newest running ATE (m): frames that are not tracked report none.
+    ate: Option<f64>,
 }
 
 impl ProgressLines {
     /// The line for `p` when one is due at `elapsed` seconds (every [`PROGRESS_LINE_SECONDS`],
     /// and at the last frame).
     fn line(&mut self, p: &motiongs_slam::Progress, elapsed: f64) -> Option<String> {
+        self.ate = p.running_ate_m.or(self.ate);
         let last_frame = p.frames > 0 && p.frame >= p.frames;
         if !(elapsed - self.last >= PROGRESS_LINE_SECONDS || last_frame) {
             return None;
@@ -361,7 +364,7 @@ impl ProgressLines {
             n => format!("frame {}/{n}", p.frame),
         };
         line += &format!(" | {fps:.2} fps | tracked {} | keyframes {}", p.tracked, p.information);
-        if let Some(ate) = p.running_ate_m {
+        if let Some(ate) = self.ate {
             line += &format!(" | ATE {:.2} cm", 100.0 * ate);
         }
         if p.frames > p.frame && fps > 0.0 {
@@ -503,7 +506,7 @@ where
     };
     let recorder = sink.map(|s| crate::viewer::Recorder::new(&s, camera)).transpose()?;
     use std::io::IsTerminal;
-    let lines = (!quiet && !std::io::stderr().is_terminal()).then(|| ProgressLines { start: std::time::Instant::now(), last: 0.0 });
+    let lines = (!quiet && !std::io::stderr().is_terminal()).then(|| ProgressLines { start: std::time::Instant::now(), last: 0.0, ate: None });
     let mut on_progress = Observer { bar: &bar, lines, ate_text: String::new(), timing_text: String::new(), recorder };
     let _graceful = crate::interrupt::Graceful::new();
     if !quiet {
@@ -663,13 +666,16 @@ mod tests {
 
     #[test]
     fn progress_lines_come_every_few_seconds_and_at_the_end() {
-        let mut lines = ProgressLines { start: std::time::Instant::now(), last: 0.0 };
+        let mut lines = ProgressLines { start: std::time::Instant::now(), last: 0.0, ate: None };
         assert_eq!(lines.line(&progress(1, 100), 1.0), None);
         let line = lines.line(&progress(10, 100), PROGRESS_LINE_SECONDS).expect("due");
         // 10 frames in 5 s: 2 fps, 90 frames left: 45 s.
         assert_eq!(line, "frame 10/100 | 2.00 fps | tracked 10 | keyframes 2 | ATE 1.23 cm | ETA 45 s");
         assert_eq!(lines.line(&progress(11, 100), PROGRESS_LINE_SECONDS + 1.0), None);
-        assert!(lines.line(&progress(100, 100), PROGRESS_LINE_SECONDS + 2.0).expect("the last frame").starts_with("frame 100/100 |"));
+        // The last frame was not tracked (no running ATE of its own): the newest ATE stays.
+        let untracked = motiongs_slam::Progress { running_ate_m: None, ..progress(100, 100) };
+        let line = lines.line(&untracked, PROGRESS_LINE_SECONDS + 2.0).expect("the last frame");
+        assert!(line.starts_with("frame 100/100 |") && line.contains("ATE 1.23 cm"), "{line}");
         // A followed folder has no length: no ETA.
         let line = lines.line(&progress(12, 0), 4.0 * PROGRESS_LINE_SECONDS).expect("due");
         assert!(line.starts_with("frame 12 |") && !line.contains("ETA"), "{line}");
