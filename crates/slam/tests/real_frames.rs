@@ -64,7 +64,7 @@ fn a_fast_real_rotation_is_tracked() {
     if !(old_ate > ATE_BOUND_M) {
         failures.push(format!("with the settings before the ATE {:.2} cm is within the bound: the fixture does not test them", 100.0 * old_ate));
     }
-    if !(m.information_keyframes > old.information_keyframes) {
+    if m.information_keyframes <= old.information_keyframes {
         failures.push(format!("{} information keyframes with the trigger, {} without", m.information_keyframes, old.information_keyframes));
     }
     assert!(failures.is_empty(), "{failures:#?}");
