@@ -581,6 +581,22 @@ impl Frame {
     }
 }
 
+/// A downscaled camera must keep at least this many pixels in each direction.
+pub const MIN_DOWNSCALED_SIZE: u32 = 16;
+
+/// `camera` at `1/factor` ([`Intrinsics::downsampled`]), or an error naming the factor when it
+/// is 0 or would leave fewer than [`MIN_DOWNSCALED_SIZE`] pixels in a direction.
+pub fn downscaled_camera(camera: Intrinsics, factor: u32) -> Result<Intrinsics, CoreError> {
+    let min = MIN_DOWNSCALED_SIZE;
+    if !(factor >= 1 && camera.width / factor.max(1) >= min && camera.height / factor.max(1) >= min) {
+        return Err(CoreError::InvalidInput(format!(
+            "downscale factor {factor} for a {}x{} camera: it must be at least 1 and leave {min}x{min} pixels",
+            camera.width, camera.height
+        )));
+    }
+    Ok(camera.downsampled(factor))
+}
+
 /// Any dataset served at `1/factor` of its resolution ([`Frame::downscaled`]).
 pub struct Downscaled<D> {
     inner: D,
@@ -590,13 +606,7 @@ pub struct Downscaled<D> {
 impl<D: Dataset> Downscaled<D> {
     /// `inner` at `1/factor`; the factor must leave an image of at least 16x16 pixels.
     pub fn new(inner: D, factor: u32) -> Result<Self, CoreError> {
-        let k = inner.camera();
-        if !(factor >= 1 && k.width / factor.max(1) >= 16 && k.height / factor.max(1) >= 16) {
-            return Err(CoreError::InvalidInput(format!(
-                "downscale factor {factor} for a {}x{} camera: it must be at least 1 and leave 16x16 pixels",
-                k.width, k.height
-            )));
-        }
+        downscaled_camera(inner.camera(), factor)?;
         Ok(Self { inner, factor })
     }
 

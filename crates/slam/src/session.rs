@@ -459,10 +459,6 @@ fn refine_poses(tracked: &mut [Tracked], poses: &[(usize, Se3)]) {
 /// Monocular corner tracks read the map's depth where its rendered opacity exceeds this.
 const CHECK_MIN_OPACITY: f32 = 0.5;
 
-/// The working camera (`input.downscale` applied) must keep at least this many pixels in each
-/// direction.
-const MIN_WORKING_SIZE: u32 = 16;
-
 /// How many of the newest window keyframes a failed frame is relocalised from.
 const RELOCALISE_KEYFRAMES: usize = 3;
 
@@ -569,14 +565,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         cfg.validate()?;
         intrinsics.validate()?;
         let sensor = intrinsics;
-        let factor = cfg.input.downscale;
-        if !(sensor.width / factor >= MIN_WORKING_SIZE && sensor.height / factor >= MIN_WORKING_SIZE) {
-            return Err(SlamError::Config(format!(
-                "input.downscale = {factor}: a {}x{} camera would be smaller than {MIN_WORKING_SIZE}x{MIN_WORKING_SIZE} pixels",
-                sensor.width, sensor.height
-            )));
-        }
-        let intrinsics = sensor.downsampled(factor);
+        let intrinsics = motiongs_core::dataset::downscaled_camera(sensor, cfg.input.downscale)
+            .map_err(|e| SlamError::Config(format!("input.downscale: {e}")))?;
         let lpips = cfg.eval.lpips_weights.as_deref().map(Lpips::load).transpose()?;
         let make = || make_raster().map_err(|e| SlamError::Raster(Box::new(e)));
         let options = RenderOptions { mask_threshold: cfg.mapping.mask_threshold, ..RenderOptions::default() };
@@ -1413,8 +1403,6 @@ mod tests {
         assert!((x(MotionModel::LastMotion) - 0.04).abs() < 1e-9, "{}", x(MotionModel::LastMotion));
     }
 
-    /// A keyframe's refinement moves the frames tracked against it (their pose relative to it
-    /// kept) and nothing else: not a frame without a reference, not one of another keyframe.
     #[test]
     fn lost_frames_form_spans_that_a_tracked_frame_ends() {
         let stamps: Vec<(usize, f64)> = (0..20).map(|i| (i, 0.1 * i as f64)).collect();
@@ -1449,6 +1437,8 @@ mod tests {
         assert!(judge_solve(&Err("non-finite".into()), init, None, &cfg).expect("diverged").contains("non-finite"));
     }
 
+    /// A keyframe's refinement moves the frames tracked against it (their pose relative to it
+    /// kept) and nothing else: not a frame without a reference, not one of another keyframe.
     #[test]
     fn frames_follow_their_reference_keyframe() {
         let pose = |x: f64, yaw: f64| Se3::exp([x, 0.1 * x, 0.0, 0.0, yaw, 0.0]);
