@@ -12,7 +12,16 @@
 //!   size and FNV-1a hash, so a reader can check the folder against it. A kill before the
 //!   renames leaves the old result with its manifest; a kill during them (a few renames) leaves
 //!   a folder with a journal and no manifest, which the next run recognises as its own.
-//! - **Checked up front**: the folder is created and probed for writing before the run starts.
+//! - **One writer at a time.** Before anything is staged, the run takes an advisory lock
+//!   (`flock`, through `std::fs::File::try_lock`) on [`LOCK`] in the folder and writes its pid
+//!   and a token unique to the run there; a second run on the same folder fails at once naming
+//!   the holder's pid. Every temporary file a run makes in the folder is named
+//!   `.motiongs-TOKEN-*.tmp`, and a commit removes only its own such files and those of the
+//!   killed run whose token the lock file still holds: never another live run's, never a
+//!   user's `.motiongs-notes.tmp`. The lock file is removed when the run ends; a killed run
+//!   leaves it behind, naming the staged files to clear.
+//! - **Checked up front**: the folder is created, locked and probed for writing before the run
+//!   starts.
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -22,6 +31,10 @@ use std::path::{Path, PathBuf};
 pub const MANIFEST: &str = "motiongs-results.json";
 /// Present while a result is being renamed into place.
 pub const JOURNAL: &str = ".motiongs-writing.json";
+/// The advisory lock of the run writing the folder: holds `PID TOKEN`.
+pub const LOCK: &str = ".motiongs-lock";
+/// Longest lock file read back (a pid and a token).
+const MAX_LOCK_BYTES: u64 = 256;
 /// Test hook: milliseconds to pause after each file is staged and after each is renamed into
 /// place, announced on stderr (`test-hook: paused after staging NAME`), so that a test can kill
 /// the process at a known point.
@@ -102,8 +115,91 @@ fn read_journal(dir: &Path) -> Option<Journal> {
     serde_json::from_str(&text).ok()
 }
 
-fn is_own_temporary(name: &str) -> bool {
-    name.starts_with(motiongs_core::io::TEMP_PREFIX) && name.ends_with(motiongs_core::io::TEMP_SUFFIX)
+/// Whether `name` is a temporary file of the run with `token` (`.motiongs-TOKEN-*.tmp`).
+fn is_temporary_of(name: &str, token: &str) -> bool {
+    name.strip_prefix(motiongs_core::io::TEMP_PREFIX)
+        .and_then(|rest| rest.strip_prefix(token))
+        .is_some_and(|rest| rest.starts_with('-') && rest.ends_with(motiongs_core::io::TEMP_SUFFIX))
+}
+
+/// A token no other run shares: the pid and the time, hashed with a random key.
+fn new_token() -> String {
+    use std::hash::BuildHasher;
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+    format!("{:016x}", std::collections::hash_map::RandomState::new().hash_one((std::process::id(), now)))
+}
+
+/// What a lock file says: `(pid, token)`.
+fn parse_lock(text: &str) -> Option<(u32, String)> {
+    let mut it = text.split_whitespace();
+    let pid = it.next()?.parse().ok()?;
+    let token = it.next()?;
+    (token.len() == 16 && token.bytes().all(|b| b.is_ascii_hexdigit())).then(|| (pid, token.to_string()))
+}
+
+fn read_lock_text(file: &mut std::fs::File) -> String {
+    use std::io::Read;
+    let mut text = String::new();
+    // A lock file that cannot be read names no holder; the caller says so.
+    if let Err(e) = file.take(MAX_LOCK_BYTES).read_to_string(&mut text) {
+        tracing::debug!(error = %e, "could not read the lock file");
+        text.clear();
+    }
+    text
+}
+
+/// Takes the folder's lock: `(the open lock file, the token a killed run left in it)`.
+fn take_lock(dir: &Path, token: &str) -> Result<(std::fs::File, Option<String>)> {
+    use std::io::{Seek, Write};
+    let path = dir.join(LOCK);
+    loop {
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .with_context(|| format!("--out {}: cannot create the lock file {LOCK}", dir.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let holder = parse_lock(&read_lock_text(&mut file)).map_or_else(|| "pid unknown".to_string(), |(pid, _)| format!("pid {pid}"));
+                bail!(
+                    "--out {}: another motiongs run ({holder}) is writing this folder; wait for it to finish or choose another --out",
+                    dir.display()
+                );
+            }
+            Err(std::fs::TryLockError::Error(e)) => bail!("--out {}: cannot lock {LOCK}: {e}", dir.display()),
+        }
+        // The holder before us may have removed the file between our open and our lock: then
+        // we hold the lock of a name that no longer exists; open it again.
+        if !same_file(&file, &path) {
+            continue;
+        }
+        let stale = parse_lock(&read_lock_text(&mut file)).map(|(_, t)| t);
+        let io = |e: std::io::Error| anyhow::anyhow!("--out {}: cannot write the lock file {LOCK}: {e}", dir.display());
+        file.set_len(0).map_err(io)?;
+        file.rewind().map_err(io)?;
+        writeln!(file, "{} {token}", std::process::id()).map_err(io)?;
+        file.sync_all().map_err(io)?;
+        return Ok((file, stale));
+    }
+}
+
+/// Whether the open `file` is the one `path` names now.
+#[cfg(unix)]
+fn same_file(file: &std::fs::File, path: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (file.metadata(), std::fs::metadata(path)) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
+/// Windows cannot remove an open file: the name is the file.
+#[cfg(not(unix))]
+fn same_file(_file: &std::fs::File, _path: &Path) -> bool {
+    true
 }
 
 fn test_pause(what: &str) {
@@ -112,11 +208,32 @@ fn test_pause(what: &str) {
     std::thread::sleep(std::time::Duration::from_millis(ms));
 }
 
-/// A results folder checked before the run and written after it.
+/// A results folder checked and locked before the run and written after it; dropping it
+/// releases the lock.
 pub struct ResultsDir {
     dir: PathBuf,
     /// Names the previous result (manifest or interrupted journal) owns.
     previous: Vec<String>,
+    /// This run's token: its temporary files are `.motiongs-TOKEN-*.tmp`.
+    token: String,
+    /// The token of a killed run found in the lock file: its staged files are removed.
+    stale_token: Option<String>,
+    /// The open, locked [`LOCK`] file.
+    lock: Option<std::fs::File>,
+}
+
+impl Drop for ResultsDir {
+    fn drop(&mut self) {
+        if let Some(lock) = self.lock.take() {
+            // Removed while still held, so a run that opens it afterwards gets a new file (see
+            // `take_lock`). A failure leaves a lock file naming this run's token, which the
+            // next run reads as a killed run's: nothing is lost, so it is only logged.
+            if let Err(e) = std::fs::remove_file(self.dir.join(LOCK)) {
+                tracing::debug!(dir = %self.dir.display(), error = %e, "could not remove the lock file");
+            }
+            drop(lock);
+        }
+    }
 }
 
 impl ResultsDir {
@@ -127,15 +244,18 @@ impl ResultsDir {
             bail!("--out {}: exists and is not a folder", dir.display());
         }
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create the results folder {}", dir.display()))?;
+        let token = new_token();
+        let (lock, stale_token) = take_lock(dir, &token)?;
+        let mut results = Self { dir: dir.to_path_buf(), previous: Vec::new(), token, stale_token, lock: Some(lock) };
         let manifest = Manifest::read(dir);
         let journal = read_journal(dir);
-        let ours = manifest.is_some() || journal.is_some();
+        let ours = manifest.is_some() || journal.is_some() || results.stale_token.is_some();
         if !ours && overwrite == Overwrite::Refuse {
             let foreign: Vec<String> = std::fs::read_dir(dir)
                 .with_context(|| format!("cannot list {}", dir.display()))?
                 .filter_map(|e| e.ok())
                 .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| !is_own_temporary(n))
+                .filter(|n| n != LOCK && !is_temporary_of(n, &results.token))
                 .collect();
             if !foreign.is_empty() {
                 let mut shown = foreign.clone();
@@ -149,12 +269,27 @@ impl ResultsDir {
                 );
             }
         }
-        let probe = motiongs_core::io::temp_file_in(dir)
-            .with_context(|| format!("--out {}: the folder is not writable", dir.display()))?;
+        let probe = results.temp_file().with_context(|| format!("--out {}: the folder is not writable", dir.display()))?;
         probe.close().with_context(|| format!("--out {}: cannot remove a probe file", dir.display()))?;
-        let mut previous: Vec<String> = manifest.map(|m| m.files.into_iter().map(|f| f.name).collect()).unwrap_or_default();
-        previous.extend(journal.map(|j| j.names).unwrap_or_default());
-        Ok(Self { dir: dir.to_path_buf(), previous })
+        results.previous = manifest.map(|m| m.files.into_iter().map(|f| f.name).collect()).unwrap_or_default();
+        results.previous.extend(journal.map(|j| j.names).unwrap_or_default());
+        Ok(results)
+    }
+
+    /// A new temporary file of this run in the folder.
+    fn temp_file(&self) -> std::io::Result<tempfile::NamedTempFile> {
+        motiongs_core::io::temp_file_tagged(&self.dir, &format!("{}-", self.token))
+    }
+
+    /// Writes `name` in the folder atomically, through a temporary file of this run.
+    fn write_atomically(&self, name: &str, bytes: &[u8]) -> Result<()> {
+        let target = self.dir.join(name);
+        let io = |e: std::io::Error| anyhow::anyhow!("{}: {e}", target.display());
+        let mut tmp = self.temp_file().map_err(io)?;
+        std::io::Write::write_all(tmp.as_file_mut(), bytes).map_err(io)?;
+        tmp.as_file().sync_all().map_err(io)?;
+        tmp.persist(&target).map_err(|e| io(e.error))?;
+        Ok(())
     }
 
     /// The folder.
@@ -168,8 +303,7 @@ impl ResultsDir {
         let mut staged = Vec::with_capacity(files.len());
         let mut entries = Vec::with_capacity(files.len());
         for (name, bytes) in &files {
-            let mut tmp = motiongs_core::io::temp_file_in(dir)
-                .with_context(|| format!("cannot write into {}", dir.display()))?;
+            let mut tmp = self.temp_file().with_context(|| format!("cannot write into {}", dir.display()))?;
             let target = dir.join(name);
             let io = |e: std::io::Error| anyhow::anyhow!("{}: {e}", target.display());
             std::io::Write::write_all(tmp.as_file_mut(), bytes).map_err(io)?;
@@ -184,7 +318,7 @@ impl ResultsDir {
         names.sort();
         names.dedup();
         let journal = serde_json::to_vec_pretty(&Journal { names })?;
-        motiongs_core::io::write_bytes_atomically(&dir.join(JOURNAL), &journal)?;
+        self.write_atomically(JOURNAL, &journal)?;
         remove_if_present(&dir.join(MANIFEST))?;
         for (tmp, target) in staged {
             tmp.persist(&target).map_err(|e| anyhow::anyhow!("{}: {}", target.display(), e.error))?;
@@ -196,11 +330,14 @@ impl ResultsDir {
             }
         }
         let manifest = Manifest { program: "motiongs".into(), version: env!("CARGO_PKG_VERSION").into(), files: entries };
-        motiongs_core::io::write_bytes_atomically(&dir.join(MANIFEST), &serde_json::to_vec_pretty(&manifest)?)?;
+        self.write_atomically(MANIFEST, &serde_json::to_vec_pretty(&manifest)?)?;
         remove_if_present(&dir.join(JOURNAL))?;
-        // Leftovers of an earlier killed run (its staged files) are this program's own.
+        // Leftovers of this run and of the killed run whose token the lock file held; nothing
+        // else, whatever its name.
         for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))?.flatten() {
-            if is_own_temporary(&entry.file_name().to_string_lossy()) {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let stale = self.stale_token.as_deref().is_some_and(|t| is_temporary_of(&name, t));
+            if is_temporary_of(&name, &self.token) || stale {
                 remove_if_present(&entry.path())?;
             }
         }
@@ -274,6 +411,49 @@ mod tests {
         // A tampered file fails verification.
         std::fs::write(d.path().join("a.txt"), "torn").unwrap();
         assert!(Manifest::read(d.path()).unwrap().verify(d.path()).is_err());
+    }
+
+    #[test]
+    fn one_writer_at_a_time_and_only_its_own_temporary_files_go() {
+        let d = tempfile::tempdir().unwrap();
+        let first = ResultsDir::prepare(d.path(), Overwrite::Refuse).unwrap();
+        let e = ResultsDir::prepare(d.path(), Overwrite::Force).err().unwrap().to_string();
+        assert!(e.contains(&format!("pid {}", std::process::id())) && e.contains("another motiongs run"), "{e}");
+        // Another writer's staged file and a user's file named like ours both survive.
+        let other = d.path().join(".motiongs-0123456789abcdef-x.tmp");
+        std::fs::write(&other, "another run's").unwrap();
+        std::fs::write(d.path().join(".motiongs-notes.tmp"), "mine").unwrap();
+        first.commit(vec![("a.txt", b"1".to_vec())]).unwrap();
+        assert!(other.exists());
+        assert_eq!(std::fs::read(d.path().join(".motiongs-notes.tmp")).unwrap(), b"mine");
+        assert!(!d.path().join(LOCK).exists(), "the lock file outlived its run");
+        // The lock is free again once the run is over, also for a run that fails before writing.
+        drop(ResultsDir::prepare(d.path(), Overwrite::Refuse).unwrap());
+        assert!(!d.path().join(LOCK).exists());
+
+        // A killed run leaves its lock file and staged files: the next run clears exactly those.
+        let killed = "fedcba9876543210";
+        std::fs::write(d.path().join(LOCK), format!("4242 {killed}\n")).unwrap();
+        let staged = d.path().join(format!(".motiongs-{killed}-abc.tmp"));
+        std::fs::write(&staged, "torn").unwrap();
+        let r = ResultsDir::prepare(d.path(), Overwrite::Refuse).unwrap();
+        assert_eq!(r.stale_token.as_deref(), Some(killed));
+        r.commit(vec![("a.txt", b"2".to_vec())]).unwrap();
+        assert!(!staged.exists() && other.exists());
+        assert_eq!(names(d.path()), vec![".motiongs-0123456789abcdef-x.tmp", ".motiongs-notes.tmp", "a.txt", MANIFEST]);
+        Manifest::read(d.path()).unwrap().verify(d.path()).unwrap();
+    }
+
+    #[test]
+    fn a_lock_file_says_its_holder_and_token() {
+        assert_eq!(parse_lock("17 0123456789abcdef\n"), Some((17, "0123456789abcdef".into())));
+        assert_eq!(parse_lock("17 ../../etc"), None);
+        assert_eq!(parse_lock(""), None);
+        assert!(is_temporary_of(".motiongs-0123456789abcdef-Xy1.tmp", "0123456789abcdef"));
+        assert!(!is_temporary_of(".motiongs-0123456789abcdefXy1.tmp", "0123456789abcdef"));
+        assert!(!is_temporary_of(".motiongs-notes.tmp", "0123456789abcdef"));
+        assert_eq!(new_token().len(), 16);
+        assert_ne!(new_token(), new_token());
     }
 
     #[test]

@@ -66,8 +66,15 @@ const FILE_MODE: u32 = 0o644;
 /// A new temporary file in `dir`, named [`TEMP_PREFIX`]`*`[`TEMP_SUFFIX`], with the permissions
 /// of an ordinary new file; removed when dropped unless persisted.
 pub fn temp_file_in(dir: &Path) -> std::io::Result<tempfile::NamedTempFile> {
+    temp_file_tagged(dir, "")
+}
+
+/// [`temp_file_in`] whose name carries `tag` after the prefix (`.motiongs-TAG*.tmp`), so that
+/// the writer that made it can tell its own temporary files from anyone else's.
+pub fn temp_file_tagged(dir: &Path, tag: &str) -> std::io::Result<tempfile::NamedTempFile> {
+    let prefix = format!("{TEMP_PREFIX}{tag}");
     let mut b = tempfile::Builder::new();
-    b.prefix(TEMP_PREFIX).suffix(TEMP_SUFFIX);
+    b.prefix(&prefix).suffix(TEMP_SUFFIX);
     #[cfg(unix)]
     b.permissions(std::os::unix::fs::PermissionsExt::from_mode(FILE_MODE));
     b.tempfile_in(dir)
