@@ -278,6 +278,9 @@ fn eval_trajectories(gt: &Path, est: &Path, align: AlignArg, max_time_diff: f64,
     };
     let r = metrics::ate(&reference, &estimate, alignment, max_time_diff)?;
     let rpe = metrics::rpe(&reference, &estimate, alignment, rpe_delta, max_time_diff)?;
+    if !(r.rmse.is_finite() && rpe.translation_rmse.is_finite() && rpe.rotation_rmse_deg.is_finite()) {
+        bail!("{} against {}: the errors are not finite numbers (poses too far apart to compare)", est.display(), gt.display());
+    }
     if json {
         println!("{}", serde_json::json!({
             "ate_rmse_m": r.rmse, "ate_mean_m": r.mean, "ate_max_m": r.max,
@@ -295,8 +298,9 @@ fn eval_trajectories(gt: &Path, est: &Path, align: AlignArg, max_time_diff: f64,
 /// `motiongs eval --image --reference`: PSNR (all pixels), SSIM and, with weights, LPIPS of
 /// one image against a reference.
 fn eval_images(image: &Path, reference: &Path, lpips_weights: Option<&Path>, json: bool, quiet: bool) -> Result<()> {
-    let a = motiongs_core::RgbImage::read(image).with_context(|| format!("{}", image.display()))?;
-    let b = motiongs_core::RgbImage::read(reference).with_context(|| format!("{}", reference.display()))?;
+    // The reader's errors name the file.
+    let a = motiongs_core::RgbImage::read(image)?;
+    let b = motiongs_core::RgbImage::read(reference)?;
     if (a.width(), a.height()) != (b.width(), b.height()) {
         bail!("{} is {}x{} but {} is {}x{}: the images must have the same size", image.display(), a.width(), a.height(), reference.display(), b.width(), b.height());
     }

@@ -92,7 +92,7 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
 impl Manifest {
     /// Reads a folder's manifest, if it has one that this program wrote.
     pub fn read(dir: &Path) -> Option<Manifest> {
-        let text = std::fs::read_to_string(dir.join(MANIFEST)).ok()?;
+        let text = motiongs_core::io::read_text(&dir.join(MANIFEST), motiongs_core::io::FileKind::Config).ok()?;
         serde_json::from_str::<Manifest>(&text).ok().filter(|m| m.program == "motiongs")
     }
 
@@ -111,7 +111,7 @@ impl Manifest {
 }
 
 fn read_journal(dir: &Path) -> Option<Journal> {
-    let text = std::fs::read_to_string(dir.join(JOURNAL)).ok()?;
+    let text = motiongs_core::io::read_text(&dir.join(JOURNAL), motiongs_core::io::FileKind::Config).ok()?;
     serde_json::from_str(&text).ok()
 }
 

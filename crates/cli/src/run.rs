@@ -191,9 +191,9 @@ pub struct RunArgs {
     /// file, after --follow-timeout seconds without a new frame, or on Ctrl-C.
     #[arg(long)]
     pub follow: bool,
-    /// With --follow: seconds without a new frame before the run ends.
-    #[arg(long, default_value_t = 10.0)]
-    pub follow_timeout: f64,
+    /// With --follow: seconds without a new frame before the run ends (0 < s <= 1e9).
+    #[arg(long, default_value = "10", value_parser = parse_timeout)]
+    pub follow_timeout: std::time::Duration,
     /// With --follow: the run ends when this file appears (default: DIR/STOP).
     #[arg(long)]
     pub stop_file: Option<PathBuf>,
@@ -242,7 +242,7 @@ fn load_config(common: &CommonArgs, dataset_preset: Preset) -> Result<LoadedConf
     let base = preset.config();
     let mut cfg = match &common.config {
         Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+            let text = motiongs_core::io::read_text(p, motiongs_core::io::FileKind::Config).context("--config")?;
             SlamConfig::from_toml_over(&text, &base).with_context(|| format!("{}", p.display()))?
         }
         None => base,
@@ -314,11 +314,8 @@ pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()>
             let folder_opts = FolderOptions { fps: args.fps, with_depth: cfg.config.mode == Mode::Rgbd };
             let folder = FolderDataset::open(&args.path, folder_opts)?;
             if args.follow {
-                if !(args.follow_timeout > 0.0 && args.follow_timeout.is_finite()) {
-                    bail!("--follow-timeout {}: must be a positive number of seconds", args.follow_timeout);
-                }
                 let mut follow = FollowOptions::for_folder(&args.path);
-                follow.idle_timeout = std::time::Duration::from_secs_f64(args.follow_timeout);
+                follow.idle_timeout = args.follow_timeout;
                 if let Some(f) = &args.stop_file {
                     follow.stop_file = f.clone();
                 }
@@ -333,6 +330,18 @@ pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()>
         }
         _ => execute(Input::Dataset(&TumDataset::open(&args.path, &opts)?), &cfg, &args.common, policies, quiet),
     }
+}
+
+/// Longest `--follow-timeout`, seconds (about 32 years).
+const MAX_TIMEOUT_SECONDS: f64 = 1e9;
+
+/// A timeout in seconds: a positive number up to [`MAX_TIMEOUT_SECONDS`].
+fn parse_timeout(text: &str) -> Result<std::time::Duration, String> {
+    let s: f64 = text.trim().parse().map_err(|_| format!("'{text}' is not a number of seconds"))?;
+    if !(s > 0.0 && s <= MAX_TIMEOUT_SECONDS) {
+        return Err(format!("{text}: must be more than 0 and at most {MAX_TIMEOUT_SECONDS:e} seconds"));
+    }
+    std::time::Duration::try_from_secs_f64(s).map_err(|e| format!("{text}: {e}"))
 }
 
 /// Seconds between two progress lines when stderr is not a terminal.

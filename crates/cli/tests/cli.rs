@@ -575,6 +575,57 @@ fn nonsense_options_and_files_are_refused_with_a_clear_message() {
     assert!(stderr(&o).contains("trajectory to move"), "{}", stderr(&o));
 }
 
+/// Every file the program reads is refused by name when it is a device (an unbounded read)
+/// or the wrong kind of file, and a timeout too large for a `Duration` is a usage error, not a
+/// panic.
+#[cfg(unix)]
+#[test]
+fn devices_and_out_of_range_values_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, cfg) = small_run_inputs(dir.path());
+    let out = dir.path().join("out");
+    let zero = "/dev/zero";
+    let expect_refused = |o: &Output, what: &str| {
+        assert_eq!(o.status.code(), Some(1), "{what}: {}", stderr(o));
+        assert!(stderr(o).contains(zero) && stderr(o).contains("not a regular file"), "{what}: {}", stderr(o));
+    };
+    let mut a = run_args(&seq, &cfg, &out);
+    a[3] = zero;
+    expect_refused(&motiongs(&a), "--config");
+    let mut a = run_args(&seq, &cfg, &out);
+    a.extend(["--lpips-weights", zero]);
+    expect_refused(&motiongs(&a), "--lpips-weights");
+    let lpips = dir.path().join("lpips.toml");
+    std::fs::write(&lpips, format!("[eval]\nlpips_weights = \"{zero}\"\n")).unwrap();
+    expect_refused(&motiongs(&run_args(&seq, &lpips, &out)), "eval.lpips_weights");
+    let gt = seq.join("groundtruth.txt");
+    expect_refused(&motiongs(&["eval", "--gt", zero, "--est", gt.to_str().unwrap()]), "eval --gt");
+    let map = dir.path().join("m.ply");
+    motiongs_core::ply::write_ply(&motiongs_core::GaussianCloud::new(0, motiongs_core::MaskMode::Unmasked), &map).unwrap();
+    let view = dir.path().join("v.png");
+    let o = motiongs(&["render", "--map", map.to_str().unwrap(), "--pose", "0 0 0 0 0 0 1", "--camera", zero, "--out", view.to_str().unwrap()]);
+    expect_refused(&o, "render --camera");
+    // A calibration.json that links to a device is named as such, not reported missing.
+    let cam = dir.path().join("cam");
+    std::fs::create_dir_all(cam.join("rgb")).unwrap();
+    std::os::unix::fs::symlink(zero, cam.join("calibration.json")).unwrap();
+    let o = motiongs(&["run", cam.to_str().unwrap(), "--out", out.to_str().unwrap(), "--quiet"]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("calibration.json") && stderr(&o).contains("character device"), "{}", stderr(&o));
+    // Out of the range a Duration holds: a usage error naming the value.
+    let live = dir.path().join("live");
+    write_folder_frames(&live, &synthetic(2), 0..2);
+    let o = motiongs(&["run", live.to_str().unwrap(), "--follow", "--follow-timeout", "1e300", "--out", out.to_str().unwrap(), "--quiet"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("1e300"), "{}", stderr(&o));
+    // A trajectory whose numbers are finite but whose errors would not be: the line is named.
+    let far = dir.path().join("far.txt");
+    std::fs::write(&far, "1.0 0 0 0 0 0 0 1\n2.0 1e308 0 0 0 0 0 1\n").unwrap();
+    let o = motiongs(&["eval", "--gt", gt.to_str().unwrap(), "--est", far.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("far.txt:2"), "{}", stderr(&o));
+}
+
 #[test]
 fn auto_detection_prefers_no_guess_when_a_folder_holds_two_layouts() {
     let dir = tempfile::tempdir().unwrap();

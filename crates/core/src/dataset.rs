@@ -96,6 +96,7 @@ impl DatasetOptions {
 
 /// The contents of a `calibration.json`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Calibration {
     /// Image width.
     pub width: u32,
@@ -162,7 +163,7 @@ impl Calibration {
     }
     /// Reads a `calibration.json`.
     pub fn read(path: &Path) -> Result<Self, CoreError> {
-        Self::parse(&read_text(path)?, path)
+        Self::parse(&crate::io::read_text(path, crate::io::FileKind::Config)?, path)
     }
 
     /// Parses the text of a `calibration.json` (`path` names it in errors) and checks it: the
@@ -246,7 +247,7 @@ fn tum_family_of(path: &Path) -> Option<u32> {
 }
 
 fn read_text(path: &Path) -> Result<String, CoreError> {
-    std::fs::read_to_string(path).map_err(|e| CoreError::io(path, e))
+    crate::io::read_text(path, crate::io::FileKind::List)
 }
 
 /// Parses the text of a `timestamp filename` list (`rgb.txt`, `depth.txt`); `path` names it in
@@ -641,6 +642,17 @@ impl<D: Dataset> Dataset for Downscaled<D> {
 mod tests {
     use super::*;
     use std::fs;
+
+    #[test]
+    fn a_calibration_with_an_unknown_key_is_refused_naming_it() {
+        let p = Path::new("cam/calibration.json");
+        let ok = r#"{"width": 64, "height": 48, "fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5}"#;
+        assert_eq!(Calibration::parse(ok, p).unwrap().depth_factor, 5000.0);
+        let typo = r#"{"width": 64, "height": 48, "fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5,
+            "depth_factr": 1000}"#;
+        let e = Calibration::parse(typo, p).unwrap_err().to_string();
+        assert!(e.starts_with("cam/calibration.json:2") && e.contains("depth_factr"), "{e}");
+    }
 
     #[test]
     fn downscaled_datasets_halve_frames_and_camera() {

@@ -85,6 +85,15 @@ pub enum CoreError {
         /// Which size, its value and the bound.
         message: String,
     },
+    /// A path given as a file that is not a regular file (a folder, a device such as
+    /// `/dev/zero`, a pipe), checked before reading.
+    #[error("{path}: not a regular file ({kind})")]
+    NotAFile {
+        /// The path.
+        path: PathBuf,
+        /// What it is instead.
+        kind: String,
+    },
     /// A function argument outside its documented domain.
     #[error("invalid input: {0}")]
     InvalidInput(String),

@@ -170,7 +170,9 @@ impl FolderDataset {
             return Err(CoreError::InvalidInput(format!("frame rate {}: must be positive and finite", options.fps)));
         }
         let calib_path = root.join("calibration.json");
-        if !calib_path.is_file() {
+        // A calibration.json that exists but is no file (a link to a device) is the reader's
+        // to name.
+        if !calib_path.exists() {
             return Err(CoreError::dataset(root, "the folder layout needs a calibration.json (width, height, fx, fy, cx, cy)"));
         }
         if !root.join("rgb").is_dir() {
@@ -187,7 +189,7 @@ impl FolderDataset {
     /// Whether `root` looks like this layout (a `calibration.json` and an `rgb/` folder, no
     /// TUM lists).
     pub fn recognise(root: &Path) -> bool {
-        root.join("calibration.json").is_file() && root.join("rgb").is_dir() && !root.join("rgb.txt").exists()
+        root.join("calibration.json").exists() && root.join("rgb").is_dir() && !root.join("rgb.txt").exists()
     }
 
     /// Rescans the folder; returns how many frames it now has. A file counts once its size is

@@ -2,6 +2,7 @@
 //! row-major with checked sizes; area downsampling for pyramids; PNG/JPEG I/O via `image`.
 
 use crate::CoreError;
+use crate::io::FileKind;
 use std::path::Path;
 
 /// An RGB image, interleaved `f32` channels, row-major, values nominally in `[0, 1]`.
@@ -119,7 +120,7 @@ impl RgbImage {
 
     /// Reads an 8- or 16-bit PNG or a JPEG (grey images are expanded to RGB).
     pub fn read(path: &Path) -> Result<Self, CoreError> {
-        let img = image::open(path).map_err(|e| CoreError::image(path, e))?;
+        let img = open_image(path)?;
         let rgb = img.to_rgb32f();
         let (w, h) = rgb.dimensions();
         Self::from_vec(w, h, rgb.into_raw())
@@ -232,7 +233,7 @@ impl DepthImage {
     /// Reads a 16-bit depth PNG, dividing raw values by `factor` (TUM 5000, Replica 6553.5).
     /// 8-bit images are rejected: they cannot hold metric depth.
     pub fn read_png16(path: &Path, factor: f64) -> Result<Self, CoreError> {
-        let img = image::open(path).map_err(|e| CoreError::image(path, e))?;
+        let img = open_image(path)?;
         let luma = match img {
             image::DynamicImage::ImageLuma16(l) => l,
             other => {
@@ -275,7 +276,26 @@ fn write_image_atomically(
 
 /// The size of the image in `path`, read from its header only (nothing is decoded).
 pub fn image_size(path: &Path) -> Result<(u32, u32), CoreError> {
-    image::image_dimensions(path).map_err(|e| CoreError::image(path, e))
+    image_reader(path)?.into_dimensions().map_err(|e| CoreError::image(path, e))
+}
+
+/// A decoder of the image file `path`: a regular file within [`FileKind::Image`]'s limit, its
+/// format from its contents (the extension where the contents say nothing).
+fn image_reader(path: &Path) -> Result<image::ImageReader<std::io::BufReader<std::fs::File>>, CoreError> {
+    let (file, size) = crate::io::open_regular(path, FileKind::Image)?;
+    if size == 0 {
+        return Err(CoreError::image(path, "empty file (0 bytes)"));
+    }
+    let mut reader = image::ImageReader::new(std::io::BufReader::new(file));
+    if let Ok(format) = image::ImageFormat::from_path(path) {
+        reader.set_format(format);
+    }
+    reader.with_guessed_format().map_err(|e| CoreError::io(path, e))
+}
+
+/// Decodes the image file `path` (see [`image_reader`]).
+fn open_image(path: &Path) -> Result<image::DynamicImage, CoreError> {
+    image_reader(path)?.decode().map_err(|e| CoreError::image(path, e))
 }
 
 /// The valid depths of one block of a downsampling: their sum, count and range.

@@ -30,6 +30,117 @@ pub const MAX_PLY_HEADER_LINE: usize = 1024;
 /// Most PLY header lines (comments included).
 pub const MAX_PLY_HEADER_LINES: usize = 4096;
 
+/// Largest coordinate accepted in a trajectory file (metres): far beyond any scene, small
+/// enough that sums of squared errors stay finite.
+pub const MAX_POSITION_M: f64 = 1e9;
+
+/// The kinds of file this program reads, each with the largest size read
+/// ([`FileKind::limit`]); every read goes through [`open_regular`], [`read_bounded`] or
+/// [`read_text`], which refuse anything but a regular file and anything larger.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FileKind {
+    /// A configuration, calibration, camera, manifest or other small text file: 16 MiB.
+    Config,
+    /// A trajectory or a TUM/Replica list: 256 MiB (millions of poses).
+    List,
+    /// Network weights (safetensors): 1 GiB.
+    Weights,
+    /// An image: 512 MiB (a 16-bit 16384 x 16384 PNG stored raw).
+    Image,
+    /// A map (PLY): 32 GiB; its header's counts are checked against the file's size.
+    Map,
+}
+
+impl FileKind {
+    /// Largest file read, bytes.
+    pub const fn limit(self) -> u64 {
+        const MIB: u64 = 1 << 20;
+        match self {
+            FileKind::Config => 16 * MIB,
+            FileKind::List => 256 * MIB,
+            FileKind::Weights => 1024 * MIB,
+            FileKind::Image => 512 * MIB,
+            FileKind::Map => 32 * 1024 * MIB,
+        }
+    }
+
+    fn noun(self) -> &'static str {
+        match self {
+            FileKind::Config => "a configuration or calibration file",
+            FileKind::List => "a trajectory or file list",
+            FileKind::Weights => "a weights file",
+            FileKind::Image => "an image",
+            FileKind::Map => "a map",
+        }
+    }
+}
+
+/// Opens `path` for reading after checking that it is a regular file (symbolic links
+/// followed) of at most `kind`'s limit; returns the file and its size.
+pub fn open_regular(path: &Path, kind: FileKind) -> Result<(std::fs::File, u64), CoreError> {
+    let meta = std::fs::metadata(path).map_err(|e| CoreError::io(path, e))?;
+    if !meta.is_file() {
+        let ft = meta.file_type();
+        let what = if ft.is_dir() { "a folder" } else { special_kind(&ft) };
+        return Err(CoreError::NotAFile { path: path.to_path_buf(), kind: format!("{what}; expected {}", kind.noun()) });
+    }
+    let size = meta.len();
+    if size > kind.limit() {
+        return Err(CoreError::TooLarge {
+            path: path.to_path_buf(),
+            message: format!("{size} bytes, more than {} allows ({} bytes)", kind.noun(), kind.limit()),
+        });
+    }
+    let file = std::fs::File::open(path).map_err(|e| CoreError::io(path, e))?;
+    Ok((file, size))
+}
+
+#[cfg(unix)]
+fn special_kind(ft: &std::fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if ft.is_char_device() {
+        "a character device"
+    } else if ft.is_block_device() {
+        "a block device"
+    } else if ft.is_fifo() {
+        "a pipe"
+    } else if ft.is_socket() {
+        "a socket"
+    } else {
+        "a special file"
+    }
+}
+
+#[cfg(not(unix))]
+fn special_kind(_ft: &std::fs::FileType) -> &'static str {
+    "a special file"
+}
+
+/// The bytes of `path` (see [`open_regular`]); a file that grows past the limit while being
+/// read is refused too.
+pub fn read_bounded(path: &Path, kind: FileKind) -> Result<Vec<u8>, CoreError> {
+    use std::io::Read;
+    let (file, size) = open_regular(path, kind)?;
+    let mut bytes = Vec::with_capacity(size as usize);
+    file.take(kind.limit() + 1).read_to_end(&mut bytes).map_err(|e| CoreError::io(path, e))?;
+    if bytes.len() as u64 > kind.limit() {
+        return Err(CoreError::TooLarge { path: path.to_path_buf(), message: format!("grew past {} bytes while being read", kind.limit()) });
+    }
+    Ok(bytes)
+}
+
+/// The text of `path` (see [`read_bounded`]), UTF-8, without a leading byte-order mark.
+pub fn read_text(path: &Path, kind: FileKind) -> Result<String, CoreError> {
+    let bytes = read_bounded(path, kind)?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        CoreError::parse(path, 0, format!("not UTF-8 text (invalid byte at offset {})", e.utf8_error().valid_up_to()))
+    })?;
+    Ok(match text.strip_prefix('\u{feff}') {
+        Some(rest) => rest.to_string(),
+        None => text,
+    })
+}
+
 /// Prefix of the temporary files of [`write_atomically`], so that leftovers of a killed
 /// process are recognisable.
 pub const TEMP_PREFIX: &str = ".motiongs-";
@@ -110,6 +221,32 @@ mod tests {
             let mode = std::fs::metadata(&p).unwrap().permissions().mode() & 0o777;
             assert_eq!(mode, FILE_MODE, "{mode:o}");
         }
+    }
+
+    #[test]
+    fn reads_refuse_devices_folders_and_oversized_files_and_drop_a_bom() {
+        let dir = tempfile::tempdir().unwrap();
+        #[cfg(unix)]
+        {
+            let e = read_bounded(Path::new("/dev/zero"), FileKind::Config).unwrap_err().to_string();
+            assert!(e.contains("/dev/zero") && e.contains("character device"), "{e}");
+            let link = dir.path().join("zero.json");
+            std::os::unix::fs::symlink("/dev/zero", &link).unwrap();
+            let e = read_text(&link, FileKind::Config).unwrap_err().to_string();
+            assert!(e.contains("zero.json") && e.contains("not a regular file"), "{e}");
+        }
+        let e = read_bounded(dir.path(), FileKind::List).unwrap_err().to_string();
+        assert!(e.contains("a folder"), "{e}");
+        let big = dir.path().join("big.toml");
+        let f = std::fs::File::create(&big).unwrap();
+        f.set_len(FileKind::Config.limit() + 1).unwrap();
+        let e = read_text(&big, FileKind::Config).unwrap_err().to_string();
+        assert!(e.contains("big.toml") && e.contains("more than"), "{e}");
+        let bom = dir.path().join("bom.json");
+        std::fs::write(&bom, "\u{feff}{\"a\": 1}").unwrap();
+        assert_eq!(read_text(&bom, FileKind::Config).unwrap(), "{\"a\": 1}");
+        std::fs::write(&bom, [0xff, 0xfe, 0x00]).unwrap();
+        assert!(read_text(&bom, FileKind::Config).unwrap_err().to_string().contains("not UTF-8"));
     }
 
     #[test]

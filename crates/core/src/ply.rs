@@ -150,7 +150,7 @@ fn read_full(reader: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
 
 /// Reads a 3DGS PLY file (binary little endian; float, double or uchar properties in any order).
 pub fn read_ply(path: &Path) -> Result<GaussianCloud, CoreError> {
-    let file = std::fs::File::open(path).map_err(|e| CoreError::io(path, e))?;
+    let (file, _) = crate::io::open_regular(path, crate::io::FileKind::Map)?;
     decode_ply(BufReader::new(file), path)
 }
 

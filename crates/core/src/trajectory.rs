@@ -46,6 +46,15 @@ impl Trajectory {
             let q = DQuat::from_xyzw(vals[4], vals[5], vals[6], vals[7]);
             let rotation = So3::from_quat(q)
                 .ok_or_else(|| CoreError::parse(path, i + 1, "zero quaternion"))?;
+            for (axis, v) in ["x", "y", "z"].iter().zip(&vals[1..4]) {
+                if !(v.abs() <= crate::io::MAX_POSITION_M) {
+                    return Err(CoreError::parse(
+                        path,
+                        i + 1,
+                        format!("t{axis} = {v:e}: beyond {:e} m (a trajectory's squared errors would overflow)", crate::io::MAX_POSITION_M),
+                    ));
+                }
+            }
             if traj.stamps.last().is_some_and(|&last| vals[0] <= last) {
                 return Err(CoreError::parse(path, i + 1, "timestamps must increase"));
             }
@@ -56,7 +65,7 @@ impl Trajectory {
 
     /// Reads a TUM trajectory file.
     pub fn read_tum(path: &Path) -> Result<Self, CoreError> {
-        let text = std::fs::read_to_string(path).map_err(|e| CoreError::io(path, e))?;
+        let text = crate::io::read_text(path, crate::io::FileKind::List)?;
         Self::parse_tum(&text, path)
     }
 
@@ -148,5 +157,9 @@ mod tests {
         assert!(err.to_string().contains("gt.txt:1"), "{err}");
         let err = Trajectory::parse_tum("1.0 1 2 3 0 0 0 0\n", p).unwrap_err();
         assert!(err.to_string().contains("zero quaternion"), "{err}");
+        // Finite, but its squared error is not: refused, naming the line and the value.
+        let err = Trajectory::parse_tum("1.0 1 2 3 0 0 0 1\n2.0 1e308 2 3 0 0 0 1\n", p).unwrap_err().to_string();
+        assert!(err.starts_with("gt.txt:2:") && err.contains("tx = 1e308"), "{err}");
+        assert!(Trajectory::parse_tum("1.0 -1e9 2 3 0 0 0 1\n", p).is_ok());
     }
 }

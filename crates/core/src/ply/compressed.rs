@@ -317,6 +317,17 @@ pub(super) fn decode(mut reader: impl BufRead, path: &Path, elements: &[Element]
                 }
             }
         }
+        // Finite bounds can still decode to infinities (`lo + t * (hi - lo)` with bounds of
+        // +-3e38): checked like a standard PLY's values.
+        let decoded = [("x", g.mean[0]), ("y", g.mean[1]), ("z", g.mean[2])]
+            .into_iter()
+            .chain([("scale_0", g.log_scale[0]), ("scale_1", g.log_scale[1]), ("scale_2", g.log_scale[2])])
+            .chain([("f_dc_0", g.sh[0][0]), ("f_dc_1", g.sh[0][1]), ("f_dc_2", g.sh[0][2])]);
+        for (name, value) in decoded {
+            if !value.is_finite() {
+                return Err(err(format!("vertex {v}: '{name}' decodes to {value} from the bounds of chunk {}", v / CHUNK)));
+            }
+        }
         cloud.push(&g)?;
     }
     Ok(cloud)
@@ -456,5 +467,12 @@ mod tests {
         let text = String::from_utf8_lossy(&bytes).replacen("element chunk 1", "element chunk 2", 1);
         let e = decode_bytes(text.as_bytes()).unwrap_err().to_string();
         assert!(e.contains("2 chunks for 10 vertices"), "{e}");
+        // Finite chunk bounds of +-3e38 decode to infinite means: refused, not rendered.
+        let mut bytes = encode_compressed_ply(&random_cloud(10, 0, 1));
+        let data = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+        bytes[data..data + 4].copy_from_slice(&(-3e38f32).to_le_bytes()); // min_x
+        bytes[data + 12..data + 16].copy_from_slice(&3e38f32.to_le_bytes()); // max_x
+        let e = decode_bytes(&bytes).unwrap_err().to_string();
+        assert!(e.contains("'x' decodes to") && e.contains("chunk 0"), "{e}");
     }
 }

@@ -174,7 +174,17 @@ pub(crate) fn read_tensors(bytes: &[u8], source: &str) -> Result<TensorMap, Feat
 
 /// Reads a weights file into bytes, naming it in the error.
 pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>, FeatureError> {
-    std::fs::read(path).map_err(|e| bad(&path.display().to_string(), format!("cannot read: {e}")))
+    use motiongs_core::CoreError;
+    motiongs_core::io::read_bounded(path, motiongs_core::io::FileKind::Weights).map_err(|e| {
+        // The error names the file already: keep only what it says of it.
+        let what = match e {
+            CoreError::Io { error, .. } => format!("cannot read: {error}"),
+            CoreError::NotAFile { kind, .. } => format!("not a regular file ({kind})"),
+            CoreError::TooLarge { message, .. } => message,
+            other => other.to_string(),
+        };
+        bad(&path.display().to_string(), what)
+    })
 }
 
 /// The tensor `name` of `tensors`, checked against `shape` and for finite values.
