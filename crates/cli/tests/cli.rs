@@ -626,6 +626,37 @@ fn devices_and_out_of_range_values_are_refused_by_name() {
     assert!(stderr(&o).contains("far.txt:2"), "{}", stderr(&o));
 }
 
+/// The largest camera the limits accept renders inside a 2 GB address space; the camera that
+/// aborted `render` under that limit before is refused up front.
+#[cfg(target_os = "linux")]
+#[test]
+fn the_largest_accepted_camera_renders_under_a_2_gb_address_space_limit() {
+    let dir = tempfile::tempdir().unwrap();
+    let map = dir.path().join("m.ply");
+    let mut cloud = motiongs_core::GaussianCloud::new(0, motiongs_core::MaskMode::Unmasked);
+    cloud.push(&motiongs_core::Gaussian::isotropic([0.0, 0.0, 2.0], 0.3, 0.8, [0.9, 0.2, 0.1])).unwrap();
+    motiongs_core::ply::write_ply(&cloud, &map).unwrap();
+    let render = |w: u32, h: u32| {
+        let cam = dir.path().join(format!("cam{w}.json"));
+        std::fs::write(&cam, format!(r#"{{"width": {w}, "height": {h}, "fx": 2000, "fy": 2000, "cx": {}, "cy": {}}}"#, w / 2, h / 2)).unwrap();
+        let view = dir.path().join(format!("v{w}.png"));
+        let cmd = format!(
+            "ulimit -v 2097152 && exec '{}' render --map '{}' --pose '0 0 0 0 0 0 1' --camera '{}' --out '{}'",
+            env!("CARGO_BIN_EXE_motiongs"),
+            map.display(),
+            cam.display(),
+            view.display()
+        );
+        (Command::new("sh").args(["-c", &cmd]).output().unwrap(), view)
+    };
+    let (o, view) = render(4096, 4096);
+    assert!(o.status.success(), "{:?}: {}", o.status, stderr(&o));
+    assert_eq!(motiongs_core::RgbImage::read(&view).unwrap().width(), 4096);
+    let (o, view) = render(16384, 2441);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("16384x2441") && !view.exists(), "{}", stderr(&o));
+}
+
 #[test]
 fn auto_detection_prefers_no_guess_when_a_folder_holds_two_layouts() {
     let dir = tempfile::tempdir().unwrap();

@@ -19,8 +19,11 @@ use std::path::Path;
 
 /// Largest image side accepted from a camera description (pixels).
 pub const MAX_IMAGE_SIDE: u32 = 16_384;
-/// Largest image area accepted from a camera description (pixels): 8K UHD and some margin.
-pub const MAX_IMAGE_PIXELS: u64 = 40_000_000;
+/// Largest image area accepted from a camera description (pixels): 4096 x 4096, twice 4K UHD.
+/// The memory budget it keeps: a render holds about 60 bytes a pixel (colour, depth, opacity,
+/// the blending state, the encoded PNG; measured 1.04 GB peak at this size with a 156k-Gaussian
+/// map), so the largest camera renders inside a 2 GB address space (`ulimit -v`).
+pub const MAX_IMAGE_PIXELS: u64 = 4096 * 4096;
 /// Largest vertex count accepted from a PLY header (a 3DGS map of 100 million Gaussians).
 pub const MAX_PLY_VERTICES: u64 = 100_000_000;
 /// Most properties of a PLY vertex (3DGS degree 3 has 62; masks and extras fit easily).
