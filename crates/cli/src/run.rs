@@ -4,8 +4,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use crate::results::{Overwrite, ResultsDir};
 use motiongs_core::{
-    Dataset, DatasetOptions, FolderDataset, FolderFollower, FolderOptions, FollowOptions, ReplicaDataset, RgbImage, Sim3,
-    SyntheticConfig, Trajectory, TumDataset, metrics, ply,
+    Dataset, DatasetOptions, FolderDataset, FolderFollower, FolderOptions, FollowOptions, Listing, ReplicaDataset, RgbImage,
+    Sim3, SkippedInput, SyntheticConfig, Trajectory, TumDataset, metrics, ply,
 };
 use motiongs_core::Rasterizer;
 use motiongs_core::metrics::Alignment;
@@ -184,9 +184,11 @@ pub struct RunArgs {
     /// Take every k-th frame.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     pub stride: u32,
-    /// Frame rate of a plain folder whose file names are not timestamps.
-    #[arg(long, default_value_t = 30.0)]
-    pub fps: f64,
+    /// Frame rate of frames without timestamps: a plain folder whose file names are not
+    /// timestamps (default 30) and Replica (default 1: seconds are frame numbers). TUM frames
+    /// carry their timestamps: refused there.
+    #[arg(long, value_parser = parse_fps)]
+    pub fps: Option<f64>,
     /// Process the frames of a plain folder as another program writes them; stop on the stop
     /// file, after --follow-timeout seconds without a new frame, or on Ctrl-C.
     #[arg(long)]
@@ -297,9 +299,13 @@ pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()>
     if args.follow && kind != DatasetKind::Folder {
         bail!("--follow works on the plain folder layout (rgb/, depth/, calibration.json), not on {kind:?}");
     }
+    if args.fps.is_some() && kind == DatasetKind::Tum {
+        bail!("--fps: TUM frames carry their timestamps; --fps times a plain folder without timestamp names and Replica");
+    }
     let opts = DatasetOptions {
         stride: args.stride as usize,
         max_frames: args.max_frames.map(|m| m as usize),
+        fps: args.fps,
         ..Default::default()
     };
     let preset = match kind {
@@ -311,8 +317,14 @@ pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()>
     match kind {
         DatasetKind::Replica => execute(Input::Dataset(&ReplicaDataset::open(&args.path, &opts)?), &cfg, &args.common, policies, quiet),
         DatasetKind::Folder => {
-            let folder_opts = FolderOptions { fps: args.fps, with_depth: cfg.config.mode == Mode::Rgbd };
-            let folder = FolderDataset::open(&args.path, folder_opts)?;
+            let folder_opts = FolderOptions {
+                fps: args.fps.unwrap_or(FOLDER_FPS),
+                with_depth: cfg.config.mode == Mode::Rgbd,
+                stride: opts.stride,
+                max_frames: opts.max_frames,
+            };
+            let listing = if args.follow { Listing::Growing } else { Listing::Complete };
+            let folder = FolderDataset::open(&args.path, folder_opts, listing)?;
             if args.follow {
                 let mut follow = FollowOptions::for_folder(&args.path);
                 follow.idle_timeout = args.follow_timeout;
@@ -323,13 +335,30 @@ pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()>
                 execute(Input::Follow(Box::new(follower)), &cfg, &args.common, policies, quiet)
             } else {
                 if folder.is_empty() {
-                    bail!("{}: the folder holds no complete frame (rgb/ images{})", args.path.display(), if cfg.config.mode == Mode::Rgbd { " with depth/ images of the same names" } else { "" });
+                    bail!(
+                        "{}: the folder holds no complete frame (rgb/ images{}){}",
+                        args.path.display(),
+                        if cfg.config.mode == Mode::Rgbd { " with depth/ images of the same names" } else { "" },
+                        skipped_summary(&folder.skipped_inputs())
+                    );
                 }
                 execute(Input::Dataset(&folder), &cfg, &args.common, policies, quiet)
             }
         }
         _ => execute(Input::Dataset(&TumDataset::open(&args.path, &opts)?), &cfg, &args.common, policies, quiet),
     }
+}
+
+/// Frame rate of a plain folder without timestamp names when `--fps` is not given.
+const FOLDER_FPS: f64 = 30.0;
+
+/// A frame rate: a positive, finite number of frames per second.
+fn parse_fps(text: &str) -> Result<f64, String> {
+    let fps: f64 = text.trim().parse().map_err(|_| format!("'{text}' is not a frame rate"))?;
+    if !(fps > 0.0 && fps.is_finite()) {
+        return Err(format!("{text}: must be a positive, finite number of frames per second"));
+    }
+    Ok(fps)
 }
 
 /// Longest `--follow-timeout`, seconds (about 32 years).
@@ -342,6 +371,15 @@ fn parse_timeout(text: &str) -> Result<std::time::Duration, String> {
         return Err(format!("{text}: must be more than 0 and at most {MAX_TIMEOUT_SECONDS:e} seconds"));
     }
     std::time::Duration::try_from_secs_f64(s).map_err(|e| format!("{text}: {e}"))
+}
+
+/// `: a (reason); b (reason); ...` for an error message, the first few of `skipped`.
+fn skipped_summary(skipped: &[SkippedInput]) -> String {
+    if skipped.is_empty() {
+        return String::new();
+    }
+    let shown: Vec<String> = skipped.iter().take(3).map(|s| format!("{} ({})", s.name, s.reason)).collect();
+    format!("; not frames: {}{}", shown.join("; "), if skipped.len() > 3 { format!("; and {} more", skipped.len() - 3) } else { String::new() })
 }
 
 /// Seconds between two progress lines when stderr is not a terminal.
@@ -528,7 +566,16 @@ where
     let (out, gt) = match input {
         Input::Dataset(d) => (motiongs_slam::try_run(d, make_raster, policy, cfg, &mut on_progress, &stop)?, d.ground_truth()?),
         Input::Follow(mut follower) => {
-            let mut finished = motiongs_slam::run_source(follower.as_mut(), None, make_raster, policy, cfg, &mut on_progress, &stop)?;
+            let run = motiongs_slam::run_source(follower.as_mut(), None, make_raster, policy, cfg, &mut on_progress, &stop);
+            if follower.served() == 0 {
+                let why = if stop() { "the run was interrupted".to_string() } else { "the stop file appeared or the timeout passed".to_string() };
+                bail!(
+                    "--follow: no complete frame arrived in {} before {why}{}",
+                    follower.folder().name(),
+                    skipped_summary(&follower.folder().skipped_inputs())
+                );
+            }
+            let mut finished = run?;
             // Every frame served is in the folder now: evaluate against it.
             let folder = follower.into_folder();
             finished.evaluate(&folder)?;
@@ -581,6 +628,16 @@ where
             pf.mapping_queue_mean,
             pf.mapping_queue_max
         );
+        if !m.skipped_inputs.is_empty() {
+            println!("{} input files are not frames (metrics.json's skipped_inputs lists them all):", m.skipped_inputs.len());
+            for s in m.skipped_inputs.iter().take(5) {
+                println!("  {}: {}", s.name, s.reason);
+            }
+        }
+        if let motiongs_slam::Completion::Interrupted { frames_processed, frames_in_input } = m.completion {
+            let of = frames_in_input.map_or(String::new(), |n| format!(" of {n}"));
+            println!("interrupted after {frames_processed}{of} frames: the results cover those frames");
+        }
         if !m.degraded_frames.is_empty() {
             println!("{} frame problems (metrics.json lists them all):", m.degraded_frames.len());
             for f in m.degraded_frames.iter().take(5) {

@@ -521,6 +521,10 @@ fn ctrl_c_during_a_run_writes_complete_results_and_removes_the_demo_folder() {
     let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     let frames = m["frames"].as_u64().unwrap();
     assert!(frames > 0 && frames < 400, "{m}");
+    // And say that they are a part: at which frame, of how many.
+    assert_eq!(m["completion"]["state"], "interrupted", "{m}");
+    assert_eq!(m["completion"]["frames_processed"].as_u64(), Some(frames), "{m}");
+    assert_eq!(m["completion"]["frames_in_input"], 400, "{m}");
     let traj = motiongs_core::Trajectory::read_tum(&out.join("trajectory.txt")).unwrap();
     assert_eq!(traj.len() as u64, frames);
 }
@@ -710,11 +714,79 @@ fn a_plain_folder_without_ground_truth_runs_and_says_there_is_none() {
     assert!(stdout(&o).contains("no ground truth"), "{}", stdout(&o));
     let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     assert_eq!(m["has_ground_truth"], false, "{m}");
+    assert_eq!(m["completion"]["state"], "complete", "{m}");
+    assert_eq!(m["skipped_inputs"].as_array().map(Vec::len), Some(0), "{m}");
     assert!(m["ate_keyframes_m"].is_null() && m["psnr_db"].as_f64().is_some(), "{m}");
     let traj = motiongs_core::Trajectory::read_tum(&out.join("trajectory.txt")).unwrap();
     assert_eq!(traj.len(), 10);
     assert!((traj.stamps[3] - 0.1).abs() < 1e-9, "timestamps from the frame rate: {:?}", traj.stamps);
     verified_manifest(&out);
+}
+
+/// Every file of a plain folder is a frame of the run or listed with its reason, in
+/// `metrics.json` and the summary; `--stride` and `--max-frames` select frames as for TUM.
+#[test]
+fn a_plain_folder_accounts_for_every_file_and_takes_stride_and_max_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, cfg) = small_run_inputs(dir.path());
+    let cam = dir.path().join("camera");
+    write_folder_frames(&cam, &synthetic(10), 0..10);
+    std::fs::remove_file(cam.join("depth/000009.png")).unwrap();
+    std::fs::write(cam.join("rgb/000010.png"), b"").unwrap();
+    let out = dir.path().join("out");
+    let mut a = vec!["run", cam.to_str().unwrap(), "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "single"];
+    a.extend(["--stride", "2", "--max-frames", "3", "--fps", "10"]);
+    let o = motiongs(&a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(m["frames"], 3, "{m}");
+    let traj = motiongs_core::Trajectory::read_tum(&out.join("trajectory.txt")).unwrap();
+    assert!((traj.stamps[1] - 0.2).abs() < 1e-9 && (traj.stamps[2] - 0.4).abs() < 1e-9, "{:?}", traj.stamps);
+    let skipped: Vec<(String, String)> = m["skipped_inputs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| (s["name"].as_str().unwrap().to_string(), s["reason"].as_str().unwrap().to_string()))
+        .collect();
+    assert!(skipped.iter().any(|(n, r)| n == "rgb/000009.png" && r.contains("no depth/000009.png")), "{skipped:?}");
+    assert!(skipped.iter().any(|(n, r)| n == "rgb/000010.png" && r.contains("no depth")), "{skipped:?}");
+    assert_eq!(skipped.len(), 2, "{skipped:?}");
+    assert!(stdout(&o).contains("2 input files are not frames") && stdout(&o).contains("rgb/000009.png"), "{}", stdout(&o));
+    // TUM frames carry their timestamps: --fps there is a mistake, said so.
+    let (seq, _) = small_run_inputs(&dir.path().join("t"));
+    let o = motiongs(&["run", seq.to_str().unwrap(), "--fps", "10", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--fps") && stderr(&o).contains("timestamps"), "{}", stderr(&o));
+}
+
+/// Two runs on one results folder: the second fails at once naming the first's pid, and the
+/// first's result is complete and whole.
+#[test]
+fn a_second_run_on_the_same_results_folder_is_refused_while_the_first_writes() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, cfg) = small_run_inputs(dir.path());
+    let out = dir.path().join("out");
+    let mut first = Command::new(env!("CARGO_BIN_EXE_motiongs"))
+        .args(run_args(&seq, &cfg, &out))
+        .env("MOTIONGS_TEST_PAUSE_MS", "1500")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = std::io::BufReader::new(first.stderr.take().unwrap());
+    let mut line = String::new();
+    while !line.contains("paused after staging") {
+        line.clear();
+        assert!(err.read_line(&mut line).unwrap() > 0, "the first run ended before staging");
+    }
+    let second = motiongs(&run_args(&seq, &cfg, &out));
+    assert_eq!(second.status.code(), Some(1), "{}", stderr(&second));
+    assert!(stderr(&second).contains(&format!("pid {}", first.id())), "{}", stderr(&second));
+    let rest: Vec<String> = err.lines().map(Result::unwrap).collect();
+    assert!(first.wait().unwrap().success(), "{rest:?}");
+    verified_manifest(&out);
+    let names: Vec<String> = std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
 }
 
 #[test]

@@ -44,6 +44,11 @@ pub trait Dataset: Send + Sync {
     fn frame(&self, index: usize) -> Result<Frame, CoreError>;
     /// Ground truth of all frames as a trajectory (frames without ground truth are skipped).
     fn ground_truth(&self) -> Result<Trajectory, CoreError>;
+    /// Input files that are not frames, with the reason (a plain folder's unpaired or unreadable
+    /// images); none for layouts whose lists name every frame.
+    fn skipped_inputs(&self) -> Vec<crate::folder::SkippedInput> {
+        Vec::new()
+    }
 }
 
 impl<T: Dataset + ?Sized> Dataset for &T {
@@ -65,6 +70,9 @@ impl<T: Dataset + ?Sized> Dataset for &T {
     fn ground_truth(&self) -> Result<Trajectory, CoreError> {
         (**self).ground_truth()
     }
+    fn skipped_inputs(&self) -> Vec<crate::folder::SkippedInput> {
+        (**self).skipped_inputs()
+    }
 }
 
 /// Options common to the dataset loaders.
@@ -79,11 +87,14 @@ pub struct DatasetOptions {
     pub camera: Option<Calibration>,
     /// Largest RGB/depth timestamp difference of an association, seconds.
     pub max_time_diff: f64,
+    /// Frame rate of layouts without timestamps (Replica: seconds are frame numbers without
+    /// it, i.e. 1 frame a second); TUM's frames carry theirs.
+    pub fps: Option<f64>,
 }
 
 impl Default for DatasetOptions {
     fn default() -> Self {
-        Self { stride: 1, max_frames: None, camera: None, max_time_diff: 0.02 }
+        Self { stride: 1, max_frames: None, camera: None, max_time_diff: 0.02, fps: None }
     }
 }
 
@@ -460,7 +471,8 @@ impl_dataset_via_store!(TumDataset);
 
 /// A Replica sequence in the NICE-SLAM layout: `results/frame%06d.jpg`,
 /// `results/depth%06d.png`, `traj.txt` (one row-major 4x4 camera-to-world a line).
-/// Timestamps are frame numbers (seconds = index), as the layout has none.
+/// Timestamps are frame numbers (seconds = index), as the layout has none, or index / `fps` with
+/// [`DatasetOptions::fps`].
 #[derive(Debug, Clone)]
 pub struct ReplicaDataset {
     store: FrameStore,
@@ -495,6 +507,10 @@ impl ReplicaDataset {
             poses.push(Se3::from_matrix(m));
         }
         let results = root.join("results");
+        let fps = options.fps.unwrap_or(1.0);
+        if !(fps > 0.0 && fps.is_finite()) {
+            return Err(CoreError::InvalidInput(format!("frame rate {fps}: must be positive and finite")));
+        }
         let mut all = Vec::new();
         for (i, pose) in poses.iter().enumerate() {
             let rgb = results.join(format!("frame{i:06}.jpg"));
@@ -505,7 +521,7 @@ impl ReplicaDataset {
             if !depth.exists() {
                 return Err(CoreError::dataset(&depth, "depth image missing"));
             }
-            all.push(FrameRef { timestamp: i as f64, rgb, depth: Some(depth), gt: Some(*pose) });
+            all.push(FrameRef { timestamp: i as f64 / fps, rgb, depth: Some(depth), gt: Some(*pose) });
         }
         if all.is_empty() {
             return Err(CoreError::dataset(&traj_path, "no pose"));
@@ -635,6 +651,9 @@ impl<D: Dataset> Dataset for Downscaled<D> {
     }
     fn ground_truth(&self) -> Result<Trajectory, CoreError> {
         self.inner.ground_truth()
+    }
+    fn skipped_inputs(&self) -> Vec<crate::folder::SkippedInput> {
+        self.inner.skipped_inputs()
     }
 }
 

@@ -110,7 +110,7 @@ pub use eval::{EVAL_INTERVAL, EvalConfig, EvalDescription, EvalProtocol};
 pub use config::{FramePoses, InputConfig, KeyframeConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, Threads, TrackingConfig, WarmStart};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
-    FrameIssue, FrameReport, FrameSeconds, Finished, KeyframeDecision, LostSpan, MIN_VALID_DEPTH_FRACTION, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,
+    Completion, FrameIssue, FrameReport, FrameSeconds, Finished, KeyframeDecision, LostSpan, MIN_VALID_DEPTH_FRACTION, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,
 };
 pub use system::{Progress, RunObserver, run, run_source, try_run};
 

@@ -183,6 +183,27 @@ pub struct SlamMetrics {
     pub mapping: MappingStats,
     /// Frames that could not be loaded or used fully (each with its index), in order.
     pub degraded_frames: Vec<FrameIssue>,
+    /// Input files that are not frames of the run, with the reason (a plain folder's unpaired,
+    /// empty or unreadable images, repeated timestamps, late frames).
+    pub skipped_inputs: Vec<motiongs_core::SkippedInput>,
+    /// Whether the run took every frame of its input or was stopped early.
+    pub completion: Completion,
+}
+
+/// How a run ended, in `metrics.json` (`{"state": "complete"}` or `{"state": "interrupted",
+/// "frames_processed": 11, "frames_in_input": 20}`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "state", rename_all = "snake_case")]
+pub enum Completion {
+    /// Every frame of the input was taken (a followed folder: up to its stop file or timeout).
+    Complete,
+    /// Stopped on request (Ctrl-C) before the input's end.
+    Interrupted {
+        /// Frames taken before the stop.
+        frames_processed: usize,
+        /// Frames the input had, when known in advance.
+        frames_in_input: Option<usize>,
+    },
 }
 
 /// A run of frames tracking lost, in `metrics.json`.
@@ -1206,6 +1227,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             seconds: self.times,
             mapping: mapper.stats.clone(),
             degraded_frames: self.issues,
+            skipped_inputs: Vec::new(),
+            completion: Completion::Complete,
         };
         let tracked_frames = tracked.iter().map(|t| t.frame).collect();
         let map = mapper.cloud.clone();

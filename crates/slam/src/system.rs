@@ -110,13 +110,21 @@ where
     }
     let frames = source.len_hint().unwrap_or(0);
     let (mut done, mut tracked, mut information) = (0, 0, 0);
+    let mut completion = crate::Completion::Complete;
     loop {
         if stop() {
             tracing::info!(frames = done, "stop requested: finishing with the frames processed so far");
+            completion = crate::Completion::Interrupted { frames_processed: done, frames_in_input: source.len_hint() };
             break;
         }
         let t0 = Instant::now();
-        let Some(next) = source.next_frame() else { break };
+        let Some(next) = source.next_frame() else {
+            // A source that ends because of the stop request (a followed folder) ended early.
+            if stop() {
+                completion = crate::Completion::Interrupted { frames_processed: done, frames_in_input: source.len_hint() };
+            }
+            break;
+        };
         session.add_loading_time(t0.elapsed().as_secs_f64());
         done += 1;
         let report = match next {
@@ -137,5 +145,8 @@ where
         let tracked_pose = report.world_from_camera.map(|p| (report.timestamp, p));
         observer.progress(Progress { frame: done, frames: frames.max(done), tracked, information, tracked_pose, running_ate_m: report.running_ate_m });
     }
-    session.finish()
+    let mut finished = session.finish()?;
+    finished.output.metrics.skipped_inputs = source.skipped_inputs();
+    finished.output.metrics.completion = completion;
+    Ok(finished)
 }
