@@ -16,6 +16,10 @@ static TEMP_DIRS: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
 static GRACEFUL: AtomicBool = AtomicBool::new(false);
 /// The run was asked to stop.
 static STOP: AtomicBool = AtomicBool::new(false);
+/// The handler is removing the temporary folders and will exit the process.
+static EXITING: AtomicBool = AtomicBool::new(false);
+/// Longest wait of [`wait_if_exiting`] (the handler's removal takes milliseconds).
+const EXIT_WAIT: std::time::Duration = std::time::Duration::from_secs(30);
 
 /// Exit status after an interrupt (128 + SIGINT, as shells report it).
 pub const INTERRUPTED_EXIT: i32 = 130;
@@ -27,8 +31,9 @@ pub fn install() -> anyhow::Result<()> {
             eprintln!("interrupted: finishing with the frames processed so far and writing the results (Ctrl-C again to quit now)");
             return;
         }
+        EXITING.store(true, Ordering::SeqCst);
         for d in lock().clone() {
-            if let Err(e) = std::fs::remove_dir_all(&d) {
+            if let Err(e) = remove_while_written(&d) {
                 eprintln!("interrupted: could not remove the temporary folder {}: {e}", d.display());
             }
         }
@@ -36,6 +41,47 @@ pub fn install() -> anyhow::Result<()> {
         std::process::exit(INTERRUPTED_EXIT);
     })
     .map_err(|e| anyhow::anyhow!("cannot install the Ctrl-C handler: {e}"))
+}
+
+/// Attempts at removing a temporary folder on interrupt, [`REMOVE_RETRY`] apart.
+const REMOVE_ATTEMPTS: usize = 50;
+const REMOVE_RETRY: std::time::Duration = std::time::Duration::from_millis(10);
+
+/// Removes `dir` while other threads may still be writing into it: it is first renamed out
+/// of the way (so no new file can appear under its name), then removed, again while a file
+/// created just before the rename lands in it ("Directory not empty").
+fn remove_while_written(dir: &Path) -> std::io::Result<()> {
+    let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let doomed = parent.join(format!("{name}.removing"));
+    let target = match std::fs::rename(dir, &doomed) {
+        Ok(()) => doomed,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        // Not movable (another file system's mount point): removed where it is.
+        Err(_) => dir.to_path_buf(),
+    };
+    let mut result = Ok(());
+    for _ in 0..REMOVE_ATTEMPTS {
+        result = match std::fs::remove_dir_all(&target) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+            r => r,
+        };
+        if result.is_ok() {
+            break;
+        }
+        std::thread::sleep(REMOVE_RETRY);
+    }
+    result
+}
+
+/// Called before the program ends on an error: while the handler removes the temporary
+/// folders (whose removal may be what made the main thread fail), waits for it to exit the
+/// process, so that the folders are gone before the program is.
+pub fn wait_if_exiting() {
+    let start = std::time::Instant::now();
+    while EXITING.load(Ordering::SeqCst) && start.elapsed() < EXIT_WAIT {
+        std::thread::sleep(REMOVE_RETRY);
+    }
 }
 
 /// Whether the run was asked to stop (polled between frames).

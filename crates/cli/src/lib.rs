@@ -163,6 +163,7 @@ pub fn main_with(policies: motiongs_slam::PolicyRegistry) -> std::process::ExitC
         .with_writer(std::io::stderr)
         .init();
     if let Err(e) = interrupt::install().and_then(|()| execute(cli, &policies)) {
+        interrupt::wait_if_exiting();
         eprintln!("error: {e:#}");
         return std::process::ExitCode::FAILURE;
     }

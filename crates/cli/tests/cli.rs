@@ -78,7 +78,11 @@ fn synth_rejects_bad_options() {
     let dir = tempfile::tempdir().unwrap();
     let o = motiongs(&["synth", "--out", dir.path().to_str().unwrap(), "--width", "2"]);
     assert_eq!(o.status.code(), Some(1));
-    assert!(stderr(&o).contains("synthetic config"), "{}", stderr(&o));
+    // The field is named, not the whole configuration printed.
+    assert!(stderr(&o).contains("width = 2: must be 8..=16384") && !stderr(&o).contains("SyntheticConfig"), "{}", stderr(&o));
+    let o = motiongs(&["synth", "--out", dir.path().to_str().unwrap(), "--depth-holes", "1.5"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("depth_holes = 1.5: must be in [0, 1)"), "{}", stderr(&o));
 }
 
 #[test]
@@ -462,6 +466,34 @@ fn an_unwritable_results_folder_fails_before_the_run() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("a-file"), "{}", stderr(&o));
     assert!(start.elapsed().as_secs() < 10);
+}
+
+/// `synth` interrupted at any moment leaves no staging folder behind.
+#[cfg(unix)]
+#[test]
+fn an_interrupted_synth_leaves_no_folder_behind() {
+    let dir = tempfile::tempdir().unwrap();
+    for (attempt, delay_ms) in [30u64, 120, 250, 400, 700].into_iter().enumerate() {
+        let out = dir.path().join(format!("S{attempt}"));
+        let child = Command::new(env!("CARGO_BIN_EXE_motiongs"))
+            .args(["synth", "--out", out.to_str().unwrap(), "--frames", "400", "--width", "96", "--height", "72"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        let kill = Command::new("sh").args(["-c", &format!("kill -INT {}", child.id())]).status().unwrap();
+        assert!(kill.success());
+        let o = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(!err.contains("could not remove"), "{err}");
+        let left: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(".motiongs"))
+            .collect();
+        assert!(left.is_empty(), "after {delay_ms} ms ({:?}): {left:?} {err}", o.status);
+    }
 }
 
 #[test]

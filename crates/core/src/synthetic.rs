@@ -205,21 +205,36 @@ impl SyntheticConfig {
 
     fn check(&self) -> Result<(), CoreError> {
         use crate::io::{MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE};
-        let ok = self.width >= 8
-            && self.height >= 8
-            && self.width <= MAX_IMAGE_SIDE
-            && self.height <= MAX_IMAGE_SIDE
-            && self.width as u64 * self.height as u64 <= MAX_IMAGE_PIXELS
-            && self.fps > 0.0
-            && self.fps.is_finite()
-            && self.speed.is_finite()
-            && self.depth_noise >= 0.0
-            && self.depth_noise.is_finite()
-            && (0.0..1.0).contains(&self.depth_holes)
-            && (1..=MAX_SUPERSAMPLE).contains(&self.supersample)
-            && self.wall_image_width_m > 0.0
-            && self.wall_image_width_m.is_finite();
-        if ok { Ok(()) } else { Err(CoreError::InvalidInput(format!("synthetic config out of range: {self:?}"))) }
+        let bad = |field: &str, value: String, allowed: String| {
+            Err(CoreError::InvalidInput(format!("synthetic sequence: {field} = {value}: must be {allowed}")))
+        };
+        for (field, side) in [("width", self.width), ("height", self.height)] {
+            if !(8..=MAX_IMAGE_SIDE).contains(&side) {
+                return bad(field, side.to_string(), format!("8..={MAX_IMAGE_SIDE}"));
+            }
+        }
+        if self.width as u64 * self.height as u64 > MAX_IMAGE_PIXELS {
+            return bad("width x height", format!("{}x{}", self.width, self.height), format!("at most {MAX_IMAGE_PIXELS} pixels"));
+        }
+        if !(self.fps > 0.0 && self.fps.is_finite()) {
+            return bad("fps", self.fps.to_string(), "positive and finite".into());
+        }
+        if !self.speed.is_finite() {
+            return bad("speed", self.speed.to_string(), "finite".into());
+        }
+        if !(self.depth_noise >= 0.0 && self.depth_noise.is_finite()) {
+            return bad("depth_noise", self.depth_noise.to_string(), "finite and >= 0".into());
+        }
+        if !(0.0..1.0).contains(&self.depth_holes) {
+            return bad("depth_holes", self.depth_holes.to_string(), "in [0, 1)".into());
+        }
+        if !(1..=MAX_SUPERSAMPLE).contains(&self.supersample) {
+            return bad("supersample", self.supersample.to_string(), format!("1..={MAX_SUPERSAMPLE}"));
+        }
+        if !(self.wall_image_width_m > 0.0 && self.wall_image_width_m.is_finite()) {
+            return bad("wall_image_width", self.wall_image_width_m.to_string(), "positive and finite (metres)".into());
+        }
+        Ok(())
     }
 }
 
