@@ -243,6 +243,11 @@ impl ResultsDir {
         if dir.exists() && !dir.is_dir() {
             bail!("--out {}: exists and is not a folder", dir.display());
         }
+        if !dir.exists()
+            && let Ok(target) = std::fs::read_link(dir)
+        {
+            bail!("--out {}: a symbolic link to {}, which does not exist; create the folder or choose another --out", dir.display(), target.display());
+        }
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create the results folder {}", dir.display()))?;
         let token = new_token();
         let (lock, stale_token) = take_lock(dir, &token)?;

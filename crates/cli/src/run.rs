@@ -603,6 +603,12 @@ where
                     _ => String::new(),
                 }
             );
+            if m.ate_all_frames_m.is_none() {
+                println!(
+                    "  (fewer than 3 frames have a ground-truth pose within {} s of their timestamp: do the frames' timestamps match the ground truth's, or are they timed by --fps?)",
+                    metrics::DEFAULT_MAX_TIME_DIFF
+                );
+            }
             if let (Some(t), Some(r)) = (m.rpe_keyframes_translation_m, m.rpe_keyframes_rotation_deg) {
                 println!("RPE between keyframes: {:.2} cm, {r:.3} deg", t * 100.0);
             }

@@ -791,6 +791,35 @@ fn a_plain_folder_accounts_for_every_file_and_takes_stride_and_max_frames() {
     assert!(stderr(&o).contains("--fps") && stderr(&o).contains("timestamps"), "{}", stderr(&o));
 }
 
+/// Unclear cases of a plain folder get messages that say what is wrong.
+#[cfg(unix)]
+#[test]
+fn follow_on_an_empty_folder_a_dangling_out_and_unmatched_ground_truth_say_why() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, cfg) = small_run_inputs(dir.path());
+    let cam = dir.path().join("camera");
+    write_folder_frames(&cam, &synthetic(6), 0..0);
+    std::fs::write(cam.join("rgb/only.png"), b"").unwrap();
+    let out = dir.path().join("out");
+    let o = motiongs(&["run", cam.to_str().unwrap(), "--follow", "--follow-timeout", "0.3", "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--quiet"]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("no complete frame arrived") && e.contains("rgb/only.png (no depth/only.png"), "{e}");
+    // A dangling symbolic link as --out.
+    let link = dir.path().join("link");
+    std::os::unix::fs::symlink(dir.path().join("nowhere"), &link).unwrap();
+    write_folder_frames(&cam, &synthetic(6), 0..6);
+    std::fs::remove_file(cam.join("rgb/only.png")).unwrap();
+    let o = motiongs(&["run", cam.to_str().unwrap(), "--config", cfg.to_str().unwrap(), "--out", link.to_str().unwrap(), "--quiet"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("symbolic link") && stderr(&o).contains("nowhere"), "{}", stderr(&o));
+    // A ground truth whose timestamps match none of the frames' (timed by --fps): said why.
+    std::fs::write(cam.join("groundtruth.txt"), (0..6).map(|i| format!("{}.5 0 0 0 0 0 0 1\n", 1000 + i)).collect::<String>()).unwrap();
+    let o = motiongs(&["run", cam.to_str().unwrap(), "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--threads", "single"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("fewer than 3 frames have a ground-truth pose"), "{}", stdout(&o));
+}
+
 /// Two runs on one results folder: the second fails at once naming the first's pid, and the
 /// first's result is complete and whole.
 #[test]
