@@ -210,6 +210,10 @@ pub struct TrackingConfig {
     /// the rendered opacity exceeds `depth_opacity_min`) or `opacity-weighted` (the paper's
     /// Eq. 13; see `docs/paper.md`).
     pub depth_residual: crate::losses::DepthResidual,
+    /// Noise model of the measured depth for the Gauss-Newton solver's depth residuals:
+    /// `uniform` (every residual in metres) or `kinect` (in units of Kinect v1's axial noise,
+    /// which grows with the square of the distance; unit weight at 1 m).
+    pub depth_noise: crate::losses::DepthNoise,
     /// Initial pose of a new motion keyframe: `last-motion` (the paper's, the default) or
     /// `scaled-to-gap`.
     pub motion_model: MotionModel,
@@ -231,9 +235,10 @@ pub struct TrackingConfig {
     /// failure: a frame's correction of the motion model is a few degrees even on TUM's
     /// fastest rotations (fr1_rpy: at most 4.4 deg between consecutive frames), while a solve
     /// that slides into another part of the map jumps tens of degrees.
-    pub max_correction_rotation_deg: f64,
-    /// ... or moves it further than this (m).
-    pub max_correction_translation: f64,
+    pub max_correction_rotation_deg_per_frame: f64,
+    /// ... or moves it further than this (m), each times the frames since the previous tracked
+    /// frame (the motion filter skips frames; a prediction further ahead is less sure).
+    pub max_correction_translation_per_frame: f64,
     /// A solve whose result leaves less than this share of the frame covered by the map is a
     /// failure (too little of the map in view to trust the pose).
     pub min_tracking_coverage: f32,
@@ -444,14 +449,15 @@ impl Default for TrackingConfig {
             color_weight: 0.9,
             depth_opacity_min: 0.95,
             depth_residual: crate::losses::DepthResidual::OpacityMask,
+            depth_noise: crate::losses::DepthNoise::Uniform,
             motion_model: MotionModel::LastMotion,
             gradient_mask: true,
             exposure: true,
             pyramid_levels: 4,
             pyramid_coarsest_width: 80,
             failure_ratio: 10.0,
-            max_correction_rotation_deg: 20.0,
-            max_correction_translation: 0.2,
+            max_correction_rotation_deg_per_frame: 20.0,
+            max_correction_translation_per_frame: 0.2,
             min_tracking_coverage: 0.25,
         }
     }
@@ -661,6 +667,14 @@ const TUM_MAPPING_ITERATIONS: usize = 40;
 /// (BENCHMARKS.md, "Real data: TUM fr1_rpy").
 const TUM_MAX_GAUSSIANS: usize = 100_000;
 
+/// The `tum` preset's jump bounds per frame since the previous tracked frame
+/// (`tracking.max_correction_*_per_frame`): a hand-held Kinect at 30 Hz corrects the motion
+/// model by a few degrees and centimetres a frame; on fr1_rpy the default tracker's undetected
+/// jumps were 10-20 cm and 3-5 deg within one frame (BENCHMARKS.md, "Real data: TUM fr1_rpy").
+const TUM_MAX_CORRECTION_DEG_PER_FRAME: f64 = 8.0;
+/// See [`TUM_MAX_CORRECTION_DEG_PER_FRAME`] (metres).
+const TUM_MAX_CORRECTION_M_PER_FRAME: f64 = 0.05;
+
 impl SlamConfig {
     /// TUM RGB-D defaults (window 8, overlap 0.3, colour weight 0.9, exposure on), chosen on
     /// the real fr1_rpy sequence (docs/paper.md): frames used at half resolution
@@ -673,7 +687,11 @@ impl SlamConfig {
             threads: Threads::Dual,
             seed: 0,
             input: InputConfig { downscale: 2 },
-            tracking: TrackingConfig::default(),
+            tracking: TrackingConfig {
+                max_correction_rotation_deg_per_frame: TUM_MAX_CORRECTION_DEG_PER_FRAME,
+                max_correction_translation_per_frame: TUM_MAX_CORRECTION_M_PER_FRAME,
+                ..TrackingConfig::default()
+            },
             // The motion filter measures in cells of 1/8 of the image it sees: at half
             // resolution half the threshold is the same motion (12 px at 640x480, as 1.5 at
             // full resolution was).
@@ -693,6 +711,8 @@ impl SlamConfig {
         c.keyframes.min_coverage = 0.0;
         c.mapping.iterations = MappingConfig::default().iterations;
         c.mapping.max_gaussians = MappingConfig::default().max_gaussians;
+        c.tracking.max_correction_rotation_deg_per_frame = TrackingConfig::default().max_correction_rotation_deg_per_frame;
+        c.tracking.max_correction_translation_per_frame = TrackingConfig::default().max_correction_translation_per_frame;
         c.tracking.color_weight = 0.95;
         c.tracking.exposure = false;
         c.keyframes.window_size = 10;
@@ -758,8 +778,8 @@ impl SlamConfig {
         c.check("tracking.pyramid_levels", t.pyramid_levels, Range::Within(1.0, 8.0));
         c.check("tracking.pyramid_coarsest_width", t.pyramid_coarsest_width, Range::Within(8.0, 65536.0));
         c.check("tracking.failure_ratio", t.failure_ratio, Range::AtLeast(1.0));
-        c.check("tracking.max_correction_rotation_deg", t.max_correction_rotation_deg, Range::Within(0.0, 180.0));
-        c.check("tracking.max_correction_translation", t.max_correction_translation, Range::Positive);
+        c.check("tracking.max_correction_rotation_deg_per_frame", t.max_correction_rotation_deg_per_frame, Range::Within(0.0, 180.0));
+        c.check("tracking.max_correction_translation_per_frame", t.max_correction_translation_per_frame, Range::Positive);
         c.check("tracking.min_tracking_coverage", t.min_tracking_coverage, Range::Unit);
         let k = &self.keyframes;
         if k.policy.trim().is_empty() {

@@ -46,6 +46,37 @@ impl DepthResidual {
     }
 }
 
+/// The noise model of measured depth that scales tracking's depth residuals.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DepthNoise {
+    /// Every depth residual counts the same (in metres).
+    #[default]
+    Uniform,
+    /// Kinect v1 / structured light: axial noise `sigma(z) = 0.0012 + 0.0019 (z - 0.4)^2` m
+    /// (Nguyen, Izadi and Lovell 2012, as DVO-style trackers weight by it); a residual counts in
+    /// units of its noise, scaled so that a depth of 1 m weighs as [`DepthNoise::Uniform`].
+    Kinect,
+}
+
+impl DepthNoise {
+    /// Depth of [`DepthNoise::Kinect`]'s unit weight, metres.
+    const REFERENCE_DEPTH_M: f32 = 1.0;
+
+    fn kinect_sigma(z: f32) -> f32 {
+        0.0012 + 0.0019 * (z - 0.4) * (z - 0.4)
+    }
+
+    /// The factor of a depth residual (and its Jacobian) at measured depth `z` metres.
+    #[inline]
+    pub fn scale(self, z: f32) -> f32 {
+        match self {
+            DepthNoise::Uniform => 1.0,
+            DepthNoise::Kinect => Self::kinect_sigma(Self::REFERENCE_DEPTH_M) / Self::kinect_sigma(z),
+        }
+    }
+}
+
 /// Whether a pixel has a depth residual: valid target depth under a render opaque enough.
 #[inline]
 pub fn has_depth_residual(target_depth: f32, rendered_opacity: f32, opacity_min: f32) -> bool {
@@ -363,6 +394,15 @@ mod tests {
     /// Both depth weightings: the gradients with respect to depth and opacity against central
     /// differences of the returned loss (pixels away from the L1 kink and the opacity
     /// threshold), and which pixels each counts.
+    #[test]
+    fn kinect_depth_noise_weighs_a_residual_by_its_noise_relative_to_one_metre() {
+        assert_eq!(DepthNoise::Uniform.scale(3.0), 1.0);
+        assert!((DepthNoise::Kinect.scale(1.0) - 1.0).abs() < 1e-6);
+        // sigma(2 m) = 0.0012 + 0.0019 * 1.6^2 = 0.006064 m, sigma(1 m) = 0.001884 m.
+        assert!((DepthNoise::Kinect.scale(2.0) - 0.001884 / 0.006064).abs() < 1e-5);
+        assert!(DepthNoise::Kinect.scale(0.5) > 1.0 && DepthNoise::Kinect.scale(4.0) < DepthNoise::Kinect.scale(2.0));
+    }
+
     #[test]
     fn depth_residual_weightings_match_finite_differences() {
         let n = 6;

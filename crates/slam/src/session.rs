@@ -244,12 +244,23 @@ impl LostSpan {
     }
 }
 
-/// Why a solve started at `init` is not to be trusted, or `None` when it is: it diverged;
-/// its loss is far above `median_loss` (`tracking.failure_ratio`); it moved the pose further
-/// from `init` than a frame's correction can be (`tracking.max_correction_*`: a jump, as when
-/// the solve slides into another part of the map); or the map covers less than
+/// What a solve's result is compared with for a jump.
+#[derive(Debug, Clone, Copy)]
+enum JumpCheck {
+    /// The motion model's prediction for a frame `frames` after the previous tracked one: the
+    /// correction may be `tracking.max_correction_*_per_frame` times `frames`.
+    Against { prediction: Se3, frames: usize },
+    /// A relocalisation from a keyframe's pose, which may lie anywhere in the window: no jump
+    /// check (the loss and the coverage still judge it).
+    Unchecked,
+}
+
+/// Why a solve is not to be trusted, or `None` when it is: it diverged; its loss is far above
+/// `median_loss` (`tracking.failure_ratio`); it moved the pose further from the prediction
+/// than the frames since the previous tracked frame allow (`tracking.max_correction_*`: a
+/// jump, as when the solve slides into another part of the map); or the map covers less than
 /// `tracking.min_tracking_coverage` of the frame at the result. Phrased so that NaN fails.
-fn judge_solve(solve: &Result<TrackResult, String>, init: Se3, median_loss: Option<f64>, cfg: &crate::TrackingConfig) -> Option<String> {
+fn judge_solve(solve: &Result<TrackResult, String>, jump: JumpCheck, median_loss: Option<f64>, cfg: &crate::TrackingConfig) -> Option<String> {
     let r = match solve {
         Ok(r) => r,
         Err(why) => return Some(format!("the solve diverged ({why})")),
@@ -259,11 +270,14 @@ fn judge_solve(solve: &Result<TrackResult, String>, init: Se3, median_loss: Opti
     {
         return Some(format!("loss {:.4} above {} times its running median {m:.4}", r.loss, cfg.failure_ratio));
     }
-    let correction = r.camera_from_world * init.inverse();
-    let angle_deg = correction.rotation.log().length().to_degrees();
-    let shift = correction.translation.length();
-    if !(angle_deg <= cfg.max_correction_rotation_deg && shift <= cfg.max_correction_translation) {
-        return Some(format!("the solve moved the pose {angle_deg:.1} deg and {:.1} cm from its start", 100.0 * shift));
+    if let JumpCheck::Against { prediction, frames } = jump {
+        let correction = r.camera_from_world * prediction.inverse();
+        let angle_deg = correction.rotation.log().length().to_degrees();
+        let shift = correction.translation.length();
+        let n = frames.max(1) as f64;
+        if !(angle_deg <= n * cfg.max_correction_rotation_deg_per_frame && shift <= n * cfg.max_correction_translation_per_frame) {
+            return Some(format!("the solve moved the pose {angle_deg:.1} deg and {:.1} cm from the prediction {frames} frame(s) ahead", 100.0 * shift));
+        }
     }
     if !(r.coverage >= cfg.min_tracking_coverage) {
         return Some(format!("the map covers {:.0}% of the frame at the result", 100.0 * r.coverage));
@@ -1022,7 +1036,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// kept. `Err` (inside `Ok`) carries why the first solve failed when none passes.
     fn track_or_relocalise(&mut self, i: usize, pyramid: &FramePyramid, init: Se3) -> Result<Result<TrackResult, TrackingFailure>, SlamError> {
         let first = self.solve(pyramid, init)?;
-        let failure = match self.judge(&first, init) {
+        let frames = self.tracked.last().map_or(1, |t| i.saturating_sub(t.frame));
+        let failure = match self.judge(&first, JumpCheck::Against { prediction: init, frames }) {
             None => return Ok(Ok(first.expect("judged good"))),
             Some(why) => why,
         };
@@ -1037,7 +1052,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         for (keyframe, start) in starts {
             let attempt = self.solve(pyramid, start)?;
             iterations += attempt.as_ref().map_or(0, |r| r.iterations);
-            if self.judge(&attempt, start).is_none() {
+            if self.judge(&attempt, JumpCheck::Unchecked).is_none() {
                 let r = attempt.expect("judged good");
                 tracing::info!(frame = i, keyframe, %failure, "relocalised against a window keyframe");
                 self.relocalised.push(i);
@@ -1063,8 +1078,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     }
 
     /// [`judge_solve`] against this session's running median loss.
-    fn judge(&self, solve: &Result<TrackResult, String>, init: Se3) -> Option<String> {
-        judge_solve(solve, init, median(&self.losses), &self.cfg.tracking)
+    fn judge(&self, solve: &Result<TrackResult, String>, jump: JumpCheck) -> Option<String> {
+        judge_solve(solve, jump, median(&self.losses), &self.cfg.tracking)
     }
 
     /// Monocular, while the map holds at most `mapping.mono_init_keyframes` information
@@ -1443,21 +1458,30 @@ mod tests {
     fn a_solve_is_judged_by_its_jump_loss_and_coverage() {
         let cfg = crate::TrackingConfig::default();
         let init = Se3::new(So3::exp(DVec3::new(0.1, 0.0, 0.0)), DVec3::new(0.5, 0.0, 0.0));
+        let one = JumpCheck::Against { prediction: init, frames: 1 };
         let result = |turn_deg: f64, shift: f64, loss: f64, coverage: f32| -> Result<TrackResult, String> {
             let delta = Se3::new(So3::exp(DVec3::new(0.0, turn_deg.to_radians(), 0.0)), DVec3::new(0.0, 0.0, shift));
             Ok(TrackResult { camera_from_world: delta * init, loss, iterations: 3, alignment_iterations: 0, exposure: [0.0; 2], visible: vec![1], coverage })
         };
-        assert_eq!(judge_solve(&result(4.0, 0.02, 0.1, 0.9), init, Some(0.1), &cfg), None);
+        assert_eq!(judge_solve(&result(4.0, 0.02, 0.1, 0.9), one, Some(0.1), &cfg), None);
         // fr1_rpy's jump at frame 27 was 34 degrees.
-        let jump = judge_solve(&result(34.0, 0.0, 0.1, 0.9), init, Some(0.1), &cfg).expect("a jump");
+        let jump = judge_solve(&result(34.0, 0.0, 0.1, 0.9), one, Some(0.1), &cfg).expect("a jump");
         assert!(jump.contains("34.0 deg"), "{jump}");
-        assert!(judge_solve(&result(1.0, 0.5, 0.1, 0.9), init, Some(0.1), &cfg).is_some(), "half a metre in a frame");
-        assert!(judge_solve(&result(1.0, 0.0, 2.0, 0.9), init, Some(0.1), &cfg).expect("loss").contains("median"));
-        assert!(judge_solve(&result(1.0, 0.0, f64::NAN, 0.9), init, Some(0.1), &cfg).is_some(), "NaN loss");
-        assert!(judge_solve(&result(1.0, 0.0, 0.1, 0.1), init, Some(0.1), &cfg).expect("coverage").contains("10%"));
+        assert!(judge_solve(&result(1.0, 0.5, 0.1, 0.9), one, Some(0.1), &cfg).is_some(), "half a metre in a frame");
+        assert!(judge_solve(&result(1.0, 0.0, 2.0, 0.9), one, Some(0.1), &cfg).expect("loss").contains("median"));
+        assert!(judge_solve(&result(1.0, 0.0, f64::NAN, 0.9), one, Some(0.1), &cfg).is_some(), "NaN loss");
+        assert!(judge_solve(&result(1.0, 0.0, 0.1, 0.1), one, Some(0.1), &cfg).expect("coverage").contains("10%"));
         // No median yet (the first frames): the loss is not judged.
-        assert_eq!(judge_solve(&result(1.0, 0.0, 2.0, 0.9), init, None, &cfg), None);
-        assert!(judge_solve(&Err("non-finite".into()), init, None, &cfg).expect("diverged").contains("non-finite"));
+        assert_eq!(judge_solve(&result(1.0, 0.0, 2.0, 0.9), one, None, &cfg), None);
+        assert!(judge_solve(&Err("non-finite".into()), one, None, &cfg).expect("diverged").contains("non-finite"));
+        // The bound grows with the frames since the previous tracked frame: 30 deg is a jump
+        // one frame ahead, not three frames ahead; a relocalisation is not judged by it.
+        let three = JumpCheck::Against { prediction: init, frames: 3 };
+        assert!(judge_solve(&result(30.0, 0.0, 0.1, 0.9), one, Some(0.1), &cfg).is_some());
+        assert_eq!(judge_solve(&result(30.0, 0.0, 0.1, 0.9), three, Some(0.1), &cfg), None);
+        assert!(judge_solve(&result(70.0, 0.0, 0.1, 0.9), three, Some(0.1), &cfg).expect("a jump").contains("3 frame(s)"));
+        assert_eq!(judge_solve(&result(70.0, 0.0, 0.1, 0.9), JumpCheck::Unchecked, Some(0.1), &cfg), None);
+        assert!(judge_solve(&result(70.0, 0.0, 0.1, 0.1), JumpCheck::Unchecked, Some(0.1), &cfg).is_some(), "coverage still counts");
     }
 
     /// A keyframe's refinement moves the frames tracked against it (their pose relative to it

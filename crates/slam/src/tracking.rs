@@ -491,6 +491,7 @@ fn normal_equations<R: Rasterizer>(
     let previous = s.previous.as_ref();
     let (hc, hd) = (cfg.huber_color, cfg.huber_depth);
     let depth_weighting = cfg.depth_residual;
+    let depth_noise = cfg.depth_noise;
     s.partial.par_iter_mut().enumerate().for_each(|(task, ne)| {
         let rows = task * ROWS_PER_TASK..((task + 1) * ROWS_PER_TASK).min(h);
         let mut sums = PixelSums::new();
@@ -508,9 +509,10 @@ fn normal_equations<R: Rasterizer>(
             if let Some(td) = target_depth
                 && depth_valid[i]
             {
-                let r = out.depth[i] - td[i];
+                let k = depth_noise.scale(td[i]);
+                let r = k * (out.depth[i] - td[i]);
                 let d = &jac.depth[i];
-                let row = [d[0], d[1], d[2], d[3], d[4], d[5], 0.0, 0.0];
+                let row = [k * d[0], k * d[1], k * d[2], k * d[3], k * d[4], k * d[5], 0.0, 0.0];
                 sums.add(&row, r, sd * depth_weighting.weight(out.opacity[i]), hd);
             }
         }
@@ -549,7 +551,7 @@ fn cost_at_weights(weights: &Linearisation, out: &RenderOutput, level: &FrameLev
             && weights.depth_valid[i]
         {
             // A pixel valid before but not rendered now counts at least the threshold.
-            let r = out.depth[i] - td[i];
+            let r = cfg.depth_noise.scale(td[i]) * (out.depth[i] - td[i]);
             let r = if r.is_finite() { r } else { hd };
             cost += weights.depth_scale * cfg.depth_residual.weight(weights.opacity[i]) * huber(r, hd).0;
         }
