@@ -404,7 +404,7 @@ impl FolderDataset {
             };
             stamp_owner.insert(t.to_bits(), name_of(&f));
             self.last_key = Some(k);
-            if index % self.options.stride == 0 && !self.is_full() {
+            if index.is_multiple_of(self.options.stride) && !self.is_full() {
                 self.frames.push((t, f));
             }
         }
