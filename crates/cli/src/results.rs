@@ -251,6 +251,15 @@ impl ResultsDir {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create the results folder {}", dir.display()))?;
         let token = new_token();
         let (lock, stale_token) = take_lock(dir, &token)?;
+        // The killed run that left its token is gone (its lock was released): its staged files
+        // go now, before this run can be killed in turn and the token be forgotten.
+        if let Some(stale) = &stale_token {
+            for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))?.flatten() {
+                if is_temporary_of(&entry.file_name().to_string_lossy(), stale) {
+                    remove_if_present(&entry.path())?;
+                }
+            }
+        }
         let mut results = Self { dir: dir.to_path_buf(), previous: Vec::new(), token, stale_token, lock: Some(lock) };
         let manifest = Manifest::read(dir);
         let journal = read_journal(dir);
@@ -337,12 +346,10 @@ impl ResultsDir {
         let manifest = Manifest { program: "motiongs".into(), version: env!("CARGO_PKG_VERSION").into(), files: entries };
         self.write_atomically(MANIFEST, &serde_json::to_vec_pretty(&manifest)?)?;
         remove_if_present(&dir.join(JOURNAL))?;
-        // Leftovers of this run and of the killed run whose token the lock file held; nothing
-        // else, whatever its name.
+        // Leftovers of this run (a killed run's went in `prepare`); nothing else, whatever its
+        // name.
         for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))?.flatten() {
-            let name = entry.file_name().to_string_lossy().into_owned();
-            let stale = self.stale_token.as_deref().is_some_and(|t| is_temporary_of(&name, t));
-            if is_temporary_of(&name, &self.token) || stale {
+            if is_temporary_of(&entry.file_name().to_string_lossy(), &self.token) {
                 remove_if_present(&entry.path())?;
             }
         }
