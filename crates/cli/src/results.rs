@@ -254,11 +254,7 @@ impl ResultsDir {
         // The killed run that left its token is gone (its lock was released): its staged files
         // go now, before this run can be killed in turn and the token be forgotten.
         if let Some(stale) = &stale_token {
-            for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))?.flatten() {
-                if is_temporary_of(&entry.file_name().to_string_lossy(), stale) {
-                    remove_if_present(&entry.path())?;
-                }
-            }
+            remove_temporaries_of(dir, stale)?;
         }
         let mut results = Self { dir: dir.to_path_buf(), previous: Vec::new(), token, stale_token, lock: Some(lock) };
         let manifest = Manifest::read(dir);
@@ -348,11 +344,7 @@ impl ResultsDir {
         remove_if_present(&dir.join(JOURNAL))?;
         // Leftovers of this run (a killed run's went in `prepare`); nothing else, whatever its
         // name.
-        for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))?.flatten() {
-            if is_temporary_of(&entry.file_name().to_string_lossy(), &self.token) {
-                remove_if_present(&entry.path())?;
-            }
-        }
+        remove_temporaries_of(dir, &self.token)?;
         sync_dir(dir);
         Ok(())
     }
@@ -362,6 +354,16 @@ impl ResultsDir {
 /// not make this program remove files elsewhere.
 fn is_plain_name(name: &str) -> bool {
     !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\'])
+}
+
+/// Removes the temporary files of the run with `token` from `dir`.
+fn remove_temporaries_of(dir: &Path, token: &str) -> Result<()> {
+    for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))?.flatten() {
+        if is_temporary_of(&entry.file_name().to_string_lossy(), token) {
+            remove_if_present(&entry.path())?;
+        }
+    }
+    Ok(())
 }
 
 fn remove_if_present(path: &Path) -> Result<()> {
