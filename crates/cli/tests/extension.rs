@@ -57,8 +57,9 @@ fn a_users_policy_is_selected_from_the_command_line_and_from_a_config_file() {
     };
     for m in [run(&cfg, "cli", &["--policy", "four-plus-one"]), run(&with_policy, "file", &[])] {
         assert_eq!(m["policy"], "four-plus-one", "{m}");
-        // Frame 0 (the first is always tracked) and 1, 5, 9.
-        assert_eq!(m["tracked_frames"], 4, "{m}");
+        // Frame 0 (the first is always tracked), 1, 5, 9, and 11 (the last, which the policy
+        // let pass, is tracked when the input ends).
+        assert_eq!(m["tracked_frames"], 5, "{m}");
     }
     // The built-in binary does not know it, and says which it knows.
     let args = ["motiongs", "--quiet", "run", seq.to_str().unwrap(), "--config", cfg.to_str().unwrap(), "--policy", "four-plus-one"];

@@ -577,6 +577,10 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     anchor_render: RenderOutput,
     /// Monocular: the map started from a two-view pose (not from the constant-depth fallback).
     bootstrapped: bool,
+    /// The newest frame when the motion filter let it pass untracked: if the input ends there,
+    /// [`Session::end_input`] tracks it, so that the trajectory does not end at the pose of
+    /// an older frame (there is no later tracked frame to interpolate towards).
+    untracked_newest: Option<Frame>,
 }
 
 /// The monocular bootstrap's tracks and the frames it holds, with their motion verdicts.
@@ -656,6 +660,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             ground_truth: None,
             dataset_name: "session".into(),
             held: None,
+            untracked_newest: None,
             partner: None,
             guesses: Vec::new(),
             frame_tracks: FrameTracks::new(),
@@ -887,8 +892,10 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         let i = frame.index;
         let k = self.intrinsics;
         if !(verdict.track || self.tracked.is_empty()) {
+            self.untracked_newest = Some(frame);
             return Ok(report);
         }
+        self.untracked_newest = None;
         // An RGB-D frame without usable depth is tracked from colour alone and not mapped;
         // before the map exists it cannot start one, so it is skipped.
         let depth_fraction = match (self.cfg.mode, &frame.depth) {
@@ -1143,10 +1150,26 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         Ok(issue)
     }
 
+    /// Ends the input. When the motion filter let the newest frame pass untracked, tracks it
+    /// now and returns what was done with it: an untracked frame takes its pose from the tracked
+    /// frames on either side, and at the end of the input there is none after it, so it would
+    /// keep the pose of the last tracked frame however far the camera had moved since. `None`
+    /// when the newest frame was tracked already (or there is none). [`Session::finish`] calls
+    /// it; a caller that reports frames calls it first to see this one.
+    pub fn end_input(&mut self) -> Result<Option<FrameReport>, SlamError> {
+        let Some(frame) = self.untracked_newest.take() else {
+            return Ok(None);
+        };
+        self.poll_mapping()?;
+        let report = FrameReport::untracked(frame.index, frame.timestamp);
+        self.process(frame, MotionVerdict { track: true, motion: None }, report).map(Some)
+    }
+
     /// Stops mapping (waiting for the keyframes it holds), runs the final refinement, and
     /// builds the trajectories and the map. Evaluation against a dataset is
     /// [`Finished::evaluate`].
     pub fn finish(mut self) -> Result<Finished<R>, SlamError> {
+        self.end_input()?;
         if self.held.is_some() {
             // The sequence ended inside the bootstrap: its frames start from the constant depth.
             self.release_held(None)?;

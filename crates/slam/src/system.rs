@@ -83,6 +83,22 @@ where
     Ok(finished.into_output())
 }
 
+/// Adds a frame's report to the counts of tracked frames and information keyframes, and tells
+/// the observer the progress (`done` of `frames` pushed).
+fn count<R: Rasterizer + Send + 'static>(
+    report: &crate::FrameReport,
+    done: usize,
+    frames: usize,
+    tracked: &mut usize,
+    information: &mut usize,
+    observer: &mut dyn RunObserver<R>,
+) {
+    *tracked += report.tracked as usize;
+    *information += matches!(report.keyframe, crate::KeyframeDecision::Information { .. }) as usize;
+    let tracked_pose = report.world_from_camera.map(|p| (report.timestamp, p));
+    observer.progress(Progress { frame: done, frames: frames.max(done), tracked: *tracked, information: *information, tracked_pose, running_ate_m: report.running_ate_m });
+}
+
 /// The loop every run is: frames from `source` pushed into a [`Session`] until the source ends
 /// or `stop()` turns true, then [`Session::finish`]. Frames the source cannot load are
 /// reported and skipped. `ground_truth` gives the progress a running ATE.
@@ -140,10 +156,12 @@ where
                 continue;
             }
         };
-        tracked += report.tracked as usize;
-        information += matches!(report.keyframe, crate::KeyframeDecision::Information { .. }) as usize;
-        let tracked_pose = report.world_from_camera.map(|p| (report.timestamp, p));
-        observer.progress(Progress { frame: done, frames: frames.max(done), tracked, information, tracked_pose, running_ate_m: report.running_ate_m });
+        count(&report, done, frames, &mut tracked, &mut information, observer);
+    }
+    // The newest frame, when the motion filter let it pass: tracked now that nothing follows it.
+    if let Some(report) = session.end_input()? {
+        observer.frame_done(&report, &mut session);
+        count(&report, done, frames, &mut tracked, &mut information, observer);
     }
     let mut finished = session.finish()?;
     finished.output.metrics.skipped_inputs = source.skipped_inputs();

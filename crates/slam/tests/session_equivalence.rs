@@ -23,6 +23,11 @@
 //! sizes with partial tiles too; only the order in which the backward sums an entry's gradient
 //! over its pixels changed (Gaussian gradients within 3e-7 of their largest, the twist within
 //! 9e-6 relative). Since then the fixture guards the Session against unintended changes.
+//! Re-blessed on 2026-12-24 when the session began to track the newest frame at the end of the
+//! input if the motion filter had let it pass (`Session::end_input`): every pose and the map
+//! stayed the same bits, except the trajectory's last five frames, which had all kept the pose
+//! of the last tracked frame (2.8 s) and now end at the tracked last frame, the four between
+//! interpolated.
 
 use motiongs_core::{SyntheticConfig, ply};
 use motiongs_raster_cpu::{CpuRasterizer, SimdPath};
@@ -61,6 +66,18 @@ fn session_reproduces_the_pre_session_run_bit_for_bit() {
         let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
         run(&seq, || CpuRasterizer::with_simd(SimdPath::Portable).expect("the portable path runs everywhere"), policy, &cfg, &mut |_| {}).unwrap()
     });
+    // The sequence ends with frames the motion filter let pass (2.833-2.967 s): the newest is
+    // tracked when the input ends, so the trajectory does not stop at the pose of 2.8 s (before
+    // 2026-12-24 the last five frames all kept it). Its motion since 2.8 s is the ground
+    // truth's (5.5 cm) within half of it (this small run's poses drift by centimetres).
+    let gt = motiongs_core::Dataset::ground_truth(&seq).unwrap();
+    assert_eq!(out.keyframes.stamps.last(), out.trajectory.stamps.last(), "the last frame is tracked");
+    // Translations in the first camera's frame, the estimate's world.
+    let in_first = |p: &motiongs_core::Se3| (gt.poses[0].inverse() * *p).translation;
+    let n = out.trajectory.len();
+    let moved = out.trajectory.poses[n - 1].translation - out.trajectory.poses[n - 6].translation;
+    let gt_moved = in_first(&gt.poses[n - 1]) - in_first(&gt.poses[n - 6]);
+    assert!(gt_moved.length() > 0.03 && (moved - gt_moved).length() < 0.5 * gt_moved.length(), "{moved:?} against {gt_moved:?}");
     let got = serde_json::json!({
         "trajectory_tum": out.trajectory.to_tum(),
         "keyframes_tum": out.keyframes.to_tum(),
