@@ -1150,30 +1150,33 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         Ok(issue)
     }
 
-    /// Ends the input. When the motion filter let the newest frame pass untracked, tracks it
-    /// now and returns what was done with it: an untracked frame takes its pose from the tracked
-    /// frames on either side, and at the end of the input there is none after it, so it would
-    /// keep the pose of the last tracked frame however far the camera had moved since. `None`
-    /// when the newest frame was tracked already (or there is none). [`Session::finish`] calls
-    /// it; a caller that reports frames calls it first to see this one.
+    /// Ends the input, and returns the report of the newest frame where this changed what was
+    /// done with it (`None` otherwise). Monocular frames the bootstrap still holds are tracked
+    /// and mapped from the constant-depth start. Then, when the motion filter let the newest
+    /// frame pass untracked, it is tracked now: an untracked frame takes its pose from the
+    /// tracked frames on either side, and at the end of the input there is none after it, so it
+    /// would keep the pose of the last tracked frame however far the camera had moved since.
+    /// [`Session::finish`] calls it; a caller that reports frames calls it first to see this one.
     pub fn end_input(&mut self) -> Result<Option<FrameReport>, SlamError> {
-        let Some(frame) = self.untracked_newest.take() else {
-            return Ok(None);
-        };
-        self.poll_mapping()?;
-        let report = FrameReport::untracked(frame.index, frame.timestamp);
-        self.process(frame, MotionVerdict { track: true, motion: None }, report).map(Some)
+        let mut report = None;
+        if self.held.is_some() {
+            // The sequence ended inside the bootstrap: its frames start from the constant depth.
+            report = Some(self.release_held(None)?);
+        }
+        if let Some(frame) = self.untracked_newest.take() {
+            self.poll_mapping()?;
+            let untracked = FrameReport::untracked(frame.index, frame.timestamp);
+            report = Some(self.process(frame, MotionVerdict { track: true, motion: None }, untracked)?);
+        }
+        Ok(report)
     }
 
     /// Stops mapping (waiting for the keyframes it holds), runs the final refinement, and
     /// builds the trajectories and the map. Evaluation against a dataset is
     /// [`Finished::evaluate`].
     pub fn finish(mut self) -> Result<Finished<R>, SlamError> {
+        // The newest frame's report is the caller's to see before (`end_input` is idempotent).
         self.end_input()?;
-        if self.held.is_some() {
-            // The sequence ended inside the bootstrap: its frames start from the constant depth.
-            self.release_held(None)?;
-        }
         let (mut mapper, mapping_secs) = match self.mapping {
             Mapping::Inline { mapper, seconds } => (*mapper, seconds),
             Mapping::Thread { to, from, handle } => {

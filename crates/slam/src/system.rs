@@ -85,7 +85,7 @@ where
 
 /// Adds a frame's report to the counts of tracked frames and information keyframes, and tells
 /// the observer the progress (`done` of `frames` pushed).
-fn count<R: Rasterizer + Send + 'static>(
+fn tally_and_report<R: Rasterizer + Send + 'static>(
     report: &crate::FrameReport,
     done: usize,
     frames: usize,
@@ -156,12 +156,13 @@ where
                 continue;
             }
         };
-        count(&report, done, frames, &mut tracked, &mut information, observer);
+        tally_and_report(&report, done, frames, &mut tracked, &mut information, observer);
     }
-    // The newest frame, when the motion filter let it pass: tracked now that nothing follows it.
+    // Frames still held by the monocular bootstrap, and the newest frame when the motion filter
+    // let it pass: tracked now that nothing follows them.
     if let Some(report) = session.end_input()? {
         observer.frame_done(&report, &mut session);
-        count(&report, done, frames, &mut tracked, &mut information, observer);
+        tally_and_report(&report, done, frames, &mut tracked, &mut information, observer);
     }
     let mut finished = session.finish()?;
     finished.output.metrics.skipped_inputs = source.skipped_inputs();

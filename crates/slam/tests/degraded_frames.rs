@@ -198,3 +198,38 @@ fn a_monocular_sequence_shorter_than_the_bootstrap_still_gives_a_trajectory() {
     assert_eq!(out.trajectory.len(), 4);
     assert!(out.metrics.degraded_frames.iter().any(|f| f.frame == 3 && f.problem.contains("no two-view pose")), "{:?}", out.metrics.degraded_frames);
 }
+
+/// Tracks the first frame only, and keeps every information keyframe.
+struct FirstOnly;
+
+impl motiongs_slam::KeyframePolicy for FirstOnly {
+    fn name(&self) -> String {
+        "first-only".into()
+    }
+    fn motion_stage(&mut self, frame: usize, _rgb: &motiongs_core::RgbImage) -> Result<motiongs_slam::MotionVerdict, SlamError> {
+        Ok(motiongs_slam::MotionVerdict { track: frame == 0, motion: None })
+    }
+    fn window_stage(&mut self, _candidate: &motiongs_slam::KeyframeInfo, _window: &[motiongs_slam::KeyframeInfo]) -> motiongs_slam::WindowDecision {
+        motiongs_slam::WindowDecision::Add { evict: Vec::new() }
+    }
+}
+
+/// The input ends on frames the motion filter let pass, with depth and monocular (inside the
+/// bootstrap, whose held frames are released at the end): the newest is tracked, so the
+/// trajectory does not end at an older frame's pose.
+#[test]
+fn the_last_frame_is_tracked_where_the_motion_filter_let_it_pass() {
+    let seq = SyntheticConfig { width: 64, height: 48, frames: 4, ..Default::default() }.generate().unwrap();
+    for mode in [motiongs_slam::Mode::Rgbd, motiongs_slam::Mode::Mono] {
+        let mut cfg = config();
+        cfg.mode = mode;
+        let out = run(&seq, CpuRasterizer::new, Box::new(FirstOnly), &cfg, &mut |_| {}).unwrap();
+        let tracked: Vec<String> = out.keyframes.stamps.iter().map(|t| format!("{t:.3}")).collect();
+        assert_eq!(out.keyframes.stamps.last(), out.trajectory.stamps.last(), "{mode:?}: {tracked:?}");
+        if mode == motiongs_slam::Mode::Rgbd {
+            assert_eq!(out.keyframes.stamps.len(), 2, "the first and the last frame: {tracked:?}");
+            let (end, start) = (out.trajectory.poses[3].translation, out.trajectory.poses[0].translation);
+            assert!((end - start).length() > 1e-3, "the last pose moved from the first: {end:?}");
+        }
+    }
+}
