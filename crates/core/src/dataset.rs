@@ -99,7 +99,8 @@ impl Default for DatasetOptions {
 }
 
 impl DatasetOptions {
-    fn select(&self, n: usize) -> Vec<usize> {
+    /// The indices of `n` frames this stride and frame limit keep.
+    pub fn select(&self, n: usize) -> Vec<usize> {
         let stride = self.stride.max(1);
         (0..n).step_by(stride).take(self.max_frames.unwrap_or(usize::MAX)).collect()
     }
@@ -306,12 +307,13 @@ fn check_files_exist(frames: &[FrameRef]) -> Result<(), CoreError> {
     Ok(())
 }
 
-/// Nearest entry of the sorted `stamps` to `t` within `max_diff`.
-fn nearest_within(stamps: &[(f64, String)], t: f64, max_diff: f64) -> Option<usize> {
-    let j = stamps.partition_point(|(s, _)| *s < t);
+/// Nearest entry of the sorted `stamps` to `t` within `max_diff` (the TUM tools' association:
+/// an entry may be the nearest of several).
+pub fn nearest_stamp(stamps: &[f64], t: f64, max_diff: f64) -> Option<usize> {
+    let j = stamps.partition_point(|s| *s < t);
     [j.wrapping_sub(1), j]
         .into_iter()
-        .filter_map(|k| stamps.get(k).map(|(s, _)| (k, (s - t).abs())))
+        .filter_map(|k| stamps.get(k).map(|s| (k, (s - t).abs())))
         .filter(|&(_, d)| d <= max_diff)
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .map(|(k, _)| k)
@@ -429,11 +431,12 @@ impl TumDataset {
         let gt_path = root.join("groundtruth.txt");
         let gt = if gt_path.exists() { Some(Trajectory::read_tum(&gt_path)?) } else { None };
         let depth_sorted = depth_list.clone().unwrap_or_default();
+        let depth_stamps: Vec<f64> = depth_sorted.iter().map(|d| d.0).collect();
 
         let mut all = Vec::new();
         for (t, file) in &rgb_list {
             let depth = match &depth_list {
-                Some(_) => match nearest_within(&depth_sorted, *t, options.max_time_diff) {
+                Some(_) => match nearest_stamp(&depth_stamps, *t, options.max_time_diff) {
                     Some(j) => Some(root.join(&depth_sorted[j].1)),
                     None => continue,
                 },

@@ -49,7 +49,7 @@ pub mod synthetic;
 pub mod trajectory;
 
 pub use camera::{Camera, Distortion, Intrinsics};
-pub use dataset::{Calibration, Dataset, DatasetOptions, Downscaled, Frame, InMemoryDataset, ReplicaDataset, TumDataset};
+pub use dataset::{Calibration, Dataset, DatasetOptions, Downscaled, Frame, InMemoryDataset, ReplicaDataset, TumDataset, nearest_stamp};
 pub use error::CoreError;
 pub use folder::{DatasetFrames, FolderDataset, FolderFollower, FolderOptions, FollowOptions, FrameSource, Listing, SkippedInput};
 pub use gaussians::{
