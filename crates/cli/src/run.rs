@@ -49,6 +49,9 @@ pub enum DatasetKind {
     Replica,
     /// A plain folder: rgb/, optional depth/, calibration.json; no ground truth needed.
     Folder,
+    /// A ROS bag: ROS 2 MCAP (.mcap) or SQLite (.db3), a ROS 2 bag folder (metadata.yaml), or
+    /// a ROS 1 .bag.
+    Rosbag,
     /// Guess from the folder's contents.
     Auto,
 }
@@ -173,7 +176,7 @@ pub struct CommonArgs {
 /// `motiongs run` arguments.
 #[derive(Args, Debug)]
 pub struct RunArgs {
-    /// Sequence folder.
+    /// Sequence folder, or a ROS bag (file or ROS 2 bag folder).
     pub path: PathBuf,
     /// Dataset layout.
     #[arg(long, value_enum, default_value_t = DatasetKind::Auto)]
@@ -200,7 +203,48 @@ pub struct RunArgs {
     #[arg(long)]
     pub stop_file: Option<PathBuf>,
     #[command(flatten)]
+    pub bag: BagArgs,
+    #[command(flatten)]
     pub common: CommonArgs,
+}
+
+/// Topics of a ROS bag (`--dataset rosbag`); each is chosen automatically when the bag holds
+/// one candidate.
+#[derive(Args, Debug, Default)]
+pub struct BagArgs {
+    /// Colour images (sensor_msgs/Image or CompressedImage). Default: the one image topic whose
+    /// name does not say "depth".
+    #[arg(long)]
+    pub rgb_topic: Option<String>,
+    /// Depth images (16UC1 millimetres, 32FC1 metres, compressedDepth png). Default: the one
+    /// image topic whose name says "depth".
+    #[arg(long)]
+    pub depth_topic: Option<String>,
+    /// sensor_msgs/CameraInfo. Default: the only one, or the one beside the colour topic.
+    #[arg(long)]
+    pub camera_info_topic: Option<String>,
+    /// Ground truth: geometry_msgs/PoseStamped, nav_msgs/Odometry, or a TF topic with
+    /// --gt-frames. Default: the only PoseStamped or Odometry topic; none without one.
+    #[arg(long)]
+    pub gt_topic: Option<String>,
+    /// The TF transform that is the camera's pose in the world, as PARENT,CHILD (on /tf unless
+    /// --gt-topic names another TF topic).
+    #[arg(long, value_parser = parse_frame_pair)]
+    pub gt_frames: Option<(String, String)>,
+}
+
+impl BagArgs {
+    fn any(&self) -> bool {
+        self.rgb_topic.is_some() || self.depth_topic.is_some() || self.camera_info_topic.is_some() || self.gt_topic.is_some() || self.gt_frames.is_some()
+    }
+}
+
+/// `PARENT,CHILD`: two non-empty TF frame names.
+fn parse_frame_pair(text: &str) -> Result<(String, String), String> {
+    match text.split_once(',') {
+        Some((a, b)) if !a.trim().is_empty() && !b.trim().is_empty() && !b.contains(',') => Ok((a.trim().to_string(), b.trim().to_string())),
+        _ => Err(format!("'{text}': expected PARENT,CHILD (two TF frame names)")),
+    }
 }
 
 /// `motiongs demo` arguments.
@@ -274,6 +318,9 @@ fn load_config(common: &CommonArgs, dataset_preset: Preset) -> Result<LoadedConf
 /// `traj.txt` and `results/`; the plain folder has `calibration.json` and `rgb/` without TUM
 /// lists. A folder with both TUM and Replica layouts is ambiguous and needs `--dataset`.
 fn detect_layout(path: &Path) -> Result<DatasetKind> {
+    if motiongs_bag::recognise(path) {
+        return Ok(DatasetKind::Rosbag);
+    }
     let tum = path.join("rgb.txt").is_file();
     let replica = path.join("traj.txt").is_file() && path.join("results").is_dir();
     match (tum, replica) {
@@ -282,25 +329,29 @@ fn detect_layout(path: &Path) -> Result<DatasetKind> {
         (true, true) => bail!("{}: holds both a TUM (rgb.txt) and a Replica (traj.txt, results/) sequence; say which with --dataset", path.display()),
         (false, false) if FolderDataset::recognise(path) => Ok(DatasetKind::Folder),
         (false, false) => bail!(
-            "{}: no known layout: neither rgb.txt (TUM), traj.txt with results/ (Replica), nor calibration.json with rgb/ (folder)",
+            "{}: no known layout: neither rgb.txt (TUM), traj.txt with results/ (Replica), calibration.json with rgb/ (folder), nor a ROS bag (.mcap, .db3, .bag, metadata.yaml)",
             path.display()
         ),
     }
 }
 
 pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()> {
-    if !args.path.is_dir() {
-        bail!("{}: not a folder", args.path.display());
+    let bag_file = args.path.is_file() && matches!(args.dataset, DatasetKind::Auto | DatasetKind::Rosbag);
+    if !args.path.is_dir() && !bag_file {
+        bail!("{}: not a folder (nor a ROS bag file: .mcap, .db3, .bag)", args.path.display());
     }
     let kind = match args.dataset {
         DatasetKind::Auto => detect_layout(&args.path)?,
         k => k,
     };
+    if args.bag.any() && kind != DatasetKind::Rosbag {
+        bail!("--rgb-topic, --depth-topic, --camera-info-topic, --gt-topic and --gt-frames are for ROS bags; {} is {kind:?}", args.path.display());
+    }
     if args.follow && kind != DatasetKind::Folder {
         bail!("--follow works on the plain folder layout (rgb/, depth/, calibration.json), not on {kind:?}");
     }
-    if args.fps.is_some() && kind == DatasetKind::Tum {
-        bail!("--fps: TUM frames carry their timestamps; --fps times a plain folder without timestamp names and Replica");
+    if args.fps.is_some() && matches!(kind, DatasetKind::Tum | DatasetKind::Rosbag) {
+        bail!("--fps: TUM and ROS bag frames carry their timestamps; --fps times a plain folder without timestamp names and Replica");
     }
     let opts = DatasetOptions {
         stride: args.stride as usize,
@@ -316,6 +367,29 @@ pub fn run(args: &RunArgs, policies: &PolicyRegistry, quiet: bool) -> Result<()>
     let cfg = load_config(&args.common, preset)?;
     match kind {
         DatasetKind::Replica => execute(Input::Dataset(&ReplicaDataset::open(&args.path, &opts)?), &cfg, &args.common, policies, quiet),
+        DatasetKind::Rosbag => {
+            let b = &args.bag;
+            let options = motiongs_bag::BagOptions {
+                rgb_topic: b.rgb_topic.clone(),
+                depth_topic: b.depth_topic.clone(),
+                camera_info_topic: b.camera_info_topic.clone(),
+                gt_topic: b.gt_topic.clone(),
+                gt_frames: b.gt_frames.clone(),
+                with_depth: cfg.config.mode == Mode::Rgbd,
+                dataset: opts,
+            };
+            let bag = motiongs_bag::BagDataset::open(&args.path, &options).with_context(|| format!("{}: cannot read the bag", args.path.display()))?;
+            if !quiet {
+                let [rgb, depth, info, gt] = bag.chosen_topics();
+                let name = |t: Option<&str>| t.unwrap_or("none").to_string();
+                eprintln!("bag topics: colour {}, depth {}, camera info {}, ground truth {}", name(rgb), name(depth), name(info), name(gt));
+                let skipped = bag.skipped_inputs();
+                if !skipped.is_empty() {
+                    eprintln!("{} messages pair with no frame (metrics.json's skipped_inputs lists them){}", skipped.len(), skipped_summary(&skipped));
+                }
+            }
+            execute(Input::Dataset(&bag), &cfg, &args.common, policies, quiet)
+        }
         DatasetKind::Folder => {
             let folder_opts = FolderOptions {
                 fps: args.fps.unwrap_or(FOLDER_FPS),

@@ -989,3 +989,43 @@ fn eval_measures_an_image_pair() {
     assert!(stderr(&o).contains("/nonexistent/a.png"), "{}", stderr(&o));
     assert_eq!(motiongs(&["eval", "--image", &mild]).status.code(), Some(2));
 }
+
+fn bag_fixture(name: &str) -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../bag/tests/fixtures/rosbags").join(name).to_string_lossy().into_owned()
+}
+
+#[test]
+fn run_on_a_ros_bag_writes_the_results_of_its_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = |n: &str| dir.path().join(n).to_string_lossy().into_owned();
+    let common = ["--family", "synthetic", "--threads", "single", "--force"];
+    let run = |input: &str, extra: &[&str], o: &str| {
+        let mut args = vec!["run", input, "--out", o];
+        args.extend_from_slice(&common);
+        args.extend_from_slice(extra);
+        motiongs(&args)
+    };
+    let folder = run(&bag_fixture("folder_mm"), &[], &out("folder"));
+    assert!(folder.status.success(), "{}", stderr(&folder));
+    // `auto` recognises a bag folder (metadata.yaml) and a bag file; TF ground truth by frames.
+    let mcap = format!("{}/mcap_compressed.mcap", bag_fixture("mcap_compressed"));
+    for (input, extra) in [(bag_fixture("ros1.bag"), vec![]), (mcap, vec!["--gt-frames", "world,kinect"])] {
+        let o = run(&input, &extra, &out("bag"));
+        assert!(o.status.success(), "{input}: {}", stderr(&o));
+        assert!(stderr(&o).contains("bag topics: colour /camera/rgb/image_color"), "{}", stderr(&o));
+        for f in ["trajectory.txt", "keyframes.txt", "map.ply"] {
+            let (a, b) = (std::fs::read(dir.path().join("folder").join(f)).unwrap(), std::fs::read(dir.path().join("bag").join(f)).unwrap());
+            assert!(a == b, "{input}: {f} differs from the folder's");
+        }
+        let metrics = std::fs::read_to_string(dir.path().join("bag/metrics.json")).unwrap();
+        assert!(metrics.contains("\"has_ground_truth\": true"), "{metrics}");
+        assert!(metrics.contains("no colour image within 0.02 s"), "the unpaired depth image is reported: {metrics}");
+    }
+    // Topic flags are for bags; a topic the bag lacks is named with the bag's topics.
+    let o = run(&bag_fixture("folder_mm"), &["--rgb-topic", "/x"], &out("x"));
+    assert!(!o.status.success() && stderr(&o).contains("for ROS bags"), "{}", stderr(&o));
+    let o = run(&bag_fixture("db3"), &["--depth-topic", "/camera/depth/none"], &out("x"));
+    assert!(!o.status.success() && stderr(&o).contains("/camera/depth/none") && stderr(&o).contains("/imu/temperature"), "{}", stderr(&o));
+    let o = run(&bag_fixture("mcap_raw"), &["--gt-frames", "world"], &out("x"));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}
