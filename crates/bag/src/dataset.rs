@@ -198,7 +198,6 @@ pub struct BagDataset {
     chosen: Chosen,
     calibration: Calibration,
     frames: Vec<FrameRef>,
-    ground_truth: Trajectory,
     skipped: Vec<SkippedInput>,
     /// The streaming pass that serves frames, kept between calls (frames are asked for in order).
     cursor: Mutex<Option<Cursor>>,
@@ -293,7 +292,7 @@ impl BagDataset {
         }
         let frames = options.dataset.select(all.len()).into_iter().map(|i| all[i].clone()).collect();
         let name = path.file_stem().map_or_else(|| "bag".into(), |n| n.to_string_lossy().into_owned());
-        Ok(Self { name, bag, topics, chosen, calibration, frames, ground_truth, skipped, cursor: Mutex::new(None) })
+        Ok(Self { name, bag, topics, chosen, calibration, frames, skipped, cursor: Mutex::new(None) })
     }
 
     /// The calibration in use (from CameraInfo, or the override).
@@ -461,8 +460,15 @@ impl Dataset for BagDataset {
     fn frame(&self, index: usize) -> Result<Frame, CoreError> {
         self.load(index).map_err(|e| CoreError::Dataset { path: self.bag.files[0].clone(), message: e.to_string() })
     }
+    /// The ground truth at the frames' stamps (interpolated, as a TUM folder gives it).
     fn ground_truth(&self) -> Result<Trajectory, CoreError> {
-        Ok(self.ground_truth.clone())
+        let mut t = Trajectory::default();
+        for f in &self.frames {
+            if let Some(g) = f.gt {
+                t.push(f.timestamp, g);
+            }
+        }
+        Ok(t)
     }
     fn skipped_inputs(&self) -> Vec<SkippedInput> {
         self.skipped.clone()
