@@ -338,11 +338,7 @@ impl McapChannels {
             Record::Schema { header, .. } => {
                 self.schemas.insert(header.id, header.name.clone());
             }
-            Record::Channel(c) => {
-                if !self.channels.iter().any(|x| x.id == c.id) {
-                    self.channels.push(c.clone());
-                }
-            }
+            Record::Channel(c) if !self.channels.iter().any(|x| x.id == c.id) => self.channels.push(c.clone()),
             Record::Statistics(s) => self.counts = Some(s.channel_message_counts.clone()),
             Record::Message { header, .. } => *self.messages.entry(header.channel_id).or_default() += 1,
             _ => {}

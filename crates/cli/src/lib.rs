@@ -132,8 +132,8 @@ enum Command {
     },
     /// Render a 3DGS PLY map from a camera pose to a PNG (CPU rasterizer).
     Render(render::RenderArgs),
-    /// Run the SLAM on a TUM RGB-D or Replica sequence folder.
-    Run(run::RunArgs),
+    /// Run the SLAM on a TUM RGB-D, Replica or plain sequence folder, or a ROS bag.
+    Run(Box<run::RunArgs>),
     /// Write the synthetic room to a temporary folder and run the SLAM on it.
     Demo(run::DemoArgs),
     /// Print the full default configuration as TOML.
