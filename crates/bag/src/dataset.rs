@@ -474,3 +474,55 @@ impl Dataset for BagDataset {
         self.skipped.clone()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(model: &str, d: Vec<f64>) -> CameraInfoMsg {
+        CameraInfoMsg { height: 480, width: 640, distortion_model: model.into(), d, k: [517.3, 0.0, 318.6, 0.0, 516.5, 255.3, 0.0, 0.0, 1.0] }
+    }
+
+    #[test]
+    fn camera_info_models_the_camera_has_and_clear_errors_for_the_rest() {
+        let c = camera_from_info(&info("plumb_bob", vec![0.2624, -0.9531, -0.0054, 0.0026, 1.1633])).unwrap();
+        assert_eq!((c.fx, c.fy, c.cx, c.cy, c.k1, c.p2, c.k3), (517.3, 516.5, 318.6, 255.3, 0.2624, 0.0026, 1.1633));
+        assert!(camera_from_info(&info("rational_polynomial", vec![0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])).is_ok());
+        let e = camera_from_info(&info("rational_polynomial", vec![0.1, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0])).unwrap_err();
+        assert!(e.contains("k4..k6"), "{e}");
+        let e = camera_from_info(&info("equidistant", vec![0.1, 0.0, 0.0, 0.0])).unwrap_err();
+        assert!(e.contains("equidistant"), "{e}");
+        // An all-zero D is no distortion whatever the model says.
+        assert!(camera_from_info(&info("equidistant", vec![0.0; 4])).is_ok());
+        let mut skewed = info("plumb_bob", vec![]);
+        skewed.k[1] = 0.5;
+        assert!(camera_from_info(&skewed).unwrap_err().contains("skew"));
+        let mut empty = info("", vec![]);
+        empty.k[0] = 0.0;
+        assert!(camera_from_info(&empty).is_err(), "a zero focal length");
+    }
+
+    #[test]
+    fn topic_choice_by_type_and_name() {
+        let t = |name: &str, ty: &str| TopicInfo { name: name.into(), msg_type: ty.into(), encoding: Encoding::Cdr, count: Some(1) };
+        let topics = vec![
+            t("/camera/rgb/image_color", "sensor_msgs/Image"),
+            t("/camera/depth/image", "sensor_msgs/Image"),
+            t("/camera/rgb/camera_info", "sensor_msgs/CameraInfo"),
+            t("/camera/depth/camera_info", "sensor_msgs/CameraInfo"),
+            t("/tf", "tf2_msgs/TFMessage"),
+        ];
+        let o = BagOptions { with_depth: true, ..BagOptions::default() };
+        let c = choose(&topics, &o).unwrap();
+        assert_eq!((c.rgb, c.depth, c.camera_info, c.gt), (0, Some(1), Some(2), None), "the CameraInfo beside the colour topic; TF only when asked");
+        let mut two = topics.clone();
+        two.push(t("/camera/ir/image", "sensor_msgs/CompressedImage"));
+        let e = choose(&two, &o).unwrap_err().to_string();
+        assert!(e.contains("--rgb-topic") && e.contains("/camera/ir/image") && e.contains("/camera/rgb/image_color"), "{e}");
+        let with_tf = BagOptions { gt_frames: Some(("world".into(), "kinect".into())), ..o.clone() };
+        assert_eq!(choose(&topics, &with_tf).unwrap().gt, Some(4));
+        let mono = choose(&topics[..1], &BagOptions::default()).unwrap();
+        assert_eq!((mono.depth, mono.camera_info), (None, None));
+        assert!(choose(&topics[..1], &o).unwrap_err().to_string().contains("--depth-topic"));
+    }
+}

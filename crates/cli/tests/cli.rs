@@ -1009,7 +1009,7 @@ fn run_on_a_ros_bag_writes_the_results_of_its_folder() {
     assert!(folder.status.success(), "{}", stderr(&folder));
     // `auto` recognises a bag folder (metadata.yaml) and a bag file; TF ground truth by frames.
     let mcap = format!("{}/mcap_compressed.mcap", bag_fixture("mcap_compressed"));
-    for (input, extra) in [(bag_fixture("ros1.bag"), vec![]), (mcap, vec!["--gt-frames", "world,kinect"])] {
+    for (input, extra) in [(bag_fixture("ros1.bag"), vec![]), (bag_fixture("db3"), vec![]), (mcap, vec!["--gt-frames", "world,kinect"])] {
         let o = run(&input, &extra, &out("bag"));
         assert!(o.status.success(), "{input}: {}", stderr(&o));
         assert!(stderr(&o).contains("bag topics: colour /camera/rgb/image_color"), "{}", stderr(&o));
