@@ -161,6 +161,9 @@ def main():
     ap.add_argument("--only", choices=["mcap-raw"], help="write only this bag (and the folder)")
     ap.add_argument("--max-frames", type=int, default=0)
     ap.add_argument("--no-folder", action="store_true", help="do not write folder_mm")
+    ap.add_argument("--depth-encoding", choices=["16UC1", "32FC1"], default="16UC1",
+                    help="raw depth images: 16UC1 millimetres (REP 118; the frames of folder_mm) or 32FC1 metres, "
+                         "raw / depth_factor exactly as MotionGS reads the folder's PNGs (the frames of TUM_DIR itself)")
     args = ap.parse_args()
     tum, out = args.tum, args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -201,10 +204,19 @@ def main():
                 ev.append((s, "/camera/rgb/image_color", m.image(s, cam_frame, colours[n[0]], "rgb8")))
             ev.append((s, "/camera/rgb/camera_info", m.camera_info(s, cam_frame, calib)))
         depth_items = [(stamp_of(t), depth_mm[n[0]]) for t, n in depth] + [(extra_depth_stamp, depth_mm[depth[-1][1][0]])]
+        depth_m = {}
+        if args.depth_encoding == "32FC1":
+            # The folder's own values: (raw * (1 / factor)) in float64, then float32, as
+            # DepthImage::read_png16 computes them.
+            for (t, n), (_, arr) in zip(depth + [depth[-1]], depth_items):
+                raw = np.asarray(PilImage.open(tum / n[0])).astype(np.float64)
+                depth_m[id(arr)] = (raw * (1.0 / factor)).astype(np.float32)
         for s, arr in depth_items:
             if variant == "compressed":
                 header = np.array([0], dtype=np.int32).tobytes() + np.array([0.0, 0.0], dtype=np.float32).tobytes()
                 ev.append((s, "/camera/depth/image/compressedDepth", m.compressed(s, cam_frame, "16UC1; compressedDepth png", header + png_bytes(arr))))
+            elif args.depth_encoding == "32FC1":
+                ev.append((s, "/camera/depth/image", m.image(s, cam_frame, depth_m[id(arr)], "32FC1")))
             else:
                 ev.append((s, "/camera/depth/image", m.image(s, cam_frame, arr, "16UC1")))
         for t, v in gt:
