@@ -13,6 +13,8 @@ TUM_DIR: rgb.txt, depth.txt, optional groundtruth.txt, calibration.json (or the 
 - `mcap_raw/` (ROS 2 MCAP): Image rgb8 and 16UC1, CameraInfo (plumb_bob), PoseStamped.
 - `mcap_compressed/` (ROS 2 MCAP): CompressedImage png colour (the folder's PNG bytes) and
   compressedDepth png depth, CameraInfo, ground truth on /tf (world -> kinect).
+- `mcap_lagged/` (ROS 2 MCAP): as `mcap_raw`, but each colour image recorded 1 s after its
+  stamp, so all depth images come before the colour images they pair with.
 - `db3/` (ROS 2 SQLite): Image bgr8 and 16UC1, CameraInfo, Odometry, and an IMU-like topic the
   reader must ignore.
 - `ros1.bag` (ROS 1): Image rgb8 and 16UC1, CameraInfo, PoseStamped.
@@ -31,6 +33,9 @@ from PIL import Image as PilImage
 from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
+
+# Recording delay of the colour images in the `mcap_lagged` bag, ns (longer than the fixture).
+LAG_NS = 1_000_000_000
 
 FR1 = {"width": 640, "height": 480, "fx": 517.3, "fy": 516.5, "cx": 318.6, "cy": 255.3,
        "k1": 0.2624, "k2": -0.9531, "p1": -0.0054, "p2": 0.0026, "k3": 1.1633}
@@ -232,7 +237,13 @@ def main():
             for t, _ in rgb:
                 s = stamp_of(t)
                 ev.append((s, "/imu/temperature", m.T["sensor_msgs/msg/Temperature"](header=m.header(s, "imu"), temperature=21.0, variance=0.0)))
-        ev.sort(key=lambda e: (e[0], e[1]))
+        if variant == "lagged":
+            # Colour recorded LAG_NS after its stamp (a slow encoder): the bag's order is not the
+            # frames' order, and depth runs ahead of its colour by many messages.
+            ev = [(e[0], e[1], e[2], LAG_NS if e[1] == "/camera/rgb/image_color" else 0) for e in ev]
+        else:
+            ev = [(e[0], e[1], e[2], 0) for e in ev]
+        ev.sort(key=lambda e: (e[0][0] * 1_000_000_000 + e[0][1] + e[3], e[1]))
         return ev
 
     def write2(name, plugin, variant):
@@ -242,15 +253,16 @@ def main():
         m = Msgs(Stores.ROS2_HUMBLE)
         with Writer2(path, version=9, storage_plugin=plugin) as w:
             conns = {}
-            for s, topic, msg in events(m, variant):
+            for s, topic, msg, lag in events(m, variant):
                 if topic not in conns:
                     conns[topic] = w.add_connection(topic, msg.__msgtype__, typestore=m.ts)
-                w.write(conns[topic], s[0] * 1_000_000_000 + s[1], m.serialize(msg))
+                w.write(conns[topic], s[0] * 1_000_000_000 + s[1] + lag, m.serialize(msg))
 
     write2("mcap_raw", StoragePlugin.MCAP, "raw")
     if args.only:
         return
     write2("mcap_compressed", StoragePlugin.MCAP, "compressed")
+    write2("mcap_lagged", StoragePlugin.MCAP, "lagged")
     write2("db3", StoragePlugin.SQLITE3, "bgr")
     path = out / "ros1.bag"
     if path.exists():
@@ -258,10 +270,10 @@ def main():
     m = Msgs(Stores.ROS1_NOETIC)
     with Writer1(path) as w:
         conns = {}
-        for s, topic, msg in events(m, "raw"):
+        for s, topic, msg, lag in events(m, "raw"):
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, msg.__msgtype__, typestore=m.ts)
-            w.write(conns[topic], s[0] * 1_000_000_000 + s[1], m.serialize(msg))
+            w.write(conns[topic], s[0] * 1_000_000_000 + s[1] + lag, m.serialize(msg))
 
 
 if __name__ == "__main__":

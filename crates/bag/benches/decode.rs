@@ -3,7 +3,7 @@
 //!
 //! `MOTIONGS_BENCH_BAG` names a bag and `MOTIONGS_BENCH_FOLDER` its folder (for the real
 //! sequence: `python tools/rosbag_fixture.py TUM_DIR OUT --only mcap-raw` writes both);
-//! without them, the committed 48x36 fixture. Each sample opens the input (the bag's index
+//! without them, the committed 32x24 fixture. Each sample opens the input (the bag's index
 //! pass) and decodes every frame (colour, depth, undistortion), as a run does.
 
 use motiongs_bag::{BagDataset, BagOptions};

@@ -10,6 +10,7 @@ use crate::BagError;
 use glam::{DQuat, DVec3};
 use motiongs_core::{Calibration, CoreError, Dataset, DatasetOptions, Frame, Intrinsics, Se3, SkippedInput, So3, Trajectory, nearest_stamp};
 use std::path::{Path, PathBuf};
+use std::collections::HashMap;
 use std::sync::Mutex;
 
 /// Which topics a bag's frames come from, and how they are paired.
@@ -198,6 +199,8 @@ pub struct BagDataset {
     chosen: Chosen,
     calibration: Calibration,
     frames: Vec<FrameRef>,
+    /// The last frame that needs each colour and depth message (`(topic, index)`).
+    last_use: HashMap<(usize, u64), usize>,
     skipped: Vec<SkippedInput>,
     /// The streaming pass that serves frames, kept between calls (frames are asked for in order).
     cursor: Mutex<Option<Cursor>>,
@@ -216,7 +219,6 @@ struct Index {
     depth: Vec<(f64, u64)>,
     info: Option<CameraInfoMsg>,
     gt: Vec<(f64, Se3)>,
-    skipped: Vec<SkippedInput>,
 }
 
 fn message_error(topic: &TopicInfo, index: u64, detail: impl std::fmt::Display) -> BagError {
@@ -254,7 +256,7 @@ impl BagDataset {
         depth.sort_by(|a, b| a.0.total_cmp(&b.0));
         let depth_stamps: Vec<f64> = depth.iter().map(|d| d.0).collect();
         let mut used = vec![false; depth.len()];
-        let mut skipped = index.skipped;
+        let mut skipped = Vec::new();
         let mut all = Vec::new();
         let mut last = f64::NEG_INFINITY;
         for &(t, i) in &index.rgb {
@@ -290,9 +292,16 @@ impl BagDataset {
                 None => format!("no message on the colour topic {}", topics[chosen.rgb].name),
             }));
         }
-        let frames = options.dataset.select(all.len()).into_iter().map(|i| all[i].clone()).collect();
+        let frames: Vec<FrameRef> = options.dataset.select(all.len()).into_iter().map(|i| all[i].clone()).collect();
+        let mut last_use = HashMap::new();
+        for (i, f) in frames.iter().enumerate() {
+            last_use.insert((chosen.rgb, f.rgb), i);
+            if let Some((t, d)) = chosen.depth.zip(f.depth) {
+                last_use.insert((t, d), i);
+            }
+        }
         let name = path.file_stem().map_or_else(|| "bag".into(), |n| n.to_string_lossy().into_owned());
-        Ok(Self { name, bag, topics, chosen, calibration, frames, skipped, cursor: Mutex::new(None) })
+        Ok(Self { name, bag, topics, chosen, calibration, frames, last_use, skipped, cursor: Mutex::new(None) })
     }
 
     /// The calibration in use (from CameraInfo, or the override).
@@ -314,15 +323,20 @@ impl BagDataset {
     fn load(&self, index: usize) -> Result<Frame, BagError> {
         let r = self.frames.get(index).ok_or_else(|| BagError::Topics(format!("frame {index} out of range (the bag has {})", self.frames.len())))?;
         let mut guard = self.cursor.lock().map_err(|_| BagError::Topics("a previous frame's reader panicked".into()))?;
-        let reopen = guard.as_ref().is_none_or(|c| !c.can_reach(self.chosen.rgb, r.rgb) || r.depth.is_some_and(|d| !c.can_reach(self.chosen.depth.expect("depth topic"), d)));
+        let reopen = guard.as_ref().is_none_or(|c| !c.can_reach((self.chosen.rgb, r.rgb)) || r.depth.zip(self.chosen.depth).is_some_and(|(d, t)| !c.can_reach((t, d))));
         if reopen {
             *guard = Some(Cursor::open(&self.bag, &self.topics, &self.chosen));
         }
         let cursor = guard.as_mut().expect("opened above");
-        let rgb = cursor.take(self.chosen.rgb, r.rgb, &self.topics)?;
-        let depth = match (self.chosen.depth, r.depth) {
-            (Some(t), Some(d)) => Some((t, cursor.take(t, d, &self.topics)?)),
-            _ => None,
+        let (rgb, depth) = match (self.chosen.depth, r.depth) {
+            (Some(t), Some(d)) => {
+                let [rgb, depth] = cursor.fetch([(self.chosen.rgb, r.rgb), (t, d)], index, &self.last_use, &self.topics)?;
+                (rgb, Some((t, depth)))
+            }
+            _ => {
+                let [rgb] = cursor.fetch([(self.chosen.rgb, r.rgb)], index, &self.last_use, &self.topics)?;
+                (rgb, None)
+            }
         };
         let cam = self.calibration.camera();
         let size = (self.calibration.width, self.calibration.height);
@@ -396,17 +410,15 @@ fn same_frame(a: &str, b: &str) -> bool {
     a.trim_start_matches('/') == b.trim_start_matches('/')
 }
 
-/// Messages kept from the stream for frames still to be served (colour and depth arrive in
-/// recording order, not frame order, and a depth image may pair with two colour images).
-const CURSOR_KEEP: usize = 8;
-
-/// The streaming pass behind [`BagDataset::frame`]: the colour and depth topics only, the
-/// last [`CURSOR_KEEP`] messages of each kept.
+/// The streaming pass behind [`BagDataset::frame`], over the colour and depth topics: a
+/// message read ahead is kept while a frame still to be served needs it (colour and depth
+/// arrive in recording order, which may lag one topic behind the other, and a depth image may
+/// pair with two colour images), so what it holds is the topics' skew, not the bag.
 struct Cursor {
     stream: MessageStream,
     /// Messages read so far of each topic (the next index the stream gives).
     read: Vec<u64>,
-    kept: Vec<std::collections::VecDeque<RawMessage>>,
+    kept: HashMap<(usize, u64), RawMessage>,
 }
 
 impl Cursor {
@@ -416,31 +428,31 @@ impl Cursor {
         if let Some(d) = c.depth {
             wanted[d] = true;
         }
-        Self { stream: MessageStream::open(bag, topics, &wanted), read: vec![0; topics.len()], kept: vec![Default::default(); topics.len()] }
+        Self { stream: MessageStream::open(bag, topics, &wanted), read: vec![0; topics.len()], kept: HashMap::new() }
     }
 
-    /// Whether message `index` of `topic` is kept or still ahead.
-    fn can_reach(&self, topic: usize, index: u64) -> bool {
-        index >= self.read[topic] || self.kept[topic].iter().any(|m| m.index == index)
+    /// Whether message `key` is kept or still ahead.
+    fn can_reach(&self, key: (usize, u64)) -> bool {
+        key.1 >= self.read[key.0] || self.kept.contains_key(&key)
     }
 
-    /// Message `index` of `topic` (kept or read ahead to).
-    fn take(&mut self, topic: usize, index: u64, topics: &[TopicInfo]) -> Result<RawMessage, BagError> {
-        loop {
-            if let Some(m) = self.kept[topic].iter().find(|m| m.index == index) {
-                return Ok(m.clone());
+    /// The messages `keys` (each kept or ahead: see [`Cursor::can_reach`]), reading ahead and
+    /// keeping what `last_use` says frame `frame` or a later one needs; then drops what only
+    /// frames before `frame + 1` needed.
+    fn fetch<const N: usize>(&mut self, keys: [(usize, u64); N], frame: usize, last_use: &HashMap<(usize, u64), usize>, topics: &[TopicInfo]) -> Result<[RawMessage; N], BagError> {
+        while let Some(&(t, i)) = keys.iter().find(|k| !self.kept.contains_key(k)) {
+            if i < self.read[t] {
+                return Err(message_error(&topics[t], i, "passed by the stream (internal: the cursor should have been reopened)"));
             }
-            if index < self.read[topic] {
-                return Err(message_error(&topics[topic], index, "passed by the stream (internal: the cursor should have been reopened)"));
-            }
-            let m = self.stream.next_message().ok_or_else(|| message_error(&topics[topic], index, "the bag ended before this message (was it changed since it was opened?)"))??;
+            let m = self.stream.next_message().ok_or_else(|| message_error(&topics[t], i, "the bag ended before this message (was it changed since it was opened?)"))??;
             self.read[m.topic] = m.index + 1;
-            let kept = &mut self.kept[m.topic];
-            if kept.len() == CURSOR_KEEP {
-                kept.pop_front();
+            if last_use.get(&(m.topic, m.index)).is_some_and(|&f| f >= frame) {
+                self.kept.insert((m.topic, m.index), m);
             }
-            kept.push_back(m);
         }
+        let out = keys.map(|k| self.kept[&k].clone());
+        self.kept.retain(|k, _| last_use.get(k).is_some_and(|&f| f > frame));
+        Ok(out)
     }
 }
 

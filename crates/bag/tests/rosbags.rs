@@ -10,13 +10,13 @@ use motiongs_bag::{BagDataset, BagError, BagOptions};
 use motiongs_core::{Dataset, DatasetOptions, SyntheticConfig, TumDataset};
 use std::path::{Path, PathBuf};
 
-/// The synthetic sequence of the committed fixtures (`motiongs synth --frames 6 --width 48
-/// --height 36`).
+/// The synthetic sequence of the committed fixtures (`motiongs synth --frames 10 --width 32
+/// --height 24`).
 fn synthetic() -> SyntheticConfig {
-    SyntheticConfig { width: 48, height: 36, frames: 6, ..SyntheticConfig::default() }
+    SyntheticConfig { width: 32, height: 24, frames: 10, ..SyntheticConfig::default() }
 }
 
-const BAGS: [&str; 4] = ["mcap_raw", "mcap_compressed", "db3", "ros1.bag"];
+const BAGS: [&str; 5] = ["mcap_raw", "mcap_compressed", "mcap_lagged", "db3", "ros1.bag"];
 
 /// The folder holding `folder_mm/` and the bags (kept alive by the returned guard).
 fn fixtures() -> (PathBuf, Option<tempfile::TempDir>) {
