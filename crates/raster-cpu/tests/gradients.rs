@@ -24,7 +24,13 @@ use proptest::prelude::*;
 
 /// Central-difference step for the Gaussian parameters.
 const GAUSSIAN_STEP: f32 = 3e-3;
-/// Central-difference step for each twist component (radians, metres).
+/// Central-difference step for each twist component (radians, metres). The twist's difference
+/// is Richardson-extrapolated from the steps `TWIST_STEP` and `3 * TWIST_STEP`, which cancels
+/// the `h^2` truncation term: a rotation moves every Gaussian at once, and the loss's third
+/// derivative along it can be large (CI seed 2964095516632099477, n 14, degree 2: tau[4]
+/// analytic 0.4486, the plain central difference 0.329 at 1e-3 and -0.607 at 3e-3, the
+/// extrapolation 0.446; smaller steps converge to the analytic value until rounding takes
+/// over: 0.437 at 3e-4).
 const TWIST_STEP: f64 = 1e-3;
 
 struct Check {
@@ -182,17 +188,20 @@ fn check_scene_on(path: SimdPath, seed: u64, n: usize, degree: u32) -> Vec<Strin
     }
     check.group("mask_logit", &masks);
 
-    let ht = TWIST_STEP;
     let mut tw = Vec::new();
     for k in 0..6 {
-        let mut tau = [0.0; 6];
-        tau[k] = ht;
-        let mut vp = scene.view;
-        vp.camera_from_world = Se3::exp(tau) * scene.view.camera_from_world;
-        tau[k] = -ht;
-        let mut vm = scene.view;
-        vm.camera_from_world = Se3::exp(tau) * scene.view.camera_from_world;
-        let d = (loss(&mut r, &vp, &scene.cloud, &f) - loss(&mut r, &vm, &scene.cloud, &f)) / (2.0 * ht);
+        let mut central = |ht: f64| {
+            let mut tau = [0.0; 6];
+            tau[k] = ht;
+            let mut vp = scene.view;
+            vp.camera_from_world = Se3::exp(tau) * scene.view.camera_from_world;
+            tau[k] = -ht;
+            let mut vm = scene.view;
+            vm.camera_from_world = Se3::exp(tau) * scene.view.camera_from_world;
+            (loss(&mut r, &vp, &scene.cloud, &f) - loss(&mut r, &vm, &scene.cloud, &f)) / (2.0 * ht)
+        };
+        // Richardson: the h^2 terms of the steps 3h and h cancel.
+        let d = (9.0 * central(TWIST_STEP) - central(3.0 * TWIST_STEP)) / 8.0;
         tw.push((format!("tau[{k}]"), twist[k], d));
     }
     check.group("twist", &tw);
@@ -216,11 +225,12 @@ fn fixed_scene_gradients() {
     assert!(failures.is_empty(), "{} failures:\n{}", failures.len(), failures.join("\n"));
 }
 
-/// Scenes whose finite differences were once dominated by rounding (see the crate docs above).
+/// Scenes whose finite differences were once dominated by rounding or, for the twist, by
+/// truncation (see the steps above).
 #[test]
 fn scenes_sensitive_to_the_step() {
     let failures: Vec<String> =
-        [(11597314513363910465u64, 4, 3), (1499974653414933131, 1, 1)].into_iter().flat_map(|(s, n, d)| check_scene(s, n, d)).collect();
+        [(11597314513363910465u64, 4, 3), (1499974653414933131, 1, 1), (2964095516632099477, 14, 2)].into_iter().flat_map(|(s, n, d)| check_scene(s, n, d)).collect();
     assert!(failures.is_empty(), "{} failures:\n{}", failures.len(), failures.join("\n"));
 }
 
@@ -231,3 +241,4 @@ fn a_straddled_colour_clamp_is_not_a_gradient_error() {
     let failures = check_scene(234875378991840079, 1, 3);
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
