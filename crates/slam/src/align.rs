@@ -27,7 +27,7 @@
 //! the aligned pose.
 
 use crate::losses::residual_scales;
-use crate::tracking::{FramePyramid, NormalEquations, PixelSums, PoseProblem, UNKNOWNS, levenberg_marquardt};
+use crate::tracking::{FramePyramid, NormalEquations, PixelSums, PosePrior, PoseProblem, UNKNOWNS, levenberg_marquardt_with};
 use crate::{SlamError, TrackingConfig};
 use motiongs_core::{GaussianCloud, Rasterizer, RenderOutput, Se3, View};
 use rayon::prelude::*;
@@ -104,6 +104,7 @@ pub(crate) fn warm_start<R: Rasterizer>(
     init: (Se3, [f32; 2]),
     cfg: &TrackingConfig,
     base_view: &View,
+    prior: Option<PosePrior>,
     out: &mut RenderOutput,
     s: &mut AlignScratch,
 ) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
@@ -124,8 +125,8 @@ pub(crate) fn warm_start<R: Rasterizer>(
     let mut iterations = 0;
     for l in levels.rev() {
         let tolerance = cfg.convergence * (1u64 << l) as f64;
-        let mut problem = Alignment { frame, level: l, s: &mut *s, cfg, reference_from_world, scales: None };
-        let (p, e, n) = levenberg_marquardt(&mut problem, (pose, expo), cfg, tolerance, cfg.warm_start_iterations)?
+        let problem = Alignment { frame, level: l, s: &mut *s, cfg, reference_from_world, scales: None };
+        let (p, e, n) = levenberg_marquardt_with(problem, prior, (pose, expo), cfg, tolerance, cfg.warm_start_iterations)?
             .expect("an alignment is always linearised");
         tracing::trace!(level = l, iterations = n, moved = (p * pose.inverse()).log().iter().map(|x| x * x).sum::<f64>().sqrt(), "warm-start alignment");
         (pose, expo) = (p, e);
@@ -420,14 +421,14 @@ pub(crate) mod tests {
         let mut solve_cfg = cfg.clone();
         solve_cfg.warm_start = crate::WarmStart::None;
         solve_cfg.gauss_newton_iterations = 40;
-        let optimum = crate::tracking::track(&mut raster, &cloud, &pyramid, init, [0.0; 2], &solve_cfg, &view, &mut crate::tracking::TrackScratch::default()).unwrap().camera_from_world;
+        let optimum = crate::tracking::track(&mut raster, &cloud, &pyramid, init, None, [0.0; 2], &solve_cfg, &view, &mut crate::tracking::TrackScratch::default()).unwrap().camera_from_world;
         let before = error(init, optimum);
         let mut failures = Vec::new();
         // The pyramid is 160x120 and 80x60.
         for (max_width, finest, bound) in [(160, 0, 0.5), (80, 1, 0.5)] {
             cfg.warm_start_max_width = max_width;
             let mut s = AlignScratch::default();
-            let (aligned, _, n) = warm_start(&mut raster, &cloud, &pyramid, (init, [0.0; 2]), &cfg, &view, &mut out, &mut s).unwrap().expect("the map covers the frame");
+            let (aligned, _, n) = warm_start(&mut raster, &cloud, &pyramid, (init, [0.0; 2]), &cfg, &view, None, &mut out, &mut s).unwrap().expect("the map covers the frame");
             let after = error(aligned, optimum);
             eprintln!("warm start down to level {finest}: twist distance to the rasterizer's optimum {before:.2e} -> {after:.2e} in {n} iterations (the optimum is {:.2e} from the truth)", error(optimum, truth));
             if !(after < bound * before) {
@@ -480,7 +481,7 @@ pub(crate) mod tests {
         let away = Se3::exp([0.0, 0.0, 0.0, 0.0, std::f64::consts::PI, 0.0]) * truth;
         let mut out = RenderOutput::default();
         let mut s = AlignScratch::default();
-        let got = warm_start(&mut CpuRasterizer::new(), &cloud, &pyramid, (away, [0.0; 2]), &cfg, &view, &mut out, &mut s).unwrap();
+        let got = warm_start(&mut CpuRasterizer::new(), &cloud, &pyramid, (away, [0.0; 2]), &cfg, &view, None, &mut out, &mut s).unwrap();
         let covered = out.opacity.iter().filter(|o| **o > cfg.depth_opacity_min).count() as f64 / out.opacity.len() as f64;
         assert!(covered < MIN_REFERENCE_FRACTION, "the test needs an empty view: {covered}");
         assert!(got.is_none());

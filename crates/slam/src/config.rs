@@ -242,6 +242,15 @@ pub struct TrackingConfig {
     /// A solve whose result leaves less than this share of the frame covered by the map is a
     /// failure (too little of the map in view to trust the pose).
     pub min_tracking_coverage: f32,
+    /// Gauss-Newton: stiffness of a prior that pulls the translation towards the motion
+    /// model's prediction (DVO's temporal prior), relative to the data: the prior's Hessian is
+    /// this times the mean diagonal of the translation block of `J^T W J` at a level's first
+    /// linearisation. Well-measured directions move by about this fraction towards the
+    /// prediction; directions the images hardly constrain (the rotation-translation ambiguity
+    /// of a narrow view) stay near it. 0 = none. Not applied when relocalising, nor by Adam.
+    pub motion_prior_translation: f64,
+    /// ... and of the rotation (same form, the rotation block).
+    pub motion_prior_rotation: f64,
 }
 
 /// Which keyframe policy, and its settings.
@@ -459,6 +468,8 @@ impl Default for TrackingConfig {
             max_correction_rotation_deg_per_frame: 20.0,
             max_correction_translation_per_frame: 0.2,
             min_tracking_coverage: 0.25,
+            motion_prior_translation: 0.0,
+            motion_prior_rotation: 0.0,
         }
     }
 }
@@ -781,6 +792,8 @@ impl SlamConfig {
         c.check("tracking.max_correction_rotation_deg_per_frame", t.max_correction_rotation_deg_per_frame, Range::Within(0.0, 180.0));
         c.check("tracking.max_correction_translation_per_frame", t.max_correction_translation_per_frame, Range::Positive);
         c.check("tracking.min_tracking_coverage", t.min_tracking_coverage, Range::Unit);
+        c.check("tracking.motion_prior_translation", t.motion_prior_translation, Range::NonNegative);
+        c.check("tracking.motion_prior_rotation", t.motion_prior_rotation, Range::NonNegative);
         let k = &self.keyframes;
         if k.policy.trim().is_empty() {
             c.0.push("keyframes.policy is empty: name a registered policy (dual, every-k)".into());

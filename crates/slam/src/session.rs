@@ -1042,7 +1042,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// (relocalisation: render-align from each, newest first), and the first that passes is
     /// kept. `Err` (inside `Ok`) carries why the first solve failed when none passes.
     fn track_or_relocalise(&mut self, i: usize, pyramid: &FramePyramid, init: Se3) -> Result<Result<TrackResult, TrackingFailure>, SlamError> {
-        let first = self.solve(pyramid, init)?;
+        let first = self.solve(pyramid, init, Some(init))?;
         let frames = self.tracked.last().map_or(1, |t| i.saturating_sub(t.frame));
         let failure = match self.judge(&first, JumpCheck::Against { prediction: init, frames }) {
             None => return Ok(Ok(first.expect("judged good"))),
@@ -1057,7 +1057,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             .filter_map(|m| self.tracked.iter().rev().find(|t| t.frame == m.frame).map(|t| (t.frame, t.camera_from_world)))
             .collect();
         for (keyframe, start) in starts {
-            let attempt = self.solve(pyramid, start)?;
+            let attempt = self.solve(pyramid, start, None)?;
             iterations += attempt.as_ref().map_or(0, |r| r.iterations);
             if self.judge(&attempt, JumpCheck::Unchecked).is_none() {
                 let r = attempt.expect("judged good");
@@ -1069,11 +1069,12 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         Ok(Err(TrackingFailure { why: failure, iterations }))
     }
 
-    /// One pose solve from `init`; a diverged solve is `Err(reason)` inside `Ok`.
-    fn solve(&mut self, pyramid: &FramePyramid, init: Se3) -> Result<Result<TrackResult, String>, SlamError> {
+    /// One pose solve from `init` (with the motion prior around `prediction` when there is one);
+    /// a diverged solve is `Err(reason)` inside `Ok`.
+    fn solve(&mut self, pyramid: &FramePyramid, init: Se3, prediction: Option<Se3>) -> Result<Result<TrackResult, String>, SlamError> {
         self.pose_solves += 1;
         let cfg = &self.cfg.tracking;
-        match track(&mut self.tracker, &self.map, pyramid, init, [0.0f32; 2], cfg, &self.base_view, &mut self.scratch) {
+        match track(&mut self.tracker, &self.map, pyramid, init, prediction, [0.0f32; 2], cfg, &self.base_view, &mut self.scratch) {
             Ok(r) => {
                 self.tracking_iterations += r.iterations;
                 self.alignment_iterations += r.alignment_iterations;

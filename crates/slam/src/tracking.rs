@@ -300,6 +300,19 @@ impl NormalEquations {
         self
     }
 
+    /// Adds the prior `0.5 sum_k stiffness_k (xi_k + delta_k)^2` over the twist, where `xi` is
+    /// the twist from the prior's mean to the pose linearised at (`pose = Exp(xi) mean`, to
+    /// first order in the step `delta`).
+    fn add_prior(&mut self, xi: &[f64; 6], stiffness: &[f64; 6]) {
+        let cost = prior_cost(xi, stiffness);
+        self.cost += cost;
+        self.cost_at_previous_weights += cost;
+        for k in 0..6 {
+            self.h[k][k] += stiffness[k];
+            self.g[k] += stiffness[k] * xi[k];
+        }
+    }
+
     pub(crate) fn add_assign(&mut self, o: &Self) {
         self.add_scaled(o, 1.0); // exact: the products by 1 change no bit
     }
@@ -592,6 +605,88 @@ pub(crate) trait PoseProblem {
     }
 }
 
+/// A Gaussian prior on the pose around the motion model's prediction
+/// (`tracking.motion_prior_*`): its stiffness is relative to the data's curvature, fixed at a
+/// level's first linearisation so that every candidate of the level is judged by one cost.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PosePrior {
+    /// The prediction (`T_cw`).
+    pub(crate) mean: Se3,
+    /// Relative stiffness of the translation and the rotation blocks.
+    pub(crate) relative: [f64; 2],
+}
+
+impl PosePrior {
+    /// The prior the configuration asks for around `prediction`, or `None`.
+    pub(crate) fn new(prediction: Option<Se3>, cfg: &TrackingConfig) -> Option<Self> {
+        let relative = [cfg.motion_prior_translation, cfg.motion_prior_rotation];
+        match prediction {
+            Some(mean) if relative.iter().any(|&r| r > 0.0) => Some(Self { mean, relative }),
+            _ => None,
+        }
+    }
+}
+
+/// `0.5 sum_k stiffness_k xi_k^2`.
+fn prior_cost(xi: &[f64; 6], stiffness: &[f64; 6]) -> f64 {
+    (0..6).map(|k| 0.5 * stiffness[k] * xi[k] * xi[k]).sum()
+}
+
+/// A pose problem with a [`PosePrior`] added to its normal equations and costs.
+pub(crate) struct WithPrior<P> {
+    pub(crate) inner: P,
+    pub(crate) prior: PosePrior,
+    stiffness: Option<[f64; 6]>,
+}
+
+impl<P> WithPrior<P> {
+    pub(crate) fn new(inner: P, prior: PosePrior) -> Self {
+        Self { inner, prior, stiffness: None }
+    }
+
+    /// The twist from the prior's mean to `pose`.
+    fn xi(&self, pose: Se3) -> [f64; 6] {
+        (pose * self.prior.mean.inverse()).log()
+    }
+}
+
+impl<P: PoseProblem> PoseProblem for WithPrior<P> {
+    fn linearise(&mut self, pose: Se3, exposure: [f32; 2]) -> Result<Option<NormalEquations>, SlamError> {
+        let Some(mut ne) = self.inner.linearise(pose, exposure)? else { return Ok(None) };
+        let [rt, rr] = self.prior.relative;
+        let stiffness = *self.stiffness.get_or_insert_with(|| {
+            let (t, r) = ((ne.h[0][0] + ne.h[1][1] + ne.h[2][2]) / 3.0, (ne.h[3][3] + ne.h[4][4] + ne.h[5][5]) / 3.0);
+            [rt * t, rt * t, rt * t, rr * r, rr * r, rr * r]
+        });
+        ne.add_prior(&self.xi(pose), &stiffness);
+        Ok(Some(ne))
+    }
+
+    fn accept(&mut self) {
+        self.inner.accept();
+    }
+
+    fn candidate_cost(&mut self, pose: Se3, exposure: [f32; 2]) -> Result<f64, SlamError> {
+        let stiffness = self.stiffness.expect("a candidate follows a linearisation");
+        Ok(self.inner.candidate_cost(pose, exposure)? + prior_cost(&self.xi(pose), &stiffness))
+    }
+}
+
+/// Levenberg-Marquardt on one level, with `prior` when there is one.
+pub(crate) fn levenberg_marquardt_with<P: PoseProblem>(
+    problem: P,
+    prior: Option<PosePrior>,
+    init: (Se3, [f32; 2]),
+    cfg: &TrackingConfig,
+    tolerance: f64,
+    max_evaluations: usize,
+) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
+    match prior {
+        Some(prior) => levenberg_marquardt(&mut WithPrior::new(problem, prior), init, cfg, tolerance, max_evaluations),
+        None => levenberg_marquardt(&mut { problem }, init, cfg, tolerance, max_evaluations),
+    }
+}
+
 /// Levenberg-Marquardt on one level (see the module docs): at most `max_evaluations`
 /// linearisations, stopping when the twist step is below `tolerance`. Returns the pose, the
 /// exposure and the evaluations made, or `None` when the problem cannot be linearised.
@@ -692,6 +787,7 @@ fn track_gauss_newton<R: Rasterizer>(
     exposure: [f32; 2],
     cfg: &TrackingConfig,
     base_view: &View,
+    prior: Option<PosePrior>,
     s: &mut TrackScratch,
 ) -> Result<Option<GaussNewtonOutcome>, SlamError> {
     let mut outcome = GaussNewtonOutcome { pose: init, exposure, evaluations: 0, alignment_iterations: 0 };
@@ -704,7 +800,7 @@ fn track_gauss_newton<R: Rasterizer>(
         // The render the alignment warps is one evaluation.
         outcome.evaluations += 1;
         s.rendered = None; // the warm start renders into `out`
-        if let Some((p, e, n)) = crate::align::warm_start(raster, cloud, frame, (init, exposure), cfg, base_view, &mut s.out, &mut s.align)? {
+        if let Some((p, e, n)) = crate::align::warm_start(raster, cloud, frame, (init, exposure), cfg, base_view, prior, &mut s.out, &mut s.align)? {
             (outcome.pose, outcome.exposure, outcome.alignment_iterations) = (p, e, n);
             levels = levels.min(cfg.rasterizer_levels.max(1) as usize);
             evaluations = cfg.rasterizer_evaluations.min(cfg.gauss_newton_iterations);
@@ -715,8 +811,8 @@ fn track_gauss_newton<R: Rasterizer>(
         // bring the pose into the next level's basin, so its step tolerance doubles per level.
         let tolerance = cfg.convergence * (1u64 << l) as f64;
         s.previous = None;
-        let mut problem = RasterLevel { raster: &mut *raster, cloud, level: &frame.levels[l], base_view, cfg, s: &mut *s };
-        let Some((p, e, n)) = levenberg_marquardt(&mut problem, (outcome.pose, outcome.exposure), cfg, tolerance, evaluations)? else {
+        let problem = RasterLevel { raster: &mut *raster, cloud, level: &frame.levels[l], base_view, cfg, s: &mut *s };
+        let Some((p, e, n)) = levenberg_marquardt_with(problem, prior, (outcome.pose, outcome.exposure), cfg, tolerance, evaluations)? else {
             return Ok(None);
         };
         tracing::trace!(level = l, evaluations = n, moved = (p * outcome.pose.inverse()).log().iter().map(|x| x * x).sum::<f64>().sqrt(), "rasterizer solve");
@@ -740,12 +836,16 @@ struct GaussNewtonOutcome {
 const MIN_DAMPING: f64 = 1e-9;
 const MAX_DAMPING: f64 = 1e8;
 
-/// Tracks one frame from `init` (`T_cw`) against `cloud`.
+/// Tracks one frame from `init` (`T_cw`) against `cloud`. `prediction` is the motion model's
+/// pose for the frame, the mean of the Gauss-Newton solver's motion prior when the
+/// configuration has one (`None`: no prior, as when relocalising from a keyframe's pose).
+#[allow(clippy::too_many_arguments)]
 pub fn track<R: Rasterizer>(
     raster: &mut R,
     cloud: &GaussianCloud,
     frame: &FramePyramid,
     init: Se3,
+    prediction: Option<Se3>,
     exposure: [f32; 2],
     cfg: &TrackingConfig,
     base_view: &View,
@@ -755,7 +855,7 @@ pub fn track<R: Rasterizer>(
     s.rendered = None;
     let gauss_newton = match cfg.solver.resolve() {
         Solver::Adam => None,
-        _ => track_gauss_newton(raster, cloud, frame, init, exposure, cfg, base_view, s)?,
+        _ => track_gauss_newton(raster, cloud, frame, init, exposure, cfg, base_view, PosePrior::new(prediction, cfg), s)?,
     };
     let (pose, expo, iterations, alignment_iterations) = match gauss_newton {
         Some(r) => (r.pose, r.exposure, r.evaluations, r.alignment_iterations),
@@ -849,4 +949,48 @@ mod tests {
         assert_eq!(plain.to_bits(), with_jacobians.cost_at_previous_weights.to_bits(), "{plain} against {}", with_jacobians.cost_at_previous_weights);
         assert!(plain != same, "the test needs two different poses");
     }
+
+    /// A quadratic problem `0.5 |xi(pose) - target|^2` (unit Hessian) with a prior of relative
+    /// stiffness 1 around `mean`: the optimum is the midpoint of target and mean (to second
+    /// order in the twists). A prior with the wrong sign, dropped from the step or from the
+    /// candidates' cost, or on the wrong side of the twist, misses it.
+    #[test]
+    fn the_motion_prior_pulls_the_optimum_halfway_to_the_prediction() {
+        struct Quadratic {
+            base: Se3,
+            target: [f64; 6],
+        }
+        impl PoseProblem for Quadratic {
+            fn linearise(&mut self, pose: Se3, _: [f32; 2]) -> Result<Option<NormalEquations>, SlamError> {
+                let xi = (pose * self.base.inverse()).log();
+                let mut ne = NormalEquations::ZERO;
+                for k in 0..6 {
+                    let r = xi[k] - self.target[k];
+                    ne.h[k][k] = 1.0;
+                    ne.g[k] = r;
+                    ne.cost += 0.5 * r * r;
+                }
+                Ok(Some(ne.with_fixed_weights()))
+            }
+            fn accept(&mut self) {}
+        }
+        let base = Se3::exp([0.3, -0.2, 0.1, 0.2, 0.1, -0.3]);
+        let target = [2e-3, -1e-3, 3e-3, -2e-3, 1e-3, 1.5e-3];
+        let mean_twist = [-1e-3, 2e-3, 1e-3, 1e-3, -2e-3, 0.5e-3];
+        let cfg = TrackingConfig { exposure: false, motion_prior_translation: 1.0, motion_prior_rotation: 1.0, ..TrackingConfig::default() };
+        let prior = PosePrior::new(Some(Se3::exp(mean_twist) * base), &cfg).expect("the configuration asks for a prior");
+        let solve = |prior| levenberg_marquardt_with(Quadratic { base, target }, prior, (base, [0.0; 2]), &cfg, 1e-12, 30).unwrap().unwrap().0;
+        let mut failures = Vec::new();
+        for (what, prior, want) in [("without", None, target), ("with", Some(prior), std::array::from_fn(|k| 0.5 * (target[k] + mean_twist[k])))] {
+            let got = (solve(prior) * base.inverse()).log();
+            for k in 0..6 {
+                if !((got[k] - want[k]).abs() < 2e-6) {
+                    failures.push(format!("{what} the prior, twist[{k}] = {:.3e}, want {:.3e}", got[k], want[k]));
+                }
+            }
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
+        assert!(PosePrior::new(Some(base), &TrackingConfig::default()).is_none(), "the default has no prior");
+    }
+
 }
