@@ -59,7 +59,9 @@ pub struct StageTimes {
     pub keyframe_policy: f64,
     /// Pose optimisation.
     pub tracking: f64,
-    /// Mapping (on its thread in dual mode: overlaps tracking).
+    /// Mapping the information keyframes (the mapper's own time, on its thread in dual mode).
+    /// It overlaps tracking only with `mapping.max_keyframes_ahead` above 0; at the default 0
+    /// tracking waits for each keyframe's map.
     pub mapping: f64,
     /// Final refinement.
     pub final_refinement: f64,
@@ -335,8 +337,10 @@ pub struct FrameSeconds {
     pub keyframe_policy: f64,
     /// Pose optimisation.
     pub tracking: f64,
-    /// Mapping its keyframe: inline mapping in single-thread mode; in two-thread mode only the
-    /// hand-over (and, for the first keyframe, the wait for the first map).
+    /// Mapping its keyframe: handing it over and waiting for the maps tracking takes next
+    /// (`mapping.max_keyframes_ahead`). At the default 0 that is the whole mapping of this
+    /// keyframe in either thread mode; with a lag above 0 and two threads, the hand-over and
+    /// the wait for an older keyframe's map.
     pub mapping: f64,
 }
 
