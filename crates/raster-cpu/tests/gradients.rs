@@ -241,4 +241,3 @@ fn a_straddled_colour_clamp_is_not_a_gradient_error() {
     let failures = check_scene(234875378991840079, 1, 3);
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
-

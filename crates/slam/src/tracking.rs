@@ -611,9 +611,9 @@ pub(crate) trait PoseProblem {
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct PosePrior {
     /// The prediction (`T_cw`).
-    pub(crate) mean: Se3,
+    mean: Se3,
     /// Relative stiffness of the translation and the rotation blocks.
-    pub(crate) relative: [f64; 2],
+    relative: [f64; 2],
 }
 
 impl PosePrior {
@@ -633,14 +633,15 @@ fn prior_cost(xi: &[f64; 6], stiffness: &[f64; 6]) -> f64 {
 }
 
 /// A pose problem with a [`PosePrior`] added to its normal equations and costs.
-pub(crate) struct WithPrior<P> {
-    pub(crate) inner: P,
-    pub(crate) prior: PosePrior,
+struct WithPrior<P> {
+    inner: P,
+    prior: PosePrior,
+    /// Fixed at the first linearisation (see [`PosePrior`]).
     stiffness: Option<[f64; 6]>,
 }
 
 impl<P> WithPrior<P> {
-    pub(crate) fn new(inner: P, prior: PosePrior) -> Self {
+    fn new(inner: P, prior: PosePrior) -> Self {
         Self { inner, prior, stiffness: None }
     }
 
@@ -952,8 +953,9 @@ mod tests {
 
     /// A quadratic problem `0.5 |xi(pose) - target|^2` (unit Hessian) with a prior of relative
     /// stiffness 1 around `mean`: the optimum is the midpoint of target and mean (to second
-    /// order in the twists). A prior with the wrong sign, dropped from the step or from the
-    /// candidates' cost, or on the wrong side of the twist, misses it.
+    /// order in the twists), and a candidate's cost includes the prior's. A prior with the wrong
+    /// sign, dropped from the step or from the candidates' cost, or on the wrong side of the
+    /// twist, fails it.
     #[test]
     fn the_motion_prior_pulls_the_optimum_halfway_to_the_prediction() {
         struct Quadratic {
@@ -979,18 +981,33 @@ mod tests {
         let mean_twist = [-1e-3, 2e-3, 1e-3, 1e-3, -2e-3, 0.5e-3];
         let cfg = TrackingConfig { exposure: false, motion_prior_translation: 1.0, motion_prior_rotation: 1.0, ..TrackingConfig::default() };
         let prior = PosePrior::new(Some(Se3::exp(mean_twist) * base), &cfg).expect("the configuration asks for a prior");
-        let solve = |prior| levenberg_marquardt_with(Quadratic { base, target }, prior, (base, [0.0; 2]), &cfg, 1e-12, 30).unwrap().unwrap().0;
+        let midpoint: [f64; 6] = std::array::from_fn(|k| 0.5 * (target[k] + mean_twist[k]));
+        let at_target = Se3::exp(target) * base;
+        let solve = |prior, init, evaluations| levenberg_marquardt_with(Quadratic { base, target }, prior, (init, [0.0; 2]), &cfg, 1e-12, evaluations).unwrap().unwrap().0;
         let mut failures = Vec::new();
-        for (what, prior, want) in [("without", None, target), ("with", Some(prior), std::array::from_fn(|k| 0.5 * (target[k] + mean_twist[k])))] {
-            let got = (solve(prior) * base.inverse()).log();
+        // The last case is a single step (judged by `candidate_cost`): from the data's optimum
+        // one Gauss-Newton step of the problem with its prior lands on the midpoint.
+        for (what, prior, init, evaluations, want) in [
+            ("without the prior", None, base, 30, target),
+            ("with the prior", Some(prior), base, 30, midpoint),
+            ("with the prior, one step from the data's optimum", Some(prior), at_target, 2, midpoint),
+        ] {
+            let got = (solve(prior, init, evaluations) * base.inverse()).log();
             for k in 0..6 {
                 if !((got[k] - want[k]).abs() < 2e-6) {
-                    failures.push(format!("{what} the prior, twist[{k}] = {:.3e}, want {:.3e}", got[k], want[k]));
+                    failures.push(format!("{what}: twist[{k}] = {:.3e}, want {:.3e}", got[k], want[k]));
                 }
             }
+        }
+        // A candidate's cost is the one a linearisation there reports (the prior's included).
+        let mut problem = WithPrior::new(Quadratic { base, target }, prior);
+        problem.linearise(base, [0.0; 2]).unwrap();
+        let candidate = problem.candidate_cost(at_target, [0.0; 2]).unwrap();
+        let linearised = problem.linearise(at_target, [0.0; 2]).unwrap().unwrap().cost_at_previous_weights;
+        if !((candidate - linearised).abs() <= 1e-15 && candidate > 0.0) {
+            failures.push(format!("candidate cost {candidate:e} against the linearisation's {linearised:e}"));
         }
         assert!(failures.is_empty(), "{failures:#?}");
         assert!(PosePrior::new(Some(base), &TrackingConfig::default()).is_none(), "the default has no prior");
     }
-
 }
