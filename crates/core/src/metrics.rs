@@ -9,11 +9,24 @@
 //!   (MonoGS's evaluation).
 //! - [`ssim`]: the 3DGS computation (11x11 Gaussian window, sigma 1.5, zero padding,
 //!   `C1 = 0.01^2`, `C2 = 0.03^2`, mean over all pixels and channels), with its per-pixel map.
+//! - [`upper_median`]: the element at `len / 2` in a total order, by selection (linear time)
+//!   rather than a full sort; the same value a sort would put there.
 
 use crate::{CoreError, RgbImage, Se3, Sim3, So3, Trajectory};
 use faer::Mat;
 use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
+
+/// The upper median of `values` in the total order `order` (the element a sort would put at
+/// `len / 2`), found by selection in linear time; `values` is reordered. `None` when empty.
+/// With `f32::total_cmp` / `f64::total_cmp` NaNs order last, as in a sort by them.
+pub fn upper_median<T: Copy>(values: &mut [T], order: impl FnMut(&T, &T) -> std::cmp::Ordering) -> Option<T> {
+    if values.is_empty() {
+        return None;
+    }
+    let mid = values.len() / 2;
+    Some(*values.select_nth_unstable_by(mid, order).1)
+}
 
 /// Which transform aligns the estimate to the reference before the ATE.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -557,5 +570,28 @@ mod tests {
         assert!((p - 20.0).abs() < 1e-5, "{p}");
         assert!(psnr(&a, &reference, None).unwrap() < p);
         assert!(psnr_over_positive_reference(&a, &RgbImage::new(2, 1)).is_err());
+    }
+
+    /// The selection gives what a sort puts at `len / 2`, for odd and even lengths, with
+    /// repeated values and NaNs (which order last).
+    #[test]
+    fn the_upper_median_is_the_sorted_middle() {
+        let mut rng = crate::SplitMix64::new(5);
+        let mut failures = Vec::new();
+        for n in [1usize, 2, 3, 4, 7, 10, 101] {
+            let mut v: Vec<f32> = (0..n).map(|_| (rng.below(5) as f32) * 0.5 - 1.0).collect();
+            if n > 3 {
+                v[1] = f32::NAN;
+            }
+            let mut sorted = v.clone();
+            sorted.sort_by(f32::total_cmp);
+            let got = upper_median(&mut v, f32::total_cmp).expect("not empty");
+            if got.to_bits() != sorted[n / 2].to_bits() {
+                failures.push(format!("n {n}: {got} against {}", sorted[n / 2]));
+            }
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
+        assert_eq!(upper_median(&mut [0.0f64; 0], f64::total_cmp), None);
+        assert_eq!(upper_median(&mut [3.0, 1.0, 2.0, 5.0], f64::total_cmp), Some(3.0));
     }
 }

@@ -9,6 +9,7 @@
 //! Lookups sample a `(2r + 1)^2` window (`r =` [`CORR_RADIUS`]) bilinearly around a level-0
 //! target coordinate, zero outside the map; channel `l * 49 + (dy + 3) * 7 + (dx + 3)`.
 
+use motiongs_core::metrics::upper_median;
 use crate::{FeatureError, FeatureMap};
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
@@ -357,10 +358,7 @@ pub fn mean_motion(flow: &[CellFlow], w: usize, h: usize, min_confidence: f32) -
     if trusted.is_empty() {
         return 0.0;
     }
-    let median = |mut v: Vec<f32>| {
-        v.sort_by(f32::total_cmp);
-        v[v.len() / 2]
-    };
+    let median = |mut v: Vec<f32>| upper_median(&mut v, f32::total_cmp).expect("trusted flows are not empty");
     let mx = median(trusted.iter().map(|f| f.dx).collect());
     let my = median(trusted.iter().map(|f| f.dy).collect());
     let tol = 1.5 + 0.5 * (mx * mx + my * my).sqrt();

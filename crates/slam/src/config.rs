@@ -153,6 +153,23 @@ pub enum MotionModel {
     LastMotion,
 }
 
+/// A second start for a frame's pose solve: the previous tracked frame's pose (the camera
+/// held still since), beside the motion model's prediction; the solve with the lower loss
+/// that passes the failure checks is kept.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StillStart {
+    /// The prediction only.
+    #[default]
+    Never,
+    /// When the motion filter skipped frames since the previous tracked one: it judged their
+    /// motion small, so the last motion says little about the gap (a camera that reverses
+    /// slows down there, and the prediction carries it on the other way).
+    AfterGap,
+    /// Every frame (twice the tracking cost).
+    Always,
+}
+
 /// Direct pose optimisation (MonoGS-style).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -217,6 +234,9 @@ pub struct TrackingConfig {
     /// Initial pose of a new motion keyframe: `last-motion` (the paper's, the default) or
     /// `scaled-to-gap`.
     pub motion_model: MotionModel,
+    /// A second start at the previous tracked frame's pose: `never` (the default), `after-gap`
+    /// (when the motion filter skipped frames since it) or `always`.
+    pub still_start: StillStart,
     /// Colour residuals only where the image gradient is above its median.
     pub gradient_mask: bool,
     /// Optimise an affine exposure `exp(a) I + b` per frame.
@@ -460,6 +480,7 @@ impl Default for TrackingConfig {
             depth_residual: crate::losses::DepthResidual::OpacityMask,
             depth_noise: crate::losses::DepthNoise::Uniform,
             motion_model: MotionModel::LastMotion,
+            still_start: StillStart::Never,
             gradient_mask: true,
             exposure: true,
             pyramid_levels: 4,

@@ -107,7 +107,7 @@ mod system;
 pub mod tracking;
 
 pub use eval::{EVAL_INTERVAL, EvalConfig, EvalDescription, EvalProtocol};
-pub use config::{FramePoses, InputConfig, KeyframeConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, Threads, TrackingConfig, WarmStart};
+pub use config::{FramePoses, InputConfig, KeyframeConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, StillStart, Threads, TrackingConfig, WarmStart};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
     Completion, FrameIssue, FrameReport, FrameSeconds, Finished, KeyframeDecision, LostSpan, MIN_VALID_DEPTH_FRACTION, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,

@@ -1,7 +1,7 @@
 //! Losses of tracking and mapping and their gradients with respect to the rendered outputs.
 
 use rayon::prelude::*;
-use motiongs_core::metrics::gaussian_blur_zero_pad;
+use motiongs_core::metrics::{gaussian_blur_zero_pad, upper_median};
 
 /// Pixel masks and weights of the photometric + depth loss.
 #[derive(Debug, Clone, Copy)]
@@ -222,9 +222,8 @@ pub fn gradient_mask(rgb: &[f32], width: usize, height: usize) -> Vec<bool> {
             mag[y * width + x] = (gx * gx + gy * gy).sqrt();
         }
     }
-    let mut sorted = mag.clone();
-    sorted.sort_by(f32::total_cmp);
-    let median = sorted[sorted.len() / 2];
+    let mut order = mag.clone();
+    let median = upper_median(&mut order, f32::total_cmp).expect("an image has pixels");
     mag.iter().map(|&m| m > median).collect()
 }
 

@@ -32,6 +32,7 @@ use crate::stereo::{self, DepthEstimate, GrayImage, StereoConfig, StereoView};
 use crate::tracking::Adam;
 use crate::{MappingConfig, Mode, SlamError};
 use glam::{DVec3, Vec3};
+use motiongs_core::metrics::upper_median;
 use motiongs_core::{
     DepthImage, Gaussian, GaussianAdam, GaussianCloud, GaussianGrads, Intrinsics, LearningRates, MaskMode, Optimizer,
     OutputGrads, Rasterizer, RenderOutput, RgbImage, SH_C0, Se3, SplitMix64, View, logit, retain_flagged, sigmoid,
@@ -290,8 +291,7 @@ impl<R: Rasterizer> Mapper<R> {
         if d.is_empty() {
             return None;
         }
-        d.sort_by(f32::total_cmp);
-        Some(d[d.len() / 2])
+        upper_median(&mut d, f32::total_cmp)
     }
 
     /// Monocular: depths of keyframe `idx` at `pixels` by the epipolar search
@@ -397,13 +397,11 @@ impl<R: Rasterizer> Mapper<R> {
                 }
             }
         }
-        errs.sort_by(f32::total_cmp);
-        let median_err = errs.get(errs.len() / 2).copied().unwrap_or(f32::INFINITY);
+        let median_err = upper_median(&mut errs, f32::total_cmp).unwrap_or(f32::INFINITY);
         // Monocular: depth around the median rendered depth (or the configured prior).
         let mono_depth = {
             let mut rd: Vec<f32> = (0..w * h).filter(|&i| self.out.opacity[i] > 0.5).map(|i| self.out.depth[i] / self.out.opacity[i]).collect();
-            rd.sort_by(f32::total_cmp);
-            rd.get(rd.len() / 2).copied().unwrap_or(self.cfg.mono_initial_depth)
+            upper_median(&mut rd, f32::total_cmp).unwrap_or(self.cfg.mono_initial_depth)
         };
         let world_from_camera = kf.camera_from_world.inverse();
         // (point, colour, depth, depth standard deviation: 0 when measured by the sensor)
@@ -457,8 +455,7 @@ impl<R: Rasterizer> Mapper<R> {
                     }
                 }
                 let mut found: Vec<f32> = all.iter().flatten().map(|e| e.depth).collect();
-                found.sort_by(f32::total_cmp);
-                let typical = found.get(found.len() / 2).copied().unwrap_or(mono_depth);
+                let typical = upper_median(&mut found, f32::total_cmp).unwrap_or(mono_depth);
                 self.stats.depth_searched += searched.len();
                 self.stats.depth_found += all.iter().filter(|e| e.is_some()).count();
                 estimated_depth = (!found.is_empty()).then_some(estimated);

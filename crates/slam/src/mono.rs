@@ -15,6 +15,7 @@
 use crate::stereo::GrayImage;
 use faer::Mat;
 use glam::{DMat3, DVec2, DVec3};
+use motiongs_core::metrics::upper_median;
 use motiongs_core::{Intrinsics, Se3, So3, SplitMix64};
 
 /// Pyramid levels of the Lucas-Kanade tracker.
@@ -550,14 +551,12 @@ fn two_view(x0: &[DVec3], x1: &[DVec3], threshold: f64, min_parallax_deg: f64, m
     }
     let (r, t) = refine(x0, x1, &inliers, r, t);
     let mut parallax: Vec<f64> = inliers.iter().map(|&i| (r * x0[i]).angle_between(x1[i]).to_degrees()).collect();
-    parallax.sort_by(f64::total_cmp);
-    let median_parallax = parallax[parallax.len() / 2];
+    let median_parallax = upper_median(&mut parallax, f64::total_cmp)?;
     if !(median_parallax >= min_parallax_deg) {
         return None;
     }
     let mut depths: Vec<f64> = inliers.iter().filter_map(|&i| triangulate(&r, t, x0[i], x1[i])).map(|d| d.0).filter(|&z| z > 0.0).collect();
-    depths.sort_by(f64::total_cmp);
-    let z = *depths.get(depths.len() / 2)?;
+    let z = upper_median(&mut depths, f64::total_cmp)?;
     let scaled = t * (median_depth / z);
     let pose = Se3::new(So3::from_matrix(r), scaled);
     pose.is_finite().then_some(TwoViewPose { current_from_reference: pose, parallax_deg: median_parallax, inliers: inliers.len() })

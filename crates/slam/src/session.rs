@@ -36,7 +36,7 @@ use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision}
 use crate::stereo::GrayImage;
 use crate::tracking::{FramePyramid, TrackResult, TrackScratch, track};
 use crate::eval::PsnrPixels;
-use crate::{FramePoses, MotionModel};
+use crate::{FramePoses, MotionModel, StillStart};
 use crate::{EVAL_INTERVAL, EvalDescription, EvalProtocol, Mode, SlamConfig, SlamError, Threads};
 use motiongs_features::Lpips;
 use motiongs_core::metrics::{self, Alignment};
@@ -74,8 +74,12 @@ pub struct StageTimes {
 /// Where the time of a run went, per unit of work (written in `metrics.json` as `per_frame`).
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct PerFrameFigures {
-    /// Pose solves run (tracked frames after the first).
+    /// Pose solves run (tracked frames after the first, and the extra solves of
+    /// `tracking.still_start` and of relocalisations).
     pub pose_solves: usize,
+    /// Frames whose pose came from the solve started at the previous tracked frame's pose
+    /// (`tracking.still_start`) rather than from the motion model's prediction.
+    pub still_starts_kept: usize,
     /// Milliseconds of pose optimisation per pose solve.
     pub tracking_ms_per_tracked_frame: f64,
     /// Optimiser iterations (renders) per pose solve.
@@ -287,14 +291,27 @@ fn judge_solve(solve: &Result<TrackResult, String>, jump: JumpCheck, median_loss
     None
 }
 
+/// The second start of a frame's pose solve that `policy` asks for (`tracking.still_start`):
+/// the `previous` tracked frame's pose, `frames` before this one, when it differs from the
+/// motion model's prediction `init`.
+fn still_start(policy: StillStart, frames: usize, previous: Option<Se3>, init: Se3) -> Option<Se3> {
+    let wanted = match policy {
+        StillStart::Never => false,
+        StillStart::AfterGap => frames > 1,
+        StillStart::Always => true,
+    };
+    previous.filter(|p| wanted && *p != init)
+}
+
+/// Whether a solve that passed the checks replaces the `best` so far: it does when that failed
+/// them, or when its loss is lower (the same frame and map, so the losses compare).
+fn improves_on(best: &Result<TrackResult, String>, candidate: &TrackResult) -> bool {
+    best.as_ref().map_or(true, |b| candidate.loss < b.loss)
+}
+
 /// The median of `values` (the upper one of an even count), by selection; `None` when empty.
 fn median(values: &[f64]) -> Option<f64> {
-    if values.is_empty() {
-        return None;
-    }
-    let mut v = values.to_vec();
-    let mid = v.len() / 2;
-    Some(*v.select_nth_unstable_by(mid, f64::total_cmp).1)
+    metrics::upper_median(&mut values.to_vec(), f64::total_cmp)
 }
 
 /// Everything a run produces.
@@ -550,6 +567,7 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     tracking_iterations: usize,
     alignment_iterations: usize,
     pose_solves: usize,
+    still_starts_kept: usize,
     tracked: Vec<Tracked>,
     /// The keyframe window: its one owner (mapping is told its members with each keyframe).
     window: Vec<KeyframeInfo>,
@@ -648,6 +666,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             tracking_iterations: 0,
             alignment_iterations: 0,
             pose_solves: 0,
+            still_starts_kept: 0,
             tracked: Vec::new(),
             window: Vec::new(),
             info_frames: Vec::new(),
@@ -1048,11 +1067,28 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     fn track_or_relocalise(&mut self, i: usize, pyramid: &FramePyramid, init: Se3) -> Result<Result<TrackResult, TrackingFailure>, SlamError> {
         let first = self.solve(pyramid, init, Some(init))?;
         let frames = self.tracked.last().map_or(1, |t| i.saturating_sub(t.frame));
-        let failure = match self.judge(&first, JumpCheck::Against { prediction: init, frames }) {
-            None => return Ok(Ok(first.expect("judged good"))),
-            Some(why) => why,
-        };
         let mut iterations = first.as_ref().map_or(0, |r| r.iterations);
+        let mut best = match self.judge(&first, JumpCheck::Against { prediction: init, frames }) {
+            None => Ok(first.expect("judged good")),
+            Some(why) => Err(why),
+        };
+        let previous = self.tracked.last().map(|t| t.camera_from_world);
+        if let Some(previous) = still_start(self.cfg.tracking.still_start, frames, previous, init) {
+            let still = self.solve(pyramid, previous, Some(previous))?;
+            iterations += still.as_ref().map_or(0, |r| r.iterations);
+            if self.judge(&still, JumpCheck::Against { prediction: previous, frames }).is_none() {
+                let still = still.expect("judged good");
+                if improves_on(&best, &still) {
+                    tracing::debug!(frame = i, frames, "the still start's solve kept");
+                    self.still_starts_kept += 1;
+                    best = Ok(still);
+                }
+            }
+        }
+        let failure = match best {
+            Ok(r) => return Ok(Ok(TrackResult { iterations, ..r })),
+            Err(why) => why,
+        };
         let starts: Vec<(usize, Se3)> = self
             .window
             .iter()
@@ -1263,6 +1299,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             fps: n as f64 / self.times.total.max(1e-9),
             per_frame: PerFrameFigures {
                 pose_solves: self.pose_solves,
+                still_starts_kept: self.still_starts_kept,
                 tracking_ms_per_tracked_frame: 1e3 * self.times.tracking / self.pose_solves.max(1) as f64,
                 tracking_iterations_per_tracked_frame: self.tracking_iterations as f64 / self.pose_solves.max(1) as f64,
                 alignment_iterations_per_tracked_frame: self.alignment_iterations as f64 / self.pose_solves.max(1) as f64,
@@ -1513,6 +1550,35 @@ mod tests {
         assert!(judge_solve(&result(70.0, 0.0, 0.1, 0.9), three, Some(0.1), &cfg).expect("a jump").contains("3 frame(s)"));
         assert_eq!(judge_solve(&result(70.0, 0.0, 0.1, 0.9), JumpCheck::Unchecked, Some(0.1), &cfg), None);
         assert!(judge_solve(&result(70.0, 0.0, 0.1, 0.1), JumpCheck::Unchecked, Some(0.1), &cfg).is_some(), "coverage still counts");
+    }
+
+    /// The still start comes when its policy asks for it and differs from the prediction; a
+    /// solve from it is kept over a failed one or one with a higher loss.
+    #[test]
+    fn the_still_start_is_tried_after_a_gap_and_kept_by_its_loss() {
+        let (previous, init) = (Se3::exp([0.0, 0.0, 0.0, 0.02, 0.0, 0.0]), Se3::exp([0.0, 0.0, 0.0, 0.04, 0.0, 0.0]));
+        let cases = [
+            (StillStart::Never, 3, Some(previous), None),
+            (StillStart::AfterGap, 1, Some(previous), None),
+            (StillStart::AfterGap, 2, Some(previous), Some(previous)),
+            (StillStart::Always, 1, Some(previous), Some(previous)),
+            (StillStart::Always, 1, Some(init), None),
+            (StillStart::Always, 1, None, None),
+        ];
+        let mut failures = Vec::new();
+        for (policy, frames, prev, want) in cases {
+            let got = still_start(policy, frames, prev, init);
+            if got != want {
+                failures.push(format!("{policy:?}, {frames} frame(s), previous {prev:?}: {got:?}, want {want:?}"));
+            }
+        }
+        let solve = |loss: f64| TrackResult { camera_from_world: init, loss, iterations: 3, alignment_iterations: 0, exposure: [0.0; 2], visible: Vec::new(), coverage: 1.0 };
+        for (best, candidate, want) in [(Ok(solve(0.1)), 0.05, true), (Ok(solve(0.1)), 0.2, false), (Ok(solve(0.1)), f64::NAN, false), (Err("diverged".to_string()), 0.2, true)] {
+            if improves_on(&best, &solve(candidate)) != want {
+                failures.push(format!("best {:?}, candidate loss {candidate}: want {want}", best.as_ref().map(|b| b.loss)));
+            }
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
     }
 
     /// A keyframe's refinement moves the frames tracked against it (their pose relative to it
