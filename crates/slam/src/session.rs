@@ -261,32 +261,56 @@ enum JumpCheck {
     Unchecked,
 }
 
+/// Why a pose solve is not to be trusted ([`judge_solve`]).
+#[derive(Debug, Clone, PartialEq)]
+enum Distrust {
+    /// The solver diverged (its reason).
+    Diverged(String),
+    /// The loss is above `ratio` times the running median.
+    Loss { loss: f64, median: f64, ratio: f64 },
+    /// The pose moved this far from the prediction `frames` ahead: a jump.
+    Jump { degrees: f64, metres: f64, frames: usize },
+    /// The map covers this share of the frame at the result.
+    Coverage { share: f32 },
+}
+
+impl std::fmt::Display for Distrust {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Diverged(why) => write!(f, "the solve diverged ({why})"),
+            Self::Loss { loss, median, ratio } => write!(f, "loss {loss:.4} above {ratio} times its running median {median:.4}"),
+            Self::Jump { degrees, metres, frames } => write!(f, "the solve moved the pose {degrees:.1} deg and {:.1} cm from the prediction {frames} frame(s) ahead", 100.0 * metres),
+            Self::Coverage { share } => write!(f, "the map covers {:.0}% of the frame at the result", 100.0 * share),
+        }
+    }
+}
+
 /// Why a solve is not to be trusted, or `None` when it is: it diverged; its loss is far above
 /// `median_loss` (`tracking.failure_ratio`); it moved the pose further from the prediction
 /// than the frames since the previous tracked frame allow (`tracking.max_correction_*`: a
 /// jump, as when the solve slides into another part of the map); or the map covers less than
 /// `tracking.min_tracking_coverage` of the frame at the result. Phrased so that NaN fails.
-fn judge_solve(solve: &Result<TrackResult, String>, jump: JumpCheck, median_loss: Option<f64>, cfg: &crate::TrackingConfig) -> Option<String> {
+fn judge_solve(solve: &Result<TrackResult, String>, jump: JumpCheck, median_loss: Option<f64>, cfg: &crate::TrackingConfig) -> Option<Distrust> {
     let r = match solve {
         Ok(r) => r,
-        Err(why) => return Some(format!("the solve diverged ({why})")),
+        Err(why) => return Some(Distrust::Diverged(why.clone())),
     };
-    if let Some(m) = median_loss
-        && !(r.loss <= cfg.failure_ratio * m)
+    if let Some(median) = median_loss
+        && !(r.loss <= cfg.failure_ratio * median)
     {
-        return Some(format!("loss {:.4} above {} times its running median {m:.4}", r.loss, cfg.failure_ratio));
+        return Some(Distrust::Loss { loss: r.loss, median, ratio: cfg.failure_ratio });
     }
     if let JumpCheck::Against { prediction, frames } = jump {
         let correction = r.camera_from_world * prediction.inverse();
-        let angle_deg = correction.rotation.log().length().to_degrees();
-        let shift = correction.translation.length();
+        let degrees = correction.rotation.log().length().to_degrees();
+        let metres = correction.translation.length();
         let n = frames.max(1) as f64;
-        if !(angle_deg <= n * cfg.max_correction_rotation_deg_per_frame && shift <= n * cfg.max_correction_translation_per_frame) {
-            return Some(format!("the solve moved the pose {angle_deg:.1} deg and {:.1} cm from the prediction {frames} frame(s) ahead", 100.0 * shift));
+        if !(degrees <= n * cfg.max_correction_rotation_deg_per_frame && metres <= n * cfg.max_correction_translation_per_frame) {
+            return Some(Distrust::Jump { degrees, metres, frames });
         }
     }
     if !(r.coverage >= cfg.min_tracking_coverage) {
-        return Some(format!("the map covers {:.0}% of the frame at the result", 100.0 * r.coverage));
+        return Some(Distrust::Coverage { share: r.coverage });
     }
     None
 }
@@ -305,7 +329,7 @@ fn still_start(policy: StillStart, frames: usize, previous: Option<Se3>, init: S
 
 /// Whether a solve that passed the checks replaces the `best` so far: it does when that failed
 /// them, or when its loss is lower (the same frame and map, so the losses compare).
-fn improves_on(best: &Result<TrackResult, String>, candidate: &TrackResult) -> bool {
+fn improves_on<E>(best: &Result<TrackResult, E>, candidate: &TrackResult) -> bool {
     best.as_ref().map_or(true, |b| candidate.loss < b.loss)
 }
 
@@ -521,14 +545,14 @@ const RELOCALISE_KEYFRAMES: usize = 3;
 /// A frame whose pose could not be trusted from any start.
 struct TrackingFailure {
     /// Why the solve from the motion model failed.
-    why: String,
+    why: Distrust,
     /// Renders spent on it and on the relocalisation attempts.
     iterations: usize,
 }
 
 impl std::fmt::Display for TrackingFailure {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.why)
+        std::fmt::Display::fmt(&self.why, f)
     }
 }
 
@@ -1126,7 +1150,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     }
 
     /// [`judge_solve`] against this session's running median loss.
-    fn judge(&self, solve: &Result<TrackResult, String>, jump: JumpCheck) -> Option<String> {
+    fn judge(&self, solve: &Result<TrackResult, String>, jump: JumpCheck) -> Option<Distrust> {
         judge_solve(solve, jump, median(&self.losses), &self.cfg.tracking)
     }
 
@@ -1533,23 +1557,24 @@ mod tests {
         };
         assert_eq!(judge_solve(&result(4.0, 0.02, 0.1, 0.9), one, Some(0.1), &cfg), None);
         // fr1_rpy's jump at frame 27 was 34 degrees.
-        let jump = judge_solve(&result(34.0, 0.0, 0.1, 0.9), one, Some(0.1), &cfg).expect("a jump");
-        assert!(jump.contains("34.0 deg"), "{jump}");
-        assert!(judge_solve(&result(1.0, 0.5, 0.1, 0.9), one, Some(0.1), &cfg).is_some(), "half a metre in a frame");
-        assert!(judge_solve(&result(1.0, 0.0, 2.0, 0.9), one, Some(0.1), &cfg).expect("loss").contains("median"));
-        assert!(judge_solve(&result(1.0, 0.0, f64::NAN, 0.9), one, Some(0.1), &cfg).is_some(), "NaN loss");
-        assert!(judge_solve(&result(1.0, 0.0, 0.1, 0.1), one, Some(0.1), &cfg).expect("coverage").contains("10%"));
+        let jump = judge_solve(&result(34.0, 0.0, 0.1, 0.9), one, Some(0.1), &cfg);
+        assert!(matches!(jump, Some(Distrust::Jump { degrees, frames: 1, .. }) if (degrees - 34.0).abs() < 1e-9), "{jump:?}");
+        assert!(jump.expect("a jump").to_string().contains("34.0 deg"), "the message names the turn");
+        assert!(matches!(judge_solve(&result(1.0, 0.5, 0.1, 0.9), one, Some(0.1), &cfg), Some(Distrust::Jump { .. })), "half a metre in a frame");
+        assert!(matches!(judge_solve(&result(1.0, 0.0, 2.0, 0.9), one, Some(0.1), &cfg), Some(Distrust::Loss { loss: 2.0, median: 0.1, .. })));
+        assert!(matches!(judge_solve(&result(1.0, 0.0, f64::NAN, 0.9), one, Some(0.1), &cfg), Some(Distrust::Loss { .. })), "NaN loss");
+        assert_eq!(judge_solve(&result(1.0, 0.0, 0.1, 0.1), one, Some(0.1), &cfg), Some(Distrust::Coverage { share: 0.1 }));
         // No median yet (the first frames): the loss is not judged.
         assert_eq!(judge_solve(&result(1.0, 0.0, 2.0, 0.9), one, None, &cfg), None);
-        assert!(judge_solve(&Err("non-finite".into()), one, None, &cfg).expect("diverged").contains("non-finite"));
+        assert_eq!(judge_solve(&Err("non-finite".into()), one, None, &cfg), Some(Distrust::Diverged("non-finite".into())));
         // The bound grows with the frames since the previous tracked frame: 30 deg is a jump
         // one frame ahead, not three frames ahead; a relocalisation is not judged by it.
         let three = JumpCheck::Against { prediction: init, frames: 3 };
         assert!(judge_solve(&result(30.0, 0.0, 0.1, 0.9), one, Some(0.1), &cfg).is_some());
         assert_eq!(judge_solve(&result(30.0, 0.0, 0.1, 0.9), three, Some(0.1), &cfg), None);
-        assert!(judge_solve(&result(70.0, 0.0, 0.1, 0.9), three, Some(0.1), &cfg).expect("a jump").contains("3 frame(s)"));
+        assert!(matches!(judge_solve(&result(70.0, 0.0, 0.1, 0.9), three, Some(0.1), &cfg), Some(Distrust::Jump { frames: 3, .. })));
         assert_eq!(judge_solve(&result(70.0, 0.0, 0.1, 0.9), JumpCheck::Unchecked, Some(0.1), &cfg), None);
-        assert!(judge_solve(&result(70.0, 0.0, 0.1, 0.1), JumpCheck::Unchecked, Some(0.1), &cfg).is_some(), "coverage still counts");
+        assert!(matches!(judge_solve(&result(70.0, 0.0, 0.1, 0.1), JumpCheck::Unchecked, Some(0.1), &cfg), Some(Distrust::Coverage { .. })), "coverage still counts");
     }
 
     /// The still start comes when its policy asks for it and differs from the prediction; a
