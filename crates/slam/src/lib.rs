@@ -96,6 +96,7 @@
 mod align;
 mod config;
 mod eval;
+mod frame_issue;
 pub mod losses;
 pub mod mapping;
 pub mod policy;
@@ -107,10 +108,11 @@ mod system;
 pub mod tracking;
 
 pub use eval::{EVAL_INTERVAL, EvalConfig, EvalDescription, EvalProtocol};
+pub use frame_issue::{DepthlessHandling, FrameIssue, FrameProblem};
 pub use config::{FramePoses, InputConfig, KeyframeConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, StillStart, Threads, TrackingConfig, WarmStart};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
-    Completion, FrameIssue, FrameReport, FrameSeconds, Finished, KeyframeDecision, LostSpan, MIN_VALID_DEPTH_FRACTION, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,
+    Completion, FrameReport, FrameSeconds, Finished, KeyframeDecision, LostSpan, MIN_VALID_DEPTH_FRACTION, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,
 };
 pub use system::{Progress, RunObserver, run, run_source, try_run};
 

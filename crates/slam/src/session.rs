@@ -36,7 +36,7 @@ use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision}
 use crate::stereo::GrayImage;
 use crate::tracking::{FramePyramid, TrackResult, TrackScratch, track};
 use crate::eval::PsnrPixels;
-use crate::{FramePoses, MotionModel, StillStart};
+use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, MotionModel, StillStart};
 use crate::{EVAL_INTERVAL, EvalDescription, EvalProtocol, Mode, SlamConfig, SlamError, Threads};
 use motiongs_features::Lpips;
 use motiongs_core::metrics::{self, Alignment};
@@ -95,15 +95,6 @@ pub struct PerFrameFigures {
     pub mapping_queue_mean: f64,
     /// See `mapping_queue_mean`.
     pub mapping_queue_max: usize,
-}
-
-/// A frame the run could not use fully, and what was done instead.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct FrameIssue {
-    /// Index in the (strided) sequence.
-    pub frame: usize,
-    /// What was wrong and how the frame was degraded.
-    pub problem: String,
 }
 
 /// An RGB-D frame with fewer valid depth pixels than this fraction is treated as having no
@@ -731,9 +722,10 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         self.times.loading += seconds;
     }
 
-    /// Records a frame the caller could not load: it is reported in `degraded_frames`.
-    pub fn skip_frame(&mut self, frame: usize, problem: impl Into<String>) {
-        let problem = problem.into();
+    /// Records a frame the caller could not load (`reason`: the loader's error): it is
+    /// reported in `degraded_frames`.
+    pub fn skip_frame(&mut self, frame: usize, reason: impl Into<String>) {
+        let problem = FrameProblem::NotLoaded { reason: reason.into() };
         tracing::warn!(frame, %problem, "frame skipped");
         self.skipped += 1;
         self.issues.push(FrameIssue { frame, problem });
@@ -872,11 +864,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             // The tracks are lost (a cut, fast motion): start again at the newest frame.
             let Held { mut frames, dropped, .. } = self.held.take().expect("held frames");
             let (newest, newest_verdict) = frames.pop().expect("just pushed");
-            let problem = format!(
-                "monocular bootstrap lost its tracks ({tracks_left} left): frames {}-{} are dropped and it restarts here",
-                frames[0].0.index,
-                frames.last().expect("the first frame stays").0.index
-            );
+            let problem = FrameProblem::BootstrapRestarted { tracks_left, dropped: (frames[0].0.index, frames.last().expect("the first frame stays").0.index) };
             tracing::warn!(frame = newest.index, %problem, "bootstrap restart");
             self.issues.push(FrameIssue { frame: newest.index, problem });
             let tracks = Bootstrap::new(GrayImage::from_rgb(&newest.rgb), self.intrinsics, self.cfg.seed);
@@ -912,11 +900,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                 self.guesses = frames[1..].iter().map(|(f, _)| (f.index, Se3::exp(tau.map(|v| v * (f.timestamp - t0) / (t1 - t0))))).collect();
             }
             None => {
-                let problem = format!(
-                    "monocular bootstrap found no two-view pose by frame {newest} ({} tracks left); the map starts at depth {} m",
-                    tracks.tracks(),
-                    self.cfg.mapping.mono_initial_depth
-                );
+                let problem = FrameProblem::NoTwoViewPose { by_frame: newest, tracks_left: tracks.tracks(), depth_m: self.cfg.mapping.mono_initial_depth };
                 tracing::warn!(frame = newest, %problem, "degraded start");
                 self.issues.push(FrameIssue { frame: newest, problem });
             }
@@ -951,12 +935,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         };
         let depth_usable = depth_fraction >= MIN_VALID_DEPTH_FRACTION;
         if !depth_usable {
-            let what = format!("{:.2}% valid depth (below {}%)", 100.0 * depth_fraction, 100.0 * MIN_VALID_DEPTH_FRACTION);
-            let problem = if self.tracked.is_empty() {
-                format!("{what}; skipped: the map starts at the first frame with depth")
-            } else {
-                format!("{what}; tracked from colour only, not mapped")
-            };
+            let handling = if self.tracked.is_empty() { DepthlessHandling::Skipped } else { DepthlessHandling::ColourOnly };
+            let problem = FrameProblem::LittleDepth { valid_fraction: depth_fraction, handling };
             tracing::warn!(frame = i, %problem, "degraded frame");
             let issue = FrameIssue { frame: i, problem };
             self.issues.push(issue.clone());
@@ -1017,7 +997,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         report.seconds.tracking = t2.elapsed().as_secs_f64();
         self.times.tracking += report.seconds.tracking;
         if let Some(why) = lost {
-            report.issue = Some(self.reinitialise(i, &why)?);
+            report.issue = Some(self.reinitialise(i, why)?);
             return self.bootstrap(frame, verdict, report);
         }
         let follows = self.cfg.mapping.frame_poses.resolve(self.cfg.mode) == FramePoses::FollowKeyframe;
@@ -1178,7 +1158,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
 
     /// Discards the map and the poses tracked in it (the mapping thread's queue is drained
     /// first), so that the bootstrap can start again at `frame`; the issue says what was lost.
-    fn reinitialise(&mut self, frame: usize, why: &str) -> Result<FrameIssue, SlamError> {
+    fn reinitialise(&mut self, frame: usize, why: String) -> Result<FrameIssue, SlamError> {
         let unpublished = self.unpublished();
         match &mut self.mapping {
             Mapping::Thread { to, from, .. } => {
@@ -1191,14 +1171,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         }
         self.published.clear();
         self.in_flight = 0;
-        let span = match (self.tracked.first(), self.tracked.last()) {
-            (Some(a), Some(b)) => format!("{}-{}", a.frame, b.frame),
-            _ => "none".into(),
-        };
-        let problem = format!(
-            "monocular tracking lost ({why}) with {} information keyframes mapped: the map and the poses of frames {span} are discarded and the bootstrap restarts here",
-            self.info_frames.len()
-        );
+        let discarded = self.tracked.first().zip(self.tracked.last()).map(|(a, b)| (a.frame, b.frame));
+        let problem = FrameProblem::MonocularTrackingLost { why, keyframes: self.info_frames.len(), discarded };
         tracing::warn!(frame, %problem, "re-initialisation");
         self.map = GaussianCloud::new(0, MaskMode::Unmasked);
         self.tracked.clear();
@@ -1449,7 +1423,7 @@ impl<R: Rasterizer> Finished<R> {
             let frame = match dataset.frame(i) {
                 Ok(f) => f,
                 Err(err) => {
-                    m.degraded_frames.push(FrameIssue { frame: i, problem: format!("not loaded for evaluation ({err}); left out of PSNR/SSIM") });
+                    m.degraded_frames.push(FrameIssue { frame: i, problem: FrameProblem::EvaluationNotLoaded { reason: err.to_string() } });
                     continue;
                 }
             };
@@ -1457,7 +1431,7 @@ impl<R: Rasterizer> Finished<R> {
             // depth: left out, not fatal.
             let mask: Option<Vec<bool>> = frame.depth.as_ref().map(|d| d.data().iter().map(|z| DepthImage::is_valid(*z)).collect());
             if pixels != PsnrPixels::PositiveReference && mask.as_ref().is_some_and(|v| !v.iter().any(|x| *x)) {
-                m.degraded_frames.push(FrameIssue { frame: i, problem: "no valid depth; left out of PSNR/SSIM".into() });
+                m.degraded_frames.push(FrameIssue { frame: i, problem: FrameProblem::EvaluationWithoutDepth });
                 continue;
             }
             self.mapper.render(out.trajectory.poses[pos].inverse(), &mut render)?;

@@ -151,7 +151,7 @@ where
                 report
             }
             Err((i, e)) => {
-                session.skip_frame(i, format!("not loaded ({e}); skipped"));
+                session.skip_frame(i, e.to_string());
                 observer.progress(Progress { frame: done, frames: frames.max(done), tracked, information, tracked_pose: None, running_ate_m: None });
                 continue;
             }

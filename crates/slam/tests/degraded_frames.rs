@@ -3,7 +3,7 @@
 
 use motiongs_core::{CoreError, Dataset, Frame, InMemoryDataset, Intrinsics, SyntheticConfig, Trajectory};
 use motiongs_raster_cpu::CpuRasterizer;
-use motiongs_slam::{PolicyRegistry, SlamConfig, SlamError, SlamOutput, Threads, run};
+use motiongs_slam::{DepthlessHandling, FrameProblem, PolicyRegistry, SlamConfig, SlamError, SlamOutput, Threads, run};
 
 fn config() -> SlamConfig {
     let mut cfg = SlamConfig::synthetic();
@@ -65,13 +65,12 @@ fn frames_without_valid_depth_are_degraded_and_reported() {
     let out = slam(&seq).expect("the run survives frames without depth");
     let m = &out.metrics;
     assert!(m.degraded_frames.iter().all(|f| zeroed.contains(&f.frame)), "{:?}", m.degraded_frames);
-    let has = |frame: Option<usize>, text: &str| {
-        m.degraded_frames.iter().any(|f| frame.is_none_or(|i| f.frame == i) && f.problem.contains(text))
-    };
-    assert!(has(Some(0), "skipped: the map starts at the first frame with depth"), "{:?}", m.degraded_frames);
-    assert!(has(None, "tracked from colour only, not mapped"), "{:?}", m.degraded_frames);
+    let has = |frame: Option<usize>, wanted: &dyn Fn(&FrameProblem) -> bool| m.degraded_frames.iter().any(|f| frame.is_none_or(|i| f.frame == i) && wanted(&f.problem));
+    let depthless = |handling| move |p: &FrameProblem| matches!(p, FrameProblem::LittleDepth { valid_fraction: 0.0, handling: h } if *h == handling);
+    assert!(has(Some(0), &depthless(DepthlessHandling::Skipped)), "{:?}", m.degraded_frames);
+    assert!(has(None, &depthless(DepthlessHandling::ColourOnly)), "{:?}", m.degraded_frames);
     // Frame 0 was not tracked, so it is held out for evaluation, where it has no pixel to compare.
-    assert!(has(Some(0), "left out of PSNR/SSIM"), "{:?}", m.degraded_frames);
+    assert!(has(Some(0), &|p| *p == FrameProblem::EvaluationWithoutDepth), "{:?}", m.degraded_frames);
     // No frame without depth is mapped, and the trajectory still covers every frame.
     assert!(!out.information_keyframes.iter().any(|i| zeroed.contains(i)), "{:?}", out.information_keyframes);
     assert_eq!(out.trajectory.len(), 24);
@@ -83,7 +82,7 @@ fn frames_that_fail_to_load_are_skipped_and_reported() {
     let ds = Unreadable { inner: sequence(10), broken: vec![3, 7] };
     let out = slam(&ds).expect("the run survives unreadable frames");
     let issues = &out.metrics.degraded_frames;
-    assert!(issues.iter().any(|f| f.frame == 3 && f.problem.contains("frame0003.png: corrupt")), "{issues:?}");
+    assert!(issues.iter().any(|f| f.frame == 3 && matches!(&f.problem, FrameProblem::NotLoaded { reason } if reason.contains("frame0003.png: corrupt"))), "{issues:?}");
     assert!(issues.iter().any(|f| f.frame == 7), "{issues:?}");
     assert_eq!(out.trajectory.len(), 8, "the two unreadable frames have no pose");
     // Nothing readable at all is an error that names the first problems.
@@ -118,7 +117,7 @@ fn a_monocular_bootstrap_that_finds_no_pose_falls_back_and_says_so() {
     let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {}).unwrap();
     assert_eq!(out.trajectory.len(), 14);
     let issues = &out.metrics.degraded_frames;
-    assert!(issues.len() == 1 && issues[0].frame == 8 && issues[0].problem.contains("no two-view pose"), "{issues:?}");
+    assert!(issues.len() == 1 && issues[0].frame == 8 && matches!(issues[0].problem, FrameProblem::NoTwoViewPose { by_frame: 8, .. }), "{issues:?}");
     assert!(out.metrics.gaussians > 0);
 }
 
@@ -148,8 +147,8 @@ fn a_monocular_map_that_loses_the_camera_early_starts_again_and_says_so() {
     let slam = |cfg: &SlamConfig| run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), cfg, &mut |_| {}).unwrap();
     let restarted = |out: &SlamOutput| {
         let m = &out.metrics;
-        let restarts: Vec<_> = m.degraded_frames.iter().filter(|f| f.problem.contains("monocular tracking lost")).collect();
-        assert!(restarts.len() == 1 && restarts[0].frame == 25 && restarts[0].problem.contains("bootstrap restarts here"), "{:?}", m.degraded_frames);
+        let restarts: Vec<_> = m.degraded_frames.iter().filter(|f| matches!(f.problem, FrameProblem::MonocularTrackingLost { .. })).collect();
+        assert!(restarts.len() == 1 && restarts[0].frame == 25, "{:?}", m.degraded_frames);
         // The map is the new one: every information keyframe comes after the cut.
         assert!(!out.information_keyframes.is_empty() && out.information_keyframes.iter().all(|&i| i >= 25), "{:?}", out.information_keyframes);
         m.ate_keyframes_m.unwrap()
@@ -162,7 +161,11 @@ fn a_monocular_map_that_loses_the_camera_early_starts_again_and_says_so() {
     let mut blind = mono_config();
     blind.mapping.mono_init_keyframes = 0; // no initial phase: nothing checks the poses
     let without = slam(&blind);
-    assert!(without.metrics.degraded_frames.iter().all(|f| !f.problem.contains("lost")), "{:?}", without.metrics.degraded_frames);
+    assert!(
+        without.metrics.degraded_frames.iter().all(|f| !matches!(f.problem, FrameProblem::MonocularTrackingLost { .. } | FrameProblem::BootstrapRestarted { .. })),
+        "{:?}",
+        without.metrics.degraded_frames
+    );
     let drifted = without.metrics.ate_keyframes_m.unwrap();
     println!("keyframe ATE with the restart {ate} m, without {drifted} m");
     assert!(ate < 0.02 && drifted > 0.05, "keyframe ATE with the restart {ate} m, without {drifted} m");
@@ -178,7 +181,7 @@ fn a_monocular_bootstrap_that_loses_its_tracks_starts_again() {
     let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {}).unwrap();
     let m = &out.metrics;
     assert!(
-        m.degraded_frames.len() == 1 && m.degraded_frames[0].frame == 5 && m.degraded_frames[0].problem.contains("frames 0-4 are dropped"),
+        m.degraded_frames.len() == 1 && m.degraded_frames[0].frame == 5 && matches!(m.degraded_frames[0].problem, FrameProblem::BootstrapRestarted { dropped: (0, 4), .. }),
         "{:?}",
         m.degraded_frames
     );
@@ -196,7 +199,7 @@ fn a_monocular_sequence_shorter_than_the_bootstrap_still_gives_a_trajectory() {
     cfg.mode = motiongs_slam::Mode::Mono;
     let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {}).unwrap();
     assert_eq!(out.trajectory.len(), 4);
-    assert!(out.metrics.degraded_frames.iter().any(|f| f.frame == 3 && f.problem.contains("no two-view pose")), "{:?}", out.metrics.degraded_frames);
+    assert!(out.metrics.degraded_frames.iter().any(|f| f.frame == 3 && matches!(f.problem, FrameProblem::NoTwoViewPose { .. })), "{:?}", out.metrics.degraded_frames);
 }
 
 /// Tracks the first frame only, and keeps every information keyframe.
