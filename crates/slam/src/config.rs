@@ -235,7 +235,7 @@ pub struct TrackingConfig {
     /// `scaled-to-gap`.
     pub motion_model: MotionModel,
     /// A second start at the previous tracked frame's pose: `never` (the default), `after-gap`
-    /// (when the motion filter skipped frames since it) or `always`.
+    /// (when the motion filter skipped frames since it; the `tum` preset) or `always`.
     pub still_start: StillStart,
     /// Colour residuals only where the image gradient is above its median.
     pub gradient_mask: bool,
@@ -722,6 +722,10 @@ impl SlamConfig {
             tracking: TrackingConfig {
                 max_correction_rotation_deg_per_frame: TUM_MAX_CORRECTION_DEG_PER_FRAME,
                 max_correction_translation_per_frame: TUM_MAX_CORRECTION_M_PER_FRAME,
+                // A hand-held camera reverses where it slows down, which is where the motion
+                // filter skips frames: fr1_rpy's jumps of 5-6.5 cm at frames 165 and 254 went
+                // (BENCHMARKS.md, "A second start after untracked frames").
+                still_start: StillStart::AfterGap,
                 ..TrackingConfig::default()
             },
             // The motion filter measures in cells of 1/8 of the image it sees: at half
@@ -745,6 +749,7 @@ impl SlamConfig {
         c.mapping.max_gaussians = MappingConfig::default().max_gaussians;
         c.tracking.max_correction_rotation_deg_per_frame = TrackingConfig::default().max_correction_rotation_deg_per_frame;
         c.tracking.max_correction_translation_per_frame = TrackingConfig::default().max_correction_translation_per_frame;
+        c.tracking.still_start = TrackingConfig::default().still_start;
         c.tracking.color_weight = 0.95;
         c.tracking.exposure = false;
         c.keyframes.window_size = 10;
