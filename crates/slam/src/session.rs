@@ -1064,10 +1064,12 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         Ok(report)
     }
 
-    /// Tracks a frame from the motion model's `init`; a solve that fails the checks of
-    /// [`Session::judge`] is tried again from the poses of the newest window keyframes
-    /// (relocalisation: render-align from each, newest first), and the first that passes is
-    /// kept. `Err` (inside `Ok`) carries why the first solve failed when none passes.
+    /// Tracks a frame from the motion model's `init` and, where `tracking.still_start` asks,
+    /// also from the previous tracked pose ([`still_start`]), keeping the lower-loss solve
+    /// that passes the checks of [`Session::judge`] ([`improves_on`]). When neither passes, the
+    /// frame is tried again from the poses of the newest window keyframes (relocalisation:
+    /// render-align from each, newest first), and the first that passes is kept. `Err` (inside
+    /// `Ok`) carries why the solve from `init` failed when none passes.
     fn track_or_relocalise(&mut self, i: usize, pyramid: &FramePyramid, init: Se3) -> Result<Result<TrackResult, TrackingFailure>, SlamError> {
         let first = self.solve(pyramid, init, Some(init))?;
         let frames = self.tracked.last().map_or(1, |t| i.saturating_sub(t.frame));
