@@ -50,7 +50,7 @@ fn the_still_start_is_kept_at_a_reversal_after_a_gap() {
         failures.push("after a gap the still start's solve was never kept, not even at the reversal".to_string());
     }
     // Each tracked frame after the first two was solved twice.
-    if !(gap.per_frame.pose_solves > never.per_frame.pose_solves) {
+    if gap.per_frame.pose_solves <= never.per_frame.pose_solves {
         failures.push(format!("{} solves with the still start, {} without", gap.per_frame.pose_solves, never.per_frame.pose_solves));
     }
     if kept(&never) != 0 || kept(&no_gap) != 0 {
