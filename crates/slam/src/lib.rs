@@ -93,7 +93,6 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-mod align;
 mod config;
 mod eval;
 mod frame_issue;
@@ -103,6 +102,7 @@ pub mod policy;
 mod mono;
 pub mod photo_ba;
 mod session;
+mod solve;
 pub mod stereo;
 mod system;
 pub mod tracking;
@@ -140,4 +140,11 @@ pub enum SlamError {
     /// A feature-network error.
     #[error(transparent)]
     Features(#[from] motiongs_features::FeatureError),
+}
+
+impl SlamError {
+    /// A rasterizer backend's error.
+    pub(crate) fn raster<E: std::error::Error + Send + Sync + 'static>(e: E) -> Self {
+        Self::Raster(Box::new(e))
+    }
 }

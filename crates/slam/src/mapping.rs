@@ -29,7 +29,7 @@
 use crate::photo_ba::{self, BaConfig, BaFrame, BaPoint, PoseFreedom};
 use crate::losses::{DepthResidual, LossWeights, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
 use crate::stereo::{self, DepthEstimate, GrayImage, StereoConfig, StereoView};
-use crate::tracking::Adam;
+use crate::solve::Adam;
 use crate::{MappingConfig, Mode, SlamError};
 use glam::{DVec3, Vec3};
 use motiongs_core::metrics::upper_median;
@@ -161,10 +161,6 @@ pub struct Mapper<R: Rasterizer> {
     since_refine: usize,
     /// Counters.
     pub stats: MappingStats,
-}
-
-fn raster_err<E: std::error::Error + Send + Sync + 'static>(e: E) -> SlamError {
-    SlamError::Raster(Box::new(e))
 }
 
 /// How a loss treats a keyframe.
@@ -384,7 +380,7 @@ impl<R: Rasterizer> Mapper<R> {
     /// Back-projects new Gaussians where the map does not explain keyframe `idx` yet.
     fn grow(&mut self, idx: usize) -> Result<(), SlamError> {
         let view = self.view_of(&self.keyframes[idx]);
-        self.raster.forward(&view, &self.cloud, &mut self.out).map_err(raster_err)?;
+        self.raster.forward(&view, &self.cloud, &mut self.out).map_err(SlamError::raster)?;
         let kf = &self.keyframes[idx];
         let (w, h) = (self.intrinsics.width as usize, self.intrinsics.height as usize);
         // Depth error statistics where both exist.
@@ -504,7 +500,7 @@ impl<R: Rasterizer> Mapper<R> {
     fn step_keyframe(&mut self, idx: usize, objective: Objective) -> Result<[f64; 6], SlamError> {
         let kf = &self.keyframes[idx];
         let view = View { camera_from_world: kf.camera_from_world, intrinsics: self.intrinsics, ..self.base_view };
-        self.raster.forward(&view, &self.cloud, &mut self.out).map_err(raster_err)?;
+        self.raster.forward(&view, &self.cloud, &mut self.out).map_err(SlamError::raster)?;
         let gain = kf.exposure[0].exp();
         self.exposed.clear();
         self.exposed.extend(self.out.color.iter().map(|c| gain * c + kf.exposure[1]));
@@ -530,7 +526,7 @@ impl<R: Rasterizer> Mapper<R> {
         }
         self.d_color.iter_mut().for_each(|g| *g *= gain);
         let d_out = OutputGrads { color: &self.d_color, depth: Some(&self.d_depth), opacity: Some(&self.d_opacity) };
-        let twist = self.raster.backward(&view, &self.cloud, &d_out, &mut self.grads).map_err(raster_err)?;
+        let twist = self.raster.backward(&view, &self.cloud, &d_out, &mut self.grads).map_err(SlamError::raster)?;
         self.total.add_assign(&self.grads);
         // Densification statistics: screen-space gradient of the means.
         let rot = kf.camera_from_world.rotation.matrix().as_mat3();
@@ -770,12 +766,12 @@ impl<R: Rasterizer> Mapper<R> {
         let mut best = vec![0.0f32; probe.len()];
         for idx in 0..self.keyframes.len() {
             let view = self.view_of(&self.keyframes[idx]);
-            self.raster.forward(&view, &probe, &mut self.out).map_err(raster_err)?;
+            self.raster.forward(&view, &probe, &mut self.out).map_err(SlamError::raster)?;
             self.d_color.clear();
             self.d_color.resize(self.out.color.len(), 0.0);
             self.d_color.iter_mut().step_by(3).for_each(|g| *g = 1.0);
             let d_out = OutputGrads { color: &self.d_color, depth: None, opacity: None };
-            self.raster.backward(&view, &probe, &d_out, &mut self.grads).map_err(raster_err)?;
+            self.raster.backward(&view, &probe, &d_out, &mut self.grads).map_err(SlamError::raster)?;
             for (b, g) in best.iter_mut().zip(self.grads.sh.chunks_exact(coeffs)) {
                 *b = b.max(g[0][0] / SH_C0);
             }
@@ -804,7 +800,7 @@ impl<R: Rasterizer> Mapper<R> {
     /// Renders the map from a pose (for evaluation).
     pub fn render(&mut self, camera_from_world: Se3, out: &mut RenderOutput) -> Result<(), SlamError> {
         let view = View { camera_from_world, intrinsics: self.intrinsics, ..self.base_view };
-        self.raster.forward(&view, &self.cloud, out).map_err(raster_err)
+        self.raster.forward(&view, &self.cloud, out).map_err(SlamError::raster)
     }
 }
 

@@ -644,7 +644,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         let intrinsics = motiongs_core::dataset::downscaled_camera(sensor, cfg.input.downscale)
             .map_err(|e| SlamError::Config(format!("input.downscale: {e}")))?;
         let lpips = cfg.eval.lpips_weights.as_deref().map(Lpips::load).transpose()?;
-        let make = || make_raster().map_err(|e| SlamError::Raster(Box::new(e)));
+        let make = || make_raster().map_err(SlamError::raster);
         let options = RenderOptions { mask_threshold: cfg.mapping.mask_threshold, ..RenderOptions::default() };
         let base_view = View { camera_from_world: Se3::IDENTITY, intrinsics, background: [0.0; 3], options };
         let tracking_lr = (cfg.tracking.lr_translation, cfg.tracking.lr_rotation);
@@ -754,7 +754,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// rasterizer: for viewers and reports.
     pub fn render(&mut self, camera_from_world: Se3, out: &mut RenderOutput) -> Result<(), SlamError> {
         let view = View { camera_from_world, ..self.base_view };
-        self.tracker.forward(&view, &self.map, out).map_err(|e| SlamError::Raster(Box::new(e)))
+        self.tracker.forward(&view, &self.map, out).map_err(SlamError::raster)
     }
 
     /// The working camera of the session: the camera it was made for at `1/input.downscale`
@@ -1147,7 +1147,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     fn anchor(&mut self, camera_from_world: Se3) -> Result<(), SlamError> {
         let k = self.intrinsics;
         let view = View { camera_from_world, ..self.base_view };
-        self.tracker.forward(&view, &self.map, &mut self.anchor_render).map_err(|e| SlamError::Raster(Box::new(e)))?;
+        self.tracker.forward(&view, &self.map, &mut self.anchor_render).map_err(SlamError::raster)?;
         let out = &self.anchor_render;
         let w = k.width as usize;
         let depth_at = |u: usize, v: usize| {

@@ -27,7 +27,8 @@
 //! the aligned pose.
 
 use crate::losses::residual_scales;
-use crate::tracking::{FramePyramid, NormalEquations, PixelSums, PosePrior, PoseProblem, UNKNOWNS, levenberg_marquardt_with};
+use super::pyramid::FramePyramid;
+use crate::solve::{NormalEquations, PixelSums, PosePrior, PoseProblem, UNKNOWNS, levenberg_marquardt_with};
 use crate::{SlamError, TrackingConfig};
 use motiongs_core::{GaussianCloud, Rasterizer, RenderOutput, Se3, View};
 use rayon::prelude::*;
@@ -110,7 +111,7 @@ pub(crate) fn warm_start<R: Rasterizer>(
 ) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
     let fine = &frame.levels[0];
     let view = View { camera_from_world: init.0, intrinsics: fine.intrinsics, ..*base_view };
-    raster.forward(&view, cloud, out).map_err(|e| SlamError::Raster(Box::new(e)))?;
+    raster.forward(&view, cloud, out).map_err(SlamError::raster)?;
     let pixels = out.opacity.len();
     let levels = aligned_levels(frame, cfg.warm_start_max_width);
     let Some(surface) = prepare(s, frame, out, cfg.depth_opacity_min, cfg.gradient_mask, levels.start) else {
