@@ -1,0 +1,435 @@
+//! The streaming system: a [`Session`] takes frames one at a time from any source (a dataset,
+//! a folder another program writes into, the user's own camera), tracks them, hands information
+//! keyframes to mapping (inline or on its own thread), and at [`Session::finish`] runs the final
+//! refinement. [`Finished::evaluate`] then measures it against a dataset's ground truth.
+//!
+//! Which map tracking renders is fixed by the frames, not by the threads' timing: right after
+//! information keyframe `n` is handed to mapping, tracking takes the maps published for
+//! keyframes up to `n - mapping.max_keyframes_ahead` (waiting for them if mapping has not got
+//! that far) and no newer one, even if mapping has already published it. So
+//! [`Threads::Single`] and [`Threads::Dual`] give the same output for the same input; the second
+//! thread changes only how long it takes (`tests/thread_equivalence.rs`).
+//!
+//! ```
+//! use motiongs_core::{Dataset, SyntheticConfig};
+//! use motiongs_raster_cpu::CpuRasterizer;
+//! use motiongs_slam::{PolicyRegistry, Session, SlamConfig, Threads};
+//!
+//! let seq = SyntheticConfig { width: 64, height: 48, frames: 5, ..Default::default() }.generate()?;
+//! let mut cfg = SlamConfig::synthetic();
+//! cfg.threads = Threads::Single;
+//! (cfg.tracking.iterations, cfg.mapping.iterations, cfg.mapping.final_iterations) = (5, 3, 3);
+//! let policy = PolicyRegistry::default().build(&cfg.keyframes)?;
+//! let mut session = Session::new(seq.camera(), cfg, || Ok::<_, std::convert::Infallible>(CpuRasterizer::new()), policy)?;
+//! for i in 0..seq.len() {
+//!     let report = session.push(seq.frame(i)?)?;
+//!     println!("frame {}: tracked {}", report.frame, report.tracked);
+//! }
+//! let finished = session.finish()?;
+//! assert_eq!(finished.output.trajectory.len(), 5);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+mod finish;
+mod mapping_handle;
+mod monocular;
+mod report;
+mod track;
+mod verdict;
+
+pub use finish::Finished;
+pub use report::{Completion, FrameReport, FrameSeconds, KeyframeDecision, LostSpan, PerFrameFigures, SlamMetrics, SlamOutput, StageTimes};
+
+use crate::mapping::{Keyframe, Mapper};
+use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
+use crate::stereo::GrayImage;
+use crate::tracking::{FramePyramid, TrackScratch};
+use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, Mode, SlamConfig, SlamError};
+use mapping_handle::MappingHandle;
+use monocular::MonoFrontend;
+use motiongs_core::metrics::{self, Alignment};
+use motiongs_core::{DepthImage, Frame, GaussianCloud, Intrinsics, MaskMode, Rasterizer, RenderOptions, RenderOutput, Se3, Trajectory, View};
+use motiongs_features::Lpips;
+use std::time::Instant;
+use track::{Tracked, predict};
+
+/// An RGB-D frame with fewer valid depth pixels than this fraction is treated as having no
+/// depth: it is tracked from colour alone (once a map exists) and not mapped.
+pub const MIN_VALID_DEPTH_FRACTION: f64 = 0.01;
+
+fn valid_depth_fraction(depth: &DepthImage) -> f64 {
+    let valid = depth.data().iter().filter(|z| DepthImage::is_valid(**z)).count();
+    valid as f64 / depth.data().len().max(1) as f64
+}
+
+/// A session's counters, for the metrics.
+#[derive(Debug, Default)]
+struct Counters {
+    /// Sum of the keyframes without a published map after each tracked frame, and its maximum.
+    queue_sum: usize,
+    queue_max: usize,
+    /// Tracking iterations and warm-start alignment iterations summed over the pose solves,
+    /// and their number.
+    tracking_iterations: usize,
+    alignment_iterations: usize,
+    pose_solves: usize,
+    /// Solves kept from the still start (`tracking.still_start`).
+    still_starts_kept: usize,
+    /// Tracked frames no start gave a pose to trust for.
+    failures: usize,
+    /// Frames the caller could not load ([`Session::skip_frame`]).
+    skipped: usize,
+}
+
+/// A running SLAM session over frames pushed one at a time (see the module docs).
+pub struct Session<R: Rasterizer + Send + 'static> {
+    cfg: SlamConfig,
+    /// LPIPS for the evaluation, loaded from `eval.lpips_weights` when the session starts (a
+    /// bad file fails then, not after the run).
+    lpips: Option<Lpips>,
+    /// The camera frames arrive in, and the working camera (`input.downscale` applied).
+    sensor: Intrinsics,
+    intrinsics: Intrinsics,
+    base_view: View,
+    policy: Box<dyn KeyframePolicy>,
+    tracker: R,
+    backend: String,
+    mapping: MappingHandle<R>,
+    /// The newest map mapping has published that tracking has taken (what it renders).
+    map: GaussianCloud,
+    counts: Counters,
+    tracked: Vec<Tracked>,
+    /// The keyframe window: its one owner (mapping is told its members with each keyframe).
+    window: Vec<KeyframeInfo>,
+    info_frames: Vec<usize>,
+    /// Frames tracking lost (no start gave a pose to trust), and frames relocalised.
+    lost: Vec<usize>,
+    relocalised: Vec<usize>,
+    losses: Vec<f64>,
+    scratch: TrackScratch,
+    /// `(frame, timestamp)` of every frame pushed, in order.
+    stamps: Vec<(usize, f64)>,
+    issues: Vec<FrameIssue>,
+    times: StageTimes,
+    start: Instant,
+    ground_truth: Option<Trajectory>,
+    dataset_name: String,
+    /// The monocular front-end's state (idle in RGB-D mode).
+    mono: MonoFrontend,
+    /// The newest frame when the motion filter let it pass untracked: if the input ends there,
+    /// [`Session::end_input`] tracks it, so that the trajectory does not end at the pose of
+    /// an older frame (there is no later tracked frame to interpolate towards).
+    untracked_newest: Option<Frame>,
+}
+
+impl<R: Rasterizer + Send + 'static> Session<R> {
+    /// A session for frames of camera `intrinsics`, with rasterizers from `make_raster` (one
+    /// for tracking, one for mapping) and the given keyframe policy. The configuration is
+    /// validated first.
+    pub fn new<F, E>(intrinsics: Intrinsics, cfg: SlamConfig, make_raster: F, policy: Box<dyn KeyframePolicy>) -> Result<Self, SlamError>
+    where
+        F: Fn() -> Result<R, E>,
+        E: std::error::Error + Send + Sync + 'static,
+    {
+        cfg.validate()?;
+        intrinsics.validate()?;
+        let sensor = intrinsics;
+        let intrinsics = motiongs_core::dataset::downscaled_camera(sensor, cfg.input.downscale)
+            .map_err(|e| SlamError::Config(format!("input.downscale: {e}")))?;
+        let lpips = cfg.eval.lpips_weights.as_deref().map(Lpips::load).transpose()?;
+        let make = || make_raster().map_err(SlamError::raster);
+        let options = RenderOptions { mask_threshold: cfg.mapping.mask_threshold, ..RenderOptions::default() };
+        let base_view = View { camera_from_world: Se3::IDENTITY, intrinsics, background: [0.0; 3], options };
+        let tracking_lr = (cfg.tracking.lr_translation, cfg.tracking.lr_rotation);
+        let tracker = make()?;
+        let backend = tracker.name();
+        let mapper = Mapper::new(make()?, cfg.mapping.clone(), cfg.mode, intrinsics, base_view, tracking_lr, cfg.seed);
+        let mapping = MappingHandle::start(mapper, cfg.threads)?;
+        Ok(Self {
+            cfg,
+            lpips,
+            sensor,
+            intrinsics,
+            base_view,
+            policy,
+            tracker,
+            backend,
+            mapping,
+            map: GaussianCloud::new(0, MaskMode::Unmasked),
+            counts: Counters::default(),
+            tracked: Vec::new(),
+            window: Vec::new(),
+            info_frames: Vec::new(),
+            lost: Vec::new(),
+            relocalised: Vec::new(),
+            losses: Vec::new(),
+            scratch: TrackScratch::default(),
+            stamps: Vec::new(),
+            issues: Vec::new(),
+            times: StageTimes::default(),
+            start: Instant::now(),
+            ground_truth: None,
+            dataset_name: "session".into(),
+            mono: MonoFrontend::default(),
+            untracked_newest: None,
+        })
+    }
+
+    /// Names the data in reports (default `session`).
+    pub fn set_name(&mut self, name: impl Into<String>) {
+        self.dataset_name = name.into();
+    }
+
+    /// A ground truth to report a running ATE against in each [`FrameReport`].
+    pub fn set_ground_truth(&mut self, ground_truth: Trajectory) {
+        self.ground_truth = (!ground_truth.is_empty()).then_some(ground_truth);
+    }
+
+    /// Adds seconds the caller spent loading frames (reported as `seconds.loading`).
+    pub fn add_loading_time(&mut self, seconds: f64) {
+        self.times.loading += seconds;
+    }
+
+    /// Records a frame the caller could not load (`reason`: the loader's error): it is
+    /// reported in `degraded_frames`.
+    pub fn skip_frame(&mut self, frame: usize, reason: impl Into<String>) {
+        let problem = FrameProblem::NotLoaded { reason: reason.into() };
+        tracing::warn!(frame, %problem, "frame skipped");
+        self.counts.skipped += 1;
+        self.issues.push(FrameIssue { frame, problem });
+    }
+
+    /// The newest map tracking renders against (mapping's latest published state).
+    pub fn map(&self) -> &GaussianCloud {
+        &self.map
+    }
+
+    /// The tracked poses so far (`world_from_camera`, mapping's refinements applied).
+    pub fn trajectory(&self) -> Trajectory {
+        let mut t = Trajectory::default();
+        for k in &self.tracked {
+            t.push(k.timestamp, k.camera_from_world.inverse());
+        }
+        t
+    }
+
+    /// Frames pushed so far.
+    pub fn frames(&self) -> usize {
+        self.stamps.len()
+    }
+
+    /// Renders the current map (what tracking sees) from `camera_from_world` with the tracking
+    /// rasterizer: for viewers and reports.
+    pub fn render(&mut self, camera_from_world: Se3, out: &mut RenderOutput) -> Result<(), SlamError> {
+        let view = View { camera_from_world, ..self.base_view };
+        self.tracker.forward(&view, &self.map, out).map_err(SlamError::raster)
+    }
+
+    /// The working camera of the session: the camera it was made for at `1/input.downscale`
+    /// (what [`Session::render`] renders).
+    pub fn intrinsics(&self) -> Intrinsics {
+        self.intrinsics
+    }
+
+    /// Mode, so that a caller can drop depth it does not need.
+    pub fn mode(&self) -> Mode {
+        self.cfg.mode
+    }
+
+    /// Processes one frame: motion filter, tracking, keyframe decisions, mapping. Frames must
+    /// come in order of increasing index and timestamp, in the session's camera.
+    pub fn push(&mut self, frame: Frame) -> Result<FrameReport, SlamError> {
+        let i = frame.index;
+        let k = self.sensor;
+        if (frame.rgb.width(), frame.rgb.height()) != (k.width, k.height) {
+            return Err(SlamError::Input(format!(
+                "frame {i} is {}x{}, the session's camera {}x{}",
+                frame.rgb.width(),
+                frame.rgb.height(),
+                k.width,
+                k.height
+            )));
+        }
+        let frame = frame.downscaled(self.cfg.input.downscale);
+        if let Some(&(last, t)) = self.stamps.last()
+            && !(i > last && frame.timestamp > t)
+        {
+            return Err(SlamError::Input(format!(
+                "frame {i} at {} s comes after frame {last} at {t} s: frames must come in order",
+                frame.timestamp
+            )));
+        }
+        if self.cfg.mode == Mode::Rgbd && frame.depth.is_none() {
+            return Err(SlamError::Input(format!("frame {i} has no depth: RGB-D mode needs depth; use mono mode for colour-only data")));
+        }
+        self.stamps.push((i, frame.timestamp));
+        let mut report = FrameReport::untracked(i, frame.timestamp);
+        let t1 = Instant::now();
+        let verdict = self.policy.motion_stage(i, &frame.rgb)?;
+        report.seconds.keyframe_policy = t1.elapsed().as_secs_f64();
+        self.times.keyframe_policy += report.seconds.keyframe_policy;
+        self.mapping.poll()?;
+        if self.cfg.mode == Mode::Mono && self.tracked.is_empty() {
+            return self.bootstrap(frame, verdict, report);
+        }
+        self.process(frame, verdict, report)
+    }
+
+    /// Tracks a frame the motion stage has judged, maps it if it becomes an information
+    /// keyframe.
+    fn process(&mut self, frame: Frame, verdict: MotionVerdict, mut report: FrameReport) -> Result<FrameReport, SlamError> {
+        let i = frame.index;
+        let k = self.intrinsics;
+        if !(verdict.track || self.tracked.is_empty()) {
+            self.untracked_newest = Some(frame);
+            return Ok(report);
+        }
+        self.untracked_newest = None;
+        // An RGB-D frame without usable depth is tracked from colour alone and not mapped;
+        // before the map exists it cannot start one, so it is skipped.
+        let depth_fraction = match (self.cfg.mode, &frame.depth) {
+            (Mode::Rgbd, Some(d)) => valid_depth_fraction(d),
+            _ => 1.0,
+        };
+        let depth_usable = depth_fraction >= MIN_VALID_DEPTH_FRACTION;
+        if !depth_usable {
+            let handling = if self.tracked.is_empty() { DepthlessHandling::Skipped } else { DepthlessHandling::ColourOnly };
+            let problem = FrameProblem::LittleDepth { valid_fraction: depth_fraction, handling };
+            tracing::warn!(frame = i, %problem, "degraded frame");
+            let issue = FrameIssue { frame: i, problem };
+            self.issues.push(issue.clone());
+            report.issue = Some(issue);
+            if self.tracked.is_empty() {
+                return Ok(report);
+            }
+        }
+        let depth = if self.cfg.mode == Mode::Rgbd && depth_usable { frame.depth.as_ref() } else { None };
+        let t2 = Instant::now();
+        // Corner tracks for the initial phase's check.
+        let checked = self.mono.bootstrapped && self.in_initial_phase();
+        if checked {
+            self.mono.frame_tracks.follow(GrayImage::from_rgb(&frame.rgb));
+        }
+        let (pose, visible, exposure, coverage) = if self.tracked.is_empty() {
+            (Se3::IDENTITY, Vec::new(), [0.0f32; 2], 1.0)
+        } else {
+            let init = match self.mono.guesses.iter().position(|g| g.0 == i) {
+                Some(g) => self.mono.guesses.swap_remove(g).1,
+                None => predict(&self.tracked, i, self.cfg.tracking.motion_model),
+            };
+            let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.levels_for(k.width));
+            match self.track_or_relocalise(i, &pyramid, init)? {
+                Ok(r) => {
+                    report.tracking_iterations = r.iterations;
+                    self.losses.push(r.loss);
+                    (r.camera_from_world, r.visible, r.exposure, r.coverage)
+                }
+                Err(failure) => {
+                    tracing::warn!(frame = i, %failure, "tracking failure; keeping the motion-model pose, not mapped");
+                    self.counts.failures += 1;
+                    self.lost.push(i);
+                    report.tracking_failure = true;
+                    report.tracking_iterations = failure.iterations;
+                    self.policy.reset_motion();
+                    (init, Vec::new(), [0.0; 2], 0.0)
+                }
+            }
+        };
+        // Monocular initial phase: a failed solve, or a pose the image motion contradicts,
+        // means the young map lost the camera; it is discarded and the bootstrap restarts here.
+        // A map started at a constant depth (no two-view pose) is not checked: its depth is a
+        // guess the image motion would contradict.
+        let lost = match (checked && !self.tracked.is_empty(), report.tracking_failure) {
+            (false, _) => None,
+            (true, true) => Some("the pose solve failed".to_string()),
+            (true, false) => {
+                let c = self.mono.frame_tracks.check(pose, &k);
+                c.lost().then(|| {
+                    format!(
+                        "{} of {} corners followed from the previous tracked frame, {} of {} with map depth where the tracked pose puts them",
+                        c.followed, c.corners, c.consistent, c.compared
+                    )
+                })
+            }
+        };
+        report.seconds.tracking = t2.elapsed().as_secs_f64();
+        self.times.tracking += report.seconds.tracking;
+        if let Some(why) = lost {
+            report.issue = Some(self.reinitialise(i, why)?);
+            return self.bootstrap(frame, verdict, report);
+        }
+        let follows = self.cfg.mapping.frame_poses.resolve(self.cfg.mode) == FramePoses::FollowKeyframe;
+        let reference = self.info_frames.last().copied().filter(|_| follows);
+        self.tracked.push(Tracked { frame: i, timestamp: frame.timestamp, camera_from_world: pose, reference });
+        report.tracked = true;
+        report.keyframe = KeyframeDecision::Motion;
+        let info = KeyframeInfo { frame: i, visible, position: pose.inverse().translation, coverage };
+        let decision = if self.info_frames.is_empty() {
+            WindowDecision::Add { evict: Vec::new() }
+        } else if info.visible.is_empty() || !depth_usable {
+            WindowDecision::Skip // a failed frame, or one without depth, is not mapped
+        } else {
+            self.policy.window_stage(&info, &self.window)
+        };
+        if let WindowDecision::Add { evict } = decision {
+            self.window.retain(|m| !evict.contains(&m.frame));
+            self.window.push(info);
+            self.info_frames.push(i);
+            self.tracked.last_mut().expect("just pushed").reference = None;
+            let members: Vec<usize> = self.window.iter().map(|m| m.frame).collect();
+            let first = self.info_frames.len() == 1;
+            let stereo_partner = if first { self.mono.partner.take() } else { None };
+            // Monocular mapping never sees a sensor's depth, even where the data has one.
+            let depth = if self.cfg.mode == Mode::Rgbd { frame.depth } else { None };
+            let kf = Keyframe { frame: i, timestamp: frame.timestamp, camera_from_world: pose, rgb: frame.rgb, depth, exposure, stereo_partner, estimated_depth: None };
+            let t3 = Instant::now();
+            self.mapping.submit(kf, members)?;
+            // Nothing to track against before the first map exists, and a young monocular map
+            // (the initial phase) needs each keyframe's geometry before the next frame; later,
+            // tracking takes the map of the keyframe `max_keyframes_ahead` before this one
+            // (waiting for it), so that the map it tracks against stays fresh and does not
+            // depend on timing.
+            let limit = if first || self.in_initial_phase() { 0 } else { self.cfg.mapping.max_keyframes_ahead };
+            self.mapping.take(limit, &mut self.map, &mut self.tracked)?;
+            report.seconds.mapping = t3.elapsed().as_secs_f64();
+            report.keyframe = KeyframeDecision::Information { evicted: evict };
+        }
+        if checked && self.in_initial_phase() {
+            // At the pose mapping may just have refined.
+            let newest = self.tracked.last().expect("just pushed").camera_from_world;
+            self.anchor(newest)?;
+        }
+        let queue = self.mapping.unpublished();
+        report.mapping_queue = queue;
+        self.counts.queue_sum += queue;
+        self.counts.queue_max = self.counts.queue_max.max(queue);
+        let newest = self.tracked.last().expect("just pushed");
+        report.world_from_camera = Some(newest.camera_from_world.inverse());
+        if let Some(gt) = &self.ground_truth {
+            let align = if self.cfg.mode == Mode::Rgbd { Alignment::Se3 } else { Alignment::Sim3 };
+            report.running_ate_m = metrics::ate(gt, &self.trajectory(), align, metrics::DEFAULT_MAX_TIME_DIFF).ok().map(|r| r.rmse);
+        }
+        Ok(report)
+    }
+
+    /// Ends the input, and returns the report of the newest frame where this changed what was
+    /// done with it (`None` otherwise). Monocular frames the bootstrap still holds are tracked
+    /// and mapped from the constant-depth start. Then, when the motion filter let the newest
+    /// frame pass untracked, it is tracked now: an untracked frame takes its pose from the
+    /// tracked frames on either side, and at the end of the input there is none after it, so it
+    /// would keep the pose of the last tracked frame however far the camera had moved since.
+    /// [`Session::finish`] calls it; a caller that reports frames calls it first to see this one.
+    pub fn end_input(&mut self) -> Result<Option<FrameReport>, SlamError> {
+        let mut report = None;
+        if self.mono.held.is_some() {
+            // The sequence ended inside the bootstrap: its frames start from the constant depth.
+            report = Some(self.release_held(None)?);
+        }
+        if let Some(frame) = self.untracked_newest.take() {
+            self.mapping.poll()?;
+            let untracked = FrameReport::untracked(frame.index, frame.timestamp);
+            report = Some(self.process(frame, MotionVerdict { track: true, motion: None }, untracked)?);
+        }
+        Ok(report)
+    }
+}
