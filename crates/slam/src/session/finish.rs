@@ -2,7 +2,7 @@
 //! ([`Session::finish`]), and their evaluation against a dataset ([`Finished`]).
 
 use super::report::{Completion, LostSpan, PerFrameFigures, SlamMetrics, SlamOutput};
-use super::track::refine_poses;
+use super::track::{Tracked, refine_poses};
 use super::Session;
 use crate::eval::PsnrPixels;
 use crate::mapping::Mapper;
@@ -29,30 +29,14 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         mapper.final_refine()?;
         self.times.final_refinement = t3.elapsed().as_secs_f64();
         refine_poses(&mut self.tracked, &mapper.poses());
-        let mut keyframes = Trajectory::default();
-        for k in &self.tracked {
-            keyframes.push(k.timestamp, k.camera_from_world.inverse());
-        }
-        let tracked = &self.tracked;
-        let mut trajectory = Trajectory::default();
-        let mut j = 0;
-        for &(i, ts) in &self.stamps {
-            while j + 1 < tracked.len() && tracked[j + 1].frame <= i {
-                j += 1;
-            }
-            let a = &tracked[j];
-            let pose = match tracked.get(j + 1) {
-                Some(b) if a.frame < i => {
-                    let s = (ts - a.timestamp) / (b.timestamp - a.timestamp);
-                    interpolate_pose(&a.camera_from_world.inverse(), &b.camera_from_world.inverse(), s)
-                }
-                _ => a.camera_from_world.inverse(),
-            };
-            trajectory.push(ts, pose);
-        }
+        let keyframes = keyframe_trajectory(&self.tracked);
+        let trajectory = all_frames_trajectory(&self.tracked, &self.stamps);
         self.issues.sort_by_key(|f| f.frame);
         self.times.total = self.start.elapsed().as_secs_f64();
+        let tracked = &self.tracked;
         let n = self.stamps.len() + self.counts.skipped;
+        let c = &self.counts;
+        let solves = c.pose_solves.max(1) as f64;
         let metrics = SlamMetrics {
             dataset: self.dataset_name,
             mode: self.cfg.mode,
@@ -61,7 +45,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             frames: n,
             tracked_frames: tracked.len(),
             information_keyframes: self.info_frames.len(),
-            tracking_failures: self.counts.failures,
+            tracking_failures: c.failures,
             lost_spans: LostSpan::spans(&self.lost, &tracked.iter().map(|t| t.frame).collect::<Vec<_>>(), &self.stamps),
             relocalised_frames: self.relocalised,
             has_ground_truth: false,
@@ -82,14 +66,14 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             map_bytes: mapper.cloud.storage_bytes(),
             fps: n as f64 / self.times.total.max(1e-9),
             per_frame: PerFrameFigures {
-                pose_solves: self.counts.pose_solves,
-                still_starts_kept: self.counts.still_starts_kept,
-                tracking_ms_per_tracked_frame: 1e3 * self.times.tracking / self.counts.pose_solves.max(1) as f64,
-                tracking_iterations_per_tracked_frame: self.counts.tracking_iterations as f64 / self.counts.pose_solves.max(1) as f64,
-                alignment_iterations_per_tracked_frame: self.counts.alignment_iterations as f64 / self.counts.pose_solves.max(1) as f64,
+                pose_solves: c.pose_solves,
+                still_starts_kept: c.still_starts_kept,
+                tracking_ms_per_tracked_frame: 1e3 * self.times.tracking / solves,
+                tracking_iterations_per_tracked_frame: c.tracking_iterations as f64 / solves,
+                alignment_iterations_per_tracked_frame: c.alignment_iterations as f64 / solves,
                 mapping_ms_per_keyframe: 1e3 * self.times.mapping / self.info_frames.len().max(1) as f64,
-                mapping_queue_mean: self.counts.queue_sum as f64 / tracked.len().max(1) as f64,
-                mapping_queue_max: self.counts.queue_max,
+                mapping_queue_mean: c.queue_sum as f64 / tracked.len().max(1) as f64,
+                mapping_queue_max: c.queue_max,
             },
             seconds: self.times,
             mapping: mapper.stats.clone(),
@@ -110,6 +94,37 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             downscale: self.cfg.input.downscale,
         })
     }
+}
+
+/// The tracked frames' poses (`world_from_camera`).
+fn keyframe_trajectory(tracked: &[Tracked]) -> Trajectory {
+    let mut keyframes = Trajectory::default();
+    for k in tracked {
+        keyframes.push(k.timestamp, k.camera_from_world.inverse());
+    }
+    keyframes
+}
+
+/// Every frame's pose: a tracked frame's own, an untracked one's interpolated between the
+/// tracked frames on either side (the newest tracked pose after the last; `tracked` non-empty).
+fn all_frames_trajectory(tracked: &[Tracked], stamps: &[(usize, f64)]) -> Trajectory {
+    let mut trajectory = Trajectory::default();
+    let mut j = 0;
+    for &(i, ts) in stamps {
+        while j + 1 < tracked.len() && tracked[j + 1].frame <= i {
+            j += 1;
+        }
+        let a = &tracked[j];
+        let pose = match tracked.get(j + 1) {
+            Some(b) if a.frame < i => {
+                let s = (ts - a.timestamp) / (b.timestamp - a.timestamp);
+                interpolate_pose(&a.camera_from_world.inverse(), &b.camera_from_world.inverse(), s)
+            }
+            _ => a.camera_from_world.inverse(),
+        };
+        trajectory.push(ts, pose);
+    }
+    trajectory
 }
 
 /// `metrics.json`'s `lpips_source` before any evaluation.
@@ -165,18 +180,43 @@ impl<R: Rasterizer> Finished<R> {
     /// when `lpips` is given, LPIPS on the protocol's frames (a frame that cannot be loaded,
     /// or that has no valid depth where the protocol masks by depth, is left out and
     /// reported), and a few views.
-    pub fn evaluate_with(&mut self, dataset: &dyn Dataset, protocol: EvalProtocol, mut lpips: Option<&mut Lpips>) -> Result<(), SlamError> {
+    pub fn evaluate_with(&mut self, dataset: &dyn Dataset, protocol: EvalProtocol, lpips: Option<&mut Lpips>) -> Result<(), SlamError> {
         let t4 = Instant::now();
         // The frames as the session used them: at the working resolution.
         let dataset = &Downscaled::new(dataset, self.downscale)?;
-        let out = &mut self.output;
-        let m = &mut out.metrics;
         let gt = dataset.ground_truth()?;
+        self.trajectory_figures(&gt);
+        let m = &mut self.output.metrics;
         m.has_ground_truth = !gt.is_empty();
         m.evaluation = protocol.describe();
-        let ate = |est: &Trajectory| (gt.len() >= 3).then(|| metrics::ate(&gt, est, m.ate_alignment, metrics::DEFAULT_MAX_TIME_DIFF).ok()).flatten();
+        // The protocol's frames: `(frame, position in the trajectory)`.
+        let mapped: std::collections::HashSet<usize> = self.output.information_keyframes.iter().copied().collect();
+        let end = self.stamps.last().map_or(0, |s| s.0 + 1);
+        let accepted = self
+            .stamps
+            .iter()
+            .enumerate()
+            .filter(|(_, (i, _))| protocol.considers(*i, end, self.tracked_frames.contains(i), mapped.contains(i)))
+            .map(|(pos, &(i, _))| (i, pos));
+        let eval_ids: Vec<(usize, usize)> = if protocol.thins() { accepted.step_by(EVAL_INTERVAL).collect() } else { accepted.collect() };
+        self.render_figures(dataset, protocol, &eval_ids, lpips)?;
+        let m = &mut self.output.metrics;
+        m.dataset = dataset.name();
+        m.seconds.evaluation = t4.elapsed().as_secs_f64();
+        m.seconds.total = self.start.elapsed().as_secs_f64();
+        m.fps = m.frames as f64 / (m.seconds.total - m.seconds.evaluation).max(1e-9);
+        Ok(())
+    }
+
+    /// ATE of the keyframes, of the information keyframes and of all frames, and RPE of the
+    /// keyframes, against `gt` (at least 3 poses; the all-frame alignment is kept in
+    /// [`SlamOutput::alignment`]).
+    fn trajectory_figures(&mut self, gt: &Trajectory) {
+        let out = &mut self.output;
+        let m = &mut out.metrics;
+        let ate = |est: &Trajectory| (gt.len() >= 3).then(|| metrics::ate(gt, est, m.ate_alignment, metrics::DEFAULT_MAX_TIME_DIFF).ok()).flatten();
         m.ate_keyframes_m = ate(&out.keyframes).map(|r| r.rmse);
-        let rpe = (gt.len() >= 3).then(|| metrics::rpe(&gt, &out.keyframes, m.ate_alignment, 1, metrics::DEFAULT_MAX_TIME_DIFF).ok()).flatten();
+        let rpe = (gt.len() >= 3).then(|| metrics::rpe(gt, &out.keyframes, m.ate_alignment, 1, metrics::DEFAULT_MAX_TIME_DIFF).ok()).flatten();
         m.rpe_keyframes_translation_m = rpe.as_ref().map(|r| r.translation_rmse);
         m.rpe_keyframes_rotation_deg = rpe.map(|r| r.rotation_rmse_deg);
         // The information keyframes (the mapped subset of the tracked frames), by timestamp.
@@ -193,16 +233,15 @@ impl<R: Rasterizer> Finished<R> {
         m.ate_all_frames_m = all.as_ref().map(|r| r.rmse);
         m.ate_scale = all.as_ref().map(|r| r.alignment.scale);
         out.alignment = all.map(|r| r.alignment);
+    }
+
+    /// PSNR, SSIM and (with `lpips`) LPIPS over `eval_ids` (`(frame, position in the
+    /// trajectory)`) under `protocol`'s pixels, and a few views; a frame that cannot be loaded,
+    /// or that has no valid depth where the protocol masks by depth, is left out and reported.
+    fn render_figures(&mut self, dataset: &dyn Dataset, protocol: EvalProtocol, eval_ids: &[(usize, usize)], mut lpips: Option<&mut Lpips>) -> Result<(), SlamError> {
+        let out = &mut self.output;
+        let m = &mut out.metrics;
         let k = dataset.camera();
-        // The protocol's frames: `(frame, position in the trajectory)`.
-        let end = self.stamps.last().map_or(0, |s| s.0 + 1);
-        let accepted = self
-            .stamps
-            .iter()
-            .enumerate()
-            .filter(|(_, (i, _))| protocol.considers(*i, end, self.tracked_frames.contains(i), mapped.contains(i)))
-            .map(|(pos, &(i, _))| (i, pos));
-        let eval_ids: Vec<(usize, usize)> = if protocol.thins() { accepted.step_by(EVAL_INTERVAL).collect() } else { accepted.collect() };
         let (mut psnr_sum, mut ssim_sum, mut lpips_sum, mut ne) = (0.0, 0.0, 0.0, 0usize);
         let mut render = RenderOutput::default();
         let pixels = protocol.psnr_pixels();
@@ -263,10 +302,6 @@ impl<R: Rasterizer> Finished<R> {
             None => (None, NO_LPIPS_WEIGHTS.into()),
         };
         m.eval_frames = ne;
-        m.dataset = dataset.name();
-        m.seconds.evaluation = t4.elapsed().as_secs_f64();
-        m.seconds.total = self.start.elapsed().as_secs_f64();
-        m.fps = m.frames as f64 / (m.seconds.total - m.seconds.evaluation).max(1e-9);
         Ok(())
     }
 

@@ -43,7 +43,7 @@ pub use report::{Completion, FrameReport, FrameSeconds, KeyframeDecision, LostSp
 use crate::mapping::{Keyframe, Mapper};
 use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
 use crate::stereo::GrayImage;
-use crate::tracking::{FramePyramid, TrackScratch};
+use crate::tracking::TrackScratch;
 use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, Mode, SlamConfig, SlamError};
 use mapping_handle::MappingHandle;
 use monocular::MonoFrontend;
@@ -51,7 +51,7 @@ use motiongs_core::metrics::{self, Alignment};
 use motiongs_core::{DepthImage, Frame, GaussianCloud, Intrinsics, MaskMode, Rasterizer, RenderOptions, RenderOutput, Se3, Trajectory, View};
 use motiongs_features::Lpips;
 use std::time::Instant;
-use track::{Tracked, predict};
+use track::Tracked;
 
 /// An RGB-D frame with fewer valid depth pixels than this fraction is treated as having no
 /// depth: it is tracked from colour alone (once a map exists) and not mapped.
@@ -279,91 +279,37 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// keyframe.
     fn process(&mut self, frame: Frame, verdict: MotionVerdict, mut report: FrameReport) -> Result<FrameReport, SlamError> {
         let i = frame.index;
-        let k = self.intrinsics;
         if !(verdict.track || self.tracked.is_empty()) {
             self.untracked_newest = Some(frame);
             return Ok(report);
         }
         self.untracked_newest = None;
-        // An RGB-D frame without usable depth is tracked from colour alone and not mapped;
-        // before the map exists it cannot start one, so it is skipped.
-        let depth_fraction = match (self.cfg.mode, &frame.depth) {
-            (Mode::Rgbd, Some(d)) => valid_depth_fraction(d),
-            _ => 1.0,
-        };
-        let depth_usable = depth_fraction >= MIN_VALID_DEPTH_FRACTION;
-        if !depth_usable {
-            let handling = if self.tracked.is_empty() { DepthlessHandling::Skipped } else { DepthlessHandling::ColourOnly };
-            let problem = FrameProblem::LittleDepth { valid_fraction: depth_fraction, handling };
-            tracing::warn!(frame = i, %problem, "degraded frame");
-            let issue = FrameIssue { frame: i, problem };
-            self.issues.push(issue.clone());
-            report.issue = Some(issue);
-            if self.tracked.is_empty() {
-                return Ok(report);
-            }
+        let depth_usable = self.check_depth(&frame, &mut report);
+        if !depth_usable && self.tracked.is_empty() {
+            return Ok(report);
         }
-        let depth = if self.cfg.mode == Mode::Rgbd && depth_usable { frame.depth.as_ref() } else { None };
         let t2 = Instant::now();
         // Corner tracks for the initial phase's check.
         let checked = self.mono.bootstrapped && self.in_initial_phase();
         if checked {
             self.mono.frame_tracks.follow(GrayImage::from_rgb(&frame.rgb));
         }
-        let (pose, visible, exposure, coverage) = if self.tracked.is_empty() {
-            (Se3::IDENTITY, Vec::new(), [0.0f32; 2], 1.0)
-        } else {
-            let init = match self.mono.guesses.iter().position(|g| g.0 == i) {
-                Some(g) => self.mono.guesses.swap_remove(g).1,
-                None => predict(&self.tracked, i, self.cfg.tracking.motion_model),
-            };
-            let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.levels_for(k.width));
-            match self.track_or_relocalise(i, &pyramid, init)? {
-                Ok(r) => {
-                    report.tracking_iterations = r.iterations;
-                    self.losses.push(r.loss);
-                    (r.camera_from_world, r.visible, r.exposure, r.coverage)
-                }
-                Err(failure) => {
-                    tracing::warn!(frame = i, %failure, "tracking failure; keeping the motion-model pose, not mapped");
-                    self.counts.failures += 1;
-                    self.lost.push(i);
-                    report.tracking_failure = true;
-                    report.tracking_iterations = failure.iterations;
-                    self.policy.reset_motion();
-                    (init, Vec::new(), [0.0; 2], 0.0)
-                }
-            }
-        };
-        // Monocular initial phase: a failed solve, or a pose the image motion contradicts,
-        // means the young map lost the camera; it is discarded and the bootstrap restarts here.
-        // A map started at a constant depth (no two-view pose) is not checked: its depth is a
-        // guess the image motion would contradict.
-        let lost = match (checked && !self.tracked.is_empty(), report.tracking_failure) {
-            (false, _) => None,
-            (true, true) => Some("the pose solve failed".to_string()),
-            (true, false) => {
-                let c = self.mono.frame_tracks.check(pose, &k);
-                c.lost().then(|| {
-                    format!(
-                        "{} of {} corners followed from the previous tracked frame, {} of {} with map depth where the tracked pose puts them",
-                        c.followed, c.corners, c.consistent, c.compared
-                    )
-                })
-            }
-        };
+        let depth = if self.cfg.mode == Mode::Rgbd && depth_usable { frame.depth.as_ref() } else { None };
+        let solved = self.track_pose(&frame, depth, &mut report)?;
+        let lost = if checked && !self.tracked.is_empty() { self.young_map_lost(solved.camera_from_world, report.tracking_failure) } else { None };
         report.seconds.tracking = t2.elapsed().as_secs_f64();
         self.times.tracking += report.seconds.tracking;
         if let Some(why) = lost {
             report.issue = Some(self.reinitialise(i, why)?);
             return self.bootstrap(frame, verdict, report);
         }
+        let pose = solved.camera_from_world;
         let follows = self.cfg.mapping.frame_poses.resolve(self.cfg.mode) == FramePoses::FollowKeyframe;
         let reference = self.info_frames.last().copied().filter(|_| follows);
         self.tracked.push(Tracked { frame: i, timestamp: frame.timestamp, camera_from_world: pose, reference });
         report.tracked = true;
         report.keyframe = KeyframeDecision::Motion;
-        let info = KeyframeInfo { frame: i, visible, position: pose.inverse().translation, coverage };
+        let info = KeyframeInfo { frame: i, visible: solved.visible, position: pose.inverse().translation, coverage: solved.coverage };
         let decision = if self.info_frames.is_empty() {
             WindowDecision::Add { evict: Vec::new() }
         } else if info.visible.is_empty() || !depth_usable {
@@ -372,25 +318,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             self.policy.window_stage(&info, &self.window)
         };
         if let WindowDecision::Add { evict } = decision {
-            self.window.retain(|m| !evict.contains(&m.frame));
-            self.window.push(info);
-            self.info_frames.push(i);
-            self.tracked.last_mut().expect("just pushed").reference = None;
-            let members: Vec<usize> = self.window.iter().map(|m| m.frame).collect();
-            let first = self.info_frames.len() == 1;
-            let stereo_partner = if first { self.mono.partner.take() } else { None };
-            // Monocular mapping never sees a sensor's depth, even where the data has one.
-            let depth = if self.cfg.mode == Mode::Rgbd { frame.depth } else { None };
-            let kf = Keyframe { frame: i, timestamp: frame.timestamp, camera_from_world: pose, rgb: frame.rgb, depth, exposure, stereo_partner, estimated_depth: None };
             let t3 = Instant::now();
-            self.mapping.submit(kf, members)?;
-            // Nothing to track against before the first map exists, and a young monocular map
-            // (the initial phase) needs each keyframe's geometry before the next frame; later,
-            // tracking takes the map of the keyframe `max_keyframes_ahead` before this one
-            // (waiting for it), so that the map it tracks against stays fresh and does not
-            // depend on timing.
-            let limit = if first || self.in_initial_phase() { 0 } else { self.cfg.mapping.max_keyframes_ahead };
-            self.mapping.take(limit, &mut self.map, &mut self.tracked)?;
+            self.add_information_keyframe(frame, info, &evict, solved.exposure)?;
             report.seconds.mapping = t3.elapsed().as_secs_f64();
             report.keyframe = KeyframeDecision::Information { evicted: evict };
         }
@@ -399,6 +328,58 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             let newest = self.tracked.last().expect("just pushed").camera_from_world;
             self.anchor(newest)?;
         }
+        self.close_report(&mut report);
+        Ok(report)
+    }
+
+    /// Whether an RGB-D frame has usable depth (monocular frames need none). A frame without
+    /// it is tracked from colour alone and not mapped; before the map exists it cannot start
+    /// one, so it is skipped. Either is recorded as the frame's issue.
+    fn check_depth(&mut self, frame: &Frame, report: &mut FrameReport) -> bool {
+        let depth_fraction = match (self.cfg.mode, &frame.depth) {
+            (Mode::Rgbd, Some(d)) => valid_depth_fraction(d),
+            _ => 1.0,
+        };
+        let depth_usable = depth_fraction >= MIN_VALID_DEPTH_FRACTION;
+        if !depth_usable {
+            let handling = if self.tracked.is_empty() { DepthlessHandling::Skipped } else { DepthlessHandling::ColourOnly };
+            let problem = FrameProblem::LittleDepth { valid_fraction: depth_fraction, handling };
+            tracing::warn!(frame = frame.index, %problem, "degraded frame");
+            let issue = FrameIssue { frame: frame.index, problem };
+            self.issues.push(issue.clone());
+            report.issue = Some(issue);
+        }
+        depth_usable
+    }
+
+    /// Makes the tracked frame an information keyframe: the window takes it (and drops
+    /// `evict`), mapping gets it, and tracking takes the maps the schedule fixes.
+    fn add_information_keyframe(&mut self, frame: Frame, info: KeyframeInfo, evict: &[usize], exposure: [f32; 2]) -> Result<(), SlamError> {
+        let i = frame.index;
+        let pose = self.tracked.last().expect("the keyframe was just tracked").camera_from_world;
+        self.window.retain(|m| !evict.contains(&m.frame));
+        self.window.push(info);
+        self.info_frames.push(i);
+        self.tracked.last_mut().expect("just pushed").reference = None;
+        let members: Vec<usize> = self.window.iter().map(|m| m.frame).collect();
+        let first = self.info_frames.len() == 1;
+        let stereo_partner = if first { self.mono.partner.take() } else { None };
+        // Monocular mapping never sees a sensor's depth, even where the data has one.
+        let depth = if self.cfg.mode == Mode::Rgbd { frame.depth } else { None };
+        let kf = Keyframe { frame: i, timestamp: frame.timestamp, camera_from_world: pose, rgb: frame.rgb, depth, exposure, stereo_partner, estimated_depth: None };
+        self.mapping.submit(kf, members)?;
+        // Nothing to track against before the first map exists, and a young monocular map
+        // (the initial phase) needs each keyframe's geometry before the next frame; later,
+        // tracking takes the map of the keyframe `max_keyframes_ahead` before this one
+        // (waiting for it), so that the map it tracks against stays fresh and does not
+        // depend on timing.
+        let limit = if first || self.in_initial_phase() { 0 } else { self.cfg.mapping.max_keyframes_ahead };
+        self.mapping.take(limit, &mut self.map, &mut self.tracked)
+    }
+
+    /// The figures of a tracked frame's report that come after its mapping: the mapping queue,
+    /// the pose, the running ATE.
+    fn close_report(&mut self, report: &mut FrameReport) {
         let queue = self.mapping.unpublished();
         report.mapping_queue = queue;
         self.counts.queue_sum += queue;
@@ -409,7 +390,6 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             let align = if self.cfg.mode == Mode::Rgbd { Alignment::Se3 } else { Alignment::Sim3 };
             report.running_ate_m = metrics::ate(gt, &self.trajectory(), align, metrics::DEFAULT_MAX_TIME_DIFF).ok().map(|r| r.rmse);
         }
-        Ok(report)
     }
 
     /// Ends the input, and returns the report of the newest frame where this changed what was

@@ -123,6 +123,24 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         Ok(report)
     }
 
+    /// Monocular initial phase: whether the young map lost the camera at the frame just solved
+    /// (`failed`, or a pose `camera_from_world` the image motion contradicts), and why; it is
+    /// then discarded and the bootstrap restarts at the frame. A map started at a constant
+    /// depth (no two-view pose) is not checked: its depth is a guess the image motion would
+    /// contradict (the caller checks only a bootstrapped map).
+    pub(super) fn young_map_lost(&mut self, camera_from_world: Se3, failed: bool) -> Option<String> {
+        if failed {
+            return Some("the pose solve failed".to_string());
+        }
+        let c = self.mono.frame_tracks.check(camera_from_world, &self.intrinsics);
+        c.lost().then(|| {
+            format!(
+                "{} of {} corners followed from the previous tracked frame, {} of {} with map depth where the tracked pose puts them",
+                c.followed, c.corners, c.consistent, c.compared
+            )
+        })
+    }
+
     /// Monocular, while the map holds at most `mapping.mono_init_keyframes` information
     /// keyframes: each tracked pose is checked, and a lost camera restarts the bootstrap.
     pub(super) fn in_initial_phase(&self) -> bool {

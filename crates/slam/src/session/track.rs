@@ -1,11 +1,11 @@
 //! The tracking step of a session: the motion model's prediction, the pose solve from it and
 //! from the still start, relocalisation against window keyframes, and the poses mapping refines.
 
-use super::Session;
+use super::{FrameReport, Session};
 use super::verdict::{Distrust, JumpCheck, improves_on, judge_solve, median, still_start};
 use crate::tracking::{FramePyramid, TrackResult, track};
 use crate::{MotionModel, SlamError};
-use motiongs_core::{Rasterizer, Se3};
+use motiongs_core::{DepthImage, Frame, Rasterizer, Se3};
 
 pub(super) struct Tracked {
     pub(super) frame: usize,
@@ -73,7 +73,47 @@ impl std::fmt::Display for TrackingFailure {
     }
 }
 
+/// A frame's solved pose and what the keyframe policy needs of it.
+pub(super) struct SolvedPose {
+    pub(super) camera_from_world: Se3,
+    /// Lineage ids of the Gaussians visible at the pose (empty for a lost frame).
+    pub(super) visible: Vec<u32>,
+    pub(super) exposure: [f32; 2],
+    pub(super) coverage: f32,
+}
+
 impl<R: Rasterizer + Send + 'static> Session<R> {
+    /// The frame's pose: the identity for the first frame, otherwise solved from the motion
+    /// model's prediction (or the bootstrap's guess) by [`Session::track_or_relocalise`]; a
+    /// lost frame keeps the prediction, is counted and reported, and resets the motion filter.
+    pub(super) fn track_pose(&mut self, frame: &Frame, depth: Option<&DepthImage>, report: &mut FrameReport) -> Result<SolvedPose, SlamError> {
+        let (i, k) = (frame.index, self.intrinsics);
+        if self.tracked.is_empty() {
+            return Ok(SolvedPose { camera_from_world: Se3::IDENTITY, visible: Vec::new(), exposure: [0.0f32; 2], coverage: 1.0 });
+        }
+        let init = match self.mono.guesses.iter().position(|g| g.0 == i) {
+            Some(g) => self.mono.guesses.swap_remove(g).1,
+            None => predict(&self.tracked, i, self.cfg.tracking.motion_model),
+        };
+        let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.levels_for(k.width));
+        Ok(match self.track_or_relocalise(i, &pyramid, init)? {
+            Ok(r) => {
+                report.tracking_iterations = r.iterations;
+                self.losses.push(r.loss);
+                SolvedPose { camera_from_world: r.camera_from_world, visible: r.visible, exposure: r.exposure, coverage: r.coverage }
+            }
+            Err(failure) => {
+                tracing::warn!(frame = i, %failure, "tracking failure; keeping the motion-model pose, not mapped");
+                self.counts.failures += 1;
+                self.lost.push(i);
+                report.tracking_failure = true;
+                report.tracking_iterations = failure.iterations;
+                self.policy.reset_motion();
+                SolvedPose { camera_from_world: init, visible: Vec::new(), exposure: [0.0; 2], coverage: 0.0 }
+            }
+        })
+    }
+
     /// Tracks a frame from the motion model's `init` and, where `tracking.still_start` asks,
     /// also from the previous tracked pose ([`still_start`]), keeping the lower-loss solve
     /// that passes the checks of [`Session::judge`] ([`improves_on`]). When neither passes, the
