@@ -26,20 +26,23 @@
 //! than a higher contribution threshold within a run's ~10^3 iterations; it is not on main
 //! (BENCHMARKS.md, "What compacts the map"; branch `exp/existence-mask`).
 
-use crate::photo_ba::{self, BaConfig, BaFrame, BaPoint, PoseFreedom};
 use crate::losses::{DepthResidual, LossWeights, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
-use crate::stereo::{self, DepthEstimate, GrayImage, StereoConfig, StereoView};
 use crate::solve::Adam;
 use crate::{MappingConfig, Mode, SlamError};
-use glam::{DVec3, Vec3};
-use motiongs_core::metrics::upper_median;
 use motiongs_core::{
-    DepthImage, Gaussian, GaussianAdam, GaussianCloud, GaussianGrads, Intrinsics, LearningRates, MaskMode, Optimizer,
-    OutputGrads, Rasterizer, RenderOutput, RgbImage, SH_C0, Se3, SplitMix64, View, logit, retain_flagged, sigmoid,
+    DepthImage, GaussianAdam, GaussianCloud, GaussianGrads, Intrinsics, LearningRates, MaskMode, Optimizer,
+    OutputGrads, Rasterizer, RenderOutput, RgbImage, Se3, SplitMix64, View, sigmoid,
 };
+use glam::Vec3;
 use rayon::prelude::*;
 use std::ops::Range;
 use std::collections::HashMap;
+
+mod densify;
+mod grow;
+mod window_ba;
+
+pub use grow::knn_mean_distance;
 
 /// Gaussians per parallel task of the densification statistics.
 const STATS_CHUNK: usize = 4096;
@@ -75,24 +78,6 @@ pub struct StereoPartner {
     /// `T_cw`, in the map's frame and scale.
     pub camera_from_world: Se3,
 }
-
-/// Monocular depth search: an earlier keyframe is a source when its baseline to the new
-/// keyframe, relative to the scene's median depth, lies in this range (too short: no depth
-/// resolution; too long: the views differ too much for a fronto-parallel patch).
-const STEREO_BASELINE_RATIO: (f64, f64) = (0.01, 0.5);
-/// Monocular: the depth search also runs on every this-many-th pixel of each row and column,
-/// for the keyframe's depth term.
-const DEPTH_TERM_STRIDE: usize = 4;
-/// Monocular bundle adjustment: points are picked one per cell of this many pixels (at the
-/// depth search's resolution) ...
-const BA_CELL: usize = 8;
-/// ... where the luminance gradient (central differences) is at least this.
-const BA_MIN_GRADIENT: f32 = 4.0 / 255.0;
-/// Monocular growth: relative jitter of the depth given to pixels the search rejected.
-const FALLBACK_DEPTH_JITTER: f32 = 0.2;
-/// Monocular growth: a rejected pixel takes the rendered depth where the map covers it at
-/// least this much.
-const FALLBACK_RENDERED_OPACITY: f32 = 0.1;
 
 /// Counters mapping reports.
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -281,220 +266,6 @@ impl<R: Rasterizer> Mapper<R> {
         Ok(())
     }
 
-    fn median_depth(&self, idx: usize) -> Option<f32> {
-        let kf = &self.keyframes[idx];
-        let mut d: Vec<f32> = kf.depth.as_ref()?.data().iter().copied().filter(|z| DepthImage::is_valid(*z)).collect();
-        if d.is_empty() {
-            return None;
-        }
-        upper_median(&mut d, f32::total_cmp)
-    }
-
-    /// Monocular: depths of keyframe `idx` at `pixels` by the epipolar search
-    /// ([`crate::stereo`]) against its stereo partner and up to `mono_stereo_sources` earlier
-    /// keyframes at a usable baseline, newest first. `scene_depth` centres the search range.
-    fn search_depths(&self, idx: usize, pixels: &[usize], scene_depth: f32) -> Vec<Option<DepthEstimate>> {
-        let kf = &self.keyframes[idx];
-        let centre = kf.camera_from_world.inverse().translation;
-        let depth = scene_depth as f64;
-        let mut images: Vec<(GrayImage, Se3)> = Vec::new();
-        if let Some(p) = &kf.stereo_partner {
-            images.push((GrayImage::from_rgb(&p.rgb), p.camera_from_world));
-        }
-        for other in self.keyframes[..idx].iter().rev() {
-            if images.len() >= self.cfg.mono_stereo_sources + usize::from(kf.stereo_partner.is_some()) {
-                break;
-            }
-            let ratio = (other.camera_from_world.inverse().translation - centre).length() / depth;
-            if ratio >= STEREO_BASELINE_RATIO.0 && ratio <= STEREO_BASELINE_RATIO.1 {
-                images.push((GrayImage::from_rgb(&other.rgb), other.camera_from_world));
-            }
-        }
-        if images.is_empty() {
-            return vec![None; pixels.len()];
-        }
-        let reference = GrayImage::from_rgb(&kf.rgb);
-        let sources: Vec<StereoView<'_>> = images.iter().map(|(g, pose)| StereoView { gray: g, camera_from_world: *pose }).collect();
-        stereo::sweep(StereoView { gray: &reference, camera_from_world: kf.camera_from_world }, &sources, &self.intrinsics, pixels, &StereoConfig { search_width: self.cfg.mono_search_width, ..StereoConfig::around(depth) })
-    }
-
-    /// Monocular: the photometric bundle adjustment ([`crate::photo_ba`]) of the window's
-    /// poses, on images at the depth search's resolution, with points where earlier keyframes'
-    /// depth search found a depth (the strongest gradient per cell). The oldest member and the
-    /// first keyframe stay fixed; a window longer than [`photo_ba::MAX_FRAMES`] gives the
-    /// adjustment its newest members only.
-    fn adjust_window(&mut self) {
-        let start = std::time::Instant::now();
-        let mut factor = 1usize;
-        while self.intrinsics.width as usize / factor > self.cfg.mono_search_width as usize {
-            factor *= 2;
-        }
-        let k = self.intrinsics.downsampled(factor as u32);
-        let (w, cw, ch) = (self.intrinsics.width as usize, k.width as usize, k.height as usize);
-        let members = &self.window[self.window.len().saturating_sub(photo_ba::MAX_FRAMES)..];
-        let mut frames = Vec::with_capacity(members.len());
-        let mut points = Vec::new();
-        for (n, &i) in members.iter().enumerate() {
-            let kf = &self.keyframes[i];
-            let gray = GrayImage::from_rgb(&kf.rgb).downsampled(factor);
-            let held = n == 0 || i == 0 || n + self.cfg.mono_ba_free_poses < members.len();
-            let freedom = if held { PoseFreedom::Fixed } else { PoseFreedom::Free };
-            let frame = BaFrame::new(gray, kf.camera_from_world, freedom);
-            if let Some(depth) = &kf.estimated_depth {
-                let mut host = Vec::new();
-                for cy in (BA_CELL / 2..ch.saturating_sub(BA_CELL / 2)).step_by(BA_CELL) {
-                    for cx in (BA_CELL / 2..cw.saturating_sub(BA_CELL / 2)).step_by(BA_CELL) {
-                        // The strongest gradient of the cell where the search found a depth.
-                        let mut best: Option<(f32, usize, usize, f32)> = None;
-                        for y in cy - BA_CELL / 2..cy + BA_CELL / 2 {
-                            for x in cx - BA_CELL / 2..cx + BA_CELL / 2 {
-                                let z = depth.data()[(y * factor) * w + x * factor];
-                                let g = frame.gradient_sq(x, y);
-                                if z > 0.0 && g >= BA_MIN_GRADIENT * BA_MIN_GRADIENT && best.is_none_or(|b| g > b.0) {
-                                    best = Some((g, x, y, z));
-                                }
-                            }
-                        }
-                        if let Some((g, x, y, z)) = best {
-                            host.push((g, BaPoint { host: n, pixel: (x, y), inv_depth: 1.0 / z as f64 }));
-                        }
-                    }
-                }
-                host.sort_by(|a, b| b.0.total_cmp(&a.0));
-                points.extend(host.into_iter().take(self.cfg.mono_ba_points).map(|(_, p)| p));
-            }
-            frames.push(frame);
-        }
-        if points.is_empty() || frames.iter().all(|f| f.freedom == PoseFreedom::Fixed) {
-            return;
-        }
-        let report = photo_ba::adjust(&mut frames, &mut points, &k, &BaConfig { iterations: self.cfg.mono_ba_iterations, ..Default::default() });
-        tracing::debug!(?report, points = points.len(), "window bundle adjustment");
-        for (&i, f) in members.iter().zip(&frames) {
-            self.keyframes[i].camera_from_world = f.camera_from_world;
-        }
-        self.stats.bundle_adjustments += 1;
-        self.stats.bundle_adjustment_seconds += start.elapsed().as_secs_f64();
-    }
-
-    /// Back-projects new Gaussians where the map does not explain keyframe `idx` yet.
-    fn grow(&mut self, idx: usize) -> Result<(), SlamError> {
-        let view = self.view_of(&self.keyframes[idx]);
-        self.raster.forward(&view, &self.cloud, &mut self.out).map_err(SlamError::raster)?;
-        let kf = &self.keyframes[idx];
-        let (w, h) = (self.intrinsics.width as usize, self.intrinsics.height as usize);
-        // Depth error statistics where both exist.
-        let mut errs: Vec<f32> = Vec::new();
-        if let Some(d) = &kf.depth {
-            for i in 0..w * h {
-                let (o, z) = (self.out.opacity[i], d.data()[i]);
-                if o > 0.5 && DepthImage::is_valid(z) {
-                    errs.push((self.out.depth[i] / o - z).abs());
-                }
-            }
-        }
-        let median_err = upper_median(&mut errs, f32::total_cmp).unwrap_or(f32::INFINITY);
-        // Monocular: depth around the median rendered depth (or the configured prior).
-        let mono_depth = {
-            let mut rd: Vec<f32> = (0..w * h).filter(|&i| self.out.opacity[i] > 0.5).map(|i| self.out.depth[i] / self.out.opacity[i]).collect();
-            upper_median(&mut rd, f32::total_cmp).unwrap_or(self.cfg.mono_initial_depth)
-        };
-        let world_from_camera = kf.camera_from_world.inverse();
-        // (point, colour, depth, depth standard deviation: 0 when measured by the sensor)
-        let mut points: Vec<(Vec3, [f32; 3], f32, f32)> = Vec::new();
-        let step = self.cfg.subsample.max(1);
-        let rgb = kf.rgb.data();
-        let unproject = |i: usize, z: f32| {
-            let (u, v) = ((i % w) as f64, (i / w) as f64);
-            world_from_camera.act(self.intrinsics.unproject(u, v, z as f64)).as_vec3()
-        };
-        let colour = |i: usize| [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]];
-        let mut estimated_depth = None;
-        match (&kf.depth, self.mode) {
-            (Some(d), Mode::Rgbd) => {
-                for i in 0..w * h {
-                    if self.rng.below(step) != 0 {
-                        continue;
-                    }
-                    let o = self.out.opacity[i];
-                    let z = d.data()[i];
-                    if !DepthImage::is_valid(z) {
-                        continue;
-                    }
-                    let err = if o > 0.5 { (self.out.depth[i] / o - z).abs() } else { f32::INFINITY };
-                    if !(o < self.cfg.grow_opacity || err > self.cfg.grow_depth_ratio * median_err) {
-                        continue;
-                    }
-                    points.push((unproject(i, z), colour(i), z, 0.0));
-                }
-            }
-            _ => {
-                // The depth search runs on the growth candidates and a regular grid (the
-                // keyframe's depth term); only candidates grow.
-                // `candidates` index into `searched`.
-                let mut candidates = Vec::new();
-                let mut searched = Vec::new();
-                for i in 0..w * h {
-                    let grows = self.rng.below(step) == 0 && self.out.opacity[i] < self.cfg.grow_opacity;
-                    if grows {
-                        candidates.push(searched.len());
-                    }
-                    if grows || ((i % w) % DEPTH_TERM_STRIDE == 0 && (i / w) % DEPTH_TERM_STRIDE == 0) {
-                        searched.push(i);
-                    }
-                }
-                let all = self.search_depths(idx, &searched, mono_depth);
-                let mut estimated = DepthImage::new(w as u32, h as u32);
-                for (&i, e) in searched.iter().zip(&all) {
-                    if let Some(e) = e {
-                        estimated.data_mut()[i] = e.depth;
-                    }
-                }
-                let mut found: Vec<f32> = all.iter().flatten().map(|e| e.depth).collect();
-                let typical = upper_median(&mut found, f32::total_cmp).unwrap_or(mono_depth);
-                self.stats.depth_searched += searched.len();
-                self.stats.depth_found += all.iter().filter(|e| e.is_some()).count();
-                estimated_depth = (!found.is_empty()).then_some(estimated);
-                for &k in &candidates {
-                    let i = searched[k];
-                    let o = self.out.opacity[i];
-                    let (z, sigma_z) = match all[k] {
-                        Some(e) => (e.depth, e.depth * e.depth * e.inv_depth_sigma),
-                        None => {
-                            let base = if o > FALLBACK_RENDERED_OPACITY { self.out.depth[i] / o } else { typical };
-                            (base * (1.0 + FALLBACK_DEPTH_JITTER * (self.rng.uniform() - 0.5)), f32::INFINITY)
-                        }
-                    };
-                    points.push((unproject(i, z), colour(i), z, sigma_z));
-                }
-            }
-        }
-        self.keyframes[idx].estimated_depth = estimated_depth;
-        if points.is_empty() {
-            return Ok(());
-        }
-        let nn = knn_mean_distance(&points.iter().map(|p| p.0).collect::<Vec<_>>(), 3);
-        let fallback = |z: f32| z / self.intrinsics.fx as f32 * (step as f32).sqrt();
-        let mut added = GaussianCloud::new(0, if self.cloud.mask_logits().is_some() { MaskMode::Masked } else { MaskMode::Unmasked });
-        for ((p, c, z, sigma_z), d) in points.iter().zip(&nn) {
-            let sigma = if d.is_finite() && *d > 0.0 { d.min(4.0 * fallback(*z)) } else { fallback(*z) };
-            // An uncertain depth starts as a larger Gaussian (up to the same cap).
-            let sigma = sigma.max(sigma_z.min(4.0 * fallback(*z)));
-            let mut g = Gaussian::isotropic(p.to_array(), sigma.max(1e-4), 0.5, *c);
-            g.sh = vec![c.map(|x| (x - 0.5) / SH_C0)];
-            g.mask_logit = logit(0.73);
-            added.push(&g)?;
-        }
-        let n = added.len();
-        self.cloud.append(&added)?;
-        self.adam.append(n);
-        self.grad_accum.resize(self.cloud.len(), 0.0);
-        self.grad_count.resize(self.cloud.len(), 0);
-        self.max_radius.resize(self.cloud.len(), 0.0);
-        self.stats.grown += n;
-        Ok(())
-    }
-
     /// One loss evaluation and backward on keyframe `idx`; gradients added to `self.total`,
     /// the pose gradient returned.
     fn step_keyframe(&mut self, idx: usize, objective: Objective) -> Result<[f64; 6], SlamError> {
@@ -623,103 +394,9 @@ impl<R: Rasterizer> Mapper<R> {
         }
     }
 
-    fn densify_and_prune(&mut self) -> Result<(), SlamError> {
-        let n = self.cloud.len();
-        let extent = self.extent;
-        let mut extra = GaussianCloud::new(self.cloud.sh_degree(), if self.cloud.mask_logits().is_some() { MaskMode::Masked } else { MaskMode::Unmasked });
-        let mut split_src = vec![false; n];
-        // Clones and split children inherit their source's lineage id.
-        let mut parents = Vec::new();
-        // Candidates: above the gradient threshold. Each adds one Gaussian net (a clone one, a
-        // split two children in place of its source); under a budget the strongest gradients
-        // go first and the rest wait.
-        let avg = |i: usize| if self.grad_count[i] > 0 { self.grad_accum[i] / self.grad_count[i] as f32 } else { 0.0 };
-        let mut candidates: Vec<usize> = (0..n).filter(|&i| avg(i) > self.cfg.densify_grad).collect();
-        if self.cfg.max_gaussians > 0 {
-            let room = self.cfg.max_gaussians.saturating_sub(n);
-            if candidates.len() > room {
-                candidates.sort_by(|&a, &b| avg(b).total_cmp(&avg(a)).then(a.cmp(&b)));
-                candidates.truncate(room);
-                candidates.sort_unstable();
-                self.stats.densify_deferred += 1;
-            }
-        }
-        for i in candidates {
-            {
-                let g = self.cloud.gaussian(i);
-                let max_scale = g.log_scale.iter().copied().fold(f32::NEG_INFINITY, f32::max).exp();
-                if max_scale <= 0.01 * extent {
-                    extra.push(&g)?;
-                    parents.push(i);
-                } else {
-                    split_src[i] = true;
-                    let r = motiongs_core::So3::from_quat(glam::DQuat::from_xyzw(g.rotation[1] as f64, g.rotation[2] as f64, g.rotation[3] as f64, g.rotation[0] as f64));
-                    for _ in 0..2 {
-                        let local = DVec3::new(
-                            (self.rng.normal() * g.log_scale[0].exp()) as f64,
-                            (self.rng.normal() * g.log_scale[1].exp()) as f64,
-                            (self.rng.normal() * g.log_scale[2].exp()) as f64,
-                        );
-                        let off = r.map_or(local, |r| r.act(local));
-                        let mut c = g.clone();
-                        c.mean = [g.mean[0] + off.x as f32, g.mean[1] + off.y as f32, g.mean[2] + off.z as f32];
-                        c.log_scale = g.log_scale.map(|l| l - 1.6f32.ln());
-                        extra.push(&c)?;
-                        parents.push(i);
-                    }
-                }
-            }
-        }
-        // Prune: low opacity, too large on screen or in the world, masked out, split sources.
-        let eps = self.cfg.mask_threshold;
-        let mut keep = vec![true; n];
-        let mut by_mask = 0;
-        for i in 0..n {
-            let opacity = sigmoid(self.cloud.opacity_logits()[i]);
-            let max_scale = self.cloud.log_scales()[i].iter().copied().fold(f32::NEG_INFINITY, f32::max).exp();
-            let masked_out = self.cloud.mask_logits().is_some_and(|m| !(sigmoid(m[i]) > eps));
-            by_mask += masked_out as usize;
-            if split_src[i]
-                || !(opacity >= self.cfg.prune_opacity)
-                || self.max_radius[i] > self.cfg.prune_screen_radius
-                || max_scale > self.cfg.prune_world_size * extent
-                || masked_out
-            {
-                keep[i] = false;
-            }
-        }
-        let added = extra.len();
-        self.cloud.append_derived(&extra, &parents)?;
-        self.adam.append(added);
-        keep.resize(self.cloud.len(), true);
-        // The statistics start over with each densification interval.
-        for v in [&mut self.grad_accum, &mut self.max_radius] {
-            v.clear();
-            v.resize(self.cloud.len(), 0.0);
-        }
-        self.grad_count.clear();
-        self.grad_count.resize(self.cloud.len(), 0);
-        let removed = self.retain_gaussians(&keep);
-        self.stats.densified += added;
-        self.stats.pruned += removed;
-        self.stats.pruned_by_mask += by_mask;
-        Ok(())
-    }
-
     /// The keyframe of the next colour-refinement iteration (see [`next_in_passes`]).
     fn next_refine_view(&mut self) -> usize {
         next_in_passes(&mut self.refine_order, self.keyframes.len(), &mut self.rng)
-    }
-
-    /// Keeps Gaussian `i` where `keep[i]`, in the cloud and in everything kept per Gaussian
-    /// (Adam's moments, the densification statistics); returns how many went.
-    fn retain_gaussians(&mut self, keep: &[bool]) -> usize {
-        let removed = self.cloud.retain(keep);
-        self.adam.retain(keep);
-        retain_flagged(&mut self.grad_accum, keep, 1);
-        retain_flagged(&mut self.grad_count, keep, 1);
-        retain_flagged(&mut self.max_radius, keep, 1);
-        removed
     }
 
     /// The final refinement: colour refinement over all keyframes, then redundant (masked-out)
@@ -736,62 +413,6 @@ impl<R: Rasterizer> Mapper<R> {
         Ok(())
     }
 
-    /// Drops the Gaussians whose largest contribution to a keyframe is below
-    /// `mapping.prune_contribution` of its pixels (nothing at 0).
-    fn prune_by_contribution(&mut self) -> Result<(), SlamError> {
-        let pixels = self.intrinsics.width as f64 * self.intrinsics.height as f64;
-        let threshold = (self.cfg.prune_contribution as f64 * pixels) as f32;
-        if !(threshold > 0.0) || self.cloud.is_empty() {
-            return Ok(());
-        }
-        let contribution = self.max_contributions()?;
-        let keep: Vec<bool> = contribution.iter().map(|c| *c >= threshold).collect();
-        let removed = self.retain_gaussians(&keep);
-        tracing::debug!(removed, kept = self.cloud.len(), threshold_px = threshold, "final refinement: pruned by contribution");
-        self.stats.pruned += removed;
-        self.stats.pruned_by_contribution += removed;
-        Ok(())
-    }
-
-    /// Each Gaussian's largest contribution to one keyframe's image: the sum over that
-    /// keyframe's pixels of its blending weight `alpha * T` (LightGaussian's global
-    /// significance without its volume factor), in pixels. It renders a copy of the map whose
-    /// colours are all 0.5, so that the clamp at 0 never cuts and the gradient of the red
-    /// channel's sum with respect to `sh_0` is `C0 * sum alpha T`: any backend's backward
-    /// gives it.
-    fn max_contributions(&mut self) -> Result<Vec<f32>, SlamError> {
-        let mut probe = self.cloud.clone();
-        probe.params_mut().sh.fill([0.0; 3]);
-        let coeffs = probe.coeffs();
-        let mut best = vec![0.0f32; probe.len()];
-        for idx in 0..self.keyframes.len() {
-            let view = self.view_of(&self.keyframes[idx]);
-            self.raster.forward(&view, &probe, &mut self.out).map_err(SlamError::raster)?;
-            self.d_color.clear();
-            self.d_color.resize(self.out.color.len(), 0.0);
-            self.d_color.iter_mut().step_by(3).for_each(|g| *g = 1.0);
-            let d_out = OutputGrads { color: &self.d_color, depth: None, opacity: None };
-            self.raster.backward(&view, &probe, &d_out, &mut self.grads).map_err(SlamError::raster)?;
-            for (b, g) in best.iter_mut().zip(self.grads.sh.chunks_exact(coeffs)) {
-                *b = b.max(g[0][0] / SH_C0);
-            }
-        }
-        Ok(best)
-    }
-
-    /// Drops the masked-out Gaussians and then the masks: the map from here on is the one
-    /// written out.
-    fn drop_masks(&mut self) {
-        if let Some(m) = self.cloud.mask_logits() {
-            let eps = self.cfg.mask_threshold;
-            let keep: Vec<bool> = m.iter().map(|b| sigmoid(*b) > eps).collect();
-            let removed = self.retain_gaussians(&keep);
-            self.stats.pruned += removed;
-            self.stats.pruned_by_mask += removed;
-            self.cloud.discard_masks();
-        }
-    }
-
     /// Refined poses of every information keyframe: `(frame, T_cw)`.
     pub fn poses(&self) -> Vec<(usize, Se3)> {
         self.keyframes.iter().map(|k| (k.frame, k.camera_from_world)).collect()
@@ -802,67 +423,6 @@ impl<R: Rasterizer> Mapper<R> {
         let view = View { camera_from_world, intrinsics: self.intrinsics, ..self.base_view };
         self.raster.forward(&view, &self.cloud, out).map_err(SlamError::raster)
     }
-}
-
-/// Mean distance of each point to its `k` nearest neighbours (a voxel hash; `INFINITY` for a
-/// point alone).
-pub fn knn_mean_distance(points: &[Vec3], k: usize) -> Vec<f32> {
-    if points.len() < 2 {
-        return vec![f32::INFINITY; points.len()];
-    }
-    // Cell size from the bounding box and count: about 2 points a cell on a surface.
-    let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
-    for p in points {
-        lo = lo.min(*p);
-        hi = hi.max(*p);
-    }
-    let ext = (hi - lo).max(Vec3::splat(1e-6));
-    let area = ext.x * ext.y + ext.y * ext.z + ext.x * ext.z;
-    let cell = (2.0 * area / points.len() as f32).sqrt().max(1e-5);
-    let key = |p: Vec3| {
-        let q = ((p - lo) / cell).floor();
-        (q.x as i32, q.y as i32, q.z as i32)
-    };
-    let mut grid: HashMap<(i32, i32, i32), Vec<u32>> = HashMap::new();
-    for (i, p) in points.iter().enumerate() {
-        grid.entry(key(*p)).or_default().push(i as u32);
-    }
-    points
-        .iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let c = key(*p);
-            let mut best = vec![f32::INFINITY; k];
-            for ring in 1i32..4 {
-                for dz in -ring..=ring {
-                    for dy in -ring..=ring {
-                        for dx in -ring..=ring {
-                            // Only the shell: inner cells were searched by the smaller rings.
-                            if dx.abs().max(dy.abs()).max(dz.abs()) != ring && ring > 1 {
-                                continue;
-                            }
-                            if let Some(ids) = grid.get(&(c.0 + dx, c.1 + dy, c.2 + dz)) {
-                                for &j in ids {
-                                    if j as usize != i {
-                                        let d = p.distance(points[j as usize]);
-                                        if d < best[k - 1] && !best.contains(&d) {
-                                            best[k - 1] = d;
-                                            best.sort_by(f32::total_cmp);
-                                        }
-                                    }
-                                }
-                            }
-                        }
-                    }
-                }
-                if best[k - 1] <= ring as f32 * cell {
-                    break;
-                }
-            }
-            let found: Vec<f32> = best.into_iter().filter(|d| d.is_finite()).collect();
-            if found.is_empty() { f32::INFINITY } else { found.iter().sum::<f32>() / found.len() as f32 }
-        })
-        .collect()
 }
 
 /// Keeps `views` of `ids`: the one at `keep` (the newest keyframe, whose region mapping has
@@ -902,6 +462,8 @@ fn next_in_passes(pending: &mut Vec<usize>, n: usize, rng: &mut SplitMix64) -> u
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::photo_ba;
+    use motiongs_core::Gaussian;
 
     /// A mapper over `gaussians` with a keyframe at each of `camera_from_world`, 96x96, focal
     /// length 100 px.
