@@ -1,0 +1,242 @@
+//! The default configurations: each section's defaults (the paper's reference values where it
+//! gives them), and one preset per dataset family with the constants it was chosen by (each with
+//! its measurement).
+
+use super::{FramePoses, InputConfig, KeyframeConfig, MappingConfig, Mode, MotionModel, SlamConfig, Solver, StillStart, Threads, TrackingConfig, WarmStart};
+use serde::{Deserialize, Serialize};
+
+/// The default configurations, one per dataset family. A configuration file fills the fields it
+/// leaves out from the preset of the dataset it runs on ([`SlamConfig::from_toml_over`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// [`SlamConfig::tum`].
+    Tum,
+    /// [`SlamConfig::replica`].
+    Replica,
+    /// [`SlamConfig::synthetic`].
+    Synthetic,
+    /// [`SlamConfig::tum`] in monocular mode.
+    TumMono,
+    /// [`SlamConfig::replica`] in monocular mode.
+    ReplicaMono,
+    /// [`SlamConfig::synthetic`] in monocular mode.
+    SyntheticMono,
+}
+
+impl Preset {
+    /// The configuration of this preset.
+    pub fn config(self) -> SlamConfig {
+        match self {
+            Preset::Tum => SlamConfig::tum(),
+            Preset::Replica => SlamConfig::replica(),
+            Preset::Synthetic => SlamConfig::synthetic(),
+            Preset::TumMono => SlamConfig { mode: Mode::Mono, ..SlamConfig::tum() },
+            Preset::ReplicaMono => SlamConfig { mode: Mode::Mono, ..SlamConfig::replica() },
+            Preset::SyntheticMono => SlamConfig { mode: Mode::Mono, ..SlamConfig::synthetic() },
+        }
+    }
+    /// Lower-case name, as in TOML and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Tum => "tum",
+            Preset::Replica => "replica",
+            Preset::Synthetic => "synthetic",
+            Preset::TumMono => "tum-mono",
+            Preset::ReplicaMono => "replica-mono",
+            Preset::SyntheticMono => "synthetic-mono",
+        }
+    }
+}
+
+/// Joint-optimisation iterations per keyframe of the `tum` preset: the coverage trigger makes
+/// keyframes several times as frequent on fast rotations, and on fr1_rpy's first 60 frames 40
+/// iterations gave 2.69 cm keyframe ATE in 186 s where 75 gave 4.38 cm in 324 s
+/// (BENCHMARKS.md, "Real data: TUM fr1_rpy").
+const TUM_MAPPING_ITERATIONS: usize = 40;
+
+/// The `tum` preset's densification budget (`mapping.max_gaussians`; 5.6 MB at SH degree 0).
+/// Without one, fr1_rpy's first 455 frames densified 898k times (Kinect noise, blur and
+/// exposure keep the gradients high), ended at 226k Gaussians and 19.6 s of mapping a keyframe
+/// (BENCHMARKS.md, "Real data: TUM fr1_rpy").
+const TUM_MAX_GAUSSIANS: usize = 100_000;
+
+/// The `tum` preset's jump bounds per frame since the previous tracked frame
+/// (`tracking.max_correction_*_per_frame`): a hand-held Kinect at 30 Hz corrects the motion
+/// model by a few degrees and centimetres a frame; on fr1_rpy the default tracker's undetected
+/// jumps were 10-20 cm and 3-5 deg within one frame (BENCHMARKS.md, "Real data: TUM fr1_rpy").
+const TUM_MAX_CORRECTION_DEG_PER_FRAME: f64 = 8.0;
+/// See [`TUM_MAX_CORRECTION_DEG_PER_FRAME`] (metres).
+const TUM_MAX_CORRECTION_M_PER_FRAME: f64 = 0.05;
+
+impl SlamConfig {
+    /// TUM RGB-D defaults (window 8, overlap 0.3, colour weight 0.9, exposure on), chosen on
+    /// the real fr1_rpy sequence (docs/paper.md): frames used at half resolution
+    /// (`input.downscale = 2`, 320x240: DVO's and DROID-SLAM's working size on TUM), and a
+    /// keyframe whenever the map covers less than 90% of the view (`keyframes.min_coverage`:
+    /// without it the map stayed one keyframe wide while fr1_rpy turned 65 deg away).
+    pub fn tum() -> Self {
+        Self {
+            mode: Mode::Rgbd,
+            threads: Threads::Dual,
+            seed: 0,
+            input: InputConfig { downscale: 2 },
+            tracking: TrackingConfig {
+                max_correction_rotation_deg_per_frame: TUM_MAX_CORRECTION_DEG_PER_FRAME,
+                max_correction_translation_per_frame: TUM_MAX_CORRECTION_M_PER_FRAME,
+                // A hand-held camera reverses where it slows down, which is where the motion
+                // filter skips frames: fr1_rpy's jumps of 5-6.5 cm at frames 165 and 254 went
+                // (BENCHMARKS.md, "A second start after untracked frames").
+                still_start: StillStart::AfterGap,
+                ..TrackingConfig::default()
+            },
+            // The motion filter measures in cells of 1/8 of the image it sees: at half
+            // resolution half the threshold is the same motion (12 px at 640x480, as 1.5 at
+            // full resolution was).
+            keyframes: KeyframeConfig { motion_threshold: 0.75, ..KeyframeConfig::default() },
+            mapping: MappingConfig { iterations: TUM_MAPPING_ITERATIONS, max_gaussians: TUM_MAX_GAUSSIANS, ..MappingConfig::default() },
+            eval: crate::EvalConfig::default(),
+        }
+    }
+
+    /// Replica defaults (window 10, overlap 0.4, colour weight 0.95).
+    pub fn replica() -> Self {
+        let mut c = Self::tum();
+        // Not measured on Replica (nor on the synthetic room that derives from it): the
+        // camera's resolution and no coverage trigger, the figures of BENCHMARKS.md as they were.
+        c.input.downscale = 1;
+        c.keyframes.motion_threshold = KeyframeConfig::default().motion_threshold;
+        c.keyframes.min_coverage = 0.0;
+        c.mapping.iterations = MappingConfig::default().iterations;
+        c.mapping.max_gaussians = MappingConfig::default().max_gaussians;
+        c.tracking.max_correction_rotation_deg_per_frame = TrackingConfig::default().max_correction_rotation_deg_per_frame;
+        c.tracking.max_correction_translation_per_frame = TrackingConfig::default().max_correction_translation_per_frame;
+        c.tracking.still_start = TrackingConfig::default().still_start;
+        c.tracking.color_weight = 0.95;
+        c.tracking.exposure = false;
+        c.keyframes.window_size = 10;
+        c.keyframes.overlap_threshold = 0.4;
+        c.mapping.color_weight = 0.95;
+        c
+    }
+
+    /// Synthetic room defaults (exact depth, fixed exposure, small images).
+    pub fn synthetic() -> Self {
+        let mut c = Self::replica();
+        c.keyframes.motion_threshold = 1.0;
+        c.keyframes.max_motion_interval = 6;
+        c.keyframes.min_mapping_distance = 12;
+        c.keyframes.window_size = 8;
+        c.mapping.subsample = 8;
+        c
+    }
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        Self {
+            solver: Solver::Auto,
+            gauss_newton_iterations: 10,
+            warm_start: WarmStart::RenderAlign,
+            warm_start_iterations: 20,
+            warm_start_max_width: 320,
+            rasterizer_levels: 1,
+            rasterizer_evaluations: 2,
+            huber_color: 0.02,
+            huber_depth: 0.01,
+            damping: 1e-4,
+            max_step_translation: 0.01,
+            max_step_rotation: 0.01,
+            lr_rotation: 0.003,
+            lr_translation: 0.001,
+            iterations: 100,
+            convergence: 1e-4,
+            color_weight: 0.9,
+            depth_opacity_min: 0.95,
+            depth_residual: crate::losses::DepthResidual::OpacityMask,
+            depth_noise: crate::losses::DepthNoise::Uniform,
+            motion_model: MotionModel::LastMotion,
+            still_start: StillStart::Never,
+            gradient_mask: true,
+            exposure: true,
+            pyramid_levels: 4,
+            pyramid_coarsest_width: 80,
+            failure_ratio: 10.0,
+            max_correction_rotation_deg_per_frame: 20.0,
+            max_correction_translation_per_frame: 0.2,
+            min_tracking_coverage: 0.25,
+            motion_prior_translation: 0.0,
+            motion_prior_rotation: 0.0,
+        }
+    }
+}
+
+impl Default for KeyframeConfig {
+    fn default() -> Self {
+        Self {
+            policy: "dual".into(),
+            motion_threshold: 1.5,
+            max_motion_interval: 10,
+            rc_threshold: 0.15,
+            min_mapping_distance: 30,
+            min_coverage: 0.9,
+            window_size: 8,
+            overlap_threshold: 0.3,
+            min_displacement: 0.02,
+            k: 5,
+            droid_weights: None,
+        }
+    }
+}
+
+impl Default for MappingConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 75,
+            max_keyframes_ahead: 0,
+            seconds_per_keyframe: 0.0,
+            random_older: 2,
+            views_per_iteration: 3,
+            subsample: 16,
+            grow_opacity: 0.5,
+            grow_depth_ratio: 10.0,
+            mono_initial_depth: 2.0,
+            mono_init_parallax_deg: 2.0,
+            mono_init_max_frames: 60,
+            mono_init_keyframes: 8,
+            mono_stereo_sources: 5,
+            mono_search_width: 320,
+            mono_ba_iterations: 12,
+            mono_ba_points: 400,
+            mono_ba_free_poses: 10_000,
+            frame_poses: FramePoses::Auto,
+            isotropic_weight: 10.0,
+            scale_regulariser: crate::losses::ScaleRegulariser::Isotropic,
+            color_weight: 0.9,
+            lr_means: 1.6e-4,
+            lr_color: 0.0025,
+            lr_opacity: 0.05,
+            lr_scales: 0.005,
+            lr_rotation: 0.001,
+            pose_lr_fraction: 0.5,
+            optimised_poses: 3,
+            mask: true,
+            lr_mask: 0.01,
+            mask_threshold: 0.01,
+            mask_weight: 5e-4,
+            densify_every: 30,
+            densify_grad: 0.0002,
+            max_gaussians: 0,
+            prune_opacity: 0.005,
+            prune_screen_radius: 20.0,
+            prune_world_size: 0.1,
+            color_refine_every: 4,
+            color_refine_iterations: 20,
+            ssim_weight: 0.2,
+            final_iterations: 400,
+            final_densify_fraction: 0.25,
+            final_mask_fraction: 0.25,
+            prune_contribution: 1.0 / (640.0 * 480.0),
+        }
+    }
+}
