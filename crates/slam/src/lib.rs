@@ -96,17 +96,16 @@
 mod config;
 mod eval;
 mod frame_issue;
+mod frontend;
 pub mod losses;
 pub mod mapping;
 pub mod policy;
-mod mono;
-pub mod photo_ba;
 mod session;
 mod solve;
-pub mod stereo;
 mod system;
 pub mod tracking;
 
+pub use frontend::{photo_ba, stereo};
 pub use eval::{EVAL_INTERVAL, EvalConfig, EvalDescription, EvalProtocol};
 pub use frame_issue::{DepthlessHandling, FrameIssue, FrameProblem};
 pub use config::{FramePoses, InputConfig, KeyframeConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, StillStart, Threads, TrackingConfig, WarmStart};

@@ -524,6 +524,7 @@ fn merge_tables(base: &mut toml::Table, given: toml::Table) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use presets::TUM_MAPPING_ITERATIONS;
 
     #[test]
     fn toml_roundtrip_and_unknown_fields() {

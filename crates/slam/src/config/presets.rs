@@ -53,7 +53,7 @@ impl Preset {
 /// keyframes several times as frequent on fast rotations, and on fr1_rpy's first 60 frames 40
 /// iterations gave 2.69 cm keyframe ATE in 186 s where 75 gave 4.38 cm in 324 s
 /// (BENCHMARKS.md, "Real data: TUM fr1_rpy").
-const TUM_MAPPING_ITERATIONS: usize = 40;
+pub(super) const TUM_MAPPING_ITERATIONS: usize = 40;
 
 /// The `tum` preset's densification budget (`mapping.max_gaussians`; 5.6 MB at SH degree 0).
 /// Without one, fr1_rpy's first 455 frames densified 898k times (Kinect noise, blur and

@@ -4,7 +4,8 @@
 
 use super::{FrameReport, FrameSeconds, Session};
 use crate::mapping::StereoPartner;
-use crate::mono::{self, Bootstrap, FrameTracks, TwoViewPose};
+use crate::frontend::bootstrap::{self, Bootstrap, TwoViewPose};
+use crate::frontend::frame_tracks::FrameTracks;
 use crate::policy::MotionVerdict;
 use crate::stereo::GrayImage;
 use crate::{FrameIssue, FrameProblem, Mode, SlamError};
@@ -66,7 +67,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         state.frames.push((frame, verdict));
         let tracks_left = state.tracks.tracks();
         let out_of_frames = state.frames.len() + state.dropped > m.mono_init_max_frames;
-        if found.is_none() && tracks_left < mono::MIN_INLIERS && !out_of_frames {
+        if found.is_none() && tracks_left < bootstrap::MIN_INLIERS && !out_of_frames {
             // The tracks are lost (a cut, fast motion): start again at the newest frame.
             let Held { mut frames, dropped, .. } = self.mono.held.take().expect("held frames");
             let (newest, newest_verdict) = frames.pop().expect("just pushed");
