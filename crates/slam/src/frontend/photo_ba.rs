@@ -220,26 +220,7 @@ fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intr
                     let target_from_host = target.camera_from_world * world_from_host;
                     let r_th = target_from_host.rotation.matrix();
                     // Whole pattern in view, or the target is skipped for this point.
-                    let mut obs = [(DVec3::ZERO, DVec3::ZERO, 0.0f64); PATTERN.len()];
-                    let mut ok = true;
-                    for (o, &(dx, dy)) in obs.iter_mut().zip(&PATTERN) {
-                        let (u, v) = (p.pixel.0 as f64 + dx as f64, p.pixel.1 as f64 + dy as f64);
-                        let ray = k.unproject(u, v, 1.0);
-                        let point_in_target = target_from_host.act(ray / rho);
-                        if !(point_in_target.z > 1e-6) {
-                            ok = false;
-                            break;
-                        }
-                        let uv = k.project(point_in_target);
-                        if !(target.inside(uv.x, uv.y) && u >= 0.0 && v >= 0.0 && u < host.gray.width() as f64 && v < host.gray.height() as f64) {
-                            ok = false;
-                            break;
-                        }
-                        *o = (ray, point_in_target, host.gray.at(u as usize, v as usize) as f64);
-                    }
-                    if !ok {
-                        continue;
-                    }
+                    let Some(obs) = observe(p, rho, host, target, &target_from_host, k) else { continue };
                     let (hs, ts) = (slots[p.host], slots[t]);
                     let (mut jh_sum, mut jt_sum) = ([0.0f64; 6], [0.0f64; 6]);
                     let mut sq = 0.0;
@@ -254,44 +235,11 @@ fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intr
                             continue;
                         }
                         let w = huber_weight(r, cfg.huber);
-                        let z = pt.z;
-                        // d r / d point_in_target.
-                        let dr = DVec3::new(gx * k.fx / z, gy * k.fy / z, -(gx * k.fx * pt.x + gy * k.fy * pt.y) / (z * z));
-                        // Target: d pt / d tau_t = [I | -[pt]x].
-                        let rot_t = hat(pt) * dr; // (-[pt]x)^T dr
-                        let jt = [dr.x, dr.y, dr.z, rot_t.x, rot_t.y, rot_t.z];
-                        // Host: d pt / d tau_h = -R_th [I | -[X_h]x].
-                        let x_h = ray / rho;
-                        let dr_h = -(r_th.transpose() * dr);
-                        let rot_h = hat(x_h) * dr_h;
-                        let jh = [dr_h.x, dr_h.y, dr_h.z, rot_h.x, rot_h.y, rot_h.z];
-                        // Inverse depth: d pt / d rho = -R_th ray / rho^2.
-                        let jd = dr.dot(r_th * (-ray / (rho * rho)));
+                        let (jt, jh, jd) = residual_jacobians(k, pt, ray, rho, r_th, (gx, gy));
                         block.hdd += w * jd * jd;
                         block.bd += w * jd * r;
-                        for (slot, j) in [(ts, &jt), (hs, &jh)] {
-                            if let Some(s) = slot {
-                                for i in 0..6 {
-                                    out.bp[6 * s + i] += w * j[i] * r;
-                                }
-                            }
-                        }
-                        if let Some(s) = ts {
-                            add_block(&mut out.hpp, n, s, s, &jt, &jt, w);
-                            for i in 0..6 {
-                                jt_sum[i] += w * jt[i] * jd;
-                            }
-                        }
-                        if let Some(s) = hs {
-                            add_block(&mut out.hpp, n, s, s, &jh, &jh, w);
-                            for i in 0..6 {
-                                jh_sum[i] += w * jh[i] * jd;
-                            }
-                            if let Some(st) = ts {
-                                add_block(&mut out.hpp, n, s, st, &jh, &jt, w);
-                                add_block(&mut out.hpp, n, st, s, &jt, &jh, w);
-                            }
-                        }
+                        let pose_sums = PoseSums { hpp: &mut out.hpp, bp: &mut out.bp, n };
+                        pose_sums.add(ResidualRows { target: (ts, &jt), host: (hs, &jh), jd, w, r }, &mut jt_sum, &mut jh_sum);
                     }
                     if sq <= cfg.outlier_rms * cfg.outlier_rms * PATTERN.len() as f64 {
                         inliers |= 1 << t;
@@ -318,16 +266,114 @@ fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intr
         .collect();
     let mut total = Linearised { hpp: if jacobians { vec![0.0; n * n] } else { Vec::new() }, bp: vec![0.0; n], points: Vec::with_capacity(points.len()), columns: Vec::new(), cost: 0.0, residuals: 0, inliers: Vec::with_capacity(points.len()) };
     for c in chunks {
-        total.hpp.iter_mut().zip(&c.hpp).for_each(|(a, b)| *a += b);
-        total.bp.iter_mut().zip(&c.bp).for_each(|(a, b)| *a += b);
-        let offset = total.columns.len();
-        total.points.extend(c.points.into_iter().map(|b| PointBlock { hpd: b.hpd.start + offset..b.hpd.end + offset, ..b }));
-        total.columns.extend(c.columns);
-        total.inliers.extend(c.inliers);
-        total.cost += c.cost;
-        total.residuals += c.residuals;
+        total.absorb(c);
     }
     total
+}
+
+impl Linearised {
+    /// Adds a chunk's sums and appends its points (in chunk order: the same sums for any
+    /// thread count).
+    fn absorb(&mut self, c: Linearised) {
+        self.hpp.iter_mut().zip(&c.hpp).for_each(|(a, b)| *a += b);
+        self.bp.iter_mut().zip(&c.bp).for_each(|(a, b)| *a += b);
+        let offset = self.columns.len();
+        self.points.extend(c.points.into_iter().map(|b| PointBlock { hpd: b.hpd.start + offset..b.hpd.end + offset, ..b }));
+        self.columns.extend(c.columns);
+        self.inliers.extend(c.inliers);
+        self.cost += c.cost;
+        self.residuals += c.residuals;
+    }
+}
+
+/// The pose blocks of the normal equations (row-major `n x n` and its right-hand side).
+struct PoseSums<'a> {
+    hpp: &'a mut [f64],
+    bp: &'a mut [f64],
+    n: usize,
+}
+
+/// One residual's rows: the target's and the host's slot in the pose blocks (`None`: a fixed
+/// pose) with their Jacobians, the inverse depth's Jacobian, the IRLS weight, the residual.
+struct ResidualRows<'a> {
+    target: (Option<usize>, &'a [f64; 6]),
+    host: (Option<usize>, &'a [f64; 6]),
+    jd: f64,
+    w: f64,
+    r: f64,
+}
+
+impl PoseSums<'_> {
+    /// Adds the residual's pose terms, and its pose-depth terms to the point's columns
+    /// `jt_sum` (target) and `jh_sum` (host).
+    fn add(self, rows: ResidualRows, jt_sum: &mut [f64; 6], jh_sum: &mut [f64; 6]) {
+        let ResidualRows { target: (ts, jt), host: (hs, jh), jd, w, r } = rows;
+        let n = self.n;
+        for (slot, j) in [(ts, jt), (hs, jh)] {
+            if let Some(s) = slot {
+                for i in 0..6 {
+                    self.bp[6 * s + i] += w * j[i] * r;
+                }
+            }
+        }
+        if let Some(s) = ts {
+            add_block(self.hpp, n, s, s, jt, jt, w);
+            for i in 0..6 {
+                jt_sum[i] += w * jt[i] * jd;
+            }
+        }
+        if let Some(s) = hs {
+            add_block(self.hpp, n, s, s, jh, jh, w);
+            for i in 0..6 {
+                jh_sum[i] += w * jh[i] * jd;
+            }
+            if let Some(st) = ts {
+                add_block(self.hpp, n, s, st, jh, jt, w);
+                add_block(self.hpp, n, st, s, jt, jh, w);
+            }
+        }
+    }
+}
+
+/// Point `p`'s pattern at inverse depth `rho` seen from `target`: per pattern pixel its ray in
+/// the host, its point in the target and its host intensity; `None` unless the whole pattern
+/// lies in both images and in front of the target.
+fn observe(p: &BaPoint, rho: f64, host: &BaFrame, target: &BaFrame, target_from_host: &Se3, k: &Intrinsics) -> Option<[(DVec3, DVec3, f64); PATTERN.len()]> {
+    let mut obs = [(DVec3::ZERO, DVec3::ZERO, 0.0f64); PATTERN.len()];
+    for (o, &(dx, dy)) in obs.iter_mut().zip(&PATTERN) {
+        let (u, v) = (p.pixel.0 as f64 + dx as f64, p.pixel.1 as f64 + dy as f64);
+        let ray = k.unproject(u, v, 1.0);
+        let point_in_target = target_from_host.act(ray / rho);
+        if !(point_in_target.z > 1e-6) {
+            return None;
+        }
+        let uv = k.project(point_in_target);
+        if !(target.inside(uv.x, uv.y) && u >= 0.0 && v >= 0.0 && u < host.gray.width() as f64 && v < host.gray.height() as f64) {
+            return None;
+        }
+        *o = (ray, point_in_target, host.gray.at(u as usize, v as usize) as f64);
+    }
+    Some(obs)
+}
+
+/// A residual's Jacobians: on the target's twist, the host's twist and the inverse depth, for
+/// the point `pt` in the target (of host ray `ray` at inverse depth `rho`, `r_th` the target-from-
+/// host rotation) and the target image's gradient `(gx, gy)` there.
+fn residual_jacobians(k: &Intrinsics, pt: DVec3, ray: DVec3, rho: f64, r_th: glam::DMat3, (gx, gy): (f64, f64)) -> ([f64; 6], [f64; 6], f64) {
+    let z = pt.z;
+    // d r / d point_in_target.
+    let dr = DVec3::new(gx * k.fx / z, gy * k.fy / z, -(gx * k.fx * pt.x + gy * k.fy * pt.y) / (z * z));
+    // Target: d pt / d tau_t = [I | -[pt]x].
+    let rot_t = hat(pt) * dr; // (-[pt]x)^T dr
+    let jt = [dr.x, dr.y, dr.z, rot_t.x, rot_t.y, rot_t.z];
+    // Host: d pt / d tau_h = -R_th [I | -[X_h]x].
+    let x_h = ray / rho;
+    let dr_h = -(r_th.transpose() * dr);
+    let rot_h = hat(x_h) * dr_h;
+    let jh = [dr_h.x, dr_h.y, dr_h.z, rot_h.x, rot_h.y, rot_h.z];
+    // Inverse depth: d pt / d rho = -R_th ray / rho^2.
+    let jd = dr.dot(r_th * (-ray / (rho * rho)));
+    (jt, jh, jd)
 }
 
 /// Solves the symmetric positive definite `a x = b` in place by Cholesky; `false` when `a` is
@@ -398,43 +444,14 @@ pub fn adjust(frames: &mut [BaFrame], points: &mut [BaPoint], k: &Intrinsics, cf
             lambda = INITIAL_DAMPING;
         }
         // Reduced system S dp = -g.
-        let mut s = lin.hpp.clone();
-        let mut g = lin.bp.clone();
-        for i in 0..n {
-            s[i * n + i] += lambda * s[i * n + i] + 1e-12;
-        }
-        let hdd: Vec<f64> = lin.points.iter().map(|b| b.hdd * (1.0 + lambda) + 1e-12).collect();
-        for (b, &d) in lin.points.iter().zip(&hdd) {
-            let cols = &lin.columns[b.hpd.clone()];
-            for (sa, ca) in cols {
-                for i in 0..6 {
-                    g[6 * sa + i] -= ca[i] * b.bd / d;
-                }
-                for (sb, cb) in cols {
-                    for i in 0..6 {
-                        for j in 0..6 {
-                            s[(6 * sa + i) * n + 6 * sb + j] -= ca[i] * cb[j] / d;
-                        }
-                    }
-                }
-            }
-        }
+        let (mut s, g, hdd) = reduced_system(&lin, n, lambda);
         let mut dp: Vec<f64> = g.iter().map(|x| -x).collect();
         if !cholesky_solve(&mut s, &mut dp, n) {
             lambda *= 10.0;
             continue;
         }
         // Back-substitution and the candidate state.
-        let new_rho: Vec<f64> = lin
-            .points
-            .iter()
-            .zip(&hdd)
-            .zip(rho.iter().zip(&floor))
-            .map(|((b, &d), (&r, &lo))| {
-                let coupling: f64 = lin.columns[b.hpd.clone()].iter().map(|(sl, c)| (0..6).map(|i| c[i] * dp[6 * sl + i]).sum::<f64>()).sum();
-                (r - (b.bd + coupling) / d).max(lo)
-            })
-            .collect();
+        let new_rho = back_substitute(&lin, &hdd, &dp, &rho, &floor);
         let old_poses: Vec<Se3> = frames.iter().map(|f| f.camera_from_world).collect();
         for (f, slot) in frames.iter_mut().zip(&slots) {
             if let Some(sl) = slot {
@@ -464,6 +481,46 @@ pub fn adjust(frames: &mut [BaFrame], points: &mut [BaPoint], k: &Intrinsics, cf
     report.final_cost = lin.cost;
     report.residuals = lin.residuals;
     report
+}
+
+/// The Schur complement of the damped system on the poses: `(S, g, hdd)`, the reduced matrix
+/// and right-hand side and each point's damped inverse-depth curvature.
+fn reduced_system(lin: &Linearised, n: usize, lambda: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let mut s = lin.hpp.clone();
+    let mut g = lin.bp.clone();
+    for i in 0..n {
+        s[i * n + i] += lambda * s[i * n + i] + 1e-12;
+    }
+    let hdd: Vec<f64> = lin.points.iter().map(|b| b.hdd * (1.0 + lambda) + 1e-12).collect();
+    for (b, &d) in lin.points.iter().zip(&hdd) {
+        let cols = &lin.columns[b.hpd.clone()];
+        for (sa, ca) in cols {
+            for i in 0..6 {
+                g[6 * sa + i] -= ca[i] * b.bd / d;
+            }
+            for (sb, cb) in cols {
+                for i in 0..6 {
+                    for j in 0..6 {
+                        s[(6 * sa + i) * n + 6 * sb + j] -= ca[i] * cb[j] / d;
+                    }
+                }
+            }
+        }
+    }
+    (s, g, hdd)
+}
+
+/// The inverse depths after the pose step `dp` (each kept above its `floor`).
+fn back_substitute(lin: &Linearised, hdd: &[f64], dp: &[f64], rho: &[f64], floor: &[f64]) -> Vec<f64> {
+    lin.points
+        .iter()
+        .zip(hdd)
+        .zip(rho.iter().zip(floor))
+        .map(|((b, &d), (&r, &lo))| {
+            let coupling: f64 = lin.columns[b.hpd.clone()].iter().map(|(sl, c)| (0..6).map(|i| c[i] * dp[6 * sl + i]).sum::<f64>()).sum();
+            (r - (b.bd + coupling) / d).max(lo)
+        })
+        .collect()
 }
 
 #[cfg(test)]
