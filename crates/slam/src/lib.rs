@@ -9,6 +9,35 @@
 //! same output either way (tracking takes each map at a point the frames fix). This crate
 //! never names a rasterizer: the caller hands one in.
 //!
+//! ## The parts and the data flow
+//! ```text
+//!  frames (any FrameSource: a Dataset, a followed folder, a ROS bag, the caller's camera)
+//!    |
+//!    v
+//!  session/        Session::push: order and size checks, the keyframe policy's motion stage
+//!    |               (policy: motion filter, every-k; a user's policy by name in PolicyRegistry)
+//!    |-- monocular -> frontend/   (held frames until bootstrap/ finds a two-view pose;
+//!    |                             frame_tracks/ checks young maps; lk/ corner tracking)
+//!    v
+//!  tracking/       pose solve against the rendered map: the warm start (align: image warp),
+//!    |               then the rasterizer's photometric problem (photometric, pyramid),
+//!    |               on solve/ (normal equations, Levenberg-Marquardt with a motion prior, Adam);
+//!    |               session/verdict judges it, session/track retries or relocalises
+//!    v
+//!  policy          window stage: information keyframe or not (the window has one owner,
+//!    |               the session)
+//!    v
+//!  mapping/        behind session/mapping_handle (inline or on its thread, same bytes):
+//!    |               growth (sensor depth, or frontend/stereo's epipolar search after
+//!    |               frontend/photo_ba's window BA), joint optimisation, densify/prune,
+//!    |               compaction, the final refinement
+//!    v
+//!  map + trajectories + metrics   session/finish, session/report; eval: the protocol
+//! ```
+//! `config/` (types, presets, range checks) is read by every part; `losses` holds the
+//! photometric and depth terms tracking and mapping share; `frame_issue` the typed reports of
+//! degraded frames; `system` the whole-dataset loop over [`Session::push`].
+//!
 //! Where the defaults differ from the paper (tracking pixels and solver, the depth terms, the
 //! form of the scale regulariser), and the config field that gives the
 //! paper's choice, is listed choice by choice in `docs/paper.md` of the repository; the
@@ -124,9 +153,10 @@ pub enum SlamError {
     /// Input the system cannot run on (no frame, RGB-D mode without depth).
     #[error("input: {0}")]
     Input(String),
-    /// Tracking produced a non-finite state (recovered from inside the system).
+    /// Tracking produced a non-finite state (recovered from inside the system: the session
+    /// judges such a solve untrusted).
     #[error("tracking diverged: {0}")]
-    TrackingDiverged(String),
+    TrackingDiverged(tracking::Divergence),
     /// The mapping thread failed or stopped.
     #[error("mapping: {0}")]
     Mapping(String),

@@ -10,7 +10,7 @@ use serde::Serialize;
 /// Seconds spent per stage.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct StageTimes {
-    /// Loading frames (by the caller's source; see [`Session::add_loading_time`]).
+    /// Loading frames (by the caller's source; see [`Session::add_loading_time`](super::Session::add_loading_time)).
     pub loading: f64,
     /// Keyframe policy (motion filter).
     pub keyframe_policy: f64,
@@ -236,7 +236,7 @@ pub struct FrameSeconds {
     pub mapping: f64,
 }
 
-/// What [`Session::push`] did with one frame.
+/// What [`Session::push`](super::Session::push) did with one frame.
 #[derive(Debug, Clone)]
 pub struct FrameReport {
     /// The frame's index.
@@ -263,7 +263,7 @@ pub struct FrameReport {
     /// Where this frame's time went.
     pub seconds: FrameSeconds,
     /// Running ATE RMSE (m) of the tracked poses so far against the ground truth given with
-    /// [`Session::set_ground_truth`], once enough poses match.
+    /// [`Session::set_ground_truth`](super::Session::set_ground_truth), once enough poses match.
     pub running_ate_m: Option<f64>,
 }
 

@@ -3,7 +3,7 @@
 
 use super::{FrameReport, Session};
 use super::verdict::{Distrust, JumpCheck, improves_on, judge_solve, median, still_start};
-use crate::tracking::{FramePyramid, TrackResult, track};
+use crate::tracking::{Divergence, FramePyramid, TrackResult, track};
 use crate::{MotionModel, SlamError};
 use motiongs_core::{DepthImage, Frame, Rasterizer, Se3};
 
@@ -167,7 +167,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
 
     /// One pose solve from `init` (with the motion prior around `prediction` when there is one);
     /// a diverged solve is `Err(reason)` inside `Ok`.
-    pub(super) fn solve(&mut self, pyramid: &FramePyramid, init: Se3, prediction: Option<Se3>) -> Result<Result<TrackResult, String>, SlamError> {
+    pub(super) fn solve(&mut self, pyramid: &FramePyramid, init: Se3, prediction: Option<Se3>) -> Result<Result<TrackResult, Divergence>, SlamError> {
         self.counts.pose_solves += 1;
         let cfg = &self.cfg.tracking;
         match track(&mut self.tracker, &self.map, pyramid, init, prediction, [0.0f32; 2], cfg, &self.base_view, &mut self.scratch) {
@@ -182,7 +182,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     }
 
     /// [`judge_solve`] against this session's running median loss.
-    pub(super) fn judge(&self, solve: &Result<TrackResult, String>, jump: JumpCheck) -> Option<Distrust> {
+    pub(super) fn judge(&self, solve: &Result<TrackResult, Divergence>, jump: JumpCheck) -> Option<Distrust> {
         judge_solve(solve, jump, median(&self.losses), &self.cfg.tracking)
     }
 }

@@ -1,6 +1,6 @@
 //! Whether a pose solve is to be trusted, and which starts a frame's solve is tried from.
 
-use crate::tracking::TrackResult;
+use crate::tracking::{Divergence, TrackResult};
 use crate::{StillStart, TrackingConfig};
 use motiongs_core::Se3;
 use motiongs_core::metrics;
@@ -20,7 +20,7 @@ pub(super) enum JumpCheck {
 #[derive(Debug, Clone, PartialEq)]
 pub(super) enum Distrust {
     /// The solver diverged (its reason).
-    Diverged(String),
+    Diverged(Divergence),
     /// The loss is above `ratio` times the running median.
     Loss { loss: f64, median: f64, ratio: f64 },
     /// The pose moved this far from the prediction `frames` ahead: a jump.
@@ -45,10 +45,10 @@ impl std::fmt::Display for Distrust {
 /// than the frames since the previous tracked frame allow (`tracking.max_correction_*`: a
 /// jump, as when the solve slides into another part of the map); or the map covers less than
 /// `tracking.min_tracking_coverage` of the frame at the result. Phrased so that NaN fails.
-pub(super) fn judge_solve(solve: &Result<TrackResult, String>, jump: JumpCheck, median_loss: Option<f64>, cfg: &TrackingConfig) -> Option<Distrust> {
+pub(super) fn judge_solve(solve: &Result<TrackResult, Divergence>, jump: JumpCheck, median_loss: Option<f64>, cfg: &TrackingConfig) -> Option<Distrust> {
     let r = match solve {
         Ok(r) => r,
-        Err(why) => return Some(Distrust::Diverged(why.clone())),
+        Err(why) => return Some(Distrust::Diverged(*why)),
     };
     if let Some(median) = median_loss
         && !(r.loss <= cfg.failure_ratio * median)
@@ -104,7 +104,7 @@ mod tests {
         let cfg = crate::TrackingConfig::default();
         let init = Se3::new(So3::exp(DVec3::new(0.1, 0.0, 0.0)), DVec3::new(0.5, 0.0, 0.0));
         let one = JumpCheck::Against { prediction: init, frames: 1 };
-        let result = |turn_deg: f64, shift: f64, loss: f64, coverage: f32| -> Result<TrackResult, String> {
+        let result = |turn_deg: f64, shift: f64, loss: f64, coverage: f32| -> Result<TrackResult, Divergence> {
             let delta = Se3::new(So3::exp(DVec3::new(0.0, turn_deg.to_radians(), 0.0)), DVec3::new(0.0, 0.0, shift));
             Ok(TrackResult { camera_from_world: delta * init, loss, iterations: 3, alignment_iterations: 0, exposure: [0.0; 2], visible: vec![1], coverage })
         };
@@ -119,7 +119,7 @@ mod tests {
         assert_eq!(judge_solve(&result(1.0, 0.0, 0.1, 0.1), one, Some(0.1), &cfg), Some(Distrust::Coverage { share: 0.1 }));
         // No median yet (the first frames): the loss is not judged.
         assert_eq!(judge_solve(&result(1.0, 0.0, 2.0, 0.9), one, None, &cfg), None);
-        assert_eq!(judge_solve(&Err("non-finite".into()), one, None, &cfg), Some(Distrust::Diverged("non-finite".into())));
+        assert_eq!(judge_solve(&Err(Divergence::GaussNewtonStep), one, None, &cfg), Some(Distrust::Diverged(Divergence::GaussNewtonStep)));
         // The bound grows with the frames since the previous tracked frame: 30 deg is a jump
         // one frame ahead, not three frames ahead; a relocalisation is not judged by it.
         let three = JumpCheck::Against { prediction: init, frames: 3 };

@@ -47,6 +47,30 @@ use crate::{SlamError, Solver, TrackingConfig, WarmStart};
 use motiongs_core::{GaussianCloud, GaussianGrads, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, Se3, View};
 use photometric::{Linearisation, RasterLevel};
 
+/// How a pose solve diverged ([`SlamError::TrackingDiverged`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Divergence {
+    /// A Gauss-Newton step gave a non-finite pose.
+    GaussNewtonStep,
+    /// An Adam update of the twist was non-finite.
+    AdamUpdate,
+    /// The loss or the pose at the result is not finite.
+    Result {
+        /// The loss at the result.
+        loss: f64,
+    },
+}
+
+impl std::fmt::Display for Divergence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::GaussNewtonStep => write!(f, "non-finite Gauss-Newton step"),
+            Self::AdamUpdate => write!(f, "non-finite pose update"),
+            Self::Result { loss } => write!(f, "loss {loss}"),
+        }
+    }
+}
+
 /// The outcome of tracking one frame.
 #[derive(Debug, Clone)]
 pub struct TrackResult {
@@ -262,7 +286,7 @@ pub fn track<R: Rasterizer>(
     let view = View { camera_from_world: pose, intrinsics: fine.intrinsics, ..*base_view };
     let (loss, _, _) = evaluate(raster, cloud, fine, &view, expo, cfg, s, false)?;
     if !(loss.is_finite() && pose.is_finite()) {
-        return Err(SlamError::TrackingDiverged(format!("loss {loss}")));
+        return Err(SlamError::TrackingDiverged(Divergence::Result { loss }));
     }
     let coverage = coverage(&s.out);
     Ok(TrackResult { camera_from_world: pose, loss, iterations, alignment_iterations, exposure: expo, visible: visible_lineages(&s.out, cloud), coverage })
@@ -293,7 +317,7 @@ fn track_adam<R: Rasterizer>(
             iterations += 1;
             let tau = adam.step(&g, &lr);
             if !tau.iter().all(|x| x.is_finite()) {
-                return Err(SlamError::TrackingDiverged("non-finite pose update".into()));
+                return Err(SlamError::TrackingDiverged(Divergence::AdamUpdate));
             }
             pose = Se3::exp(tau) * pose;
             if cfg.exposure {
