@@ -51,7 +51,7 @@
 //! - **The MotionGS paper** says nothing of monocular geometry beyond MonoGS's scheme (it
 //!   reports TUM monocular ATE, 3.3 cm, without a depth source of its own).
 //! - **Here** the geometry comes from multi-view correspondences, so tracking never renders a
-//!   flat map: [`Session`] holds the first frames while a bootstrap (`mono.rs`: Shi-Tomasi
+//!   flat map: [`Session`] holds the first frames while a bootstrap (`frontend/bootstrap.rs`: Shi-Tomasi
 //!   corners, pyramidal Lucas-Kanade against the first frame, essential matrix by RANSAC,
 //!   Levenberg-Marquardt refinement) finds the two-view pose; its scale is fixed once by the
 //!   median triangulated depth (`mapping.mono_init_parallax_deg`, `mono_initial_depth`,

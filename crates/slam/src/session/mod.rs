@@ -46,10 +46,11 @@ use crate::stereo::GrayImage;
 use crate::tracking::TrackScratch;
 use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, Mode, SlamConfig, SlamError};
 use mapping_handle::MappingHandle;
-use monocular::MonoFrontend;
+use monocular::{MonoFrontend, Pending, Route};
 use motiongs_core::metrics::{self, Alignment};
 use motiongs_core::{DepthImage, Frame, GaussianCloud, Intrinsics, MaskMode, Rasterizer, RenderOptions, RenderOutput, Se3, Trajectory, View};
 use motiongs_features::Lpips;
+use std::collections::VecDeque;
 use std::time::Instant;
 use track::Tracked;
 
@@ -116,6 +117,8 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     dataset_name: String,
     /// The monocular front-end's state (idle in RGB-D mode).
     mono: MonoFrontend,
+    /// Frames waiting to be tracked or held ([`Session::drain`]; empty between calls).
+    pending: VecDeque<Pending>,
     /// The newest frame when the motion filter let it pass untracked: if the input ends there,
     /// [`Session::end_input`] tracks it, so that the trajectory does not end at the pose of
     /// an older frame (there is no later tracked frame to interpolate towards).
@@ -171,6 +174,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             ground_truth: None,
             dataset_name: "session".into(),
             mono: MonoFrontend::default(),
+            pending: VecDeque::new(),
             untracked_newest: None,
         })
     }
@@ -269,24 +273,44 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         report.seconds.keyframe_policy = t1.elapsed().as_secs_f64();
         self.times.keyframe_policy += report.seconds.keyframe_policy;
         self.mapping.poll()?;
-        if self.cfg.mode == Mode::Mono && self.tracked.is_empty() {
-            return self.bootstrap(frame, verdict, report);
+        let route = if self.cfg.mode == Mode::Mono && self.tracked.is_empty() { Route::Bootstrap } else { Route::Track };
+        self.pending.push_back(Pending { frame, verdict, report, route });
+        Ok(self.drain(i)?.expect("every frame pushed is reported: held, tracked or skipped"))
+    }
+
+    /// Runs the queue of waiting frames to its end, each in order to the bootstrap or to
+    /// tracking (either may put frames at the queue's front: a bootstrap its released frames, a
+    /// lost young map its frame); the last report of frame `frame`.
+    fn drain(&mut self, frame: usize) -> Result<Option<FrameReport>, SlamError> {
+        let mut out = None;
+        while let Some(Pending { frame: next, verdict, report, route }) = self.pending.pop_front() {
+            let to_bootstrap = match route {
+                Route::Bootstrap => true,
+                Route::Track => false,
+                Route::Released => self.tracked.is_empty() && self.mono.held.is_some(),
+            };
+            let index = next.index;
+            let done = if to_bootstrap { self.bootstrap(next, verdict, report)? } else { self.process(next, verdict, report)? };
+            if index == frame && done.is_some() {
+                out = done;
+            }
         }
-        self.process(frame, verdict, report)
+        Ok(out)
     }
 
     /// Tracks a frame the motion stage has judged, maps it if it becomes an information
     /// keyframe.
-    fn process(&mut self, frame: Frame, verdict: MotionVerdict, mut report: FrameReport) -> Result<FrameReport, SlamError> {
+    /// `None` when the frame went back to the queue (a lost young map: to the bootstrap).
+    fn process(&mut self, frame: Frame, verdict: MotionVerdict, mut report: FrameReport) -> Result<Option<FrameReport>, SlamError> {
         let i = frame.index;
         if !(verdict.track || self.tracked.is_empty()) {
             self.untracked_newest = Some(frame);
-            return Ok(report);
+            return Ok(Some(report));
         }
         self.untracked_newest = None;
         let depth_usable = self.check_depth(&frame, &mut report);
         if !depth_usable && self.tracked.is_empty() {
-            return Ok(report);
+            return Ok(Some(report));
         }
         let t2 = Instant::now();
         // Corner tracks for the initial phase's check.
@@ -301,7 +325,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         self.times.tracking += report.seconds.tracking;
         if let Some(why) = lost {
             report.issue = Some(self.reinitialise(i, why)?);
-            return self.bootstrap(frame, verdict, report);
+            self.pending.push_front(Pending { frame, verdict, report, route: Route::Bootstrap });
+            return Ok(None);
         }
         let pose = solved.camera_from_world;
         let follows = self.cfg.mapping.frame_poses.resolve(self.cfg.mode) == FramePoses::FollowKeyframe;
@@ -329,7 +354,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             self.anchor(newest)?;
         }
         self.close_report(&mut report);
-        Ok(report)
+        Ok(Some(report))
     }
 
     /// Whether an RGB-D frame has usable depth (monocular frames need none). A frame without
@@ -401,14 +426,17 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// [`Session::finish`] calls it; a caller that reports frames calls it first to see this one.
     pub fn end_input(&mut self) -> Result<Option<FrameReport>, SlamError> {
         let mut report = None;
-        if self.mono.held.is_some() {
+        if let Some(held) = &self.mono.held {
             // The sequence ended inside the bootstrap: its frames start from the constant depth.
-            report = Some(self.release_held(None)?);
+            let newest = held.newest();
+            self.release_held(None, 0.0);
+            report = self.drain(newest)?;
         }
         if let Some(frame) = self.untracked_newest.take() {
             self.mapping.poll()?;
-            let untracked = FrameReport::untracked(frame.index, frame.timestamp);
-            report = Some(self.process(frame, MotionVerdict { track: true, motion: None }, untracked)?);
+            let (i, untracked) = (frame.index, FrameReport::untracked(frame.index, frame.timestamp));
+            self.pending.push_back(Pending { frame, verdict: MotionVerdict { track: true, motion: None }, report: untracked, route: Route::Track });
+            report = self.drain(i)?;
         }
         Ok(report)
     }

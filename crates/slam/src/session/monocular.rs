@@ -2,7 +2,7 @@
 //! two-view pose is found, the initial phase's check of each pose against the image motion, and
 //! the re-initialisation of a young map that lost the camera.
 
-use super::{FrameReport, FrameSeconds, Session};
+use super::{FrameReport, Session};
 use crate::mapping::StereoPartner;
 use crate::frontend::bootstrap::{self, Bootstrap, TwoViewPose};
 use crate::frontend::frame_tracks::FrameTracks;
@@ -14,6 +14,27 @@ use std::time::Instant;
 
 /// Monocular corner tracks read the map's depth where its rendered opacity exceeds this.
 const CHECK_MIN_OPACITY: f32 = 0.5;
+
+/// A frame waiting in the session's queue ([`Session::drain`]): the frame pushed, the frames a
+/// bootstrap releases, a frame whose young map was lost.
+pub(super) struct Pending {
+    pub(super) frame: Frame,
+    pub(super) verdict: MotionVerdict,
+    pub(super) report: FrameReport,
+    pub(super) route: Route,
+}
+
+/// Where a waiting frame goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Route {
+    /// To the monocular bootstrap: a frame before any map, or one whose young map was lost.
+    Bootstrap,
+    /// To tracking.
+    Track,
+    /// A frame the bootstrap held and released: tracked, unless an earlier released frame lost
+    /// the young map and a new bootstrap holds frames again (then to it).
+    Released,
+}
 
 /// The monocular front-end's state in a session (idle in RGB-D mode).
 pub(super) struct MonoFrontend {
@@ -46,13 +67,21 @@ pub(super) struct Held {
     dropped: usize,
 }
 
+impl Held {
+    /// The newest frame held.
+    pub(super) fn newest(&self) -> usize {
+        self.frames.last().expect("a bootstrap holds at least one frame").0.index
+    }
+}
+
 impl<R: Rasterizer + Send + 'static> Session<R> {
     /// Monocular, before the map exists: follows the bootstrap's tracks into `frame` and holds
     /// it; once the two-view pose is found (or `mapping.mono_init_max_frames` have passed, or
-    /// too few tracks are left), the held frames are tracked and mapped in order, the first
-    /// keyframe matching the newest one for its depth. Held frames are reported untracked when
-    /// they arrive; they are in the trajectory once the bootstrap ends.
-    pub(super) fn bootstrap(&mut self, frame: Frame, verdict: MotionVerdict, report: FrameReport) -> Result<FrameReport, SlamError> {
+    /// too few tracks are left), the held frames go back to the queue to be tracked and mapped
+    /// in order, the first keyframe matching the newest one for its depth (then `None`: the
+    /// frame's report comes when it is tracked). Held frames are reported untracked when they
+    /// arrive; they are in the trajectory once the bootstrap ends.
+    pub(super) fn bootstrap(&mut self, frame: Frame, verdict: MotionVerdict, report: FrameReport) -> Result<Option<FrameReport>, SlamError> {
         let t = Instant::now();
         let gray = GrayImage::from_rgb(&frame.rgb);
         let m = &self.cfg.mapping;
@@ -61,7 +90,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             tracing::info!(frame = frame.index, tracks = tracks.tracks(), "monocular bootstrap: tracking corners for the first keyframe's depth");
             self.mono.held = Some(Held { tracks, frames: vec![(frame, verdict)], dropped: 0 });
             self.times.tracking += t.elapsed().as_secs_f64();
-            return Ok(report);
+            return Ok(Some(report));
         };
         let found = state.tracks.push(gray, m.mono_init_parallax_deg, m.mono_initial_depth as f64);
         state.frames.push((frame, verdict));
@@ -77,23 +106,23 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             let tracks = Bootstrap::new(GrayImage::from_rgb(&newest.rgb), self.intrinsics, self.cfg.seed);
             self.mono.held = Some(Held { tracks, frames: vec![(newest, newest_verdict)], dropped: dropped + frames.len() });
             self.times.tracking += t.elapsed().as_secs_f64();
-            return Ok(report);
+            return Ok(Some(report));
         }
         self.times.tracking += t.elapsed().as_secs_f64();
         if found.is_none() && !out_of_frames {
-            return Ok(report);
+            return Ok(Some(report));
         }
-        let r = self.release_held(found)?;
-        Ok(FrameReport { seconds: FrameSeconds { keyframe_policy: report.seconds.keyframe_policy, ..r.seconds }, ..r })
+        // The newest frame's report keeps the motion stage's seconds it was pushed with.
+        self.release_held(found, report.seconds.keyframe_policy);
+        Ok(None)
     }
 
-    /// Ends the bootstrap: tracks and maps the held frames in order, from the two-view pose
-    /// `found` or, without one, from the constant-depth start (reported). The newest frame's
-    /// report.
-    pub(super) fn release_held(&mut self, found: Option<TwoViewPose>) -> Result<FrameReport, SlamError> {
+    /// Ends the bootstrap: the held frames go to the front of the session's queue, in order, to
+    /// be tracked and mapped from the two-view pose `found` or, without one, from the
+    /// constant-depth start (reported). The newest one's report starts with `policy_seconds`.
+    pub(super) fn release_held(&mut self, found: Option<TwoViewPose>, policy_seconds: f64) {
         let Held { frames, tracks, .. } = self.mono.held.take().expect("held frames");
         let newest = frames.last().expect("at least one frame").0.index;
-        let mut report = FrameReport::untracked(newest, frames.last().expect("non-empty").0.timestamp);
         self.mono.bootstrapped = found.is_some();
         match found {
             Some(pose) => {
@@ -112,16 +141,13 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                 self.issues.push(FrameIssue { frame: newest, problem });
             }
         }
-        for (frame, verdict) in frames {
-            let index = frame.index;
-            let r = FrameReport::untracked(index, frame.timestamp);
-            // A re-initialisation among the held frames restarts the bootstrap at it.
-            let r = if self.tracked.is_empty() && self.mono.held.is_some() { self.bootstrap(frame, verdict, r)? } else { self.process(frame, verdict, r)? };
-            if index == newest {
-                report = r;
+        for (frame, verdict) in frames.into_iter().rev() {
+            let mut report = FrameReport::untracked(frame.index, frame.timestamp);
+            if frame.index == newest {
+                report.seconds.keyframe_policy = policy_seconds;
             }
+            self.pending.push_front(Pending { frame, verdict, report, route: Route::Released });
         }
-        Ok(report)
     }
 
     /// Monocular initial phase: whether the young map lost the camera at the frame just solved
