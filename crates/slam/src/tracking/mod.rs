@@ -195,7 +195,9 @@ pub fn visible_lineages(out: &RenderOutput, cloud: &GaussianCloud) -> Vec<u32> {
     v
 }
 
-
+/// Levenberg-Marquardt over the pyramid (see the module docs), after the warm start where the
+/// configuration asks for one. `None` when the backend has no pose Jacobians (the caller falls
+/// back to Adam).
 #[allow(clippy::too_many_arguments)]
 fn track_gauss_newton<R: Rasterizer>(
     raster: &mut R,

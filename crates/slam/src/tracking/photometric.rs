@@ -176,10 +176,6 @@ impl<R: Rasterizer> PoseProblem for RasterLevel<'_, R> {
     }
 }
 
-/// Levenberg-Marquardt over the pyramid (see the module docs), after the warm start where the
-/// configuration asks for one. `None` when the backend has no pose Jacobians (the caller falls
-/// back to Adam).
-
 #[cfg(test)]
 mod tests {
     use super::*;
