@@ -3,7 +3,7 @@
 
 use motiongs_core::{CoreError, Dataset, Frame, InMemoryDataset, Intrinsics, SyntheticConfig, Trajectory};
 use motiongs_raster_cpu::CpuRasterizer;
-use motiongs_slam::{DepthlessHandling, FrameProblem, PolicyRegistry, SlamConfig, SlamError, SlamOutput, Threads, run};
+use motiongs_slam::{DepthlessHandling, FrameProblem, PolicyRegistry, Session, SlamConfig, SlamError, SlamOutput, Threads, run};
 
 fn config() -> SlamConfig {
     let mut cfg = SlamConfig::synthetic();
@@ -169,6 +169,42 @@ fn a_monocular_map_that_loses_the_camera_early_starts_again_and_says_so() {
     let drifted = without.metrics.ate_keyframes_m.unwrap();
     println!("keyframe ATE with the restart {ate} m, without {drifted} m");
     assert!(ate < 0.02 && drifted > 0.05, "keyframe ATE with the restart {ate} m, without {drifted} m");
+}
+
+/// Frame by frame through a [`Session`], the same cut: `push` reports the frame it was given,
+/// with its motion stage's seconds (also the frame that ends a bootstrap, whose report comes
+/// from the queue of released frames) and a pose exactly when tracked; held frames are
+/// untracked, the first bootstrap ends before the cut, the cut is reported as the young map's
+/// loss and held by the new bootstrap, and frames after it are tracked again. A session that
+/// returned another frame's report (the first released frame's: checked) or dropped the seconds
+/// (checked) fails it.
+#[test]
+fn a_monocular_session_reports_each_pushed_frame_through_bootstrap_and_loss() {
+    let seq = cut_sequence(25);
+    let cfg = mono_config();
+    let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
+    let mut session = Session::new(seq.camera(), cfg, || Ok::<_, std::convert::Infallible>(CpuRasterizer::new()), policy).unwrap();
+    let reports: Vec<_> = (0..seq.len()).map(|i| session.push(seq.frame(i).unwrap()).unwrap()).collect();
+    let mut failures = Vec::new();
+    for (i, r) in reports.iter().enumerate() {
+        if r.frame != i || !(r.seconds.keyframe_policy > 0.0) || r.tracked != r.world_from_camera.is_some() {
+            failures.push(format!("push({i}) reported frame {}, policy {} s, tracked {} with pose {:?}", r.frame, r.seconds.keyframe_policy, r.tracked, r.world_from_camera.is_some()));
+        }
+    }
+    let first = reports.iter().position(|r| r.tracked).expect("the bootstrap ends");
+    if !(first > 0 && first < 25) {
+        failures.push(format!("the first bootstrap ended at frame {first}"));
+    }
+    let cut = &reports[25];
+    if cut.tracked || !cut.issue.as_ref().is_some_and(|f| matches!(f.problem, FrameProblem::MonocularTrackingLost { .. })) {
+        failures.push(format!("the cut: tracked {}, issue {:?}", cut.tracked, cut.issue));
+    }
+    if !reports[26..].iter().any(|r| r.tracked) {
+        failures.push("no frame after the cut is tracked".into());
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+    let out = session.finish().unwrap().into_output();
+    assert_eq!(out.trajectory.len(), seq.len());
 }
 
 /// A cut inside the bootstrap (before its two-view pose) loses the corner tracks: the bootstrap

@@ -238,8 +238,7 @@ fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intr
                         let (jt, jh, jd) = residual_jacobians(k, pt, ray, rho, r_th, (gx, gy));
                         block.hdd += w * jd * jd;
                         block.bd += w * jd * r;
-                        let pose_sums = PoseSums { hpp: &mut out.hpp, bp: &mut out.bp, n };
-                        pose_sums.add(ResidualRows { target: (ts, &jt), host: (hs, &jh), jd, w, r }, &mut jt_sum, &mut jh_sum);
+                        out.add_pose_terms(n, ResidualRows { target: (ts, &jt), host: (hs, &jh), jd, w, r }, &mut jt_sum, &mut jh_sum);
                     }
                     if sq <= cfg.outlier_rms * cfg.outlier_rms * PATTERN.len() as f64 {
                         inliers |= 1 << t;
@@ -271,6 +270,16 @@ fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intr
     total
 }
 
+/// One residual's rows: the target's and the host's slot in the pose blocks (`None`: a fixed
+/// pose) with their Jacobians, the inverse depth's Jacobian, the IRLS weight, the residual.
+struct ResidualRows<'a> {
+    target: (Option<usize>, &'a [f64; 6]),
+    host: (Option<usize>, &'a [f64; 6]),
+    jd: f64,
+    w: f64,
+    r: f64,
+}
+
 impl Linearised {
     /// Adds a chunk's sums and appends its points (in chunk order: the same sums for any
     /// thread count).
@@ -284,31 +293,11 @@ impl Linearised {
         self.cost += c.cost;
         self.residuals += c.residuals;
     }
-}
 
-/// The pose blocks of the normal equations (row-major `n x n` and its right-hand side).
-struct PoseSums<'a> {
-    hpp: &'a mut [f64],
-    bp: &'a mut [f64],
-    n: usize,
-}
-
-/// One residual's rows: the target's and the host's slot in the pose blocks (`None`: a fixed
-/// pose) with their Jacobians, the inverse depth's Jacobian, the IRLS weight, the residual.
-struct ResidualRows<'a> {
-    target: (Option<usize>, &'a [f64; 6]),
-    host: (Option<usize>, &'a [f64; 6]),
-    jd: f64,
-    w: f64,
-    r: f64,
-}
-
-impl PoseSums<'_> {
-    /// Adds the residual's pose terms, and its pose-depth terms to the point's columns
-    /// `jt_sum` (target) and `jh_sum` (host).
-    fn add(self, rows: ResidualRows, jt_sum: &mut [f64; 6], jh_sum: &mut [f64; 6]) {
+    /// Adds the residual's terms to the pose blocks (`n` unknowns, row-major `hpp`, `bp`), and
+    /// its pose-depth terms to the point's columns `jt_sum` (target) and `jh_sum` (host).
+    fn add_pose_terms(&mut self, n: usize, rows: ResidualRows, jt_sum: &mut [f64; 6], jh_sum: &mut [f64; 6]) {
         let ResidualRows { target: (ts, jt), host: (hs, jh), jd, w, r } = rows;
-        let n = self.n;
         for (slot, j) in [(ts, jt), (hs, jh)] {
             if let Some(s) = slot {
                 for i in 0..6 {
@@ -317,19 +306,19 @@ impl PoseSums<'_> {
             }
         }
         if let Some(s) = ts {
-            add_block(self.hpp, n, s, s, jt, jt, w);
+            add_block(&mut self.hpp, n, s, s, jt, jt, w);
             for i in 0..6 {
                 jt_sum[i] += w * jt[i] * jd;
             }
         }
         if let Some(s) = hs {
-            add_block(self.hpp, n, s, s, jh, jh, w);
+            add_block(&mut self.hpp, n, s, s, jh, jh, w);
             for i in 0..6 {
                 jh_sum[i] += w * jh[i] * jd;
             }
             if let Some(st) = ts {
-                add_block(self.hpp, n, s, st, jh, jt, w);
-                add_block(self.hpp, n, st, s, jt, jh, w);
+                add_block(&mut self.hpp, n, s, st, jh, jt, w);
+                add_block(&mut self.hpp, n, st, s, jt, jh, w);
             }
         }
     }

@@ -155,7 +155,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// then discarded and the bootstrap restarts at the frame. A map started at a constant
     /// depth (no two-view pose) is not checked: its depth is a guess the image motion would
     /// contradict (the caller checks only a bootstrapped map).
-    pub(super) fn young_map_lost(&mut self, camera_from_world: Se3, failed: bool) -> Option<String> {
+    pub(super) fn young_map_lost(&self, camera_from_world: Se3, failed: bool) -> Option<String> {
         if failed {
             return Some("the pose solve failed".to_string());
         }
