@@ -284,17 +284,25 @@ impl LoadedConfig {
 }
 
 fn load_config(common: &CommonArgs, dataset_preset: Preset) -> Result<LoadedConfig> {
-    let preset = common.family.map_or(dataset_preset, Preset::from);
-    let base = preset.config();
-    let mut cfg = match &common.config {
-        Some(p) => {
-            let text = motiongs_core::io::read_text(p, motiongs_core::io::FileKind::Config).context("--config")?;
-            SlamConfig::from_toml_over(&text, &base).with_context(|| format!("{}", p.display()))?
-        }
-        None => base,
+    // The family's preset in the run's mode: `--mode`, else the file's `mode`, else the family's.
+    let family = common.family.map_or(dataset_preset, Preset::from);
+    let cli_mode = common.mode.map(|m| if m == ModeArg::Rgbd { Mode::Rgbd } else { Mode::Mono });
+    let text = match &common.config {
+        Some(p) => Some(motiongs_core::io::read_text(p, motiongs_core::io::FileKind::Config).context("--config")?),
+        None => None,
     };
-    if let Some(m) = common.mode {
-        cfg.mode = if m == ModeArg::Rgbd { Mode::Rgbd } else { Mode::Mono };
+    let in_file = |e: motiongs_slam::SlamError| anyhow::Error::new(e).context(common.config.as_deref().unwrap_or(Path::new("")).display().to_string());
+    let (mut cfg, preset) = match (cli_mode, &text) {
+        (Some(mode), Some(text)) => {
+            let preset = family.with_mode(mode);
+            (SlamConfig::from_toml_over(text, &preset.config()).map_err(in_file)?, preset)
+        }
+        (None, Some(text)) => SlamConfig::from_toml_in_family(text, family).map_err(in_file)?,
+        (Some(mode), None) => (family.with_mode(mode).config(), family.with_mode(mode)),
+        (None, None) => (family.config(), family),
+    };
+    if let Some(m) = cli_mode {
+        cfg.mode = m;
     }
     if let Some(t) = common.threads {
         cfg.threads = if t == ThreadsArg::Single { Threads::Single } else { Threads::Dual };
@@ -808,6 +816,49 @@ mod tests {
 
     fn progress(frame: usize, frames: usize) -> motiongs_slam::Progress {
         motiongs_slam::Progress { frame, frames, tracked: frame, information: 2, tracked_pose: None, running_ate_m: Some(0.0123) }
+    }
+
+    #[derive(clap::Parser)]
+    struct Common {
+        #[command(flatten)]
+        common: CommonArgs,
+    }
+
+    fn loaded(args: &[&str], dataset: Preset) -> LoadedConfig {
+        use clap::Parser;
+        let parsed = Common::try_parse_from(std::iter::once("motiongs").chain(args.iter().copied())).unwrap();
+        load_config(&parsed.common, dataset).unwrap()
+    }
+
+    #[test]
+    fn a_runs_mode_picks_its_familys_preset_for_that_mode() {
+        let dir = tempfile::tempdir().unwrap();
+        let mono_file = dir.path().join("mono.toml");
+        std::fs::write(&mono_file, "mode = \"mono\"\n[tracking]\niterations = 7\n").unwrap();
+        let rgbd_file = dir.path().join("rgbd.toml");
+        std::fs::write(&rgbd_file, "[tracking]\niterations = 7\n").unwrap();
+        let (mono, rgbd) = (mono_file.to_str().unwrap(), rgbd_file.to_str().unwrap());
+        let with_iterations = |preset: Preset| {
+            let mut c = preset.config();
+            c.tracking.iterations = 7;
+            c
+        };
+        let cases: [(&[&str], Preset, SlamConfig); 6] = [
+            (&[], Preset::Tum, SlamConfig::tum()),
+            (&["--mode", "mono"], Preset::TumMono, SlamConfig::tum_mono()),
+            (&["--family", "tum-mono", "--mode", "rgbd"], Preset::Tum, SlamConfig::tum()),
+            (&["--config", mono], Preset::TumMono, with_iterations(Preset::TumMono)),
+            (&["--config", mono, "--mode", "rgbd"], Preset::Tum, with_iterations(Preset::Tum)),
+            (&["--config", rgbd, "--mode", "mono"], Preset::TumMono, with_iterations(Preset::TumMono)),
+        ];
+        let mut failures = Vec::new();
+        for (args, preset, config) in cases {
+            let got = loaded(args, Preset::Tum);
+            if got.preset != preset || got.config != config {
+                failures.push(format!("{args:?}: preset {}, still start {:?}", got.preset.name(), got.config.tracking.still_start));
+            }
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
     }
 
     #[test]

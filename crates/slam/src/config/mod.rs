@@ -482,10 +482,11 @@ impl Default for SlamConfig {
 
 impl SlamConfig {
 
-    /// Parses TOML; fields it leaves out come from [`SlamConfig::tum`]. The result is
+    /// Parses TOML; fields it leaves out come from the TUM preset of the text's mode
+    /// ([`SlamConfig::tum`], or [`SlamConfig::tum_mono`] for `mode = "mono"`). The result is
     /// [validated](SlamConfig::validate).
     pub fn from_toml(text: &str) -> Result<Self, crate::SlamError> {
-        Self::from_toml_over(text, &Self::tum())
+        Ok(Self::from_toml_in_family(text, Preset::Tum)?.0)
     }
 
     /// Parses TOML, taking every field the text leaves out from `base` (usually the preset of
@@ -501,6 +502,18 @@ impl SlamConfig {
         let cfg: SlamConfig = toml::Value::Table(merged).try_into().map_err(config_err)?;
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// Parses TOML over the preset of `family` in the mode the text names (its `mode` field;
+    /// the family's own mode when it names none): a file with `mode = "mono"` run on TUM takes
+    /// its other fields from [`Preset::TumMono`]. Returns the configuration and that preset.
+    pub fn from_toml_in_family(text: &str, family: Preset) -> Result<(Self, Preset), crate::SlamError> {
+        let first = Self::from_toml_over(text, &family.config())?;
+        let preset = family.with_mode(first.mode);
+        if preset == family {
+            return Ok((first, preset));
+        }
+        Ok((Self::from_toml_over(text, &preset.config())?, preset))
     }
 
     /// Formats as TOML.
@@ -536,6 +549,32 @@ mod tests {
         assert_eq!(partial.mapping, SlamConfig::tum().mapping);
         assert_eq!((partial.input.downscale, partial.mapping.iterations), (2, TUM_MAPPING_ITERATIONS));
         assert!(SlamConfig::from_toml("[tracking]\niteration = 7\n").is_err());
+    }
+
+    #[test]
+    fn a_file_in_another_mode_takes_that_modes_preset() {
+        let families = [Preset::Tum, Preset::Replica, Preset::Synthetic, Preset::TumMono, Preset::ReplicaMono, Preset::SyntheticMono];
+        let mut failures = Vec::new();
+        for family in families {
+            for mode in [Mode::Rgbd, Mode::Mono] {
+                let preset = family.with_mode(mode);
+                if preset.mode() != mode || preset.with_mode(family.mode()) != family {
+                    failures.push(format!("{} in {mode:?}: {}", family.name(), preset.name()));
+                }
+                let text = format!("mode = \"{}\"\n[tracking]\niterations = 7\n", if mode == Mode::Mono { "mono" } else { "rgbd" });
+                let (c, got) = SlamConfig::from_toml_in_family(&text, family).unwrap();
+                let mut expected = preset.config();
+                expected.tracking.iterations = 7;
+                if got != preset || c != expected {
+                    failures.push(format!("{} with {text:?}: preset {}", family.name(), got.name()));
+                }
+            }
+        }
+        // The monocular TUM preset differs from the RGB-D one (the still start), so the test
+        // above can tell which filled the fields.
+        assert_ne!(SlamConfig::tum_mono().tracking, SlamConfig::tum().tracking);
+        assert_eq!(SlamConfig::from_toml("mode = \"mono\"\n").unwrap(), SlamConfig::tum_mono());
+        assert!(failures.is_empty(), "{failures:#?}");
     }
 
     #[test]

@@ -16,7 +16,7 @@ pub enum Preset {
     Replica,
     /// [`SlamConfig::synthetic`].
     Synthetic,
-    /// [`SlamConfig::tum`] in monocular mode.
+    /// [`SlamConfig::tum_mono`]: the TUM defaults in monocular mode.
     TumMono,
     /// [`SlamConfig::replica`] in monocular mode.
     ReplicaMono,
@@ -31,9 +31,28 @@ impl Preset {
             Preset::Tum => SlamConfig::tum(),
             Preset::Replica => SlamConfig::replica(),
             Preset::Synthetic => SlamConfig::synthetic(),
-            Preset::TumMono => SlamConfig { mode: Mode::Mono, ..SlamConfig::tum() },
+            Preset::TumMono => SlamConfig::tum_mono(),
             Preset::ReplicaMono => SlamConfig { mode: Mode::Mono, ..SlamConfig::replica() },
             Preset::SyntheticMono => SlamConfig { mode: Mode::Mono, ..SlamConfig::synthetic() },
+        }
+    }
+    /// The mode this preset runs in.
+    pub fn mode(self) -> Mode {
+        match self {
+            Preset::Tum | Preset::Replica | Preset::Synthetic => Mode::Rgbd,
+            Preset::TumMono | Preset::ReplicaMono | Preset::SyntheticMono => Mode::Mono,
+        }
+    }
+    /// The preset of the same dataset family for `mode` (`Tum` with [`Mode::Mono`] is
+    /// `TumMono`): a run in another mode than its family's preset takes that mode's defaults.
+    pub fn with_mode(self, mode: Mode) -> Preset {
+        match (self, mode) {
+            (Preset::Tum | Preset::TumMono, Mode::Rgbd) => Preset::Tum,
+            (Preset::Tum | Preset::TumMono, Mode::Mono) => Preset::TumMono,
+            (Preset::Replica | Preset::ReplicaMono, Mode::Rgbd) => Preset::Replica,
+            (Preset::Replica | Preset::ReplicaMono, Mode::Mono) => Preset::ReplicaMono,
+            (Preset::Synthetic | Preset::SyntheticMono, Mode::Rgbd) => Preset::Synthetic,
+            (Preset::Synthetic | Preset::SyntheticMono, Mode::Mono) => Preset::SyntheticMono,
         }
     }
     /// Lower-case name, as in TOML and on the command line.
@@ -97,6 +116,18 @@ impl SlamConfig {
             mapping: MappingConfig { iterations: TUM_MAPPING_ITERATIONS, max_gaussians: TUM_MAX_GAUSSIANS, ..MappingConfig::default() },
             eval: crate::EvalConfig::default(),
         }
+    }
+
+    /// TUM defaults in monocular mode: [`SlamConfig::tum`] without the still start
+    /// (`tracking.still_start = "never"`). On the whole monocular fr1_rpy the still start cost
+    /// 0.84 cm of Sim(3) keyframe ATE (6.14 against 5.30 cm, all frames 6.20 against 5.78 cm,
+    /// one run each), although its young map held sooner (BENCHMARKS.md, "Monocular fr1_rpy
+    /// with the still start").
+    pub fn tum_mono() -> Self {
+        let mut c = Self::tum();
+        c.mode = Mode::Mono;
+        c.tracking.still_start = StillStart::Never;
+        c
     }
 
     /// Replica defaults (window 10, overlap 0.4, colour weight 0.95).
