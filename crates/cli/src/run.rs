@@ -307,11 +307,18 @@ fn load_config(common: &CommonArgs, dataset_preset: Preset) -> Result<LoadedConf
     if let Some(t) = common.threads {
         cfg.threads = if t == ThreadsArg::Single { Threads::Single } else { Threads::Dual };
     }
-    if let Some(w) = &common.droid_weights {
-        cfg.keyframes.droid_weights = Some(w.clone());
-    }
     if let Some(p) = &common.policy {
-        cfg.keyframes.policy = p.clone();
+        // Another policy than the configuration's starts from that policy's defaults.
+        if p != cfg.keyframes.policy.name() {
+            cfg.keyframes.policy = motiongs_slam::KeyframePolicyConfig::named(p);
+        }
+    }
+    if let Some(w) = &common.droid_weights {
+        let policy = cfg.keyframes.policy.name().to_string();
+        let Some(dual) = cfg.keyframes.dual_mut() else {
+            bail!("--droid-weights sets the dual keyframe policy's network, and this run's policy is '{policy}'");
+        };
+        dual.droid_weights = Some(w.clone());
     }
     if let Some(w) = &common.lpips_weights {
         cfg.eval.lpips_weights = Some(w.clone());

@@ -6,20 +6,23 @@ use clap::Parser;
 use motiongs_cli::Cli;
 use motiongs_core::{Dataset, GaussianCloud, GaussianGrads, OutputGrads, Rasterizer, RenderOutput, RgbImage, SyntheticConfig, View};
 use motiongs_raster_cpu::CpuRasterizer;
-use motiongs_slam::{KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, Session, SlamConfig, SlamError, Threads, WindowDecision};
+use motiongs_slam::{KeyframeInfo, KeyframePolicy, KeyframePolicyConfig, MotionVerdict, PolicyRegistry, Session, SlamConfig, SlamError, Threads, WindowDecision};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// Tracks the first frame and then every frame whose index is a multiple of 4 plus 1 (an odd
-/// pattern no built-in policy has), and keeps the newest three in the window.
-struct FourPlusOne;
+/// Tracks the first frame and then every frame whose index is a multiple of `modulus` (4
+/// unless `[keyframes]` gives one) plus 1 (an odd pattern no built-in policy has), and keeps
+/// the newest three in the window.
+struct FourPlusOne {
+    modulus: usize,
+}
 
 impl KeyframePolicy for FourPlusOne {
     fn name(&self) -> String {
         "four-plus-one".into()
     }
     fn motion_stage(&mut self, frame: usize, _rgb: &RgbImage) -> Result<MotionVerdict, SlamError> {
-        Ok(MotionVerdict { track: frame % 4 == 1, motion: None })
+        Ok(MotionVerdict { track: frame % self.modulus == 1, motion: None })
     }
     fn window_stage(&mut self, _candidate: &KeyframeInfo, window: &[KeyframeInfo]) -> WindowDecision {
         let over = (window.len() + 1).saturating_sub(3);
@@ -29,7 +32,14 @@ impl KeyframePolicy for FourPlusOne {
 
 fn registry() -> PolicyRegistry {
     let mut r = PolicyRegistry::default();
-    r.register("four-plus-one", |_| Ok(Box::new(FourPlusOne)));
+    r.register("four-plus-one", |c| {
+        let KeyframePolicyConfig::Custom { table, .. } = &c.policy else { return Err(SlamError::Config("not a custom policy".into())) };
+        let modulus = match table.get("modulus") {
+            Some(v) => v.as_integer().and_then(|m| usize::try_from(m).ok()).filter(|&m| m > 1).ok_or_else(|| SlamError::Config(format!("keyframes.modulus = {v}: an integer above 1")))?,
+            None => 4,
+        };
+        Ok(Box::new(FourPlusOne { modulus }))
+    });
     r
 }
 
@@ -61,6 +71,10 @@ fn a_users_policy_is_selected_from_the_command_line_and_from_a_config_file() {
         // let pass, is tracked when the input ends).
         assert_eq!(m["tracked_frames"], 5, "{m}");
     }
+    // Its own field, from the file: frames 0, 1, 4, 7, 10 and 11.
+    let with_field = dir.path().join("field.toml");
+    std::fs::write(&with_field, format!("{fast}[keyframes]\npolicy = \"four-plus-one\"\nmodulus = 3\n")).unwrap();
+    assert_eq!(run(&with_field, "field", &[])["tracked_frames"], 6);
     // The built-in binary does not know it, and says which it knows.
     let args = ["motiongs", "--quiet", "run", seq.to_str().unwrap(), "--config", cfg.to_str().unwrap(), "--policy", "four-plus-one"];
     let e = motiongs_cli::execute(Cli::try_parse_from(args).unwrap(), &PolicyRegistry::default()).unwrap_err();

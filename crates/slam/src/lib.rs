@@ -137,7 +137,7 @@ pub mod tracking;
 pub use frontend::{photo_ba, stereo};
 pub use eval::{EVAL_INTERVAL, EvalConfig, EvalDescription, EvalProtocol};
 pub use frame_issue::{DepthlessHandling, FrameIssue, FrameProblem};
-pub use config::{FramePoses, InputConfig, KeyframeConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, StillStart, Threads, TrackingConfig, WarmStart};
+pub use config::{DUAL_POLICY, DualConfig, EVERY_K_POLICY, EveryKConfig, FramePoses, InputConfig, KeyframeConfig, KeyframePolicyConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, StillStart, Threads, TrackingConfig, WarmStart};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
     Completion, FrameReport, FrameSeconds, Finished, KeyframeDecision, LostSpan, MIN_VALID_DEPTH_FRACTION, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,

@@ -2,9 +2,10 @@
 //! window (information keyframes), behind one [`KeyframePolicy`] trait.
 //!
 //! Adding a policy is one type implementing the trait plus one
-//! [`PolicyRegistry::register`] call; the configuration then selects it by name.
+//! [`PolicyRegistry::register`] call; the configuration then selects it by name
+//! (`keyframes.policy`, a [`KeyframePolicyConfig::Custom`] with the section's other fields).
 
-use crate::{KeyframeConfig, SlamError};
+use crate::{DUAL_POLICY, DualConfig, EVERY_K_POLICY, KeyframeConfig, KeyframePolicyConfig, SlamError};
 use glam::DVec3;
 use motiongs_core::RgbImage;
 use motiongs_features::{DroidNet, FeatureNet, GradientFeatures, MotionFilter, MotionFilterConfig};
@@ -93,34 +94,35 @@ pub fn overlap_coefficient(gi: &[u32], gj: &[u32]) -> f32 {
 /// keyframes; the information filter keeps the window.
 pub struct DualKeyframes {
     motion: MotionFilter<Box<dyn FeatureNet>>,
-    cfg: KeyframeConfig,
+    cfg: DualConfig,
+    window_size: usize,
 }
 
 impl DualKeyframes {
-    /// From the configuration: the DROID-style network when `droid_weights` names a file,
-    /// the weight-free features otherwise.
-    pub fn new(cfg: &KeyframeConfig) -> Result<Self, SlamError> {
+    /// From its settings and the window size: the DROID-style network when `droid_weights`
+    /// names a file, the weight-free features otherwise.
+    pub fn new(cfg: &DualConfig, window_size: usize) -> Result<Self, SlamError> {
         let net: Box<dyn FeatureNet> = match &cfg.droid_weights {
             Some(path) => Box::new(DroidNet::load(path)?),
             None => Box::new(GradientFeatures::default()),
         };
-        Ok(Self::with_net(cfg, net))
+        Ok(Self::with_net(cfg, window_size, net))
     }
 
     /// With any feature network.
-    pub fn with_net(cfg: &KeyframeConfig, net: Box<dyn FeatureNet>) -> Self {
+    pub fn with_net(cfg: &DualConfig, window_size: usize, net: Box<dyn FeatureNet>) -> Self {
         let mf = MotionFilterConfig {
             threshold: cfg.motion_threshold,
             max_interval: cfg.max_motion_interval,
             ..MotionFilterConfig::default()
         };
-        Self { motion: MotionFilter::new(net, mf), cfg: cfg.clone() }
+        Self { motion: MotionFilter::new(net, mf), cfg: cfg.clone(), window_size }
     }
 }
 
 impl KeyframePolicy for DualKeyframes {
     fn name(&self) -> String {
-        "dual".into()
+        DUAL_POLICY.into()
     }
 
     fn motion_stage(&mut self, _frame: usize, rgb: &RgbImage) -> Result<MotionVerdict, SlamError> {
@@ -151,7 +153,7 @@ impl KeyframePolicy for DualKeyframes {
         // Keep the window at its size: drop the least overlapping of the remaining old ones.
         let mut remaining: Vec<&KeyframeInfo> =
             window[..n.saturating_sub(1)].iter().filter(|m| !evict.contains(&m.frame)).collect();
-        while remaining.len() + 2 > self.cfg.window_size && !remaining.is_empty() {
+        while remaining.len() + 2 > self.window_size && !remaining.is_empty() {
             let (idx, _) = remaining
                 .iter()
                 .enumerate()
@@ -197,39 +199,46 @@ impl KeyframePolicy for EveryK {
 
 type PolicyMaker = Box<dyn Fn(&KeyframeConfig) -> Result<Box<dyn KeyframePolicy>, SlamError> + Send + Sync>;
 
-/// Policies by name. [`PolicyRegistry::default`] knows `dual` and `every-k`.
+/// Policies by name: the built-in `dual` and `every-k`, and the user's, registered under names
+/// of their own.
+#[derive(Default)]
 pub struct PolicyRegistry {
     makers: BTreeMap<String, PolicyMaker>,
 }
 
-impl Default for PolicyRegistry {
-    fn default() -> Self {
-        let mut r = Self { makers: BTreeMap::new() };
-        r.register("dual", |c| Ok(Box::new(DualKeyframes::new(c)?)));
-        r.register("every-k", |c| Ok(Box::new(EveryK::new(c.k, c.window_size))));
-        r
-    }
-}
-
 impl PolicyRegistry {
-    /// Adds (or replaces) a policy under `name`; `make` may fail (a file it needs, say).
+    /// Adds (or replaces) a policy under `name`; `make` may fail (a file it needs, say). It is
+    /// given the whole `[keyframes]` section: `window_size`, and its own fields as the table of
+    /// [`KeyframePolicyConfig::Custom`].
+    ///
+    /// Panics when `name` is a built-in policy's (`dual`, `every-k`): the configuration parses
+    /// those into their own settings, so a maker under that name could never be reached.
     pub fn register(
         &mut self,
         name: &str,
         make: impl Fn(&KeyframeConfig) -> Result<Box<dyn KeyframePolicy>, SlamError> + Send + Sync + 'static,
     ) {
+        assert!(name != DUAL_POLICY && name != EVERY_K_POLICY, "'{name}' is a built-in keyframe policy: register yours under another name");
         self.makers.insert(name.to_string(), Box::new(make));
     }
+
+    /// The names of every policy it can build, the built-in ones first.
+    pub fn names(&self) -> Vec<&str> {
+        [DUAL_POLICY, EVERY_K_POLICY].into_iter().chain(self.makers.keys().map(String::as_str)).collect()
+    }
+
     /// Builds the policy the configuration names.
     pub fn build(&self, cfg: &KeyframeConfig) -> Result<Box<dyn KeyframePolicy>, SlamError> {
-        let make = self.makers.get(&cfg.policy).ok_or_else(|| {
-            SlamError::Config(format!(
-                "unknown keyframe policy '{}' (known: {})",
-                cfg.policy,
-                self.makers.keys().cloned().collect::<Vec<_>>().join(", ")
-            ))
-        })?;
-        make(cfg)
+        match &cfg.policy {
+            KeyframePolicyConfig::Dual(d) => Ok(Box::new(DualKeyframes::new(d, cfg.window_size)?)),
+            KeyframePolicyConfig::EveryK(e) => Ok(Box::new(EveryK::new(e.k, cfg.window_size))),
+            KeyframePolicyConfig::Custom { name, .. } => {
+                let make = self.makers.get(name).ok_or_else(|| {
+                    SlamError::Config(format!("unknown keyframe policy '{name}' (known: {})", self.names().join(", ")))
+                })?;
+                make(cfg)
+            }
+        }
     }
 }
 
@@ -253,8 +262,8 @@ mod tests {
 
     #[test]
     fn information_filter_adds_and_evicts() {
-        let cfg = KeyframeConfig { rc_threshold: 0.2, window_size: 3, min_mapping_distance: 100, ..Default::default() };
-        let mut p = DualKeyframes::new(&cfg).unwrap();
+        let cfg = DualConfig { rc_threshold: 0.2, min_mapping_distance: 100, ..Default::default() };
+        let mut p = DualKeyframes::new(&cfg, 3).unwrap();
         let window = vec![info(0, &[1, 2, 3, 4, 5], 0.0), info(5, &[3, 4, 5, 6, 7], 0.5), info(10, &[5, 6, 7, 8, 9], 1.0)];
         // Nearly the same view as the last member: skipped.
         assert_eq!(p.window_stage(&info(12, &[5, 6, 7, 8, 9], 1.1), &window), WindowDecision::Skip);
@@ -273,8 +282,8 @@ mod tests {
 
     #[test]
     fn a_view_leaving_the_map_enters_the_window() {
-        let cfg = KeyframeConfig { rc_threshold: 0.2, min_mapping_distance: 100, min_coverage: 0.9, ..Default::default() };
-        let mut p = DualKeyframes::new(&cfg).unwrap();
+        let cfg = DualConfig { rc_threshold: 0.2, min_mapping_distance: 100, min_coverage: 0.9, ..Default::default() };
+        let mut p = DualKeyframes::new(&cfg, 8).unwrap();
         let window = vec![info(0, &[1, 2, 3, 4, 5, 6, 7, 8], 0.0)];
         // Turning away from the map: it sees a subset of what the keyframe saw (RC 0), but the
         // map covers only 60% of the frame.
@@ -287,28 +296,50 @@ mod tests {
         let unknown = KeyframeInfo { coverage: f32::NAN, ..turning };
         assert!(matches!(p.window_stage(&unknown, &window), WindowDecision::Add { .. }));
         // Off: only RC and the frame distance decide.
-        let mut off = DualKeyframes::new(&KeyframeConfig { min_coverage: 0.0, ..cfg }).unwrap();
+        let mut off = DualKeyframes::new(&DualConfig { min_coverage: 0.0, ..cfg }, 8).unwrap();
         let turning = KeyframeInfo { coverage: 0.6, ..info(4, &[5, 6, 7, 8], 0.0) };
         assert_eq!(off.window_stage(&turning, &window), WindowDecision::Skip);
     }
 
     #[test]
     fn registry_knows_policies_and_rejects_unknown() {
-        let r = PolicyRegistry::default();
-        let mut cfg = KeyframeConfig { policy: "every-k".into(), k: 3, ..Default::default() };
-        let mut p = r.build(&cfg).unwrap();
+        let mut r = PolicyRegistry::default();
+        let every = KeyframeConfig { window_size: 8, policy: KeyframePolicyConfig::EveryK(crate::EveryKConfig { k: 3 }) };
+        let mut p = r.build(&every).unwrap();
         let img = RgbImage::new(8, 8);
         let tracked: Vec<bool> = (0..7).map(|i| p.motion_stage(i, &img).unwrap().track).collect();
         assert_eq!(tracked, [true, false, false, true, false, false, true]);
-        cfg.policy = "nope".into();
-        assert!(r.build(&cfg).is_err());
+        let custom = KeyframeConfig { window_size: 8, policy: KeyframePolicyConfig::named("nope") };
+        let e = r.build(&custom).err().expect("not registered").to_string();
+        assert!(e.contains("unknown keyframe policy 'nope' (known: dual, every-k)"), "{e}");
+        // A registered policy gets its own fields from the section's table.
+        r.register("nope", |c| match &c.policy {
+            KeyframePolicyConfig::Custom { table, .. } => {
+                let k = table.get("stride").and_then(toml::Value::as_integer).ok_or_else(|| SlamError::Config("nope needs a stride".into()))?;
+                Ok(Box::new(EveryK::new(k as usize, c.window_size)))
+            }
+            other => Err(SlamError::Config(format!("not mine: {other:?}"))),
+        });
+        let with_stride: KeyframeConfig = toml::from_str("policy = \"nope\"\nstride = 2\n").unwrap();
+        let mut p = r.build(&with_stride).unwrap();
+        let tracked: Vec<bool> = (0..4).map(|i| p.motion_stage(i, &img).unwrap().track).collect();
+        assert_eq!(tracked, [true, false, true, false]);
+        assert!(r.build(&custom).is_err(), "no stride");
+        assert_eq!(r.names(), ["dual", "every-k", "nope"]);
+    }
+
+    #[test]
+    #[should_panic(expected = "built-in keyframe policy")]
+    fn a_built_in_name_cannot_be_registered() {
+        PolicyRegistry::default().register("dual", |c| Ok(Box::new(EveryK::new(1, c.window_size))));
     }
 
     #[test]
     fn dual_policy_runs_the_droid_network_the_config_names() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("droid.safetensors");
-        let mut cfg = KeyframeConfig { droid_weights: Some(path.clone()), ..Default::default() };
+        let mut cfg = KeyframeConfig::default();
+        cfg.dual_mut().unwrap().droid_weights = Some(path.clone());
         let err = PolicyRegistry::default().build(&cfg).err().expect("no file yet").to_string();
         assert!(err.contains("droid.safetensors"), "{err}");
         std::fs::write(&path, motiongs_features::DroidWeights::seeded(1).to_safetensors()).unwrap();
@@ -318,7 +349,7 @@ mod tests {
         // One update step of untrained weights: some finite motion, not the weight-free 0.
         let m = p.motion_stage(1, &img).unwrap().motion.unwrap();
         assert!(m.is_finite() && m > 0.0, "{m}");
-        cfg.droid_weights = None;
+        cfg.dual_mut().unwrap().droid_weights = None;
         let mut p = PolicyRegistry::default().build(&cfg).unwrap();
         p.motion_stage(0, &img).unwrap();
         assert_eq!(p.motion_stage(1, &img).unwrap().motion, Some(0.0));

@@ -55,8 +55,9 @@ fn a_fast_real_rotation_is_tracked() {
     // The settings before: the map stays one keyframe wide while the view turns away, and
     // frames are skipped.
     let mut before = config();
-    before.keyframes.min_coverage = 0.0;
-    before.keyframes.motion_threshold = 1.5;
+    let dual = before.keyframes.dual_mut().expect("the tum preset's policy is dual");
+    dual.min_coverage = 0.0;
+    dual.motion_threshold = 1.5;
     before.mapping.iterations = 75;
     let old = slam(&ds, &before).metrics;
     let old_ate = old.ate_keyframes_m.expect("ground truth");

@@ -8,7 +8,7 @@
 
 use motiongs_core::{Frame, InMemoryDataset, SyntheticConfig};
 use motiongs_raster_cpu::CpuRasterizer;
-use motiongs_slam::{PolicyRegistry, SlamConfig, SlamMetrics, StillStart, Threads, run};
+use motiongs_slam::{EveryKConfig, KeyframePolicyConfig, PolicyRegistry, SlamConfig, SlamMetrics, StillStart, Threads, run};
 
 /// Frames 0..=23 of the room, then 22..=0, renumbered at 30 Hz.
 fn there_and_back() -> InMemoryDataset {
@@ -21,8 +21,7 @@ fn there_and_back() -> InMemoryDataset {
 fn metrics(seq: &InMemoryDataset, still_start: StillStart, k: usize) -> SlamMetrics {
     let mut cfg = SlamConfig::synthetic();
     cfg.threads = Threads::Single;
-    cfg.keyframes.policy = "every-k".into();
-    cfg.keyframes.k = k;
+    cfg.keyframes.policy = KeyframePolicyConfig::EveryK(EveryKConfig { k });
     cfg.tracking.still_start = still_start;
     cfg.mapping.iterations = 10;
     cfg.mapping.final_iterations = 5;

@@ -1,8 +1,10 @@
 //! The configuration: one serde struct, TOML in and out, defaults per dataset family.
 
+mod keyframes;
 mod presets;
 mod validate;
 
+pub use keyframes::{DUAL_POLICY, DualConfig, EVERY_K_POLICY, EveryKConfig, KeyframeConfig, KeyframePolicyConfig};
 pub use presets::Preset;
 
 use serde::{Deserialize, Serialize};
@@ -278,41 +280,6 @@ pub struct TrackingConfig {
     pub motion_prior_rotation: f64,
 }
 
-/// Which keyframe policy, and its settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct KeyframeConfig {
-    /// Policy name: `dual` (motion filter + information filter, the paper's) or `every-k`.
-    pub policy: String,
-    /// Motion filter threshold, 1/8-resolution pixels.
-    pub motion_threshold: f32,
-    /// Motion filter maximum frame interval.
-    pub max_motion_interval: usize,
-    /// Information filter: relative complement threshold for a new information keyframe.
-    pub rc_threshold: f32,
-    /// Information filter: a motion keyframe this many frames after the last information
-    /// keyframe enters the window anyway (minimum mapping frame distance).
-    pub min_mapping_distance: usize,
-    /// Information filter: a motion keyframe enters the window when the map covers less than
-    /// this share of its pixels (rendered opacity above
-    /// [`crate::tracking::COVERED_OPACITY`]): the view is leaving the map. RC alone cannot
-    /// see that, since only mapped Gaussians are ever visible (0 = never).
-    pub min_coverage: f32,
-    /// Window size.
-    pub window_size: usize,
-    /// A window member leaves when its overlap coefficient with the new keyframe is at most this.
-    pub overlap_threshold: f32,
-    /// ... or when its displacement from the previous information keyframe is below this (m).
-    pub min_displacement: f64,
-    /// `every-k`: track every k-th frame and make every tracked frame a window keyframe.
-    pub k: usize,
-    /// `dual`: a safetensors file with DROID-SLAM's network weights (`fnet.*`, `cnet.*`,
-    /// `update.*`) for the motion filter; absent: the weight-free features. A relative path
-    /// is taken from the working directory.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub droid_weights: Option<std::path::PathBuf>,
-}
-
 /// Mapping: growth, joint optimisation, compact mask, densification, refinement.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -498,6 +465,8 @@ impl SlamConfig {
         toml::from_str::<SlamConfig>(text).map_err(config_err)?;
         let given: toml::Table = toml::from_str(text).map_err(config_err)?;
         let mut merged = toml::Table::try_from(base).expect("a configuration serialises to a table");
+        // A file that names another keyframe policy merges over that policy's defaults.
+        merged.insert("keyframes".into(), toml::Value::Table(KeyframeConfig::base_table_for(&base.keyframes, given.get("keyframes"))));
         merge_tables(&mut merged, given);
         let cfg: SlamConfig = toml::Value::Table(merged).try_into().map_err(config_err)?;
         cfg.validate()?;
@@ -552,6 +521,21 @@ mod tests {
     }
 
     #[test]
+    fn a_file_naming_another_policy_takes_its_defaults_and_the_presets_window() {
+        let c = SlamConfig::from_toml_over("[keyframes]\npolicy = \"every-k\"\nk = 3\n", &SlamConfig::replica()).unwrap();
+        assert_eq!(c.keyframes, KeyframeConfig { window_size: 10, policy: KeyframePolicyConfig::EveryK(EveryKConfig { k: 3 }) });
+        let c = SlamConfig::from_toml_over("[keyframes]\npolicy = \"mine\"\nstride = 2\n", &SlamConfig::tum()).unwrap();
+        let KeyframePolicyConfig::Custom { name, table } = &c.keyframes.policy else { panic!("{:?}", c.keyframes) };
+        assert_eq!((name.as_str(), table.len(), c.keyframes.window_size), ("mine", 1, 8), "only the file's fields, not the dual preset's");
+        // The same policy merges field by field over the preset's settings.
+        let c = SlamConfig::from_toml_over("[keyframes]\nrc_threshold = 0.5\n", &SlamConfig::tum()).unwrap();
+        let expected = DualConfig { rc_threshold: 0.5, ..SlamConfig::tum().keyframes.dual().unwrap().clone() };
+        assert_eq!(c.keyframes.dual(), Some(&expected));
+        let e = SlamConfig::from_toml_over("[keyframes]\npolicy = \"every-k\"\nmotion_threshold = 1.0\n", &SlamConfig::tum()).unwrap_err();
+        assert!(e.to_string().contains("motion_threshold"), "{e}");
+    }
+
+    #[test]
     fn a_file_in_another_mode_takes_that_modes_preset() {
         let families = [Preset::Tum, Preset::Replica, Preset::Synthetic, Preset::TumMono, Preset::ReplicaMono, Preset::SyntheticMono];
         let mut failures = Vec::new();
@@ -598,7 +582,7 @@ mod tests {
         assert_eq!(c, expected);
         // The TUM preset differs from the synthetic one in these fields: they were filled from
         // the base, not from the TUM defaults.
-        assert_ne!(SlamConfig::tum().keyframes.motion_threshold, c.keyframes.motion_threshold);
+        assert_ne!(SlamConfig::tum().keyframes.dual().map(|d| d.motion_threshold), c.keyframes.dual().map(|d| d.motion_threshold));
         let e = SlamConfig::from_toml_over("[tracking]\niterations = \"many\"\n", &SlamConfig::replica()).unwrap_err();
         assert!(e.to_string().contains("iterations"), "{e}");
     }

@@ -2,7 +2,7 @@
 //! gives them), and one preset per dataset family with the constants it was chosen by (each with
 //! its measurement).
 
-use super::{FramePoses, InputConfig, KeyframeConfig, MappingConfig, Mode, MotionModel, SlamConfig, Solver, StillStart, Threads, TrackingConfig, WarmStart};
+use super::{DualConfig, FramePoses, InputConfig, KeyframeConfig, KeyframePolicyConfig, MappingConfig, Mode, MotionModel, SlamConfig, Solver, StillStart, Threads, TrackingConfig, WarmStart};
 use serde::{Deserialize, Serialize};
 
 /// The default configurations, one per dataset family. A configuration file fills the fields it
@@ -112,7 +112,7 @@ impl SlamConfig {
             // The motion filter measures in cells of 1/8 of the image it sees: at half
             // resolution half the threshold is the same motion (12 px at 640x480, as 1.5 at
             // full resolution was).
-            keyframes: KeyframeConfig { motion_threshold: 0.75, ..KeyframeConfig::default() },
+            keyframes: KeyframeConfig { policy: KeyframePolicyConfig::Dual(DualConfig { motion_threshold: 0.75, ..DualConfig::default() }), ..KeyframeConfig::default() },
             mapping: MappingConfig { iterations: TUM_MAPPING_ITERATIONS, max_gaussians: TUM_MAX_GAUSSIANS, ..MappingConfig::default() },
             eval: crate::EvalConfig::default(),
         }
@@ -136,8 +136,6 @@ impl SlamConfig {
         // Not measured on Replica (nor on the synthetic room that derives from it): the
         // camera's resolution and no coverage trigger, the figures of BENCHMARKS.md as they were.
         c.input.downscale = 1;
-        c.keyframes.motion_threshold = KeyframeConfig::default().motion_threshold;
-        c.keyframes.min_coverage = 0.0;
         c.mapping.iterations = MappingConfig::default().iterations;
         c.mapping.max_gaussians = MappingConfig::default().max_gaussians;
         c.tracking.max_correction_rotation_deg_per_frame = TrackingConfig::default().max_correction_rotation_deg_per_frame;
@@ -145,8 +143,10 @@ impl SlamConfig {
         c.tracking.still_start = TrackingConfig::default().still_start;
         c.tracking.color_weight = 0.95;
         c.tracking.exposure = false;
-        c.keyframes.window_size = 10;
-        c.keyframes.overlap_threshold = 0.4;
+        c.keyframes = KeyframeConfig {
+            window_size: 10,
+            policy: KeyframePolicyConfig::Dual(DualConfig { min_coverage: 0.0, overlap_threshold: 0.4, ..DualConfig::default() }),
+        };
         c.mapping.color_weight = 0.95;
         c
     }
@@ -154,10 +154,17 @@ impl SlamConfig {
     /// Synthetic room defaults (exact depth, fixed exposure, small images).
     pub fn synthetic() -> Self {
         let mut c = Self::replica();
-        c.keyframes.motion_threshold = 1.0;
-        c.keyframes.max_motion_interval = 6;
-        c.keyframes.min_mapping_distance = 12;
-        c.keyframes.window_size = 8;
+        c.keyframes = KeyframeConfig {
+            window_size: 8,
+            policy: KeyframePolicyConfig::Dual(DualConfig {
+                motion_threshold: 1.0,
+                max_motion_interval: 6,
+                min_mapping_distance: 12,
+                min_coverage: 0.0,
+                overlap_threshold: 0.4,
+                ..DualConfig::default()
+            }),
+        };
         c.mapping.subsample = 8;
         c
     }
@@ -198,24 +205,6 @@ impl Default for TrackingConfig {
             min_tracking_coverage: 0.25,
             motion_prior_translation: 0.0,
             motion_prior_rotation: 0.0,
-        }
-    }
-}
-
-impl Default for KeyframeConfig {
-    fn default() -> Self {
-        Self {
-            policy: "dual".into(),
-            motion_threshold: 1.5,
-            max_motion_interval: 10,
-            rc_threshold: 0.15,
-            min_mapping_distance: 30,
-            min_coverage: 0.9,
-            window_size: 8,
-            overlap_threshold: 0.3,
-            min_displacement: 0.02,
-            k: 5,
-            droid_weights: None,
         }
     }
 }

@@ -1,7 +1,7 @@
 //! Range checks of every numeric field: a configuration's errors name each bad field with its
 //! value and range.
 
-use super::{KeyframeConfig, MappingConfig, SlamConfig, TrackingConfig};
+use super::{DUAL_POLICY, EVERY_K_POLICY, KeyframeConfig, KeyframePolicyConfig, MappingConfig, SlamConfig, TrackingConfig};
 
 /// The range a numeric field must lie in (NaN is outside every range).
 #[derive(Clone, Copy)]
@@ -105,18 +105,26 @@ fn check_tracking(c: &mut Checker, t: &TrackingConfig) {
 
 /// The `keyframes` fields' ranges.
 fn check_keyframes(c: &mut Checker, k: &KeyframeConfig) {
-    if k.policy.trim().is_empty() {
-        c.0.push("keyframes.policy is empty: name a registered policy (dual, every-k)".into());
-    }
-    c.check("keyframes.motion_threshold", k.motion_threshold, Range::NonNegative);
-    c.count("keyframes.max_motion_interval", k.max_motion_interval, 1, MAX_COUNT);
-    c.check("keyframes.rc_threshold", k.rc_threshold, Range::Unit);
-    c.count("keyframes.min_mapping_distance", k.min_mapping_distance, 0, MAX_COUNT);
-    c.check("keyframes.min_coverage", k.min_coverage, Range::Unit);
     c.count("keyframes.window_size", k.window_size, 1, 10_000);
-    c.check("keyframes.overlap_threshold", k.overlap_threshold, Range::Unit);
-    c.check("keyframes.min_displacement", k.min_displacement, Range::NonNegative);
-    c.count("keyframes.k", k.k, 1, MAX_COUNT);
+    match &k.policy {
+        KeyframePolicyConfig::Dual(d) => {
+            c.check("keyframes.motion_threshold", d.motion_threshold, Range::NonNegative);
+            c.count("keyframes.max_motion_interval", d.max_motion_interval, 1, MAX_COUNT);
+            c.check("keyframes.rc_threshold", d.rc_threshold, Range::Unit);
+            c.count("keyframes.min_mapping_distance", d.min_mapping_distance, 0, MAX_COUNT);
+            c.check("keyframes.min_coverage", d.min_coverage, Range::Unit);
+            c.check("keyframes.overlap_threshold", d.overlap_threshold, Range::Unit);
+            c.check("keyframes.min_displacement", d.min_displacement, Range::NonNegative);
+        }
+        KeyframePolicyConfig::EveryK(e) => c.count("keyframes.k", e.k, 1, MAX_COUNT),
+        KeyframePolicyConfig::Custom { name, .. } if name.trim().is_empty() => {
+            c.0.push(format!("keyframes.policy is empty: name a registered policy ({DUAL_POLICY}, {EVERY_K_POLICY})"));
+        }
+        KeyframePolicyConfig::Custom { name, .. } if name == DUAL_POLICY || name == EVERY_K_POLICY => {
+            c.0.push(format!("keyframes.policy '{name}' is built in: its settings are KeyframePolicyConfig::named(\"{name}\"), not a custom table"));
+        }
+        KeyframePolicyConfig::Custom { .. } => {}
+    }
 }
 
 /// The `mapping` fields' ranges.
