@@ -11,7 +11,8 @@ use motiongs::slam::{KeyframeDecision, PolicyRegistry, Session, SlamConfig};
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Stands in for a camera: any source of `Frame`s (colour, depth in metres, timestamp).
     let camera = SyntheticConfig { width: 160, height: 120, frames: 60, ..Default::default() }.generate()?;
-    let cfg = SlamConfig::synthetic();
+    // Any field may be changed first; `validated` checks them all once.
+    let cfg = SlamConfig::synthetic().validated()?;
     let policy = PolicyRegistry::default().build(&cfg.keyframes)?;
     let mut session = Session::new(camera.camera(), cfg, || Ok::<_, std::convert::Infallible>(CpuRasterizer::new()), policy)?;
     for i in 0..camera.len() {

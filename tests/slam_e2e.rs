@@ -20,7 +20,7 @@ fn sequence(frames: usize) -> InMemoryDataset {
 
 fn slam(seq: &InMemoryDataset, cfg: &SlamConfig) -> SlamOutput {
     let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
-    run(seq, CpuRasterizer::new, policy, cfg, &mut |_| {}).unwrap()
+    run(seq, CpuRasterizer::new, policy, &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap()
 }
 
 /// The keyframe ATE of `cfg` without pose optimisation (the motion model's poses only: no

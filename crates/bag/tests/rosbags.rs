@@ -113,7 +113,7 @@ fn a_run_on_a_bag_is_the_run_on_its_folder() {
     cfg.mapping.final_iterations = 20;
     let run = |d: &dyn Dataset| {
         let policy = motiongs_slam::PolicyRegistry::default().build(&cfg.keyframes).unwrap();
-        motiongs_slam::run(d, motiongs_raster_cpu::CpuRasterizer::new, policy, &cfg, &mut |_| {}).unwrap()
+        motiongs_slam::run(d, motiongs_raster_cpu::CpuRasterizer::new, policy, &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap()
     };
     let (a, b) = (run(&folder), run(&bag));
     assert_eq!(a.trajectory.stamps, b.trajectory.stamps);

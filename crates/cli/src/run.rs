@@ -266,7 +266,7 @@ pub struct DemoArgs {
 
 /// A configuration and where its values came from.
 pub struct LoadedConfig {
-    config: SlamConfig,
+    config: motiongs_slam::ValidConfig,
     preset: Preset,
     file: Option<PathBuf>,
 }
@@ -292,12 +292,17 @@ fn load_config(common: &CommonArgs, dataset_preset: Preset) -> Result<LoadedConf
         None => None,
     };
     let in_file = |e: motiongs_slam::SlamError| anyhow::Error::new(e).context(common.config.as_deref().unwrap_or(Path::new("")).display().to_string());
+    // The file's values are checked as it is parsed (its errors name the file); the options
+    // below are checked once more with them at the end.
     let (mut cfg, preset) = match (cli_mode, &text) {
         (Some(mode), Some(text)) => {
             let preset = family.with_mode(mode);
-            (SlamConfig::from_toml_over(text, &preset.config()).map_err(in_file)?, preset)
+            (SlamConfig::from_toml_over(text, &preset.config()).map_err(in_file)?.into_inner(), preset)
         }
-        (None, Some(text)) => SlamConfig::from_toml_in_family(text, family).map_err(in_file)?,
+        (None, Some(text)) => {
+            let (cfg, preset) = SlamConfig::from_toml_in_family(text, family).map_err(in_file)?;
+            (cfg.into_inner(), preset)
+        }
         (Some(mode), None) => (family.with_mode(mode).config(), family.with_mode(mode)),
         (None, None) => (family.config(), family),
     };
@@ -326,7 +331,8 @@ fn load_config(common: &CommonArgs, dataset_preset: Preset) -> Result<LoadedConf
     if let Some(p) = common.eval_protocol {
         cfg.eval.protocol = p;
     }
-    Ok(LoadedConfig { config: cfg, preset, file: common.config.clone() })
+    let config = cfg.validated().context("the command line's options")?;
+    Ok(LoadedConfig { config, preset, file: common.config.clone() })
 }
 
 /// The layout of a sequence folder, from what it holds: TUM has `rgb.txt`; Replica has
@@ -614,7 +620,6 @@ where
     F: Fn() -> Result<R, R::Error>,
 {
     let cfg = &loaded.config;
-    cfg.validate()?;
     // Before the run: the results folder exists, is writable and is ours to write.
     let results = ResultsDir::prepare(&common.out, Overwrite::from(common.force))?;
     let policy = policies.build(&cfg.keyframes)?;
@@ -861,7 +866,7 @@ mod tests {
         let mut failures = Vec::new();
         for (args, preset, config) in cases {
             let got = loaded(args, Preset::Tum);
-            if got.preset != preset || got.config != config {
+            if got.preset != preset || *got.config != config {
                 failures.push(format!("{args:?}: preset {}, still start {:?}", got.preset.name(), got.config.tracking.still_start));
             }
         }

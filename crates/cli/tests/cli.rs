@@ -177,7 +177,7 @@ fn config_prints_toml_that_loads_back() {
     let text = stdout(&o);
     assert!(text.contains("window_size = 10"), "{text}");
     let cfg = motiongs_slam::SlamConfig::from_toml(&text).unwrap();
-    assert_eq!(cfg, motiongs_slam::SlamConfig::replica());
+    assert_eq!(*cfg, motiongs_slam::SlamConfig::replica());
 }
 
 #[test]

@@ -129,7 +129,7 @@ fn a_wrapper_backend_handed_to_a_session_sees_every_call_and_changes_nothing() {
         Ok::<_, std::convert::Infallible>(Counting { inner: CpuRasterizer::new(), forwards: forwards.clone(), backwards: backwards.clone() })
     };
     let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
-    let mut session = Session::new(seq.camera(), cfg.clone(), make, policy).unwrap();
+    let mut session = Session::new(seq.camera(), cfg.clone().validated().unwrap(), make, policy).unwrap();
     for i in 0..seq.len() {
         session.push(seq.frame(i).unwrap()).unwrap();
     }
@@ -141,6 +141,6 @@ fn a_wrapper_backend_handed_to_a_session_sees_every_call_and_changes_nothing() {
     // Every backward follows a forward; evaluation renders add forwards without backwards.
     assert!(b > 0 && f > b, "forward {f}, backward {b}");
     // The same run on the bare backend gives the same trajectory.
-    let plain = motiongs_slam::run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {}).unwrap();
+    let plain = motiongs_slam::run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap();
     assert_eq!(plain.trajectory, counted.trajectory);
 }

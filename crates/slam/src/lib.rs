@@ -115,6 +115,7 @@
 //! cfg.mapping.iterations = 5;
 //! cfg.mapping.final_iterations = 5;
 //! cfg.tracking.iterations = 10;
+//! let cfg = cfg.validated()?; // every field checked once, here
 //! let policy = PolicyRegistry::default().build(&cfg.keyframes)?;
 //! let out = run(&seq, CpuRasterizer::new, policy, &cfg, &mut |_| {})?;
 //! assert_eq!(out.trajectory.len(), 6);
@@ -137,7 +138,7 @@ pub mod tracking;
 pub use frontend::{photo_ba, stereo};
 pub use eval::{EVAL_INTERVAL, EvalConfig, EvalDescription, EvalProtocol};
 pub use frame_issue::{DepthlessHandling, FrameIssue, FrameProblem};
-pub use config::{DUAL_POLICY, DualConfig, EVERY_K_POLICY, EveryKConfig, FramePoses, InputConfig, KeyframeConfig, KeyframePolicyConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, StillStart, Threads, TrackingConfig, WarmStart};
+pub use config::{DUAL_POLICY, DualConfig, EVERY_K_POLICY, EveryKConfig, FramePoses, InputConfig, KeyframeConfig, KeyframePolicyConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, StillStart, Threads, TrackingConfig, ValidConfig, WarmStart};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
     Completion, FrameReport, FrameSeconds, Finished, KeyframeDecision, LostSpan, MIN_VALID_DEPTH_FRACTION, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,

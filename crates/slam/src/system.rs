@@ -3,7 +3,7 @@
 
 use crate::policy::KeyframePolicy;
 use crate::session::{Finished, FrameReport, Session, SlamOutput};
-use crate::{SlamConfig, SlamError};
+use crate::{SlamError, ValidConfig};
 use motiongs_core::{Dataset, DatasetFrames, Frame, FrameSource, Rasterizer, Se3, Trajectory};
 use std::time::Instant;
 
@@ -48,7 +48,7 @@ pub fn run<R, F>(
     dataset: &dyn Dataset,
     make_raster: F,
     policy: Box<dyn KeyframePolicy>,
-    cfg: &SlamConfig,
+    cfg: &ValidConfig,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<SlamOutput, SlamError>
 where
@@ -65,7 +65,7 @@ pub fn try_run<R, F, E>(
     dataset: &dyn Dataset,
     make_raster: F,
     policy: Box<dyn KeyframePolicy>,
-    cfg: &SlamConfig,
+    cfg: &ValidConfig,
     observer: &mut dyn RunObserver<R>,
     stop: &dyn Fn() -> bool,
 ) -> Result<SlamOutput, SlamError>
@@ -107,7 +107,7 @@ pub fn run_source<R, F, E>(
     ground_truth: Option<Trajectory>,
     make_raster: F,
     policy: Box<dyn KeyframePolicy>,
-    cfg: &SlamConfig,
+    cfg: &ValidConfig,
     observer: &mut dyn RunObserver<R>,
     stop: &dyn Fn() -> bool,
 ) -> Result<Finished<R>, SlamError>

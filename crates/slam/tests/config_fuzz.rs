@@ -24,7 +24,7 @@ fn parse(text: &str, base: &SlamConfig) {
     let r = SlamConfig::from_toml_over(text, base);
     ALLOCATOR.set_limit(usize::MAX).expect("no limit");
     if let Ok(cfg) = r {
-        assert!(cfg.validate().is_ok(), "an accepted configuration validates");
+        assert!(cfg.into_inner().validated().is_ok(), "an accepted configuration validates");
     }
 }
 

@@ -20,7 +20,7 @@ fn sequence(frames: usize) -> InMemoryDataset {
 
 fn slam(ds: &dyn Dataset) -> Result<SlamOutput, SlamError> {
     let cfg = config();
-    run(ds, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {})
+    run(ds, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg.clone().validated().unwrap(), &mut |_| {})
 }
 
 /// A dataset whose listed frames fail to load (as a corrupt file on disk would).
@@ -91,15 +91,13 @@ fn frames_that_fail_to_load_are_skipped_and_reported() {
     assert!(e.contains("no frame could be tracked") && e.contains("frame 0"), "{e}");
 }
 
+/// A run takes only a [`motiongs_slam::ValidConfig`]: a bad value is refused when the
+/// configuration is validated, naming the field, before any run can start.
 #[test]
 fn an_invalid_configuration_is_refused_before_the_run() {
     let mut cfg = config();
     cfg.mapping.lr_color = f32::NAN;
-    let seq = sequence(3);
-    let e = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {})
-        .err()
-        .expect("NaN learning rate refused")
-        .to_string();
+    let e = cfg.validated().err().expect("NaN learning rate refused").to_string();
     assert!(e.contains("mapping.lr_color = NaN"), "{e}");
 }
 
@@ -114,7 +112,7 @@ fn a_monocular_bootstrap_that_finds_no_pose_falls_back_and_says_so() {
     cfg.mode = motiongs_slam::Mode::Mono;
     cfg.mapping.mono_init_parallax_deg = 89.0;
     cfg.mapping.mono_init_max_frames = 8;
-    let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {}).unwrap();
+    let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap();
     assert_eq!(out.trajectory.len(), 14);
     let issues = &out.metrics.degraded_frames;
     assert!(issues.len() == 1 && issues[0].frame == 8 && matches!(issues[0].problem, FrameProblem::NoTwoViewPose { by_frame: 8, .. }), "{issues:?}");
@@ -144,7 +142,7 @@ fn mono_config() -> SlamConfig {
 #[test]
 fn a_monocular_map_that_loses_the_camera_early_starts_again_and_says_so() {
     let seq = cut_sequence(25);
-    let slam = |cfg: &SlamConfig| run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), cfg, &mut |_| {}).unwrap();
+    let slam = |cfg: &SlamConfig| run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap();
     let restarted = |out: &SlamOutput| {
         let m = &out.metrics;
         let restarts: Vec<_> = m.degraded_frames.iter().filter(|f| matches!(f.problem, FrameProblem::MonocularTrackingLost { .. })).collect();
@@ -183,7 +181,7 @@ fn a_monocular_session_reports_each_pushed_frame_through_bootstrap_and_loss() {
     let seq = cut_sequence(25);
     let cfg = mono_config();
     let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
-    let mut session = Session::new(seq.camera(), cfg, || Ok::<_, std::convert::Infallible>(CpuRasterizer::new()), policy).unwrap();
+    let mut session = Session::new(seq.camera(), cfg.validated().unwrap(), || Ok::<_, std::convert::Infallible>(CpuRasterizer::new()), policy).unwrap();
     let reports: Vec<_> = (0..seq.len()).map(|i| session.push(seq.frame(i).unwrap()).unwrap()).collect();
     let mut failures = Vec::new();
     for (i, r) in reports.iter().enumerate() {
@@ -214,7 +212,7 @@ fn a_monocular_session_reports_each_pushed_frame_through_bootstrap_and_loss() {
 fn a_monocular_bootstrap_that_loses_its_tracks_starts_again() {
     let seq = cut_sequence(5);
     let cfg = mono_config();
-    let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {}).unwrap();
+    let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap();
     let m = &out.metrics;
     assert!(
         m.degraded_frames.len() == 1 && m.degraded_frames[0].frame == 5 && matches!(m.degraded_frames[0].problem, FrameProblem::BootstrapRestarted { dropped: (0, 4), .. }),
@@ -233,7 +231,7 @@ fn a_monocular_sequence_shorter_than_the_bootstrap_still_gives_a_trajectory() {
     let seq = SyntheticConfig { width: 64, height: 48, frames: 4, ..Default::default() }.generate().unwrap();
     let mut cfg = config();
     cfg.mode = motiongs_slam::Mode::Mono;
-    let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {}).unwrap();
+    let out = run(&seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap();
     assert_eq!(out.trajectory.len(), 4);
     assert!(out.metrics.degraded_frames.iter().any(|f| f.frame == 3 && matches!(f.problem, FrameProblem::NoTwoViewPose { .. })), "{:?}", out.metrics.degraded_frames);
 }
@@ -262,7 +260,7 @@ fn the_last_frame_is_tracked_where_the_motion_filter_let_it_pass() {
     for mode in [motiongs_slam::Mode::Rgbd, motiongs_slam::Mode::Mono] {
         let mut cfg = config();
         cfg.mode = mode;
-        let out = run(&seq, CpuRasterizer::new, Box::new(FirstOnly), &cfg, &mut |_| {}).unwrap();
+        let out = run(&seq, CpuRasterizer::new, Box::new(FirstOnly), &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap();
         let tracked: Vec<String> = out.keyframes.stamps.iter().map(|t| format!("{t:.3}")).collect();
         assert_eq!(out.keyframes.stamps.last(), out.trajectory.stamps.last(), "{mode:?}: {tracked:?}");
         if mode == motiongs_slam::Mode::Rgbd {

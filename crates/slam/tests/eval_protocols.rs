@@ -14,7 +14,7 @@ fn finished() -> (motiongs_core::InMemoryDataset, Finished<CpuRasterizer>) {
     cfg.threads = Threads::Single;
     (cfg.tracking.iterations, cfg.mapping.iterations, cfg.mapping.final_iterations) = (5, 3, 3);
     let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
-    let mut session = Session::new(seq.camera(), cfg, || Ok::<_, std::convert::Infallible>(CpuRasterizer::new()), policy).unwrap();
+    let mut session = Session::new(seq.camera(), cfg.validated().unwrap(), || Ok::<_, std::convert::Infallible>(CpuRasterizer::new()), policy).unwrap();
     for i in 0..seq.len() {
         session.push(seq.frame(i).unwrap()).unwrap();
     }
@@ -67,6 +67,6 @@ fn a_bad_lpips_weights_file_fails_when_the_session_starts() {
     let mut cfg = SlamConfig::synthetic();
     cfg.eval.lpips_weights = Some("/nonexistent/lpips.safetensors".into());
     let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
-    let err = Session::new(seq.camera(), cfg, || Ok::<_, std::convert::Infallible>(CpuRasterizer::new()), policy).err().unwrap().to_string();
+    let err = Session::new(seq.camera(), cfg.validated().unwrap(), || Ok::<_, std::convert::Infallible>(CpuRasterizer::new()), policy).err().unwrap().to_string();
     assert!(err.contains("/nonexistent/lpips.safetensors"), "{err}");
 }

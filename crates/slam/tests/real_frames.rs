@@ -27,7 +27,7 @@ fn config() -> SlamConfig {
 }
 
 fn slam(ds: &dyn Dataset, cfg: &SlamConfig) -> SlamOutput {
-    run(ds, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), cfg, &mut |_| {}).unwrap()
+    run(ds, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap()
 }
 
 /// Keyframe ATE bound (m): the preset measured 0.50 cm here (dev-2c-epyc, AVX2; every frame

@@ -64,7 +64,7 @@ fn session_reproduces_the_pre_session_run_bit_for_bit() {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
     let out = pool.install(|| {
         let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
-        run(&seq, || CpuRasterizer::with_simd(SimdPath::Portable).expect("the portable path runs everywhere"), policy, &cfg, &mut |_| {}).unwrap()
+        run(&seq, || CpuRasterizer::with_simd(SimdPath::Portable).expect("the portable path runs everywhere"), policy, &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap()
     });
     // The sequence ends with frames the motion filter let pass (2.833-2.967 s): the newest is
     // tracked when the input ends, so the trajectory does not stop at the pose of 2.8 s (before

@@ -25,7 +25,7 @@ fn metrics(seq: &InMemoryDataset, still_start: StillStart, k: usize) -> SlamMetr
     cfg.tracking.still_start = still_start;
     cfg.mapping.iterations = 10;
     cfg.mapping.final_iterations = 5;
-    run(seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg, &mut |_| {}).unwrap().metrics
+    run(seq, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap().metrics
 }
 
 #[test]

@@ -74,7 +74,7 @@ fn slam(seq: &InMemoryDataset, cfg: &SlamConfig, slow: Slow) -> SlamOutput {
         Sleepy { inner: CpuRasterizer::new(), pause }
     };
     let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
-    run(seq, make, policy, cfg, &mut |_| {}).unwrap()
+    run(seq, make, policy, &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap()
 }
 
 /// What must agree to the bit: both trajectories and the map.

@@ -6,6 +6,7 @@ mod validate;
 
 pub use keyframes::{DUAL_POLICY, DualConfig, EVERY_K_POLICY, EveryKConfig, KeyframeConfig, KeyframePolicyConfig};
 pub use presets::Preset;
+pub use validate::ValidConfig;
 
 use serde::{Deserialize, Serialize};
 
@@ -451,15 +452,15 @@ impl SlamConfig {
 
     /// Parses TOML; fields it leaves out come from the TUM preset of the text's mode
     /// ([`SlamConfig::tum`], or [`SlamConfig::tum_mono`] for `mode = "mono"`). The result is
-    /// [validated](SlamConfig::validate).
-    pub fn from_toml(text: &str) -> Result<Self, crate::SlamError> {
+    /// [validated](SlamConfig::validated).
+    pub fn from_toml(text: &str) -> Result<ValidConfig, crate::SlamError> {
         Ok(Self::from_toml_in_family(text, Preset::Tum)?.0)
     }
 
     /// Parses TOML, taking every field the text leaves out from `base` (usually the preset of
     /// the dataset's family). Unknown fields, wrong types and out-of-range values are errors
     /// naming the field.
-    pub fn from_toml_over(text: &str, base: &SlamConfig) -> Result<Self, crate::SlamError> {
+    pub fn from_toml_over(text: &str, base: &SlamConfig) -> Result<ValidConfig, crate::SlamError> {
         let config_err = |e: toml::de::Error| crate::SlamError::Config(e.to_string().trim_end().to_string());
         // First pass: types and field names, with the line of the error.
         toml::from_str::<SlamConfig>(text).map_err(config_err)?;
@@ -469,14 +470,13 @@ impl SlamConfig {
         merged.insert("keyframes".into(), toml::Value::Table(KeyframeConfig::base_table_for(&base.keyframes, given.get("keyframes"))));
         merge_tables(&mut merged, given);
         let cfg: SlamConfig = toml::Value::Table(merged).try_into().map_err(config_err)?;
-        cfg.validate()?;
-        Ok(cfg)
+        cfg.validated()
     }
 
     /// Parses TOML over the preset of `family` in the mode the text names (its `mode` field;
     /// the family's own mode when it names none): a file with `mode = "mono"` run on TUM takes
     /// its other fields from [`Preset::TumMono`]. Returns the configuration and that preset.
-    pub fn from_toml_in_family(text: &str, family: Preset) -> Result<(Self, Preset), crate::SlamError> {
+    pub fn from_toml_in_family(text: &str, family: Preset) -> Result<(ValidConfig, Preset), crate::SlamError> {
         let first = Self::from_toml_over(text, &family.config())?;
         let preset = family.with_mode(first.mode);
         if preset == family {
@@ -511,7 +511,7 @@ mod tests {
     #[test]
     fn toml_roundtrip_and_unknown_fields() {
         let c = SlamConfig::synthetic();
-        assert_eq!(SlamConfig::from_toml(&c.to_toml()).unwrap(), c);
+        assert_eq!(SlamConfig::from_toml(&c.to_toml()).unwrap().into_inner(), c);
         let partial = SlamConfig::from_toml("mode = \"mono\"\n[tracking]\niterations = 7\n").unwrap();
         assert_eq!(partial.mode, Mode::Mono);
         assert_eq!(partial.tracking.iterations, 7);
@@ -549,7 +549,7 @@ mod tests {
                 let (c, got) = SlamConfig::from_toml_in_family(&text, family).unwrap();
                 let mut expected = preset.config();
                 expected.tracking.iterations = 7;
-                if got != preset || c != expected {
+                if got != preset || *c != expected {
                     failures.push(format!("{} with {text:?}: preset {}", family.name(), got.name()));
                 }
             }
@@ -557,7 +557,7 @@ mod tests {
         // The monocular TUM preset differs from the RGB-D one (the still start), so the test
         // above can tell which filled the fields.
         assert_ne!(SlamConfig::tum_mono().tracking, SlamConfig::tum().tracking);
-        assert_eq!(SlamConfig::from_toml("mode = \"mono\"\n").unwrap(), SlamConfig::tum_mono());
+        assert_eq!(SlamConfig::from_toml("mode = \"mono\"\n").unwrap().into_inner(), SlamConfig::tum_mono());
         assert!(failures.is_empty(), "{failures:#?}");
     }
 
@@ -579,7 +579,7 @@ mod tests {
         let c = SlamConfig::from_toml_over(text, &Preset::Synthetic.config()).unwrap();
         let mut expected = SlamConfig::synthetic();
         expected.tracking.iterations = 7;
-        assert_eq!(c, expected);
+        assert_eq!(*c, expected);
         // The TUM preset differs from the synthetic one in these fields: they were filled from
         // the base, not from the TUM defaults.
         assert_ne!(SlamConfig::tum().keyframes.dual().map(|d| d.motion_threshold), c.keyframes.dual().map(|d| d.motion_threshold));
@@ -615,7 +615,7 @@ mod tests {
             failures.push(e);
         }
         for preset in [Preset::Tum, Preset::Replica, Preset::Synthetic, Preset::TumMono, Preset::ReplicaMono, Preset::SyntheticMono] {
-            if let Err(e) = preset.config().validate() {
+            if let Err(e) = preset.config().validated() {
                 failures.push(format!("preset {}: {e}", preset.name()));
             }
         }

@@ -62,16 +62,46 @@ impl Checker {
 /// low enough that a typo cannot make a run last forever or allocate without bound.
 const MAX_COUNT: usize = 1_000_000;
 
+/// A configuration whose every field was checked once ([`SlamConfig::validated`], or the TOML
+/// parsers): what a [`crate::Session`] and [`crate::run`] take, so that nothing downstream
+/// checks it again. Read it through `Deref`; to change a field, take the [`SlamConfig`] out
+/// ([`ValidConfig::into_inner`]) and validate it again.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(transparent)]
+pub struct ValidConfig(SlamConfig);
+
+impl ValidConfig {
+    /// The configuration, to change and validate again.
+    pub fn into_inner(self) -> SlamConfig {
+        self.0
+    }
+}
+
+impl std::ops::Deref for ValidConfig {
+    type Target = SlamConfig;
+    fn deref(&self) -> &SlamConfig {
+        &self.0
+    }
+}
+
+impl TryFrom<SlamConfig> for ValidConfig {
+    type Error = crate::SlamError;
+    fn try_from(cfg: SlamConfig) -> Result<Self, Self::Error> {
+        cfg.validated()
+    }
+}
+
 impl SlamConfig {
-    /// Checks every numeric field for finiteness and its range; the error lists each bad field
-    /// (`mapping.lr_color = NaN: must be a finite number >= 0`).
-    pub fn validate(&self) -> Result<(), crate::SlamError> {
+    /// Checks every numeric field for finiteness and its range, and the keyframe policy's
+    /// name; the error lists each bad field (`mapping.lr_color = NaN: must be a finite number
+    /// >= 0`).
+    pub fn validated(self) -> Result<ValidConfig, crate::SlamError> {
         let mut c = Checker::default();
         c.count("input.downscale", self.input.downscale as usize, 1, 16);
         check_tracking(&mut c, &self.tracking);
         check_keyframes(&mut c, &self.keyframes);
         check_mapping(&mut c, &self.mapping);
-        if c.0.is_empty() { Ok(()) } else { Err(crate::SlamError::Config(c.0.join("; "))) }
+        if c.0.is_empty() { Ok(ValidConfig(self)) } else { Err(crate::SlamError::Config(c.0.join("; "))) }
     }
 }
 

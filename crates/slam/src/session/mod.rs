@@ -19,6 +19,7 @@
 //! let mut cfg = SlamConfig::synthetic();
 //! cfg.threads = Threads::Single;
 //! (cfg.tracking.iterations, cfg.mapping.iterations, cfg.mapping.final_iterations) = (5, 3, 3);
+//! let cfg = cfg.validated()?;
 //! let policy = PolicyRegistry::default().build(&cfg.keyframes)?;
 //! let mut session = Session::new(seq.camera(), cfg, || Ok::<_, std::convert::Infallible>(CpuRasterizer::new()), policy)?;
 //! for i in 0..seq.len() {
@@ -44,7 +45,7 @@ use crate::mapping::{Keyframe, Mapper};
 use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
 use crate::stereo::GrayImage;
 use crate::tracking::TrackScratch;
-use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, Mode, SlamConfig, SlamError};
+use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, Mode, SlamError, ValidConfig};
 use mapping_handle::MappingHandle;
 use monocular::{MonoFrontend, Pending, Route};
 use motiongs_core::metrics::{self, Alignment};
@@ -84,7 +85,7 @@ struct Counters {
 
 /// A running SLAM session over frames pushed one at a time (see the module docs).
 pub struct Session<R: Rasterizer + Send + 'static> {
-    cfg: SlamConfig,
+    cfg: ValidConfig,
     /// LPIPS for the evaluation, loaded from `eval.lpips_weights` when the session starts (a
     /// bad file fails then, not after the run).
     lpips: Option<Lpips>,
@@ -127,14 +128,12 @@ pub struct Session<R: Rasterizer + Send + 'static> {
 
 impl<R: Rasterizer + Send + 'static> Session<R> {
     /// A session for frames of camera `intrinsics`, with rasterizers from `make_raster` (one
-    /// for tracking, one for mapping) and the given keyframe policy. The configuration is
-    /// validated first.
-    pub fn new<F, E>(intrinsics: Intrinsics, cfg: SlamConfig, make_raster: F, policy: Box<dyn KeyframePolicy>) -> Result<Self, SlamError>
+    /// for tracking, one for mapping) and the given keyframe policy.
+    pub fn new<F, E>(intrinsics: Intrinsics, cfg: ValidConfig, make_raster: F, policy: Box<dyn KeyframePolicy>) -> Result<Self, SlamError>
     where
         F: Fn() -> Result<R, E>,
         E: std::error::Error + Send + Sync + 'static,
     {
-        cfg.validate()?;
         intrinsics.validate()?;
         let sensor = intrinsics;
         let intrinsics = motiongs_core::dataset::downscaled_camera(sensor, cfg.input.downscale)
