@@ -13,7 +13,7 @@
 
 use motiongs_core::{DepthImage, Rasterizer, RenderOutput, RgbImage, Se3};
 use motiongs_raster_cpu::CpuRasterizer;
-use motiongs_slam::tracking::{FramePyramid, TrackScratch, track};
+use motiongs_slam::tracking::{FramePyramid, PoseTarget, TrackScratch, track};
 use motiongs_slam::{SlamConfig, Solver};
 
 fn main() {
@@ -37,10 +37,10 @@ fn bench_solver(bencher: divan::Bencher, i: usize, solver: Solver) {
     cfg.solver = solver;
     let init = Se3::exp([0.006, -0.005, 0.006, 0.005, -0.004, 0.004]);
     let mut scratch = TrackScratch::default();
-    let r = track(&mut raster, &cloud, &pyramid, init, None, [0.0; 2], &cfg, &view, &mut scratch).expect("tracks");
+    let r = track(&mut raster, &PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view }, init, None, [0.0; 2], &mut scratch).expect("tracks");
     let err = r.camera_from_world.log().iter().map(|x| x * x).sum::<f64>().sqrt();
     eprintln!("{solver:?} {w}x{h} {n}: {} iterations, {} alignment iterations, twist error {err:.2e} (from {:.2e})", r.iterations, r.alignment_iterations, init.log().iter().map(|x| x * x).sum::<f64>().sqrt());
-    bencher.bench_local(|| track(&mut raster, &cloud, &pyramid, init, None, [0.0; 2], &cfg, &view, &mut scratch).expect("tracks"));
+    bencher.bench_local(|| track(&mut raster, &PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view }, init, None, [0.0; 2], &mut scratch).expect("tracks"));
 }
 
 #[divan::bench(args = 0..2, sample_count = 5)]

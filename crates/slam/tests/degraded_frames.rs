@@ -97,7 +97,7 @@ fn frames_that_fail_to_load_are_skipped_and_reported() {
 fn an_invalid_configuration_is_refused_before_the_run() {
     let mut cfg = config();
     cfg.mapping.lr_color = f32::NAN;
-    let e = cfg.validated().err().expect("NaN learning rate refused").to_string();
+    let e = cfg.validated().expect_err("NaN learning rate refused").to_string();
     assert!(e.contains("mapping.lr_color = NaN"), "{e}");
 }
 

@@ -8,7 +8,7 @@ use motiongs_core::{Capabilities, Dataset, GaussianCloud, GaussianGrads, OutputG
 use motiongs_slam::mapping::{Keyframe, Mapper};
 use motiongs_slam::Mode;
 use motiongs_raster_cpu::CpuRasterizer;
-use motiongs_slam::tracking::{FramePyramid, TrackScratch, track};
+use motiongs_slam::tracking::{FramePyramid, PoseTarget, TrackScratch, track};
 use motiongs_slam::{SlamConfig, Solver, WarmStart};
 
 /// A rasterizer without the optional pose Jacobians (the trait's defaults).
@@ -100,7 +100,7 @@ fn run_with<R: Rasterizer>(raster: &mut R, s: &Setup, solver: Solver, warm_start
     cfg.solver = solver;
     cfg.warm_start = warm_start;
     let mut scratch = TrackScratch::default();
-    let r = track(raster, &s.cloud, &s.pyramid, s.init, None, [0.0; 2], &cfg, &s.view, &mut scratch).unwrap();
+    let r = track(raster, &PoseTarget { cloud: &s.cloud, frame: &s.pyramid, cfg: &cfg, base_view: &s.view }, s.init, None, [0.0; 2], &mut scratch).unwrap();
     let (t, deg) = error(r.camera_from_world, s.truth);
     (t, deg, r.iterations, r.loss)
 }
@@ -177,7 +177,7 @@ fn the_last_candidate_is_judged_from_a_plain_render_and_gives_the_final_loss() {
     cfg.convergence = 0.0;
     let mut raster = Counting { inner: CpuRasterizer::new(), plain: 0, jacobian: 0 };
     let mut scratch = TrackScratch::default();
-    let r = track(&mut raster, &s.cloud, &s.pyramid, s.init, None, [0.0; 2], &cfg, &s.view, &mut scratch).unwrap();
+    let r = track(&mut raster, &PoseTarget { cloud: &s.cloud, frame: &s.pyramid, cfg: &cfg, base_view: &s.view }, s.init, None, [0.0; 2], &mut scratch).unwrap();
     let report = format!("{} plain and {} Jacobian renders, {} reported", raster.plain, raster.jacobian, r.iterations);
     assert_eq!(raster.jacobian, cfg.rasterizer_evaluations - 1, "{report}");
     assert_eq!(r.iterations, 1 + cfg.rasterizer_evaluations, "{report}");
@@ -186,7 +186,7 @@ fn the_last_candidate_is_judged_from_a_plain_render_and_gives_the_final_loss() {
     // The loss at the result from a fresh render: tracking with no solve renders it anew.
     let mut fresh_cfg = cfg.clone();
     fresh_cfg.gauss_newton_iterations = 0;
-    let fresh = track(&mut CpuRasterizer::new(), &s.cloud, &s.pyramid, r.camera_from_world, None, r.exposure, &fresh_cfg, &s.view, &mut TrackScratch::default()).unwrap();
+    let fresh = track(&mut CpuRasterizer::new(), &PoseTarget { cloud: &s.cloud, frame: &s.pyramid, cfg: &fresh_cfg, base_view: &s.view }, r.camera_from_world, None, r.exposure, &mut TrackScratch::default()).unwrap();
     assert_eq!(fresh.camera_from_world, r.camera_from_world);
     assert_eq!(fresh.loss.to_bits(), r.loss.to_bits(), "final loss {} against a fresh render's {}", r.loss, fresh.loss);
     assert_eq!(fresh.visible, r.visible);

@@ -3,7 +3,7 @@
 
 use super::{FrameReport, Session};
 use super::verdict::{Distrust, JumpCheck, improves_on, judge_solve, median, still_start};
-use crate::tracking::{Divergence, FramePyramid, TrackResult, track};
+use crate::tracking::{Divergence, FramePyramid, PoseTarget, TrackResult, track};
 use crate::{MotionModel, SlamError};
 use motiongs_core::{DepthImage, Frame, Rasterizer, Se3};
 
@@ -170,7 +170,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     pub(super) fn solve(&mut self, pyramid: &FramePyramid, init: Se3, prediction: Option<Se3>) -> Result<Result<TrackResult, Divergence>, SlamError> {
         self.counts.pose_solves += 1;
         let cfg = &self.cfg.tracking;
-        match track(&mut self.tracker, &self.map, pyramid, init, prediction, [0.0f32; 2], cfg, &self.base_view, &mut self.scratch) {
+        let target = PoseTarget { cloud: &self.map, frame: pyramid, cfg, base_view: &self.base_view };
+        match track(&mut self.tracker, &target, init, prediction, [0.0f32; 2], &mut self.scratch) {
             Ok(r) => {
                 self.counts.tracking_iterations += r.iterations;
                 self.counts.alignment_iterations += r.alignment_iterations;

@@ -30,7 +30,7 @@ use crate::losses::residual_scales;
 use super::pyramid::FramePyramid;
 use crate::solve::{NormalEquations, PixelSums, PosePrior, PoseProblem, UNKNOWNS, levenberg_marquardt_with};
 use crate::{SlamError, TrackingConfig};
-use motiongs_core::{GaussianCloud, Rasterizer, RenderOutput, Se3, View};
+use motiongs_core::{Rasterizer, RenderOutput, Se3, View};
 use rayon::prelude::*;
 
 /// A reference pixel: its point in the render's camera (m) and its rendered colour.
@@ -97,18 +97,15 @@ const PIXELS_PER_TASK: usize = 4096;
 /// `tracking.warm_start_max_width` wide ([`aligned_levels`]), coarse to fine. Returns
 /// the aligned pose and exposure and the alignment iterations, or `None` when the render
 /// covers too little of the image (see [`MIN_REFERENCE_FRACTION`]). `out` receives the render.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn warm_start<R: Rasterizer>(
     raster: &mut R,
-    cloud: &GaussianCloud,
-    frame: &FramePyramid,
+    target: &super::PoseTarget,
     init: (Se3, [f32; 2]),
-    cfg: &TrackingConfig,
-    base_view: &View,
     prior: Option<PosePrior>,
     out: &mut RenderOutput,
     s: &mut AlignScratch,
 ) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
+    let super::PoseTarget { cloud, frame, cfg, base_view } = *target;
     let fine = &frame.levels[0];
     let view = View { camera_from_world: init.0, intrinsics: fine.intrinsics, ..*base_view };
     raster.forward(&view, cloud, out).map_err(SlamError::raster)?;
@@ -384,7 +381,7 @@ pub(crate) mod tests {
     use motiongs_raster_cpu::CpuRasterizer;
 
     /// The map mapping makes of frame 0 of the synthetic room (160x120), the frame, its pose.
-    pub(crate) fn scene() -> (GaussianCloud, FramePyramid, Se3, View) {
+    pub(crate) fn scene() -> (motiongs_core::GaussianCloud, FramePyramid, Se3, View) {
         let seq = SyntheticConfig { width: 160, height: 120, frames: 1, ..Default::default() }.generate().unwrap();
         let k = seq.camera();
         let mut cfg = SlamConfig::synthetic();
@@ -422,14 +419,15 @@ pub(crate) mod tests {
         let mut solve_cfg = cfg.clone();
         solve_cfg.warm_start = crate::WarmStart::None;
         solve_cfg.gauss_newton_iterations = 40;
-        let optimum = crate::tracking::track(&mut raster, &cloud, &pyramid, init, None, [0.0; 2], &solve_cfg, &view, &mut crate::tracking::TrackScratch::default()).unwrap().camera_from_world;
+        let optimum = crate::tracking::track(&mut raster, &crate::tracking::PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &solve_cfg, base_view: &view }, init, None, [0.0; 2], &mut crate::tracking::TrackScratch::default()).unwrap().camera_from_world;
         let before = error(init, optimum);
         let mut failures = Vec::new();
         // The pyramid is 160x120 and 80x60.
         for (max_width, finest, bound) in [(160, 0, 0.5), (80, 1, 0.5)] {
             cfg.warm_start_max_width = max_width;
             let mut s = AlignScratch::default();
-            let (aligned, _, n) = warm_start(&mut raster, &cloud, &pyramid, (init, [0.0; 2]), &cfg, &view, None, &mut out, &mut s).unwrap().expect("the map covers the frame");
+            let target = crate::tracking::PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view };
+            let (aligned, _, n) = warm_start(&mut raster, &target, (init, [0.0; 2]), None, &mut out, &mut s).unwrap().expect("the map covers the frame");
             let after = error(aligned, optimum);
             eprintln!("warm start down to level {finest}: twist distance to the rasterizer's optimum {before:.2e} -> {after:.2e} in {n} iterations (the optimum is {:.2e} from the truth)", error(optimum, truth));
             if !(after < bound * before) {
@@ -482,7 +480,8 @@ pub(crate) mod tests {
         let away = Se3::exp([0.0, 0.0, 0.0, 0.0, std::f64::consts::PI, 0.0]) * truth;
         let mut out = RenderOutput::default();
         let mut s = AlignScratch::default();
-        let got = warm_start(&mut CpuRasterizer::new(), &cloud, &pyramid, (away, [0.0; 2]), &cfg, &view, None, &mut out, &mut s).unwrap();
+        let target = crate::tracking::PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view };
+        let got = warm_start(&mut CpuRasterizer::new(), &target, (away, [0.0; 2]), None, &mut out, &mut s).unwrap();
         let covered = out.opacity.iter().filter(|o| **o > cfg.depth_opacity_min).count() as f64 / out.opacity.len() as f64;
         assert!(covered < MIN_REFERENCE_FRACTION, "the test needs an empty view: {covered}");
         assert!(got.is_none());

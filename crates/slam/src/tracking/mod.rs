@@ -126,17 +126,16 @@ impl TrackScratch {
 }
 
 /// Loss and gradients at one pose; returns `(loss, dL/dtau, dL/d(a, b))`.
-#[allow(clippy::too_many_arguments)]
 fn evaluate<R: Rasterizer>(
     raster: &mut R,
-    cloud: &GaussianCloud,
+    target: &PoseTarget,
     level: &FrameLevel,
     view: &View,
     exposure: [f32; 2],
-    cfg: &TrackingConfig,
     s: &mut TrackScratch,
     need_grad: bool,
 ) -> Result<(f64, [f64; 6], [f64; 2]), SlamError> {
+    let PoseTarget { cloud, cfg, .. } = *target;
     // The loss alone can come from a render made at this view earlier in the call (the
     // backward needs the rasterizer's own state of this view's forward, so it renders).
     if need_grad || s.rendered != Some(*view) {
@@ -198,18 +197,15 @@ pub fn visible_lineages(out: &RenderOutput, cloud: &GaussianCloud) -> Vec<u32> {
 /// Levenberg-Marquardt over the pyramid (see the module docs), after the warm start where the
 /// configuration asks for one. `None` when the backend has no pose Jacobians (the caller falls
 /// back to Adam).
-#[allow(clippy::too_many_arguments)]
 fn track_gauss_newton<R: Rasterizer>(
     raster: &mut R,
-    cloud: &GaussianCloud,
-    frame: &FramePyramid,
+    target: &PoseTarget,
     init: Se3,
     exposure: [f32; 2],
-    cfg: &TrackingConfig,
-    base_view: &View,
     prior: Option<PosePrior>,
     s: &mut TrackScratch,
 ) -> Result<Option<GaussNewtonOutcome>, SlamError> {
+    let PoseTarget { cloud, frame, cfg, base_view } = *target;
     let mut outcome = GaussNewtonOutcome { pose: init, exposure, evaluations: 0, alignment_iterations: 0 };
     if cfg.gauss_newton_iterations == 0 {
         return Ok(Some(outcome));
@@ -220,7 +216,7 @@ fn track_gauss_newton<R: Rasterizer>(
         // The render the alignment warps is one evaluation.
         outcome.evaluations += 1;
         s.rendered = None; // the warm start renders into `out`
-        if let Some((p, e, n)) = align::warm_start(raster, cloud, frame, (init, exposure), cfg, base_view, prior, &mut s.out, &mut s.align)? {
+        if let Some((p, e, n)) = align::warm_start(raster, target, (init, exposure), prior, &mut s.out, &mut s.align)? {
             (outcome.pose, outcome.exposure, outcome.alignment_iterations) = (p, e, n);
             levels = levels.min(cfg.rasterizer_levels.max(1) as usize);
             evaluations = cfg.rasterizer_evaluations.min(cfg.gauss_newton_iterations);
@@ -253,31 +249,43 @@ struct GaussNewtonOutcome {
 }
 
 
-/// Tracks one frame from `init` (`T_cw`) against `cloud`. `prediction` is the motion model's
+/// What a frame's pose is solved against: the map, the frame's pyramid, the tracking settings
+/// and the view every render starts from (background, render options; the pose and the
+/// level's camera are the solver's).
+#[derive(Clone, Copy)]
+pub struct PoseTarget<'a> {
+    /// The map.
+    pub cloud: &'a GaussianCloud,
+    /// The frame, coarse to fine.
+    pub frame: &'a FramePyramid,
+    /// The settings.
+    pub cfg: &'a TrackingConfig,
+    /// The view the renders start from.
+    pub base_view: &'a View,
+}
+
+/// Tracks one frame from `init` (`T_cw`) against `target`'s map. `prediction` is the motion model's
 /// pose for the frame, the mean of the Gauss-Newton solver's motion prior when the
 /// configuration has one (`None`: no prior, as when relocalising from a keyframe's pose).
-#[allow(clippy::too_many_arguments)]
 pub fn track<R: Rasterizer>(
     raster: &mut R,
-    cloud: &GaussianCloud,
-    frame: &FramePyramid,
+    target: &PoseTarget,
     init: Se3,
     prediction: Option<Se3>,
     exposure: [f32; 2],
-    cfg: &TrackingConfig,
-    base_view: &View,
     s: &mut TrackScratch,
 ) -> Result<TrackResult, SlamError> {
+    let PoseTarget { cloud, frame, cfg, base_view } = *target;
     // Renders of an earlier call were of another map or frame.
     s.rendered = None;
     let gauss_newton = match cfg.solver.resolve() {
         Solver::Adam => None,
-        _ => track_gauss_newton(raster, cloud, frame, init, exposure, cfg, base_view, PosePrior::new(prediction, cfg), s)?,
+        _ => track_gauss_newton(raster, target, init, exposure, PosePrior::new(prediction, cfg), s)?,
     };
     let (pose, expo, iterations, alignment_iterations) = match gauss_newton {
         Some(r) => (r.pose, r.exposure, r.evaluations, r.alignment_iterations),
         None => {
-            let (pose, expo, iterations) = track_adam(raster, cloud, frame, init, exposure, cfg, base_view, s)?;
+            let (pose, expo, iterations) = track_adam(raster, target, init, exposure, s)?;
             (pose, expo, iterations, 0)
         }
     };
@@ -286,7 +294,7 @@ pub fn track<R: Rasterizer>(
     // solve's last render when that was made at the result.
     let fine = &frame.levels[0];
     let view = View { camera_from_world: pose, intrinsics: fine.intrinsics, ..*base_view };
-    let (loss, _, _) = evaluate(raster, cloud, fine, &view, expo, cfg, s, false)?;
+    let (loss, _, _) = evaluate(raster, target, fine, &view, expo, s, false)?;
     if !(loss.is_finite() && pose.is_finite()) {
         return Err(SlamError::TrackingDiverged(Divergence::Result { loss }));
     }
@@ -295,17 +303,14 @@ pub fn track<R: Rasterizer>(
 }
 
 /// Adam over the pyramid: `(pose, exposure, iterations)`.
-#[allow(clippy::too_many_arguments)]
 fn track_adam<R: Rasterizer>(
     raster: &mut R,
-    cloud: &GaussianCloud,
-    frame: &FramePyramid,
+    target: &PoseTarget,
     init: Se3,
     exposure: [f32; 2],
-    cfg: &TrackingConfig,
-    base_view: &View,
     s: &mut TrackScratch,
 ) -> Result<(Se3, [f32; 2], usize), SlamError> {
+    let PoseTarget { frame, cfg, base_view, .. } = *target;
     let mut pose = init;
     let mut expo = exposure;
     let mut iterations = 0;
@@ -315,7 +320,7 @@ fn track_adam<R: Rasterizer>(
         let mut adam_e = Adam::<2>::new();
         for _ in 0..cfg.iterations {
             let view = View { camera_from_world: pose, intrinsics: level.intrinsics, ..*base_view };
-            let (_, g, ge) = evaluate(raster, cloud, level, &view, expo, cfg, s, true)?;
+            let (_, g, ge) = evaluate(raster, target, level, &view, expo, s, true)?;
             iterations += 1;
             let tau = adam.step(&g, &lr);
             if !tau.iter().all(|x| x.is_finite()) {
