@@ -6,10 +6,19 @@ use crate::GpuError;
 use crate::contract::{Access, BufferId, Globals, Kernel, ParamBlock, UniformBlock, Variant};
 use std::collections::HashMap;
 
-/// Bytes between per-dispatch parameter slots (wgpu's default uniform offset alignment).
-const SLOT: u64 = 256;
 /// Slots of one submission.
 const SLOTS: u64 = 512;
+
+/// The per-dispatch blocks, whose largest sets the slot stride.
+const PER_DISPATCH_BLOCKS: [UniformBlock; 4] = [UniformBlock::Radix, UniformBlock::Scan, UniformBlock::Gaussians, UniformBlock::Entries];
+
+/// Bytes between per-dispatch parameter slots: the largest block rounded up to the device's
+/// dynamic uniform offset alignment (`min_uniform_buffer_offset_alignment`: 256 on most
+/// adapters, less on some).
+fn slot_stride(alignment: u32, largest_block: u64) -> u64 {
+    let alignment = u64::from(alignment.max(1));
+    largest_block.div_ceil(alignment).max(1) * alignment
+}
 /// Timestamp queries of one submission (two per dispatch).
 const MAX_QUERIES: u32 = 512;
 
@@ -127,6 +136,8 @@ pub(crate) struct Gpu {
     layouts: Vec<wgpu::BindGroupLayout>,
     globals: wgpu::Buffer,
     slots: wgpu::Buffer,
+    /// Bytes between parameter slots ([`slot_stride`]).
+    slot: u64,
     slot_data: Vec<u8>,
     bufs: Vec<Option<Buf>>,
     groups_cache: HashMap<GroupKey, wgpu::BindGroup>,
@@ -164,6 +175,8 @@ impl Gpu {
             max_storage_buffer_binding_size: alimits.max_storage_buffer_binding_size,
             max_buffer_size: alimits.max_buffer_size,
             max_storage_buffers_per_shader_stage: alimits.max_storage_buffers_per_shader_stage.min(16),
+            // The adapter's own alignment (lower is better): the parameter slots pack tighter.
+            min_uniform_buffer_offset_alignment: alimits.min_uniform_buffer_offset_alignment,
             ..Default::default()
         };
         let timed = options.profiling == Profiling::Timestamps && adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
@@ -227,9 +240,11 @@ impl Gpu {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        let largest_block = PER_DISPATCH_BLOCKS.iter().map(|b| b.size()).max().unwrap_or(0);
+        let slot = slot_stride(device.limits().min_uniform_buffer_offset_alignment, largest_block);
         let slots = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("dispatch parameters"),
-            size: SLOT * SLOTS,
+            size: slot * SLOTS,
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -269,6 +284,7 @@ impl Gpu {
             layouts,
             globals,
             slots,
+            slot,
             slot_data: Vec::new(),
             bufs: (0..BufferId::COUNT).map(|_| None).collect(),
             groups_cache: HashMap::new(),
@@ -324,9 +340,10 @@ impl Gpu {
     /// A new per-dispatch parameter slot holding `p`; its byte offset.
     fn slot<P: ParamBlock>(&mut self, p: &P) -> u32 {
         let off = self.slot_data.len() as u64;
-        assert!(off / SLOT < SLOTS, "parameter slots of one submission");
+        assert!(off / self.slot < SLOTS, "parameter slots of one submission");
+        assert!(size_of::<P>() as u64 <= self.slot, "{} is in PER_DISPATCH_BLOCKS", P::BLOCK.struct_name());
         self.slot_data.extend_from_slice(bytemuck::bytes_of(p));
-        self.slot_data.resize((off + SLOT) as usize, 0);
+        self.slot_data.resize((off + self.slot) as usize, 0);
         off as u32
     }
 
@@ -532,4 +549,29 @@ fn bind_group_layout(device: &wgpu::Device, kernel: Kernel) -> wgpu::BindGroupLa
         });
     }
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(kernel.name()), entries: &entries })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parameter_slots_hold_the_largest_block_at_the_devices_alignment() {
+        // (alignment, largest block, stride)
+        let cases = [(256, 48, 256), (64, 48, 64), (32, 48, 64), (16, 48, 48), (256, 300, 512), (0, 20, 20), (256, 0, 256)];
+        let got: Vec<(u32, u64, u64)> = cases.iter().map(|&(a, b, _)| (a, b, slot_stride(a, b))).collect();
+        assert_eq!(got, cases.to_vec());
+    }
+
+    #[test]
+    fn every_per_dispatch_block_sets_the_slot_stride() {
+        // A new block is added here (the match is exhaustive) and to PER_DISPATCH_BLOCKS.
+        let per_dispatch = |b: UniformBlock| match b {
+            UniformBlock::Globals => false,
+            UniformBlock::Radix | UniformBlock::Scan | UniformBlock::Gaussians | UniformBlock::Entries => true,
+        };
+        let all = [UniformBlock::Globals, UniformBlock::Radix, UniformBlock::Scan, UniformBlock::Gaussians, UniformBlock::Entries];
+        let expected: Vec<UniformBlock> = all.into_iter().filter(|&b| per_dispatch(b)).collect();
+        assert_eq!(PER_DISPATCH_BLOCKS.to_vec(), expected);
+    }
 }
