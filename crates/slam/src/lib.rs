@@ -34,7 +34,9 @@
 //!    v
 //!  map + trajectories + metrics   session/finish, session/report; eval: the protocol
 //! ```
-//! `config/` (types, presets, range checks) is read by every part; `losses` holds the
+//! `config/` (types, presets, range checks; `keyframes`: the policy enum) is parsed and
+//! checked once into a [`ValidConfig`], which [`Session::new`] and [`run`] take and every part
+//! reads; `losses` holds the
 //! photometric and depth terms tracking and mapping share; `frame_issue` the typed reports of
 //! degraded frames; `system` the whole-dataset loop over [`Session::push`].
 //!

@@ -1,4 +1,5 @@
-//! The configuration: one serde struct, TOML in and out, defaults per dataset family.
+//! The configuration: one serde struct, TOML in and out, defaults per dataset family, checked
+//! once into a [`ValidConfig`] (`validate`); `[keyframes]` is the policy enum (`keyframes`).
 
 mod keyframes;
 mod presets;
