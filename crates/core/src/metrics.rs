@@ -76,6 +76,13 @@ pub fn umeyama(x: &[DVec3], y: &[DVec3], with_scale: bool) -> Result<Sim3, CoreE
             }
         }
     }
+    umeyama_from_moments(mx, my, sigma_x, &cov, with_scale)
+}
+
+/// The Umeyama solve from the point sets' moments: their means `mx`, `my`, the spread
+/// `sigma_x` of `x` (mean squared distance from its mean) and the cross-covariance
+/// `cov = mean((y - my) (x - mx)^T)`.
+fn umeyama_from_moments(mx: DVec3, my: DVec3, sigma_x: f64, cov: &Mat<f64>, with_scale: bool) -> Result<Sim3, CoreError> {
     let svd = cov.svd().map_err(|e| CoreError::Metric(format!("SVD failed: {e:?}")))?;
     let u = svd.U();
     let v = svd.V();
@@ -146,6 +153,122 @@ fn rms_spread(points: &[DVec3]) -> f64 {
     let n = points.len().max(1) as f64;
     let mean = points.iter().copied().sum::<DVec3>() / n;
     (points.iter().map(|p| (*p - mean).length_squared()).sum::<f64>() / n).sqrt()
+}
+
+/// The ATE RMSE of an estimate that grows and whose poses move (a SLAM run's tracked poses,
+/// which mapping refines), against a fixed reference, kept up to date in constant time per
+/// pose added or moved: the matched pairs' sums (positions, squared norms, cross products) give
+/// the Umeyama alignment and the aligned error in closed form, so no pass over the trajectory
+/// is needed. Each estimate pose is matched to the nearest reference stamp within `max_diff`
+/// when it is added ([`associate`]'s pairing when the estimate is not the longer of the two).
+/// Agrees with [`ate`] to rounding (a unit test compares them).
+#[derive(Debug, Clone)]
+pub struct RunningAte {
+    reference: Trajectory,
+    alignment: Alignment,
+    max_diff: f64,
+    /// Per estimate pose: its matched reference position and its own, as summed.
+    pairs: Vec<Option<(DVec3, DVec3)>>,
+    n: usize,
+    sum_est: DVec3,
+    sum_ref: DVec3,
+    squares_est: f64,
+    squares_ref: f64,
+    /// `sum(reference * estimate^T)`.
+    cross: DMat3,
+}
+
+impl RunningAte {
+    /// No estimate pose yet.
+    pub fn new(reference: Trajectory, alignment: Alignment, max_diff: f64) -> Self {
+        Self { reference, alignment, max_diff, pairs: Vec::new(), n: 0, sum_est: DVec3::ZERO, sum_ref: DVec3::ZERO, squares_est: 0.0, squares_ref: 0.0, cross: DMat3::ZERO }
+    }
+
+    /// Estimate poses added so far.
+    pub fn len(&self) -> usize {
+        self.pairs.len()
+    }
+
+    /// Whether no estimate pose was added.
+    pub fn is_empty(&self) -> bool {
+        self.pairs.is_empty()
+    }
+
+    fn add(&mut self, reference: DVec3, estimate: DVec3, sign: f64) {
+        self.sum_est += sign * estimate;
+        self.sum_ref += sign * reference;
+        self.squares_est += sign * estimate.length_squared();
+        self.squares_ref += sign * reference.length_squared();
+        self.cross += DMat3::from_cols(reference * estimate.x, reference * estimate.y, reference * estimate.z) * sign;
+    }
+
+    /// Adds the next estimate pose: its timestamp and camera position in the world.
+    pub fn push(&mut self, stamp: f64, position: DVec3) {
+        let stamps = &self.reference.stamps;
+        let j = stamps.partition_point(|&s| s < stamp);
+        let nearest = [j.wrapping_sub(1), j]
+            .into_iter()
+            .filter_map(|k| stamps.get(k).map(|&s| (k, (s - stamp).abs())))
+            .fold(None, |best: Option<(usize, f64)>, c| if best.is_none_or(|b| c.1 < b.1) { Some(c) } else { best })
+            .filter(|&(_, d)| d <= self.max_diff);
+        let pair = nearest.map(|(k, _)| (self.reference.poses[k].translation, position));
+        if let Some((r, e)) = pair {
+            self.add(r, e, 1.0);
+            self.n += 1;
+        }
+        self.pairs.push(pair);
+    }
+
+    /// Moves estimate pose `index` to `position`.
+    pub fn update(&mut self, index: usize, position: DVec3) {
+        if let Some((r, e)) = self.pairs[index] {
+            self.add(r, e, -1.0);
+            self.add(r, position, 1.0);
+            self.pairs[index] = Some((r, position));
+        }
+    }
+
+    /// Forgets every estimate pose.
+    pub fn clear(&mut self) {
+        *self = Self::new(std::mem::take(&mut self.reference), self.alignment, self.max_diff);
+    }
+
+    /// The RMSE after the alignment, `None` where [`ate`] has none (fewer than 3 matched
+    /// poses to align, none without alignment, a Sim(3) alignment of a trajectory that does not
+    /// move).
+    pub fn rmse(&self) -> Option<f64> {
+        let min = if self.alignment == Alignment::None { 1 } else { 3 };
+        if self.n < min {
+            return None;
+        }
+        let inv_n = 1.0 / self.n as f64;
+        let (mx, my) = (self.sum_est * inv_n, self.sum_ref * inv_n);
+        let sigma_x = (self.squares_est * inv_n - mx.length_squared()).max(0.0);
+        let sigma_y = (self.squares_ref * inv_n - my.length_squared()).max(0.0);
+        let centred = self.cross * inv_n - DMat3::from_cols(my * mx.x, my * mx.y, my * mx.z);
+        let align = match self.alignment {
+            Alignment::None => Sim3::IDENTITY,
+            Alignment::Se3 | Alignment::Sim3 => {
+                if self.alignment == Alignment::Sim3 && !(sigma_x.sqrt() > MIN_SIM3_SPREAD_M && sigma_y.sqrt() > MIN_SIM3_SPREAD_M) {
+                    return None;
+                }
+                let cov = Mat::<f64>::from_fn(3, 3, |r, c| centred.col(c)[r]);
+                umeyama_from_moments(mx, my, sigma_x, &cov, self.alignment == Alignment::Sim3).ok()?
+            }
+        };
+        // mean |s R x + t - y|^2 over the pairs, from the moments.
+        let (s, r, t) = (align.scale, align.rotation.matrix(), align.translation);
+        let mean_sq = s * s * self.squares_est * inv_n + self.squares_ref * inv_n + t.length_squared()
+            + 2.0 * s * t.dot(r * mx)
+            - 2.0 * t.dot(my)
+            - 2.0 * s * trace_of_product(&r, &(self.cross * inv_n));
+        Some(mean_sq.max(0.0).sqrt())
+    }
+}
+
+/// `tr(A^T B)`: the sum of the element-wise products.
+fn trace_of_product(a: &DMat3, b: &DMat3) -> f64 {
+    a.x_axis.dot(b.x_axis) + a.y_axis.dot(b.y_axis) + a.z_axis.dot(b.z_axis)
 }
 
 /// Default timestamp tolerance of the association, seconds (as `evo`).
@@ -467,6 +590,63 @@ mod tests {
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&got), bits(&expected), "{w}x{h}");
         }
+    }
+
+    /// The running ATE against [`ate`] over the same poses after every push and every move of
+    /// an earlier pose, for each alignment: a dropped or sign-flipped term of the closed form,
+    /// a stale pair after a move or a wrong match fails it.
+    #[test]
+    fn the_running_ate_equals_the_batch_ate_as_poses_arrive_and_move() {
+        // Reference at 100 Hz on a curve; the estimate at 30 Hz, scaled, rotated, shifted and
+        // noisy, so that no alignment is exact.
+        let mut reference = Trajectory::default();
+        for i in 0..400 {
+            let t = i as f64 * 0.01;
+            reference.push(t, Se3::new(So3::IDENTITY, DVec3::new(t.sin(), 0.3 * t, (2.0 * t).cos())));
+        }
+        let warp = Sim3::new(So3::exp(DVec3::new(0.1, -0.2, 0.3)), DVec3::new(0.5, -1.0, 2.0), 0.7);
+        let noise = |i: usize, k: u32| ((i as u32 * 2654435761u32).wrapping_add(k * 40503) % 1000) as f64 * 2e-5;
+        let estimate_at = |i: usize, t: f64, moved: f64| {
+            let p = DVec3::new(t.sin(), 0.3 * t, (2.0 * t).cos()) + DVec3::new(noise(i, 1), noise(i, 2) + moved, noise(i, 3));
+            warp.act(p)
+        };
+        let mut failures = Vec::new();
+        for alignment in [Alignment::None, Alignment::Se3, Alignment::Sim3] {
+            let mut running = RunningAte::new(reference.clone(), alignment, DEFAULT_MAX_TIME_DIFF);
+            let mut estimate = Trajectory::default();
+            for i in 0..110 {
+                // 30 Hz stamps, a few off the reference's by more than the tolerance.
+                let t = i as f64 / 30.0 + if i % 17 == 5 { 0.006 } else { 0.0 };
+                let p = estimate_at(i, t, 0.0);
+                running.push(t, p);
+                estimate.push(t, Se3::new(So3::IDENTITY, p));
+                if i % 7 == 3 {
+                    // Mapping moves an older pose, some of them again and again.
+                    let j = if i % 2 == 0 { i / 2 } else { (i / 2) % 6 };
+                    let q = estimate_at(j, estimate.stamps[j], 0.004 + 1e-4 * i as f64);
+                    running.update(j, q);
+                    estimate.poses[j].translation = q;
+                }
+                let batch = ate(&reference, &estimate, alignment, DEFAULT_MAX_TIME_DIFF).ok().map(|r| r.rmse);
+                let got = running.rmse();
+                let agree = match (got, batch) {
+                    (Some(a), Some(b)) => (a - b).abs() <= 1e-9 + 1e-7 * b,
+                    (None, None) => true,
+                    _ => false,
+                };
+                if !agree {
+                    failures.push(format!("{alignment:?} after {} poses: running {got:?}, batch {batch:?}", i + 1));
+                }
+            }
+            if running.rmse().is_none_or(|r| !(r > 1e-4)) {
+                failures.push(format!("{alignment:?}: the noisy estimate has no error: {:?}", running.rmse()));
+            }
+            running.clear();
+            if running.rmse().is_some() || !running.is_empty() {
+                failures.push(format!("{alignment:?}: cleared but {:?}", running.rmse()));
+            }
+        }
+        assert!(failures.is_empty(), "{failures:#?}");
     }
 
     fn traj(points: &[DVec3]) -> Trajectory {

@@ -2,7 +2,7 @@
 //! ([`Session::finish`]), and their evaluation against a dataset ([`Finished`]).
 
 use super::report::{Completion, LostSpan, PerFrameFigures, SlamMetrics, SlamOutput};
-use super::track::{Tracked, refine_poses};
+use super::track::Tracked;
 use super::Session;
 use crate::eval::PsnrPixels;
 use crate::mapping::Mapper;
@@ -28,7 +28,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         let t3 = Instant::now();
         mapper.final_refine()?;
         self.times.final_refinement = t3.elapsed().as_secs_f64();
-        refine_poses(&mut self.tracked, &mapper.poses());
+        self.tracked.refine(&mapper.poses());
         let keyframes = keyframe_trajectory(&self.tracked);
         let trajectory = all_frames_trajectory(&self.tracked, &self.stamps);
         self.issues.sort_by_key(|f| f.frame);

@@ -1,6 +1,6 @@
 //! Where mapping runs: inline on the calling thread, or on its own thread.
 
-use super::track::{Tracked, refine_poses};
+use super::track::TrackedPoses;
 use crate::{SlamError, Threads};
 use crate::mapping::{Keyframe, Mapper};
 use motiongs_core::{GaussianCloud, Rasterizer, Se3};
@@ -103,7 +103,7 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
     /// Takes the oldest maps, in order, into `map` and `tracked` until at most `limit`
     /// submitted keyframes have not been taken, waiting for the mapping thread where it has not
     /// published them yet.
-    pub(super) fn take(&mut self, limit: usize, map: &mut GaussianCloud, tracked: &mut [Tracked]) -> Result<(), SlamError> {
+    pub(super) fn take(&mut self, limit: usize, map: &mut GaussianCloud, tracked: &mut TrackedPoses) -> Result<(), SlamError> {
         let excess = self.in_flight().saturating_sub(limit);
         if let Runner::Thread { from, pending, .. } = &mut self.runner {
             while self.published.len() < excess {
@@ -137,7 +137,7 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
 
     /// Stops mapping (waiting for the keyframes it holds), takes every map published into
     /// `map` and `tracked`, and gives back the mapper and the seconds it spent mapping.
-    pub(super) fn finish(self, map: &mut GaussianCloud, tracked: &mut [Tracked]) -> Result<(Mapper<R>, f64), SlamError> {
+    pub(super) fn finish(self, map: &mut GaussianCloud, tracked: &mut TrackedPoses) -> Result<(Mapper<R>, f64), SlamError> {
         let Self { runner, mut published } = self;
         let (mapper, seconds) = match runner {
             Runner::Inline { mapper, seconds } => (*mapper, seconds),
@@ -188,9 +188,9 @@ fn mapper_thread<R: Rasterizer + Send + 'static>(
 }
 
 /// Takes a map mapping published: the map, and its refinement of the keyframe poses.
-fn apply(update: FromMapper, map: &mut GaussianCloud, tracked: &mut [Tracked]) {
+fn apply(update: FromMapper, map: &mut GaussianCloud, tracked: &mut TrackedPoses) {
     *map = update.cloud;
-    refine_poses(tracked, &update.poses);
+    tracked.refine(&update.poses);
 }
 
 fn mapping_stopped() -> SlamError {

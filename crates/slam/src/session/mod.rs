@@ -48,12 +48,12 @@ use crate::tracking::TrackScratch;
 use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, Mode, SlamError, ValidConfig};
 use mapping_handle::MappingHandle;
 use monocular::{MonoFrontend, Pending, Route};
-use motiongs_core::metrics::{self, Alignment};
+use motiongs_core::metrics::Alignment;
 use motiongs_core::{DepthImage, Frame, GaussianCloud, Intrinsics, MaskMode, Rasterizer, RenderOptions, RenderOutput, Se3, Trajectory, View};
 use motiongs_features::Lpips;
 use std::collections::VecDeque;
 use std::time::Instant;
-use track::Tracked;
+use track::{Tracked, TrackedPoses};
 
 /// An RGB-D frame with fewer valid depth pixels than this fraction is treated as having no
 /// depth: it is tracked from colour alone (once a map exists) and not mapped.
@@ -100,7 +100,7 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     /// The newest map mapping has published that tracking has taken (what it renders).
     map: GaussianCloud,
     counts: Counters,
-    tracked: Vec<Tracked>,
+    tracked: TrackedPoses,
     /// The keyframe window: its one owner (mapping is told its members with each keyframe).
     window: Vec<KeyframeInfo>,
     info_frames: Vec<usize>,
@@ -114,7 +114,6 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     issues: Vec<FrameIssue>,
     times: StageTimes,
     start: Instant,
-    ground_truth: Option<Trajectory>,
     dataset_name: String,
     /// The monocular front-end's state (idle in RGB-D mode).
     mono: MonoFrontend,
@@ -159,7 +158,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             mapping,
             map: GaussianCloud::new(0, MaskMode::Unmasked),
             counts: Counters::default(),
-            tracked: Vec::new(),
+            tracked: TrackedPoses::default(),
             window: Vec::new(),
             info_frames: Vec::new(),
             lost: Vec::new(),
@@ -170,7 +169,6 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             issues: Vec::new(),
             times: StageTimes::default(),
             start: Instant::now(),
-            ground_truth: None,
             dataset_name: "session".into(),
             mono: MonoFrontend::default(),
             pending: VecDeque::new(),
@@ -185,7 +183,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
 
     /// A ground truth to report a running ATE against in each [`FrameReport`].
     pub fn set_ground_truth(&mut self, ground_truth: Trajectory) {
-        self.ground_truth = (!ground_truth.is_empty()).then_some(ground_truth);
+        let align = if self.cfg.mode == Mode::Rgbd { Alignment::Se3 } else { Alignment::Sim3 };
+        self.tracked.measure_against((!ground_truth.is_empty()).then_some(ground_truth), align);
     }
 
     /// Adds seconds the caller spent loading frames (reported as `seconds.loading`).
@@ -210,7 +209,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// The tracked poses so far (`world_from_camera`, mapping's refinements applied).
     pub fn trajectory(&self) -> Trajectory {
         let mut t = Trajectory::default();
-        for k in &self.tracked {
+        for k in self.tracked.iter() {
             t.push(k.timestamp, k.camera_from_world.inverse());
         }
         t
@@ -384,7 +383,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         self.window.retain(|m| !evict.contains(&m.frame));
         self.window.push(info);
         self.info_frames.push(i);
-        self.tracked.last_mut().expect("just pushed").reference = None;
+        self.tracked.make_newest_a_keyframe();
         let members: Vec<usize> = self.window.iter().map(|m| m.frame).collect();
         let first = self.info_frames.len() == 1;
         let stereo_partner = if first { self.mono.partner.take() } else { None };
@@ -410,10 +409,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         self.counts.queue_max = self.counts.queue_max.max(queue);
         let newest = self.tracked.last().expect("just pushed");
         report.world_from_camera = Some(newest.camera_from_world.inverse());
-        if let Some(gt) = &self.ground_truth {
-            let align = if self.cfg.mode == Mode::Rgbd { Alignment::Se3 } else { Alignment::Sim3 };
-            report.running_ate_m = metrics::ate(gt, &self.trajectory(), align, metrics::DEFAULT_MAX_TIME_DIFF).ok().map(|r| r.rmse);
-        }
+        report.running_ate_m = self.tracked.running_ate();
     }
 
     /// Ends the input, and returns the report of the newest frame where this changed what was

@@ -5,7 +5,9 @@ use super::{FrameReport, Session};
 use super::verdict::{Distrust, JumpCheck, improves_on, judge_solve, median, still_start};
 use crate::tracking::{Divergence, FramePyramid, PoseTarget, TrackResult, track};
 use crate::{MotionModel, SlamError};
-use motiongs_core::{DepthImage, Frame, Rasterizer, Se3};
+use glam::DVec3;
+use motiongs_core::metrics::{self, Alignment, RunningAte};
+use motiongs_core::{DepthImage, Frame, Rasterizer, Se3, Trajectory};
 
 pub(super) struct Tracked {
     pub(super) frame: usize,
@@ -37,20 +39,85 @@ pub(super) fn predict(tracked: &[Tracked], frame: usize, model: MotionModel) -> 
 
 /// Sets the keyframes' refined poses; a frame tracked against a keyframe keeps its pose
 /// relative to it (`T_cw = T_rel T_cw(keyframe)`, ORB-SLAM's reference keyframes).
-pub(super) fn refine_poses(tracked: &mut [Tracked], poses: &[(usize, Se3)]) {
-    for &(frame, pose) in poses {
-        let Some(old) = tracked.iter().find(|t| t.frame == frame).map(|t| t.camera_from_world) else {
-            continue;
-        };
-        if old.translation == pose.translation && old.rotation.quat() == pose.rotation.quat() {
-            continue;
+/// The tracked frames in order and the running ATE of their poses, owned together: every pose
+/// added or moved (mapping's refinements) is added or moved in the ATE, which so costs a
+/// constant per pose instead of a pass over the trajectory per frame.
+#[derive(Default)]
+pub(super) struct TrackedPoses {
+    entries: Vec<Tracked>,
+    ate: Option<RunningAte>,
+}
+
+impl std::ops::Deref for TrackedPoses {
+    type Target = [Tracked];
+    fn deref(&self) -> &[Tracked] {
+        &self.entries
+    }
+}
+
+/// A tracked frame's camera centre in the world.
+fn position(t: &Tracked) -> DVec3 {
+    t.camera_from_world.inverse().translation
+}
+
+impl TrackedPoses {
+    /// Measures the running ATE against `ground_truth` (none: no running ATE) under `alignment`.
+    pub(super) fn measure_against(&mut self, ground_truth: Option<Trajectory>, alignment: Alignment) {
+        self.ate = ground_truth.map(|gt| {
+            let mut ate = RunningAte::new(gt, alignment, metrics::DEFAULT_MAX_TIME_DIFF);
+            for t in &self.entries {
+                ate.push(t.timestamp, position(t));
+            }
+            ate
+        });
+    }
+
+    /// The RMSE of the poses so far against the ground truth, after the alignment.
+    pub(super) fn running_ate(&self) -> Option<f64> {
+        self.ate.as_ref().and_then(RunningAte::rmse)
+    }
+
+    pub(super) fn push(&mut self, t: Tracked) {
+        if let Some(ate) = &mut self.ate {
+            ate.push(t.timestamp, position(&t));
         }
-        let old_from_new = old.inverse() * pose;
-        for t in tracked.iter_mut() {
-            if t.frame == frame {
-                t.camera_from_world = pose;
-            } else if t.reference == Some(frame) {
-                t.camera_from_world = t.camera_from_world * old_from_new;
+        self.entries.push(t);
+    }
+
+    pub(super) fn clear(&mut self) {
+        self.entries.clear();
+        if let Some(ate) = &mut self.ate {
+            ate.clear();
+        }
+    }
+
+    /// The newest frame is an information keyframe: it follows no other keyframe.
+    pub(super) fn make_newest_a_keyframe(&mut self) {
+        self.entries.last_mut().expect("a frame was tracked").reference = None;
+    }
+
+    /// Sets the keyframes' refined poses; a frame tracked against a keyframe keeps its pose
+    /// relative to it (`T_cw = T_rel T_cw(keyframe)`, ORB-SLAM's reference keyframes).
+    pub(super) fn refine(&mut self, poses: &[(usize, Se3)]) {
+        for &(frame, pose) in poses {
+            let Some(old) = self.entries.iter().find(|t| t.frame == frame).map(|t| t.camera_from_world) else {
+                continue;
+            };
+            if old.translation == pose.translation && old.rotation.quat() == pose.rotation.quat() {
+                continue;
+            }
+            let old_from_new = old.inverse() * pose;
+            for (k, t) in self.entries.iter_mut().enumerate() {
+                if t.frame == frame {
+                    t.camera_from_world = pose;
+                } else if t.reference == Some(frame) {
+                    t.camera_from_world = t.camera_from_world * old_from_new;
+                } else {
+                    continue;
+                }
+                if let Some(ate) = &mut self.ate {
+                    ate.update(k, position(t));
+                }
             }
         }
     }
@@ -210,10 +277,13 @@ mod tests {
     fn frames_follow_their_reference_keyframe() {
         let pose = |x: f64, yaw: f64| Se3::exp([x, 0.1 * x, 0.0, 0.0, yaw, 0.0]);
         let at = |frame, camera_from_world, reference| Tracked { frame, timestamp: frame as f64, camera_from_world, reference };
-        let mut tracked = [at(0, pose(0.0, 0.0), None), at(1, pose(0.01, 0.01), Some(0)), at(2, pose(0.02, 0.02), None), at(3, pose(0.03, 0.03), Some(2)), at(4, pose(0.04, 0.04), None)];
+        let mut tracked = TrackedPoses::default();
+        for t in [at(0, pose(0.0, 0.0), None), at(1, pose(0.01, 0.01), Some(0)), at(2, pose(0.02, 0.02), None), at(3, pose(0.03, 0.03), Some(2)), at(4, pose(0.04, 0.04), None)] {
+            tracked.push(t);
+        }
         let before: Vec<Se3> = tracked.iter().map(|t| t.camera_from_world).collect();
         let refined = pose(0.025, 0.05);
-        refine_poses(&mut tracked, &[(2, refined)]);
+        tracked.refine(&[(2, refined)]);
         let close = |a: Se3, b: Se3| a.log().iter().zip(b.log()).all(|(x, y)| (x - y).abs() < 1e-12);
         assert!(close(tracked[2].camera_from_world, refined));
         // T_3 T_2^-1 is kept.
