@@ -222,8 +222,8 @@ impl CpuRasterizer {
     /// A rasterizer with empty buffers (they grow on first use), its kernels on the preferred
     /// SIMD path of this CPU ([`SimdPath::best`]: AVX2 + FMA where the CPU has it).
     pub fn new() -> Self {
-        let path = SimdPath::best();
-        Self::with_simd(path).unwrap_or_else(|_| unreachable!("the best path is available"))
+        // The best path is one this CPU has; the portable one runs everywhere.
+        Self::with_isa(Isa::new(SimdPath::best()).unwrap_or(Isa::Portable))
     }
 
     /// A rasterizer whose kernels run on `path`; an error where this CPU cannot run it.
@@ -233,8 +233,12 @@ impl CpuRasterizer {
             path,
             available: SimdPath::available().iter().map(|p| p.name()).collect::<Vec<_>>().join(", "),
         })?;
-        tracing::info!(simd = path.name(), "CPU rasterizer kernels");
-        Ok(Self {
+        Ok(Self::with_isa(isa))
+    }
+
+    fn with_isa(isa: Isa) -> Self {
+        tracing::info!(simd = isa.path().name(), "CPU rasterizer kernels");
+        Self {
             isa,
             splats: Vec::new(),
             tangents: Vec::new(),
@@ -255,7 +259,7 @@ impl CpuRasterizer {
             accum: Vec::new(),
             twists: Vec::new(),
             last: None,
-        })
+        }
     }
 
     /// The SIMD path the kernels run on.
