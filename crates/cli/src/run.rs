@@ -285,26 +285,22 @@ impl LoadedConfig {
 
 fn load_config(common: &CommonArgs, dataset_preset: Preset) -> Result<LoadedConfig> {
     // The family's preset in the run's mode: `--mode`, else the file's `mode`, else the family's.
-    let family = common.family.map_or(dataset_preset, Preset::from);
     let cli_mode = common.mode.map(|m| if m == ModeArg::Rgbd { Mode::Rgbd } else { Mode::Mono });
-    let text = match &common.config {
-        Some(p) => Some(motiongs_core::io::read_text(p, motiongs_core::io::FileKind::Config).context("--config")?),
-        None => None,
-    };
-    let in_file = |e: motiongs_slam::SlamError| anyhow::Error::new(e).context(common.config.as_deref().unwrap_or(Path::new("")).display().to_string());
+    let family = common.family.map_or(dataset_preset, Preset::from);
+    let family = cli_mode.map_or(family, |m| family.with_mode(m));
     // The file's values are checked as it is parsed (its errors name the file); the options
     // below are checked once more with them at the end.
-    let (mut cfg, preset) = match (cli_mode, &text) {
-        (Some(mode), Some(text)) => {
-            let preset = family.with_mode(mode);
-            (SlamConfig::from_toml_over(text, &preset.config()).map_err(in_file)?.into_inner(), preset)
-        }
-        (None, Some(text)) => {
-            let (cfg, preset) = SlamConfig::from_toml_in_family(text, family).map_err(in_file)?;
+    let (mut cfg, preset) = match &common.config {
+        Some(path) => {
+            let text = motiongs_core::io::read_text(path, motiongs_core::io::FileKind::Config).context("--config")?;
+            let parsed = match cli_mode {
+                Some(_) => SlamConfig::from_toml_over(&text, &family.config()).map(|c| (c, family)),
+                None => SlamConfig::from_toml_in_family(&text, family),
+            };
+            let (cfg, preset) = parsed.with_context(|| path.display().to_string())?;
             (cfg.into_inner(), preset)
         }
-        (Some(mode), None) => (family.with_mode(mode).config(), family.with_mode(mode)),
-        (None, None) => (family.config(), family),
+        None => (family.config(), family),
     };
     if let Some(m) = cli_mode {
         cfg.mode = m;

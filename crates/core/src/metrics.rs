@@ -112,22 +112,26 @@ fn umeyama_from_moments(mx: DVec3, my: DVec3, sigma_x: f64, cov: &Mat<f64>, with
     Ok(Sim3::new(So3::from_matrix(r), t, scale))
 }
 
+/// The index of the stamp of the sorted `stamps` nearest to `t`, if within `max_diff` (the
+/// earlier of two at the same distance).
+fn nearest_stamp(stamps: &[f64], t: f64, max_diff: f64) -> Option<usize> {
+    let j = stamps.partition_point(|&s| s < t);
+    let mut best: Option<(usize, f64)> = None;
+    for k in [j.wrapping_sub(1), j] {
+        if let Some(&s) = stamps.get(k) {
+            let d = (s - t).abs();
+            if best.is_none_or(|(_, bd)| d < bd) {
+                best = Some((k, d));
+            }
+        }
+    }
+    best.filter(|&(_, d)| d <= max_diff).map(|(k, _)| k)
+}
+
 /// Pairs of indices `(reference, estimate)` matched by nearest timestamp within `max_diff`
 /// seconds (iterating over the shorter trajectory, as `evo` does).
 pub fn associate(reference: &Trajectory, estimate: &Trajectory, max_diff: f64) -> Vec<(usize, usize)> {
-    let nearest = |stamps: &[f64], t: f64| -> Option<usize> {
-        let j = stamps.partition_point(|&s| s < t);
-        let mut best: Option<(usize, f64)> = None;
-        for k in [j.wrapping_sub(1), j] {
-            if let Some(&s) = stamps.get(k) {
-                let d = (s - t).abs();
-                if best.is_none_or(|(_, bd)| d < bd) {
-                    best = Some((k, d));
-                }
-            }
-        }
-        best.filter(|&(_, d)| d <= max_diff).map(|(k, _)| k)
-    };
+    let nearest = |stamps: &[f64], t: f64| nearest_stamp(stamps, t, max_diff);
     if estimate.len() <= reference.len() {
         estimate
             .stamps
@@ -204,14 +208,8 @@ impl RunningAte {
 
     /// Adds the next estimate pose: its timestamp and camera position in the world.
     pub fn push(&mut self, stamp: f64, position: DVec3) {
-        let stamps = &self.reference.stamps;
-        let j = stamps.partition_point(|&s| s < stamp);
-        let nearest = [j.wrapping_sub(1), j]
-            .into_iter()
-            .filter_map(|k| stamps.get(k).map(|&s| (k, (s - stamp).abs())))
-            .fold(None, |best: Option<(usize, f64)>, c| if best.is_none_or(|b| c.1 < b.1) { Some(c) } else { best })
-            .filter(|&(_, d)| d <= self.max_diff);
-        let pair = nearest.map(|(k, _)| (self.reference.poses[k].translation, position));
+        let nearest = nearest_stamp(&self.reference.stamps, stamp, self.max_diff);
+        let pair = nearest.map(|k| (self.reference.poses[k].translation, position));
         if let Some((r, e)) = pair {
             self.add(r, e, 1.0);
             self.n += 1;
