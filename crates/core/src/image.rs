@@ -1,25 +1,49 @@
-//! Image types: RGB (interleaved f32 in `[0, 1]`) and depth (f32 metres, `0` = invalid), both
-//! row-major with checked sizes; area downsampling for pyramids; PNG/JPEG I/O via `image`.
+//! One image type, [`Image<T, C>`]: a row-major image of `C` interleaved channels of `T`, with
+//! a checked, non-zero size (kornia-rs's `Image<T, C>` is the model). Its aliases and newtype
+//! name what the pipeline holds:
+//!
+//! - [`RgbImage`] = `Image<f32, 3>`: colour, values nominally in `[0, 1]`;
+//! - [`GrayImage`] = `Image<f32, 1>`: luminance (Rec. 601), for the monocular front-end;
+//! - [`DepthImage`]: a newtype of `Image<f32, 1>` in metres, `0` (or anything not finite and
+//!   positive) invalid. It is its own type because its downsampling averages valid depths
+//!   only, where a grey image's averages every pixel (a black pixel is valid luminance).
+//!
+//! Area downsampling for pyramids; PNG/JPEG I/O via `image`.
+//!
+//! ```
+//! use motiongs_core::{GrayImage, RgbImage};
+//! let mut rgb = RgbImage::new(4, 2);
+//! rgb.set(1, 0, [1.0, 1.0, 1.0]);
+//! let half = rgb.downsampled(2);
+//! assert_eq!((half.width(), half.height()), (2, 1));
+//! assert_eq!(half.get(0, 0), [0.25, 0.25, 0.25]);
+//! let gray: GrayImage = rgb.to_gray();
+//! assert!((gray.get(1, 0) - 1.0).abs() < 1e-6);
+//! ```
 
 use crate::CoreError;
 use crate::io::FileKind;
 use std::path::Path;
 
-/// An RGB image, interleaved `f32` channels, row-major, values nominally in `[0, 1]`.
+/// A row-major image of `C` interleaved channels of `T` (pixel `(u, v)`'s channels are
+/// `data[C * (v * width + u)..][..C]`); the size is checked at construction and never zero.
 #[derive(Debug, Clone, PartialEq)]
-pub struct RgbImage {
+pub struct Image<T, const C: usize> {
     width: u32,
     height: u32,
-    data: Vec<f32>,
+    data: Vec<T>,
 }
 
+/// An RGB image, interleaved `f32` channels, values nominally in `[0, 1]`.
+pub type RgbImage = Image<f32, 3>;
+
+/// A single-channel luminance image.
+pub type GrayImage = Image<f32, 1>;
+
 /// A depth image in metres, row-major; `0` (or anything not finite and positive) is invalid.
+/// A newtype of [`GrayImage`]'s storage ([`Self::as_image`]) with depth's own downsampling.
 #[derive(Debug, Clone, PartialEq)]
-pub struct DepthImage {
-    width: u32,
-    height: u32,
-    data: Vec<f32>,
-}
+pub struct DepthImage(Image<f32, 1>);
 
 fn check_size(width: u32, height: u32, channels: usize, len: usize) -> Result<(), CoreError> {
     let expected = width as usize * height as usize * channels;
@@ -30,16 +54,17 @@ fn check_size(width: u32, height: u32, channels: usize, len: usize) -> Result<()
     }
 }
 
-impl RgbImage {
-    /// A black image. Panics on a zero size (an invariant of the caller).
+impl<T: Copy + Default, const C: usize> Image<T, C> {
+    /// An image of `T::default()` (black, or invalid depth). Panics on a zero size (an
+    /// invariant of the caller).
     pub fn new(width: u32, height: u32) -> Self {
         assert!(width > 0 && height > 0, "image size must be non-zero");
-        Self { width, height, data: vec![0.0; width as usize * height as usize * 3] }
+        Self { width, height, data: vec![T::default(); width as usize * height as usize * C] }
     }
 
-    /// From interleaved data; the length must be `3 * width * height`.
-    pub fn from_vec(width: u32, height: u32, data: Vec<f32>) -> Result<Self, CoreError> {
-        check_size(width, height, 3, data.len())?;
+    /// From interleaved row-major data; the length must be `C * width * height`.
+    pub fn from_vec(width: u32, height: u32, data: Vec<T>) -> Result<Self, CoreError> {
+        check_size(width, height, C, data.len())?;
         Ok(Self { width, height, data })
     }
 
@@ -51,25 +76,79 @@ impl RgbImage {
     pub fn height(&self) -> u32 {
         self.height
     }
-    /// Interleaved data.
-    pub fn data(&self) -> &[f32] {
+    /// Interleaved row-major data.
+    pub fn data(&self) -> &[T] {
         &self.data
     }
-    /// Mutable interleaved data.
-    pub fn data_mut(&mut self) -> &mut [f32] {
+    /// Mutable interleaved row-major data.
+    pub fn data_mut(&mut self) -> &mut [T] {
         &mut self.data
     }
+    /// The data, consumed.
+    pub fn into_vec(self) -> Vec<T> {
+        self.data
+    }
+    /// Pixel `(u, v)`'s channels.
+    pub fn pixel(&self, u: u32, v: u32) -> [T; C] {
+        let i = C * (v as usize * self.width as usize + u as usize);
+        std::array::from_fn(|k| self.data[i + k])
+    }
+    /// Sets pixel `(u, v)`'s channels.
+    pub fn set_pixel(&mut self, u: u32, v: u32, px: [T; C]) {
+        let i = C * (v as usize * self.width as usize + u as usize);
+        self.data[i..i + C].copy_from_slice(&px);
+    }
+}
+
+impl<const C: usize> Image<f32, C> {
+    /// Area downsampling by `factor` (mean of each `factor x factor` block; a remainder at the
+    /// right or bottom edge is dropped). Pair with [`crate::Intrinsics::downsampled`].
+    pub fn downsampled(&self, factor: u32) -> Self {
+        assert!(factor >= 1 && self.width >= factor && self.height >= factor, "bad downsampling factor");
+        let (w, h) = (self.width / factor, self.height / factor);
+        let mut out = Self::new(w, h);
+        let inv = 1.0 / (factor * factor) as f32;
+        for v in 0..h {
+            for u in 0..w {
+                let mut acc = [0.0f32; C];
+                for dv in 0..factor {
+                    for du in 0..factor {
+                        let p = self.pixel(u * factor + du, v * factor + dv);
+                        for k in 0..C {
+                            acc[k] += p[k];
+                        }
+                    }
+                }
+                out.set_pixel(u, v, acc.map(|a| a * inv));
+            }
+        }
+        out
+    }
+}
+
+impl<T: Copy + Default> Image<T, 3> {
     /// Pixel `(u, v)`.
-    pub fn get(&self, u: u32, v: u32) -> [f32; 3] {
-        let i = 3 * (v as usize * self.width as usize + u as usize);
-        [self.data[i], self.data[i + 1], self.data[i + 2]]
+    pub fn get(&self, u: u32, v: u32) -> [T; 3] {
+        self.pixel(u, v)
     }
     /// Sets pixel `(u, v)`.
-    pub fn set(&mut self, u: u32, v: u32, px: [f32; 3]) {
-        let i = 3 * (v as usize * self.width as usize + u as usize);
-        self.data[i..i + 3].copy_from_slice(&px);
+    pub fn set(&mut self, u: u32, v: u32, px: [T; 3]) {
+        self.set_pixel(u, v, px);
     }
+}
 
+impl<T: Copy + Default> Image<T, 1> {
+    /// The value at `(u, v)`.
+    pub fn get(&self, u: u32, v: u32) -> T {
+        self.data[v as usize * self.width as usize + u as usize]
+    }
+    /// Sets the value at `(u, v)`.
+    pub fn set(&mut self, u: u32, v: u32, value: T) {
+        self.data[v as usize * self.width as usize + u as usize] = value;
+    }
+}
+
+impl RgbImage {
     /// Bilinear sample at continuous pixel coordinates (pixel centres at integers), clamped
     /// to the border.
     pub fn sample_bilinear(&self, x: f32, y: f32) -> [f32; 3] {
@@ -89,33 +168,10 @@ impl RgbImage {
         })
     }
 
-    /// Luminance (Rec. 601 weights) as a single-channel buffer.
-    pub fn to_gray(&self) -> Vec<f32> {
-        self.data.chunks_exact(3).map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]).collect()
-    }
-
-    /// Area downsampling by `factor` (mean of each `factor x factor` block; a remainder at the
-    /// right or bottom edge is dropped). Pair with [`crate::Intrinsics::downsampled`].
-    pub fn downsampled(&self, factor: u32) -> RgbImage {
-        assert!(factor >= 1 && self.width >= factor && self.height >= factor, "bad downsampling factor");
-        let (w, h) = (self.width / factor, self.height / factor);
-        let mut out = RgbImage::new(w, h);
-        let inv = 1.0 / (factor * factor) as f32;
-        for v in 0..h {
-            for u in 0..w {
-                let mut acc = [0.0f32; 3];
-                for dv in 0..factor {
-                    for du in 0..factor {
-                        let p = self.get(u * factor + du, v * factor + dv);
-                        for k in 0..3 {
-                            acc[k] += p[k];
-                        }
-                    }
-                }
-                out.set(u, v, acc.map(|a| a * inv));
-            }
-        }
-        out
+    /// Luminance (Rec. 601 weights).
+    pub fn to_gray(&self) -> GrayImage {
+        let data = self.data.chunks_exact(3).map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]).collect();
+        GrayImage { width: self.width, height: self.height, data }
     }
 
     /// Reads an 8- or 16-bit PNG or a JPEG (grey images are expanded to RGB).
@@ -143,42 +199,100 @@ impl RgbImage {
     }
 }
 
+impl GrayImage {
+    /// Rec. 601 luminance of `rgb` ([`RgbImage::to_gray`]).
+    pub fn from_rgb(rgb: &RgbImage) -> Self {
+        rgb.to_gray()
+    }
+
+    /// The value at integer `(x, y)`, indexed as the kernels that use it count.
+    #[inline]
+    pub fn at(&self, x: usize, y: usize) -> f32 {
+        self.data[y * self.width as usize + x]
+    }
+
+    /// Bilinear sample at `(x, y)`, `None` outside the pixel centres' hull (or non-finite).
+    #[inline]
+    pub fn sample(&self, x: f32, y: f32) -> Option<f32> {
+        let (width, height) = (self.width as usize, self.height as usize);
+        if !(x >= 0.0 && y >= 0.0 && x <= (width - 1) as f32 && y <= (height - 1) as f32) {
+            return None;
+        }
+        let (x0, y0) = (x as usize, y as usize);
+        let (x1, y1) = ((x0 + 1).min(width - 1), (y0 + 1).min(height - 1));
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let top = self.at(x0, y0) * (1.0 - fx) + self.at(x1, y0) * fx;
+        let bottom = self.at(x0, y1) * (1.0 - fx) + self.at(x1, y1) * fx;
+        Some(top * (1.0 - fy) + bottom * fy)
+    }
+
+    /// Downsampled by a power-of-two `factor` as repeated [`Self::half`] (1 is a copy; the
+    /// means of means differ from [`Image::downsampled`]'s one mean in the last bits for
+    /// factors over 2), as [`crate::Intrinsics::downsampled`] by the same factor describes it.
+    pub fn downsampled_by_halving(&self, factor: u32) -> Self {
+        assert!(factor.is_power_of_two(), "downsampling factor {factor} is not a power of two");
+        (0..factor.trailing_zeros()).fold(self.clone(), |g, _| g.half())
+    }
+
+    /// Half resolution by 2x2 box averaging (odd last row/column dropped).
+    pub fn half(&self) -> Self {
+        let (w, h) = (self.width as usize / 2, self.height as usize / 2);
+        assert!(w > 0 && h > 0, "a {}x{} image has no half", self.width, self.height);
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let s = self.at(2 * x, 2 * y) + self.at(2 * x + 1, 2 * y) + self.at(2 * x, 2 * y + 1) + self.at(2 * x + 1, 2 * y + 1);
+                data.push(0.25 * s);
+            }
+        }
+        Self { width: w as u32, height: h as u32, data }
+    }
+}
+
 impl DepthImage {
     /// An all-invalid depth image. Panics on a zero size.
     pub fn new(width: u32, height: u32) -> Self {
-        assert!(width > 0 && height > 0, "image size must be non-zero");
-        Self { width, height, data: vec![0.0; width as usize * height as usize] }
+        Self(Image::new(width, height))
     }
 
     /// From row-major depths in metres.
     pub fn from_vec(width: u32, height: u32, data: Vec<f32>) -> Result<Self, CoreError> {
-        check_size(width, height, 1, data.len())?;
-        Ok(Self { width, height, data })
+        Image::from_vec(width, height, data).map(Self)
+    }
+
+    /// Depths from a single-channel image of metres.
+    pub fn from_image(image: Image<f32, 1>) -> Self {
+        Self(image)
+    }
+
+    /// The depths as a plain single-channel image.
+    pub fn as_image(&self) -> &Image<f32, 1> {
+        &self.0
     }
 
     /// Width in pixels.
     pub fn width(&self) -> u32 {
-        self.width
+        self.0.width
     }
     /// Height in pixels.
     pub fn height(&self) -> u32 {
-        self.height
+        self.0.height
     }
     /// Row-major depths.
     pub fn data(&self) -> &[f32] {
-        &self.data
+        &self.0.data
     }
     /// Mutable row-major depths.
     pub fn data_mut(&mut self) -> &mut [f32] {
-        &mut self.data
+        &mut self.0.data
     }
     /// Depth at `(u, v)`.
     pub fn get(&self, u: u32, v: u32) -> f32 {
-        self.data[v as usize * self.width as usize + u as usize]
+        self.0.get(u, v)
     }
     /// Sets the depth at `(u, v)`.
     pub fn set(&mut self, u: u32, v: u32, d: f32) {
-        self.data[v as usize * self.width as usize + u as usize] = d;
+        self.0.set(u, v, d);
     }
 
     /// Whether a depth value is valid (finite and positive; NaN fails).
@@ -205,8 +319,8 @@ impl DepthImage {
     /// Each `factor` x `factor` block becomes the mean of its valid depths where `keep` accepts
     /// the block's statistics, invalid elsewhere.
     fn downsampled_where(&self, factor: u32, keep: impl Fn(&DepthBlock) -> bool) -> DepthImage {
-        assert!(factor >= 1 && self.width >= factor && self.height >= factor, "bad downsampling factor");
-        let (w, h) = (self.width / factor, self.height / factor);
+        assert!(factor >= 1 && self.width() >= factor && self.height() >= factor, "bad downsampling factor");
+        let (w, h) = (self.width() / factor, self.height() / factor);
         let mut out = DepthImage::new(w, h);
         for v in 0..h {
             for u in 0..w {
@@ -252,11 +366,11 @@ impl DepthImage {
     /// Writes a 16-bit PNG with raw value `round(depth * factor)`, saturating; invalid as 0.
     pub fn write_png16(&self, path: &Path, factor: f64) -> Result<(), CoreError> {
         let raw: Vec<u16> = self
-            .data
+            .data()
             .iter()
             .map(|&d| if Self::is_valid(d) { (d as f64 * factor).round().clamp(0.0, 65535.0) as u16 } else { 0 })
             .collect();
-        let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(self.width, self.height, raw)
+        let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(self.width(), self.height(), raw)
             .expect("size checked at construction");
         write_image_atomically(path, |w, format| buf.write_to(w, format))
     }
@@ -324,6 +438,42 @@ mod tests {
         assert_eq!(d.get(0, 0), [0.5, 0.375, 0.625]);
         let depth = DepthImage::from_vec(2, 2, vec![1.0, 0.0, 3.0, f32::NAN]).unwrap();
         assert_eq!(depth.downsampled(2).get(0, 0), 2.0);
+    }
+
+    #[test]
+    fn pixels_are_interleaved_row_major() {
+        let mut img = Image::<u8, 2>::from_vec(3, 2, (0..12).collect()).unwrap();
+        assert_eq!(img.pixel(1, 1), [8, 9]);
+        assert_eq!(img.pixel(2, 0), [4, 5]);
+        img.set_pixel(0, 1, [20, 21]);
+        assert_eq!(&img.data()[6..8], &[20, 21]);
+        assert!(Image::<u8, 2>::from_vec(3, 2, vec![0; 11]).is_err());
+        let gray = GrayImage::from_vec(3, 2, vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5]).unwrap();
+        assert_eq!((gray.get(2, 1), gray.at(1, 1)), (0.5, 0.4));
+    }
+
+    #[test]
+    fn grey_and_depth_downsample_differently() {
+        // A black pixel is valid luminance but invalid depth.
+        let gray = GrayImage::from_vec(2, 2, vec![0.0, 1.0, 1.0, 1.0]).unwrap();
+        assert_eq!(gray.downsampled(2).get(0, 0), 0.75);
+        assert_eq!(gray.half().get(0, 0), 0.75);
+        let depth = DepthImage::from_image(gray);
+        assert_eq!(depth.downsampled(2).get(0, 0), 1.0);
+        assert_eq!(depth.as_image().get(0, 0), 0.0);
+    }
+
+    #[test]
+    fn halving_repeats_the_two_by_two_mean() {
+        let gray = GrayImage::from_vec(4, 4, (0..16).map(|i| (i * i) as f32).collect()).unwrap();
+        let quarter = gray.downsampled_by_halving(4);
+        assert_eq!((quarter.width(), quarter.height()), (1, 1));
+        // Means of the four 2x2 means: (0+1+16+25)/4, (4+9+36+49)/4, (64+81+144+169)/4, (100+121+196+225)/4.
+        assert_eq!(quarter.get(0, 0), (10.5 + 24.5 + 114.5 + 160.5) / 4.0);
+        assert_eq!(gray.downsampled_by_halving(1), gray);
+        assert_eq!(gray.downsampled_by_halving(2), gray.half());
+        let rgb = RgbImage::from_vec(1, 1, vec![1.0, 0.0, 0.5]).unwrap();
+        assert!((rgb.to_gray().get(0, 0) - (0.299 + 0.057)).abs() < 1e-6);
     }
 
     #[test]

@@ -14,6 +14,8 @@
 //! - **Gaussians** store pre-activation parameters (`log_scales`, `opacity_logits`,
 //!   quaternions `w x y z`, SH with `colour = C0 * sh_0 + 0.5`); see [`gaussians`].
 //! - **Precision**: f64 for poses and small linear systems, f32 for images and Gaussians.
+//! - **Images**: one type, [`Image<T, C>`] (row-major, `C` interleaved channels): the aliases
+//!   [`RgbImage`] and [`GrayImage`], and [`DepthImage`], its depth newtype; see [`image`].
 //!
 //! ## Example
 //! ```
@@ -56,7 +58,7 @@ pub use gaussians::{
     DEFAULT_MASK_LOGIT, Gaussian, GaussianCloud, GaussianGrads, GaussianParamsMut, MaskMode, SH_C0, logit,
     retain_flagged, sh_coeffs_for_degree, sigmoid,
 };
-pub use image::{DepthImage, RgbImage};
+pub use image::{DepthImage, GrayImage, Image, RgbImage};
 pub use lie::{Se3, Sim3, So3, hat};
 pub use optim::{GaussianAdam, LearningRates, Optimizer};
 pub use rng::SplitMix64;

@@ -105,10 +105,21 @@ impl GaussianAdam {
 /// scheduling, small enough to share a 40k-Gaussian map between two cores.
 const UPDATE_CHUNK: usize = 8192;
 
+/// One step's Adam constants: the moment decays, epsilon, and the bias corrections
+/// `1 - beta^t` of this step.
+#[derive(Debug, Clone, Copy)]
+struct AdamStep {
+    b1: f32,
+    b2: f32,
+    eps: f32,
+    bc1: f32,
+    bc2: f32,
+}
+
 /// One Adam update of `p` from `g`; `stride` parameters per Gaussian, the `j`-th of which
 /// steps at `rate(j)`. Element-wise, so the chunks run in parallel with the serial result.
-#[allow(clippy::too_many_arguments)]
-fn adam_update(p: &mut [f32], g: &[f32], mo: &mut Moments, stride: usize, rate: impl Fn(usize) -> f32 + Sync, b1: f32, b2: f32, eps: f32, bc1: f32, bc2: f32) {
+fn adam_update(p: &mut [f32], g: &[f32], mo: &mut Moments, stride: usize, rate: impl Fn(usize) -> f32 + Sync, step: AdamStep) {
+    let AdamStep { b1, b2, eps, bc1, bc2 } = step;
     assert!(p.len() == g.len() && p.len() == mo.m.len() && p.len() == mo.v.len(), "Adam state does not match the parameters");
     let chunk = UPDATE_CHUNK.div_ceil(stride) * stride;
     p.par_chunks_mut(chunk).zip(g.par_chunks(chunk)).zip(mo.m.par_chunks_mut(chunk)).zip(mo.v.par_chunks_mut(chunk)).for_each(|(((p, g), m), v)| {
@@ -130,19 +141,20 @@ impl Optimizer for GaussianAdam {
         self.steps += 1;
         let bc1 = 1.0 - self.beta1.powi(self.steps as i32);
         let bc2 = 1.0 - self.beta2.powi(self.steps as i32);
-        let (b1, b2, eps, lr, k) = (self.beta1, self.beta2, self.eps, self.lr, self.coeffs);
+        let (lr, k) = (self.lr, self.coeffs);
+        let s = AdamStep { b1: self.beta1, b2: self.beta2, eps: self.eps, bc1, bc2 };
         let p = cloud.params_mut();
         let [gm, gs, gr, go, gsh, gmask] = &mut self.groups;
         let group = |rate: f32| move |_: usize| rate;
-        adam_update(p.means.as_flattened_mut(), grads.means.as_flattened(), gm, 3, group(lr.means), b1, b2, eps, bc1, bc2);
-        adam_update(p.log_scales.as_flattened_mut(), grads.log_scales.as_flattened(), gs, 3, group(lr.log_scales), b1, b2, eps, bc1, bc2);
-        adam_update(p.rotations.as_flattened_mut(), grads.rotations.as_flattened(), gr, 4, group(lr.rotations), b1, b2, eps, bc1, bc2);
-        adam_update(p.opacity_logits, &grads.opacity_logits, go, 1, group(lr.opacity_logits), b1, b2, eps, bc1, bc2);
+        adam_update(p.means.as_flattened_mut(), grads.means.as_flattened(), gm, 3, group(lr.means), s);
+        adam_update(p.log_scales.as_flattened_mut(), grads.log_scales.as_flattened(), gs, 3, group(lr.log_scales), s);
+        adam_update(p.rotations.as_flattened_mut(), grads.rotations.as_flattened(), gr, 4, group(lr.rotations), s);
+        adam_update(p.opacity_logits, &grads.opacity_logits, go, 1, group(lr.opacity_logits), s);
         // SH: band 0 (the first 3 numbers of a Gaussian) and the rest have different rates.
         let (dc, rest) = (lr.sh_dc, lr.sh_rest);
-        adam_update(p.sh.as_flattened_mut(), grads.sh.as_flattened(), gsh, 3 * k, move |j| if j < 3 { dc } else { rest }, b1, b2, eps, bc1, bc2);
+        adam_update(p.sh.as_flattened_mut(), grads.sh.as_flattened(), gsh, 3 * k, move |j| if j < 3 { dc } else { rest }, s);
         if let Some(mask) = p.mask_logits {
-            adam_update(mask, &grads.mask_logits, gmask, 1, group(lr.mask_logits), b1, b2, eps, bc1, bc2);
+            adam_update(mask, &grads.mask_logits, gmask, 1, group(lr.mask_logits), s);
         }
     }
 

@@ -825,7 +825,8 @@ mod tests {
         let d = f.depth.as_ref().unwrap();
         assert!(d.data().iter().all(|&z| z > 0.05 && z < 10.0), "every ray hits the room");
         // Rich texture: many distinct intensities and a clear spread.
-        let g = f.rgb.to_gray();
+        let gray = f.rgb.to_gray();
+        let g = gray.data();
         let mean = g.iter().sum::<f32>() / g.len() as f32;
         let var = g.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / g.len() as f32;
         assert!(var.sqrt() > 0.05, "std {}", var.sqrt());
@@ -890,7 +891,8 @@ mod tests {
 
     /// Mean absolute difference of horizontally and vertically adjacent grey pixels.
     fn gradient_energy(img: &RgbImage) -> f64 {
-        let g = img.to_gray();
+        let gray = img.to_gray();
+        let g = gray.data();
         let (w, h) = (img.width() as usize, img.height() as usize);
         let mut sum = 0.0;
         for v in 0..h - 1 {

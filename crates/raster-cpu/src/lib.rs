@@ -661,7 +661,8 @@ impl CpuRasterizer {
             let chunks = chunk_splats.zip(chunk_grads).zip(self.twists.par_chunks_mut(PROJECT_CHUNK)).enumerate();
             match grads {
                 None => chunks.for_each(|(c, ((sp, sg), tw))| {
-                    project_batch::backward_splats(isa, cloud, c * PROJECT_CHUNK, &cam, view, sp, sg, tw, None);
+                    let job = project_batch::BackwardJob { cloud, first: c * PROJECT_CHUNK, cam: &cam, view, splats: sp, screen_grads: sg };
+                    project_batch::backward_splats(isa, &job, tw, None);
                 }),
                 Some(grads) => {
                     grads.reset_for(cloud);
@@ -675,7 +676,8 @@ impl CpuRasterizer {
                         .zip(grads.sh.par_chunks_mut(PROJECT_CHUNK));
                     chunks.zip(outs).for_each(|((c, ((sp, sg), tw)), (((((means, log_scales), rotations), opacity_logits), mask_logits), sh))| {
                         let out = project_batch::GradChunk { means, log_scales, rotations, opacity_logits, mask_logits, sh };
-                        project_batch::backward_splats(isa, cloud, c * PROJECT_CHUNK, &cam, view, sp, sg, tw, Some(out));
+                        let job = project_batch::BackwardJob { cloud, first: c * PROJECT_CHUNK, cam: &cam, view, splats: sp, screen_grads: sg };
+                        project_batch::backward_splats(isa, &job, tw, Some(out));
                     });
                 }
             }

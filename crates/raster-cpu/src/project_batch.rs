@@ -449,39 +449,45 @@ pub struct GradChunk<'a> {
 /// twists are written. The projection is the forward's (`compute`), so the gradient is that
 /// of the function the forward evaluated.
 #[allow(unsafe_code)] // calls the `#[target_feature]` entry points (see `simd`)
-#[allow(clippy::too_many_arguments)]
-pub fn backward_splats(
-    isa: Isa,
-    cloud: &GaussianCloud,
-    first: usize,
-    cam: &Camera32,
-    view: &View,
-    splats: &[Splat],
-    screen_grads: &[f32],
-    twists: &mut [[f64; 6]],
-    grads: Option<GradChunk<'_>>,
-) {
-    assert_eq!(cloud.coeffs(), 1, "the vector backward covers SH band 0 only");
-    assert!(screen_grads.len() == splats.len() * SplatGrad::LEN && twists.len() == splats.len());
-    let job = BackwardJob { cloud, first, cam, view, splats, screen_grads };
+pub fn backward_splats(isa: Isa, job: &BackwardJob<'_>, twists: &mut [[f64; 6]], grads: Option<GradChunk<'_>>) {
+    assert_eq!(job.cloud.coeffs(), 1, "the vector backward covers SH band 0 only");
+    assert!(job.screen_grads.len() == job.splats.len() * SplatGrad::LEN && twists.len() == job.splats.len());
     match isa {
-        Isa::Portable => backward_run::<Portable>(Portable, &job, twists, grads),
+        Isa::Portable => backward_run::<Portable>(Portable, job, twists, grads),
         // SAFETY: an `Isa` holds a token only where the CPU has its instruction set.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2(s) => unsafe { x86_backward::backward_avx2(s, &job, twists, grads) },
+        Isa::Avx2(s) => unsafe { x86_backward::backward_avx2(s, job, twists, grads) },
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512(s) => unsafe { x86_backward::backward_avx512(s, &job, twists, grads) },
+        Isa::Avx512(s) => unsafe { x86_backward::backward_avx512(s, job, twists, grads) },
     }
 }
 
-/// The read-only inputs of [`backward_splats`].
-struct BackwardJob<'a> {
-    cloud: &'a GaussianCloud,
-    first: usize,
-    cam: &'a Camera32,
-    view: &'a View,
-    splats: &'a [Splat],
-    screen_grads: &'a [f32],
+/// The read-only inputs of [`backward_splats`]: Gaussians `first .. first + splats.len()` of
+/// `cloud`, their forward's splats, and their screen-space gradients.
+pub struct BackwardJob<'a> {
+    /// The cloud.
+    pub cloud: &'a GaussianCloud,
+    /// The index of the first Gaussian of the batch.
+    pub first: usize,
+    /// The view's camera in f32.
+    pub cam: &'a Camera32,
+    /// The view.
+    pub view: &'a View,
+    /// The forward's splats of the batch.
+    pub splats: &'a [Splat],
+    /// [`SplatGrad::LEN`] screen-space gradients per splat.
+    pub screen_grads: &'a [f32],
+}
+
+/// One block of lanes of the vector backward: Gaussians `base .. base + k` of the job, their
+/// gathered parameters, screen gradients, and which lanes have anything to propagate.
+#[derive(Clone, Copy)]
+struct BackwardLanes<'a> {
+    base: usize,
+    k: usize,
+    inputs: &'a [[f32; MAX_LANES]; FIELDS],
+    screen: &'a [[f32; MAX_LANES]; SplatGrad::LEN],
+    active: &'a [bool; MAX_LANES],
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -521,7 +527,7 @@ fn backward_run<S: Simd>(s: S, job: &BackwardJob<'_>, twists: &mut [[f64; 6]], m
         }
         if any {
             gather(job.cloud, job.first + base, k, &mut inputs);
-            backward_block(s, job, base, k, &inputs, &screen, &active, twists, grads.as_mut());
+            backward_block(s, job, BackwardLanes { base, k, inputs: &inputs, screen: &screen, active: &active }, twists, grads.as_mut());
         }
         base += k;
     }
@@ -535,18 +541,8 @@ const G_COLOR: usize = 6; // 3
 const G_DEPTH: usize = 9;
 
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn backward_block<S: Simd>(
-    s: S,
-    job: &BackwardJob<'_>,
-    base: usize,
-    k: usize,
-    inputs: &[[f32; MAX_LANES]; FIELDS],
-    screen: &[[f32; MAX_LANES]; SplatGrad::LEN],
-    active: &[bool; MAX_LANES],
-    twists: &mut [[f64; 6]],
-    grads: Option<&mut GradChunk<'_>>,
-) {
+fn backward_block<S: Simd>(s: S, job: &BackwardJob<'_>, lanes: BackwardLanes<'_>, twists: &mut [[f64; 6]], grads: Option<&mut GradChunk<'_>>) {
+    let BackwardLanes { base, k, inputs, screen, active } = lanes;
     let cam = job.cam;
     let pr = compute(s, inputs, k, job.cloud, cam, job.view);
     let (mul_add, dot3) = (mul_add::<S>, dot3::<S>);
@@ -858,7 +854,8 @@ mod tests {
                         sh: &mut sh[r.clone()],
                     };
                     let sg = &screen[first * SplatGrad::LEN..(first + len) * SplatGrad::LEN];
-                    backward_splats(isa, &cloud, first, &cam, &view, &splats[r.clone()], sg, &mut twists[r], Some(out));
+                    let job = BackwardJob { cloud: &cloud, first, cam: &cam, view: &view, splats: &splats[r.clone()], screen_grads: sg };
+                    backward_splats(isa, &job, &mut twists[r], Some(out));
                     first += len;
                 }
                 assert_eq!(first, n);

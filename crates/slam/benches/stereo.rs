@@ -6,8 +6,8 @@
 //!
 //! Run: `cargo bench -p motiongs-slam --bench stereo`.
 
-use motiongs_core::{Dataset, SyntheticConfig};
-use motiongs_slam::stereo::{GrayImage, StereoConfig, StereoView, sweep};
+use motiongs_core::{Dataset, GrayImage, SyntheticConfig};
+use motiongs_slam::stereo::{StereoConfig, StereoView, sweep};
 
 fn main() {
     divan::main();

@@ -2,6 +2,7 @@
 
 use rayon::prelude::*;
 use motiongs_core::metrics::{gaussian_blur_zero_pad, upper_median};
+use motiongs_core::OutputGrads;
 
 /// Pixel masks and weights of the photometric + depth loss.
 #[derive(Debug, Clone, Copy)]
@@ -91,22 +92,56 @@ pub fn residual_scales(color_weight: f32, has_depth: bool, n_color: usize, n_dep
     (a / (3 * n_color.max(1)) as f32, (1.0 - a) / n_depth.max(1) as f32)
 }
 
+/// A render as the losses read it: row-major, colour interleaved RGB, depth
+/// opacity-weighted (as the rasterizer writes it).
+#[derive(Debug, Clone, Copy)]
+pub struct Rendered<'a> {
+    /// Colour, interleaved RGB.
+    pub color: &'a [f32],
+    /// Opacity-weighted depth (metres times opacity).
+    pub depth: &'a [f32],
+    /// Accumulated opacity.
+    pub opacity: &'a [f32],
+}
+
+/// What a render is compared with: the frame's colour, its depth (metres, `<= 0` invalid)
+/// where it has one, and the colour pixels that count (all when `None`).
+#[derive(Debug, Clone, Copy)]
+pub struct LossTarget<'a> {
+    /// The frame's colour, interleaved RGB.
+    pub rgb: &'a [f32],
+    /// The frame's depth in metres (`<= 0` invalid), where it has one.
+    pub depth: Option<&'a [f32]>,
+    /// The colour pixels that count (all when `None`).
+    pub color_mask: Option<&'a [bool]>,
+}
+
+/// A loss's gradients with respect to the render's colour, depth and opacity (sized by the
+/// loss; reused from call to call).
+#[derive(Debug, Clone, Default)]
+pub struct ImageGrads {
+    /// With respect to the colour.
+    pub color: Vec<f32>,
+    /// With respect to the opacity-weighted depth.
+    pub depth: Vec<f32>,
+    /// With respect to the opacity.
+    pub opacity: Vec<f32>,
+}
+
+impl ImageGrads {
+    /// The gradients as the rasterizer's backward takes them.
+    pub fn output_grads(&self) -> OutputGrads<'_> {
+        OutputGrads { color: &self.color, depth: Some(&self.depth), opacity: Some(&self.opacity) }
+    }
+}
+
 /// Gradient of `a * mean_m(O |I_r - I|) + (1 - a) * mean_d(|D_r - D|)`: `m` the colour pixel
 /// mask (all pixels if `None`), `d` pixels with valid depth and rendered opacity above the
-/// threshold. Writes `d_color`, `d_depth`, `d_opacity`; returns the loss.
-#[allow(clippy::too_many_arguments)]
-pub fn photometric_depth_loss(
-    color: &[f32],
-    depth: &[f32],
-    opacity: &[f32],
-    target_rgb: &[f32],
-    target_depth: Option<&[f32]>,
-    color_mask: Option<&[bool]>,
-    w: &LossWeights,
-    d_color: &mut Vec<f32>,
-    d_depth: &mut Vec<f32>,
-    d_opacity: &mut Vec<f32>,
-) -> f64 {
+/// threshold. Writes `grads`; returns the loss.
+pub fn photometric_depth_loss(render: Rendered, target: LossTarget, w: &LossWeights, grads: &mut ImageGrads) -> f64 {
+    let Rendered { color, depth, opacity } = render;
+    let LossTarget { rgb: target_rgb, depth: target_depth, color_mask } = target;
+    let ImageGrads { color: d_color, depth: d_depth, opacity: d_opacity } = grads;
     let n = opacity.len();
     d_color.clear();
     d_color.resize(3 * n, 0.0);
@@ -383,10 +418,11 @@ mod tests {
 
     #[test]
     fn l1_gradient_signs() {
-        let (mut dc, mut dd, mut dop) = (Vec::new(), Vec::new(), Vec::new());
+        let mut g = ImageGrads::default();
         let w = LossWeights { color_weight: 0.9, opacity_weighted: true, depth_opacity_min: 0.95, depth: DepthResidual::OpacityMask };
-        let loss = photometric_depth_loss(&[0.5, 0.5, 0.5], &[2.0], &[1.0], &[0.2, 0.7, 0.5], Some(&[1.5]), None, &w, &mut dc, &mut dd, &mut dop);
-        assert!(dc[0] > 0.0 && dc[1] < 0.0 && dd[0] > 0.0 && dop[0] > 0.0);
+        let render = Rendered { color: &[0.5, 0.5, 0.5], depth: &[2.0], opacity: &[1.0] };
+        let loss = photometric_depth_loss(render, LossTarget { rgb: &[0.2, 0.7, 0.5], depth: Some(&[1.5]), color_mask: None }, &w, &mut g);
+        assert!(g.color[0] > 0.0 && g.color[1] < 0.0 && g.depth[0] > 0.0 && g.opacity[0] > 0.0);
         assert!((loss - (0.9 / 3.0 * 0.5 + 0.1 * 0.5)).abs() < 1e-6);
     }
 
@@ -414,12 +450,11 @@ mod tests {
         let mut failures = Vec::new();
         for mode in [DepthResidual::OpacityMask, DepthResidual::OpacityWeighted] {
             let w = LossWeights { color_weight: 0.9, opacity_weighted: true, depth_opacity_min: 0.95, depth: mode };
-            let loss = |d: &[f32], o: &[f32]| {
-                let (mut a, mut b, mut c) = (Vec::new(), Vec::new(), Vec::new());
-                photometric_depth_loss(&color, d, o, &target, Some(&target_depth), None, &w, &mut a, &mut b, &mut c)
-            };
-            let (mut dc, mut dd, mut dop) = (Vec::new(), Vec::new(), Vec::new());
-            photometric_depth_loss(&color, &depth, &opacity, &target, Some(&target_depth), None, &w, &mut dc, &mut dd, &mut dop);
+            let frame = LossTarget { rgb: &target, depth: Some(&target_depth), color_mask: None };
+            let loss = |d: &[f32], o: &[f32]| photometric_depth_loss(Rendered { color: &color, depth: d, opacity: o }, frame, &w, &mut ImageGrads::default());
+            let mut g = ImageGrads::default();
+            photometric_depth_loss(Rendered { color: &color, depth: &depth, opacity: &opacity }, frame, &w, &mut g);
+            let (dd, dop) = (&g.depth, &g.opacity);
             let counted = dd.iter().filter(|g| **g != 0.0).count();
             let expected = if mode == DepthResidual::OpacityMask { 3 } else { 6 };
             if counted != expected {

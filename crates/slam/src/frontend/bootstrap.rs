@@ -13,7 +13,7 @@
 //! `current_from_reference` (`x_cur = R x_ref + t`), and `E = [t]x R`.
 
 use super::lk::{FORWARD_BACKWARD_PX, Pyramid, corners, lk_track};
-use crate::stereo::GrayImage;
+use motiongs_core::GrayImage;
 use faer::Mat;
 use glam::{DMat3, DVec2, DVec3};
 use motiongs_core::metrics::upper_median;

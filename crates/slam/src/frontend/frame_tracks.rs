@@ -3,7 +3,7 @@
 //! tracked pose puts them.
 
 use super::lk::{FORWARD_BACKWARD_PX, Pyramid, corners, lk_track};
-use crate::stereo::GrayImage;
+use motiongs_core::GrayImage;
 use glam::{DVec2, DVec3};
 use motiongs_core::{Intrinsics, Se3};
 
@@ -145,7 +145,7 @@ mod tests {
             corners.push((DVec2::ZERO, Some(x)));
             followed.push((a, q));
         }
-        let pyramid = Pyramid::new(GrayImage::from_vec(64, 64, vec![0.0; 64 * 64]));
+        let pyramid = Pyramid::new(GrayImage::from_vec(64, 64, vec![0.0; 64 * 64]).expect("sized"));
         FrameTracks { anchors: Some(Anchors { pyramid, corners }), current: None, followed }
     }
 

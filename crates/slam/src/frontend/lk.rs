@@ -1,7 +1,7 @@
 //! Pyramidal Lucas-Kanade corner tracking with a forward-backward check, and Shi-Tomasi corners
 //! on a grid: the image motion the monocular bootstrap and the initial phase's check follow.
 
-use crate::stereo::GrayImage;
+use motiongs_core::GrayImage;
 use glam::DVec2;
 
 /// Pyramid levels of the Lucas-Kanade tracker.
@@ -99,7 +99,7 @@ pub(super) fn lk_track(from: &Pyramid, to: &Pyramid, p: DVec2, guess: DVec2) -> 
 
 /// Shi-Tomasi corners, the best one per grid cell.
 pub(super) fn corners(gray: &GrayImage) -> Vec<DVec2> {
-    let (w, h) = (gray.width(), gray.height());
+    let (w, h) = (gray.width() as usize, gray.height() as usize);
     let border = (LK_RADIUS as usize + 2) << (LK_LEVELS - 1);
     if w <= 2 * border || h <= 2 * border {
         return Vec::new();
@@ -158,7 +158,7 @@ mod tests {
                     (0.5 + 0.2 * (0.21 * x).sin() * (0.17 * y).cos() + 0.15 * (0.37 * x + 0.11 * y).sin()) as f32
                 })
                 .collect();
-            GrayImage::from_vec(w, h, data)
+            GrayImage::from_vec(w as u32, h as u32, data).expect("sized")
         };
         let (a, b) = (Pyramid::new(image(0.0)), Pyramid::new(image(6.3)));
         let points = corners(&a.levels[0]);

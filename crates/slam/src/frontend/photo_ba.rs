@@ -27,7 +27,7 @@
 //! `(translation, rotation)`, OpenCV camera frame, pixel centres at integer coordinates,
 //! luminance in `[0, 1]`.
 
-use crate::stereo::GrayImage;
+use motiongs_core::GrayImage;
 use glam::DVec3;
 use motiongs_core::{Intrinsics, Se3, hat};
 use rayon::prelude::*;
@@ -70,7 +70,7 @@ pub struct BaFrame {
 impl BaFrame {
     /// A frame from its luminance (at the intrinsics' resolution) and pose.
     pub fn new(gray: GrayImage, camera_from_world: Se3, freedom: PoseFreedom) -> Self {
-        let (w, h) = (gray.width(), gray.height());
+        let (w, h) = (gray.width() as usize, gray.height() as usize);
         let (mut gx, mut gy) = (vec![0.0; w * h], vec![0.0; w * h]);
         for y in 1..h.saturating_sub(1) {
             for x in 1..w.saturating_sub(1) {
@@ -88,13 +88,13 @@ impl BaFrame {
 
     /// Squared gradient magnitude at integer `(x, y)`.
     pub fn gradient_sq(&self, x: usize, y: usize) -> f32 {
-        let i = y * self.gray.width() + x;
+        let i = y * self.gray.width() as usize + x;
         self.grad_x[i] * self.grad_x[i] + self.grad_y[i] * self.grad_y[i]
     }
 
     /// Bilinear intensity and gradient at `(x, y)` (inside the border).
     fn sample(&self, x: f64, y: f64) -> (f64, f64, f64) {
-        let w = self.gray.width();
+        let w = self.gray.width() as usize;
         let (x0, y0) = (x.floor() as usize, y.floor() as usize);
         let (fx, fy) = (x - x0 as f64, y - y0 as f64);
         let i = y0 * w + x0;
@@ -194,10 +194,31 @@ fn add_block(h: &mut [f64], n: usize, a: usize, b: usize, ja: &[f64; 6], jb: &[f
     }
 }
 
-/// Evaluates (and, with `jacobians`, linearises) every residual at the given state.
-/// `active`, per point, are the frames whose observations count (all when `None`).
-#[allow(clippy::too_many_arguments)]
-fn evaluate(frames: &[BaFrame], points: &[BaPoint], inv_depths: &[f64], k: &Intrinsics, slots: &[Option<usize>], cfg: &BaConfig, active: Option<&[u64]>, jacobians: bool) -> Linearised {
+/// What stays fixed over an adjustment: the points (their inverse depths move, passed apart),
+/// the camera, each frame's slot among the free poses, the settings.
+struct Problem<'a> {
+    points: &'a [BaPoint],
+    k: &'a Intrinsics,
+    slots: &'a [Option<usize>],
+    cfg: &'a BaConfig,
+}
+
+/// What [`evaluate`] computes beside the cost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Derivatives {
+    /// The cost and residual count only (the gradient test's differences).
+    #[cfg(test)]
+    CostOnly,
+    /// The reduced system's blocks and the inliers too.
+    Linearise,
+}
+
+/// Evaluates (and, with [`Derivatives::Linearise`], linearises) every residual of `problem`
+/// at the frames' poses and `inv_depths`. `active`, per point, are the frames whose
+/// observations count (all when `None`).
+fn evaluate(problem: &Problem, frames: &[BaFrame], inv_depths: &[f64], active: Option<&[u64]>, derivatives: Derivatives) -> Linearised {
+    let Problem { points, k, slots, cfg } = *problem;
+    let jacobians = derivatives == Derivatives::Linearise;
     assert!(frames.len() <= MAX_FRAMES, "at most {MAX_FRAMES} frames");
     let n = 6 * slots.iter().flatten().count();
     let chunks: Vec<Linearised> = points
@@ -420,7 +441,8 @@ pub fn adjust(frames: &mut [BaFrame], points: &mut [BaPoint], k: &Intrinsics, cf
     let mut rho: Vec<f64> = points.iter().map(|p| p.inv_depth).collect();
     let floor: Vec<f64> = rho.iter().map(|r| r * MIN_INV_DEPTH_FRACTION).collect();
     let mut active: Option<Vec<u64>> = None;
-    let mut lin = evaluate(frames, points, &rho, k, &slots, cfg, None, true);
+    let problem = Problem { points, k, slots: &slots, cfg };
+    let mut lin = evaluate(&problem, frames, &rho, None, Derivatives::Linearise);
     let mut report = BaReport { initial_cost: lin.cost, final_cost: lin.cost, residuals: lin.residuals, accepted: 0 };
     if n == 0 || lin.residuals == 0 {
         return report;
@@ -429,7 +451,7 @@ pub fn adjust(frames: &mut [BaFrame], points: &mut [BaPoint], k: &Intrinsics, cf
     for it in 0..cfg.iterations {
         if it == cfg.iterations / 2 && cfg.outlier_rms.is_finite() {
             active = Some(lin.inliers.clone());
-            lin = evaluate(frames, points, &rho, k, &slots, cfg, active.as_deref(), true);
+            lin = evaluate(&problem, frames, &rho, active.as_deref(), Derivatives::Linearise);
             lambda = INITIAL_DAMPING;
         }
         // Reduced system S dp = -g.
@@ -449,7 +471,7 @@ pub fn adjust(frames: &mut [BaFrame], points: &mut [BaPoint], k: &Intrinsics, cf
             }
         }
         // Linearised at once: most steps are accepted.
-        let trial = evaluate(frames, points, &new_rho, k, &slots, cfg, active.as_deref(), true);
+        let trial = evaluate(&problem, frames, &new_rho, active.as_deref(), Derivatives::Linearise);
         // Compare mean costs: a step that moves patterns out of view changes the count.
         let mean = |c: f64, m: usize| c / m.max(1) as f64;
         if trial.residuals * 2 >= lin.residuals && mean(trial.cost, trial.residuals) < mean(lin.cost, lin.residuals) {
@@ -587,7 +609,7 @@ mod gradient_tests {
 
     /// `passes` 3x3 box filters (borders clamped).
     fn blurred(g: &GrayImage, passes: usize) -> GrayImage {
-        let (w, h) = (g.width(), g.height());
+        let (w, h) = (g.width() as usize, g.height() as usize);
         let mut data = g.data().to_vec();
         for _ in 0..passes {
             let src = data.clone();
@@ -604,7 +626,7 @@ mod gradient_tests {
                 }
             }
         }
-        GrayImage::from_vec(w, h, data)
+        GrayImage::from_vec(w as u32, h as u32, data).expect("the blur keeps the size")
     }
 
     /// The linearised gradient `b` (poses and inverse depths) against central differences of
@@ -637,8 +659,9 @@ mod gradient_tests {
         let slots = [None, Some(0), Some(1)];
         let cfg = BaConfig::default();
         let rho: Vec<f64> = points.iter().map(|p| p.inv_depth).collect();
-        let lin = evaluate(&frames, &points, &rho, &k, &slots, &cfg, None, true);
-        let cost = |frames: &[BaFrame], rho: &[f64]| evaluate(frames, &points, rho, &k, &slots, &cfg, None, false).cost;
+        let problem = Problem { points: &points, k: &k, slots: &slots, cfg: &cfg };
+        let lin = evaluate(&problem, &frames, &rho, None, Derivatives::Linearise);
+        let cost = |frames: &[BaFrame], rho: &[f64]| evaluate(&problem, frames, rho, None, Derivatives::CostOnly).cost;
         let mut failures = Vec::new();
         for f in 1..3 {
             for j in 0..6 {

@@ -24,7 +24,7 @@
 //! integer coordinates, luminance in `[0, 1]`.
 
 use glam::DVec3;
-use motiongs_core::{Intrinsics, RgbImage, Se3};
+use motiongs_core::{GrayImage, Intrinsics, Se3};
 use rayon::prelude::*;
 
 /// The cost noise in the uncertainty is this fraction of the best cost (most of a good match's
@@ -39,82 +39,6 @@ const UNIQUENESS_SAMPLES: usize = 3;
 /// Fewest and most inverse-depth samples per pixel.
 const MIN_HYPOTHESES: usize = 24;
 const MAX_HYPOTHESES: usize = 384;
-
-/// A single-channel luminance image.
-#[derive(Debug, Clone)]
-pub struct GrayImage {
-    width: usize,
-    height: usize,
-    data: Vec<f32>,
-}
-
-impl GrayImage {
-    /// Rec. 601 luminance of `rgb`.
-    pub fn from_rgb(rgb: &RgbImage) -> Self {
-        Self { width: rgb.width() as usize, height: rgb.height() as usize, data: rgb.to_gray() }
-    }
-
-    /// An image from row-major values.
-    pub fn from_vec(width: usize, height: usize, data: Vec<f32>) -> Self {
-        assert!(data.len() == width * height, "gray image: {} values for {width}x{height}", data.len());
-        Self { width, height, data }
-    }
-
-    /// Width in pixels.
-    pub fn width(&self) -> usize {
-        self.width
-    }
-
-    /// Height in pixels.
-    pub fn height(&self) -> usize {
-        self.height
-    }
-
-    /// Row-major values.
-    pub fn data(&self) -> &[f32] {
-        &self.data
-    }
-
-    /// The value at integer `(x, y)`.
-    #[inline]
-    pub fn at(&self, x: usize, y: usize) -> f32 {
-        self.data[y * self.width + x]
-    }
-
-    /// Bilinear sample at `(x, y)`, `None` outside the pixel centres' hull (or non-finite).
-    #[inline]
-    pub fn sample(&self, x: f32, y: f32) -> Option<f32> {
-        if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f32 && y <= (self.height - 1) as f32) {
-            return None;
-        }
-        let (x0, y0) = (x as usize, y as usize);
-        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
-        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-        let top = self.at(x0, y0) * (1.0 - fx) + self.at(x1, y0) * fx;
-        let bottom = self.at(x0, y1) * (1.0 - fx) + self.at(x1, y1) * fx;
-        Some(top * (1.0 - fy) + bottom * fy)
-    }
-
-    /// Downsampled by a power-of-two `factor` ([`Self::half`] repeated; 1 is a copy), as
-    /// [`Intrinsics::downsampled`] by the same factor describes it.
-    pub fn downsampled(&self, factor: usize) -> Self {
-        assert!(factor.is_power_of_two(), "downsampling factor {factor} is not a power of two");
-        (0..factor.trailing_zeros()).fold(self.clone(), |g, _| g.half())
-    }
-
-    /// Half resolution by 2x2 box averaging (odd last row/column dropped).
-    pub fn half(&self) -> Self {
-        let (w, h) = (self.width / 2, self.height / 2);
-        let mut data = Vec::with_capacity(w * h);
-        for y in 0..h {
-            for x in 0..w {
-                let s = self.at(2 * x, 2 * y) + self.at(2 * x + 1, 2 * y) + self.at(2 * x, 2 * y + 1) + self.at(2 * x + 1, 2 * y + 1);
-                data.push(0.25 * s);
-            }
-        }
-        Self { width: w, height: h, data }
-    }
-}
 
 /// One image of the sweep and its pose.
 #[derive(Debug, Clone, Copy)]
@@ -179,7 +103,7 @@ pub struct DepthEstimate {
 /// Writes the reference patch at `(x, y)`, centred and normalised, into `patch`; `false`
 /// (nothing usable) without enough texture or too near the border.
 fn reference_patch(gray: &GrayImage, x: usize, y: usize, r: usize, min_texture: f32, patch: &mut Vec<f32>) -> bool {
-    if x < r || y < r || x + r >= gray.width || y + r >= gray.height {
+    if x < r || y < r || x + r >= gray.width() as usize || y + r >= gray.height() as usize {
         return false;
     }
     patch.clear();
@@ -210,7 +134,7 @@ const MAX_TABLE_ROWS: usize = MAX_TABLE_SIDE + 2;
 /// Whether the patch of radius `ri` centred at `(u, v)` lies within the pixel centres (`false`
 /// for non-finite centres).
 fn patch_inside(gray: &GrayImage, u: f32, v: f32, ri: f32) -> bool {
-    u - ri >= 0.0 && v - ri >= 0.0 && u + ri <= (gray.width - 1) as f32 && v + ri <= (gray.height - 1) as f32
+    u - ri >= 0.0 && v - ri >= 0.0 && u + ri <= (gray.width() as usize - 1) as f32 && v + ri <= (gray.height() as usize - 1) as f32
 }
 
 /// ZNCC of the normalised reference `patch` with the source patch centred at `(u, v)`.
@@ -242,8 +166,8 @@ fn zncc(gray: &GrayImage, u: f32, v: f32, r: usize, patch: &[f32]) -> Option<f64
     };
     let (mut cols, mut rows) = ([(0usize, 0usize, 0.0f32); MAX_TABLE_SIDE], [(0usize, 0usize, 0.0f32); MAX_TABLE_SIDE]);
     for d in 0..side {
-        cols[d] = axis(u, d, gray.width)?;
-        rows[d] = axis(v, d, gray.height)?;
+        cols[d] = axis(u, d, gray.width() as usize)?;
+        rows[d] = axis(v, d, gray.height() as usize)?;
     }
     let (cols, rows) = (&cols[..side], &rows[..side]);
     // Horizontal interpolation of the source rows `first_row..`, once each.
@@ -254,7 +178,7 @@ fn zncc(gray: &GrayImage, u: f32, v: f32, r: usize, patch: &[f32]) -> Option<f64
     }
     let mut table = [[0.0f32; MAX_TABLE_SIDE]; MAX_TABLE_ROWS];
     for (y, out) in (first_row..=last_row).zip(table.iter_mut()) {
-        let row = &gray.data[y * gray.width..(y + 1) * gray.width];
+        let row = &gray.data()[y * gray.width() as usize..(y + 1) * gray.width() as usize];
         for (o, &(x0, x1, fx)) in out.iter_mut().zip(cols) {
             *o = row[x0] * (1.0 - fx) + row[x1] * fx;
         }
@@ -310,17 +234,17 @@ fn zncc_from_sums(s: f32, ss: f32, sp: f32, side: usize) -> Option<f64> {
 /// over pixels; the result does not depend on the thread count.
 pub fn sweep(reference: StereoView<'_>, sources: &[StereoView<'_>], intrinsics: &Intrinsics, pixels: &[usize], cfg: &StereoConfig) -> Vec<Option<DepthEstimate>> {
     let mut factor = 1usize;
-    while reference.gray.width / factor > cfg.search_width as usize && reference.gray.width / (2 * factor) >= 2 * cfg.patch_radius + 2 && reference.gray.height / (2 * factor) >= 2 * cfg.patch_radius + 2 {
+    while reference.gray.width() as usize / factor > cfg.search_width as usize && reference.gray.width() as usize / (2 * factor) >= 2 * cfg.patch_radius + 2 && reference.gray.height() as usize / (2 * factor) >= 2 * cfg.patch_radius + 2 {
         factor *= 2;
     }
     if factor == 1 {
         return sweep_full(reference, sources, intrinsics, pixels, cfg);
     }
-    let coarse_reference = reference.gray.downsampled(factor);
-    let coarse_sources: Vec<GrayImage> = sources.iter().map(|s| s.gray.downsampled(factor)).collect();
+    let coarse_reference = reference.gray.downsampled_by_halving(factor as u32);
+    let coarse_sources: Vec<GrayImage> = sources.iter().map(|s| s.gray.downsampled_by_halving(factor as u32)).collect();
     let views: Vec<StereoView<'_>> = coarse_sources.iter().zip(sources).map(|(g, s)| StereoView { gray: g, camera_from_world: s.camera_from_world }).collect();
     let k = intrinsics.downsampled(factor as u32);
-    let (w, cw, ch) = (reference.gray.width, coarse_reference.width, coarse_reference.height);
+    let (w, cw, ch) = (reference.gray.width() as usize, coarse_reference.width() as usize, coarse_reference.height() as usize);
     let coarse_of = |p: usize| ((p / w) / factor).min(ch - 1) * cw + ((p % w) / factor).min(cw - 1);
     let mut coarse: Vec<usize> = pixels.iter().map(|&p| coarse_of(p)).collect();
     coarse.sort_unstable();
@@ -340,7 +264,7 @@ fn sweep_full(reference: StereoView<'_>, sources: &[StereoView<'_>], intrinsics:
     let longest = source_from_reference.iter().map(|t| t.translation.length()).fold(0.0, f64::max) * f * (rho_hi - rho_lo);
     let n = ((longest / cfg.max_step_px).ceil() as usize).clamp(MIN_HYPOTHESES, MAX_HYPOTHESES);
     let step = (rho_hi - rho_lo) / (n - 1) as f64;
-    let width = reference.gray.width;
+    let width = reference.gray.width() as usize;
     let r = cfg.patch_radius;
     pixels
         .par_iter()
@@ -427,7 +351,7 @@ mod tests {
                 data.push(v as f32);
             }
         }
-        GrayImage::from_vec(w, h, data)
+        GrayImage::from_vec(w as u32, h as u32, data).expect("sized")
     }
 
     /// Lattice noise in [0, 1]: hashed values at integer points, bilinearly interpolated.
@@ -488,7 +412,7 @@ mod tests {
     fn the_tabled_zncc_is_the_per_sample_one() {
         let (w, h) = (150usize, 140usize);
         let data: Vec<f32> = (0..w * h).map(|i| value_noise(0.37 * (i % w) as f64, 0.41 * (i / w) as f64) as f32).collect();
-        let gray = GrayImage::from_vec(w, h, data);
+        let gray = GrayImage::from_vec(w as u32, h as u32, data).expect("sized");
         let mut rng = motiongs_core::SplitMix64::new(9);
         let (mut compared, mut inside, mut mismatches) = (0, 0, Vec::new());
         for r in [1usize, 3, 5] {
@@ -515,7 +439,7 @@ mod tests {
     #[test]
     fn a_flat_image_and_a_wrong_pose_give_no_depth() {
         let k = intrinsics();
-        let flat = GrayImage::from_vec(96, 72, vec![0.5; 96 * 72]);
+        let flat = GrayImage::from_vec(96, 72, vec![0.5; 96 * 72]).expect("sized");
         let pixels: Vec<usize> = (0..96 * 72).step_by(5).collect();
         let cfg = StereoConfig::around(2.0);
         let pose = Se3::new(So3::IDENTITY, DVec3::new(-0.1, 0.0, 0.0));

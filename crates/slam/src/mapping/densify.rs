@@ -147,10 +147,11 @@ impl<R: Rasterizer> Mapper<R> {
         for idx in 0..self.keyframes.len() {
             let view = self.view_of(&self.keyframes[idx]);
             self.raster.forward(&view, &probe, &mut self.out).map_err(SlamError::raster)?;
-            self.d_color.clear();
-            self.d_color.resize(self.out.color.len(), 0.0);
-            self.d_color.iter_mut().step_by(3).for_each(|g| *g = 1.0);
-            let d_out = OutputGrads { color: &self.d_color, depth: None, opacity: None };
+            let d_color = &mut self.d_image.color;
+            d_color.clear();
+            d_color.resize(self.out.color.len(), 0.0);
+            d_color.iter_mut().step_by(3).for_each(|g| *g = 1.0);
+            let d_out = OutputGrads { color: d_color, depth: None, opacity: None };
             self.raster.backward(&view, &probe, &d_out, &mut self.grads).map_err(SlamError::raster)?;
             for (b, g) in best.iter_mut().zip(self.grads.sh.chunks_exact(coeffs)) {
                 *b = b.max(g[0][0] / SH_C0);

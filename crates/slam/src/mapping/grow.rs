@@ -4,7 +4,8 @@
 use super::Mapper;
 use crate::Mode;
 use crate::SlamError;
-use crate::stereo::{self, DepthEstimate, GrayImage, StereoConfig, StereoView};
+use crate::stereo::{self, DepthEstimate, StereoConfig, StereoView};
+use motiongs_core::GrayImage;
 use glam::Vec3;
 use motiongs_core::metrics::upper_median;
 use motiongs_core::{DepthImage, Gaussian, GaussianCloud, MaskMode, Optimizer, Rasterizer, SH_C0, Se3, logit};

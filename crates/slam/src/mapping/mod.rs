@@ -26,12 +26,12 @@
 //! than a higher contribution threshold within a run's ~10^3 iterations; it is not on main
 //! (BENCHMARKS.md, "What compacts the map"; branch `exp/existence-mask`).
 
-use crate::losses::{DepthResidual, LossWeights, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
+use crate::losses::{DepthResidual, ImageGrads, LossTarget, LossWeights, Rendered, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
 use crate::solve::Adam;
 use crate::{MappingConfig, Mode, SlamError};
 use motiongs_core::{
     DepthImage, GaussianAdam, GaussianCloud, GaussianGrads, Intrinsics, LearningRates, MaskMode, Optimizer,
-    OutputGrads, Rasterizer, RenderOutput, RgbImage, Se3, SplitMix64, View, sigmoid,
+    Rasterizer, RenderOutput, RgbImage, Se3, SplitMix64, View, sigmoid,
 };
 use glam::Vec3;
 use rayon::prelude::*;
@@ -138,9 +138,8 @@ pub struct Mapper<R: Rasterizer> {
     out: RenderOutput,
     grads: GaussianGrads,
     total: GaussianGrads,
-    d_color: Vec<f32>,
-    d_depth: Vec<f32>,
-    d_opacity: Vec<f32>,
+    /// The loss's gradients with respect to the render.
+    d_image: ImageGrads,
     exposed: Vec<f32>,
     ssim: SsimScratch,
     since_refine: usize,
@@ -184,9 +183,7 @@ impl<R: Rasterizer> Mapper<R> {
             out: RenderOutput::default(),
             grads: GaussianGrads::default(),
             total: GaussianGrads::default(),
-            d_color: Vec::new(),
-            d_depth: Vec::new(),
-            d_opacity: Vec::new(),
+            d_image: ImageGrads::default(),
             exposed: Vec::new(),
             ssim: SsimScratch::default(),
             since_refine: 0,
@@ -276,6 +273,7 @@ impl<R: Rasterizer> Mapper<R> {
         self.exposed.clear();
         self.exposed.extend(self.out.color.iter().map(|c| gain * c + kf.exposure[1]));
         let exposed = &self.exposed;
+        let rendered = Rendered { color: exposed, depth: &self.out.depth, opacity: &self.out.opacity };
         let depth = match self.mode {
             Mode::Rgbd => kf.depth.as_ref(),
             Mode::Mono => kf.estimated_depth.as_ref(),
@@ -285,19 +283,18 @@ impl<R: Rasterizer> Mapper<R> {
         match objective {
             Objective::Joint => {
                 let lw = LossWeights { color_weight: self.cfg.color_weight, opacity_weighted: false, depth_opacity_min: -1.0, depth: DepthResidual::OpacityMask };
-                photometric_depth_loss(exposed, &self.out.depth, &self.out.opacity, kf.rgb.data(), depth, None, &lw, &mut self.d_color, &mut self.d_depth, &mut self.d_opacity);
+                photometric_depth_loss(rendered, LossTarget { rgb: kf.rgb.data(), depth, color_mask: None }, &lw, &mut self.d_image);
             }
             Objective::ColorRefine => {
                 let l1 = self.cfg.ssim_weight;
                 let lw = LossWeights { color_weight: 1.0, opacity_weighted: false, depth_opacity_min: -1.0, depth: DepthResidual::OpacityMask };
-                photometric_depth_loss(exposed, &self.out.depth, &self.out.opacity, kf.rgb.data(), None, None, &lw, &mut self.d_color, &mut self.d_depth, &mut self.d_opacity);
-                self.d_color.iter_mut().for_each(|g| *g *= 1.0 - l1);
-                ssim_loss_grad(exposed, kf.rgb.data(), w, h, l1, &mut self.d_color, &mut self.ssim);
+                photometric_depth_loss(rendered, LossTarget { rgb: kf.rgb.data(), depth: None, color_mask: None }, &lw, &mut self.d_image);
+                self.d_image.color.iter_mut().for_each(|g| *g *= 1.0 - l1);
+                ssim_loss_grad(exposed, kf.rgb.data(), w, h, l1, &mut self.d_image.color, &mut self.ssim);
             }
         }
-        self.d_color.iter_mut().for_each(|g| *g *= gain);
-        let d_out = OutputGrads { color: &self.d_color, depth: Some(&self.d_depth), opacity: Some(&self.d_opacity) };
-        let twist = self.raster.backward(&view, &self.cloud, &d_out, &mut self.grads).map_err(SlamError::raster)?;
+        self.d_image.color.iter_mut().for_each(|g| *g *= gain);
+        let twist = self.raster.backward(&view, &self.cloud, &self.d_image.output_grads(), &mut self.grads).map_err(SlamError::raster)?;
         self.total.add_assign(&self.grads);
         // Densification statistics: screen-space gradient of the means.
         let rot = kf.camera_from_world.rotation.matrix().as_mat3();

@@ -4,7 +4,7 @@
 
 use super::Mapper;
 use crate::photo_ba::{self, BaConfig, BaFrame, BaPoint, PoseFreedom};
-use crate::stereo::GrayImage;
+use motiongs_core::GrayImage;
 use motiongs_core::Rasterizer;
 
 /// Monocular bundle adjustment: points are picked one per cell of this many pixels (at the
@@ -33,7 +33,7 @@ impl<R: Rasterizer> Mapper<R> {
         let mut points = Vec::new();
         for (n, &i) in members.iter().enumerate() {
             let kf = &self.keyframes[i];
-            let gray = GrayImage::from_rgb(&kf.rgb).downsampled(factor);
+            let gray = GrayImage::from_rgb(&kf.rgb).downsampled_by_halving(factor as u32);
             let held = n == 0 || i == 0 || n + self.cfg.mono_ba_free_poses < members.len();
             let freedom = if held { PoseFreedom::Fixed } else { PoseFreedom::Free };
             let frame = BaFrame::new(gray, kf.camera_from_world, freedom);

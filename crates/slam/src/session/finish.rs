@@ -19,7 +19,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     pub fn finish(mut self) -> Result<Finished<R>, SlamError> {
         // The newest frame's report is the caller's to see before (`end_input` is idempotent).
         self.end_input()?;
-        let (mut mapper, mapping_secs) = self.mapping.finish(&mut self.map, &mut self.tracked)?;
+        let (mut mapper, mapping_secs) = self.mapping.finish(&mut self.tracked)?;
         if self.tracked.is_empty() {
             let first: Vec<String> = self.issues.iter().take(3).map(|f| format!("frame {}: {}", f.frame, f.problem)).collect();
             return Err(SlamError::Input(format!("no frame could be tracked ({})", first.join("; "))));

@@ -3,7 +3,7 @@
 use super::track::TrackedPoses;
 use crate::{SlamError, Threads};
 use crate::mapping::{Keyframe, Mapper};
-use motiongs_core::{GaussianCloud, Rasterizer, Se3};
+use motiongs_core::{GaussianCloud, MaskMode, Rasterizer, Se3};
 use std::collections::VecDeque;
 use std::sync::mpsc;
 use std::thread::JoinHandle;
@@ -25,17 +25,22 @@ type MapperResult<R> = Result<(Mapper<R>, f64), SlamError>;
 
 /// Mapping behind one handle, inline or on its thread: keyframes are submitted in order, and the
 /// maps published for them are taken in the same order at the points the session chooses
-/// ([`MappingHandle::take`]), whenever they arrived.
+/// (the `limit` of [`MappingHandle::submit`]), whenever they arrived. The handle holds the map
+/// tracking renders against ([`MappingHandle::map`]).
 pub(super) struct MappingHandle<R: Rasterizer + Send + 'static> {
     runner: Runner<R>,
     /// Maps published (in keyframe order) that tracking has not taken yet.
     published: VecDeque<FromMapper>,
+    /// The newest map tracking has taken, unless it is the inline mapper's own cloud (empty
+    /// then): from the mapping thread, or kept inline while tracking lags mapping.
+    taken: GaussianCloud,
 }
 
 /// Where mapping runs: on the calling thread, or on its own.
 enum Runner<R: Rasterizer + Send + 'static> {
-    /// Every keyframe's map is published as the keyframe is submitted.
-    Inline { mapper: Box<Mapper<R>>, seconds: f64 },
+    /// Every keyframe's map is published as the keyframe is submitted. `shared`: nothing is
+    /// in flight and tracking renders the mapper's own cloud (no copy).
+    Inline { mapper: Box<Mapper<R>>, seconds: f64, shared: bool },
     /// `pending`: keyframes sent whose map has not arrived.
     Thread { to: mpsc::Sender<ToMapper>, from: mpsc::Receiver<Result<FromMapper, SlamError>>, handle: JoinHandle<MapperResult<R>>, pending: usize },
 }
@@ -44,7 +49,7 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
     /// Mapping with `mapper`, on its own thread with [`Threads::Dual`].
     pub(super) fn start(mapper: Mapper<R>, threads: Threads) -> Result<Self, SlamError> {
         let runner = match threads {
-            Threads::Single => Runner::Inline { mapper: Box::new(mapper), seconds: 0.0 },
+            Threads::Single => Runner::Inline { mapper: Box::new(mapper), seconds: 0.0, shared: false },
             Threads::Dual => {
                 let (to, to_rx) = mpsc::channel();
                 let (from_tx, from) = mpsc::channel();
@@ -55,7 +60,7 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
                 Runner::Thread { to, from, handle, pending: 0 }
             }
         };
-        Ok(Self { runner, published: VecDeque::new() })
+        Ok(Self { runner, published: VecDeque::new(), taken: empty_map() })
     }
 
     /// Collects the maps the mapping thread has published since the last call (without taking
@@ -70,21 +75,47 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
         Ok(())
     }
 
-    /// Hands keyframe `kf` to mapping, with the window's `members` after it joined.
-    pub(super) fn submit(&mut self, kf: Keyframe, members: Vec<usize>) -> Result<(), SlamError> {
+    /// The newest map tracking has taken (empty before the first).
+    pub(super) fn map(&self) -> &GaussianCloud {
+        match &self.runner {
+            Runner::Inline { mapper, shared: true, .. } => &mapper.cloud,
+            _ => &self.taken,
+        }
+    }
+
+    /// Hands keyframe `kf` to mapping, with the window's `members` after it joined, then takes
+    /// the oldest maps, in order, (their pose refinements into `tracked`) until at most `limit`
+    /// submitted keyframes have not been taken, waiting for the mapping thread where it has not
+    /// published them yet. Inline at `limit` 0 the map taken is the mapper's own cloud.
+    pub(super) fn submit(&mut self, kf: Keyframe, members: Vec<usize>, limit: usize, tracked: &mut TrackedPoses) -> Result<(), SlamError> {
         match &mut self.runner {
             Runner::Thread { to, pending, .. } => {
                 to.send(ToMapper::Keyframe(Box::new(kf), members)).map_err(|_| mapping_stopped())?;
                 *pending += 1;
             }
-            Runner::Inline { mapper, seconds } => {
+            Runner::Inline { mapper, seconds, shared } => {
+                if limit > 0 && *shared {
+                    // Tracking goes on with the map before this keyframe.
+                    self.taken = mapper.cloud.clone();
+                    *shared = false;
+                }
                 let t = Instant::now();
                 mapper.add_keyframe(kf, &members)?;
                 *seconds += t.elapsed().as_secs_f64();
+                if limit == 0 {
+                    // The older maps' clouds are superseded; their refinements apply in order.
+                    for update in self.published.drain(..) {
+                        tracked.refine(&update.poses);
+                    }
+                    tracked.refine(&mapper.poses());
+                    self.taken = empty_map();
+                    *shared = true;
+                    return Ok(());
+                }
                 self.published.push_back(FromMapper { cloud: mapper.cloud.clone(), poses: mapper.poses() });
             }
         }
-        Ok(())
+        self.take(limit, tracked)
     }
 
     /// Keyframes submitted whose map has not been taken.
@@ -100,10 +131,9 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
         }
     }
 
-    /// Takes the oldest maps, in order, into `map` and `tracked` until at most `limit`
-    /// submitted keyframes have not been taken, waiting for the mapping thread where it has not
-    /// published them yet.
-    pub(super) fn take(&mut self, limit: usize, map: &mut GaussianCloud, tracked: &mut TrackedPoses) -> Result<(), SlamError> {
+    /// Takes the oldest maps, in order, until at most `limit` submitted keyframes have not
+    /// been taken (see [`Self::submit`]).
+    fn take(&mut self, limit: usize, tracked: &mut TrackedPoses) -> Result<(), SlamError> {
         let excess = self.in_flight().saturating_sub(limit);
         if let Runner::Thread { from, pending, .. } = &mut self.runner {
             while self.published.len() < excess {
@@ -113,7 +143,8 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
             }
         }
         for update in self.published.drain(..excess) {
-            apply(update, map, tracked);
+            self.taken = update.cloud;
+            tracked.refine(&update.poses);
         }
         Ok(())
     }
@@ -129,18 +160,23 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
                 *pending = 0;
                 to.send(ToMapper::Reset).map_err(|_| mapping_stopped())?;
             }
-            Runner::Inline { mapper, .. } => mapper.reset(),
+            Runner::Inline { mapper, shared, .. } => {
+                mapper.reset();
+                *shared = false;
+            }
         }
         self.published.clear();
+        self.taken = empty_map();
         Ok(())
     }
 
-    /// Stops mapping (waiting for the keyframes it holds), takes every map published into
-    /// `map` and `tracked`, and gives back the mapper and the seconds it spent mapping.
-    pub(super) fn finish(self, map: &mut GaussianCloud, tracked: &mut TrackedPoses) -> Result<(Mapper<R>, f64), SlamError> {
-        let Self { runner, mut published } = self;
+    /// Stops mapping (waiting for the keyframes it holds), takes the pose refinements of every
+    /// map published into `tracked`, and gives back the mapper (its cloud is the newest map)
+    /// and the seconds it spent mapping.
+    pub(super) fn finish(self, tracked: &mut TrackedPoses) -> Result<(Mapper<R>, f64), SlamError> {
+        let Self { runner, mut published, .. } = self;
         let (mapper, seconds) = match runner {
-            Runner::Inline { mapper, seconds } => (*mapper, seconds),
+            Runner::Inline { mapper, seconds, .. } => (*mapper, seconds),
             Runner::Thread { to, from, handle, .. } => {
                 // A send error means the thread already ended; join tells why.
                 if to.send(ToMapper::Finish).is_err() {
@@ -155,7 +191,7 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
             }
         };
         for update in published {
-            apply(update, map, tracked);
+            tracked.refine(&update.poses);
         }
         Ok((mapper, seconds))
     }
@@ -187,10 +223,8 @@ fn mapper_thread<R: Rasterizer + Send + 'static>(
     Ok((mapper, secs))
 }
 
-/// Takes a map mapping published: the map, and its refinement of the keyframe poses.
-fn apply(update: FromMapper, map: &mut GaussianCloud, tracked: &mut TrackedPoses) {
-    *map = update.cloud;
-    tracked.refine(&update.poses);
+fn empty_map() -> GaussianCloud {
+    GaussianCloud::new(0, MaskMode::Unmasked)
 }
 
 fn mapping_stopped() -> SlamError {

@@ -43,13 +43,13 @@ pub use report::{Completion, FrameReport, FrameSeconds, KeyframeDecision, LostSp
 
 use crate::mapping::{Keyframe, Mapper};
 use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
-use crate::stereo::GrayImage;
+use motiongs_core::GrayImage;
 use crate::tracking::TrackScratch;
 use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, Mode, SlamError, ValidConfig};
 use mapping_handle::MappingHandle;
 use monocular::{MonoFrontend, Pending, Route};
 use motiongs_core::metrics::Alignment;
-use motiongs_core::{DepthImage, Frame, GaussianCloud, Intrinsics, MaskMode, Rasterizer, RenderOptions, RenderOutput, Se3, Trajectory, View};
+use motiongs_core::{DepthImage, Frame, GaussianCloud, Intrinsics, Rasterizer, RenderOptions, RenderOutput, Se3, Trajectory, View};
 use motiongs_features::Lpips;
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -96,9 +96,8 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     policy: Box<dyn KeyframePolicy>,
     tracker: R,
     backend: String,
+    /// Mapping, and the newest map it published that tracking has taken (what it renders).
     mapping: MappingHandle<R>,
-    /// The newest map mapping has published that tracking has taken (what it renders).
-    map: GaussianCloud,
     counts: Counters,
     tracked: TrackedPoses,
     /// The keyframe window: its one owner (mapping is told its members with each keyframe).
@@ -156,7 +155,6 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             tracker,
             backend,
             mapping,
-            map: GaussianCloud::new(0, MaskMode::Unmasked),
             counts: Counters::default(),
             tracked: TrackedPoses::default(),
             window: Vec::new(),
@@ -203,7 +201,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
 
     /// The newest map tracking renders against (mapping's latest published state).
     pub fn map(&self) -> &GaussianCloud {
-        &self.map
+        self.mapping.map()
     }
 
     /// The tracked poses so far (`world_from_camera`, mapping's refinements applied).
@@ -224,7 +222,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// rasterizer: for viewers and reports.
     pub fn render(&mut self, camera_from_world: Se3, out: &mut RenderOutput) -> Result<(), SlamError> {
         let view = View { camera_from_world, ..self.base_view };
-        self.tracker.forward(&view, &self.map, out).map_err(SlamError::raster)
+        self.tracker.forward(&view, self.mapping.map(), out).map_err(SlamError::raster)
     }
 
     /// The working camera of the session: the camera it was made for at `1/input.downscale`
@@ -390,14 +388,13 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         // Monocular mapping never sees a sensor's depth, even where the data has one.
         let depth = if self.cfg.mode == Mode::Rgbd { frame.depth } else { None };
         let kf = Keyframe { frame: i, timestamp: frame.timestamp, camera_from_world: pose, rgb: frame.rgb, depth, exposure, stereo_partner, estimated_depth: None };
-        self.mapping.submit(kf, members)?;
         // Nothing to track against before the first map exists, and a young monocular map
         // (the initial phase) needs each keyframe's geometry before the next frame; later,
         // tracking takes the map of the keyframe `max_keyframes_ahead` before this one
         // (waiting for it), so that the map it tracks against stays fresh and does not
         // depend on timing.
         let limit = if first || self.in_initial_phase() { 0 } else { self.cfg.mapping.max_keyframes_ahead };
-        self.mapping.take(limit, &mut self.map, &mut self.tracked)
+        self.mapping.submit(kf, members, limit, &mut self.tracked)
     }
 
     /// The figures of a tracked frame's report that come after its mapping: the mapping queue,

@@ -7,9 +7,9 @@ use crate::mapping::StereoPartner;
 use crate::frontend::bootstrap::{self, Bootstrap, TwoViewPose};
 use crate::frontend::frame_tracks::FrameTracks;
 use crate::policy::MotionVerdict;
-use crate::stereo::GrayImage;
+use motiongs_core::GrayImage;
 use crate::{FrameIssue, FrameProblem, Mode, SlamError};
-use motiongs_core::{Frame, GaussianCloud, MaskMode, Rasterizer, RenderOutput, Se3, View};
+use motiongs_core::{Frame, Rasterizer, RenderOutput, Se3, View};
 use std::time::Instant;
 
 /// Monocular corner tracks read the map's depth where its rendered opacity exceeds this.
@@ -179,7 +179,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     pub(super) fn anchor(&mut self, camera_from_world: Se3) -> Result<(), SlamError> {
         let k = self.intrinsics;
         let view = View { camera_from_world, ..self.base_view };
-        self.tracker.forward(&view, &self.map, &mut self.mono.anchor_render).map_err(SlamError::raster)?;
+        self.tracker.forward(&view, self.mapping.map(), &mut self.mono.anchor_render).map_err(SlamError::raster)?;
         let out = &self.mono.anchor_render;
         let w = k.width as usize;
         let depth_at = |u: usize, v: usize| {
@@ -197,7 +197,6 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         let discarded = self.tracked.first().zip(self.tracked.last()).map(|(a, b)| (a.frame, b.frame));
         let problem = FrameProblem::MonocularTrackingLost { why, keyframes: self.info_frames.len(), discarded };
         tracing::warn!(frame, %problem, "re-initialisation");
-        self.map = GaussianCloud::new(0, MaskMode::Unmasked);
         self.tracked.clear();
         self.window.clear();
         self.info_frames.clear();

@@ -237,7 +237,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     pub(super) fn solve(&mut self, pyramid: &FramePyramid, init: Se3, prediction: Option<Se3>) -> Result<Result<TrackResult, Divergence>, SlamError> {
         self.counts.pose_solves += 1;
         let cfg = &self.cfg.tracking;
-        let target = PoseTarget { cloud: &self.map, frame: pyramid, cfg, base_view: &self.base_view };
+        let target = PoseTarget { cloud: self.mapping.map(), frame: pyramid, cfg, base_view: &self.base_view };
         match track(&mut self.tracker, &target, init, prediction, [0.0f32; 2], &mut self.scratch) {
             Ok(r) => {
                 self.counts.tracking_iterations += r.iterations;

@@ -71,15 +71,18 @@ struct TaskSums {
 #[derive(Default)]
 pub struct AlignScratch {
     levels: Vec<AlignLevel>,
-    /// The reference colour, depth and opacity of the level being built (0 depth: no
-    /// surface).
+    /// The reference of the level being built, and the next coarser one's buffers.
+    reference: ReferenceImage,
+    next: ReferenceImage,
+    partial: Vec<TaskSums>,
+}
+
+/// A reference level's colour (interleaved RGB), depth (0: no surface) and opacity, row-major.
+#[derive(Default)]
+struct ReferenceImage {
     color: Vec<f32>,
     depth: Vec<f32>,
     opacity: Vec<f32>,
-    next_color: Vec<f32>,
-    next_depth: Vec<f32>,
-    next_opacity: Vec<f32>,
-    partial: Vec<TaskSums>,
 }
 
 /// The reference must cover at least this fraction of the finest level's pixels, otherwise the
@@ -148,13 +151,14 @@ fn aligned_levels(frame: &FramePyramid, max_width: u32) -> std::ops::Range<usize
 fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opacity_min: f32, gradient_mask: bool, finest: usize) -> Option<usize> {
     let n_levels = frame.levels.len();
     s.levels.resize_with(n_levels, AlignLevel::default);
-    s.color.clear();
-    s.color.extend_from_slice(&out.color);
-    s.depth.clear();
-    s.depth.extend(out.depth.iter().zip(&out.opacity).map(|(d, o)| if *o > opacity_min && *o > 0.0 { d / o } else { 0.0 }));
-    s.opacity.clear();
-    s.opacity.extend_from_slice(&out.opacity);
-    let surface = s.depth.iter().filter(|z| **z > 0.0 && z.is_finite()).count();
+    let r = &mut s.reference;
+    r.color.clear();
+    r.color.extend_from_slice(&out.color);
+    r.depth.clear();
+    r.depth.extend(out.depth.iter().zip(&out.opacity).map(|(d, o)| if *o > opacity_min && *o > 0.0 { d / o } else { 0.0 }));
+    r.opacity.clear();
+    r.opacity.extend_from_slice(&out.opacity);
+    let surface = r.depth.iter().filter(|z| **z > 0.0 && z.is_finite()).count();
     for (l, level) in frame.levels.iter().enumerate() {
         let (w, h) = (level.rgb.width() as usize, level.rgb.height() as usize);
         if w < 2 || h < 2 {
@@ -163,12 +167,11 @@ fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opaci
         if l > 0 {
             let parent = &frame.levels[l - 1].rgb;
             let (pw, ph) = (parent.width() as usize, parent.height() as usize);
-            downsample(&s.color, &s.depth, &s.opacity, pw, ph, w, h, [&mut s.next_color, &mut s.next_depth, &mut s.next_opacity]);
-            std::mem::swap(&mut s.color, &mut s.next_color);
-            std::mem::swap(&mut s.depth, &mut s.next_depth);
-            std::mem::swap(&mut s.opacity, &mut s.next_opacity);
+            downsample(&s.reference, (pw, ph), (w, h), &mut s.next);
+            std::mem::swap(&mut s.reference, &mut s.next);
         }
-        assert_eq!(s.depth.len(), w * h, "the reference pyramid follows the frame's");
+        let r = &s.reference;
+        assert_eq!(r.depth.len(), w * h, "the reference pyramid follows the frame's");
         let a = &mut s.levels[l];
         a.reference.clear();
         if l < finest {
@@ -180,11 +183,11 @@ fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opaci
         for v in 0..h {
             for u in 0..w {
                 let i = v * w + u;
-                let z = s.depth[i];
+                let z = r.depth[i];
                 if z > 0.0 && z.is_finite() {
                     let point_in_reference = [(u as f32 - cx) / fx * z, (v as f32 - cy) / fy * z, z];
-                    let color = [s.color[3 * i], s.color[3 * i + 1], s.color[3 * i + 2]];
-                    a.reference.push(ReferencePixel { point_in_reference, color, opacity: s.opacity[i], use_color: !gradient_mask || level.mask[i] });
+                    let color = [r.color[3 * i], r.color[3 * i + 1], r.color[3 * i + 2]];
+                    a.reference.push(ReferencePixel { point_in_reference, color, opacity: r.opacity[i], use_color: !gradient_mask || level.mask[i] });
                 }
             }
         }
@@ -193,12 +196,12 @@ fn prepare(s: &mut AlignScratch, frame: &FramePyramid, out: &RenderOutput, opaci
     Some(surface)
 }
 
-/// 2x2 area downsampling of the reference (`w x h` from `pw x ph`): colour and opacity
-/// averaged, depth averaged where all four pixels have it (no point floats between two
+/// 2x2 area downsampling of the reference (`w x h` from `pw x ph`) into `out`: colour and
+/// opacity averaged, depth averaged where all four pixels have it (no point floats between two
 /// surfaces).
-#[allow(clippy::too_many_arguments)]
-fn downsample(color: &[f32], depth: &[f32], opacity: &[f32], pw: usize, ph: usize, w: usize, h: usize, out: [&mut Vec<f32>; 3]) {
-    let [out_color, out_depth, out_opacity] = out;
+fn downsample(parent: &ReferenceImage, (pw, ph): (usize, usize), (w, h): (usize, usize), out: &mut ReferenceImage) {
+    let ReferenceImage { color, depth, opacity } = parent;
+    let ReferenceImage { color: out_color, depth: out_depth, opacity: out_opacity } = out;
     assert!(2 * w <= pw && 2 * h <= ph, "a level is at most half its parent");
     out_color.clear();
     out_color.resize(3 * w * h, 0.0);
@@ -285,82 +288,32 @@ impl Alignment<'_> {
         let a = &self.s.levels[self.level];
         let fl = &self.frame.levels[self.level];
         let k = fl.intrinsics;
-        let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
         let (w, h) = (fl.rgb.width() as usize, fl.rgb.height() as usize);
         let rel = pose * self.reference_from_world.inverse();
-        let rot = rel.rotation.matrix().as_mat3();
-        let t = rel.translation.as_vec3();
-        let has_depth = fl.depth.is_some();
-        let gain = exposure[0].exp();
         let (hc, hd) = (self.cfg.huber_color, self.cfg.huber_depth);
-        // A residual that cannot be formed costs its threshold's Huber value.
-        let (miss_c, miss_d) = (0.5 * hc as f64, 0.5 * hd as f64);
-        let (u_max, v_max) = ((w - 1) as f32, (h - 1) as f32);
+        let ctx = PixelContext {
+            rot: rel.rotation.matrix().as_mat3(),
+            t: rel.translation.as_vec3(),
+            focal: [k.fx as f32, k.fy as f32],
+            centre: [k.cx as f32, k.cy as f32],
+            u_max: (w - 1) as f32,
+            v_max: (h - 1) as f32,
+            live: &a.live,
+            w,
+            has_depth: fl.depth.is_some(),
+            gain: exposure[0].exp(),
+            offset: exposure[1],
+            hc,
+            hd,
+            // A residual that cannot be formed costs its threshold's Huber value.
+            miss_c: 0.5 * hc as f64,
+            miss_d: 0.5 * hd as f64,
+        };
         let tasks = a.reference.len().div_ceil(PIXELS_PER_TASK);
         self.s.partial.clear();
         let zero = TaskSums { color: NormalEquations::ZERO, depth: NormalEquations::ZERO, n_color: 0, n_depth: 0 };
         self.s.partial.resize(tasks, zero);
-        let live = &a.live;
-        self.s.partial.par_iter_mut().zip(a.reference.par_chunks(PIXELS_PER_TASK)).for_each(|(partial, chunk)| {
-                let (mut ne_c, mut ne_d) = (PixelSums::new(), PixelSums::new());
-                let (mut n_c, mut n_d) = (0usize, 0usize);
-                for rp in chunk {
-                    let x = rot * glam::Vec3::from_array(rp.point_in_reference) + t;
-                    let (u, v, inv_z) = if x.z > MIN_POINT_DEPTH {
-                        let inv_z = 1.0 / x.z;
-                        (fx * x.x * inv_z + cx, fy * x.y * inv_z + cy, inv_z)
-                    } else {
-                        (f32::NAN, f32::NAN, 0.0)
-                    };
-                    if !(u >= 0.0 && u < u_max && v >= 0.0 && v < v_max) {
-                        if rp.use_color {
-                            ne_c.add_cost(3.0 * miss_c);
-                        }
-                        if has_depth {
-                            ne_d.add_cost(miss_d);
-                        }
-                        continue;
-                    }
-                    let [sm, sx, sy] = sample(live, w, u, v);
-                    // d(u, v) / d tau through the projection and the left twist.
-                    let (xz, yz) = (x.x * inv_z, x.y * inv_z);
-                    let du = [fx * inv_z, 0.0, -fx * xz * inv_z, -fx * xz * yz, fx * (1.0 + xz * xz), -fx * yz];
-                    let dv = [0.0, fy * inv_z, -fy * yz * inv_z, -fy * (1.0 + yz * yz), fy * xz * yz, fy * xz];
-                    if rp.use_color {
-                        n_c += 1;
-                        for c in 0..3 {
-                            let r = gain * rp.color[c] + exposure[1] - sm[c];
-                            let (gx, gy) = (sx[c], sy[c]);
-                            let row: [f32; UNKNOWNS] = [
-                                -(gx * du[0] + gy * dv[0]),
-                                -(gx * du[1] + gy * dv[1]),
-                                -(gx * du[2] + gy * dv[2]),
-                                -(gx * du[3] + gy * dv[3]),
-                                -(gx * du[4] + gy * dv[4]),
-                                -(gx * du[5] + gy * dv[5]),
-                                gain * rp.color[c],
-                                1.0,
-                            ];
-                            ne_c.add(&row, r, 1.0, hc);
-                        }
-                    }
-                    if has_depth {
-                        let (d, gx, gy) = (sm[3], sx[3], sy[3]);
-                        if d.is_finite() && gx.is_finite() && gy.is_finite() {
-                            n_d += 1;
-                            let o = rp.opacity;
-                            let r = o * x.z - d;
-                            // d z / d tau = (0, 0, 1, y, -x, 0).
-                            let dz = [0.0, 0.0, o, o * x.y, -o * x.x, 0.0];
-                            let row: [f32; UNKNOWNS] = std::array::from_fn(|j| if j < 6 { dz[j] - (gx * du[j] + gy * dv[j]) } else { 0.0 });
-                            ne_d.add(&row, r, 1.0, hd);
-                        } else {
-                            ne_d.add_cost(miss_d);
-                        }
-                    }
-                }
-                *partial = TaskSums { color: ne_c.finish(), depth: ne_d.finish(), n_color: n_c, n_depth: n_d };
-            });
+        self.s.partial.par_iter_mut().zip(a.reference.par_chunks(PIXELS_PER_TASK)).for_each(|(partial, chunk)| *partial = ctx.sums(chunk));
         let mut total = zero;
         for p in &self.s.partial {
             total.color.add_assign(&p.color);
@@ -369,6 +322,92 @@ impl Alignment<'_> {
             total.n_depth += p.n_depth;
         }
         total
+    }
+}
+
+/// What every reference pixel's residuals at one pose read: the reference-to-live motion, the
+/// level's camera and live samples, the exposure and the Huber thresholds.
+struct PixelContext<'a> {
+    rot: glam::Mat3,
+    t: glam::Vec3,
+    focal: [f32; 2],
+    centre: [f32; 2],
+    u_max: f32,
+    v_max: f32,
+    live: &'a [[f32; SAMPLE]],
+    w: usize,
+    has_depth: bool,
+    gain: f32,
+    offset: f32,
+    hc: f32,
+    hd: f32,
+    miss_c: f64,
+    miss_d: f64,
+}
+
+impl PixelContext<'_> {
+    /// The normal equations of one task's reference pixels.
+    #[inline]
+    fn sums(&self, chunk: &[ReferencePixel]) -> TaskSums {
+        let PixelContext { rot, t, focal: [fx, fy], centre: [cx, cy], u_max, v_max, live, w, has_depth, gain, offset, hc, hd, miss_c, miss_d } = *self;
+        let (mut ne_c, mut ne_d) = (PixelSums::new(), PixelSums::new());
+        let (mut n_c, mut n_d) = (0usize, 0usize);
+        for rp in chunk {
+            let x = rot * glam::Vec3::from_array(rp.point_in_reference) + t;
+            let (u, v, inv_z) = if x.z > MIN_POINT_DEPTH {
+                let inv_z = 1.0 / x.z;
+                (fx * x.x * inv_z + cx, fy * x.y * inv_z + cy, inv_z)
+            } else {
+                (f32::NAN, f32::NAN, 0.0)
+            };
+            if !(u >= 0.0 && u < u_max && v >= 0.0 && v < v_max) {
+                if rp.use_color {
+                    ne_c.add_cost(3.0 * miss_c);
+                }
+                if has_depth {
+                    ne_d.add_cost(miss_d);
+                }
+                continue;
+            }
+            let [sm, sx, sy] = sample(live, w, u, v);
+            // d(u, v) / d tau through the projection and the left twist.
+            let (xz, yz) = (x.x * inv_z, x.y * inv_z);
+            let du = [fx * inv_z, 0.0, -fx * xz * inv_z, -fx * xz * yz, fx * (1.0 + xz * xz), -fx * yz];
+            let dv = [0.0, fy * inv_z, -fy * yz * inv_z, -fy * (1.0 + yz * yz), fy * xz * yz, fy * xz];
+            if rp.use_color {
+                n_c += 1;
+                for c in 0..3 {
+                    let r = gain * rp.color[c] + offset - sm[c];
+                    let (gx, gy) = (sx[c], sy[c]);
+                    let row: [f32; UNKNOWNS] = [
+                        -(gx * du[0] + gy * dv[0]),
+                        -(gx * du[1] + gy * dv[1]),
+                        -(gx * du[2] + gy * dv[2]),
+                        -(gx * du[3] + gy * dv[3]),
+                        -(gx * du[4] + gy * dv[4]),
+                        -(gx * du[5] + gy * dv[5]),
+                        gain * rp.color[c],
+                        1.0,
+                    ];
+                    ne_c.add(&row, r, 1.0, hc);
+                }
+            }
+            if has_depth {
+                let (d, gx, gy) = (sm[3], sx[3], sy[3]);
+                if d.is_finite() && gx.is_finite() && gy.is_finite() {
+                    n_d += 1;
+                    let o = rp.opacity;
+                    let r = o * x.z - d;
+                    // d z / d tau = (0, 0, 1, y, -x, 0).
+                    let dz = [0.0, 0.0, o, o * x.y, -o * x.x, 0.0];
+                    let row: [f32; UNKNOWNS] = std::array::from_fn(|j| if j < 6 { dz[j] - (gx * du[j] + gy * dv[j]) } else { 0.0 });
+                    ne_d.add(&row, r, 1.0, hd);
+                } else {
+                    ne_d.add_cost(miss_d);
+                }
+            }
+        }
+        TaskSums { color: ne_c.finish(), depth: ne_d.finish(), n_color: n_c, n_depth: n_d }
     }
 }
 

@@ -41,10 +41,10 @@ mod pyramid;
 
 pub use pyramid::{FrameLevel, FramePyramid};
 
-use crate::losses::{LossWeights, photometric_depth_loss};
+use crate::losses::{ImageGrads, LossTarget, LossWeights, Rendered, photometric_depth_loss};
 use crate::solve::{Adam, NormalEquations, PosePrior, levenberg_marquardt_with};
 use crate::{SlamError, Solver, TrackingConfig, WarmStart};
-use motiongs_core::{GaussianCloud, GaussianGrads, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, Se3, View};
+use motiongs_core::{GaussianCloud, GaussianGrads, PoseJacobians, Rasterizer, RenderOutput, Se3, View};
 use photometric::{Linearisation, RasterLevel};
 
 /// How a pose solve diverged ([`SlamError::TrackingDiverged`]).
@@ -100,9 +100,8 @@ pub struct TrackScratch {
     out: RenderOutput,
     grads: GaussianGrads,
     exposed: Vec<f32>,
-    d_color: Vec<f32>,
-    d_depth: Vec<f32>,
-    d_opacity: Vec<f32>,
+    /// The loss's gradients with respect to the render.
+    d_image: ImageGrads,
     jac: PoseJacobians,
     /// Per-row-chunk sums of the normal equations (reduced in order: thread-independent).
     partial: Vec<NormalEquations>,
@@ -146,29 +145,19 @@ fn evaluate<R: Rasterizer>(
     s.exposed.clear();
     s.exposed.extend(s.out.color.iter().map(|c| gain * c + exposure[1]));
     let w = LossWeights { color_weight: cfg.color_weight, opacity_weighted: true, depth_opacity_min: cfg.depth_opacity_min, depth: cfg.depth_residual };
-    let loss = photometric_depth_loss(
-        &s.exposed,
-        &s.out.depth,
-        &s.out.opacity,
-        level.rgb.data(),
-        level.depth.as_ref().map(|d| d.data()),
-        cfg.gradient_mask.then_some(level.mask.as_slice()),
-        &w,
-        &mut s.d_color,
-        &mut s.d_depth,
-        &mut s.d_opacity,
-    );
+    let render = Rendered { color: &s.exposed, depth: &s.out.depth, opacity: &s.out.opacity };
+    let target = LossTarget { rgb: level.rgb.data(), depth: level.depth.as_ref().map(|d| d.data()), color_mask: cfg.gradient_mask.then_some(level.mask.as_slice()) };
+    let loss = photometric_depth_loss(render, target, &w, &mut s.d_image);
     if !need_grad {
         return Ok((loss, [0.0; 6], [0.0; 2]));
     }
     let (mut da, mut db) = (0.0f64, 0.0f64);
-    for (dc, c) in s.d_color.iter_mut().zip(&s.out.color) {
+    for (dc, c) in s.d_image.color.iter_mut().zip(&s.out.color) {
         da += (*dc * gain * c) as f64;
         db += *dc as f64;
         *dc *= gain;
     }
-    let d_out = OutputGrads { color: &s.d_color, depth: Some(&s.d_depth), opacity: Some(&s.d_opacity) };
-    let twist = raster.backward_pose(view, cloud, &d_out, &mut s.grads).map_err(SlamError::raster)?;
+    let twist = raster.backward_pose(view, cloud, &s.d_image.output_grads(), &mut s.grads).map_err(SlamError::raster)?;
     Ok((loss, twist, [da, db]))
 }
 
