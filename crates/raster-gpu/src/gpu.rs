@@ -3,7 +3,7 @@
 //! per-dispatch blocks, cached bind groups, read-back, and optional per-dispatch timestamps.
 
 use crate::GpuError;
-use crate::contract::{Access, BufferId, Globals, Kernel, ParamBlock, UniformBlock, Variant};
+use crate::contract::{Access, BufferId, Globals, Kernel, KernelBuffers, ParamBlock, Storage, UniformBlock, Variant};
 use std::collections::HashMap;
 
 /// Slots of one submission.
@@ -371,18 +371,20 @@ impl Gpu {
         group
     }
 
-    /// Queues `kernel` (whose uniform is [`Globals`]) on `buffers` (bindings 1...).
-    pub fn dispatch(&mut self, rec: &mut Recorder, kernel: Kernel, buffers: &[BufferId], groups: u32) {
-        assert_eq!(kernel.bindings().uniform, UniformBlock::Globals, "{} takes a parameter block", kernel.name());
-        let group = self.group(kernel, buffers);
+    /// Queues `kernel` (whose uniform is [`Globals`]) on `buffers`.
+    pub fn dispatch<B: KernelBuffers>(&mut self, rec: &mut Recorder, kernel: Kernel, buffers: &B, groups: u32) {
+        assert!(B::KERNELS.contains(&kernel), "{}: not its buffers", kernel.name());
+        assert_eq!(B::BINDINGS.uniform, UniformBlock::Globals, "{} takes a parameter block", kernel.name());
+        let group = self.group(kernel, buffers.ids().as_ref());
         rec.list.push(Queued { kernel, group, offset: None, groups });
     }
 
-    /// Queues `kernel` with its parameter block `params`.
-    pub fn dispatch_with<P: ParamBlock>(&mut self, rec: &mut Recorder, kernel: Kernel, params: &P, buffers: &[BufferId], groups: u32) {
-        assert_eq!(kernel.bindings().uniform, P::BLOCK, "{}: parameter block", kernel.name());
+    /// Queues `kernel` with its parameter block `params` on `buffers`.
+    pub fn dispatch_with<P: ParamBlock, B: KernelBuffers>(&mut self, rec: &mut Recorder, kernel: Kernel, params: &P, buffers: &B, groups: u32) {
+        assert!(B::KERNELS.contains(&kernel), "{}: not its buffers", kernel.name());
+        assert_eq!(B::BINDINGS.uniform, P::BLOCK, "{}: parameter block", kernel.name());
         let offset = self.slot(params);
-        let group = self.group(kernel, buffers);
+        let group = self.group(kernel, buffers.ids().as_ref());
         rec.list.push(Queued { kernel, group, offset: Some(offset), groups });
     }
 
@@ -536,7 +538,7 @@ fn bind_group_layout(device: &wgpu::Device, kernel: Kernel) -> wgpu::BindGroupLa
         },
         count: None,
     });
-    for (k, (_, access)) in table.storage.iter().enumerate() {
+    for (k, Storage { access, .. }) in table.storage.iter().enumerate() {
         entries.push(wgpu::BindGroupLayoutEntry {
             binding: k as u32 + 1,
             visibility: wgpu::ShaderStages::COMPUTE,

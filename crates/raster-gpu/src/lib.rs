@@ -84,7 +84,10 @@ pub use contract::Variant;
 pub use gpu::{AdapterChoice, GpuOptions, KernelTime, Profiling, Subgroups};
 pub use sort::GpuSorter;
 
-use contract::{EntryParams, Flag, GaussianParams, Globals, JACOBIAN_FLOATS, PARAM_HEAD, PIXEL, SGRAD, SPLAT, TANGENT_VECS, TWIST, WORKGROUP};
+use contract::{
+    EmitEntriesBuffers, EntryParams, Flag, GatherCountsBuffers, GaussianParams, Globals, JACOBIAN_FLOATS, PARAM_HEAD, PIXEL, ProjectBackwardBuffers, ProjectBuffers,
+    ProjectTangentBuffers, RasterBackwardBuffers, RasterForwardBuffers, SGRAD, SPLAT, TANGENT_VECS, TWIST, TileRangesBuffers, TwistReduceBuffers, WORKGROUP,
+};
 use gpu::{Gpu, Recorder};
 use motiongs_core::raster::rules;
 use motiongs_core::{Capabilities, Cutoff, GaussianCloud, GaussianGrads, OutputGrads, PoseJacobians, Rasterizer, RenderOutput, View};
@@ -356,14 +359,15 @@ impl GpuRasterizer {
         let mut rec = Recorder::default();
         let mut order = B::DepthVals0;
         if n > 0 {
-            self.gpu.dispatch(&mut rec, Kernel::Project, &[B::Params, B::Splats, B::Counts, B::Rects, B::DepthKeys0, B::DepthVals0, B::Radii], gauss_groups);
+            let project = ProjectBuffers { params: B::Params, splats: B::Splats, counts: B::Counts, rects: B::Rects, depth_keys: B::DepthKeys0, depth_vals: B::DepthVals0, radii: B::Radii };
+            self.gpu.dispatch(&mut rec, Kernel::Project, &project, gauss_groups);
             if with_jac {
-                self.gpu.dispatch(&mut rec, Kernel::ProjectTangent, &[B::Params, B::Tangents], gauss_groups);
+                self.gpu.dispatch(&mut rec, Kernel::ProjectTangent, &ProjectTangentBuffers { params: B::Params, tangents: B::Tangents }, gauss_groups);
             }
             let r = sort::radix_sort(&mut self.gpu, &mut rec, [B::DepthKeys0, B::DepthKeys1], [B::DepthVals0, B::DepthVals1], n as u64, 32)?;
             order = [B::DepthVals0, B::DepthVals1][r];
             let p = GaussianParams { gaussians: n as u32, ..Default::default() };
-            self.gpu.dispatch_with(&mut rec, Kernel::GatherCounts, &p, &[order, B::Counts, B::Offsets, B::Rank], gauss_groups);
+            self.gpu.dispatch_with(&mut rec, Kernel::GatherCounts, &p, &GatherCountsBuffers { order, counts: B::Counts, offsets: B::Offsets, rank: B::Rank }, gauss_groups);
             sort::scan(&mut self.gpu, &mut rec, B::Offsets, n as u64, 0)?;
         }
         self.gpu.flush(&mut enc, rec);
@@ -383,17 +387,29 @@ impl GpuRasterizer {
         let mut tile_vals = B::TileVals0;
         if entries > 0 {
             let p = GaussianParams { gaussians: n as u32, tiles_x: tiles_x as u32, ..Default::default() };
-            self.gpu.dispatch_with(&mut rec, Kernel::EmitEntries, &p, &[order, B::Offsets, B::Rects, B::TileKeys0, B::TileVals0, B::EntryGauss], gauss_groups);
+            let emit = EmitEntriesBuffers { order, offsets: B::Offsets, rects: B::Rects, tile_keys: B::TileKeys0, tile_vals: B::TileVals0, entry_gauss: B::EntryGauss };
+            self.gpu.dispatch_with(&mut rec, Kernel::EmitEntries, &p, &emit, gauss_groups);
             let bits = 32 - (tiles.max(2) - 1).leading_zeros();
             let r = sort::radix_sort(&mut self.gpu, &mut rec, [B::TileKeys0, B::TileKeys1], [B::TileVals0, B::TileVals1], entries, bits)?;
             tile_vals = [B::TileVals0, B::TileVals1][r];
             let keys = [B::TileKeys0, B::TileKeys1][r];
             let eg = self.gpu.groups("tile entries", entries, u64::from(WORKGROUP))?;
             let p = EntryParams { entries: entries as u32, ..Default::default() };
-            self.gpu.dispatch_with(&mut rec, Kernel::TileRanges, &p, &[keys, B::Ranges], eg);
+            self.gpu.dispatch_with(&mut rec, Kernel::TileRanges, &p, &TileRangesBuffers { keys, ranges: B::Ranges }, eg);
         }
         let composite = if with_jac { Kernel::RasterForwardJacobian } else { Kernel::RasterForward };
-        let buffers = [B::Splats, B::Ranges, tile_vals, B::EntryGauss, B::OutPix, B::FinalT, B::Last, B::Visible, B::Tangents, B::PixJac];
+        let buffers = RasterForwardBuffers {
+            splats: B::Splats,
+            ranges: B::Ranges,
+            tile_vals,
+            entry_gauss: B::EntryGauss,
+            out_pix: B::OutPix,
+            final_t: B::FinalT,
+            last_entry: B::Last,
+            visible: B::Visible,
+            tangents: B::Tangents,
+            pix_jac: B::PixJac,
+        };
         self.gpu.dispatch(&mut rec, composite, &buffers, tile_groups);
         self.gpu.flush(&mut enc, rec);
         up += self.gpu.submit(enc)?;
@@ -491,10 +507,30 @@ impl GpuRasterizer {
         let gauss_groups = self.gpu.groups("gaussians", n as u64, u64::from(WORKGROUP))?;
         let mut rec = Recorder::default();
         use BufferId as B;
-        self.gpu.dispatch(&mut rec, Kernel::RasterBackward, &[B::Splats, B::Ranges, tile_vals, B::EntryGauss, B::FinalT, B::Last, B::DPix, B::EntryGrads], tile_groups);
-        self.gpu.dispatch(&mut rec, Kernel::ProjectBackward, &[B::Params, B::Splats, B::Counts, B::Offsets, B::Rank, B::EntryGrads, B::Grads, B::Twists], gauss_groups);
+        let raster = RasterBackwardBuffers {
+            splats: B::Splats,
+            ranges: B::Ranges,
+            tile_vals,
+            entry_gauss: B::EntryGauss,
+            final_t: B::FinalT,
+            last_entry: B::Last,
+            d_pix: B::DPix,
+            entry_grads: B::EntryGrads,
+        };
+        self.gpu.dispatch(&mut rec, Kernel::RasterBackward, &raster, tile_groups);
+        let project = ProjectBackwardBuffers {
+            params: B::Params,
+            splats: B::Splats,
+            counts: B::Counts,
+            offsets: B::Offsets,
+            rank: B::Rank,
+            entry_grads: B::EntryGrads,
+            grads: B::Grads,
+            twists: B::Twists,
+        };
+        self.gpu.dispatch(&mut rec, Kernel::ProjectBackward, &project, gauss_groups);
         let p = GaussianParams { gaussians: n as u32, ..Default::default() };
-        self.gpu.dispatch_with(&mut rec, Kernel::TwistReduce, &p, &[B::Twists, B::TwistOut], 1);
+        self.gpu.dispatch_with(&mut rec, Kernel::TwistReduce, &p, &TwistReduceBuffers { twists: B::Twists, twist_out: B::TwistOut }, 1);
         self.gpu.flush(&mut enc, rec);
         up += self.gpu.submit(enc)?;
         let grads_bytes = match wanted {

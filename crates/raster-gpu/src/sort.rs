@@ -11,7 +11,10 @@
 //!
 //! [`GpuSorter`] runs them on their own for tests and embedders.
 
-use crate::contract::{BufferId, Kernel, RADIX_BITS, RADIX_BLOCK, RADIX_WORKGROUP, RadixParams, SCAN_BLOCK, ScanParams};
+use crate::contract::{
+    BufferId, Kernel, RADIX_BITS, RADIX_BLOCK, RADIX_WORKGROUP, RadixCountBuffers, RadixParams, RadixScatterBuffers, SCAN_BLOCK, ScanAddBuffers, ScanBlockBuffers,
+    ScanParams, ScanSumsBuffers,
+};
 use crate::gpu::{Gpu, GpuOptions, Recorder};
 use crate::GpuError;
 
@@ -23,9 +26,9 @@ pub(crate) fn scan(gpu: &mut Gpu, rec: &mut Recorder, data: BufferId, len: u64, 
     let len32 = u32::try_from(len).map_err(|_| too_many(gpu, "prefix sum", len))?;
     let block = ScanParams { len: len32, ..Default::default() };
     let sums = ScanParams { len: blocks, total_index, ..Default::default() };
-    gpu.dispatch_with(rec, Kernel::ScanBlock, &block, &[data, BufferId::Sums], blocks);
-    gpu.dispatch_with(rec, Kernel::ScanSums, &sums, &[BufferId::Sums, BufferId::Total], 1);
-    gpu.dispatch_with(rec, Kernel::ScanAdd, &block, &[data, BufferId::Sums], blocks);
+    gpu.dispatch_with(rec, Kernel::ScanBlock, &block, &ScanBlockBuffers { data, sums: BufferId::Sums }, blocks);
+    gpu.dispatch_with(rec, Kernel::ScanSums, &sums, &ScanSumsBuffers { sums: BufferId::Sums, total: BufferId::Total }, 1);
+    gpu.dispatch_with(rec, Kernel::ScanAdd, &block, &ScanAddBuffers { data, sums: BufferId::Sums }, blocks);
     Ok(())
 }
 
@@ -48,9 +51,10 @@ pub(crate) fn radix_sort(
     let mut cur = 0;
     for pass in 0..bits.div_ceil(RADIX_BITS) {
         let p = RadixParams { keys: n32, shift: RADIX_BITS * pass, blocks: blocks as u32, ..Default::default() };
-        gpu.dispatch_with(rec, Kernel::RadixCount, &p, &[keys[cur], BufferId::Hist], groups);
+        gpu.dispatch_with(rec, Kernel::RadixCount, &p, &RadixCountBuffers { keys: keys[cur], hist: BufferId::Hist }, groups);
         scan(gpu, rec, BufferId::Hist, (1 << RADIX_BITS) * blocks, 1)?;
-        gpu.dispatch_with(rec, Kernel::RadixScatter, &p, &[keys[cur], vals[cur], BufferId::Hist, keys[1 - cur], vals[1 - cur]], groups);
+        let scatter = RadixScatterBuffers { keys_in: keys[cur], vals_in: vals[cur], hist: BufferId::Hist, keys_out: keys[1 - cur], vals_out: vals[1 - cur] };
+        gpu.dispatch_with(rec, Kernel::RadixScatter, &p, &scatter, groups);
         cur = 1 - cur;
     }
     Ok(cur)

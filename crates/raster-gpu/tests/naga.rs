@@ -5,7 +5,7 @@
 
 use motiongs_raster_gpu::{Kernel, Variant};
 use naga::valid::Capabilities;
-use motiongs_raster_gpu::contract::{Access, blocks};
+use motiongs_raster_gpu::contract::{Access, Storage, blocks};
 use naga::{AddressSpace, StorageAccess, TypeInner};
 
 fn parse(kernel: Kernel, variant: Variant) -> Result<naga::Module, String> {
@@ -70,7 +70,7 @@ fn bind_groups_match_the_binding_table() {
         }
         found.sort();
         let mut expected = vec![(0, table.uniform.var_name().to_string(), format!("uniform {}", table.uniform.struct_name()))];
-        for (k, (var, access)) in table.storage.iter().enumerate() {
+        for (k, Storage { name: var, access, .. }) in table.storage.iter().enumerate() {
             let what = match access {
                 Access::Read => "read",
                 Access::ReadWrite => "read_write",

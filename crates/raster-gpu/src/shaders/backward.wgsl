@@ -1,4 +1,4 @@
-// Shared by both variants of the compositing backward: bindings, staging, and one pixel's
+// Shared by both variants of the compositing backward: staging, and one pixel's
 // step back through one splat. The including kernel declares `const BATCH: u32`. As in the
 // forward, an invocation carries PIXEL_ROWS pixels of one column of the tile (rows
 // (li / TILE) * PIXEL_ROWS + r): a staged splat is loaded once for all of them.
@@ -6,19 +6,10 @@
 // Back to front, a pixel starts from its final transmittance and, for every splat it
 // composited (entries before its `last`, inside the box, alpha >= 1/255), recovers the
 // transmittance in front of it and the colour and depth composited behind it, which give
-// dL/dalpha; from that the screen-space gradient of the splat at this pixel.
-@group(0) @binding(0) var<uniform> g: Globals;
-// Splats as SPLAT / 4 vec4 each (the box is the last, as i32 bit patterns).
-@group(0) @binding(1) var<storage, read> splats: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> ranges: array<u32>;
-@group(0) @binding(3) var<storage, read> tile_vals: array<u32>;
-@group(0) @binding(4) var<storage, read> entry_gauss: array<u32>;
-@group(0) @binding(5) var<storage, read> final_t: array<f32>;
-@group(0) @binding(6) var<storage, read> last_entry: array<u32>;
-// Per pixel: dL/d r, g, b, depth, opacity.
-@group(0) @binding(7) var<storage, read> d_pix: array<f32>;
-// SGRAD / 2 vec2 per entry (vector stores, see raster_forward).
-@group(0) @binding(8) var<storage, read_write> entry_grads: array<vec2<f32>>;
+// dL/dalpha; from that the screen-space gradient of the splat at this pixel. The bindings
+// are generated (contract.rs, `RasterBackwardBuffers`): `d_pix` holds dL/d r, g, b, depth,
+// opacity per pixel, `entry_grads` SGRAD / 2 vec2 per entry (vector stores, see
+// raster_forward).
 
 // Per staged splat (u v A B) (C opacity r g) (b depth) (see raster_forward), and its
 // emission position.

@@ -1,14 +1,7 @@
 // Forward projection: one invocation per Gaussian. Writes the splat, its tile rectangle and
 // tile count, and the depth sort key (culled Gaussians: key 0xffffffff, count 0).
-@group(0) @binding(0) var<uniform> g: Globals;
-@group(0) @binding(1) var<storage, read> params: array<f32>;
-// SPLAT / 4 vec4 per Gaussian (vector stores: llvmpipe emulates each store lane by lane).
-@group(0) @binding(2) var<storage, read_write> splats: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read_write> counts: array<u32>;
-@group(0) @binding(4) var<storage, read_write> rects: array<vec4<u32>>;
-@group(0) @binding(5) var<storage, read_write> depth_keys: array<u32>;
-@group(0) @binding(6) var<storage, read_write> depth_vals: array<u32>;
-@group(0) @binding(7) var<storage, read_write> radii: array<f32>;
+// SPLAT / 4 vec4 per Gaussian (vector stores: llvmpipe emulates each store lane by lane). The
+// bindings are generated (contract.rs, `ProjectBuffers`).
 
 @compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {

@@ -1,16 +1,8 @@
 // Backward of the projection: one invocation per Gaussian. Sums the screen-space gradients of
 // its entries (in emission order, deterministic), then back-propagates to every parameter and
 // to its pose-twist contribution (translation first), reduced afterwards by twist_reduce.
-@group(0) @binding(0) var<uniform> g: Globals;
-@group(0) @binding(1) var<storage, read> params: array<f32>;
-@group(0) @binding(2) var<storage, read> splats: array<f32>;
-@group(0) @binding(3) var<storage, read> counts: array<u32>;
-@group(0) @binding(4) var<storage, read> offsets: array<u32>;
-@group(0) @binding(5) var<storage, read> rank: array<u32>;
-// SGRAD / 2 vec2 per entry (raster_backward).
-@group(0) @binding(6) var<storage, read> entry_grads: array<vec2<f32>>;
-@group(0) @binding(7) var<storage, read_write> grads: array<f32>;
-@group(0) @binding(8) var<storage, read_write> twists: array<f32>;
+// SGRAD / 2 vec2 per entry (raster_backward). The bindings are generated (contract.rs,
+// `ProjectBackwardBuffers`).
 
 fn outer(a: vec3<f32>, b: vec3<f32>) -> mat3x3<f32> {
     return mat3x3<f32>(a * b.x, a * b.y, a * b.z);

@@ -4,9 +4,6 @@
 // centre moves by `-W^T rho`). Row r of d(u, v, A, B, C, r, g, b, depth) / d tau is vec4s
 // 2r (components 0..3) and 2r + 1 (4, 5); TANGENT_COLOR_FLAG marks a splat whose colour rows
 // are not all zero (view-dependent colour, unclamped).
-@group(0) @binding(0) var<uniform> g: Globals;
-@group(0) @binding(1) var<storage, read> params: array<f32>;
-@group(0) @binding(2) var<storage, read_write> tangents: array<vec4<f32>>;
 
 var<private> rows: array<array<f32, 8>, TANGENT_ROWS>;
 

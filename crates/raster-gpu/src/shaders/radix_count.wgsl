@@ -1,9 +1,6 @@
 // Stable LSD radix sort, 8-bit digits, pass step 1 of 3 (2: prefix sum of the histogram):
 // invocation `blk` counts the digits of its RADIX_BLOCK consecutive keys into hist[digit * blocks + blk].
 // prm: RadixParams.
-@group(0) @binding(0) var<uniform> prm: RadixParams;
-@group(0) @binding(1) var<storage, read> keys: array<u32>;
-@group(0) @binding(2) var<storage, read_write> hist: array<u32>;
 
 @compute @workgroup_size(RADIX_WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {

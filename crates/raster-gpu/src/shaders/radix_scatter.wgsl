@@ -1,11 +1,5 @@
 // Stable LSD radix sort, pass step 3 of 3: invocation `blk` moves its RADIX_BLOCK keys (and values),
 // in order, to the offsets of the scanned histogram. prm: RadixParams.
-@group(0) @binding(0) var<uniform> prm: RadixParams;
-@group(0) @binding(1) var<storage, read> keys_in: array<u32>;
-@group(0) @binding(2) var<storage, read> vals_in: array<u32>;
-@group(0) @binding(3) var<storage, read> hist: array<u32>;
-@group(0) @binding(4) var<storage, read_write> keys_out: array<u32>;
-@group(0) @binding(5) var<storage, read_write> vals_out: array<u32>;
 
 @compute @workgroup_size(RADIX_WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {

@@ -7,21 +7,7 @@
 // d alpha = alpha d power, zero where alpha is clamped; d w = d alpha T + alpha d T;
 // d T' = d T (1 - alpha) - T d alpha), from the splats' tangents (project_tangent); the
 // outputs are the same arithmetic either way. Without it the two extra bindings are unused.
-@group(0) @binding(0) var<uniform> g: Globals;
-// Splats as SPLAT / 4 vec4 each (the box is the last, as i32 bit patterns).
-@group(0) @binding(1) var<storage, read> splats: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> ranges: array<u32>;
-@group(0) @binding(3) var<storage, read> tile_vals: array<u32>;
-@group(0) @binding(4) var<storage, read> entry_gauss: array<u32>;
-// Per pixel: r, g, b (background composited), expected depth, accumulated opacity.
-@group(0) @binding(5) var<storage, read_write> out_pix: array<f32>;
-@group(0) @binding(6) var<storage, read_write> final_t: array<f32>;
-@group(0) @binding(7) var<storage, read_write> last_entry: array<u32>;
-@group(0) @binding(8) var<storage, read_write> visible: array<atomic<u32>>;
-// TANGENT_VECS per Gaussian (project_tangent).
-@group(0) @binding(9) var<storage, read> tangents: array<vec4<f32>>;
-// JACOBIAN_FLOATS per pixel: d colour r, g, b, d depth, d final transmittance (6 each).
-@group(0) @binding(10) var<storage, read_write> pix_jac: array<f32>;
+// The bindings are generated (contract.rs, `RasterForwardBuffers`, which says what each holds).
 
 override POSE_JACOBIANS: bool = false;
 

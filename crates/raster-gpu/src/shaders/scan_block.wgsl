@@ -2,9 +2,6 @@
 // `data` in place (SCAN_ITEMS consecutive ones per invocation, summed serially around one
 // workgroup scan of the invocations' totals: fewer barriers per value) and writes its total to
 // `sums`. prm.len: length.
-@group(0) @binding(0) var<uniform> prm: ScanParams;
-@group(0) @binding(1) var<storage, read_write> data: array<u32>;
-@group(0) @binding(2) var<storage, read_write> sums: array<u32>;
 
 @compute @workgroup_size(WORKGROUP)
 fn main(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: vec3<u32>) {

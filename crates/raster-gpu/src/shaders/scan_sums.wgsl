@@ -1,8 +1,5 @@
 // Exclusive prefix sum, step 2 of 3: one workgroup scans the block totals in place, 256 at a
 // time with a running carry, and writes the grand total to `total`. prm.len: block count, prm.total_index: where in `total`.
-@group(0) @binding(0) var<uniform> prm: ScanParams;
-@group(0) @binding(1) var<storage, read_write> sums: array<u32>;
-@group(0) @binding(2) var<storage, read_write> total: array<u32>;
 
 var<workgroup> chunk_total: u32;
 

@@ -1,8 +1,5 @@
 // Start and end of every tile's run in the tile-sorted entries (ranges zeroed before).
 // prm.entries: entries.
-@group(0) @binding(0) var<uniform> prm: EntryParams;
-@group(0) @binding(1) var<storage, read> keys: array<u32>;
-@group(0) @binding(2) var<storage, read_write> ranges: array<u32>;
 
 @compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {

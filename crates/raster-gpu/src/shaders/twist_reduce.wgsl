@@ -1,8 +1,5 @@
 // Sum of the per-Gaussian twist contributions: one workgroup, strided partial sums then a
 // tree (deterministic). prm.gaussians: gaussians.
-@group(0) @binding(0) var<uniform> prm: GaussianParams;
-@group(0) @binding(1) var<storage, read> twists: array<f32>;
-@group(0) @binding(2) var<storage, read_write> twist_out: array<f32>;
 
 var<workgroup> tmp: array<f32, TWIST * WORKGROUP>;
 
