@@ -223,24 +223,104 @@ pub const RADIX_WORKGROUP: u32 = 64;
 pub const MIN_SUBGROUP_SIZE: u32 = 8;
 /// Bits of a radix digit.
 pub const RADIX_BITS: u32 = 8;
-/// Floats per projected splat: u, v, conic A B C, opacity, r g b, depth, radius, valid, box
-/// x_min x_max y_min y_max (i32 bit patterns).
-pub const SPLAT: u32 = 16;
-/// Offset of a splat's screen radius in its floats.
-pub const SPLAT_RADIUS: u32 = 10;
-/// Offset of a splat's validity flag (1.0 when projected) in its floats.
-pub const SPLAT_VALID: u32 = 11;
-/// Offset of a splat's pixel box in its floats.
-pub const SPLAT_BOX: u32 = 12;
-// project.wgsl stores a splat as four vec4 in this order.
-const _: () = assert!(SPLAT == 16 && SPLAT_RADIUS == 10 && SPLAT_VALID == 11 && SPLAT_BOX == 12);
-/// Floats of a splat's screen-space gradient: du dv, dA dB dC, d opacity, d rgb, d depth.
-pub const SGRAD: u32 = 10;
-// The compositing backward stores them as SGRAD / 2 vec2.
+/// A record the kernels read from and write to a flat `f32` array at fixed word offsets (flat
+/// arrays give them vector loads and stores; see `common.wgsl`): a `#[repr(C)]` [`Pod`] struct
+/// of 4-byte scalars and arrays of them, declared once with `wgsl_record!`. The generated
+/// prelude holds its length in words and each field's word offset, `PREFIX_FIELD`, so no
+/// kernel restates a position; the host packs and unpacks the struct itself.
+pub trait WgslRecord: Pod {
+    /// The prefix of the field constants (`SPLAT` gives `SPLAT_RADIUS`, ...).
+    const PREFIX: &'static str;
+    /// The constant of the length in words.
+    const LENGTH_NAME: &'static str;
+    /// Fields in declaration order: name (upper case) and word offset.
+    const FIELDS: &'static [(&'static str, u32)];
+    /// Words of the record.
+    const WORDS: u32 = (size_of::<Self>() / 4) as u32;
+}
+
+macro_rules! wgsl_record {
+    ($(#[$meta:meta])* $name:ident as $prefix:literal, length $length:literal { $($(#[$fmeta:meta])* $field:ident : $rty:ty => $upper:literal),* $(,)? }) => {
+        $(#[$meta])*
+        #[repr(C)]
+        #[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable)]
+        pub struct $name {
+            $($(#[$fmeta])* pub $field: $rty,)*
+        }
+        impl WgslRecord for $name {
+            const PREFIX: &'static str = $prefix;
+            const LENGTH_NAME: &'static str = $length;
+            const FIELDS: &'static [(&'static str, u32)] = &[$(($upper, (std::mem::offset_of!($name, $field) / 4) as u32)),*];
+        }
+        const _: () = assert!(align_of::<$name>() == 4 && size_of::<$name>() % 4 == 0, "a record of 4-byte words");
+    };
+}
+
+wgsl_record! {
+    /// A Gaussian's parameters before its SH coefficients (its gradient record has the same
+    /// head), as `upload_cloud` packs them and `gaussian.wgsl` reads them.
+    ParamHead as "PARAM", length "PARAM_HEAD" {
+        /// World position.
+        mean: [f32; 3] => "MEAN",
+        /// Log standard deviations.
+        log_scales: [f32; 3] => "LOG_SCALES",
+        /// Quaternion `w x y z`, unnormalised.
+        rotation: [f32; 4] => "ROTATION",
+        /// Opacity before its sigmoid.
+        opacity_logit: f32 => "OPACITY_LOGIT",
+        /// Compact-mask logit (0 without a mask).
+        mask_logit: f32 => "MASK_LOGIT",
+    }
+}
+
+wgsl_record! {
+    /// A projected splat (`project.wgsl` stores it as four vec4 in this order; the box is the
+    /// last, as i32 bit patterns).
+    SplatRecord as "SPLAT", length "SPLAT" {
+        /// Pixel position.
+        uv: [f32; 2] => "UV",
+        /// Conic `A B C` of the inverse 2-D covariance.
+        conic: [f32; 3] => "CONIC",
+        /// Opacity (mask applied).
+        opacity: f32 => "OPACITY",
+        /// Colour.
+        color: [f32; 3] => "COLOR",
+        /// Camera depth, metres.
+        depth: f32 => "DEPTH",
+        /// Screen radius, pixels.
+        radius: f32 => "RADIUS",
+        /// 1.0 when projected.
+        valid: f32 => "VALID",
+        /// Pixel box `x_min x_max y_min y_max`.
+        bbox: [i32; 4] => "BOX",
+    }
+}
+// project.wgsl stores the box as one vec4, the compositing kernels load it as one.
+const _: () = assert!(std::mem::offset_of!(SplatRecord, bbox) % 16 == 0 && size_of::<SplatRecord>() % 16 == 0);
+
+wgsl_record! {
+    /// A splat's screen-space gradient (the compositing backward stores it as vec2s).
+    SplatGradRecord as "SGRAD", length "SGRAD" {
+        /// d / d pixel position.
+        d_uv: [f32; 2] => "UV",
+        /// d / d conic `A B C`.
+        d_conic: [f32; 3] => "CONIC",
+        /// d / d opacity.
+        d_opacity: f32 => "OPACITY",
+        /// d / d colour.
+        d_color: [f32; 3] => "COLOR",
+        /// d / d depth.
+        d_depth: f32 => "DEPTH",
+    }
+}
 const _: () = assert!(SGRAD.is_multiple_of(2));
-/// Floats of a Gaussian before its SH coefficients (parameters and their gradients): mean,
-/// log-scales, quaternion (w x y z), opacity logit, mask logit.
-pub const PARAM_HEAD: u32 = 12;
+
+/// Floats per projected splat ([`SplatRecord`]).
+pub const SPLAT: u32 = SplatRecord::WORDS;
+/// Floats of a splat's screen-space gradient ([`SplatGradRecord`]).
+pub const SGRAD: u32 = SplatGradRecord::WORDS;
+/// Floats of a Gaussian before its SH coefficients, parameters and gradients ([`ParamHead`]).
+pub const PARAM_HEAD: u32 = ParamHead::WORDS;
 /// Floats per pixel of the composited outputs and their gradients: r g b, depth, opacity.
 pub const PIXEL: u32 = 5;
 /// Rows of a splat's pose tangent (d / d tau of u, v, conic A B C, r g b, depth).
@@ -969,6 +1049,15 @@ fn struct_decl<S: WgslStruct>(out: &mut String) {
     out.push_str("}\n");
 }
 
+/// A record's length and field offsets as WGSL constants.
+fn record_consts<R: WgslRecord>(out: &mut String) {
+    // Infallible: writing to a String.
+    writeln!(out, "const {}: u32 = {}u;", R::LENGTH_NAME, R::WORDS).expect("string write");
+    for (field, offset) in R::FIELDS {
+        writeln!(out, "const {}_{field}: u32 = {offset}u;", R::PREFIX).expect("string write");
+    }
+}
+
 /// The generated start of every kernel of `variant`: constants and uniform
 /// structs of this module and of `motiongs_core::raster::rules`.
 pub fn prelude(variant: Variant) -> String {
@@ -985,12 +1074,6 @@ pub fn prelude(variant: Variant) -> String {
         ("RADIX_BITS", RADIX_BITS),
         ("MIN_SUBGROUP_SIZE", MIN_SUBGROUP_SIZE),
         ("RADIX_DIGITS", 1 << RADIX_BITS),
-        ("SPLAT", SPLAT),
-        ("SPLAT_RADIUS", SPLAT_RADIUS),
-        ("SPLAT_VALID", SPLAT_VALID),
-        ("SPLAT_BOX", SPLAT_BOX),
-        ("SGRAD", SGRAD),
-        ("PARAM_HEAD", PARAM_HEAD),
         ("PIXEL", PIXEL),
         ("TANGENT_ROWS", TANGENT_ROWS),
         ("TANGENT_MEAN_U", TANGENT_MEAN_U),
@@ -1019,6 +1102,9 @@ pub fn prelude(variant: Variant) -> String {
     for (name, v) in f32s {
         writeln!(s, "const {name}: f32 = {};", wgsl_f32(v)).expect("string write");
     }
+    record_consts::<ParamHead>(&mut s);
+    record_consts::<SplatRecord>(&mut s);
+    record_consts::<SplatGradRecord>(&mut s);
     struct_decl::<Globals>(&mut s);
     struct_decl::<RadixParams>(&mut s);
     struct_decl::<ScanParams>(&mut s);
@@ -1074,6 +1160,28 @@ mod tests {
             }
         }
         assert!(failures.is_empty(), "{failures:?}");
+    }
+
+    /// The records' word offsets reach the prelude (the kernels' only source of them), and the
+    /// host's packing of a record is its declaration order.
+    #[test]
+    fn records_give_the_prelude_their_offsets() {
+        let p = prelude(Variant::Portable);
+        let expected = [
+            "const PARAM_HEAD: u32 = 12u;",
+            "const PARAM_ROTATION: u32 = 6u;",
+            "const PARAM_MASK_LOGIT: u32 = 11u;",
+            "const SPLAT: u32 = 16u;",
+            "const SPLAT_VALID: u32 = 11u;",
+            "const SPLAT_BOX: u32 = 12u;",
+            "const SGRAD: u32 = 10u;",
+            "const SGRAD_OPACITY: u32 = 5u;",
+            "const SGRAD_DEPTH: u32 = 9u;",
+        ];
+        let missing: Vec<&str> = expected.into_iter().filter(|line| !p.lines().any(|l| l == *line)).collect();
+        assert!(missing.is_empty(), "{missing:?}");
+        let head = ParamHead { mean: [1.0, 2.0, 3.0], log_scales: [4.0, 5.0, 6.0], rotation: [7.0, 8.0, 9.0, 10.0], opacity_logit: 11.0, mask_logit: 12.0 };
+        assert_eq!(bytemuck::cast::<ParamHead, [f32; 12]>(head), std::array::from_fn(|k| (k + 1) as f32));
     }
 
     #[test]

@@ -515,10 +515,18 @@ impl Gpu {
         Ok(total)
     }
 
+    /// The `f32` at `byte` of the last read-back.
     pub fn f32_at(&self, byte: usize) -> f32 {
         f32::from_le_bytes(self.staging[byte..byte + 4].try_into().expect("4 bytes"))
     }
 
+    /// The record (a [`crate::contract::WgslRecord`] such as `ParamHead`) at `byte` of the
+    /// last read-back.
+    pub fn record_at<T: bytemuck::Pod>(&self, byte: usize) -> T {
+        bytemuck::pod_read_unaligned(&self.staging[byte..byte + size_of::<T>()])
+    }
+
+    /// The `u32` at `byte` of the last read-back.
     pub fn u32_at(&self, byte: usize) -> u32 {
         u32::from_le_bytes(self.staging[byte..byte + 4].try_into().expect("4 bytes"))
     }

@@ -45,8 +45,13 @@
 //! Uniform blocks are `#[repr(C)]` Pod structs whose WGSL declarations are generated into a
 //! prelude together with the shared constants (the rules of `motiongs_core::raster::rules`,
 //! buffer strides); per-dispatch blocks are typed ([`contract::RadixParams`], ...) and bound at
-//! a dynamic offset; buffers are named by [`BufferId`]; each [`Kernel`]'s bind group is one
-//! declarative table from which the host builds the layouts. `tests/naga.rs` holds the
+//! a dynamic offset; buffers are named by [`BufferId`]. Each [`Kernel`]'s storage buffers are
+//! a typed struct ([`contract::KernelBuffers`]: a field per binding, declared once with its
+//! access and WGSL element type): the host builds the layouts from its table, a dispatch takes
+//! the struct, and the kernel's WGSL bind-group lines are generated from it. The records the
+//! kernels read from flat arrays ([`contract::ParamHead`], [`contract::SplatRecord`],
+//! [`contract::SplatGradRecord`]) are Pod structs too, their word offsets generated into the
+//! prelude and the host packing and unpacking the struct. `tests/naga.rs` holds the
 //! generated structs to naga's layout and the table to naga's reflection of every kernel, with
 //! no adapter. The prefix sum and radix sort are their own module ([`sort`], [`GpuSorter`]).
 //!
@@ -85,7 +90,7 @@ pub use gpu::{AdapterChoice, GpuOptions, KernelTime, Profiling, Subgroups};
 pub use sort::GpuSorter;
 
 use contract::{
-    EmitEntriesBuffers, EntryParams, Flag, GatherCountsBuffers, GaussianParams, Globals, JACOBIAN_FLOATS, PARAM_HEAD, PIXEL, ProjectBackwardBuffers, ProjectBuffers,
+    EmitEntriesBuffers, EntryParams, ParamHead, Flag, GatherCountsBuffers, GaussianParams, Globals, JACOBIAN_FLOATS, PARAM_HEAD, PIXEL, ProjectBackwardBuffers, ProjectBuffers,
     ProjectTangentBuffers, RasterBackwardBuffers, RasterForwardBuffers, SGRAD, SPLAT, TANGENT_VECS, TWIST, TileRangesBuffers, TwistReduceBuffers, WORKGROUP,
 };
 use gpu::{Gpu, Recorder};
@@ -294,11 +299,14 @@ impl GpuRasterizer {
         data.clear();
         let masks = cloud.mask_logits();
         for i in 0..n {
-            data.extend_from_slice(&cloud.means()[i]);
-            data.extend_from_slice(&cloud.log_scales()[i]);
-            data.extend_from_slice(&cloud.rotations()[i]);
-            data.push(cloud.opacity_logits()[i]);
-            data.push(masks.map_or(0.0, |m| m[i]));
+            let head = ParamHead {
+                mean: cloud.means()[i],
+                log_scales: cloud.log_scales()[i],
+                rotation: cloud.rotations()[i],
+                opacity_logit: cloud.opacity_logits()[i],
+                mask_logit: masks.map_or(0.0, |m| m[i]),
+            };
+            data.extend_from_slice(bytemuck::cast_slice(std::slice::from_ref(&head)));
             for c in cloud.sh_of(i) {
                 data.extend_from_slice(c);
             }
@@ -587,11 +595,12 @@ impl Rasterizer for GpuRasterizer {
         for i in 0..cloud.len() {
             let o = 4 * i * gs;
             let f = |k: usize| self.gpu.f32_at(o + 4 * k);
-            grads.means[i] = [f(0), f(1), f(2)];
-            grads.log_scales[i] = [f(3), f(4), f(5)];
-            grads.rotations[i] = [f(6), f(7), f(8), f(9)];
-            grads.opacity_logits[i] = f(10);
-            grads.mask_logits[i] = f(11);
+            let head: ParamHead = self.gpu.record_at(o);
+            grads.means[i] = head.mean;
+            grads.log_scales[i] = head.log_scales;
+            grads.rotations[i] = head.rotation;
+            grads.opacity_logits[i] = head.opacity_logit;
+            grads.mask_logits[i] = head.mask_logit;
             for k in 0..coeffs {
                 let b = PARAM_HEAD as usize + 3 * k;
                 grads.sh[i * coeffs + k] = [f(b), f(b + 1), f(b + 2)];

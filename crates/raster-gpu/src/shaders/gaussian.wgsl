@@ -105,7 +105,7 @@ fn sh_grad(k: u32, d: vec3<f32>) -> vec3<f32> {
 }
 
 fn sh_coeff(i: u32, k: u32) -> vec3<f32> {
-    let base = i * param_stride(g.sh_coeffs) + 12u + 3u * k;
+    let base = i * param_stride(g.sh_coeffs) + PARAM_HEAD + 3u * k;
     return vec3<f32>(params[base], params[base + 1u], params[base + 2u]);
 }
 
@@ -113,10 +113,13 @@ fn project_gaussian(i: u32) -> Proj {
     var pr: Proj;
     pr.valid = false;
     let base = i * param_stride(g.sh_coeffs);
-    let mean = vec3<f32>(params[base], params[base + 1u], params[base + 2u]);
-    let log_scale = vec3<f32>(params[base + 3u], params[base + 4u], params[base + 5u]);
-    let q_raw = vec4<f32>(params[base + 6u], params[base + 7u], params[base + 8u], params[base + 9u]);
-    let opacity_logit = params[base + 10u];
+    let at_mean = base + PARAM_MEAN;
+    let mean = vec3<f32>(params[at_mean], params[at_mean + 1u], params[at_mean + 2u]);
+    let at_scale = base + PARAM_LOG_SCALES;
+    let log_scale = vec3<f32>(params[at_scale], params[at_scale + 1u], params[at_scale + 2u]);
+    let at_rot = base + PARAM_ROTATION;
+    let q_raw = vec4<f32>(params[at_rot], params[at_rot + 1u], params[at_rot + 2u], params[at_rot + 3u]);
+    let opacity_logit = params[base + PARAM_OPACITY_LOGIT];
     if !(is_finite(mean.x) && is_finite(mean.y) && is_finite(mean.z) && is_finite(log_scale.x) && is_finite(log_scale.y)
         && is_finite(log_scale.z) && is_finite(opacity_logit)) {
         return pr;
@@ -128,7 +131,7 @@ fn project_gaussian(i: u32) -> Proj {
     var mask_value = 1.0;
     var mask_sigmoid = 1.0;
     if g.has_mask == FLAG_ON {
-        mask_sigmoid = sigmoid(params[base + 11u]);
+        mask_sigmoid = sigmoid(params[base + PARAM_MASK_LOGIT]);
         if g.smooth_cutoff == FLAG_ON {
             mask_value = mask_sigmoid;
         } else {

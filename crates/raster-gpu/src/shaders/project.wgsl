@@ -24,8 +24,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         radii[i] = 0.0;
         return;
     }
-    // (u v A B) (C opacity r g) (b depth radius valid) (box), as SPLAT / SPLAT_RADIUS /
-    // SPLAT_VALID / SPLAT_BOX lay them out.
+    // (u v A B) (C opacity r g) (b depth radius valid) (box): contract.rs's SplatRecord.
     let color = max(pr.color_raw, vec3<f32>(0.0));
     splats[s] = vec4<f32>(pr.uv, pr.conic.x, pr.conic.y);
     splats[s + 1u] = vec4<f32>(pr.conic.z, pr.opacity, color.x, color.y);

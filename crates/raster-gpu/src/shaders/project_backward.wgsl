@@ -62,7 +62,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if dir_len > 0.0 {
         dir = pr.dir_unnorm / dir_len;
     }
-    let dcol = select(vec3<f32>(sg[6], sg[7], sg[8]), vec3<f32>(0.0), pr.color_raw < vec3<f32>(0.0));
+    let dcol = select(vec3<f32>(sg[SGRAD_COLOR], sg[SGRAD_COLOR + 1u], sg[SGRAD_COLOR + 2u]), vec3<f32>(0.0), pr.color_raw < vec3<f32>(0.0));
     var d_dir = vec3<f32>(0.0);
     for (var k = 0u; k < coeffs; k++) {
         if want_params {
@@ -83,7 +83,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     // Conic -> screen covariance.
     let qa = pr.conic.x; let qb = pr.conic.y; let qc = pr.conic.z;
-    let ga = sg[2]; let gb = 0.5 * sg[3]; let gc = sg[4];
+    let ga = sg[SGRAD_CONIC]; let gb = 0.5 * sg[SGRAD_CONIC + 1u]; let gc = sg[SGRAD_CONIC + 2u];
     let p00 = qa * ga + qb * gb;
     let p01 = qa * gb + qb * gc;
     let p10 = qb * ga + qc * gb;
@@ -123,11 +123,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         dp.y += dj12 * (-fy * inv_z * inv_z);
         dp.z += dj12 * (2.0 * fy * p.y * inv_z * inv_z * inv_z);
     }
-    let du = sg[0]; let dv = sg[1];
+    let du = sg[SGRAD_UV]; let dv = sg[SGRAD_UV + 1u];
     dp.x += du * fx * inv_z;
     dp.y += dv * fy * inv_z;
     dp.z += -(du * fx * p.x + dv * fy * p.y) * inv_z * inv_z;
-    dp.z += sg[9];
+    dp.z += sg[SGRAD_DEPTH];
     d_mean_world += dp.x * w0 + dp.y * w1 + dp.z * w2;
     let d_rho = dp - vec3<f32>(dot(w0, d_centre), dot(w1, d_centre), dot(w2, d_centre));
     d_theta += cross(p, dp);
@@ -147,24 +147,27 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let dr = mat3x3<f32>(dm[0] * sc.x, dm[1] * sc.y, dm[2] * sc.z);
     let drot = quat_backward(pr.q_unit, pr.q_norm, dr);
     let dlog = d_scale_masked * sc;
-    let d_opacity_raw = sg[5] * pr.mask_value;
+    let d_opacity_raw = sg[SGRAD_OPACITY] * pr.mask_value;
     let d_logit = d_opacity_raw * pr.opacity_raw * (1.0 - pr.opacity_raw);
     var d_mask = 0.0;
     if g.has_mask == FLAG_ON {
-        let dmv = sg[5] * pr.opacity_raw + dot(d_scale_masked, sc) / pr.mask_value;
+        let dmv = sg[SGRAD_OPACITY] * pr.opacity_raw + dot(d_scale_masked, sc) / pr.mask_value;
         d_mask = dmv * pr.mask_sigmoid * (1.0 - pr.mask_sigmoid);
     }
     let o = i * gs;
-    grads[o] = d_mean_world.x;
-    grads[o + 1u] = d_mean_world.y;
-    grads[o + 2u] = d_mean_world.z;
-    grads[o + 3u] = dlog.x;
-    grads[o + 4u] = dlog.y;
-    grads[o + 5u] = dlog.z;
-    grads[o + 6u] = drot.x;
-    grads[o + 7u] = drot.y;
-    grads[o + 8u] = drot.z;
-    grads[o + 9u] = drot.w;
-    grads[o + 10u] = d_logit;
-    grads[o + 11u] = d_mask;
+    let g_mean = o + PARAM_MEAN;
+    grads[g_mean] = d_mean_world.x;
+    grads[g_mean + 1u] = d_mean_world.y;
+    grads[g_mean + 2u] = d_mean_world.z;
+    let g_scale = o + PARAM_LOG_SCALES;
+    grads[g_scale] = dlog.x;
+    grads[g_scale + 1u] = dlog.y;
+    grads[g_scale + 2u] = dlog.z;
+    let g_rot = o + PARAM_ROTATION;
+    grads[g_rot] = drot.x;
+    grads[g_rot + 1u] = drot.y;
+    grads[g_rot + 2u] = drot.z;
+    grads[g_rot + 3u] = drot.w;
+    grads[o + PARAM_OPACITY_LOGIT] = d_logit;
+    grads[o + PARAM_MASK_LOGIT] = d_mask;
 }
