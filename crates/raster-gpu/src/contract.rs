@@ -252,7 +252,7 @@ macro_rules! wgsl_record {
             const LENGTH_NAME: &'static str = $length;
             const FIELDS: &'static [(&'static str, u32)] = &[$(($upper, (std::mem::offset_of!($name, $field) / 4) as u32)),*];
         }
-        const _: () = assert!(align_of::<$name>() == 4 && size_of::<$name>() % 4 == 0, "a record of 4-byte words");
+        const _: () = assert!(align_of::<$name>() == 4 && size_of::<$name>().is_multiple_of(4), "a record of 4-byte words");
     };
 }
 
@@ -296,7 +296,7 @@ wgsl_record! {
     }
 }
 // project.wgsl stores the box as one vec4, the compositing kernels load it as one.
-const _: () = assert!(std::mem::offset_of!(SplatRecord, bbox) % 16 == 0 && size_of::<SplatRecord>() % 16 == 0);
+const _: () = assert!(std::mem::offset_of!(SplatRecord, bbox).is_multiple_of(16) && size_of::<SplatRecord>().is_multiple_of(16));
 
 wgsl_record! {
     /// A splat's screen-space gradient (the compositing backward stores it as vec2s).
