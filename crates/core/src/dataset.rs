@@ -26,6 +26,17 @@ pub struct Frame {
     pub gt_world_from_camera: Option<Se3>,
 }
 
+/// An input (a folder's file, a bag's message) that is not a frame of the run, and why (`metrics.json`'s
+/// `skipped_inputs`). Frames that `stride` and `max_frames` leave out are not listed: they
+/// were asked for.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SkippedInput {
+    /// The file, relative to the folder (`rgb/x.png`; a name that is not UTF-8 is shown lossily).
+    pub name: String,
+    /// Why it is not a frame.
+    pub reason: String,
+}
+
 /// A sequence of frames.
 pub trait Dataset: Send + Sync {
     /// A name for reports.
@@ -46,7 +57,7 @@ pub trait Dataset: Send + Sync {
     fn ground_truth(&self) -> Result<Trajectory, CoreError>;
     /// Input files that are not frames, with the reason (a plain folder's unpaired or unreadable
     /// images); none for layouts whose lists name every frame.
-    fn skipped_inputs(&self) -> Vec<crate::folder::SkippedInput> {
+    fn skipped_inputs(&self) -> Vec<SkippedInput> {
         Vec::new()
     }
 }
@@ -70,7 +81,7 @@ impl<T: Dataset + ?Sized> Dataset for &T {
     fn ground_truth(&self) -> Result<Trajectory, CoreError> {
         (**self).ground_truth()
     }
-    fn skipped_inputs(&self) -> Vec<crate::folder::SkippedInput> {
+    fn skipped_inputs(&self) -> Vec<SkippedInput> {
         (**self).skipped_inputs()
     }
 }
@@ -655,7 +666,7 @@ impl<D: Dataset> Dataset for Downscaled<D> {
     fn ground_truth(&self) -> Result<Trajectory, CoreError> {
         self.inner.ground_truth()
     }
-    fn skipped_inputs(&self) -> Vec<crate::folder::SkippedInput> {
+    fn skipped_inputs(&self) -> Vec<SkippedInput> {
         self.inner.skipped_inputs()
     }
 }

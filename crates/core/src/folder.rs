@@ -19,9 +19,8 @@
 //! repeatedly and serves each new frame once, in order, until a stop file appears, no frame
 //! arrives for a timeout, or its caller stops.
 
-use crate::dataset::{Calibration, Dataset, Frame};
+use crate::dataset::{Calibration, Dataset, Frame, SkippedInput};
 use crate::{CoreError, DepthImage, Intrinsics, RgbImage, Trajectory};
-use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -113,17 +112,6 @@ pub enum Listing {
     /// Another program may still be writing: a file counts once its size is the same at two
     /// scans, also a file present at the start.
     Growing,
-}
-
-/// An input file of a folder that is not a frame of the run, and why (`metrics.json`'s
-/// `skipped_inputs`). Frames that `stride` and `max_frames` leave out are not listed: they
-/// were asked for.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SkippedInput {
-    /// The file, relative to the folder (`rgb/x.png`; a name that is not UTF-8 is shown lossily).
-    pub name: String,
-    /// Why it is not a frame.
-    pub reason: String,
 }
 
 const COLOUR_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];

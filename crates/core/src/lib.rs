@@ -51,9 +51,9 @@ pub mod synthetic;
 pub mod trajectory;
 
 pub use camera::{Camera, Distortion, Intrinsics};
-pub use dataset::{Calibration, Dataset, DatasetOptions, Downscaled, Frame, InMemoryDataset, ReplicaDataset, TumDataset, nearest_stamp};
+pub use dataset::{Calibration, Dataset, DatasetOptions, Downscaled, Frame, InMemoryDataset, ReplicaDataset, SkippedInput, TumDataset, nearest_stamp};
 pub use error::CoreError;
-pub use folder::{DatasetFrames, FolderDataset, FolderFollower, FolderOptions, FollowOptions, FrameSource, Listing, SkippedInput};
+pub use folder::{DatasetFrames, FolderDataset, FolderFollower, FolderOptions, FollowOptions, FrameSource, Listing};
 pub use gaussians::{
     DEFAULT_MASK_LOGIT, Gaussian, GaussianCloud, GaussianGrads, GaussianParamsMut, MaskMode, SH_C0, logit,
     retain_flagged, sh_coeffs_for_degree, sigmoid,

@@ -28,13 +28,17 @@
 //! float operations the kernels had before this module (its forward still gives their bits);
 //! the FMA paths round once, and agree with it to about 1e-6 relative.
 
+use motiongs_core::raster::rules;
 use std::ops::{Add, AddAssign, BitAnd, BitAndAssign, BitOr, BitOrAssign, Div, Mul, Neg, Not, Sub, SubAssign};
+
+/// Pixels of a tile (the rasterization rules' tile, as `tiles` composites it).
+const TILE_PIXELS: usize = (rules::TILE * rules::TILE) as usize;
 
 /// The most lanes a vector has (AVX-512): the size of scratch arrays of one vector's lanes.
 pub const MAX_LANES: usize = 16;
 
 /// Vectors a tile needs at the smallest lane count (8): array sizes of the kernels' state.
-pub const MAX_TILE_VECS: usize = crate::tiles::TILE_PIXELS / 8;
+pub const MAX_TILE_VECS: usize = TILE_PIXELS / 8;
 
 /// The vector operations the tile kernels use. `V` is a vector of `LANES` f32, `M` a lane mask
 /// (from comparisons; NaN compares false).
@@ -49,9 +53,9 @@ pub trait Simd: Copy + Send + Sync {
     /// Rows of the pixel block.
     const BLOCK_H: usize = Self::LANES / Self::BLOCK_W;
     /// Blocks across a tile.
-    const BLOCK_COLS: usize = crate::tiles::TILE / Self::BLOCK_W;
+    const BLOCK_COLS: usize = rules::TILE as usize / Self::BLOCK_W;
     /// Vectors per tile.
-    const TILE_VECS: usize = crate::tiles::TILE_PIXELS / Self::LANES;
+    const TILE_VECS: usize = TILE_PIXELS / Self::LANES;
     /// A vector of `LANES` f32.
     type V: Copy
         + Add<Output = Self::V>

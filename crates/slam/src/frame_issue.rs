@@ -4,6 +4,10 @@
 
 use serde::{Serialize, Serializer};
 
+/// An RGB-D frame with fewer valid depth pixels than this fraction is treated as having no
+/// depth: it is tracked from colour alone (once a map exists) and not mapped.
+pub const MIN_VALID_DEPTH_FRACTION: f64 = 0.01;
+
 /// A frame the run could not use fully, and what was done instead.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FrameIssue {
@@ -21,7 +25,7 @@ pub enum FrameProblem {
         /// The loader's error.
         reason: String,
     },
-    /// An RGB-D frame with too little valid depth ([`crate::MIN_VALID_DEPTH_FRACTION`]).
+    /// An RGB-D frame with too little valid depth ([`MIN_VALID_DEPTH_FRACTION`]).
     LittleDepth {
         /// Share of its pixels with valid depth.
         valid_fraction: f64,
@@ -77,7 +81,7 @@ impl std::fmt::Display for FrameProblem {
         match self {
             Self::NotLoaded { reason } => write!(f, "not loaded ({reason}); skipped"),
             Self::LittleDepth { valid_fraction, handling } => {
-                write!(f, "{:.2}% valid depth (below {}%); ", 100.0 * valid_fraction, 100.0 * crate::MIN_VALID_DEPTH_FRACTION)?;
+                write!(f, "{:.2}% valid depth (below {}%); ", 100.0 * valid_fraction, 100.0 * MIN_VALID_DEPTH_FRACTION)?;
                 f.write_str(match handling {
                     DepthlessHandling::Skipped => "skipped: the map starts at the first frame with depth",
                     DepthlessHandling::ColourOnly => "tracked from colour only, not mapped",

@@ -45,7 +45,7 @@ use crate::mapping::{Keyframe, Mapper};
 use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
 use motiongs_core::GrayImage;
 use crate::tracking::TrackScratch;
-use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, Mode, SlamError, ValidConfig};
+use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, MIN_VALID_DEPTH_FRACTION, Mode, SlamError, ValidConfig};
 use mapping_handle::MappingHandle;
 use monocular::{MonoFrontend, Pending, Route};
 use motiongs_core::metrics::Alignment;
@@ -54,10 +54,6 @@ use motiongs_features::Lpips;
 use std::collections::VecDeque;
 use std::time::Instant;
 use track::{Tracked, TrackedPoses};
-
-/// An RGB-D frame with fewer valid depth pixels than this fraction is treated as having no
-/// depth: it is tracked from colour alone (once a map exists) and not mapped.
-pub const MIN_VALID_DEPTH_FRACTION: f64 = 0.01;
 
 fn valid_depth_fraction(depth: &DepthImage) -> f64 {
     let valid = depth.data().iter().filter(|z| DepthImage::is_valid(**z)).count();

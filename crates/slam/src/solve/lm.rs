@@ -128,7 +128,7 @@ pub(crate) fn levenberg_marquardt<P: PoseProblem>(
         let candidate = Se3::exp(tau) * pose;
         let candidate_expo = if cfg.exposure { [expo[0] + step[6] as f32, expo[1] + step[7] as f32] } else { expo };
         if !candidate.is_finite() {
-            return Err(SlamError::TrackingDiverged(crate::tracking::Divergence::GaussNewtonStep));
+            return Err(SlamError::TrackingDiverged(super::Divergence::GaussNewtonStep));
         }
         evaluations += 1;
         let step_norm = norm(&tau);

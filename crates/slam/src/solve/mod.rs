@@ -10,3 +10,27 @@ mod normal_equations;
 pub(crate) use adam::Adam;
 pub(crate) use lm::{PosePrior, PoseProblem, levenberg_marquardt_with};
 pub(crate) use normal_equations::{NormalEquations, PixelSums, UNKNOWNS, huber};
+
+/// How a pose solve diverged ([`crate::SlamError::TrackingDiverged`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Divergence {
+    /// A Gauss-Newton step gave a non-finite pose.
+    GaussNewtonStep,
+    /// An Adam update of the twist was non-finite.
+    AdamUpdate,
+    /// The loss or the pose at the result is not finite.
+    Result {
+        /// The loss at the result.
+        loss: f64,
+    },
+}
+
+impl std::fmt::Display for Divergence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::GaussNewtonStep => write!(f, "non-finite Gauss-Newton step"),
+            Self::AdamUpdate => write!(f, "non-finite pose update"),
+            Self::Result { loss } => write!(f, "loss {loss}"),
+        }
+    }
+}

@@ -39,6 +39,7 @@ mod align;
 mod photometric;
 mod pyramid;
 
+pub use crate::solve::Divergence;
 pub use pyramid::{FrameLevel, FramePyramid};
 
 use crate::losses::{ImageGrads, LossTarget, LossWeights, Rendered, photometric_depth_loss};
@@ -46,30 +47,6 @@ use crate::solve::{Adam, NormalEquations, PosePrior, levenberg_marquardt_with};
 use crate::{SlamError, Solver, TrackingConfig, WarmStart};
 use motiongs_core::{GaussianCloud, GaussianGrads, PoseJacobians, Rasterizer, RenderOutput, Se3, View};
 use photometric::{Linearisation, RasterLevel};
-
-/// How a pose solve diverged ([`SlamError::TrackingDiverged`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Divergence {
-    /// A Gauss-Newton step gave a non-finite pose.
-    GaussNewtonStep,
-    /// An Adam update of the twist was non-finite.
-    AdamUpdate,
-    /// The loss or the pose at the result is not finite.
-    Result {
-        /// The loss at the result.
-        loss: f64,
-    },
-}
-
-impl std::fmt::Display for Divergence {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Self::GaussNewtonStep => write!(f, "non-finite Gauss-Newton step"),
-            Self::AdamUpdate => write!(f, "non-finite pose update"),
-            Self::Result { loss } => write!(f, "loss {loss}"),
-        }
-    }
-}
 
 /// The outcome of tracking one frame.
 #[derive(Debug, Clone)]
