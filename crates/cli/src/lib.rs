@@ -18,7 +18,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use motiongs_core::metrics::{self, Alignment};
-use motiongs_core::{Dataset, DatasetOptions, SyntheticConfig, Texture, Trajectory, TumDataset};
+use motiongs_core::{CameraPath, Dataset, DatasetOptions, SurfacePhotos, SyntheticConfig, Texture, Trajectory, TumDataset};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -75,6 +75,10 @@ enum Command {
         /// Motion speed multiplier.
         #[arg(long, default_value_t = 1.0)]
         speed: f64,
+        /// The camera's path: orbit (a slow handheld-like orbit) or loop (two laps of the room
+        /// in 600 frames at 30 fps: a revisit for loop closure).
+        #[arg(long, default_value_t = CameraPath::Orbit)]
+        trajectory: CameraPath,
         /// Multiplicative depth noise (standard deviation).
         #[arg(long, default_value_t = 0.0)]
         depth_noise: f64,
@@ -85,15 +89,37 @@ enum Command {
         /// fine noise).
         #[arg(long, default_value_t = Texture::Smooth)]
         texture: Texture,
-        /// Sub-pixel rays per side for colour [default: 1 for smooth, 3 for detailed].
+        /// Sub-pixel rays per side for colour [default: 1 for smooth, 3 for detailed or with
+        /// photographs].
         #[arg(long, value_parser = clap::value_parser!(u32).range(1..=motiongs_core::MAX_SUPERSAMPLE as i64))]
         supersample: Option<u32>,
-        /// An image (PNG or JPEG) tiled over the walls in place of their material.
+        /// A folder of photographs for the surfaces, by file-name prefix: `wall*`, `floor*`,
+        /// `ceiling*`, `object*` (PNG or JPEG; `tools/photo_set.py` writes a default set from
+        /// photographs scikit-image ships, CC0 or public domain but one of no known copyright
+        /// restrictions). The options below add to it.
         #[arg(long)]
-        wall_image: Option<PathBuf>,
-        /// Width in metres of one tile of --wall-image.
-        #[arg(long, default_value_t = 1.5, requires = "wall_image")]
-        wall_image_width: f64,
+        photos: Option<PathBuf>,
+        /// An image (PNG or JPEG) tiled over the walls in place of their material (repeat it:
+        /// the four walls take the images in turn).
+        #[arg(long)]
+        wall_image: Vec<PathBuf>,
+        /// An image tiled over the floor.
+        #[arg(long)]
+        floor_image: Option<PathBuf>,
+        /// An image tiled over the ceiling.
+        #[arg(long)]
+        ceiling_image: Option<PathBuf>,
+        /// An image tiled over the objects (repeat it: the objects take the images in turn).
+        #[arg(long)]
+        object_image: Vec<PathBuf>,
+        /// Millimetres of surface one photograph pixel covers (4: about one pixel of a
+        /// 640x480 camera at 2 m).
+        #[arg(long, default_value_t = 1e3 * motiongs_core::DEFAULT_PHOTO_TEXEL_M)]
+        photo_texel_mm: f64,
+        /// Width in metres of one tile of each wall image [default: its pixels times
+        /// --photo-texel-mm].
+        #[arg(long)]
+        wall_image_width: Option<f64>,
     },
     /// Absolute trajectory error (RMSE, metres) and relative pose error (translation and
     /// rotation, as `evo_rpe`) of an estimate against ground truth (TUM files, `--gt` and
@@ -179,19 +205,49 @@ pub fn main_with(policies: motiongs_slam::PolicyRegistry) -> std::process::ExitC
 /// process.
 pub fn execute(cli: Cli, policies: &motiongs_slam::PolicyRegistry) -> Result<()> {
     match cli.command {
-        Command::Synth { out, force, frames, width, height, seed, speed, depth_noise, depth_holes, texture, supersample, wall_image, wall_image_width } => {
+        Command::Synth {
+            out,
+            force,
+            frames,
+            width,
+            height,
+            seed,
+            speed,
+            trajectory,
+            depth_noise,
+            depth_holes,
+            texture,
+            supersample,
+            photos,
+            wall_image,
+            floor_image,
+            ceiling_image,
+            object_image,
+            photo_texel_mm,
+            wall_image_width,
+        } => {
+            let mut photos = match photos {
+                Some(dir) => SurfacePhotos::from_dir(&dir)?,
+                None => SurfacePhotos::default(),
+            };
+            photos.walls.extend(wall_image);
+            photos.floor = floor_image.or(photos.floor);
+            photos.ceiling = ceiling_image.or(photos.ceiling);
+            photos.objects.extend(object_image);
+            photos.texel_m = 1e-3 * photo_texel_mm;
+            photos.wall_width_m = wall_image_width;
             let cfg = SyntheticConfig {
                 width,
                 height,
                 frames: frames as usize,
                 seed,
                 speed,
+                path: trajectory,
                 depth_noise,
                 depth_holes,
                 texture,
-                supersample: supersample.unwrap_or(texture.default_supersample()),
-                wall_image,
-                wall_image_width_m: wall_image_width,
+                supersample: supersample.unwrap_or(if photos.is_empty() { texture.default_supersample() } else { PHOTO_SUPERSAMPLE }),
+                photos,
                 ..Default::default()
             };
             let start = Instant::now();
@@ -228,6 +284,10 @@ pub fn execute(cli: Cli, policies: &motiongs_slam::PolicyRegistry) -> Result<()>
 /// Writes the synthetic sequence to `out`. A new folder is built beside it under a temporary
 /// name and renamed into place, so `out` appears complete or not at all; an existing non-empty
 /// folder is refused unless `force`, which writes the sequence's files into it.
+/// Sub-pixel rays per side `motiongs synth` takes with photographs unless told (as for the
+/// `detailed` materials: photographs carry detail down to their pixels).
+const PHOTO_SUPERSAMPLE: u32 = 3;
+
 fn write_synthetic(cfg: &SyntheticConfig, out: &Path, force: bool) -> Result<()> {
     let existing = match std::fs::read_dir(out) {
         Ok(mut entries) => Some(entries.next().is_some()),

@@ -71,6 +71,42 @@ fn synth_detailed_texture_and_wall_image() {
     let o = run(&dir.path().join("missing"), &["--wall-image", "/nonexistent/wall.png"]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("wall.png"), "{}", stderr(&o));
+
+    // A photo folder: its floor image shows on the floor (a solid green photograph).
+    let photos = dir.path().join("photos");
+    std::fs::create_dir(&photos).unwrap();
+    let mut green = motiongs_core::RgbImage::new(4, 4);
+    for v in 0..4 {
+        for u in 0..4 {
+            green.set(u, v, [0.0, 1.0, 0.0]);
+        }
+    }
+    green.write(&photos.join("floor.png")).unwrap();
+    let with_photos = dir.path().join("with-photos");
+    let o = run(&with_photos, &["--photos", photos.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rgb = motiongs_core::RgbImage::read(&with_photos.join("rgb/1.000000.png")).unwrap();
+    let green_pixels = rgb.data().chunks_exact(3).filter(|c| c[1] > 0.3 && c[0] < 0.01 && c[2] < 0.01).count();
+    assert!(green_pixels > 32 * 24 / 10, "{green_pixels} pixels show the floor photo");
+    let o = run(&dir.path().join("no-photos"), &["--photos", dir.path().join("smooth").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("floor*"), "{}", stderr(&o));
+}
+
+#[test]
+fn synth_loop_trajectory_comes_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("loop");
+    // Frames 0 and 300 of the loop: one lap apart (10 s at 30 fps).
+    let o = motiongs(&["synth", "--out", out.to_str().unwrap(), "--frames", "301", "--width", "16", "--height", "12", "--trajectory", "loop"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let gt = motiongs_core::Trajectory::read_tum(&out.join("groundtruth.txt")).unwrap();
+    let (first, lap) = (gt.poses[0].translation, gt.poses[300].translation);
+    assert!((first - lap).length() < 0.25, "{first} vs {lap}");
+    assert!((first - gt.poses[150].translation).length() > 1.5);
+    let o = motiongs(&["synth", "--out", dir.path().join("bad").to_str().unwrap(), "--trajectory", "spiral"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("orbit, loop"), "{}", stderr(&o));
 }
 
 #[test]

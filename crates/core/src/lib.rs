@@ -63,7 +63,7 @@ pub use lie::{Se3, Sim3, So3, hat};
 pub use optim::{GaussianAdam, LearningRates, Optimizer};
 pub use rng::SplitMix64;
 pub use raster::{Capabilities, Cutoff, OutputGrads, PoseJacobians, Rasterizer, RenderOptions, RenderOutput, View};
-pub use synthetic::{MAX_SUPERSAMPLE, SyntheticConfig, Texture, benchmark_scene, write_tum_layout};
+pub use synthetic::{CameraPath, DEFAULT_PHOTO_TEXEL_M, LOOP_LAP_SECONDS, MAX_SUPERSAMPLE, SurfacePhotos, SyntheticConfig, Texture, benchmark_scene, write_tum_layout};
 pub use trajectory::{Trajectory, interpolate_pose};
 
 /// Result alias of this crate.

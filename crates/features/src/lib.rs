@@ -41,6 +41,7 @@ mod corr;
 pub mod droid;
 mod lpips;
 mod motion;
+pub mod place;
 mod weightfree;
 
 pub use corr::{CORR_LEVELS, CORR_RADIUS, CellFlow, CorrLookup, CorrPyramid, LevelCoords, LocalCorr, estimate_flow, mean_motion};

@@ -129,6 +129,7 @@ mod config;
 mod eval;
 mod frame_issue;
 mod frontend;
+pub mod loop_closure;
 pub mod losses;
 pub mod mapping;
 pub mod policy;

@@ -406,18 +406,20 @@ pub struct MappingConfig {
     pub color_refine_iterations: usize,
     /// SSIM weight `l1` of the colour refinement loss.
     pub ssim_weight: f32,
-    /// Final refinement iterations over all keyframes (400 since mapping's view draw made
-    /// time for them: +0.66 dB on the textured 640 room, BENCHMARKS.md, "A longer final
-    /// refinement").
+    /// Final refinement iterations over all keyframes (800 since 2026-12-24: on the
+    /// photo-textured room +0.86 dB over 400 for 42 s more, the map the same, its first 100
+    /// iterations unchanged; 400 before it, since mapping's view draw made time for them:
+    /// +0.66 dB on the textured 640 room. BENCHMARKS.md, "Photographs on every surface" and
+    /// "A longer final refinement"). The `tum` presets keep 400, chosen on fr1_rpy.
     pub final_iterations: usize,
     /// Densification runs in this leading fraction of the final refinement only (3DGS
     /// densifies in the first half of its schedule and then only optimises; the default
-    /// quarter densifies three times in 400 iterations, as half of 200 did).
+    /// eighth densifies three times in 800 iterations, as a quarter of 400 did).
     pub final_densify_fraction: f32,
     /// The leading fraction of the final refinement that keeps the compact mask: after it the
     /// masked-out Gaussians are dropped, the masks discarded and the rest of the refinement
     /// lets the remaining Gaussians make up for the dropped ones (1 = mask to the end). The
-    /// default quarter ends right after the last densification.
+    /// default eighth (100 of 800 iterations) ends right after the last densification.
     pub final_mask_fraction: f32,
     /// Where the final refinement's masked phase ends, Gaussians whose largest contribution to
     /// a keyframe (the sum over its pixels of their blending weight `alpha * T`, LightGaussian's

@@ -80,6 +80,16 @@ pub(super) const TUM_MAPPING_ITERATIONS: usize = 40;
 /// (BENCHMARKS.md, "Real data: TUM fr1_rpy").
 const TUM_MAX_GAUSSIANS: usize = 100_000;
 
+/// The `tum` preset's final refinement (`mapping.final_iterations`, densifying and masking in
+/// the first quarter: the same first 100 iterations as the other presets' 800 with an eighth).
+/// On fr1_rpy 800 iterations gave 17.72 dB against 17.80 on the held-out frames (LPIPS 0.270),
+/// the trajectory the same, 23 s more: on real frames, with blur, exposure and depth noise, the
+/// longer refinement fits the keyframes more than the views between them, where the synthetic
+/// sequences gained 0.1-0.9 dB (BENCHMARKS.md, "Photographs on every surface; ...").
+const TUM_FINAL_ITERATIONS: usize = 400;
+/// See [`TUM_FINAL_ITERATIONS`]: `mapping.final_densify_fraction` and `final_mask_fraction`.
+const TUM_FINAL_FRACTION: f32 = 0.25;
+
 /// The `tum` preset's jump bounds per frame since the previous tracked frame
 /// (`tracking.max_correction_*_per_frame`): a hand-held Kinect at 30 Hz corrects the motion
 /// model by a few degrees and centimetres a frame; on fr1_rpy the default tracker's undetected
@@ -113,7 +123,14 @@ impl SlamConfig {
             // resolution half the threshold is the same motion (12 px at 640x480, as 1.5 at
             // full resolution was).
             keyframes: KeyframeConfig { policy: KeyframePolicyConfig::Dual(DualConfig { motion_threshold: 0.75, ..DualConfig::default() }), ..KeyframeConfig::default() },
-            mapping: MappingConfig { iterations: TUM_MAPPING_ITERATIONS, max_gaussians: TUM_MAX_GAUSSIANS, ..MappingConfig::default() },
+            mapping: MappingConfig {
+                iterations: TUM_MAPPING_ITERATIONS,
+                max_gaussians: TUM_MAX_GAUSSIANS,
+                final_iterations: TUM_FINAL_ITERATIONS,
+                final_densify_fraction: TUM_FINAL_FRACTION,
+                final_mask_fraction: TUM_FINAL_FRACTION,
+                ..MappingConfig::default()
+            },
             eval: crate::EvalConfig::default(),
         }
     }
@@ -138,6 +155,9 @@ impl SlamConfig {
         c.input.downscale = 1;
         c.mapping.iterations = MappingConfig::default().iterations;
         c.mapping.max_gaussians = MappingConfig::default().max_gaussians;
+        let defaults = MappingConfig::default();
+        (c.mapping.final_iterations, c.mapping.final_densify_fraction, c.mapping.final_mask_fraction) =
+            (defaults.final_iterations, defaults.final_densify_fraction, defaults.final_mask_fraction);
         c.tracking.max_correction_rotation_deg_per_frame = TrackingConfig::default().max_correction_rotation_deg_per_frame;
         c.tracking.max_correction_translation_per_frame = TrackingConfig::default().max_correction_translation_per_frame;
         c.tracking.still_start = TrackingConfig::default().still_start;
@@ -253,9 +273,9 @@ impl Default for MappingConfig {
             color_refine_every: 4,
             color_refine_iterations: 20,
             ssim_weight: 0.2,
-            final_iterations: 400,
-            final_densify_fraction: 0.25,
-            final_mask_fraction: 0.25,
+            final_iterations: 800,
+            final_densify_fraction: 0.125,
+            final_mask_fraction: 0.125,
             prune_contribution: 1.0 / (640.0 * 480.0),
         }
     }

@@ -9,8 +9,8 @@
 //! Two material sets ([`Texture`]): `smooth` (low-frequency patterns; the room of the figures
 //! recorded since 2026-12-13) and `detailed` (bricks with mortar, gravel-grain floor, acoustic
 //! ceiling tiles and several octaves of noise up to about 100 cycles per metre: what real rooms
-//! look like to a 640x480 camera). An image can be mapped onto the walls instead
-//! ([`SyntheticConfig::wall_image`]). Colour is the mean of `supersample x supersample`
+//! look like to a 640x480 camera). Photographs can replace the materials of the walls, the
+//! floor, the ceiling and the objects ([`SyntheticConfig::photos`], [`SurfacePhotos`]). Colour is the mean of `supersample x supersample`
 //! sub-pixel rays (a camera integrates over its pixel; without it fine texture aliases), depth
 //! is the centre ray's (as a depth sensor's).
 //!
@@ -23,8 +23,11 @@ use crate::{
 use glam::{DMat3, DVec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::path::Path;
+
+mod photos;
+pub use photos::{DEFAULT_PHOTO_TEXEL_M, SurfacePhotos};
+use photos::{ScenePhotos, Surface};
 
 /// Options of the generator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -40,6 +43,8 @@ pub struct SyntheticConfig {
     pub fps: f64,
     /// Motion speed multiplier: 2 plays the same path twice as fast.
     pub speed: f64,
+    /// The camera's path.
+    pub path: CameraPath,
     /// Seed of the scene layout, textures and noise.
     pub seed: u64,
     /// Standard deviation of multiplicative depth noise (0 for exact depth).
@@ -50,10 +55,8 @@ pub struct SyntheticConfig {
     pub texture: Texture,
     /// Sub-pixel rays per side for colour (1 to [`MAX_SUPERSAMPLE`]; 1 is the pixel centre).
     pub supersample: u32,
-    /// An image (PNG or JPEG) tiled over the walls in place of their material, or none.
-    pub wall_image: Option<PathBuf>,
-    /// Width in metres of one tile of [`Self::wall_image`] (its height keeps the aspect).
-    pub wall_image_width_m: f64,
+    /// Photographs (PNG or JPEG) tiled over the surfaces in place of their materials.
+    pub photos: SurfacePhotos,
 }
 
 impl Default for SyntheticConfig {
@@ -64,16 +67,54 @@ impl Default for SyntheticConfig {
             frames: 100,
             fps: 30.0,
             speed: 1.0,
+            path: CameraPath::Orbit,
             seed: 7,
             depth_noise: 0.0,
             depth_holes: 0.0,
             texture: Texture::Smooth,
             supersample: 1,
-            wall_image: None,
-            wall_image_width_m: 1.5,
+            photos: SurfacePhotos::default(),
         }
     }
 }
+
+/// A fixed set of named choices: `ALL` in the order of the names, `name()` (what configuration
+/// files and the command line say), `Display` and `FromStr` (an unknown name is an error that
+/// lists the known ones).
+macro_rules! named_choices {
+    ($ty:ident, $what:literal, [$($variant:ident => $name:literal),+ $(,)?]) => {
+        impl $ty {
+            /// Every choice, in the order of the names.
+            pub const ALL: [$ty; [$($name),+].len()] = [$($ty::$variant),+];
+
+            /// The name used in configuration files and on the command line.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $($ty::$variant => $name),+
+                }
+            }
+        }
+
+        impl std::fmt::Display for $ty {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+
+        impl std::str::FromStr for $ty {
+            type Err = CoreError;
+            fn from_str(s: &str) -> Result<Self, Self::Err> {
+                $ty::ALL.into_iter().find(|t| t.name() == s).ok_or_else(|| {
+                    let names: Vec<&str> = $ty::ALL.iter().map(|t| t.name()).collect();
+                    CoreError::InvalidInput(format!(concat!("unknown ", $what, " '{}' (expected one of: {})"), s, names.join(", ")))
+                })
+            }
+        }
+    };
+}
+
+named_choices!(Texture, "texture", [Smooth => "smooth", Detailed => "detailed"]);
+named_choices!(CameraPath, "camera path", [Orbit => "orbit", Loop => "loop"]);
 
 /// The material set of the synthetic room.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -88,17 +129,6 @@ pub enum Texture {
 }
 
 impl Texture {
-    /// Every texture, in the order of the names.
-    pub const ALL: [Texture; 2] = [Texture::Smooth, Texture::Detailed];
-
-    /// The name used in configuration files and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Texture::Smooth => "smooth",
-            Texture::Detailed => "detailed",
-        }
-    }
-
     /// Sub-pixel rays per side that keep this texture from aliasing (what `motiongs synth`
     /// uses unless told): 1 for `smooth` (its patterns are many pixels wide), 3 for `detailed`.
     pub fn default_supersample(self) -> u32 {
@@ -109,19 +139,30 @@ impl Texture {
     }
 }
 
-impl std::fmt::Display for Texture {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
+/// The synthetic camera's path around the room.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CameraPath {
+    /// A slow handheld-like orbit (0.18 rad/s about the room's centre): the path of every
+    /// figure recorded since 2026-12-13.
+    #[default]
+    Orbit,
+    /// The same orbit at [`LOOP_LAP_SECONDS`] a lap (two laps in 600 frames at 30 fps), so the
+    /// camera revisits every place once more with the wobbles at other phases: the revisit
+    /// sequence of loop closure.
+    Loop,
 }
 
-impl std::str::FromStr for Texture {
-    type Err = CoreError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Texture::ALL.into_iter().find(|t| t.name() == s).ok_or_else(|| {
-            let names: Vec<&str> = Texture::ALL.iter().map(|t| t.name()).collect();
-            CoreError::InvalidInput(format!("unknown texture '{s}' (expected one of: {})", names.join(", ")))
-        })
+/// Seconds a lap of [`CameraPath::Loop`] takes at speed 1.
+pub const LOOP_LAP_SECONDS: f64 = 10.0;
+
+impl CameraPath {
+    /// Radians per second (at speed 1) about the room's centre.
+    pub fn angular_speed(self) -> f64 {
+        match self {
+            CameraPath::Orbit => 0.18,
+            CameraPath::Loop => std::f64::consts::TAU / LOOP_LAP_SECONDS,
+        }
     }
 }
 
@@ -152,7 +193,7 @@ impl SyntheticConfig {
 
     /// Ground-truth `world_from_camera` of frame `i`.
     pub fn pose(&self, i: usize) -> Se3 {
-        trajectory_pose(i as f64 / self.fps * self.speed)
+        trajectory_pose(i as f64 / self.fps * self.speed, self.path)
     }
 
     /// The ground-truth trajectory.
@@ -178,25 +219,11 @@ impl SyntheticConfig {
         Ok(InMemoryDataset { name: format!("synthetic-room-seed{}", self.seed), intrinsics: k, frames })
     }
 
-    /// Checks the options and builds the scene (reading the wall image, if any).
+    /// Checks the options and builds the scene (reading the photographs, if any).
     fn scene(&self) -> Result<Scene, CoreError> {
         self.check()?;
-        let wall_image = match &self.wall_image {
-            None => None,
-            Some(path) => {
-                let image = RgbImage::read(path)?;
-                if image.width() < 2 || image.height() < 2 {
-                    return Err(CoreError::InvalidInput(format!(
-                        "wall image {} is {}x{}: at least 2x2 pixels are needed",
-                        path.display(),
-                        image.width(),
-                        image.height()
-                    )));
-                }
-                Some(WallImage { height_m: self.wall_image_width_m * image.height() as f64 / image.width() as f64, width_m: self.wall_image_width_m, image: Arc::new(image) })
-            }
-        };
-        Ok(Scene::new(self.seed, self.texture, wall_image))
+        let photos = self.photos.load()?;
+        Ok(Scene::new(self.seed, self.texture, photos))
     }
 
     fn noise_seed(&self, i: usize) -> u64 {
@@ -231,9 +258,7 @@ impl SyntheticConfig {
         if !(1..=MAX_SUPERSAMPLE).contains(&self.supersample) {
             return bad("supersample", self.supersample.to_string(), format!("1..={MAX_SUPERSAMPLE}"));
         }
-        if !(self.wall_image_width_m > 0.0 && self.wall_image_width_m.is_finite()) {
-            return bad("wall_image_width", self.wall_image_width_m.to_string(), "positive and finite (metres)".into());
-        }
+        self.photos.check().map_err(|e| CoreError::InvalidInput(format!("synthetic sequence: {e}")))?;
         Ok(())
     }
 }
@@ -278,8 +303,8 @@ pub fn write_tum_layout(config: &SyntheticConfig, dir: &Path) -> Result<(), Core
 }
 
 /// Camera pose at path parameter `s` (seconds at speed 1).
-fn trajectory_pose(s: f64) -> Se3 {
-    let w = 0.18; // rad/s around the room
+fn trajectory_pose(s: f64, path: CameraPath) -> Se3 {
+    let w = path.angular_speed();
     let a = 0.6 + w * s;
     let position = DVec3::new(
         1.5 * a.cos() + 0.05 * (1.7 * s).sin(),
@@ -381,34 +406,15 @@ const GRAVEL_CELL_M: f64 = 0.025;
 /// Ceiling tiles of the detailed ceiling: 60 cm.
 const CEILING_TILE_M: f64 = 0.6;
 
-/// An image tiled over the walls.
-#[derive(Debug, Clone)]
-struct WallImage {
-    image: Arc<RgbImage>,
-    width_m: f64,
-    height_m: f64,
-}
-
-impl WallImage {
-    /// Bilinear ([`RgbImage::sample_bilinear`], clamped within a tile, so a tile's border
-    /// pixels meet the next tile's without blending); `(s, z)` in metres along the wall and up.
-    fn sample(&self, s: f64, z: f64) -> DVec3 {
-        let (w, h) = (self.image.width() as f64, self.image.height() as f64);
-        let x = (s / self.width_m).rem_euclid(1.0) * w - 0.5;
-        // Image rows go down, the wall's z up.
-        let y = (1.0 - (z / self.height_m).rem_euclid(1.0)) * h - 0.5;
-        let [r, g, b] = self.image.sample_bilinear(x as f32, y as f32);
-        DVec3::new(r as f64, g as f64, b as f64)
-    }
-}
-
 #[derive(Debug, Clone, Copy)]
 enum Material {
     Floor,
     Ceiling,
     Wall,
-    Box { base: DVec3, pattern: u32 },
-    Ball { base: DVec3 },
+    /// A box or cylinder (`object` numbers it for its photograph).
+    Box { base: DVec3, pattern: u32, object: usize },
+    /// A ball.
+    Ball { base: DVec3, object: usize },
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -444,7 +450,7 @@ struct Hit {
 struct Scene {
     seed: u64,
     texture: Texture,
-    wall_image: Option<WallImage>,
+    photos: ScenePhotos,
     boxes: Vec<BoxObj>,
     spheres: Vec<Sphere>,
     cylinders: Vec<Cylinder>,
@@ -454,31 +460,31 @@ const ROOM_MIN: DVec3 = DVec3::new(-3.0, -2.5, 0.0);
 const ROOM_MAX: DVec3 = DVec3::new(3.0, 2.5, 2.6);
 
 impl Scene {
-    fn new(seed: u64, texture: Texture, wall_image: Option<WallImage>) -> Self {
+    fn new(seed: u64, texture: Texture, photos: ScenePhotos) -> Self {
         let jitter = |k: u64| hash3(seed, k as i64, 17, 3) - 0.5;
         let colour = |k: u64| {
             DVec3::new(0.25 + 0.6 * hash3(seed, k as i64, 1, 9), 0.25 + 0.6 * hash3(seed, k as i64, 2, 9), 0.25 + 0.6 * hash3(seed, k as i64, 3, 9))
         };
         let boxes = vec![
             // table top and a cabinet, a crate, a low bench, a tall shelf
-            BoxObj { centre: DVec3::new(0.0 + 0.3 * jitter(1), 0.0, 0.72), half: DVec3::new(0.6, 0.4, 0.03), yaw: 0.3 * jitter(2), material: Material::Box { base: colour(1), pattern: 0 } },
-            BoxObj { centre: DVec3::new(0.0 + 0.3 * jitter(1), 0.0, 0.35), half: DVec3::new(0.08, 0.08, 0.35), yaw: 0.0, material: Material::Box { base: colour(2), pattern: 1 } },
-            BoxObj { centre: DVec3::new(-2.4, 1.6 + 0.2 * jitter(3), 0.5), half: DVec3::new(0.45, 0.6, 0.5), yaw: 0.0, material: Material::Box { base: colour(3), pattern: 1 } },
-            BoxObj { centre: DVec3::new(1.9, -1.5, 0.25), half: DVec3::new(0.25, 0.25, 0.25), yaw: 0.6 + jitter(4), material: Material::Box { base: colour(4), pattern: 2 } },
-            BoxObj { centre: DVec3::new(-1.2, -2.1, 0.3), half: DVec3::new(0.9, 0.25, 0.3), yaw: 0.0, material: Material::Box { base: colour(5), pattern: 0 } },
-            BoxObj { centre: DVec3::new(2.6, 1.2, 1.0), half: DVec3::new(0.3, 0.7, 1.0), yaw: 0.0, material: Material::Box { base: colour(6), pattern: 2 } },
-            BoxObj { centre: DVec3::new(0.2 + 0.2 * jitter(7), 0.1, 0.87), half: DVec3::new(0.12, 0.09, 0.12), yaw: 0.8, material: Material::Box { base: colour(7), pattern: 2 } },
+            BoxObj { centre: DVec3::new(0.0 + 0.3 * jitter(1), 0.0, 0.72), half: DVec3::new(0.6, 0.4, 0.03), yaw: 0.3 * jitter(2), material: Material::Box { base: colour(1), pattern: 0, object: 0 } },
+            BoxObj { centre: DVec3::new(0.0 + 0.3 * jitter(1), 0.0, 0.35), half: DVec3::new(0.08, 0.08, 0.35), yaw: 0.0, material: Material::Box { base: colour(2), pattern: 1, object: 1 } },
+            BoxObj { centre: DVec3::new(-2.4, 1.6 + 0.2 * jitter(3), 0.5), half: DVec3::new(0.45, 0.6, 0.5), yaw: 0.0, material: Material::Box { base: colour(3), pattern: 1, object: 2 } },
+            BoxObj { centre: DVec3::new(1.9, -1.5, 0.25), half: DVec3::new(0.25, 0.25, 0.25), yaw: 0.6 + jitter(4), material: Material::Box { base: colour(4), pattern: 2, object: 3 } },
+            BoxObj { centre: DVec3::new(-1.2, -2.1, 0.3), half: DVec3::new(0.9, 0.25, 0.3), yaw: 0.0, material: Material::Box { base: colour(5), pattern: 0, object: 4 } },
+            BoxObj { centre: DVec3::new(2.6, 1.2, 1.0), half: DVec3::new(0.3, 0.7, 1.0), yaw: 0.0, material: Material::Box { base: colour(6), pattern: 2, object: 5 } },
+            BoxObj { centre: DVec3::new(0.2 + 0.2 * jitter(7), 0.1, 0.87), half: DVec3::new(0.12, 0.09, 0.12), yaw: 0.8, material: Material::Box { base: colour(7), pattern: 2, object: 6 } },
         ];
         let spheres = vec![
-            Sphere { centre: DVec3::new(-0.35, 0.15, 0.9), radius: 0.15, material: Material::Ball { base: colour(8) } },
-            Sphere { centre: DVec3::new(1.2, 1.4, 0.35), radius: 0.35, material: Material::Ball { base: colour(9) } },
-            Sphere { centre: DVec3::new(-1.5, 0.3, 0.25), radius: 0.25, material: Material::Ball { base: colour(10) } },
+            Sphere { centre: DVec3::new(-0.35, 0.15, 0.9), radius: 0.15, material: Material::Ball { base: colour(8), object: 7 } },
+            Sphere { centre: DVec3::new(1.2, 1.4, 0.35), radius: 0.35, material: Material::Ball { base: colour(9), object: 8 } },
+            Sphere { centre: DVec3::new(-1.5, 0.3, 0.25), radius: 0.25, material: Material::Ball { base: colour(10), object: 9 } },
         ];
         let cylinders = vec![
-            Cylinder { centre: DVec3::new(-2.3, -1.0, 0.0), radius: 0.2, height: 1.1, material: Material::Box { base: colour(11), pattern: 0 } },
-            Cylinder { centre: DVec3::new(0.9, -0.9, 0.0), radius: 0.12, height: 0.55, material: Material::Box { base: colour(12), pattern: 1 } },
+            Cylinder { centre: DVec3::new(-2.3, -1.0, 0.0), radius: 0.2, height: 1.1, material: Material::Box { base: colour(11), pattern: 0, object: 10 } },
+            Cylinder { centre: DVec3::new(0.9, -0.9, 0.0), radius: 0.12, height: 0.55, material: Material::Box { base: colour(12), pattern: 1, object: 11 } },
         ];
-        Self { seed, texture, wall_image, boxes, spheres, cylinders }
+        Self { seed, texture, photos, boxes, spheres, cylinders }
     }
 
     fn intersect(&self, o: DVec3, d: DVec3) -> Option<Hit> {
@@ -583,10 +589,14 @@ impl Scene {
     }
 
     fn albedo(&self, p: DVec3, n: DVec3, m: Material) -> DVec3 {
-        if let (Material::Wall, Some(img)) = (m, &self.wall_image) {
-            // Along the wall: x on the walls facing +-y, y on those facing +-x.
-            let along = if n.x.abs() > 0.5 { p.y * n.x.signum() } else { -p.x * n.y.signum() };
-            return img.sample(along, p.z);
+        let surface = match m {
+            Material::Floor => Surface::Floor,
+            Material::Ceiling => Surface::Ceiling,
+            Material::Wall => Surface::wall(n),
+            Material::Box { object, .. } | Material::Ball { object, .. } => Surface::Object(object),
+        };
+        if let Some(albedo) = self.photos.albedo(surface, p, n) {
+            return albedo;
         }
         match self.texture {
             Texture::Smooth => self.albedo_smooth(p, n, m),
@@ -633,7 +643,7 @@ impl Scene {
                 let base = mortar_colour * (1.0 - inside) + brick * inside;
                 if p.z < 0.12 { DVec3::new(0.25, 0.2, 0.18) * (0.7 + 0.6 * fbm(seed + 84, p * 40.0, 3)) } else { base }
             }
-            Material::Box { base, pattern } => {
+            Material::Box { base, pattern, .. } => {
                 let fine = fbm(seed + 91 + pattern as u64, p * 25.0, 5);
                 let pat = match pattern {
                     // Wood: rings along one axis, pores.
@@ -644,7 +654,7 @@ impl Scene {
                 };
                 base * (0.45 + 0.4 * pat + 0.35 * fine)
             }
-            Material::Ball { base } => {
+            Material::Ball { base, .. } => {
                 let spots = fbm(seed + 95, n * 18.0, 4);
                 let (f1, _, _) = worley(seed + 96, n.x * 12.0 + n.z * 5.0, n.y * 12.0 - n.z * 3.0);
                 base * (0.45 + 0.55 * spots) + DVec3::splat(0.25 * (1.0 - smoothstep(0.0, 0.35, f1)))
@@ -682,7 +692,7 @@ impl Scene {
                 let base = wall_tint * (0.55 + 0.5 * blobs) * (0.85 + 0.15 * stripes);
                 if p.z < 0.12 { DVec3::new(0.25, 0.2, 0.18) * (0.8 + 0.4 * blobs) } else { base }
             }
-            Material::Box { base, pattern } => {
+            Material::Box { base, pattern, .. } => {
                 let noise = fbm(seed + 41 + pattern as u64, p * 6.0, 3);
                 let pat = match pattern {
                     0 => soft_square(p.x * 3.0) * soft_square(p.y * 3.0 + 0.3) * 0.5 + soft_square(p.z * 3.0) * 0.5,
@@ -691,7 +701,7 @@ impl Scene {
                 };
                 base * (0.55 + 0.35 * pat + 0.3 * noise)
             }
-            Material::Ball { base } => {
+            Material::Ball { base, .. } => {
                 let lat = n.z.asin();
                 let lon = n.y.atan2(n.x);
                 let bands = soft_square(lat * 2.5) * 0.6 + soft_square(lon * 1.5) * 0.4;
@@ -946,9 +956,10 @@ mod tests {
             }
         }
         img.write(&path).unwrap();
-        let cfg = SyntheticConfig { width: 96, height: 72, frames: 1, wall_image: Some(path), wall_image_width_m: 0.5, ..Default::default() };
+        let photos = SurfacePhotos { walls: vec![path], wall_width_m: Some(0.5), ..Default::default() };
+        let cfg = SyntheticConfig { width: 96, height: 72, frames: 1, photos, ..Default::default() };
         let ds = cfg.generate().unwrap();
-        let plain = SyntheticConfig { wall_image: None, ..cfg.clone() }.generate().unwrap();
+        let plain = SyntheticConfig { photos: SurfacePhotos::default(), ..cfg.clone() }.generate().unwrap();
         // Pixels where red or blue dominate strongly: the image's colours, shaded.
         let pure = |rgb: &RgbImage| rgb.data().chunks_exact(3).filter(|p| p[1] < 0.05 && (p[0] > 0.3 || p[2] > 0.3)).count();
         let n = ds.frames[0].rgb.width() as usize * ds.frames[0].rgb.height() as usize;
@@ -956,9 +967,57 @@ mod tests {
         assert!(pure(&plain.frames[0].rgb) < n / 100);
         assert_eq!(ds.frames[0].depth, plain.frames[0].depth);
         // A missing image is an error naming the file.
-        let missing = SyntheticConfig { wall_image: Some(dir.path().join("nope.png")), ..cfg };
+        let missing = SyntheticConfig { photos: SurfacePhotos { walls: vec![dir.path().join("nope.png")], ..Default::default() }, ..cfg };
         let err = missing.generate().unwrap_err().to_string();
         assert!(err.contains("nope.png"), "{err}");
+    }
+
+    #[test]
+    fn photos_cover_every_surface_class() {
+        let dir = tempfile::tempdir().unwrap();
+        let solid = |name: &str, rgb: [f32; 3]| {
+            let mut img = RgbImage::new(8, 8);
+            for v in 0..8 {
+                for u in 0..8 {
+                    img.set(u, v, rgb);
+                }
+            }
+            let path = dir.path().join(name);
+            img.write(&path).unwrap();
+            path
+        };
+        let (red, green, blue, grey) = ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.6, 0.6, 0.6]);
+        let photos = SurfacePhotos {
+            walls: vec![solid("w0.png", red), solid("w1.png", grey)],
+            floor: Some(solid("f.png", green)),
+            ceiling: Some(solid("c.png", blue)),
+            objects: vec![solid("o0.png", grey), solid("o1.png", red)],
+            ..Default::default()
+        };
+        let scene = Scene::new(7, Texture::Smooth, photos.load().unwrap());
+        let p = DVec3::new(0.3, 0.2, 1.0);
+        let albedo = |n: DVec3, m: Material| scene.albedo(p, n, m).to_array().map(|c| c as f32);
+        let object = |object: usize| Material::Box { base: DVec3::splat(0.5), pattern: 0, object };
+        assert_eq!(albedo(DVec3::Z, Material::Floor), green);
+        assert_eq!(albedo(-DVec3::Z, Material::Ceiling), blue);
+        // Walls and objects take their images in turn.
+        assert_eq!(albedo(DVec3::X, Material::Wall), red);
+        assert_eq!(albedo(-DVec3::X, Material::Wall), grey);
+        assert_eq!(albedo(DVec3::Y, Material::Wall), red);
+        assert_eq!(albedo(DVec3::X, object(0)), grey);
+        assert_eq!(albedo(DVec3::X, object(11)), red);
+        assert_eq!(albedo(DVec3::X, Material::Ball { base: DVec3::splat(0.5), object: 8 }), grey);
+        // Without photographs the materials come back.
+        let plain = Scene::new(7, Texture::Smooth, ScenePhotos::default());
+        assert_ne!(plain.albedo(p, DVec3::Z, Material::Floor).to_array().map(|c| c as f32), green);
+
+        // Rendered: the floor's and the objects' images show where the plain room differs, on
+        // the same depth.
+        let cfg = SyntheticConfig { width: 96, height: 72, frames: 1, photos, ..Default::default() };
+        let (with, without) = (cfg.generate().unwrap(), SyntheticConfig { photos: SurfacePhotos::default(), ..cfg.clone() }.generate().unwrap());
+        assert_eq!(with.frames[0].depth, without.frames[0].depth);
+        let green_pixels = with.frames[0].rgb.data().chunks_exact(3).filter(|c| c[1] > 0.3 && c[0] < 0.01 && c[2] < 0.01).count();
+        assert!(green_pixels > 96 * 72 / 10, "{green_pixels} floor pixels show the green photo");
     }
 
     #[test]
@@ -967,6 +1026,27 @@ mod tests {
             assert_eq!(t.name().parse::<Texture>().unwrap(), t);
         }
         assert!("glossy".parse::<Texture>().unwrap_err().to_string().contains("smooth, detailed"));
+    }
+
+    #[test]
+    fn the_loop_path_revisits_its_places() {
+        let cfg = SyntheticConfig { path: CameraPath::Loop, frames: 600, ..small() };
+        let lap = (LOOP_LAP_SECONDS * cfg.fps).round() as usize;
+        // One lap later the camera is back within the wobbles (centimetres, a few degrees),
+        // half a lap later across the room.
+        for i in [0, 37, 150, 299] {
+            let (a, b, c) = (cfg.pose(i), cfg.pose(i + lap), cfg.pose(i + lap / 2));
+            assert!((a.translation - b.translation).length() < 0.25, "frame {i}");
+            assert!((a.rotation.inverse() * b.rotation).log().length() < 0.2, "frame {i}");
+            assert!((a.translation - c.translation).length() > 1.5, "frame {i}");
+        }
+        // The orbit does not close within the same frames.
+        let orbit = SyntheticConfig { frames: 600, ..small() };
+        assert!((orbit.pose(0).translation - orbit.pose(lap).translation).length() > 1.0);
+        for p in CameraPath::ALL {
+            assert_eq!(p.name().parse::<CameraPath>().unwrap(), p);
+        }
+        assert!("spiral".parse::<CameraPath>().unwrap_err().to_string().contains("orbit, loop"));
     }
 
     #[test]
