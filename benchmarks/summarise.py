@@ -23,3 +23,8 @@ print({k: m[k] for k in keys})
 print("per_frame", m["per_frame"])
 print("seconds", m["seconds"])
 print("mapping", m["mapping"])
+if "loop_closure" in m and m["loop_closure"]["enabled"]:
+    lc = {k: v for k, v in m["loop_closure"].items() if k != "events"}
+    print("loop_closure", lc)
+    for e in m["loop_closure"]["events"]:
+        print("  loop", e)

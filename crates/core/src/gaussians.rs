@@ -161,6 +161,12 @@ impl GaussianCloud {
         &self.ids
     }
 
+    /// The lineage id the next Gaussian added (not derived) will get: ids grow from it, so the
+    /// Gaussians a step adds are those with ids from the value before it.
+    pub fn next_lineage_id(&self) -> u32 {
+        self.next_id
+    }
+
     /// Appends Gaussians derived from existing ones (clones and splits of densification):
     /// Gaussian `k` of `other` takes the lineage id of this cloud's Gaussian `parents[k]`.
     pub fn append_derived(&mut self, other: &GaussianCloud, parents: &[usize]) -> Result<(), CoreError> {

@@ -141,7 +141,7 @@ pub mod tracking;
 pub use frontend::{photo_ba, stereo};
 pub use eval::{EVAL_INTERVAL, EvalConfig, EvalDescription, EvalProtocol};
 pub use frame_issue::{DepthlessHandling, FrameIssue, FrameProblem, MIN_VALID_DEPTH_FRACTION};
-pub use config::{DUAL_POLICY, DualConfig, EVERY_K_POLICY, EveryKConfig, FramePoses, InputConfig, KeyframeConfig, KeyframePolicyConfig, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, StillStart, Threads, TrackingConfig, ValidConfig, WarmStart};
+pub use config::{DUAL_POLICY, DualConfig, EVERY_K_POLICY, EveryKConfig, FramePoses, InputConfig, KeyframeConfig, KeyframePolicyConfig, LoopConfig, LoopStage, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, StillStart, Threads, TrackingConfig, ValidConfig, WarmStart};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
     Completion, FrameReport, FrameSeconds, Finished, KeyframeDecision, LostSpan, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,

@@ -2,10 +2,12 @@
 //! once into a [`ValidConfig`] (`validate`); `[keyframes]` is the policy enum (`keyframes`).
 
 mod keyframes;
+mod loop_closure;
 mod presets;
 mod validate;
 
 pub use keyframes::{DUAL_POLICY, DualConfig, EVERY_K_POLICY, EveryKConfig, KeyframeConfig, KeyframePolicyConfig};
+pub use loop_closure::{LoopConfig, LoopStage};
 pub use presets::Preset;
 pub use validate::ValidConfig;
 
@@ -54,6 +56,9 @@ pub struct SlamConfig {
     pub keyframes: KeyframeConfig,
     /// Mapping.
     pub mapping: MappingConfig,
+    /// Loop closure (the `[loop]` section).
+    #[serde(rename = "loop")]
+    pub loop_closure: LoopConfig,
     /// Evaluation: protocol and LPIPS weights.
     pub eval: crate::EvalConfig,
 }

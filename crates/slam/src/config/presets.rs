@@ -131,6 +131,7 @@ impl SlamConfig {
                 final_mask_fraction: TUM_FINAL_FRACTION,
                 ..MappingConfig::default()
             },
+            loop_closure: crate::LoopConfig::default(),
             eval: crate::EvalConfig::default(),
         }
     }

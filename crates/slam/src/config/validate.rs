@@ -1,7 +1,8 @@
 //! Range checks of every numeric field: a configuration's errors name each bad field with its
 //! value and range.
 
-use super::{DUAL_POLICY, EVERY_K_POLICY, KeyframeConfig, KeyframePolicyConfig, MappingConfig, SlamConfig, TrackingConfig};
+use super::{DUAL_POLICY, EVERY_K_POLICY, KeyframeConfig, KeyframePolicyConfig, LoopConfig, LoopStage, MappingConfig, SlamConfig, TrackingConfig};
+use crate::Mode;
 
 /// The range a numeric field must lie in (NaN is outside every range).
 #[derive(Clone, Copy)]
@@ -101,6 +102,10 @@ impl SlamConfig {
         check_tracking(&mut c, &self.tracking);
         check_keyframes(&mut c, &self.keyframes);
         check_mapping(&mut c, &self.mapping);
+        check_loop(&mut c, &self.loop_closure);
+        if self.loop_closure.enabled == LoopStage::On && self.mode == Mode::Mono {
+            c.0.push("loop.enabled = \"on\" needs mode = \"rgbd\": a monocular loop needs a Sim(3) graph, which is not built yet".into());
+        }
         if c.0.is_empty() { Ok(ValidConfig(self)) } else { Err(crate::SlamError::Config(c.0.join("; "))) }
     }
 }
@@ -205,4 +210,27 @@ fn check_mapping(c: &mut Checker, m: &MappingConfig) {
     c.check("mapping.final_densify_fraction", m.final_densify_fraction, Range::Unit);
     c.check("mapping.final_mask_fraction", m.final_mask_fraction, Range::Unit);
     c.check("mapping.prune_contribution", m.prune_contribution, Range::Unit);
+}
+
+/// The `loop` fields' ranges.
+fn check_loop(c: &mut Checker, l: &LoopConfig) {
+    c.count("loop.min_frame_gap", l.min_frame_gap, 1, MAX_COUNT);
+    c.check("loop.min_similarity", l.min_similarity, Range::Within(-1.0, 1.0));
+    c.count("loop.max_candidates", l.max_candidates, 1, 1000);
+    c.count("loop.verify_iterations", l.verify_iterations, 1, MAX_COUNT);
+    c.check("loop.inlier_depth_fraction", l.inlier_depth_fraction, Range::Positive);
+    c.check("loop.inlier_color", l.inlier_color, Range::Positive);
+    c.check("loop.min_overlap", l.min_overlap, Range::Unit);
+    c.check("loop.min_inlier_fraction", l.min_inlier_fraction, Range::Unit);
+    c.check("loop.max_correction_translation", l.max_correction_translation, Range::Positive);
+    c.check("loop.max_correction_rotation_deg", l.max_correction_rotation_deg, Range::Within(0.0, 180.0));
+    for (name, sigma) in [
+        ("loop.odometry_sigma_translation", l.odometry_sigma_translation),
+        ("loop.odometry_sigma_rotation", l.odometry_sigma_rotation),
+        ("loop.loop_sigma_translation", l.loop_sigma_translation),
+        ("loop.loop_sigma_rotation", l.loop_sigma_rotation),
+    ] {
+        c.check(name, sigma, Range::Positive);
+    }
+    c.count("loop.refine_iterations", l.refine_iterations, 0, MAX_COUNT);
 }

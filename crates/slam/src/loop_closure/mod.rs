@@ -1,8 +1,13 @@
-//! Loop closure's parts (issue #45; being built): a pose graph over keyframes
-//! ([`pose_graph`]) and the step that moves the map with corrected keyframes
-//! ([`follow_corrections`]); place recognition's descriptor and index are
-//! `motiongs_features::place`. Verification and the stage that runs them in a session are not
-//! here yet.
+//! Loop closure (`[loop] enabled = "on"`, RGB-D): after each information keyframe mapping
+//! runs the stage ([`stage`]): the keyframe's place descriptor (`motiongs_features::place`: the
+//! weight-free features pooled, and a tiny colour image) proposes earlier keyframes at least
+//! `loop.min_frame_gap` frames older; each is verified by aligning the new keyframe's RGB-D image
+//! to the candidate's ([`verify`]) and counting the candidate's depth pixels that land on the
+//! new keyframe's depth and agree; a verified loop joins a pose graph over every keyframe
+//! ([`pose_graph`]: odometry edges at the keyframes' current relative poses, every verified
+//! loop, a Cauchy kernel), and the solve moves the keyframes, every Gaussian with the keyframe
+//! that grew it ([`follow_corrections`]), and the tracked frames with their keyframes (the
+//! session). Each candidate's outcome is in `metrics.json` (`loop_closure.events`).
 //!
 //! Conventions: poses are `world_from_camera` in f64, metres; twists `(rho, theta)` with left
 //! perturbations (`motiongs_core::lie`). A keyframe's correction is
@@ -24,6 +29,11 @@
 //! ```
 
 pub mod pose_graph;
+mod stage;
+mod verify;
+
+pub use stage::{LoopEvent, LoopOutcome, LoopStats};
+pub(crate) use stage::LoopCloser;
 
 use motiongs_core::{GaussianCloud, Se3};
 

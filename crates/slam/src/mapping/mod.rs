@@ -28,7 +28,8 @@
 
 use crate::losses::{DepthResidual, ImageGrads, LossTarget, LossWeights, Rendered, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
 use crate::solve::Adam;
-use crate::{MappingConfig, Mode, SlamError};
+use crate::loop_closure::{LoopCloser, LoopStats};
+use crate::{LoopConfig, MappingConfig, Mode, SlamError, TrackingConfig};
 use motiongs_core::{
     DepthImage, GaussianAdam, GaussianCloud, GaussianGrads, Intrinsics, LearningRates, MaskMode, Optimizer,
     Rasterizer, RenderOutput, RgbImage, Se3, SplitMix64, View, sigmoid,
@@ -145,6 +146,23 @@ pub struct Mapper<R: Rasterizer> {
     since_refine: usize,
     /// Counters.
     pub stats: MappingStats,
+    /// The loop-closure stage, when it runs.
+    loops: Option<LoopCloser>,
+    /// Loop corrections since the session last took them: one list per closure, each with
+    /// every keyframe in order.
+    corrections: Vec<Vec<KeyframeCorrection>>,
+}
+
+/// A keyframe moved by a loop closure: its `camera_from_world` before and after. The session
+/// moves the frames tracked after it (up to the next keyframe) with it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KeyframeCorrection {
+    /// The keyframe's frame.
+    pub frame: usize,
+    /// Its pose before the correction.
+    pub old: Se3,
+    /// Its pose after.
+    pub new: Se3,
 }
 
 /// How a loss treats a keyframe.
@@ -188,7 +206,31 @@ impl<R: Rasterizer> Mapper<R> {
             ssim: SsimScratch::default(),
             since_refine: 0,
             stats: MappingStats::default(),
+            loops: None,
+            corrections: Vec::new(),
         }
+    }
+
+    /// Runs the loop-closure stage after each keyframe from now on, with its settings and the
+    /// tracker's (its verification aligns as tracking does).
+    pub fn enable_loop_closure(&mut self, cfg: LoopConfig, tracking: TrackingConfig) {
+        let mut stage = LoopCloser::new(cfg, tracking);
+        for kf in 0..self.keyframes.len() {
+            // Keyframes before the stage: their Gaussians cannot be told apart; the first owns them.
+            stage.keyframe_joins(if kf == 0 { 0 } else { self.cloud.next_lineage_id() });
+        }
+        self.loops = Some(stage);
+    }
+
+    /// The loop-closure stage's counters and events (`enabled: false` when it does not run).
+    pub fn loop_stats(&self) -> LoopStats {
+        self.loops.as_ref().map(|l| l.stats().clone()).unwrap_or_default()
+    }
+
+    /// The keyframes loop closures moved since the last call: one list per closure, oldest
+    /// first, each with every keyframe in order.
+    pub fn take_corrections(&mut self) -> Vec<Vec<KeyframeCorrection>> {
+        std::mem::take(&mut self.corrections)
     }
 
     /// Discards the map and every keyframe (a monocular re-initialisation): the next keyframe
@@ -204,6 +246,10 @@ impl<R: Rasterizer> Mapper<R> {
         self.grad_count.clear();
         self.max_radius.clear();
         self.since_refine = 0;
+        if let Some(l) = &mut self.loops {
+            l.reset();
+        }
+        self.corrections.clear();
     }
 
     /// The map before the first keyframe, and its optimiser (rates for a unit scene extent
@@ -246,6 +292,9 @@ impl<R: Rasterizer> Mapper<R> {
         if self.mode == Mode::Mono && self.cfg.mono_ba_iterations > 0 {
             self.adjust_window();
         }
+        if let Some(l) = &mut self.loops {
+            l.keyframe_joins(self.cloud.next_lineage_id());
+        }
         self.grow(idx)?;
         if first {
             // Scene extent from the first map: 3DGS scales position rates by it.
@@ -260,7 +309,33 @@ impl<R: Rasterizer> Mapper<R> {
             self.since_refine = 0;
             self.optimise(0..self.cfg.color_refine_iterations, Objective::ColorRefine, false, self.cfg.color_refine_iterations)?;
         }
-        Ok(())
+        self.close_loops()
+    }
+
+    /// The loop-closure stage after a keyframe: on a verified loop the keyframes take the pose
+    /// graph's poses, every Gaussian moves with the keyframe that grew it, and a short joint
+    /// optimisation follows.
+    fn close_loops(&mut self) -> Result<(), SlamError> {
+        let Some(stage) = &mut self.loops else {
+            return Ok(());
+        };
+        let Some(solved) = stage.after_keyframe(&self.keyframes, self.intrinsics)? else {
+            return Ok(());
+        };
+        let start = std::time::Instant::now();
+        let old: Vec<Se3> = self.keyframes.iter().map(|kf| kf.camera_from_world.inverse()).collect();
+        let anchors: Vec<usize> = self.cloud.ids().iter().map(|&id| stage.anchor(id)).collect();
+        crate::loop_closure::follow_corrections(&mut self.cloud, &anchors, &old, &solved);
+        let mut moved = Vec::with_capacity(self.keyframes.len());
+        for (kf, world_from_camera) in self.keyframes.iter_mut().zip(&solved) {
+            let new = world_from_camera.inverse();
+            moved.push(KeyframeCorrection { frame: kf.frame, old: kf.camera_from_world, new });
+            kf.camera_from_world = new;
+        }
+        self.corrections.push(moved);
+        let iterations = stage.refine_iterations();
+        stage.add_seconds(start.elapsed().as_secs_f64());
+        self.optimise(0..iterations, Objective::Joint, true, 0)
     }
 
     /// One loss evaluation and backward on keyframe `idx`; gradients added to `self.total`,

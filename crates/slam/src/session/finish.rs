@@ -77,6 +77,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             },
             seconds: self.times,
             mapping: mapper.stats.clone(),
+            loop_closure: mapper.loop_stats(),
             degraded_frames: self.issues,
             skipped_inputs: Vec::new(),
             completion: Completion::Complete,

@@ -2,7 +2,7 @@
 
 use super::track::TrackedPoses;
 use crate::{SlamError, Threads};
-use crate::mapping::{Keyframe, Mapper};
+use crate::mapping::{Keyframe, KeyframeCorrection, Mapper};
 use motiongs_core::{GaussianCloud, MaskMode, Rasterizer, Se3};
 use std::collections::VecDeque;
 use std::sync::mpsc;
@@ -19,6 +19,23 @@ enum ToMapper {
 struct FromMapper {
     cloud: GaussianCloud,
     poses: Vec<(usize, Se3)>,
+    /// Loop closures since the previous map (see [`Mapper::take_corrections`]).
+    corrections: Vec<Vec<KeyframeCorrection>>,
+}
+
+impl FromMapper {
+    /// What mapping holds now, and the loop corrections since the last publication.
+    fn of<R: Rasterizer>(mapper: &mut Mapper<R>) -> Self {
+        Self { cloud: mapper.cloud.clone(), poses: mapper.poses(), corrections: mapper.take_corrections() }
+    }
+
+    /// Its refinements and loop corrections into `tracked`.
+    fn apply(&self, tracked: &mut TrackedPoses) {
+        tracked.refine(&self.poses);
+        for closure in &self.corrections {
+            tracked.follow_loop(closure);
+        }
+    }
 }
 
 type MapperResult<R> = Result<(Mapper<R>, f64), SlamError>;
@@ -105,14 +122,14 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
                 if limit == 0 {
                     // The older maps' clouds are superseded; their refinements apply in order.
                     for update in self.published.drain(..) {
-                        tracked.refine(&update.poses);
+                        update.apply(tracked);
                     }
-                    tracked.refine(&mapper.poses());
+                    FromMapper { cloud: empty_map(), poses: mapper.poses(), corrections: mapper.take_corrections() }.apply(tracked);
                     self.taken = empty_map();
                     *shared = true;
                     return Ok(());
                 }
-                self.published.push_back(FromMapper { cloud: mapper.cloud.clone(), poses: mapper.poses() });
+                self.published.push_back(FromMapper::of(mapper));
             }
         }
         self.take(limit, tracked)
@@ -143,8 +160,8 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
             }
         }
         for update in self.published.drain(..excess) {
+            update.apply(tracked);
             self.taken = update.cloud;
-            tracked.refine(&update.poses);
         }
         Ok(())
     }
@@ -175,7 +192,7 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
     /// and the seconds it spent mapping.
     pub(super) fn finish(self, tracked: &mut TrackedPoses) -> Result<(Mapper<R>, f64), SlamError> {
         let Self { runner, mut published, .. } = self;
-        let (mapper, seconds) = match runner {
+        let (mut mapper, seconds) = match runner {
             Runner::Inline { mapper, seconds, .. } => (*mapper, seconds),
             Runner::Thread { to, from, handle, .. } => {
                 // A send error means the thread already ended; join tells why.
@@ -191,8 +208,10 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
             }
         };
         for update in published {
-            tracked.refine(&update.poses);
+            update.apply(tracked);
         }
+        // Inline, the corrections of the keyframe submitted last are still the mapper's.
+        FromMapper { cloud: empty_map(), poses: mapper.poses(), corrections: mapper.take_corrections() }.apply(tracked);
         Ok((mapper, seconds))
     }
 }
@@ -210,7 +229,7 @@ fn mapper_thread<R: Rasterizer + Send + 'static>(
                 let r = mapper.add_keyframe(*kf, &window);
                 secs += t.elapsed().as_secs_f64();
                 let failed = r.is_err();
-                let reply = r.map(|_| FromMapper { cloud: mapper.cloud.clone(), poses: mapper.poses() });
+                let reply = r.map(|_| FromMapper::of(&mut mapper));
                 // The session may be gone (dropped without finish): then nobody needs the map.
                 if from_tx.send(reply).is_err() || failed {
                     break;

@@ -45,7 +45,7 @@ use crate::mapping::{Keyframe, Mapper};
 use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
 use motiongs_core::GrayImage;
 use crate::tracking::TrackScratch;
-use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, MIN_VALID_DEPTH_FRACTION, Mode, SlamError, ValidConfig};
+use crate::{DepthlessHandling, FrameIssue, LoopStage, FrameProblem, FramePoses, MIN_VALID_DEPTH_FRACTION, Mode, SlamError, ValidConfig};
 use mapping_handle::MappingHandle;
 use monocular::{MonoFrontend, Pending, Route};
 use motiongs_core::metrics::Alignment;
@@ -139,7 +139,10 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         let tracking_lr = (cfg.tracking.lr_translation, cfg.tracking.lr_rotation);
         let tracker = make()?;
         let backend = tracker.name();
-        let mapper = Mapper::new(make()?, cfg.mapping.clone(), cfg.mode, intrinsics, base_view, tracking_lr, cfg.seed);
+        let mut mapper = Mapper::new(make()?, cfg.mapping.clone(), cfg.mode, intrinsics, base_view, tracking_lr, cfg.seed);
+        if cfg.loop_closure.enabled == LoopStage::On {
+            mapper.enable_loop_closure(cfg.loop_closure.clone(), cfg.tracking.clone());
+        }
         let mapping = MappingHandle::start(mapper, cfg.threads)?;
         Ok(Self {
             cfg,

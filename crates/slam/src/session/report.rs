@@ -126,6 +126,8 @@ pub struct SlamMetrics {
     pub per_frame: PerFrameFigures,
     /// Mapping counters.
     pub mapping: MappingStats,
+    /// The loop-closure stage's counters and each candidate's outcome.
+    pub loop_closure: crate::loop_closure::LoopStats,
     /// Frames that could not be loaded or used fully (each with its index), in order.
     pub degraded_frames: Vec<FrameIssue>,
     /// Input files that are not frames of the run, with the reason (a plain folder's unpaired,

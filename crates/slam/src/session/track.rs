@@ -4,6 +4,7 @@
 use super::{FrameReport, Session};
 use super::verdict::{Distrust, JumpCheck, improves_on, judge_solve, median, still_start};
 use crate::tracking::{Divergence, FramePyramid, PoseTarget, TrackResult, track};
+use crate::mapping::KeyframeCorrection;
 use crate::{MotionModel, SlamError};
 use glam::DVec3;
 use motiongs_core::metrics::{self, Alignment, RunningAte};
@@ -118,6 +119,25 @@ impl TrackedPoses {
                 if let Some(ate) = &mut self.ate {
                     ate.update(k, position(t));
                 }
+            }
+        }
+    }
+}
+
+impl TrackedPoses {
+    /// One loop closure's corrections (every keyframe, in order): each frame that is neither a
+    /// keyframe (mapping's poses set those, [`TrackedPoses::refine`]) nor follows one moves with
+    /// the newest keyframe at or before it, keeping its pose relative to that keyframe.
+    pub(super) fn follow_loop(&mut self, closure: &[KeyframeCorrection]) {
+        for (k, t) in self.entries.iter_mut().enumerate() {
+            let after = closure.partition_point(|c| c.frame <= t.frame);
+            if t.reference.is_some() || after == 0 || closure[after - 1].frame == t.frame {
+                continue;
+            }
+            let c = &closure[after - 1];
+            t.camera_from_world = t.camera_from_world * c.old.inverse() * c.new;
+            if let Some(ate) = &mut self.ate {
+                ate.update(k, position(t));
             }
         }
     }

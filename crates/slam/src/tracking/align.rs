@@ -112,6 +112,23 @@ pub(crate) fn warm_start<R: Rasterizer>(
     let fine = &frame.levels[0];
     let view = View { camera_from_world: init.0, intrinsics: fine.intrinsics, ..*base_view };
     raster.forward(&view, cloud, out).map_err(SlamError::raster)?;
+    align_to_reference(frame, cfg, out, init.0, init, prior, s)
+}
+
+/// Aligns `frame` to a reference RGB-D image seen from `reference_from_world` (colour, the
+/// expected depth and the opacity, as a render gives them: a sensor's image is one with
+/// opacity 1 where it has depth), starting from `init`, on the levels of [`warm_start`].
+/// `None` when the reference covers too little of the image ([`MIN_REFERENCE_FRACTION`]).
+pub(crate) fn align_to_reference(
+    frame: &FramePyramid,
+    cfg: &TrackingConfig,
+    reference: &RenderOutput,
+    reference_from_world: Se3,
+    init: (Se3, [f32; 2]),
+    prior: Option<PosePrior>,
+    s: &mut AlignScratch,
+) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
+    let out = reference;
     let pixels = out.opacity.len();
     let levels = aligned_levels(frame, cfg.warm_start_max_width);
     let Some(surface) = prepare(s, frame, out, cfg.depth_opacity_min, cfg.gradient_mask, levels.start) else {
@@ -121,7 +138,6 @@ pub(crate) fn warm_start<R: Rasterizer>(
     if !(covered >= MIN_REFERENCE_FRACTION) {
         return Ok(None);
     }
-    let reference_from_world = init.0;
     let (mut pose, mut expo) = init;
     let mut iterations = 0;
     for l in levels.rev() {

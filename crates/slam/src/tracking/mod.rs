@@ -41,6 +41,7 @@ mod pyramid;
 
 pub use crate::solve::Divergence;
 pub use pyramid::{FrameLevel, FramePyramid};
+pub(crate) use align::{AlignScratch, align_to_reference};
 
 use crate::losses::{ImageGrads, LossTarget, LossWeights, Rendered, photometric_depth_loss};
 use crate::solve::{Adam, NormalEquations, PosePrior, levenberg_marquardt_with};
