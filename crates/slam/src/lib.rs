@@ -30,7 +30,9 @@
 //!  mapping/        behind session/mapping_handle (inline or on its thread, same bytes):
 //!    |               growth (sensor depth, or frontend/stereo's epipolar search after
 //!    |               frontend/photo_ba's window BA), joint optimisation, densify/prune,
-//!    |               compaction, the final refinement
+//!    |               compaction, the final refinement; loop_closure/ after each
+//!    |               keyframe when `[loop]` is on (place index, verification, pose graph,
+//!    |               the map moved with its keyframes)
 //!    v
 //!  map + trajectories + metrics   session/finish, session/report; eval: the protocol
 //! ```

@@ -12,7 +12,7 @@ use crate::mapping::Keyframe;
 use crate::tracking::{AlignScratch, FramePyramid, align_to_reference};
 use crate::{LoopConfig, SlamError, TrackingConfig};
 use glam::DVec3;
-use motiongs_core::{DepthImage, Intrinsics, RenderOutput, Se3};
+use motiongs_core::{DepthImage, Intrinsics, RenderOutput, RgbImage, Se3};
 
 /// Reference pixels the agreement count visits: every `AGREEMENT_STRIDE`-th column and row.
 const AGREEMENT_STRIDE: usize = 2;
@@ -55,7 +55,8 @@ impl Verifier {
         let Some((pose, exposure, _)) = align_to_reference(&pyramid, &settings, &self.reference, candidate.camera_from_world, init, None, &mut self.scratch)? else {
             return Ok(None);
         };
-        let (overlap, inliers) = agreement(candidate, reference_depth, live, live_depth, k, pose * candidate.camera_from_world.inverse(), exposure, cfg);
+        let (reference, live) = (Rgbd { rgb: &candidate.rgb, depth: reference_depth }, Rgbd { rgb: &live.rgb, depth: live_depth });
+        let (overlap, inliers) = agreement(reference, live, k, pose * candidate.camera_from_world.inverse(), exposure, cfg);
         Ok(Some(Alignment { camera_from_world: pose, overlap, inliers }))
     }
 }
@@ -76,25 +77,22 @@ fn sensor_reference(kf: &Keyframe, depth: &DepthImage, out: &mut RenderOutput) {
     }
 }
 
+/// A keyframe's colour and depth.
+#[derive(Clone, Copy)]
+struct Rgbd<'a> {
+    rgb: &'a RgbImage,
+    depth: &'a DepthImage,
+}
+
 /// The overlap and inlier fractions of the candidate's depth pixels carried into the live
 /// keyframe by `live_from_reference` (nearest live pixel).
-#[allow(clippy::too_many_arguments)] // two images with their depths, the camera, the pose, the exposure, the thresholds
-fn agreement(
-    reference: &Keyframe,
-    reference_depth: &DepthImage,
-    live: &Keyframe,
-    live_depth: &DepthImage,
-    k: Intrinsics,
-    live_from_reference: Se3,
-    exposure: [f32; 2],
-    cfg: &LoopConfig,
-) -> (f32, f32) {
+fn agreement(reference: Rgbd<'_>, live: Rgbd<'_>, k: Intrinsics, live_from_reference: Se3, exposure: [f32; 2], cfg: &LoopConfig) -> (f32, f32) {
     let (w, h) = (k.width as usize, k.height as usize);
     let gain = exposure[0].exp();
     let (mut with_depth, mut overlap, mut inliers) = (0usize, 0usize, 0usize);
     for v in (0..h).step_by(AGREEMENT_STRIDE) {
         for u in (0..w).step_by(AGREEMENT_STRIDE) {
-            let z = reference_depth.get(u as u32, v as u32);
+            let z = reference.depth.get(u as u32, v as u32);
             if !DepthImage::is_valid(z) {
                 continue;
             }
@@ -110,7 +108,7 @@ fn agreement(
                 continue;
             }
             let (x, y) = (x as u32, y as u32);
-            let measured = live_depth.get(x, y);
+            let measured = live.depth.get(x, y);
             if !DepthImage::is_valid(measured) {
                 continue;
             }
