@@ -44,13 +44,6 @@ pub struct LoopConfig {
     pub max_correction_translation: f64,
     /// ...and by at most this rotation (degrees).
     pub max_correction_rotation_deg: f64,
-    /// A verified loop's solve moves the keyframes and the map only when it moves the new
-    /// keyframe by at least this much (m)...
-    pub min_correction_translation: f64,
-    /// ...or turns it by at least this (degrees): smaller corrections are within the
-    /// verification's accuracy, and applying each one jiggled the map (0.4-0.6 dB less PSNR on
-    /// the synthetic loop and fr1_rpy, BENCHMARKS.md, "Loop closure in the session").
-    pub min_correction_rotation_deg: f64,
     /// Odometry edges' standard deviations: translation (m) and rotation (rad).
     pub odometry_sigma_translation: f64,
     /// See `odometry_sigma_translation`.
@@ -77,8 +70,6 @@ impl Default for LoopConfig {
             min_inlier_fraction: 0.6,
             max_correction_translation: 0.3,
             max_correction_rotation_deg: 15.0,
-            min_correction_translation: 0.02,
-            min_correction_rotation_deg: 1.0,
             odometry_sigma_translation: 0.01,
             odometry_sigma_rotation: 0.01,
             loop_sigma_translation: 0.005,

@@ -224,8 +224,6 @@ fn check_loop(c: &mut Checker, l: &LoopConfig) {
     c.check("loop.min_inlier_fraction", l.min_inlier_fraction, Range::Unit);
     c.check("loop.max_correction_translation", l.max_correction_translation, Range::Positive);
     c.check("loop.max_correction_rotation_deg", l.max_correction_rotation_deg, Range::Within(0.0, 180.0));
-    c.check("loop.min_correction_translation", l.min_correction_translation, Range::NonNegative);
-    c.check("loop.min_correction_rotation_deg", l.min_correction_rotation_deg, Range::Within(0.0, 180.0));
     for (name, sigma) in [
         ("loop.odometry_sigma_translation", l.odometry_sigma_translation),
         ("loop.odometry_sigma_rotation", l.odometry_sigma_rotation),

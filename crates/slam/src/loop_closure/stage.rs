@@ -30,10 +30,6 @@ pub enum LoopOutcome {
         /// The robust kernel's final weight of the edge in `(0, 1]` (near 0: the graph
         /// disagreed and down-weighted it).
         graph_weight: f64,
-        /// Whether the solve moved the keyframes and the map: only when the correction reaches
-        /// `loop.min_correction_translation` or `min_correction_rotation_deg` (a smaller one is
-        /// within the verification's accuracy: the edge stays in the graph for later solves).
-        applied: bool,
     },
     /// The alignment had too little of the candidate's depth to work with.
     NoAlignment,
@@ -85,8 +81,6 @@ pub struct LoopStats {
     pub verified: usize,
     /// Of those, rejected by verification.
     pub rejected: usize,
-    /// Verified loops whose correction was applied (see [`LoopOutcome::Verified`]).
-    pub applied: usize,
     /// Seconds spent: descriptors, verification, the graph and the map's correction.
     pub seconds: f64,
     /// Of those, in the pose-graph solves.
@@ -192,7 +186,7 @@ impl LoopCloser {
             tracing::info!(frame = kf.frame, candidate = c.frame, similarity = c.similarity, ?outcome, "loop candidate");
             self.stats.events.push(LoopEvent { frame: kf.frame, candidate_frame: c.frame, similarity: c.similarity, outcome });
             if verified {
-                closed = self.solve(keyframes)?;
+                closed = Some(self.solve(keyframes)?);
                 break;
             }
         }
@@ -215,14 +209,13 @@ impl LoopCloser {
         if !(translation_m <= self.cfg.max_correction_translation && rotation_deg <= self.cfg.max_correction_rotation_deg) {
             return LoopOutcome::LargeCorrection { translation_m, rotation_deg };
         }
-        LoopOutcome::Verified { overlap: a.overlap, inliers: a.inliers, correction_translation_m: 0.0, correction_rotation_deg: 0.0, graph_weight: 0.0, applied: false }
+        LoopOutcome::Verified { overlap: a.overlap, inliers: a.inliers, correction_translation_m: 0.0, correction_rotation_deg: 0.0, graph_weight: 0.0 }
     }
 
     /// The pose graph over every keyframe (the first fixed): odometry edges between consecutive
     /// keyframes at their current relative poses, and every verified loop. Fills the newest
-    /// event's correction and graph weight; returns the solved `world_from_camera` poses when
-    /// the correction is large enough to apply.
-    fn solve(&mut self, keyframes: &[Keyframe]) -> Result<Option<Vec<Se3>>, SlamError> {
+    /// event's correction and graph weight; returns the solved `world_from_camera` poses.
+    fn solve(&mut self, keyframes: &[Keyframe]) -> Result<Vec<Se3>, SlamError> {
         let start = Instant::now();
         let world_from_camera: Vec<Se3> = keyframes.iter().map(|kf| kf.camera_from_world.inverse()).collect();
         let mut graph = PoseGraph::new();
@@ -243,16 +236,12 @@ impl LoopCloser {
         let newest = keyframes.len() - 1;
         let (translation, rotation) = pose_change(keyframes[newest].camera_from_world, solved[newest].inverse());
         let weight = *report.weights.last().expect("the graph holds the new loop edge");
-        let apply = translation >= self.cfg.min_correction_translation || rotation >= self.cfg.min_correction_rotation_deg;
-        tracing::info!(translation_m = translation, rotation_deg = rotation, weight, apply, iterations = report.iterations, "loop closed");
-        if let Some(LoopEvent { outcome: LoopOutcome::Verified { correction_translation_m, correction_rotation_deg, graph_weight, applied, .. }, .. }) = self.stats.events.last_mut() {
-            (*correction_translation_m, *correction_rotation_deg, *graph_weight, *applied) = (translation, rotation, weight, apply);
+        tracing::info!(translation_m = translation, rotation_deg = rotation, weight, iterations = report.iterations, "loop closed");
+        if let Some(LoopEvent { outcome: LoopOutcome::Verified { correction_translation_m, correction_rotation_deg, graph_weight, .. }, .. }) = self.stats.events.last_mut() {
+            (*correction_translation_m, *correction_rotation_deg, *graph_weight) = (translation, rotation, weight);
         }
         self.stats.graph_seconds += start.elapsed().as_secs_f64();
-        if apply {
-            self.stats.applied += 1;
-        }
-        Ok(apply.then_some(solved))
+        Ok(solved)
     }
 }
 
@@ -344,7 +333,7 @@ mod tests {
         let mut slam = SlamConfig::synthetic();
         slam.mapping.iterations = 5;
         slam.mapping.color_refine_every = 0;
-        let loop_cfg = LoopConfig { enabled: crate::LoopStage::On, min_frame_gap: 100, refine_iterations: 0, min_correction_translation: 0.0, ..LoopConfig::default() };
+        let loop_cfg = LoopConfig { enabled: crate::LoopStage::On, min_frame_gap: 100, refine_iterations: 0, ..LoopConfig::default() };
         let view = View::new(Se3::IDENTITY, k);
         let mut mapper = Mapper::new(CpuRasterizer::new(), slam.mapping.clone(), Mode::Rgbd, k, view, (0.0, 0.0), 0);
         mapper.enable_loop_closure(loop_cfg, slam.tracking.clone());
@@ -365,7 +354,7 @@ mod tests {
         }
         let stats = mapper.loop_stats();
         assert!(stats.verified >= 1, "{:#?}", stats.events);
-        assert!(stats.applied >= 1 && corrections == stats.applied, "one correction of every keyframe per applied closure: {corrections} for {stats:#?}");
+        assert_eq!(corrections, stats.verified, "one correction of every keyframe per closure");
         let truth = cfg.pose(*frames.last().unwrap()).inverse();
         let (without, _) = pose_change(truth, open_loop.inverse());
         let (with, _) = pose_change(truth, mapper.keyframes.last().unwrap().camera_from_world);
