@@ -4,7 +4,7 @@
 //! and, through [`super::follow_corrections`], the map.
 
 use super::pose_graph::{Edge, EdgeKind, NodeKind, PoseGraph, PoseGraphConfig, diagonal_information};
-use super::verify::{Alignment, Verifier};
+use super::verify::{Alignment, Verifier, live_pyramid, verification_settings};
 use crate::mapping::Keyframe;
 use crate::{LoopConfig, SlamError, TrackingConfig};
 use motiongs_core::{Intrinsics, Se3};
@@ -170,9 +170,12 @@ impl LoopCloser {
         self.index.add(newer, kf.frame, descriptor);
         self.stats.queries += 1;
         let mut closed = None;
+        let pyramid = (!candidates.is_empty()).then(|| live_pyramid(kf, k, &self.tracking));
+        let settings = verification_settings(&self.tracking, &self.cfg, k.width);
         for c in candidates {
             self.stats.candidates += 1;
-            let aligned = self.verifier.align(kf, &keyframes[c.keyframe], k, &self.tracking, &self.cfg)?;
+            let pyramid = pyramid.as_ref().expect("built when there are candidates");
+            let aligned = self.verifier.align(kf, pyramid, &keyframes[c.keyframe], k, &settings, &self.cfg)?;
             let outcome = self.judge(aligned, kf.camera_from_world);
             let verified = matches!(outcome, LoopOutcome::Verified { .. });
             if verified {
@@ -304,7 +307,8 @@ mod tests {
             let truth = cfg.pose(newer);
             let live = keyframe(&seq, newer, drift * truth);
             let candidate = keyframe(&seq, older, cfg.pose(older));
-            let aligned = verifier.align(&live, &candidate, k, &slam.tracking, &loop_cfg).unwrap();
+            let settings = verification_settings(&slam.tracking, &loop_cfg, k.width);
+            let aligned = verifier.align(&live, &live_pyramid(&live, k, &slam.tracking), &candidate, k, &settings, &loop_cfg).unwrap();
             let outcome = stage.judge(aligned, live.camera_from_world);
             let verified = matches!(outcome, LoopOutcome::Verified { .. });
             if verified != revisit {

@@ -39,26 +39,35 @@ pub(crate) struct Verifier {
 }
 
 impl Verifier {
-    /// Aligns `live` to `candidate` (both RGB-D keyframes of camera `k`) from `live`'s pose,
-    /// with `tracking`'s alignment settings and `cfg.verify_iterations` a level. `None` when
-    /// either has no depth or the candidate's depth covers too little of its image.
-    pub(crate) fn align(&mut self, live: &Keyframe, candidate: &Keyframe, k: Intrinsics, tracking: &TrackingConfig, cfg: &LoopConfig) -> Result<Option<Alignment>, SlamError> {
+    /// Aligns `live` (its tracking pyramid `live_pyramid`, built once for all its candidates)
+    /// to `candidate` (both RGB-D keyframes of camera `k`) from `live`'s pose, with the
+    /// verification's alignment settings `settings`. `None` when either has no depth or the
+    /// candidate's depth covers too little of its image.
+    pub(crate) fn align(&mut self, live: &Keyframe, live_pyramid: &FramePyramid, candidate: &Keyframe, k: Intrinsics, settings: &TrackingConfig, cfg: &LoopConfig) -> Result<Option<Alignment>, SlamError> {
         let (Some(live_depth), Some(reference_depth)) = (&live.depth, &candidate.depth) else {
             return Ok(None);
         };
         sensor_reference(candidate, reference_depth, &mut self.reference);
-        // Every level: a loop's pose is worth the finest one (tracking's warm start leaves those
-        // to the rasterizer's solve).
-        let settings = TrackingConfig { warm_start_iterations: cfg.verify_iterations, warm_start_max_width: k.width, ..tracking.clone() };
-        let pyramid = FramePyramid::new(&live.rgb, Some(live_depth), k, tracking.levels_for(k.width));
         let init = (live.camera_from_world, [0.0f32; 2]);
-        let Some((pose, exposure, _)) = align_to_reference(&pyramid, &settings, &self.reference, candidate.camera_from_world, init, None, &mut self.scratch)? else {
+        let Some((pose, exposure, _)) = align_to_reference(live_pyramid, settings, &self.reference, candidate.camera_from_world, init, None, &mut self.scratch)? else {
             return Ok(None);
         };
         let (reference, live) = (Rgbd { rgb: &candidate.rgb, depth: reference_depth }, Rgbd { rgb: &live.rgb, depth: live_depth });
         let (overlap, inliers) = agreement(reference, live, k, pose * candidate.camera_from_world.inverse(), exposure, cfg);
         Ok(Some(Alignment { camera_from_world: pose, overlap, inliers }))
     }
+}
+
+/// The tracking settings the verification aligns with: `tracking`'s, with
+/// `loop.verify_iterations` a level on every level of a `width`-pixel frame (a loop's pose is
+/// worth the finest ones, which tracking's warm start leaves to the rasterizer's solve).
+pub(crate) fn verification_settings(tracking: &TrackingConfig, cfg: &LoopConfig, width: u32) -> TrackingConfig {
+    TrackingConfig { warm_start_iterations: cfg.verify_iterations, warm_start_max_width: width, ..tracking.clone() }
+}
+
+/// The live keyframe's pyramid as tracking builds it.
+pub(crate) fn live_pyramid(live: &Keyframe, k: Intrinsics, tracking: &TrackingConfig) -> FramePyramid {
+    FramePyramid::new(&live.rgb, live.depth.as_ref(), k, tracking.levels_for(k.width))
 }
 
 /// A keyframe's colour and depth as a render of opacity 1 where it has depth (0 and opacity

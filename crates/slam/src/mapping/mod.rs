@@ -211,15 +211,11 @@ impl<R: Rasterizer> Mapper<R> {
         }
     }
 
-    /// Runs the loop-closure stage after each keyframe from now on, with its settings and the
-    /// tracker's (its verification aligns as tracking does).
+    /// Runs the loop-closure stage after each keyframe, with its settings and the tracker's
+    /// (its verification aligns as tracking does). Before the first keyframe only: the stage records which keyframe grows which Gaussians.
     pub fn enable_loop_closure(&mut self, cfg: LoopConfig, tracking: TrackingConfig) {
-        let mut stage = LoopCloser::new(cfg, tracking);
-        for kf in 0..self.keyframes.len() {
-            // Keyframes before the stage: their Gaussians cannot be told apart; the first owns them.
-            stage.keyframe_joins(if kf == 0 { 0 } else { self.cloud.next_lineage_id() });
-        }
-        self.loops = Some(stage);
+        assert!(self.keyframes.is_empty(), "loop closure starts with the map");
+        self.loops = Some(LoopCloser::new(cfg, tracking));
     }
 
     /// The loop-closure stage's counters and events (`enabled: false` when it does not run).

@@ -18,18 +18,29 @@ enum ToMapper {
 
 struct FromMapper {
     cloud: GaussianCloud,
-    poses: Vec<(usize, Se3)>,
-    /// Loop closures since the previous map (see [`Mapper::take_corrections`]).
-    corrections: Vec<Vec<KeyframeCorrection>>,
+    update: PoseUpdate,
 }
 
 impl FromMapper {
     /// What mapping holds now, and the loop corrections since the last publication.
     fn of<R: Rasterizer>(mapper: &mut Mapper<R>) -> Self {
-        Self { cloud: mapper.cloud.clone(), poses: mapper.poses(), corrections: mapper.take_corrections() }
+        Self { cloud: mapper.cloud.clone(), update: PoseUpdate::of(mapper) }
+    }
+}
+
+/// What a publication moves in the tracked poses: the keyframes' refined poses and the loop
+/// closures since the previous publication (see [`Mapper::take_corrections`]).
+struct PoseUpdate {
+    poses: Vec<(usize, Se3)>,
+    corrections: Vec<Vec<KeyframeCorrection>>,
+}
+
+impl PoseUpdate {
+    fn of<R: Rasterizer>(mapper: &mut Mapper<R>) -> Self {
+        Self { poses: mapper.poses(), corrections: mapper.take_corrections() }
     }
 
-    /// Its refinements and loop corrections into `tracked`.
+    /// The refinements and loop corrections into `tracked`.
     fn apply(&self, tracked: &mut TrackedPoses) {
         tracked.refine(&self.poses);
         for closure in &self.corrections {
@@ -121,10 +132,10 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
                 *seconds += t.elapsed().as_secs_f64();
                 if limit == 0 {
                     // The older maps' clouds are superseded; their refinements apply in order.
-                    for update in self.published.drain(..) {
-                        update.apply(tracked);
+                    for published in self.published.drain(..) {
+                        published.update.apply(tracked);
                     }
-                    FromMapper { cloud: empty_map(), poses: mapper.poses(), corrections: mapper.take_corrections() }.apply(tracked);
+                    PoseUpdate::of(mapper).apply(tracked);
                     self.taken = empty_map();
                     *shared = true;
                     return Ok(());
@@ -159,9 +170,9 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
                 self.published.push_back(update?);
             }
         }
-        for update in self.published.drain(..excess) {
-            update.apply(tracked);
-            self.taken = update.cloud;
+        for published in self.published.drain(..excess) {
+            published.update.apply(tracked);
+            self.taken = published.cloud;
         }
         Ok(())
     }
@@ -207,11 +218,11 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
                 joined
             }
         };
-        for update in published {
-            update.apply(tracked);
+        for p in published {
+            p.update.apply(tracked);
         }
         // Inline, the corrections of the keyframe submitted last are still the mapper's.
-        FromMapper { cloud: empty_map(), poses: mapper.poses(), corrections: mapper.take_corrections() }.apply(tracked);
+        PoseUpdate::of(&mut mapper).apply(tracked);
         Ok((mapper, seconds))
     }
 }

@@ -45,7 +45,7 @@ use crate::mapping::{Keyframe, Mapper};
 use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
 use motiongs_core::GrayImage;
 use crate::tracking::TrackScratch;
-use crate::{DepthlessHandling, FrameIssue, LoopStage, FrameProblem, FramePoses, MIN_VALID_DEPTH_FRACTION, Mode, SlamError, ValidConfig};
+use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, LoopStage, MIN_VALID_DEPTH_FRACTION, Mode, SlamError, ValidConfig};
 use mapping_handle::MappingHandle;
 use monocular::{MonoFrontend, Pending, Route};
 use motiongs_core::metrics::Alignment;

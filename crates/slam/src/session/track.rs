@@ -108,37 +108,38 @@ impl TrackedPoses {
                 continue;
             }
             let old_from_new = old.inverse() * pose;
-            for (k, t) in self.entries.iter_mut().enumerate() {
+            for k in 0..self.entries.len() {
+                let t = &self.entries[k];
                 if t.frame == frame {
-                    t.camera_from_world = pose;
+                    self.set(k, pose);
                 } else if t.reference == Some(frame) {
-                    t.camera_from_world = t.camera_from_world * old_from_new;
-                } else {
-                    continue;
-                }
-                if let Some(ate) = &mut self.ate {
-                    ate.update(k, position(t));
+                    self.set(k, t.camera_from_world * old_from_new);
                 }
             }
         }
     }
-}
 
-impl TrackedPoses {
     /// One loop closure's corrections (every keyframe, in order): each frame that is neither a
     /// keyframe (mapping's poses set those, [`TrackedPoses::refine`]) nor follows one moves with
     /// the newest keyframe at or before it, keeping its pose relative to that keyframe.
     pub(super) fn follow_loop(&mut self, closure: &[KeyframeCorrection]) {
-        for (k, t) in self.entries.iter_mut().enumerate() {
+        for k in 0..self.entries.len() {
+            let t = &self.entries[k];
             let after = closure.partition_point(|c| c.frame <= t.frame);
             if t.reference.is_some() || after == 0 || closure[after - 1].frame == t.frame {
                 continue;
             }
             let c = &closure[after - 1];
-            t.camera_from_world = t.camera_from_world * c.old.inverse() * c.new;
-            if let Some(ate) = &mut self.ate {
-                ate.update(k, position(t));
-            }
+            self.set(k, t.camera_from_world * c.old.inverse() * c.new);
+        }
+    }
+
+    /// Moves entry `k` to `camera_from_world`, in the running ATE too.
+    fn set(&mut self, k: usize, camera_from_world: Se3) {
+        let t = &mut self.entries[k];
+        t.camera_from_world = camera_from_world;
+        if let Some(ate) = &mut self.ate {
+            ate.update(k, position(t));
         }
     }
 }
