@@ -8,7 +8,7 @@ benchmarks/real_tum.sh says where fr1_rpy comes from). Never commit the images.
 
 Usage:
   python3 benchmarks/real_pairs.py SEQ OUT [--pairs 100:101,165:166,...] [--config C.toml]
-         [--bin target/release/motiongs]
+         [--bin target/release/motiongs] [--self]
 
 For each pair A:B (indices into rgb.txt) it writes OUT/SEQNAME_pair_A_B/ (rgb.txt, depth.txt with the
 depth image nearest in time to each colour image, groundtruth.txt, the two images of each),
@@ -17,6 +17,10 @@ row: translation error (cm), rotation error (deg), and the true motion. The last
 mean. The default pairs are BENCHMARKS.md's nine ("Frame pairs from fr1_rpy"). With the config
 `[mapping] optimised_poses = 0` and `final_iterations = 0` the reported pose is the tracker's
 alone. Needs numpy only.
+
+With --self each pair's second frame is a copy of its first (colour and depth, under the second
+frame's names and stamps): the true motion is none, so the reported pose is the bias of the
+system on one real view (a map of one keyframe, and mapping's pose optimisation over it).
 """
 
 import argparse
@@ -82,20 +86,22 @@ def rotation_deg(m):
     return float(np.degrees(np.arccos(c)))
 
 
-def make_pair(seq, out, a, b, rgb, depth):
+def make_pair(seq, out, a, b, rgb, depth, self_pair=False):
     # The folder's name picks the camera (freiburg1 ...): the pair's keeps the sequence's.
-    d = os.path.join(out, f"{os.path.basename(os.path.normpath(seq))}_pair_{a}_{b}")
+    kind = "self" if self_pair else "pair"
+    d = os.path.join(out, f"{os.path.basename(os.path.normpath(seq))}_{kind}_{a}_{b}")
     shutil.rmtree(d, ignore_errors=True)
     os.makedirs(os.path.join(d, "rgb"))
     os.makedirs(os.path.join(d, "depth"))
     rgb_lines, depth_lines = [], []
     depth_stamps = np.array([float(r[0]) for r in depth])
+    nearest = lambda i: depth[int(np.argmin(np.abs(depth_stamps - float(rgb[i][0]))))]
     for i in (a, b):
         t, f = rgb[i][0], rgb[i][1]
-        j = int(np.argmin(np.abs(depth_stamps - float(t))))
-        dt, df = depth[j][0], depth[j][1]
-        shutil.copy(os.path.join(seq, f), os.path.join(d, f))
-        shutil.copy(os.path.join(seq, df), os.path.join(d, df))
+        dt, df = nearest(i)
+        source = a if self_pair else i
+        shutil.copy(os.path.join(seq, rgb[source][1]), os.path.join(d, f))
+        shutil.copy(os.path.join(seq, nearest(source)[1]), os.path.join(d, df))
         rgb_lines.append(f"{t} {f}\n")
         depth_lines.append(f"{dt} {df}\n")
     with open(os.path.join(d, "rgb.txt"), "w") as f:
@@ -113,6 +119,7 @@ def main():
     ap.add_argument("--pairs", default=DEFAULT_PAIRS)
     ap.add_argument("--config")
     ap.add_argument("--bin", default="target/release/motiongs")
+    ap.add_argument("--self", dest="self_pairs", action="store_true", help="the second frame a copy of the first (true motion: none)")
     args = ap.parse_args()
     rgb, depth = rows(os.path.join(args.seq, "rgb.txt")), rows(os.path.join(args.seq, "depth.txt"))
     gt = np.array([[float(x) for x in r] for r in rows(os.path.join(args.seq, "groundtruth.txt"))])
@@ -122,7 +129,7 @@ def main():
         a, b = (int(x) for x in spec.split(":"))
         if not (0 <= a < b < len(rgb)):
             sys.exit(f"pair {spec}: indices must satisfy 0 <= A < B < {len(rgb)}")
-        d = make_pair(args.seq, args.out, a, b, rgb, depth)
+        d = make_pair(args.seq, args.out, a, b, rgb, depth, args.self_pairs)
         run = os.path.join(args.out, f"run_{a}_{b}")
         cmd = [args.bin, "run", d, "--dataset", "tum", "--threads", "single", "--quiet", "--out", run, "--force"]
         if args.config:
@@ -138,7 +145,7 @@ def main():
         if any(x is None for x in g):
             sys.exit(f"pair {spec}: a frame lies outside the ground truth")
         rel_e = np.linalg.inv(e[0]) @ e[1]
-        rel_g = np.linalg.inv(g[0]) @ g[1]
+        rel_g = np.eye(4) if args.self_pairs else np.linalg.inv(g[0]) @ g[1]
         err = np.linalg.inv(rel_g) @ rel_e
         t_cm, r_deg = 100 * np.linalg.norm(err[:3, 3]), rotation_deg(err)
         errors.append((t_cm, r_deg))

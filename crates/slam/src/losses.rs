@@ -27,13 +27,27 @@ pub enum DepthResidual {
     /// The paper's Eq. 13, `E_d = opacity * |D_render - D_gt|_1`: weighted by the rendered
     /// opacity wherever the target depth is valid and the render not empty.
     OpacityWeighted,
+    /// The rendered surface's depth, `D_render / opacity` (the expected depth normalised by
+    /// the accumulated opacity), against the measured one where the opacity exceeds
+    /// `tracking.depth_opacity_min`. The unnormalised depth of an opacity below 1 is short of
+    /// the surface by `(1 - opacity) D`, which pulls a pose away from the scene (a map
+    /// young keyframes have not made opaque yet; see [`normalised_depth`]).
+    Normalised,
+}
+
+/// The normalised depth `D / o` of a pixel and the factors of its derivative:
+/// `d(D / o) = (dD - (D / o) do) / o`, returned as `(D / o, 1 / o)`. `o` must be positive.
+#[inline]
+pub fn normalised_depth(depth: f32, opacity: f32) -> (f32, f32) {
+    let inv = 1.0 / opacity;
+    (depth * inv, inv)
 }
 
 impl DepthResidual {
     /// The opacity a pixel's render must exceed for a depth residual, given the configured one.
     pub fn opacity_min(self, configured: f32) -> f32 {
         match self {
-            DepthResidual::OpacityMask => configured,
+            DepthResidual::OpacityMask | DepthResidual::Normalised => configured,
             DepthResidual::OpacityWeighted => 0.0,
         }
     }
@@ -41,7 +55,7 @@ impl DepthResidual {
     /// The weight of a depth residual at rendered opacity `o`.
     pub fn weight(self, o: f32) -> f32 {
         match self {
-            DepthResidual::OpacityMask => 1.0,
+            DepthResidual::OpacityMask | DepthResidual::Normalised => 1.0,
             DepthResidual::OpacityWeighted => o,
         }
     }
@@ -184,12 +198,23 @@ pub fn photometric_depth_loss(render: Rendered, target: LossTarget, w: &LossWeig
                 if let Some(td) = target_depth
                     && valid(i, td)
                 {
-                    let r = depth[i] - td[i];
                     let o = w.depth.weight(opacity[i]);
-                    *loss += (sd * o * r.abs()) as f64;
-                    *dd = sd * o * r.signum();
-                    if w.depth == DepthResidual::OpacityWeighted {
-                        *dop += sd * r.abs();
+                    match w.depth {
+                        DepthResidual::Normalised => {
+                            let (surface, inv) = normalised_depth(depth[i], opacity[i]);
+                            let r = surface - td[i];
+                            *loss += (sd * r.abs()) as f64;
+                            *dd = sd * r.signum() * inv;
+                            *dop -= sd * r.signum() * surface * inv;
+                        }
+                        DepthResidual::OpacityMask | DepthResidual::OpacityWeighted => {
+                            let r = depth[i] - td[i];
+                            *loss += (sd * o * r.abs()) as f64;
+                            *dd = sd * o * r.signum();
+                            if w.depth == DepthResidual::OpacityWeighted {
+                                *dop += sd * r.abs();
+                            }
+                        }
                     }
                 }
             }
@@ -448,7 +473,7 @@ mod tests {
         // Pixels 0-2 below the 0.95 threshold, 3-5 above.
         let opacity = [0.3f32, 0.6, 0.9, 0.96, 0.98, 0.99];
         let mut failures = Vec::new();
-        for mode in [DepthResidual::OpacityMask, DepthResidual::OpacityWeighted] {
+        for mode in [DepthResidual::OpacityMask, DepthResidual::OpacityWeighted, DepthResidual::Normalised] {
             let w = LossWeights { color_weight: 0.9, opacity_weighted: true, depth_opacity_min: 0.95, depth: mode };
             let frame = LossTarget { rgb: &target, depth: Some(&target_depth), color_mask: None };
             let loss = |d: &[f32], o: &[f32]| photometric_depth_loss(Rendered { color: &color, depth: d, opacity: o }, frame, &w, &mut ImageGrads::default());
@@ -456,7 +481,7 @@ mod tests {
             photometric_depth_loss(Rendered { color: &color, depth: &depth, opacity: &opacity }, frame, &w, &mut g);
             let (dd, dop) = (&g.depth, &g.opacity);
             let counted = dd.iter().filter(|g| **g != 0.0).count();
-            let expected = if mode == DepthResidual::OpacityMask { 3 } else { 6 };
+            let expected = if mode == DepthResidual::OpacityWeighted { 6 } else { 3 };
             if counted != expected {
                 failures.push(format!("{mode:?}: {counted} depth residuals, expected {expected}"));
             }

@@ -30,10 +30,11 @@ fn slam(ds: &dyn Dataset, cfg: &SlamConfig) -> SlamOutput {
     run(ds, CpuRasterizer::new, PolicyRegistry::default().build(&cfg.keyframes).unwrap(), &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap()
 }
 
-/// Keyframe ATE bound (m): the preset measured 0.50 cm here (dev-2c-epyc, AVX2; every frame
-/// tracked, every one an information keyframe), the settings before 3.11 cm (6 of 8 frames
-/// tracked, 2 information keyframes; 1.73 cm with the coverage trigger alone, 0.86 cm with
-/// the lower motion threshold alone); the bound leaves room for other SIMD paths.
+/// Keyframe ATE bound (m): the preset measured 0.54 cm here (dev-2c-epyc, AVX2; every frame
+/// tracked, 7 of 8 information keyframes; 0.50 cm with `mapping.optimised_poses = 3`, the
+/// preset before 2026-12-25), the settings before 13.46 cm (7 of 8 frames tracked, 2
+/// information keyframes; with 3 optimised poses 7.89 cm, and 3.11 cm in 2026-12-23's code);
+/// the bound leaves room for other SIMD paths.
 const ATE_BOUND_M: f64 = 0.01;
 
 #[test]

@@ -523,7 +523,7 @@ mod tests {
         let partial = SlamConfig::from_toml("mode = \"mono\"\n[tracking]\niterations = 7\n").unwrap();
         assert_eq!(partial.mode, Mode::Mono);
         assert_eq!(partial.tracking.iterations, 7);
-        assert_eq!(partial.mapping, SlamConfig::tum().mapping);
+        assert_eq!(partial.mapping, SlamConfig::tum_mono().mapping);
         assert_eq!((partial.input.downscale, partial.mapping.iterations), (2, TUM_MAPPING_ITERATIONS));
         assert!(SlamConfig::from_toml("[tracking]\niteration = 7\n").is_err());
     }

@@ -90,6 +90,16 @@ const TUM_FINAL_ITERATIONS: usize = 400;
 /// See [`TUM_FINAL_ITERATIONS`]: `mapping.final_densify_fraction` and `final_mask_fraction`.
 const TUM_FINAL_FRACTION: f32 = 0.25;
 
+/// Window keyframes whose poses the `tum` preset's mapping optimises with the map
+/// (`mapping.optimised_poses`): none, tracking's poses stand. A keyframe's pose optimised
+/// against Gaussians it has just grown (40 iterations, not yet fit) drifts: a real fr1_rpy
+/// frame tracked against a one-keyframe map of itself came back 0.4-0.65 cm off with 3 (0.06-
+/// 0.08 cm with none), a synthetic one 1.3 cm (towards the zoom-out an under-fit, blurry map
+/// prefers). On the whole fr1_rpy none gave 2.12 cm keyframe ATE against 2.22 (all frames
+/// 1.98 against 2.11 cm), the same PSNR, 1.23 against 1.27 fps (BENCHMARKS.md, "Mapping's pose
+/// optimisation on young Gaussians").
+const TUM_OPTIMISED_POSES: usize = 0;
+
 /// The `tum` preset's jump bounds per frame since the previous tracked frame
 /// (`tracking.max_correction_*_per_frame`): a hand-held Kinect at 30 Hz corrects the motion
 /// model by a few degrees and centimetres a frame; on fr1_rpy the default tracker's undetected
@@ -125,6 +135,7 @@ impl SlamConfig {
             keyframes: KeyframeConfig { policy: KeyframePolicyConfig::Dual(DualConfig { motion_threshold: 0.75, ..DualConfig::default() }), ..KeyframeConfig::default() },
             mapping: MappingConfig {
                 iterations: TUM_MAPPING_ITERATIONS,
+                optimised_poses: TUM_OPTIMISED_POSES,
                 max_gaussians: TUM_MAX_GAUSSIANS,
                 final_iterations: TUM_FINAL_ITERATIONS,
                 final_densify_fraction: TUM_FINAL_FRACTION,
@@ -145,6 +156,9 @@ impl SlamConfig {
         let mut c = Self::tum();
         c.mode = Mode::Mono;
         c.tracking.still_start = StillStart::Never;
+        // Not measured monocularly: the window's poses as before (the map's depth comes from
+        // the keyframes' stereo there).
+        c.mapping.optimised_poses = MappingConfig::default().optimised_poses;
         c
     }
 
@@ -156,6 +170,7 @@ impl SlamConfig {
         c.input.downscale = 1;
         c.mapping.iterations = MappingConfig::default().iterations;
         c.mapping.max_gaussians = MappingConfig::default().max_gaussians;
+        c.mapping.optimised_poses = MappingConfig::default().optimised_poses;
         let defaults = MappingConfig::default();
         (c.mapping.final_iterations, c.mapping.final_densify_fraction, c.mapping.final_mask_fraction) =
             (defaults.final_iterations, defaults.final_densify_fraction, defaults.final_mask_fraction);

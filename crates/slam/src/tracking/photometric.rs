@@ -4,7 +4,7 @@
 
 use super::TrackScratch;
 use super::pyramid::FrameLevel;
-use crate::losses::{has_depth_residual, residual_scales};
+use crate::losses::{DepthResidual, has_depth_residual, normalised_depth, residual_scales};
 use crate::solve::{NormalEquations, PixelSums, PoseProblem, huber};
 use crate::{SlamError, TrackingConfig};
 use motiongs_core::{GaussianCloud, Rasterizer, RenderOutput, Se3, View};
@@ -85,8 +85,15 @@ pub(super) fn normal_equations<R: Rasterizer>(
                 && depth_valid[i]
             {
                 let k = depth_noise.scale(td[i]);
-                let r = k * (out.depth[i] - td[i]);
-                let d = &jac.depth[i];
+                let (value, d) = match depth_weighting {
+                    DepthResidual::Normalised => {
+                        let (surface, inv) = normalised_depth(out.depth[i], out.opacity[i]);
+                        let (dd, dop) = (&jac.depth[i], &jac.opacity[i]);
+                        (surface, std::array::from_fn::<f32, 6, _>(|j| (dd[j] - surface * dop[j]) * inv))
+                    }
+                    DepthResidual::OpacityMask | DepthResidual::OpacityWeighted => (out.depth[i], jac.depth[i]),
+                };
+                let r = k * (value - td[i]);
                 let row = [k * d[0], k * d[1], k * d[2], k * d[3], k * d[4], k * d[5], 0.0, 0.0];
                 sums.add(&row, r, sd * depth_weighting.weight(out.opacity[i]), hd);
             }
@@ -124,7 +131,11 @@ fn cost_at_weights(weights: &Linearisation, out: &RenderOutput, level: &FrameLev
             && weights.depth_valid[i]
         {
             // A pixel valid before but not rendered now counts at least the threshold.
-            let r = cfg.depth_noise.scale(td[i]) * (out.depth[i] - td[i]);
+            let value = match cfg.depth_residual {
+                DepthResidual::Normalised => normalised_depth(out.depth[i], out.opacity[i]).0,
+                DepthResidual::OpacityMask | DepthResidual::OpacityWeighted => out.depth[i],
+            };
+            let r = cfg.depth_noise.scale(td[i]) * (value - td[i]);
             let r = if r.is_finite() { r } else { hd };
             cost += weights.depth_scale * cfg.depth_residual.weight(weights.opacity[i]) * huber(r, hd).0;
         }
@@ -206,5 +217,43 @@ mod tests {
         let with_jacobians = normal_equations(&mut raster, &cloud, level, &v(other), expo, &cfg, &mut s).unwrap().unwrap();
         assert_eq!(plain.to_bits(), with_jacobians.cost_at_previous_weights().to_bits(), "{plain} against {}", with_jacobians.cost_at_previous_weights());
         assert!(plain != same, "the test needs two different poses");
+    }
+
+    /// The depth rows of the normal equations are the derivative of the robust cost: `J^T W r`
+    /// against central differences of the cost at fixed weights (the linearisation's opacity
+    /// and depth-valid pixels), for the unnormalised and the normalised depth (whose Jacobian
+    /// is `(dD - (D / o) do) / o`), on the smooth cutoff. Depth only (`color_weight = 0`),
+    /// the twist perturbed in the tangent space. A normalised Jacobian without its opacity term or its
+    /// `1 / o`, or with the unnormalised value, fails it.
+    #[test]
+    fn depth_rows_match_central_differences_of_the_cost() {
+        let (cloud, pyramid, truth, view) = super::super::align::tests::scene();
+        // The coarsest level (40x30) keeps the smooth cutoff's every-Gaussian-every-pixel renders short.
+        let level = pyramid.levels.last().unwrap();
+        let at = Se3::exp([0.004, -0.003, 0.002, 0.002, -0.003, 0.001]) * truth;
+        let mut raster = CpuRasterizer::new();
+        let options = motiongs_core::RenderOptions { cutoff: motiongs_core::Cutoff::Smooth, ..view.options };
+        let v = |pose| View { camera_from_world: pose, intrinsics: level.intrinsics, options, ..view };
+        let mut failures = Vec::new();
+        for mode in [DepthResidual::OpacityMask, DepthResidual::Normalised] {
+            let mut cfg = crate::SlamConfig::synthetic().tracking;
+            (cfg.color_weight, cfg.depth_residual, cfg.huber_depth) = (0.0, mode, 0.05);
+            let mut s = TrackScratch::default();
+            let g = normal_equations(&mut raster, &cloud, level, &v(at), [0.0; 2], &cfg, &mut s).unwrap().unwrap().gradient();
+            s.accept_linearisation();
+            let h = 1e-4;
+            for k in 0..6 {
+                let mut e = [0.0; 6];
+                e[k] = h;
+                let plus = candidate_cost(&mut raster, &cloud, level, &v(Se3::exp(e) * at), [0.0; 2], &cfg, &mut s).unwrap();
+                e[k] = -h;
+                let minus = candidate_cost(&mut raster, &cloud, level, &v(Se3::exp(e) * at), [0.0; 2], &cfg, &mut s).unwrap();
+                let fd = (plus - minus) / (2.0 * h);
+                if (fd - g[k]).abs() > 0.01 * fd.abs().max(g[k].abs()) + 1e-4 {
+                    failures.push(format!("{mode:?} twist {k}: {} against {fd}", g[k]));
+                }
+            }
+        }
+        assert!(failures.is_empty(), "{failures:?}");
     }
 }
