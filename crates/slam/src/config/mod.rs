@@ -238,8 +238,10 @@ pub struct TrackingConfig {
     /// Depth residuals only where the rendered opacity exceeds this.
     pub depth_opacity_min: f32,
     /// Weighting of the depth residual: `opacity-mask` (MonoGS, the default: unweighted where
-    /// the rendered opacity exceeds `depth_opacity_min`) or `opacity-weighted` (the paper's
-    /// Eq. 13; see `docs/paper.md`).
+    /// the rendered opacity exceeds `depth_opacity_min`), `opacity-weighted` (the paper's
+    /// Eq. 13; see `docs/paper.md`) or `normalised` (the rendered depth over the rendered
+    /// opacity, where it exceeds `depth_opacity_min`: the surface's depth, not short of it
+    /// where the map is not yet opaque; worse on fr1_rpy, BENCHMARKS.md).
     pub depth_residual: crate::losses::DepthResidual,
     /// Noise model of the measured depth for the Gauss-Newton solver's depth residuals:
     /// `uniform` (every residual in metres) or `kinect` (in units of Kinect v1's axial noise,
