@@ -95,7 +95,10 @@ def make_pair(seq, out, a, b, rgb, depth, self_pair=False):
     os.makedirs(os.path.join(d, "depth"))
     rgb_lines, depth_lines = [], []
     depth_stamps = np.array([float(r[0]) for r in depth])
-    nearest = lambda i: depth[int(np.argmin(np.abs(depth_stamps - float(rgb[i][0]))))]
+
+    def nearest(i):
+        return depth[int(np.argmin(np.abs(depth_stamps - float(rgb[i][0]))))]
+
     for i in (a, b):
         t, f = rgb[i][0], rgb[i][1]
         dt, df = nearest(i)

@@ -52,6 +52,16 @@ impl DepthResidual {
         }
     }
 
+    /// The rendered depth a residual compares with the measured one: the expected depth, or
+    /// for [`DepthResidual::Normalised`] the expected depth over the opacity `o`.
+    #[inline]
+    pub fn rendered_depth(self, depth: f32, o: f32) -> f32 {
+        match self {
+            DepthResidual::Normalised => normalised_depth(depth, o).0,
+            DepthResidual::OpacityMask | DepthResidual::OpacityWeighted => depth,
+        }
+    }
+
     /// The weight of a depth residual at rendered opacity `o`.
     pub fn weight(self, o: f32) -> f32 {
         match self {

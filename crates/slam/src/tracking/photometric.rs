@@ -131,11 +131,7 @@ fn cost_at_weights(weights: &Linearisation, out: &RenderOutput, level: &FrameLev
             && weights.depth_valid[i]
         {
             // A pixel valid before but not rendered now counts at least the threshold.
-            let value = match cfg.depth_residual {
-                DepthResidual::Normalised => normalised_depth(out.depth[i], out.opacity[i]).0,
-                DepthResidual::OpacityMask | DepthResidual::OpacityWeighted => out.depth[i],
-            };
-            let r = cfg.depth_noise.scale(td[i]) * (value - td[i]);
+            let r = cfg.depth_noise.scale(td[i]) * (cfg.depth_residual.rendered_depth(out.depth[i], out.opacity[i]) - td[i]);
             let r = if r.is_finite() { r } else { hd };
             cost += weights.depth_scale * cfg.depth_residual.weight(weights.opacity[i]) * huber(r, hd).0;
         }
