@@ -992,6 +992,44 @@ fn rerun_recording_holds_poses_images_and_map_updates() {
     assert!(blueprint, "the recording carries a blueprint");
 }
 
+/// With the loop-closure stage on, every candidate's event is a text entry under `/loops`
+/// (each in `metrics.json`'s `loop_closure.events`). Run with `cargo test -p motiongs-cli
+/// --release --features rerun`.
+#[cfg(feature = "rerun")]
+#[test]
+fn rerun_recording_holds_the_loop_events() {
+    use rerun::log::{Chunk, LogMsg};
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("seq");
+    let o = motiongs(&["synth", "--out", seq.to_str().unwrap(), "--frames", "30", "--width", "64", "--height", "48"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = dir.path().join("loop.toml");
+    // Every keyframe five frames older a candidate: events whatever verification makes of them.
+    let toml = "[tracking]\niterations = 4\n[mapping]\niterations = 2\nfinal_iterations = 2\n[loop]\nenabled = \"on\"\nmin_frame_gap = 5\nmin_similarity = -1.0\nmax_candidates = 2\n";
+    std::fs::write(&cfg, toml).unwrap();
+    let (out, rrd) = (dir.path().join("out"), dir.path().join("run.rrd"));
+    let mut args = run_args(&seq, &cfg, &out);
+    args.extend(["--rerun", rrd.to_str().unwrap()]);
+    let o = motiongs(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    let events = m["loop_closure"]["events"].as_array().unwrap().len();
+    assert!(events > 0, "no candidate: the test tests nothing: {}", m["loop_closure"]);
+    let reader = std::io::BufReader::new(std::fs::File::open(&rrd).unwrap());
+    let mut rows = 0;
+    for msg in rerun::external::re_log_encoding::Decoder::<LogMsg>::decode_eager(reader).unwrap() {
+        if let LogMsg::ArrowMsg(store, arrow) = &msg.unwrap()
+            && store.is_recording()
+        {
+            let chunk = Chunk::from_arrow_msg(arrow).unwrap();
+            if chunk.entity_path().to_string() == "/loops" {
+                rows += chunk.num_rows();
+            }
+        }
+    }
+    assert_eq!(rows, events, "one text entry per loop event");
+}
+
 fn lpips_fixture(name: &str) -> String {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../features/tests/fixtures/lpips").join(name).to_string_lossy().into_owned()
 }

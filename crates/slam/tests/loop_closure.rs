@@ -4,12 +4,42 @@
 
 use motiongs_core::{CameraPath, Dataset, InMemoryDataset, SyntheticConfig, ply};
 use motiongs_raster_cpu::CpuRasterizer;
-use motiongs_slam::loop_closure::LoopOutcome;
-use motiongs_slam::{LoopStage, PolicyRegistry, SlamConfig, SlamOutput, Threads, run};
+use motiongs_slam::loop_closure::{LoopEvent, LoopOutcome};
+use motiongs_slam::{FrameReport, KeyframeDecision, LoopStage, PolicyRegistry, RunObserver, Session, SlamConfig, SlamOutput, Threads, run, try_run};
 
 fn slam(seq: &InMemoryDataset, cfg: &SlamConfig) -> SlamOutput {
     let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
     run(seq, CpuRasterizer::new, policy, &cfg.clone().validated().unwrap(), &mut |_| {}).unwrap()
+}
+
+/// Every frame report's loop events, with the report's frame and whether it was an information
+/// keyframe.
+#[derive(Default)]
+struct ReportedEvents(Vec<(usize, bool, LoopEvent)>);
+
+impl RunObserver<CpuRasterizer> for ReportedEvents {
+    fn frame_done(&mut self, report: &FrameReport, _session: &mut Session<CpuRasterizer>) {
+        let information = matches!(report.keyframe, KeyframeDecision::Information { .. });
+        self.0.extend(report.loop_events.iter().map(|e| (report.frame, information, e.clone())));
+    }
+}
+
+/// [`slam`] with the loop events of the frame reports.
+fn slam_reporting(seq: &InMemoryDataset, cfg: &SlamConfig) -> (SlamOutput, ReportedEvents) {
+    let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
+    let mut reported = ReportedEvents::default();
+    let make = || Ok::<_, std::convert::Infallible>(CpuRasterizer::new());
+    let out = try_run(seq, make, policy, &cfg.clone().validated().unwrap(), &mut reported, &|| false).unwrap();
+    (out, reported)
+}
+
+/// Tracking waits for each keyframe's map (the default schedule): every event of the metrics
+/// is in the report of the keyframe that queried, once, in order.
+fn assert_reported_at_their_keyframes(out: &SlamOutput, reported: &ReportedEvents) {
+    let events: Vec<&LoopEvent> = reported.0.iter().map(|(_, _, e)| e).collect();
+    assert_eq!(events, out.metrics.loop_closure.events.iter().collect::<Vec<_>>(), "the reports' events are the metrics' events");
+    let misplaced: Vec<_> = reported.0.iter().filter(|(frame, information, e)| !(*information && *frame == e.frame)).collect();
+    assert!(misplaced.is_empty(), "events reported away from their keyframe: {misplaced:#?}");
 }
 
 /// The fraction of frame `older`'s depth pixels (every fourth column and row) that land on frame
@@ -62,7 +92,8 @@ fn every_verified_loop_is_true_and_none_hurts() {
     // Every older keyframe a candidate, the five most similar verified.
     cfg.loop_closure.min_similarity = -1.0;
     cfg.loop_closure.max_candidates = 5;
-    let out = slam(&seq, &cfg);
+    let (out, reported) = slam_reporting(&seq, &cfg);
+    assert_reported_at_their_keyframes(&out, &reported);
     let stats = &out.metrics.loop_closure;
     assert!(stats.enabled);
     assert_eq!(stats.queries, out.information_keyframes.len());
@@ -97,7 +128,8 @@ fn a_revisit_closes_a_loop_and_threads_agree() {
     let ate = |o: &SlamOutput| o.metrics.ate_keyframes_m.unwrap();
     assert!(ate(&on) <= ate(&off) + 1e-3, "keyframe ATE {} m with the stage, {} m without", ate(&on), ate(&off));
 
-    let dual = slam(&seq, &SlamConfig { threads: Threads::Dual, ..config(LoopStage::On) });
+    let (dual, reported) = slam_reporting(&seq, &SlamConfig { threads: Threads::Dual, ..config(LoopStage::On) });
+    assert_reported_at_their_keyframes(&dual, &reported);
     assert_eq!(on.trajectory.to_tum(), dual.trajectory.to_tum());
     assert_eq!(ply::encode_ply(&on.map), ply::encode_ply(&dual.map));
     assert_eq!(on.metrics.loop_closure.events, dual.metrics.loop_closure.events);

@@ -3,8 +3,9 @@
 use super::Sink;
 use anyhow::{Context, Result};
 use motiongs_core::{Frame, Intrinsics, RenderOutput, RgbImage, SH_C0, Se3};
+use motiongs_slam::loop_closure::LoopOutcome;
 use motiongs_slam::{FrameReport, KeyframeDecision, Session};
-use rerun::blueprint::{Blueprint, BlueprintActivation, Horizontal, Spatial2DView, Spatial3DView, Vertical};
+use rerun::blueprint::{Blueprint, BlueprintActivation, Horizontal, Spatial2DView, Spatial3DView, TextLogView, Vertical};
 
 /// Application id of the recordings.
 pub const APPLICATION_ID: &str = "motiongs";
@@ -51,6 +52,7 @@ impl Recorder {
             Vertical::new([
                 Spatial2DView::new("input").with_origin("/world/camera/image").into(),
                 Spatial2DView::new("rendered").with_origin("/rendered").into(),
+                TextLogView::new("loop closure").with_origin("/loops").into(),
             ])
             .into(),
         ])
@@ -70,13 +72,27 @@ impl Recorder {
         Ok(())
     }
 
-    /// What the session did: the pose and trajectory of a tracked frame; at an information
-    /// keyframe also the rendered image and depth and the map's centres.
+    /// What the session did: the pose and trajectory of a tracked frame, its loop-closure
+    /// events; at an information keyframe also the rendered image and depth and the map's
+    /// centres.
     pub fn frame_done<R: motiongs_core::Rasterizer + Send + 'static>(&mut self, report: &FrameReport, session: &mut Session<R>) -> Result<()> {
         let Some(world_from_camera) = report.world_from_camera else { return Ok(()) };
         self.rec.log("world/camera", &transform(&world_from_camera))?;
-        let t = world_from_camera.translation;
-        self.trajectory.push([t.x as f32, t.y as f32, t.z as f32]);
+        let mut closed = false;
+        for event in &report.loop_events {
+            let verified = matches!(event.outcome, LoopOutcome::Verified { .. });
+            closed |= verified;
+            let level = if verified { rerun::TextLogLevel::INFO } else { rerun::TextLogLevel::DEBUG };
+            self.rec.log("loops", &rerun::TextLog::new(event.to_string()).with_level(level))?;
+        }
+        if closed {
+            // The loop moved the tracked poses: the trajectory so far as corrected (this
+            // frame's pose included).
+            self.trajectory = session.trajectory().poses.iter().map(|p| p.translation.as_vec3().to_array()).collect();
+        } else {
+            let t = world_from_camera.translation;
+            self.trajectory.push([t.x as f32, t.y as f32, t.z as f32]);
+        }
         self.rec.log("world/trajectory", &rerun::LineStrips3D::new([self.trajectory.clone()]).with_colors([rerun::Color::from_rgb(230, 60, 40)]))?;
         if !matches!(report.keyframe, KeyframeDecision::Information { .. }) {
             return Ok(());

@@ -68,6 +68,26 @@ pub struct LoopEvent {
     pub outcome: LoopOutcome,
 }
 
+impl std::fmt::Display for LoopEvent {
+    /// One line: `keyframe 412 against 35 (similarity 0.82): verified, ...`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "keyframe {} against {} (similarity {:.2}): ", self.frame, self.candidate_frame, self.similarity)?;
+        match self.outcome {
+            LoopOutcome::Verified { overlap, inliers, correction_translation_m, correction_rotation_deg, graph_weight } => write!(
+                f,
+                "verified (overlap {overlap:.2}, inliers {inliers:.2}), the keyframe moved {:.2} cm and {correction_rotation_deg:.2} deg, graph weight {graph_weight:.2}",
+                100.0 * correction_translation_m
+            ),
+            LoopOutcome::NoAlignment => write!(f, "rejected: no alignment (too little of the candidate's depth)"),
+            LoopOutcome::LittleOverlap { overlap } => write!(f, "rejected: overlap {overlap:.2}"),
+            LoopOutcome::FewInliers { overlap, inliers } => write!(f, "rejected: inliers {inliers:.2} (overlap {overlap:.2})"),
+            LoopOutcome::LargeCorrection { translation_m, rotation_deg } => {
+                write!(f, "rejected: it would move the keyframe {:.1} cm and {rotation_deg:.1} deg", 100.0 * translation_m)
+            }
+        }
+    }
+}
+
 /// The stage's counters and events, in `metrics.json` (`loop_closure`).
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct LoopStats {
@@ -114,13 +134,15 @@ pub(crate) struct LoopCloser {
     /// id is at most its own.
     first_ids: Vec<u32>,
     stats: LoopStats,
+    /// How many of `stats.events` [`LoopCloser::take_new_events`] has handed out.
+    events_taken: usize,
 }
 
 impl LoopCloser {
     /// The stage with its settings and the tracker's (the verification aligns as tracking does).
     pub(crate) fn new(cfg: LoopConfig, tracking: TrackingConfig) -> Self {
         let stats = LoopStats { enabled: true, ..LoopStats::default() };
-        Self { cfg, tracking, net: GradientFeatures::default(), features: FeatureMap::default(), index: PlaceIndex::new(), verifier: Verifier::default(), loops: Vec::new(), first_ids: Vec::new(), stats }
+        Self { cfg, tracking, net: GradientFeatures::default(), features: FeatureMap::default(), index: PlaceIndex::new(), verifier: Verifier::default(), loops: Vec::new(), first_ids: Vec::new(), stats, events_taken: 0 }
     }
 
     /// Forgets the keyframes (the map was discarded); the counters go on.
@@ -144,6 +166,13 @@ impl LoopCloser {
     /// The counters and events.
     pub(crate) fn stats(&self) -> &LoopStats {
         &self.stats
+    }
+
+    /// The events since the last call, in order (every event once; they stay in the stats).
+    pub(crate) fn take_new_events(&mut self) -> Vec<LoopEvent> {
+        let new = self.stats.events[self.events_taken..].to_vec();
+        self.events_taken = self.stats.events.len();
+        new
     }
 
     /// Joint-optimisation iterations after a correction.

@@ -28,7 +28,7 @@
 
 use crate::losses::{DepthResidual, ImageGrads, LossTarget, LossWeights, Rendered, SsimScratch, photometric_depth_loss, scale_regulariser, ssim_loss_grad};
 use crate::solve::Adam;
-use crate::loop_closure::{LoopCloser, LoopStats};
+use crate::loop_closure::{LoopCloser, LoopEvent, LoopStats};
 use crate::{LoopConfig, MappingConfig, Mode, SlamError, TrackingConfig};
 use motiongs_core::{
     DepthImage, GaussianAdam, GaussianCloud, GaussianGrads, Intrinsics, LearningRates, MaskMode, Optimizer,
@@ -227,6 +227,12 @@ impl<R: Rasterizer> Mapper<R> {
     /// first, each with every keyframe in order.
     pub fn take_corrections(&mut self) -> Vec<Vec<KeyframeCorrection>> {
         std::mem::take(&mut self.corrections)
+    }
+
+    /// The loop-closure stage's events since the last call, in order (each also stays in
+    /// [`Mapper::loop_stats`]); none when the stage does not run.
+    pub fn take_loop_events(&mut self) -> Vec<LoopEvent> {
+        self.loops.as_mut().map(LoopCloser::take_new_events).unwrap_or_default()
     }
 
     /// Discards the map and every keyframe (a monocular re-initialisation): the next keyframe

@@ -2,6 +2,7 @@
 
 use super::track::TrackedPoses;
 use crate::{SlamError, Threads};
+use crate::loop_closure::LoopEvent;
 use crate::mapping::{Keyframe, KeyframeCorrection, Mapper};
 use motiongs_core::{GaussianCloud, MaskMode, Rasterizer, Se3};
 use std::collections::VecDeque;
@@ -29,23 +30,26 @@ impl FromMapper {
 }
 
 /// What a publication moves in the tracked poses: the keyframes' refined poses and the loop
-/// closures since the previous publication (see [`Mapper::take_corrections`]).
+/// closures since the previous publication (see [`Mapper::take_corrections`]), with the
+/// loop-closure stage's events since then.
 struct PoseUpdate {
     poses: Vec<(usize, Se3)>,
     corrections: Vec<Vec<KeyframeCorrection>>,
+    loop_events: Vec<LoopEvent>,
 }
 
 impl PoseUpdate {
     fn of<R: Rasterizer>(mapper: &mut Mapper<R>) -> Self {
-        Self { poses: mapper.poses(), corrections: mapper.take_corrections() }
+        Self { poses: mapper.poses(), corrections: mapper.take_corrections(), loop_events: mapper.take_loop_events() }
     }
 
-    /// The refinements and loop corrections into `tracked`.
-    fn apply(&self, tracked: &mut TrackedPoses) {
+    /// The refinements and loop corrections into `tracked`, the events onto `events`.
+    fn apply(self, tracked: &mut TrackedPoses, events: &mut Vec<LoopEvent>) {
         tracked.refine(&self.poses);
         for closure in &self.corrections {
             tracked.follow_loop(closure);
         }
+        events.extend(self.loop_events);
     }
 }
 
@@ -62,6 +66,8 @@ pub(super) struct MappingHandle<R: Rasterizer + Send + 'static> {
     /// The newest map tracking has taken, unless it is the inline mapper's own cloud (empty
     /// then): from the mapping thread, or kept inline while tracking lags mapping.
     taken: GaussianCloud,
+    /// The loop-closure events of the maps taken since [`MappingHandle::take_loop_events`].
+    loop_events: Vec<LoopEvent>,
 }
 
 /// Where mapping runs: on the calling thread, or on its own.
@@ -88,7 +94,7 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
                 Runner::Thread { to, from, handle, pending: 0 }
             }
         };
-        Ok(Self { runner, published: VecDeque::new(), taken: empty_map() })
+        Ok(Self { runner, published: VecDeque::new(), taken: empty_map(), loop_events: Vec::new() })
     }
 
     /// Collects the maps the mapping thread has published since the last call (without taking
@@ -133,9 +139,9 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
                 if limit == 0 {
                     // The older maps' clouds are superseded; their refinements apply in order.
                     for published in self.published.drain(..) {
-                        published.update.apply(tracked);
+                        published.update.apply(tracked, &mut self.loop_events);
                     }
-                    PoseUpdate::of(mapper).apply(tracked);
+                    PoseUpdate::of(mapper).apply(tracked, &mut self.loop_events);
                     self.taken = empty_map();
                     *shared = true;
                     return Ok(());
@@ -171,10 +177,17 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
             }
         }
         for published in self.published.drain(..excess) {
-            published.update.apply(tracked);
+            published.update.apply(tracked, &mut self.loop_events);
             self.taken = published.cloud;
         }
         Ok(())
+    }
+
+    /// The loop-closure events of the maps taken since the last call, in order: a keyframe's
+    /// events arrive with its map, so at the frame that made it a keyframe when tracking waits
+    /// for each map (`mapping.max_keyframes_ahead = 0`), later otherwise.
+    pub(super) fn take_loop_events(&mut self) -> Vec<LoopEvent> {
+        std::mem::take(&mut self.loop_events)
     }
 
     /// Discards the map (a monocular re-initialisation): the maps still to come are waited for
@@ -202,7 +215,7 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
     /// map published into `tracked`, and gives back the mapper (its cloud is the newest map)
     /// and the seconds it spent mapping.
     pub(super) fn finish(self, tracked: &mut TrackedPoses) -> Result<(Mapper<R>, f64), SlamError> {
-        let Self { runner, mut published, .. } = self;
+        let Self { runner, mut published, mut loop_events, .. } = self;
         let (mut mapper, seconds) = match runner {
             Runner::Inline { mapper, seconds, .. } => (*mapper, seconds),
             Runner::Thread { to, from, handle, .. } => {
@@ -218,11 +231,12 @@ impl<R: Rasterizer + Send + 'static> MappingHandle<R> {
                 joined
             }
         };
+        // The events of maps no frame took are in the metrics (`loop_closure.events`) only.
         for p in published {
-            p.update.apply(tracked);
+            p.update.apply(tracked, &mut loop_events);
         }
         // Inline, the corrections of the keyframe submitted last are still the mapper's.
-        PoseUpdate::of(&mut mapper).apply(tracked);
+        PoseUpdate::of(&mut mapper).apply(tracked, &mut loop_events);
         Ok((mapper, seconds))
     }
 }

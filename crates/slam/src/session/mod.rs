@@ -406,6 +406,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         let newest = self.tracked.last().expect("just pushed");
         report.world_from_camera = Some(newest.camera_from_world.inverse());
         report.running_ate_m = self.tracked.running_ate();
+        report.loop_events = self.mapping.take_loop_events();
     }
 
     /// Ends the input, and returns the report of the newest frame where this changed what was

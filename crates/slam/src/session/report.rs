@@ -267,6 +267,13 @@ pub struct FrameReport {
     /// Running ATE RMSE (m) of the tracked poses so far against the ground truth given with
     /// [`Session::set_ground_truth`](super::Session::set_ground_truth), once enough poses match.
     pub running_ate_m: Option<f64>,
+    /// What the loop-closure stage made of the candidates of the keyframes whose maps tracking
+    /// took at this frame (`[loop] enabled = "on"`), in order; each is also in the run's
+    /// `loop_closure.events`. With `mapping.max_keyframes_ahead = 0` (the default) a
+    /// keyframe's events are in its own frame's report; with a lag, in the report of the frame
+    /// that took its map; those of keyframes whose maps no frame took (the last ones) are in
+    /// the metrics only. A verified loop has moved the trajectory before this report.
+    pub loop_events: Vec<crate::loop_closure::LoopEvent>,
 }
 
 impl FrameReport {
@@ -284,6 +291,7 @@ impl FrameReport {
             mapping_queue: 0,
             seconds: FrameSeconds::default(),
             running_ate_m: None,
+            loop_events: Vec::new(),
         }
     }
 }
