@@ -30,4 +30,14 @@ for r in "${runs[@]}"; do
     echo "== loop $r"
     python3 benchmarks/summarise.py "$out/$r/metrics.json" --row "loop $r"
     python3 benchmarks/summarise.py "$out/$r/metrics.json" | grep -E '^loop' || true
+    # PSNR, SSIM of the held-out frames of each lap (a lap is half the frames), from
+    # metrics.json's per-frame figures: the second lap's show a map doubled by drift.
+    python3 - "$out/$r/metrics.json" "$frames" <<'PY'
+import json, sys
+m = json.load(open(sys.argv[1]))
+half = int(sys.argv[2]) // 2
+for name, lap in (("first lap", [e for e in m["eval_per_frame"] if e["frame"] < half]), ("second lap", [e for e in m["eval_per_frame"] if e["frame"] >= half])):
+    if lap:
+        print(f"{name}: {len(lap)} frames, PSNR {sum(e['psnr_db'] for e in lap) / len(lap):.2f} dB, SSIM {sum(e['ssim'] for e in lap) / len(lap):.3f}")
+PY
 done

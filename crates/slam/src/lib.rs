@@ -146,7 +146,7 @@ pub use frame_issue::{DepthlessHandling, FrameIssue, FrameProblem, MIN_VALID_DEP
 pub use config::{DUAL_POLICY, DualConfig, EVERY_K_POLICY, EveryKConfig, FramePoses, InputConfig, KeyframeConfig, KeyframePolicyConfig, LoopConfig, LoopStage, MappingConfig, Mode, MotionModel, Preset, SlamConfig, Solver, StillStart, Threads, TrackingConfig, ValidConfig, WarmStart};
 pub use policy::{DualKeyframes, EveryK, KeyframeInfo, KeyframePolicy, MotionVerdict, PolicyRegistry, WindowDecision};
 pub use session::{
-    Completion, FrameReport, FrameSeconds, Finished, KeyframeDecision, LostSpan, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,
+    Completion, EvalFrame, FrameReport, FrameSeconds, Finished, KeyframeDecision, LostSpan, PerFrameFigures, Session, SlamMetrics, SlamOutput, StageTimes,
 };
 pub use system::{Progress, RunObserver, run, run_source, try_run};
 

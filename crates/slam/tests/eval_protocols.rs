@@ -39,6 +39,18 @@ fn each_protocol_renders_its_frames() {
         f.evaluate_with(&seq, protocol, None).unwrap();
         let m = &f.output.metrics;
         assert_eq!(m.eval_frames, frames, "{protocol:?}");
+        // The per-frame figures are the frames rendered, and their means the headline's.
+        assert_eq!(m.eval_per_frame.len(), frames, "{protocol:?}");
+        let mean_psnr = m.eval_per_frame.iter().map(|e| e.psnr_db).sum::<f64>() / frames as f64;
+        assert!((mean_psnr - m.psnr_db.unwrap()).abs() < 1e-9, "{protocol:?}: {mean_psnr} against {:?}", m.psnr_db);
+        let mean_ssim = m.eval_per_frame.iter().map(|e| e.ssim).sum::<f64>() / frames as f64;
+        assert!((mean_ssim - m.ssim.unwrap()).abs() < 1e-9, "{protocol:?}");
+        for e in &m.eval_per_frame {
+            assert_eq!(e.timestamp, seq.frames[e.frame].timestamp, "{protocol:?}: frame {} stamped as another", e.frame);
+            assert!(e.psnr_db.is_finite() && e.lpips.is_none(), "{e:?}");
+        }
+        let spread = m.eval_per_frame.iter().map(|e| e.psnr_db).fold(f64::NAN, f64::max) - m.eval_per_frame.iter().map(|e| e.psnr_db).fold(f64::NAN, f64::min);
+        assert!(frames < 2 || spread > 0.0, "{protocol:?}: every frame the same PSNR");
         assert_eq!(m.evaluation.protocol, protocol);
         assert!(m.psnr_db.is_some_and(f64::is_finite) && m.lpips.is_none() && m.lpips_source.contains("absent"), "{protocol:?}");
         // The information keyframes' ATE exists where there are enough of them to align.
@@ -58,6 +70,8 @@ fn lpips_is_reported_when_a_network_is_given() {
     let m = &f.output.metrics;
     assert!(m.eval_frames > 0);
     assert!(m.lpips.is_some_and(|v| v > 0.0 && v.is_finite()), "{:?}", m.lpips);
+    let mean = m.eval_per_frame.iter().map(|e| e.lpips.unwrap()).sum::<f64>() / m.eval_frames as f64;
+    assert!((mean - m.lpips.unwrap()).abs() < 1e-9, "{mean} against {:?}", m.lpips);
     assert_eq!(m.lpips_source, "seeded(5)");
 }
 

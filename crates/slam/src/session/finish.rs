@@ -1,7 +1,7 @@
 //! The end of a session: the final refinement, the trajectories and the metrics
 //! ([`Session::finish`]), and their evaluation against a dataset ([`Finished`]).
 
-use super::report::{Completion, LostSpan, PerFrameFigures, SlamMetrics, SlamOutput};
+use super::report::{Completion, EvalFrame, LostSpan, PerFrameFigures, SlamMetrics, SlamOutput};
 use super::track::Tracked;
 use super::Session;
 use crate::eval::PsnrPixels;
@@ -61,6 +61,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             lpips: None,
             lpips_source: NO_EVALUATION.into(),
             eval_frames: 0,
+            eval_per_frame: Vec::new(),
             evaluation: EvalProtocol::default().describe(),
             gaussians: mapper.cloud.len(),
             map_bytes: mapper.cloud.storage_bytes(),
@@ -243,7 +244,7 @@ impl<R: Rasterizer> Finished<R> {
         let out = &mut self.output;
         let m = &mut out.metrics;
         let k = dataset.camera();
-        let (mut psnr_sum, mut ssim_sum, mut lpips_sum, mut ne) = (0.0, 0.0, 0.0, 0usize);
+        m.eval_per_frame.clear();
         let mut render = RenderOutput::default();
         let pixels = protocol.psnr_pixels();
         for (e, &(i, pos)) in eval_ids.iter().enumerate() {
@@ -278,28 +279,30 @@ impl<R: Rasterizer> Finished<R> {
                     metrics::psnr(&rendered, &reference, None)?
                 }
             };
-            psnr_sum += psnr;
-            ssim_sum += metrics::ssim(&rendered, &reference)?.mean;
-            if let Some(lpips) = lpips.as_deref_mut() {
+            let ssim = metrics::ssim(&rendered, &reference)?.mean;
+            let lpips = match lpips.as_deref_mut() {
                 // LPIPS sees the render clamped to [0, 1], whatever PSNR and SSIM saw.
-                lpips_sum += if protocol.clamps() {
-                    lpips.distance(&rendered, &reference)?
-                } else {
+                Some(lpips) if protocol.clamps() => Some(lpips.distance(&rendered, &reference)?),
+                Some(lpips) => {
                     let mut clamped = rendered.clone();
                     clamp_unit(&mut clamped);
-                    lpips.distance(&clamped, &reference)?
-                };
-            }
-            ne += 1;
+                    Some(lpips.distance(&clamped, &reference)?)
+                }
+                None => None,
+            };
+            m.eval_per_frame.push(EvalFrame { frame: i, timestamp: frame.timestamp, psnr_db: psnr, ssim, lpips });
             if e % (eval_ids.len() / 3).max(1) == 0 && out.views.len() < 3 {
                 out.views.push((i, rendered, reference));
             }
         }
         m.degraded_frames.sort_by_key(|f| f.frame);
-        m.psnr_db = (ne > 0).then(|| psnr_sum / ne as f64);
-        m.ssim = (ne > 0).then(|| ssim_sum / ne as f64);
+        let per = &m.eval_per_frame;
+        let ne = per.len();
+        let mean = |x: f64| (ne > 0).then(|| x / ne as f64);
+        m.psnr_db = mean(per.iter().map(|f| f.psnr_db).sum());
+        m.ssim = mean(per.iter().map(|f| f.ssim).sum());
         (m.lpips, m.lpips_source) = match &lpips {
-            Some(l) => ((ne > 0).then(|| lpips_sum / ne as f64), l.source().to_string()),
+            Some(l) => (mean(per.iter().filter_map(|f| f.lpips).sum()), l.source().to_string()),
             None => (None, NO_LPIPS_WEIGHTS.into()),
         };
         m.eval_frames = ne;

@@ -39,7 +39,7 @@ mod track;
 mod verdict;
 
 pub use finish::Finished;
-pub use report::{Completion, FrameReport, FrameSeconds, KeyframeDecision, LostSpan, PerFrameFigures, SlamMetrics, SlamOutput, StageTimes};
+pub use report::{Completion, EvalFrame, FrameReport, FrameSeconds, KeyframeDecision, LostSpan, PerFrameFigures, SlamMetrics, SlamOutput, StageTimes};
 
 use crate::mapping::{Keyframe, Mapper};
 use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};

@@ -54,6 +54,21 @@ pub struct PerFrameFigures {
     pub mapping_queue_max: usize,
 }
 
+/// One evaluated frame's figures (`metrics.json`'s `eval_per_frame`), under the run's protocol.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalFrame {
+    /// The frame's index.
+    pub frame: usize,
+    /// Its timestamp (s).
+    pub timestamp: f64,
+    /// PSNR of the render at the frame's estimated pose (dB).
+    pub psnr_db: f64,
+    /// SSIM.
+    pub ssim: f64,
+    /// LPIPS, when a network was given.
+    pub lpips: Option<f64>,
+}
+
 /// What a run reports (written as `metrics.json`).
 #[derive(Debug, Clone, Serialize)]
 pub struct SlamMetrics {
@@ -112,6 +127,9 @@ pub struct SlamMetrics {
     pub lpips_source: String,
     /// Frames rendered for PSNR/SSIM (and LPIPS).
     pub eval_frames: usize,
+    /// Each of those frames' figures, in order (`psnr_db`, `ssim` and `lpips` are their means):
+    /// for figures over a part of a run (the second lap of a loop, a fast turn).
+    pub eval_per_frame: Vec<EvalFrame>,
     /// The evaluation protocol of the ATE and rendering figures.
     pub evaluation: EvalDescription,
     /// Gaussians in the final map.
