@@ -953,18 +953,12 @@ fn rerun_flags_without_the_feature_are_refused_with_the_way_to_build_it() {
     assert!(!rrd.exists() && !out.join("metrics.json").exists(), "nothing is written");
 }
 
-/// Run with `cargo test -p motiongs-cli --release --features rerun`.
+/// A recording read back with rerun's own decoder: rows per entity path of the recording
+/// store, and whether a blueprint came with it.
 #[cfg(feature = "rerun")]
-#[test]
-fn rerun_recording_holds_poses_images_and_map_updates() {
+fn recording_rows(rrd: &std::path::Path) -> (std::collections::BTreeMap<String, usize>, bool) {
     use rerun::log::{Chunk, LogMsg};
-    let dir = tempfile::tempdir().unwrap();
-    let (o, out, rrd) = run_recording(dir.path());
-    assert!(o.status.success(), "{}", stderr(&o));
-    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
-
-    // Read it back with rerun's own decoder: rows per entity path of the recording store.
-    let reader = std::io::BufReader::new(std::fs::File::open(&rrd).unwrap());
+    let reader = std::io::BufReader::new(std::fs::File::open(rrd).unwrap());
     let mut rows: std::collections::BTreeMap<String, usize> = Default::default();
     let mut blueprint = false;
     for msg in rerun::external::re_log_encoding::Decoder::<LogMsg>::decode_eager(reader).unwrap() {
@@ -978,6 +972,19 @@ fn rerun_recording_holds_poses_images_and_map_updates() {
             *rows.entry(chunk.entity_path().to_string()).or_default() += chunk.num_rows();
         }
     }
+    (rows, blueprint)
+}
+
+/// Run with `cargo test -p motiongs-cli --release --features rerun`.
+#[cfg(feature = "rerun")]
+#[test]
+fn rerun_recording_holds_poses_images_and_map_updates() {
+    let dir = tempfile::tempdir().unwrap();
+    let (o, out, rrd) = run_recording(dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+
+    let (rows, blueprint) = recording_rows(&rrd);
     let n = |path: &str| rows.get(path).copied().unwrap_or(0) as u64;
     let (frames, tracked, keyframes) =
         (m["frames"].as_u64().unwrap(), m["tracked_frames"].as_u64().unwrap(), m["information_keyframes"].as_u64().unwrap());
@@ -998,7 +1005,6 @@ fn rerun_recording_holds_poses_images_and_map_updates() {
 #[cfg(feature = "rerun")]
 #[test]
 fn rerun_recording_holds_the_loop_events() {
-    use rerun::log::{Chunk, LogMsg};
     let dir = tempfile::tempdir().unwrap();
     let seq = dir.path().join("seq");
     let o = motiongs(&["synth", "--out", seq.to_str().unwrap(), "--frames", "30", "--width", "64", "--height", "48"]);
@@ -1015,19 +1021,8 @@ fn rerun_recording_holds_the_loop_events() {
     let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
     let events = m["loop_closure"]["events"].as_array().unwrap().len();
     assert!(events > 0, "no candidate: the test tests nothing: {}", m["loop_closure"]);
-    let reader = std::io::BufReader::new(std::fs::File::open(&rrd).unwrap());
-    let mut rows = 0;
-    for msg in rerun::external::re_log_encoding::Decoder::<LogMsg>::decode_eager(reader).unwrap() {
-        if let LogMsg::ArrowMsg(store, arrow) = &msg.unwrap()
-            && store.is_recording()
-        {
-            let chunk = Chunk::from_arrow_msg(arrow).unwrap();
-            if chunk.entity_path().to_string() == "/loops" {
-                rows += chunk.num_rows();
-            }
-        }
-    }
-    assert_eq!(rows, events, "one text entry per loop event");
+    let (rows, _) = recording_rows(&rrd);
+    assert_eq!(rows.get("/loops").copied().unwrap_or(0), events, "one text entry per loop event: {rows:?}");
 }
 
 fn lpips_fixture(name: &str) -> String {
