@@ -393,4 +393,18 @@ mod tests {
         let (with, _) = pose_change(truth, mapper.keyframes.last().unwrap().camera_from_world);
         assert!(with < without / 3.0, "the newest keyframe {with} m from the truth, {without} m without the stage; {:#?}", stats.events);
     }
+
+    /// The one-line text of an event names both keyframes and the outcome with its figures in
+    /// the stated units (what the Rerun recording and logs show).
+    #[test]
+    fn an_event_reads_as_one_line_with_its_figures() {
+        let verified = LoopOutcome::Verified { overlap: 0.61, inliers: 0.83, correction_translation_m: 0.012, correction_rotation_deg: 0.3, graph_weight: 0.98 };
+        let text = LoopEvent { frame: 412, candidate_frame: 35, similarity: 0.82, outcome: verified }.to_string();
+        assert_eq!(text, "keyframe 412 against 35 (similarity 0.82): verified (overlap 0.61, inliers 0.83), the keyframe moved 1.20 cm and 0.30 deg, graph weight 0.98");
+        let large = LoopEvent { frame: 9, candidate_frame: 1, similarity: 0.7, outcome: LoopOutcome::LargeCorrection { translation_m: 0.25, rotation_deg: 12.0 } };
+        assert_eq!(large.to_string(), "keyframe 9 against 1 (similarity 0.70): rejected: it would move the keyframe 25.0 cm and 12.0 deg");
+        let few = LoopEvent { frame: 9, candidate_frame: 1, similarity: 0.7, outcome: LoopOutcome::FewInliers { overlap: 0.5, inliers: 0.4 } };
+        assert!(few.to_string().ends_with("rejected: inliers 0.40 (overlap 0.50)"), "{few}");
+        assert!(!text.contains('\n'), "one line");
+    }
 }

@@ -280,17 +280,17 @@ impl<R: Rasterizer> Finished<R> {
                 }
             };
             let ssim = metrics::ssim(&rendered, &reference)?.mean;
-            let lpips = match lpips.as_deref_mut() {
+            let distance = match lpips.as_deref_mut() {
                 // LPIPS sees the render clamped to [0, 1], whatever PSNR and SSIM saw.
-                Some(lpips) if protocol.clamps() => Some(lpips.distance(&rendered, &reference)?),
-                Some(lpips) => {
+                Some(net) if protocol.clamps() => Some(net.distance(&rendered, &reference)?),
+                Some(net) => {
                     let mut clamped = rendered.clone();
                     clamp_unit(&mut clamped);
-                    Some(lpips.distance(&clamped, &reference)?)
+                    Some(net.distance(&clamped, &reference)?)
                 }
                 None => None,
             };
-            m.eval_per_frame.push(EvalFrame { frame: i, timestamp: frame.timestamp, psnr_db: psnr, ssim, lpips });
+            m.eval_per_frame.push(EvalFrame { frame: i, timestamp: frame.timestamp, psnr_db: psnr, ssim, lpips: distance });
             if e % (eval_ids.len() / 3).max(1) == 0 && out.views.len() < 3 {
                 out.views.push((i, rendered, reference));
             }
