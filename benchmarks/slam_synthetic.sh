@@ -5,7 +5,7 @@
 # every-k; the paper-fidelity ablations of docs/paper.md: paper-pixels (tracking on all pixels),
 # paper-map-loss (mapping colour only), paper-scale (the global-mean scale regulariser),
 # paper-depth (opacity-weighted depth residual), paper-motion (the last motion applied once, the
-# default since 2026-12-16) and gap-motion (the motion scaled to the frame gap, the old default),
+# default 2026-12-16 to 12-25) and gap-motion (the motion scaled to the frame gap, the default),
 # and mono-adam, mono-paper-pixels, mono-paper-scale, mono-paper-motion (the same in monocular
 # mode); mono-seedN and rgbd-seedN run the defaults with `seed = N` (the random streams of the
 # bootstrap's RANSAC and of mapping), for the spread of a result rather than one draw.

@@ -158,12 +158,14 @@ pub enum WarmStart {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum MotionModel {
-    /// The motion between the last two motion keyframes, scaled to the frame gap (motion
-    /// keyframes are irregularly spaced).
-    ScaledToGap,
-    /// That motion applied once, as the paper states it (the default: not measurably worse
-    /// in the ablation of `docs/paper.md`).
+    /// The motion between the last two motion keyframes, scaled to the frame gap (the
+    /// default: motion keyframes are irregularly spaced). On the synthetic loop (320x240, 600
+    /// frames, 3.4 cm a frame) the motion applied once predicted a frame six frames after the
+    /// last ten centimetres short, the solve settled 12 cm off, and keyframe ATE was 1.77 cm
+    /// against 0.61 cm scaled (BENCHMARKS.md, "The motion model on a fast camera").
     #[default]
+    ScaledToGap,
+    /// That motion applied once, as the paper states it (Sec. III-B).
     LastMotion,
 }
 
@@ -247,8 +249,8 @@ pub struct TrackingConfig {
     /// `uniform` (every residual in metres) or `kinect` (in units of Kinect v1's axial noise,
     /// which grows with the square of the distance; unit weight at 1 m).
     pub depth_noise: crate::losses::DepthNoise,
-    /// Initial pose of a new motion keyframe: `last-motion` (the paper's, the default) or
-    /// `scaled-to-gap`.
+    /// Initial pose of a new motion keyframe: `scaled-to-gap` (the default) or `last-motion`
+    /// (the paper's).
     pub motion_model: MotionModel,
     /// A second start at the previous tracked frame's pose: `never` (the default), `after-gap`
     /// (when the motion filter skipped frames since it; the `tum` preset) or `always`.

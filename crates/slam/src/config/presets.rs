@@ -229,7 +229,7 @@ impl Default for TrackingConfig {
             depth_opacity_min: 0.95,
             depth_residual: crate::losses::DepthResidual::OpacityMask,
             depth_noise: crate::losses::DepthNoise::Uniform,
-            motion_model: MotionModel::LastMotion,
+            motion_model: MotionModel::ScaledToGap,
             still_start: StillStart::Never,
             gradient_mask: true,
             exposure: true,
