@@ -61,6 +61,10 @@ fn session_reproduces_the_pre_session_run_bit_for_bit() {
     // Tracking rendered the newest keyframe's map then (since 2026-12-17 it takes the map
     // `max_keyframes_ahead` keyframes back with either threading; the default 0 is then's).
     cfg.mapping.max_keyframes_ahead = 0;
+    // The motion applied once, as then (the default since 2026-12-25 scales it to the frame
+    // gap; here only the last frame, tracked at the end of the input 5 frames after the last
+    // motion keyframe where the others are 6 apart, would move).
+    cfg.tracking.motion_model = motiongs_slam::MotionModel::LastMotion;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
     let out = pool.install(|| {
         let policy = PolicyRegistry::default().build(&cfg.keyframes).unwrap();
