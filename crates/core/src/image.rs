@@ -168,6 +168,29 @@ impl RgbImage {
         })
     }
 
+    /// Sharpness: the mean squared central-difference gradient of the Rec. 601 luminance
+    /// over the interior pixels (Tenengrad without a threshold; per pixel `(L(x+1) - L(x-1))^2
+    /// + (L(y+1) - L(y-1))^2`). Motion blur lowers it, and so does a view of plain surfaces:
+    /// compare frames of one sequence by ratio. 0 for an image under 3x3.
+    pub fn sharpness(&self) -> f32 {
+        let (w, h) = (self.width as usize, self.height as usize);
+        if w < 3 || h < 3 {
+            return 0.0;
+        }
+        let luma = |i: usize| 0.299 * self.data[3 * i] + 0.587 * self.data[3 * i + 1] + 0.114 * self.data[3 * i + 2];
+        let mut sum = 0.0f64;
+        for y in 1..h - 1 {
+            let mut row = 0.0f32;
+            for x in 1..w - 1 {
+                let i = y * w + x;
+                let (gx, gy) = (luma(i + 1) - luma(i - 1), luma(i + w) - luma(i - w));
+                row += gx * gx + gy * gy;
+            }
+            sum += row as f64;
+        }
+        (sum / ((w - 2) * (h - 2)) as f64) as f32
+    }
+
     /// Luminance (Rec. 601 weights).
     pub fn to_gray(&self) -> GrayImage {
         let data = self.data.chunks_exact(3).map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]).collect();
@@ -438,6 +461,33 @@ mod tests {
         assert_eq!(d.get(0, 0), [0.5, 0.375, 0.625]);
         let depth = DepthImage::from_vec(2, 2, vec![1.0, 0.0, 3.0, f32::NAN]).unwrap();
         assert_eq!(depth.downsampled(2).get(0, 0), 2.0);
+    }
+
+    #[test]
+    fn sharpness_is_the_mean_squared_gradient_and_blur_lowers_it() {
+        // A horizontal ramp of luminance 0.1 a pixel (grey pixels): every interior pixel has
+        // gx = 0.2, gy = 0.
+        let ramp: Vec<f32> = (0..4 * 5).flat_map(|i| [0.1 * (i % 5) as f32; 3]).collect();
+        let ramp = RgbImage::from_vec(5, 4, ramp).unwrap();
+        assert!((ramp.sharpness() - 0.04).abs() < 1e-6, "{}", ramp.sharpness());
+        // Only the luminance counts, with Rec. 601 weights: a green ramp.
+        let green: Vec<f32> = (0..4 * 5).flat_map(|i| [0.0, 0.1 * (i % 5) as f32, 0.0]).collect();
+        let expected = (0.587f32 * 0.2).powi(2);
+        assert!((RgbImage::from_vec(5, 4, green).unwrap().sharpness() - expected).abs() < 1e-6);
+        // A checkerboard, and the same blurred horizontally by a 3-tap box.
+        let (w, h) = (16usize, 8usize);
+        let sharp: Vec<f32> = (0..w * h).flat_map(|i| [((i % w / 2 + i / w / 2) % 2) as f32; 3]).collect();
+        let blurred: Vec<f32> = (0..w * h)
+            .flat_map(|i| {
+                let (x, y) = (i % w, i / w);
+                let v = (x.saturating_sub(1)..=(x + 1).min(w - 1)).map(|xx| sharp[3 * (y * w + xx)]).sum::<f32>()
+                    / ((x + 1).min(w - 1) - x.saturating_sub(1) + 1) as f32;
+                [v; 3]
+            })
+            .collect();
+        let (s, b) = (RgbImage::from_vec(w as u32, h as u32, sharp).unwrap().sharpness(), RgbImage::from_vec(w as u32, h as u32, blurred).unwrap().sharpness());
+        assert!(b < 0.8 * s, "blurred {b} against sharp {s}");
+        assert_eq!(RgbImage::new(2, 5).sharpness(), 0.0);
     }
 
     #[test]

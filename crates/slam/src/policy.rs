@@ -9,7 +9,7 @@ use crate::{DUAL_POLICY, DualConfig, EVERY_K_POLICY, KeyframeConfig, KeyframePol
 use glam::DVec3;
 use motiongs_core::RgbImage;
 use motiongs_features::{DroidNet, FeatureNet, GradientFeatures, MotionFilter, MotionFilterConfig};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 
 /// What the policy knows of a tracked frame when deciding about the window.
 #[derive(Debug, Clone)]
@@ -90,12 +90,27 @@ pub fn overlap_coefficient(gi: &[u32], gj: &[u32]) -> f32 {
     if m == 0 { 0.0 } else { intersection_size(gi, gj) as f32 / m as f32 }
 }
 
+/// Frames before a candidate whose median sharpness the blur check of the dual policy
+/// compares it with (`keyframes.min_relative_sharpness`): half a second at 30 fps, longer than
+/// fr1_rpy's blurred runs (2-6 frames) and short enough for the scene to change little.
+pub const SHARPNESS_HISTORY: usize = 15;
+
+/// Information keyframes the blur check defers at most in a row: a view leaving the map
+/// cannot wait long for a sharp frame.
+pub const MAX_BLUR_DEFERRALS: usize = 3;
+
 /// The paper's dual keyframe strategy: the motion filter of `motiongs-features` picks motion
-/// keyframes; the information filter keeps the window.
+/// keyframes; the information filter keeps the window, optionally deferring motion-blurred
+/// frames (`keyframes.min_relative_sharpness`).
 pub struct DualKeyframes {
     motion: MotionFilter<Box<dyn FeatureNet>>,
     cfg: DualConfig,
     window_size: usize,
+    /// `(frame, sharpness)` of the newest frames the motion stage saw, oldest first (only
+    /// with the blur check on).
+    sharpness: VecDeque<(usize, f32)>,
+    /// Candidates the blur check deferred since the last one that entered the window.
+    deferred: usize,
 }
 
 impl DualKeyframes {
@@ -116,7 +131,20 @@ impl DualKeyframes {
             max_interval: cfg.max_motion_interval,
             ..MotionFilterConfig::default()
         };
-        Self { motion: MotionFilter::new(net, mf), cfg: cfg.clone(), window_size }
+        Self { motion: MotionFilter::new(net, mf), cfg: cfg.clone(), window_size, sharpness: VecDeque::new(), deferred: 0 }
+    }
+
+    /// Whether `frame` is blurred against the frames before it: its sharpness below
+    /// `min_relative_sharpness` times their median (false when unknown, or the check is off).
+    fn blurred(&self, frame: usize) -> bool {
+        let Some(&(_, own)) = self.sharpness.iter().find(|(f, _)| *f == frame) else { return false };
+        let mut before: Vec<f32> = self.sharpness.iter().filter(|(f, _)| *f < frame).map(|&(_, s)| s).collect();
+        if before.is_empty() {
+            return false;
+        }
+        let mid = before.len() / 2;
+        let median = *before.select_nth_unstable_by(mid, f32::total_cmp).1;
+        own < self.cfg.min_relative_sharpness * median
     }
 }
 
@@ -125,7 +153,13 @@ impl KeyframePolicy for DualKeyframes {
         DUAL_POLICY.into()
     }
 
-    fn motion_stage(&mut self, _frame: usize, rgb: &RgbImage) -> Result<MotionVerdict, SlamError> {
+    fn motion_stage(&mut self, frame: usize, rgb: &RgbImage) -> Result<MotionVerdict, SlamError> {
+        if self.cfg.min_relative_sharpness > 0.0 {
+            if self.sharpness.len() > SHARPNESS_HISTORY {
+                self.sharpness.pop_front();
+            }
+            self.sharpness.push_back((frame, rgb.sharpness()));
+        }
         let d = self.motion.process(rgb)?;
         Ok(MotionVerdict { track: d.is_keyframe, motion: d.motion })
     }
@@ -139,6 +173,11 @@ impl KeyframePolicy for DualKeyframes {
         if !(rc > self.cfg.rc_threshold || far || uncovered) {
             return WindowDecision::Skip;
         }
+        if self.deferred < MAX_BLUR_DEFERRALS && self.blurred(candidate.frame) {
+            self.deferred += 1;
+            return WindowDecision::Skip;
+        }
+        self.deferred = 0;
         // Removal: never the two newest (the candidate and the last member).
         let mut evict = Vec::new();
         let n = window.len();
@@ -278,6 +317,53 @@ mod tests {
             WindowDecision::Add { evict } => assert_eq!(evict, vec![5]),
             other => panic!("{other:?}"),
         }
+    }
+
+    /// A 64x48 checkerboard of 4-pixel cells, shifted by `shift` pixels, box-blurred
+    /// horizontally over `blur` pixels (1 = sharp).
+    fn board(shift: usize, blur: usize) -> RgbImage {
+        let (w, h) = (64usize, 48usize);
+        let cell = |x: usize, y: usize| (((x + shift) / 4 + y / 4) % 2) as f32;
+        let data = (0..w * h)
+            .flat_map(|i| {
+                let (x, y) = (i % w, i / w);
+                let v = (0..blur).map(|d| cell(x + d, y)).sum::<f32>() / blur as f32;
+                [v; 3]
+            })
+            .collect();
+        RgbImage::from_vec(w as u32, h as u32, data).unwrap()
+    }
+
+    #[test]
+    fn a_blurred_frame_defers_the_window_a_bounded_number_of_times() {
+        let cfg = DualConfig { rc_threshold: 0.2, min_mapping_distance: 100, min_relative_sharpness: 0.5, ..Default::default() };
+        let mut p = DualKeyframes::new(&cfg, 8).unwrap();
+        assert!(board(0, 6).sharpness() < 0.5 * board(0, 1).sharpness());
+        for f in 0..10 {
+            p.motion_stage(f, &board(f, 1)).unwrap();
+        }
+        let window = vec![info(0, &[1, 2, 3, 4], 0.0)];
+        // New content (RC 1) on a blurred frame: deferred; on the sharp one after it: added.
+        p.motion_stage(10, &board(10, 6)).unwrap();
+        assert_eq!(p.window_stage(&info(10, &[5, 6, 7, 8], 0.5), &window), WindowDecision::Skip);
+        p.motion_stage(11, &board(11, 1)).unwrap();
+        assert!(matches!(p.window_stage(&info(11, &[5, 6, 7, 8], 0.5), &window), WindowDecision::Add { .. }));
+        // A run of blurred frames: deferred MAX_BLUR_DEFERRALS times, then the next enters.
+        let mut decisions = Vec::new();
+        for f in 12..12 + MAX_BLUR_DEFERRALS + 1 {
+            p.motion_stage(f, &board(f, 6)).unwrap();
+            decisions.push(matches!(p.window_stage(&info(f, &[5, 6, 7, 8], 0.5), &window), WindowDecision::Add { .. }));
+        }
+        let mut expected = vec![false; MAX_BLUR_DEFERRALS];
+        expected.push(true);
+        assert_eq!(decisions, expected);
+        // Off (the default): the blurred frame enters at once.
+        let mut off = DualKeyframes::new(&DualConfig { min_relative_sharpness: 0.0, ..cfg }, 8).unwrap();
+        for f in 0..10 {
+            off.motion_stage(f, &board(f, 1)).unwrap();
+        }
+        off.motion_stage(10, &board(10, 6)).unwrap();
+        assert!(matches!(off.window_stage(&info(10, &[5, 6, 7, 8], 0.5), &window), WindowDecision::Add { .. }));
     }
 
     #[test]

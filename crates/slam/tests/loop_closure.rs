@@ -73,7 +73,11 @@ fn true_overlap(seq: &InMemoryDataset, synthetic: &SyntheticConfig, older: usize
 fn config(stage: LoopStage) -> SlamConfig {
     let mut cfg = SlamConfig::synthetic();
     cfg.threads = Threads::Single;
-    cfg.mapping.iterations = 10;
+    // 20, not 10: at 10 the map of the first keyframe was too thin for the loop's first
+    // tracked frame (6 frames, 20 cm and 6.6 deg on) on an AVX-512 EPYC, whose run lost the
+    // camera there (keyframe ATE 21 cm) and verified no loop; at 20 the loop test's run drifts
+    // 9 cm and its revisits verify (portable, AVX2 and AVX-512 kernels alike).
+    cfg.mapping.iterations = 20;
     cfg.mapping.final_iterations = 0;
     cfg.loop_closure.enabled = stage;
     cfg.loop_closure.min_frame_gap = 60;

@@ -63,6 +63,13 @@ pub struct DualConfig {
     /// [`crate::tracking::COVERED_OPACITY`]): the view is leaving the map. RC alone cannot
     /// see that, since only mapped Gaussians are ever visible (0 = never).
     pub min_coverage: f32,
+    /// Information filter: a tracked frame whose sharpness ([`motiongs_core::RgbImage::sharpness`],
+    /// the mean squared luminance gradient) is below this fraction of the median of the
+    /// [`crate::policy::SHARPNESS_HISTORY`] frames before it is motion-blurred and does not
+    /// enter the window when a trigger asks for it: the next tracked frame that triggers does,
+    /// after at most [`crate::policy::MAX_BLUR_DEFERRALS`] deferrals in a row (0 = never
+    /// deferred, the paper's).
+    pub min_relative_sharpness: f32,
     /// A window member leaves when its overlap coefficient with the new keyframe is at most this.
     pub overlap_threshold: f32,
     /// ... or when its displacement from the previous information keyframe is below this (m).
@@ -96,6 +103,7 @@ impl Default for DualConfig {
             rc_threshold: 0.15,
             min_mapping_distance: 30,
             min_coverage: 0.9,
+            min_relative_sharpness: 0.0,
             overlap_threshold: 0.3,
             min_displacement: 0.02,
             droid_weights: None,

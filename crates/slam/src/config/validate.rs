@@ -148,6 +148,7 @@ fn check_keyframes(c: &mut Checker, k: &KeyframeConfig) {
             c.check("keyframes.rc_threshold", d.rc_threshold, Range::Unit);
             c.count("keyframes.min_mapping_distance", d.min_mapping_distance, 0, MAX_COUNT);
             c.check("keyframes.min_coverage", d.min_coverage, Range::Unit);
+            c.check("keyframes.min_relative_sharpness", d.min_relative_sharpness, Range::Unit);
             c.check("keyframes.overlap_threshold", d.overlap_threshold, Range::Unit);
             c.check("keyframes.min_displacement", d.min_displacement, Range::NonNegative);
         }
