@@ -169,9 +169,10 @@ impl RgbImage {
     }
 
     /// Sharpness: the mean squared central-difference gradient of the Rec. 601 luminance
-    /// over the interior pixels (Tenengrad without a threshold; per pixel `(L(x+1) - L(x-1))^2
-    /// + (L(y+1) - L(y-1))^2`). Motion blur lowers it, and so does a view of plain surfaces:
-    /// compare frames of one sequence by ratio. 0 for an image under 3x3.
+    /// over the interior pixels (Tenengrad without a threshold; per pixel the sum of
+    /// `(L(x+1) - L(x-1))^2` and `(L(y+1) - L(y-1))^2`). Motion blur lowers it, and so does a
+    /// view of plain surfaces: compare frames of one sequence by ratio. 0 for an image under
+    /// 3x3.
     pub fn sharpness(&self) -> f32 {
         let (w, h) = (self.width as usize, self.height as usize);
         if w < 3 || h < 3 {
