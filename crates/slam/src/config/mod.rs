@@ -250,7 +250,7 @@ pub struct TrackingConfig {
     /// which grows with the square of the distance; unit weight at 1 m).
     pub depth_noise: crate::losses::DepthNoise,
     /// Initial pose of a new motion keyframe: `scaled-to-gap` (the default) or `last-motion`
-    /// (the paper's).
+    /// (the paper's; the `tum-mono` preset's).
     pub motion_model: MotionModel,
     /// A second start at the previous tracked frame's pose: `never` (the default), `after-gap`
     /// (when the motion filter skipped frames since it; the `tum` preset) or `always`.

@@ -148,14 +148,19 @@ impl SlamConfig {
     }
 
     /// TUM defaults in monocular mode: [`SlamConfig::tum`] without the still start
-    /// (`tracking.still_start = "never"`). On the whole monocular fr1_rpy the still start cost
-    /// 0.84 cm of Sim(3) keyframe ATE (6.14 against 5.30 cm, all frames 6.20 against 5.78 cm,
-    /// one run each), although its young map held sooner (BENCHMARKS.md, "Monocular fr1_rpy
-    /// with the still start").
+    /// (`tracking.still_start = "never"`) and with the paper's motion model
+    /// (`tracking.motion_model = "last-motion"`). On the whole monocular fr1_rpy the still start
+    /// cost 0.84 cm of Sim(3) keyframe ATE (6.14 against 5.30 cm, all frames 6.20 against 5.78
+    /// cm, one run each), although its young map held sooner (BENCHMARKS.md, "Monocular
+    /// fr1_rpy with the still start"); the motion scaled to the frame gap lost the camera over
+    /// frames 183-593 (ten lost spans, PSNR 7.75 dB, Sim(3) keyframe ATE 6.19 cm) where the
+    /// last motion lost none (10.84 dB, 6.15 cm; one run each, an AVX-512 EPYC; BENCHMARKS.md,
+    /// "Monocular fr1_rpy and the motion model").
     pub fn tum_mono() -> Self {
         let mut c = Self::tum();
         c.mode = Mode::Mono;
         c.tracking.still_start = StillStart::Never;
+        c.tracking.motion_model = MotionModel::LastMotion;
         // Not measured monocularly: the window's poses as before (the map's depth comes from
         // the keyframes' stereo there).
         c.mapping.optimised_poses = MappingConfig::default().optimised_poses;
