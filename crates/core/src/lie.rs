@@ -323,6 +323,11 @@ impl Sim3 {
         self.rotation.act(p) * self.scale + self.translation
     }
 
+    /// Whether every component is finite and the scale positive.
+    pub fn is_finite(&self) -> bool {
+        self.translation.is_finite() && self.rotation.quat().is_finite() && self.scale.is_finite() && self.scale > 0.0
+    }
+
     /// Adjoint (row-major 7x7) for `(rho, theta, sigma)`:
     /// `[[sR, [t]x R, -t], [0, R, 0], [0, 0, 1]]`.
     pub fn adjoint(&self) -> [[f64; 7]; 7] {

@@ -138,12 +138,17 @@ impl DualKeyframes {
     /// `min_relative_sharpness` times their median (false when unknown, or the check is off).
     fn blurred(&self, frame: usize) -> bool {
         let Some(&(_, own)) = self.sharpness.iter().find(|(f, _)| *f == frame) else { return false };
-        let mut before: Vec<f32> = self.sharpness.iter().filter(|(f, _)| *f < frame).map(|&(_, s)| s).collect();
-        if before.is_empty() {
+        // The history holds at most SHARPNESS_HISTORY frames besides the candidate.
+        let mut before = [0.0f32; SHARPNESS_HISTORY + 1];
+        let mut n = 0;
+        for &(_, s) in self.sharpness.iter().filter(|(f, _)| *f < frame) {
+            before[n] = s;
+            n += 1;
+        }
+        if n == 0 {
             return false;
         }
-        let mid = before.len() / 2;
-        let median = *before.select_nth_unstable_by(mid, f32::total_cmp).1;
+        let median = *before[..n].select_nth_unstable_by(n / 2, f32::total_cmp).1;
         own < self.cfg.min_relative_sharpness * median
     }
 }

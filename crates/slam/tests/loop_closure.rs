@@ -73,10 +73,10 @@ fn true_overlap(seq: &InMemoryDataset, synthetic: &SyntheticConfig, older: usize
 fn config(stage: LoopStage) -> SlamConfig {
     let mut cfg = SlamConfig::synthetic();
     cfg.threads = Threads::Single;
-    // 20, not 10: at 10 the map of the first keyframe was too thin for the loop's first
-    // tracked frame (6 frames, 20 cm and 6.6 deg on) on an AVX-512 EPYC, whose run lost the
-    // camera there (keyframe ATE 21 cm) and verified no loop; at 20 the loop test's run drifts
-    // 9 cm and its revisits verify (portable, AVX2 and AVX-512 kernels alike).
+    // 20, not 10: at 10, on an AVX-512 EPYC, the loop test's run lost the camera at its first
+    // tracked frame (6 frames, 20 cm and 6.6 deg on; keyframe ATE 21 cm) and verified no loop;
+    // at 20 it drifts 9 cm and its revisits verify (and the CLI's run of the same sequence
+    // from disk verifies 5 of 5 with the portable, AVX2 and AVX-512 kernels).
     cfg.mapping.iterations = 20;
     cfg.mapping.final_iterations = 0;
     cfg.loop_closure.enabled = stage;

@@ -101,8 +101,7 @@ impl GraphPose<7> for Sim3 {
         ad
     }
     fn is_finite(&self) -> bool {
-        let q = self.rotation.quat();
-        q.is_finite() && self.translation.is_finite() && self.scale.is_finite() && self.scale > 0.0
+        Sim3::is_finite(self)
     }
 }
 
@@ -659,6 +658,10 @@ mod tests {
         assert!(after < before / 10.0, "max error {before} -> {after} m");
         // The scale correction is what does it: the same loop with the maps' scale taken as
         // equal (no scale in the measurement) leaves most of the drift.
+        // A measurement without a positive scale is refused.
+        let zero_scale = Sim3Edge { from: 0, to: 1, measured: Sim3::new(So3::IDENTITY, DVec3::ZERO, 0.0), information: odometry, kind: EdgeKind::Loop };
+        let err = build(LoopScale::Measured).add_edge(zero_scale).unwrap_err();
+        assert!(err.to_string().contains("non-finite"), "{err}");
         let mut no_scale = build(LoopScale::Ignored);
         no_scale.optimise(&PoseGraphConfig::sim3()).unwrap();
         let without = max_error_sim3(no_scale.poses(), &truth);
