@@ -37,10 +37,10 @@ fn bench_solver(bencher: divan::Bencher, i: usize, solver: Solver) {
     cfg.solver = solver;
     let init = Se3::exp([0.006, -0.005, 0.006, 0.005, -0.004, 0.004]);
     let mut scratch = TrackScratch::default();
-    let r = track(&mut raster, &PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view }, init, None, [0.0; 2], &mut scratch).expect("tracks");
+    let r = track(&mut raster, &PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view, surface: None }, init, None, [0.0; 2], &mut scratch).expect("tracks");
     let err = r.camera_from_world.log().iter().map(|x| x * x).sum::<f64>().sqrt();
     eprintln!("{solver:?} {w}x{h} {n}: {} iterations, {} alignment iterations, twist error {err:.2e} (from {:.2e})", r.iterations, r.alignment_iterations, init.log().iter().map(|x| x * x).sum::<f64>().sqrt());
-    bencher.bench_local(|| track(&mut raster, &PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view }, init, None, [0.0; 2], &mut scratch).expect("tracks"));
+    bencher.bench_local(|| track(&mut raster, &PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view, surface: None }, init, None, [0.0; 2], &mut scratch).expect("tracks"));
 }
 
 #[divan::bench(args = 0..2, sample_count = 5)]

@@ -8,7 +8,7 @@ use motiongs_core::{Capabilities, Dataset, GaussianCloud, GaussianGrads, OutputG
 use motiongs_slam::mapping::{Keyframe, Mapper};
 use motiongs_slam::Mode;
 use motiongs_raster_cpu::CpuRasterizer;
-use motiongs_slam::tracking::{FramePyramid, PoseTarget, TrackScratch, track};
+use motiongs_slam::tracking::{FramePyramid, KeyframeSurface, PoseTarget, SurfaceTarget, TrackScratch, track};
 use motiongs_slam::{SlamConfig, Solver, WarmStart};
 
 /// A rasterizer without the optional pose Jacobians (the trait's defaults).
@@ -100,7 +100,7 @@ fn run_with<R: Rasterizer>(raster: &mut R, s: &Setup, solver: Solver, warm_start
     cfg.solver = solver;
     cfg.warm_start = warm_start;
     let mut scratch = TrackScratch::default();
-    let r = track(raster, &PoseTarget { cloud: &s.cloud, frame: &s.pyramid, cfg: &cfg, base_view: &s.view }, s.init, None, [0.0; 2], &mut scratch).unwrap();
+    let r = track(raster, &PoseTarget { cloud: &s.cloud, frame: &s.pyramid, cfg: &cfg, base_view: &s.view, surface: None }, s.init, None, [0.0; 2], &mut scratch).unwrap();
     let (t, deg) = error(r.camera_from_world, s.truth);
     (t, deg, r.iterations, r.loss)
 }
@@ -177,7 +177,7 @@ fn the_last_candidate_is_judged_from_a_plain_render_and_gives_the_final_loss() {
     cfg.convergence = 0.0;
     let mut raster = Counting { inner: CpuRasterizer::new(), plain: 0, jacobian: 0 };
     let mut scratch = TrackScratch::default();
-    let r = track(&mut raster, &PoseTarget { cloud: &s.cloud, frame: &s.pyramid, cfg: &cfg, base_view: &s.view }, s.init, None, [0.0; 2], &mut scratch).unwrap();
+    let r = track(&mut raster, &PoseTarget { cloud: &s.cloud, frame: &s.pyramid, cfg: &cfg, base_view: &s.view, surface: None }, s.init, None, [0.0; 2], &mut scratch).unwrap();
     let report = format!("{} plain and {} Jacobian renders, {} reported", raster.plain, raster.jacobian, r.iterations);
     assert_eq!(raster.jacobian, cfg.rasterizer_evaluations - 1, "{report}");
     assert_eq!(r.iterations, 1 + cfg.rasterizer_evaluations, "{report}");
@@ -186,8 +186,40 @@ fn the_last_candidate_is_judged_from_a_plain_render_and_gives_the_final_loss() {
     // The loss at the result from a fresh render: tracking with no solve renders it anew.
     let mut fresh_cfg = cfg.clone();
     fresh_cfg.gauss_newton_iterations = 0;
-    let fresh = track(&mut CpuRasterizer::new(), &PoseTarget { cloud: &s.cloud, frame: &s.pyramid, cfg: &fresh_cfg, base_view: &s.view }, r.camera_from_world, None, r.exposure, &mut TrackScratch::default()).unwrap();
+    let fresh = track(&mut CpuRasterizer::new(), &PoseTarget { cloud: &s.cloud, frame: &s.pyramid, cfg: &fresh_cfg, base_view: &s.view, surface: None }, r.camera_from_world, None, r.exposure, &mut TrackScratch::default()).unwrap();
     assert_eq!(fresh.camera_from_world, r.camera_from_world);
     assert_eq!(fresh.loss.to_bits(), r.loss.to_bits(), "final loss {} against a fresh render's {}", r.loss, fresh.loss);
     assert_eq!(fresh.visible, r.visible);
+}
+
+/// The keyframe surface term (`tracking.keyframe_depth_weight`) through `track`: a map whose
+/// every Gaussian lies 1.5 cm nearer the camera than the surface (a young map's depth bias,
+/// exaggerated) holds the rasterizer's solve at a pose 1.5 cm off; the keyframe's measured
+/// depth, at the keyframe's true pose, pulls it back. A term left out of the warm start or the
+/// solve, or one with a flipped Jacobian, fails the bound.
+#[test]
+fn the_keyframe_surface_pulls_a_biased_map_back_to_the_measured_depth() {
+    let mut s = setup();
+    const SHIFT: f64 = 0.015;
+    let towards_camera = s.truth.inverse().act(glam::DVec3::ZERO) - s.truth.inverse().act(glam::DVec3::Z);
+    let d = (towards_camera * SHIFT).as_vec3();
+    for m in s.cloud.params_mut().means.iter_mut() {
+        *m = (glam::Vec3::from_array(*m) + d).to_array();
+    }
+    let surface = KeyframeSurface::new(0, &s.pyramid).expect("the frame has depth");
+    let mut results = Vec::new();
+    for weight in [0.0f32, 10.0] {
+        let mut cfg = SlamConfig::synthetic().tracking;
+        cfg.solver = Solver::GaussNewton;
+        cfg.keyframe_depth_weight = weight;
+        let surface = (weight > 0.0).then(|| SurfaceTarget { surface: &surface, keyframe_from_world: s.truth });
+        let target = PoseTarget { cloud: &s.cloud, frame: &s.pyramid, cfg: &cfg, base_view: &s.view, surface };
+        let r = track(&mut CpuRasterizer::new(), &target, s.init, None, [0.0; 2], &mut TrackScratch::default()).unwrap();
+        results.push(error(r.camera_from_world, s.truth));
+    }
+    let [(t_map, r_map), (t_surface, r_surface)] = results[..] else { unreachable!() };
+    let report = format!("map alone {:.2} mm {r_map:.3} deg; with the surface {:.2} mm {r_surface:.3} deg", t_map * 1e3, t_surface * 1e3);
+    // Without the term the solve follows the shifted map.
+    assert!(t_map > 0.7 * SHIFT, "{report}");
+    assert!(t_surface < 0.3 * SHIFT && r_surface < 0.2, "{report}");
 }

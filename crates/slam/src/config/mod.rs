@@ -289,6 +289,11 @@ pub struct TrackingConfig {
     pub motion_prior_translation: f64,
     /// ... and of the rotation (same form, the rotation block).
     pub motion_prior_rotation: f64,
+    /// RGB-D, Gauss-Newton: weight of a point-to-plane term against the newest information
+    /// keyframe's measured depth (projective ICP, in the warm start and the rasterizer's
+    /// solve; Huber threshold `huber_depth`), beside the colour term's `color_weight` and the
+    /// depth term's `1 - color_weight`. 0 = none (the map's rendered depth alone).
+    pub keyframe_depth_weight: f32,
 }
 
 /// Mapping: growth, joint optimisation, compact mask, densification, refinement.

@@ -246,6 +246,7 @@ impl Default for TrackingConfig {
             min_tracking_coverage: 0.25,
             motion_prior_translation: 0.0,
             motion_prior_rotation: 0.0,
+            keyframe_depth_weight: 0.0,
         }
     }
 }

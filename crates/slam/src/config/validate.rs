@@ -136,6 +136,7 @@ fn check_tracking(c: &mut Checker, t: &TrackingConfig) {
     c.check("tracking.min_tracking_coverage", t.min_tracking_coverage, Range::Unit);
     c.check("tracking.motion_prior_translation", t.motion_prior_translation, Range::NonNegative);
     c.check("tracking.motion_prior_rotation", t.motion_prior_rotation, Range::NonNegative);
+    c.check("tracking.keyframe_depth_weight", t.keyframe_depth_weight, Range::Within(0.0, 100.0));
 }
 
 /// The `keyframes` fields' ranges.

@@ -49,7 +49,7 @@ impl Verifier {
         };
         sensor_reference(candidate, reference_depth, &mut self.reference);
         let init = (live.camera_from_world, [0.0f32; 2]);
-        let Some((pose, exposure, _)) = align_to_reference(live_pyramid, settings, &self.reference, candidate.camera_from_world, init, None, &mut self.scratch)? else {
+        let Some((pose, exposure, _)) = align_to_reference(live_pyramid, settings, &self.reference, candidate.camera_from_world, init, None, None, &mut self.scratch)? else {
             return Ok(None);
         };
         let (reference, live) = (Rgbd { rgb: &candidate.rgb, depth: reference_depth }, Rgbd { rgb: &live.rgb, depth: live_depth });

@@ -44,7 +44,7 @@ pub use report::{Completion, EvalFrame, FrameReport, FrameSeconds, KeyframeDecis
 use crate::mapping::{Keyframe, Mapper};
 use crate::policy::{KeyframeInfo, KeyframePolicy, MotionVerdict, WindowDecision};
 use motiongs_core::GrayImage;
-use crate::tracking::TrackScratch;
+use crate::tracking::{FramePyramid, KeyframeSurface, TrackScratch};
 use crate::{DepthlessHandling, FrameIssue, FrameProblem, FramePoses, LoopStage, MIN_VALID_DEPTH_FRACTION, Mode, SlamError, ValidConfig};
 use mapping_handle::MappingHandle;
 use monocular::{MonoFrontend, Pending, Route};
@@ -104,6 +104,9 @@ pub struct Session<R: Rasterizer + Send + 'static> {
     relocalised: Vec<usize>,
     losses: Vec<f64>,
     scratch: TrackScratch,
+    /// The newest information keyframe's measured depth, the target of tracking's keyframe
+    /// surface term (`tracking.keyframe_depth_weight`; RGB-D only).
+    surface: Option<KeyframeSurface>,
     /// `(frame, timestamp)` of every frame pushed, in order.
     stamps: Vec<(usize, f64)>,
     issues: Vec<FrameIssue>,
@@ -162,6 +165,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
             relocalised: Vec::new(),
             losses: Vec::new(),
             scratch: TrackScratch::default(),
+            surface: None,
             stamps: Vec::new(),
             issues: Vec::new(),
             times: StageTimes::default(),
@@ -386,6 +390,11 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         let stereo_partner = if first { self.mono.partner.take() } else { None };
         // Monocular mapping never sees a sensor's depth, even where the data has one.
         let depth = if self.cfg.mode == Mode::Rgbd { frame.depth } else { None };
+        if self.cfg.tracking.keyframe_depth_weight > 0.0 {
+            let k = self.intrinsics;
+            let pyramid = FramePyramid::new(&frame.rgb, depth.as_ref(), k, self.cfg.tracking.levels_for(k.width));
+            self.surface = KeyframeSurface::new(i, &pyramid);
+        }
         let kf = Keyframe { frame: i, timestamp: frame.timestamp, camera_from_world: pose, rgb: frame.rgb, depth, exposure, stereo_partner, estimated_depth: None };
         // Nothing to track against before the first map exists, and a young monocular map
         // (the initial phase) needs each keyframe's geometry before the next frame; later,

@@ -3,7 +3,7 @@
 
 use super::{FrameReport, Session};
 use super::verdict::{Distrust, JumpCheck, improves_on, judge_solve, median, still_start};
-use crate::tracking::{Divergence, FramePyramid, PoseTarget, TrackResult, track};
+use crate::tracking::{Divergence, FramePyramid, PoseTarget, SurfaceTarget, TrackResult, track};
 use crate::mapping::KeyframeCorrection;
 use crate::{MotionModel, SlamError};
 use glam::DVec3;
@@ -258,7 +258,13 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     pub(super) fn solve(&mut self, pyramid: &FramePyramid, init: Se3, prediction: Option<Se3>) -> Result<Result<TrackResult, Divergence>, SlamError> {
         self.counts.pose_solves += 1;
         let cfg = &self.cfg.tracking;
-        let target = PoseTarget { cloud: self.mapping.map(), frame: pyramid, cfg, base_view: &self.base_view };
+        // The surface term's keyframe where tracking still holds its pose (a reinitialisation
+        // drops the poses).
+        let surface = self.surface.as_ref().and_then(|surface| {
+            let keyframe = self.tracked.iter().rev().find(|t| t.frame == surface.frame())?;
+            Some(SurfaceTarget { surface, keyframe_from_world: keyframe.camera_from_world })
+        });
+        let target = PoseTarget { cloud: self.mapping.map(), frame: pyramid, cfg, base_view: &self.base_view, surface };
         match track(&mut self.tracker, &target, init, prediction, [0.0f32; 2], &mut self.scratch) {
             Ok(r) => {
                 self.counts.tracking_iterations += r.iterations;

@@ -57,7 +57,6 @@ impl NormalEquations {
     }
 
     /// The robust cost of these residuals under the previous linearisation's weights.
-    #[cfg(test)]
     pub(crate) fn cost_at_previous_weights(&self) -> f64 {
         self.cost_at_previous_weights
     }

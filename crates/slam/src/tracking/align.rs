@@ -28,6 +28,7 @@
 
 use crate::losses::residual_scales;
 use super::pyramid::FramePyramid;
+use super::surface::{SurfaceScratch, SurfaceTarget, SurfaceTerm, WithSurface};
 use crate::solve::{NormalEquations, PixelSums, PosePrior, PoseProblem, UNKNOWNS, levenberg_marquardt_with};
 use crate::{SlamError, TrackingConfig};
 use motiongs_core::{Rasterizer, RenderOutput, Se3, View};
@@ -105,20 +106,24 @@ pub(crate) fn warm_start<R: Rasterizer>(
     target: &super::PoseTarget,
     init: (Se3, [f32; 2]),
     prior: Option<PosePrior>,
+    surface: Option<(&SurfaceTarget, &mut SurfaceScratch)>,
     out: &mut RenderOutput,
     s: &mut AlignScratch,
 ) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
-    let super::PoseTarget { cloud, frame, cfg, base_view } = *target;
+    let super::PoseTarget { cloud, frame, cfg, base_view, .. } = *target;
     let fine = &frame.levels[0];
     let view = View { camera_from_world: init.0, intrinsics: fine.intrinsics, ..*base_view };
     raster.forward(&view, cloud, out).map_err(SlamError::raster)?;
-    align_to_reference(frame, cfg, out, init.0, init, prior, s)
+    align_to_reference(frame, cfg, out, init.0, init, prior, surface, s)
 }
 
 /// Aligns `frame` to a reference RGB-D image seen from `reference_from_world` (colour, the
 /// expected depth and the opacity, as a render gives them: a sensor's image is one with
 /// opacity 1 where it has depth), starting from `init`, on the levels of [`warm_start`].
 /// `None` when the reference covers too little of the image ([`MIN_REFERENCE_FRACTION`]).
+/// With `surface` (its live points prepared), each level's problem also has the keyframe
+/// surface term of [`super::surface`].
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn align_to_reference(
     frame: &FramePyramid,
     cfg: &TrackingConfig,
@@ -126,6 +131,7 @@ pub(crate) fn align_to_reference(
     reference_from_world: Se3,
     init: (Se3, [f32; 2]),
     prior: Option<PosePrior>,
+    mut keyframe_surface: Option<(&SurfaceTarget, &mut SurfaceScratch)>,
     s: &mut AlignScratch,
 ) -> Result<Option<(Se3, [f32; 2], usize)>, SlamError> {
     let out = reference;
@@ -143,8 +149,13 @@ pub(crate) fn align_to_reference(
     for l in levels.rev() {
         let tolerance = cfg.convergence * (1u64 << l) as f64;
         let problem = Alignment { frame, level: l, s: &mut *s, cfg, reference_from_world, scales: None };
-        let (p, e, n) = levenberg_marquardt_with(problem, prior, (pose, expo), cfg, tolerance, cfg.warm_start_iterations)?
-            .expect("an alignment is always linearised");
+        let size = (frame.levels[l].rgb.width(), frame.levels[l].rgb.height());
+        let term = keyframe_surface.as_mut().and_then(|(t, sc)| SurfaceTerm::new(t, sc, l, size, cfg.keyframe_depth_weight, cfg.huber_depth));
+        let solved = match term {
+            Some(term) => levenberg_marquardt_with(WithSurface { inner: problem, term }, prior, (pose, expo), cfg, tolerance, cfg.warm_start_iterations)?,
+            None => levenberg_marquardt_with(problem, prior, (pose, expo), cfg, tolerance, cfg.warm_start_iterations)?,
+        };
+        let (p, e, n) = solved.expect("an alignment is always linearised");
         tracing::trace!(level = l, iterations = n, moved = (p * pose.inverse()).log().iter().map(|x| x * x).sum::<f64>().sqrt(), "warm-start alignment");
         (pose, expo) = (p, e);
         iterations += n;
@@ -474,15 +485,15 @@ pub(crate) mod tests {
         let mut solve_cfg = cfg.clone();
         solve_cfg.warm_start = crate::WarmStart::None;
         solve_cfg.gauss_newton_iterations = 40;
-        let optimum = crate::tracking::track(&mut raster, &crate::tracking::PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &solve_cfg, base_view: &view }, init, None, [0.0; 2], &mut crate::tracking::TrackScratch::default()).unwrap().camera_from_world;
+        let optimum = crate::tracking::track(&mut raster, &crate::tracking::PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &solve_cfg, base_view: &view, surface: None }, init, None, [0.0; 2], &mut crate::tracking::TrackScratch::default()).unwrap().camera_from_world;
         let before = error(init, optimum);
         let mut failures = Vec::new();
         // The pyramid is 160x120 and 80x60.
         for (max_width, finest, bound) in [(160, 0, 0.5), (80, 1, 0.5)] {
             cfg.warm_start_max_width = max_width;
             let mut s = AlignScratch::default();
-            let target = crate::tracking::PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view };
-            let (aligned, _, n) = warm_start(&mut raster, &target, (init, [0.0; 2]), None, &mut out, &mut s).unwrap().expect("the map covers the frame");
+            let target = crate::tracking::PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view, surface: None };
+            let (aligned, _, n) = warm_start(&mut raster, &target, (init, [0.0; 2]), None, None, &mut out, &mut s).unwrap().expect("the map covers the frame");
             let after = error(aligned, optimum);
             eprintln!("warm start down to level {finest}: twist distance to the rasterizer's optimum {before:.2e} -> {after:.2e} in {n} iterations (the optimum is {:.2e} from the truth)", error(optimum, truth));
             if !(after < bound * before) {
@@ -535,8 +546,8 @@ pub(crate) mod tests {
         let away = Se3::exp([0.0, 0.0, 0.0, 0.0, std::f64::consts::PI, 0.0]) * truth;
         let mut out = RenderOutput::default();
         let mut s = AlignScratch::default();
-        let target = crate::tracking::PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view };
-        let got = warm_start(&mut CpuRasterizer::new(), &target, (away, [0.0; 2]), None, &mut out, &mut s).unwrap();
+        let target = crate::tracking::PoseTarget { cloud: &cloud, frame: &pyramid, cfg: &cfg, base_view: &view, surface: None };
+        let got = warm_start(&mut CpuRasterizer::new(), &target, (away, [0.0; 2]), None, None, &mut out, &mut s).unwrap();
         let covered = out.opacity.iter().filter(|o| **o > cfg.depth_opacity_min).count() as f64 / out.opacity.len() as f64;
         assert!(covered < MIN_REFERENCE_FRACTION, "the test needs an empty view: {covered}");
         assert!(got.is_none());

@@ -38,9 +38,11 @@
 mod align;
 mod photometric;
 mod pyramid;
+mod surface;
 
 pub use crate::solve::Divergence;
 pub use pyramid::{FrameLevel, FramePyramid};
+pub use surface::{GATE_IN_HUBER_THRESHOLDS, KeyframeSurface, MAX_NORMAL_RELATIVE_STEP, SurfaceScratch, SurfaceTarget};
 pub(crate) use align::{AlignScratch, align_to_reference};
 
 use crate::losses::{ImageGrads, LossTarget, LossWeights, Rendered, photometric_depth_loss};
@@ -48,6 +50,7 @@ use crate::solve::{Adam, NormalEquations, PosePrior, levenberg_marquardt_with};
 use crate::{SlamError, Solver, TrackingConfig, WarmStart};
 use motiongs_core::{GaussianCloud, GaussianGrads, PoseJacobians, Rasterizer, RenderOutput, Se3, View};
 use photometric::{Linearisation, RasterLevel};
+use surface::{SurfaceTerm, WithSurface};
 
 /// The outcome of tracking one frame.
 #[derive(Debug, Clone)]
@@ -92,6 +95,8 @@ pub struct TrackScratch {
     rendered: Option<View>,
     /// Per-task costs of [`candidate_cost`].
     task_costs: Vec<f32>,
+    /// The keyframe surface term's live points and sums (taken out while a solve runs).
+    surface: SurfaceScratch,
 }
 
 impl TrackScratch {
@@ -171,8 +176,9 @@ fn track_gauss_newton<R: Rasterizer>(
     exposure: [f32; 2],
     prior: Option<PosePrior>,
     s: &mut TrackScratch,
+    surf: &mut SurfaceScratch,
 ) -> Result<Option<GaussNewtonOutcome>, SlamError> {
-    let PoseTarget { cloud, frame, cfg, base_view } = *target;
+    let PoseTarget { cloud, frame, cfg, base_view, surface } = *target;
     let mut outcome = GaussNewtonOutcome { pose: init, exposure, evaluations: 0, alignment_iterations: 0 };
     if cfg.gauss_newton_iterations == 0 {
         return Ok(Some(outcome));
@@ -183,7 +189,8 @@ fn track_gauss_newton<R: Rasterizer>(
         // The render the alignment warps is one evaluation.
         outcome.evaluations += 1;
         s.rendered = None; // the warm start renders into `out`
-        if let Some((p, e, n)) = align::warm_start(raster, target, (init, exposure), prior, &mut s.out, &mut s.align)? {
+        let surface = surface.as_ref().map(|t| (t, &mut *surf));
+        if let Some((p, e, n)) = align::warm_start(raster, target, (init, exposure), prior, surface, &mut s.out, &mut s.align)? {
             (outcome.pose, outcome.exposure, outcome.alignment_iterations) = (p, e, n);
             levels = levels.min(cfg.rasterizer_levels.max(1) as usize);
             evaluations = cfg.rasterizer_evaluations.min(cfg.gauss_newton_iterations);
@@ -194,8 +201,15 @@ fn track_gauss_newton<R: Rasterizer>(
         // bring the pose into the next level's basin, so its step tolerance doubles per level.
         let tolerance = cfg.convergence * (1u64 << l) as f64;
         s.previous = None;
-        let problem = RasterLevel { raster: &mut *raster, cloud, level: &frame.levels[l], base_view, cfg, s: &mut *s };
-        let Some((p, e, n)) = levenberg_marquardt_with(problem, prior, (outcome.pose, outcome.exposure), cfg, tolerance, evaluations)? else {
+        let level = &frame.levels[l];
+        let problem = RasterLevel { raster: &mut *raster, cloud, level, base_view, cfg, s: &mut *s };
+        let start = (outcome.pose, outcome.exposure);
+        let term = surface.as_ref().and_then(|t| SurfaceTerm::new(t, surf, l, (level.rgb.width(), level.rgb.height()), cfg.keyframe_depth_weight, cfg.huber_depth));
+        let solved = match term {
+            Some(term) => levenberg_marquardt_with(WithSurface { inner: problem, term }, prior, start, cfg, tolerance, evaluations)?,
+            None => levenberg_marquardt_with(problem, prior, start, cfg, tolerance, evaluations)?,
+        };
+        let Some((p, e, n)) = solved else {
             return Ok(None);
         };
         tracing::trace!(level = l, evaluations = n, moved = (p * outcome.pose.inverse()).log().iter().map(|x| x * x).sum::<f64>().sqrt(), "rasterizer solve");
@@ -229,6 +243,9 @@ pub struct PoseTarget<'a> {
     pub cfg: &'a TrackingConfig,
     /// The view the renders start from.
     pub base_view: &'a View,
+    /// A keyframe's measured depth the solve is also pulled towards
+    /// (`tracking.keyframe_depth_weight`; see the `surface` module), or `None`.
+    pub surface: Option<SurfaceTarget<'a>>,
 }
 
 /// Tracks one frame from `init` (`T_cw`) against `target`'s map. `prediction` is the motion model's
@@ -242,12 +259,20 @@ pub fn track<R: Rasterizer>(
     exposure: [f32; 2],
     s: &mut TrackScratch,
 ) -> Result<TrackResult, SlamError> {
-    let PoseTarget { cloud, frame, cfg, base_view } = *target;
+    let PoseTarget { cloud, frame, cfg, base_view, .. } = *target;
     // Renders of an earlier call were of another map or frame.
     s.rendered = None;
     let gauss_newton = match cfg.solver.resolve() {
         Solver::Adam => None,
-        _ => track_gauss_newton(raster, target, init, exposure, PosePrior::new(prediction, cfg), s)?,
+        _ => {
+            let mut surf = std::mem::take(&mut s.surface);
+            if target.surface.is_some() {
+                surf.prepare(frame);
+            }
+            let solved = track_gauss_newton(raster, target, init, exposure, PosePrior::new(prediction, cfg), s, &mut surf);
+            s.surface = surf;
+            solved?
+        }
     };
     let (pose, expo, iterations, alignment_iterations) = match gauss_newton {
         Some(r) => (r.pose, r.exposure, r.evaluations, r.alignment_iterations),
