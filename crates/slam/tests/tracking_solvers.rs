@@ -212,7 +212,7 @@ fn the_keyframe_surface_pulls_a_biased_map_back_to_the_measured_depth() {
         let mut cfg = SlamConfig::synthetic().tracking;
         cfg.solver = Solver::GaussNewton;
         cfg.keyframe_depth_weight = weight;
-        let surface = (weight > 0.0).then(|| SurfaceTarget { surface: &surface, keyframe_from_world: s.truth });
+        let surface = (weight > 0.0).then_some(SurfaceTarget { surface: &surface, keyframe_from_world: s.truth });
         let target = PoseTarget { cloud: &s.cloud, frame: &s.pyramid, cfg: &cfg, base_view: &s.view, surface };
         let r = track(&mut CpuRasterizer::new(), &target, s.init, None, [0.0; 2], &mut TrackScratch::default()).unwrap();
         results.push(error(r.camera_from_world, s.truth));
