@@ -71,3 +71,32 @@ fn a_fast_real_rotation_is_tracked() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+/// The keyframe surface term (`tracking.keyframe_depth_weight`, off in the presets) through
+/// the session: the newest information keyframe's measured depth at its tracked pose becomes
+/// a target of every solve. With it the fast rotation is still tracked within the bound, and
+/// the run is not the run without it (a session that never builds the surface fails here:
+/// the same bits). Measured on dev-2c-epyc-avx512: 0.569 cm against 0.583 cm. Not caught: a
+/// wrong keyframe pose (the inverse gave 0.553 cm), which the term's distance gate turns into
+/// misses that move nothing rather than into a wrong pull.
+#[test]
+fn the_keyframe_surface_term_reaches_the_tracker_and_keeps_the_bound() {
+    let ds = fixture();
+    let without = slam(&ds, &config()).metrics;
+    let mut cfg = config();
+    cfg.tracking.keyframe_depth_weight = 1.0;
+    let with = slam(&ds, &cfg).metrics;
+    let (ate, ate_without) = (with.ate_keyframes_m.expect("ground truth"), without.ate_keyframes_m.expect("ground truth"));
+    println!("keyframe surface term: keyframe ATE {:.3} cm against {:.3} cm without, {} tracked, lost {:?}", 100.0 * ate, 100.0 * ate_without, with.tracked_frames, with.lost_spans);
+    let mut failures = Vec::new();
+    if !(ate <= ATE_BOUND_M) {
+        failures.push(format!("keyframe ATE {:.2} cm above {:.2} cm", 100.0 * ate, 100.0 * ATE_BOUND_M));
+    }
+    if !with.lost_spans.is_empty() {
+        failures.push(format!("lost spans {:?}", with.lost_spans));
+    }
+    if ate.to_bits() == ate_without.to_bits() {
+        failures.push("the same keyframe ATE to the bit with and without the term: it never reached the tracker".into());
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}

@@ -195,8 +195,9 @@ fn the_last_candidate_is_judged_from_a_plain_render_and_gives_the_final_loss() {
 /// The keyframe surface term (`tracking.keyframe_depth_weight`) through `track`: a map whose
 /// every Gaussian lies 1.5 cm nearer the camera than the surface (a young map's depth bias,
 /// exaggerated) holds the rasterizer's solve at a pose 1.5 cm off; the keyframe's measured
-/// depth, at the keyframe's true pose, pulls it back. A term left out of the warm start or the
-/// solve, or one with a flipped Jacobian, fails the bound.
+/// depth, at the keyframe's true pose, pulls it back. A term left out of the Gauss-Newton
+/// solve fails the bound (measured: 18.4 mm off; the warm start's term alone does not pull it
+/// back).
 #[test]
 fn the_keyframe_surface_pulls_a_biased_map_back_to_the_measured_depth() {
     let mut s = setup();

@@ -343,7 +343,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         };
         if let WindowDecision::Add { evict } = decision {
             let t3 = Instant::now();
-            self.add_information_keyframe(frame, info, &evict, solved.exposure)?;
+            self.add_information_keyframe(frame, info, &evict, solved.exposure, &solved.pyramid)?;
             report.seconds.mapping = t3.elapsed().as_secs_f64();
             report.keyframe = KeyframeDecision::Information { evicted: evict };
         }
@@ -377,8 +377,9 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     }
 
     /// Makes the tracked frame an information keyframe: the window takes it (and drops
-    /// `evict`), mapping gets it, and tracking takes the maps the schedule fixes.
-    fn add_information_keyframe(&mut self, frame: Frame, info: KeyframeInfo, evict: &[usize], exposure: [f32; 2]) -> Result<(), SlamError> {
+    /// `evict`), mapping gets it, and tracking takes the maps the schedule fixes. `pyramid`:
+    /// the frame's tracking pyramid.
+    fn add_information_keyframe(&mut self, frame: Frame, info: KeyframeInfo, evict: &[usize], exposure: [f32; 2], pyramid: &FramePyramid) -> Result<(), SlamError> {
         let i = frame.index;
         let pose = self.tracked.last().expect("the keyframe was just tracked").camera_from_world;
         self.window.retain(|m| !evict.contains(&m.frame));
@@ -391,9 +392,8 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
         // Monocular mapping never sees a sensor's depth, even where the data has one.
         let depth = if self.cfg.mode == Mode::Rgbd { frame.depth } else { None };
         if self.cfg.tracking.keyframe_depth_weight > 0.0 {
-            let k = self.intrinsics;
-            let pyramid = FramePyramid::new(&frame.rgb, depth.as_ref(), k, self.cfg.tracking.levels_for(k.width));
-            self.surface = KeyframeSurface::new(i, &pyramid);
+            // The pyramid has depth only where tracking used it (RGB-D, usable depth).
+            self.surface = KeyframeSurface::new(i, pyramid);
         }
         let kf = Keyframe { frame: i, timestamp: frame.timestamp, camera_from_world: pose, rgb: frame.rgb, depth, exposure, stereo_partner, estimated_depth: None };
         // Nothing to track against before the first map exists, and a young monocular map

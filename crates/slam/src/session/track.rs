@@ -168,6 +168,9 @@ pub(super) struct SolvedPose {
     pub(super) visible: Vec<u32>,
     pub(super) exposure: [f32; 2],
     pub(super) coverage: f32,
+    /// The frame's tracking pyramid (the keyframe surface term's source when the frame
+    /// becomes an information keyframe).
+    pub(super) pyramid: FramePyramid,
 }
 
 impl<R: Rasterizer + Send + 'static> Session<R> {
@@ -176,19 +179,19 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
     /// lost frame keeps the prediction, is counted and reported, and resets the motion filter.
     pub(super) fn track_pose(&mut self, frame: &Frame, depth: Option<&DepthImage>, report: &mut FrameReport) -> Result<SolvedPose, SlamError> {
         let (i, k) = (frame.index, self.intrinsics);
+        let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.levels_for(k.width));
         if self.tracked.is_empty() {
-            return Ok(SolvedPose { camera_from_world: Se3::IDENTITY, visible: Vec::new(), exposure: [0.0f32; 2], coverage: 1.0 });
+            return Ok(SolvedPose { camera_from_world: Se3::IDENTITY, visible: Vec::new(), exposure: [0.0f32; 2], coverage: 1.0, pyramid });
         }
         let init = match self.mono.guesses.iter().position(|g| g.0 == i) {
             Some(g) => self.mono.guesses.swap_remove(g).1,
             None => predict(&self.tracked, i, self.cfg.tracking.motion_model),
         };
-        let pyramid = FramePyramid::new(&frame.rgb, depth, k, self.cfg.tracking.levels_for(k.width));
         Ok(match self.track_or_relocalise(i, &pyramid, init)? {
             Ok(r) => {
                 report.tracking_iterations = r.iterations;
                 self.losses.push(r.loss);
-                SolvedPose { camera_from_world: r.camera_from_world, visible: r.visible, exposure: r.exposure, coverage: r.coverage }
+                SolvedPose { camera_from_world: r.camera_from_world, visible: r.visible, exposure: r.exposure, coverage: r.coverage, pyramid }
             }
             Err(failure) => {
                 tracing::warn!(frame = i, %failure, "tracking failure; keeping the motion-model pose, not mapped");
@@ -197,7 +200,7 @@ impl<R: Rasterizer + Send + 'static> Session<R> {
                 report.tracking_failure = true;
                 report.tracking_iterations = failure.iterations;
                 self.policy.reset_motion();
-                SolvedPose { camera_from_world: init, visible: Vec::new(), exposure: [0.0; 2], coverage: 0.0 }
+                SolvedPose { camera_from_world: init, visible: Vec::new(), exposure: [0.0; 2], coverage: 0.0, pyramid }
             }
         })
     }
